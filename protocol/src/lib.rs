@@ -9,5 +9,7 @@
 //! `#![no_std]` and allocation-free: every buffer is bounded and every decoder refuses what exceeds
 //! its bound. The `use-std` feature only adds `std::error::Error` impls.
 #![cfg_attr(not(feature = "use-std"), no_std)]
+#![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 pub mod fri;
+pub mod link;

@@ -2,8 +2,8 @@
 //! (`shared/data/fri/`), plus the negative cases: each malformed datagram is its own error.
 
 use kerf_protocol::fri::{
-    self, CommandMessage, FriError, FriVersion, JointValues, MonitoringMessage, SessionState,
-    COMMAND_MESSAGE_ID, MAX_DATAGRAM_LEN, MONITORING_MESSAGE_ID,
+    self, COMMAND_MESSAGE_ID, CommandMessage, FriError, FriVersion, JointValues, MAX_DATAGRAM_LEN,
+    MONITORING_MESSAGE_ID, MonitoringMessage, SessionState,
 };
 use std::path::PathBuf;
 
@@ -30,7 +30,10 @@ fn hex(s: &str) -> Vec<u8> {
 fn capture(name: &str) -> Vec<Datagram> {
     let path = shared_dir().join("data/fri").join(name);
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-        panic!("cannot read FRI capture {}: {e}; set KERF_SHARED_DIR to the shared/ folder", path.display())
+        panic!(
+            "cannot read FRI capture {}: {e}; set KERF_SHARED_DIR to the shared/ folder",
+            path.display()
+        )
     });
     text.lines()
         .map(|line| {
@@ -66,7 +69,8 @@ fn check_capture(name: &str, version: FriVersion, expected_count: usize) {
     for d in &datagrams {
         let ctx = format!("{name} cycle {} ({})", d.cycle, d.state);
         if d.from_controller {
-            let m: MonitoringMessage = fri::decode(version, &d.bytes).unwrap_or_else(|e| panic!("{ctx}: {e}"));
+            let m: MonitoringMessage =
+                fri::decode(version, &d.bytes).unwrap_or_else(|e| panic!("{ctx}: {e}"));
             assert_eq!(m.header.message_identifier, MONITORING_MESSAGE_ID);
             let state = m.connection_info.expect("connection info").session_state;
             assert_eq!(state_name(state), d.state, "{ctx}: session state");
@@ -77,7 +81,8 @@ fn check_capture(name: &str, version: FriVersion, expected_count: usize) {
             assert_eq!(&buf[..n], &d.bytes[..], "{ctx}: re-encoding differs");
             last_controller_seq = Some(m.header.sequence_counter);
         } else {
-            let m: CommandMessage = fri::decode(version, &d.bytes).unwrap_or_else(|e| panic!("{ctx}: {e}"));
+            let m: CommandMessage =
+                fri::decode(version, &d.bytes).unwrap_or_else(|e| panic!("{ctx}: {e}"));
             assert_eq!(m.header.message_identifier, COMMAND_MESSAGE_ID);
             assert_eq!(
                 Some(m.header.reflected_sequence_counter),
@@ -91,7 +96,14 @@ fn check_capture(name: &str, version: FriVersion, expected_count: usize) {
     use SessionState::*;
     assert_eq!(
         states_seen,
-        [MonitoringWait, MonitoringReady, CommandingWait, CommandingActive, MonitoringReady, Idle],
+        [
+            MonitoringWait,
+            MonitoringReady,
+            CommandingWait,
+            CommandingActive,
+            MonitoringReady,
+            Idle
+        ],
         "{name}: session sequence"
     );
 }
@@ -108,23 +120,41 @@ fn fri27_capture_decodes_and_reencodes_identically() {
 
 #[test]
 fn fri_commanding_replies_carry_all_seven_joints_near_the_ipo_start() {
-    for (name, version) in [("fri115_capture.jsonl", FriVersion::V1), ("fri27_capture.jsonl", FriVersion::V2)] {
-        for d in capture(name).iter().filter(|d| !d.from_controller && d.state.starts_with("COMMANDING")) {
+    for (name, version) in [
+        ("fri115_capture.jsonl", FriVersion::V1),
+        ("fri27_capture.jsonl", FriVersion::V2),
+    ] {
+        for d in capture(name)
+            .iter()
+            .filter(|d| !d.from_controller && d.state.starts_with("COMMANDING"))
+        {
             let m: CommandMessage = fri::decode(version, &d.bytes).unwrap();
-            let q = m.command_data.and_then(|c| c.joint_position).expect("joint position").value;
+            let q = m
+                .command_data
+                .and_then(|c| c.joint_position)
+                .expect("joint position")
+                .value;
             assert_eq!(q.len(), 7);
             // The SDK's sine overlay moves A4 by at most 0.04 rad around the ipo start pose.
             let start = [0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0];
             for (j, (a, b)) in q.iter().zip(start).enumerate() {
                 let tol = if j == 3 { 0.0401 } else { 1e-12 };
-                assert!((a - b).abs() <= tol, "{name} cycle {}: joint {j} = {a}", d.cycle);
+                assert!(
+                    (a - b).abs() <= tol,
+                    "{name} cycle {}: joint {j} = {a}",
+                    d.cycle
+                );
             }
         }
     }
 }
 
 fn first(name: &str, from_controller: bool) -> Vec<u8> {
-    capture(name).into_iter().find(|d| d.from_controller == from_controller).unwrap().bytes
+    capture(name)
+        .into_iter()
+        .find(|d| d.from_controller == from_controller)
+        .unwrap()
+        .bytes
 }
 
 #[test]
@@ -132,12 +162,18 @@ fn fri_wrong_message_identifier_is_rejected() {
     let monitoring = first("fri115_capture.jsonl", true);
     assert_eq!(
         fri::decode::<CommandMessage>(FriVersion::V1, &monitoring),
-        Err(FriError::WrongMessageId { expected: COMMAND_MESSAGE_ID, found: MONITORING_MESSAGE_ID })
+        Err(FriError::WrongMessageId {
+            expected: COMMAND_MESSAGE_ID,
+            found: MONITORING_MESSAGE_ID
+        })
     );
     let command = first("fri27_capture.jsonl", false);
     assert_eq!(
         fri::decode::<MonitoringMessage>(FriVersion::V2, &command),
-        Err(FriError::WrongMessageId { expected: MONITORING_MESSAGE_ID, found: COMMAND_MESSAGE_ID })
+        Err(FriError::WrongMessageId {
+            expected: MONITORING_MESSAGE_ID,
+            found: COMMAND_MESSAGE_ID
+        })
     );
 }
 
@@ -155,8 +191,14 @@ fn fri_truncated_datagram_is_rejected() {
     // 1.x has no length: a cut inside a field is Truncated (a cut between top-level fields can only
     // be seen as missing content, which the appliance checks semantically).
     let v1 = first("fri115_capture.jsonl", true);
-    assert_eq!(fri::decode::<MonitoringMessage>(FriVersion::V1, &v1[..v1.len() - 3]), Err(FriError::Truncated));
-    assert_eq!(fri::decode::<MonitoringMessage>(FriVersion::V1, &v1[..5]), Err(FriError::Truncated));
+    assert_eq!(
+        fri::decode::<MonitoringMessage>(FriVersion::V1, &v1[..v1.len() - 3]),
+        Err(FriError::Truncated)
+    );
+    assert_eq!(
+        fri::decode::<MonitoringMessage>(FriVersion::V1, &v1[..5]),
+        Err(FriError::Truncated)
+    );
     assert_eq!(
         fri::decode::<MonitoringMessage>(FriVersion::V1, &[]),
         Err(FriError::MissingField { field: "header" })
@@ -173,7 +215,10 @@ fn fri_corrupt_v2_crc_is_rejected() {
             let mut bad = good.clone();
             bad[byte] ^= 1 << bit;
             let err = fri::decode::<MonitoringMessage>(FriVersion::V2, &bad).unwrap_err();
-            assert!(matches!(err, FriError::CrcMismatch { .. }), "byte {byte} bit {bit}: {err:?}");
+            assert!(
+                matches!(err, FriError::CrcMismatch { .. }),
+                "byte {byte} bit {bit}: {err:?}"
+            );
         }
     }
     assert_eq!(body_len + 8, good.len());
@@ -199,10 +244,22 @@ fn command_with_joints(joints: usize) -> Vec<u8> {
 #[test]
 fn fri_oversized_repeated_field_is_rejected() {
     let seven: CommandMessage = fri::decode(FriVersion::V1, &command_with_joints(7)).unwrap();
-    assert_eq!(seven.command_data.unwrap().joint_position.unwrap().value.as_slice(), &[0.25; 7]);
+    assert_eq!(
+        seven
+            .command_data
+            .unwrap()
+            .joint_position
+            .unwrap()
+            .value
+            .as_slice(),
+        &[0.25; 7]
+    );
     assert_eq!(
         fri::decode::<CommandMessage>(FriVersion::V1, &command_with_joints(8)),
-        Err(FriError::TooManyElements { field: "JointValues.value", max: 7 })
+        Err(FriError::TooManyElements {
+            field: "JointValues.value",
+            max: 7
+        })
     );
     assert!(JointValues::from_slice(&[0.0; 8]).is_err());
 }
@@ -212,6 +269,8 @@ fn fri_oversized_datagram_is_rejected() {
     let big = vec![0u8; MAX_DATAGRAM_LEN + 1];
     assert_eq!(
         fri::decode::<MonitoringMessage>(FriVersion::V1, &big),
-        Err(FriError::DatagramTooLong { len: MAX_DATAGRAM_LEN + 1 })
+        Err(FriError::DatagramTooLong {
+            len: MAX_DATAGRAM_LEN + 1
+        })
     );
 }

@@ -499,7 +499,9 @@ impl Decode for MessageIpoData {
                     let m = ClientCommandMode::from_wire(v.int32("clientCommandMode")?)?;
                     out.client_command_mode = Some(m);
                 }
-                (11, v) => out.overlay_type = Some(OverlayType::from_wire(v.int32("overlayType")?)?),
+                (11, v) => {
+                    out.overlay_type = Some(OverlayType::from_wire(v.int32("overlayType")?)?)
+                }
                 (12, v) => out.tracking_performance = Some(v.double("trackingPerformance")?),
                 _ => {}
             }

@@ -133,7 +133,9 @@ impl core::fmt::Display for FriError {
             FriError::InvalidEnum { field, value } => {
                 write!(f, "FRI field {field} has undefined value {value}")
             }
-            FriError::WrongWireType { field } => write!(f, "FRI field {field} has the wrong wire type"),
+            FriError::WrongWireType { field } => {
+                write!(f, "FRI field {field} has the wrong wire type")
+            }
             FriError::UnsupportedWireType { wire_type } => {
                 write!(f, "unsupported protobuf wire type {wire_type}")
             }
@@ -180,7 +182,9 @@ fn payload(version: FriVersion, datagram: &[u8]) -> Result<&[u8], FriError> {
     match version {
         FriVersion::V1 => Ok(datagram),
         FriVersion::V2 => {
-            let (prefix, rest) = datagram.split_first_chunk::<4>().ok_or(FriError::Truncated)?;
+            let (prefix, rest) = datagram
+                .split_first_chunk::<4>()
+                .ok_or(FriError::Truncated)?;
             let declared = u32::from_le_bytes(*prefix);
             let (body, trailer) = rest.split_last_chunk::<4>().ok_or(FriError::Truncated)?;
             if declared as usize != body.len() {

@@ -66,7 +66,9 @@ impl<'a> Fields<'a> {
     }
 
     /// The varints of a packed repeated field.
-    pub(crate) fn packed_varints(bytes: &'a [u8]) -> impl Iterator<Item = Result<u64, FriError>> + 'a {
+    pub(crate) fn packed_varints(
+        bytes: &'a [u8],
+    ) -> impl Iterator<Item = Result<u64, FriError>> + 'a {
         let mut reader = Self::new(bytes);
         core::iter::from_fn(move || (!reader.rest.is_empty()).then(|| reader.varint()))
     }
@@ -249,7 +251,11 @@ pub(crate) fn put_str<S: Sink>(s: &mut S, field: u32, v: &str) -> Result<(), Fri
 }
 
 /// Writes a nested message field.
-pub(crate) fn put_message<S: Sink, M: Encode>(s: &mut S, field: u32, m: &M) -> Result<(), FriError> {
+pub(crate) fn put_message<S: Sink, M: Encode>(
+    s: &mut S,
+    field: u32,
+    m: &M,
+) -> Result<(), FriError> {
     put_key(s, field, WIRE_LEN)?;
     put_varint(s, m.encoded_len() as u64)?;
     m.encode(s)
