@@ -1,2 +1,184 @@
-//! Bench placeholder.
-fn main() {}
+//! Prints the kerf-link toolpath figures: bytes per point on the wire (framing included) for a closed
+//! 2,000-point contour at 0.2 mm spacing, encode and decode throughput, the time to send the plan at
+//! 115200 baud, and FRI datagram decode/encode times.
+//!
+//! Run: `cargo bench -p kerf-protocol --bench link_codec`. Times are medians of repeated runs.
+
+#[path = "../tests/support/mod.rs"]
+mod support;
+
+use kerf_protocol::fri::{self, FriVersion, MonitoringMessage};
+use kerf_protocol::link::toolpath::{ChunkDecoder, ChunkEncoder, PlanDigest, QuantizedPoint};
+use kerf_protocol::link::*;
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+fn median(mut v: Vec<Duration>) -> Duration {
+    v.sort();
+    v[v.len() / 2]
+}
+
+fn time<F: FnMut()>(runs: usize, mut f: F) -> Duration {
+    median(
+        (0..runs)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed()
+            })
+            .collect(),
+    )
+}
+
+fn parameters() -> PlanParameters {
+    PlanParameters {
+        frame: CoordinateFrame::Base,
+        unit: LengthUnit::Millimetre,
+        cutter_radius_mm: 1.5,
+        cut_depth_mm: 3.0,
+        passes: 1,
+        bevel_deg: 20.0,
+        feed_mm_s: 4.0,
+        spindle_rpm: 30_000,
+    }
+}
+
+/// Every frame of a plan transfer: header, chunks, signed commit.
+fn plan_frames(points: &[QuantizedPoint], key: &LinkKey) -> Vec<Vec<u8>> {
+    let digest = PlanDigest::of_plan(1, &parameters(), points);
+    let mut messages = vec![HostMessage::PlanHeader(PlanHeader {
+        plan_id: 1,
+        point_count: points.len() as u32,
+        parameters: parameters(),
+        digest,
+    })];
+    messages.extend(ChunkEncoder::new(1, points, CHUNK_DATA_MAX).map(HostMessage::Chunk));
+    let commit = HostMessage::Commit(PlanRef { plan_id: 1, digest });
+    let mut buf = [0u8; MAX_FRAME_LEN + 1];
+    let mut frames: Vec<Vec<u8>> = messages
+        .iter()
+        .enumerate()
+        .map(|(seq, m)| {
+            let n = encode_host(seq as u32, m, None, &mut buf).expect("encodes");
+            buf[..n].to_vec()
+        })
+        .collect();
+    let n = encode_host(frames.len() as u32, &commit, Some((key, 1)), &mut buf).expect("encodes");
+    frames.push(buf[..n].to_vec());
+    frames
+}
+
+fn main() {
+    let contour = support::defect_contour(2000, 0.2, 20.0);
+    let points: Vec<QuantizedPoint> = contour
+        .iter()
+        .map(|p| p.quantize().expect("quantizes"))
+        .collect();
+    let key = LinkKey::from_bytes([7; 32]);
+
+    let mut buf = [0u8; MAX_FRAME_LEN + 1];
+    let chunk_bytes: usize = ChunkEncoder::new(1, &points, CHUNK_DATA_MAX)
+        .enumerate()
+        .map(|(seq, c)| {
+            encode_host(seq as u32, &HostMessage::Chunk(c), None, &mut buf).expect("encodes")
+        })
+        .sum();
+    let frames = plan_frames(&points, &key);
+    let plan_bytes: usize = frames.iter().map(Vec::len).sum();
+    println!(
+        "kerf-link toolpath codec, closed contour of {} points at 0.2 mm spacing, 20 deg bevel",
+        points.len()
+    );
+    println!(
+        "  chunk frames only : {:.2} bytes/point ({} bytes in {} frames)",
+        chunk_bytes as f64 / 2000.0,
+        chunk_bytes,
+        frames.len() - 2
+    );
+    println!(
+        "  whole plan        : {:.2} bytes/point ({} bytes: header + chunks + signed commit)",
+        plan_bytes as f64 / 2000.0,
+        plan_bytes
+    );
+    println!(
+        "  naive f64 x6      : 48.00 bytes/point (ratio {:.1}x)",
+        48.0 / (plan_bytes as f64 / 2000.0)
+    );
+    // 8N1 serial: ten bit times per byte.
+    let seconds = plan_bytes as f64 * 10.0 / 115_200.0;
+    println!(
+        "  plan at 115200 8N1: {seconds:.2} s on the wire (naive f64: {:.2} s)",
+        2000.0 * 48.0 * 10.0 / 115_200.0
+    );
+
+    let runs = 201;
+    let encode = time(runs, || {
+        let q: Vec<QuantizedPoint> = contour
+            .iter()
+            .map(|p| p.quantize().expect("quantizes"))
+            .collect();
+        black_box(plan_frames(black_box(&q), &key));
+    });
+    let decode = time(runs, || {
+        let mut reader = FrameReader::<MAX_FRAME_LEN>::new();
+        let mut n = 0usize;
+        for frame in &frames {
+            for &b in frame {
+                if let Some(Ok(body)) = reader.push(b)
+                    && let Ok(HostFrame {
+                        message: HostMessage::Chunk(c),
+                        ..
+                    }) = decode_body::<HostFrame>(body)
+                {
+                    n += ChunkDecoder::new(&c).filter(Result::is_ok).count();
+                }
+            }
+        }
+        assert_eq!(n, 2000);
+    });
+    let mpts = |d: Duration| 2000.0 / d.as_secs_f64() / 1e6;
+    println!(
+        "  encode (quantize + chunk + frame + sign): median {:.0} us per plan, {:.1} M points/s",
+        encode.as_secs_f64() * 1e6,
+        mpts(encode)
+    );
+    println!(
+        "  decode (deframe + CRC + postcard + points): median {:.0} us per plan, {:.1} M points/s",
+        decode.as_secs_f64() * 1e6,
+        mpts(decode)
+    );
+
+    let capture = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../shared/data/fri/fri27_capture.jsonl"),
+    );
+    if let Ok(text) = capture {
+        let line = text.lines().next().unwrap_or_default();
+        let hex = line
+            .split("\"hex\": \"")
+            .nth(1)
+            .and_then(|s| s.split('"').next())
+            .unwrap_or_default();
+        let datagram: Vec<u8> = (0..hex.len())
+            .step_by(2)
+            .filter_map(|i| u8::from_str_radix(&hex[i..i + 2], 16).ok())
+            .collect();
+        let decode = time(10_001, || {
+            black_box(
+                fri::decode::<MonitoringMessage>(FriVersion::V2, black_box(&datagram))
+                    .expect("decodes"),
+            );
+        });
+        let message: MonitoringMessage = fri::decode(FriVersion::V2, &datagram).expect("decodes");
+        let mut out = [0u8; fri::MAX_DATAGRAM_LEN];
+        let encode = time(10_001, || {
+            black_box(fri::encode(FriVersion::V2, black_box(&message), &mut out).expect("encodes"));
+        });
+        println!(
+            "FRI 2.7 monitoring datagram ({} bytes): decode median {:.2} us, encode median {:.2} us",
+            datagram.len(),
+            decode.as_secs_f64() * 1e6,
+            encode.as_secs_f64() * 1e6
+        );
+    }
+}

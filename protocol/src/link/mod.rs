@@ -2,7 +2,8 @@
 //!
 //! - [`message`]: what is said (handshake, plan transfer, commands, telemetry, events, acks);
 //! - [`frame`]: how it is framed on a byte stream (COBS, CRC-32C, bounded size) and authenticated;
-//! - [`auth`]: the pre-shared key, the HMAC tag and the replay guard;
+//! - [`auth`]: the pre-shared key, the HMAC tag and the replay guard (and, with `use-std`,
+//!   `key_file` to read the key from a protected file);
 //! - [`toolpath`]: the compact point codec and the plan digest;
 //! - [`codes`]: the published error and fault numbers.
 //!
@@ -16,6 +17,8 @@
 pub mod auth;
 pub mod codes;
 pub mod frame;
+#[cfg(feature = "use-std")]
+pub mod key_file;
 pub mod message;
 pub mod toolpath;
 
@@ -77,5 +80,20 @@ pub fn peek_handshake(body: &[u8]) -> Option<(u16, [u8; 8])> {
     match postcard::take_from_bytes::<(u32, u32, u16, [u8; 8])>(body) {
         Ok(((_seq, 0, version, hash), _)) => Some((version, hash)),
         _ => None,
+    }
+}
+
+/// What a build speaks, for `protocol` subcommands and logs: version, schema hash, frame bound.
+pub struct ProtocolInfo;
+
+impl core::fmt::Display for ProtocolInfo {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "kerf-link v{PROTOCOL_VERSION} schema ")?;
+        SCHEMA_HASH.iter().try_for_each(|b| write!(f, "{b:02x}"))?;
+        write!(
+            f,
+            " max-frame {MAX_FRAME_LEN} B; FRI 1.x and 2.x; toolpath quantum {} um",
+            toolpath::POSITION_QUANTUM_MM * 1000.0
+        )
     }
 }

@@ -1,0 +1,7 @@
+//! The Kerf planning host: everything that runs on the planning laptop.
+//!
+//! Modules are grouped by domain; the `kerf` binary is a thin command-line layer over them.
+//! - [`link_key`]: creating the pre-shared link key file.
+#![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+pub mod link_key;

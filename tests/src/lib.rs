@@ -1,0 +1,41 @@
+//! Support for cross-process tests: building and locating the workspace's binaries.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// The workspace's programs under test.
+pub const PROGRAMS: [(&str, &str); 3] = [
+    ("kerf-host", "kerf"),
+    ("kerf-appliance", "kerf-appliance"),
+    ("kerf-sim", "kerf-sim"),
+];
+
+/// Path of a workspace binary, built once per test run with the same profile as the tests.
+pub fn binary(name: &str) -> PathBuf {
+    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let dir = BUILT
+        .get_or_init(build_all)
+        .as_ref()
+        .unwrap_or_else(|e| panic!("{e}"));
+    dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
+}
+
+fn build_all() -> Result<PathBuf, String> {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "--quiet", "--bins"]);
+    for (package, _) in PROGRAMS {
+        cmd.args(["-p", package]);
+    }
+    let status = cmd.status().map_err(|e| format!("cannot run cargo: {e}"))?;
+    if !status.success() {
+        return Err(format!("building the workspace binaries failed: {status}"));
+    }
+    // This test executable lives in target/<profile>/deps; the binaries in target/<profile>.
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    exe.parent()
+        .and_then(|deps| deps.parent())
+        .map(PathBuf::from)
+        .ok_or_else(|| format!("unexpected test executable location {}", exe.display()))
+}
