@@ -1,0 +1,295 @@
+//! Loading and saving meshes: STL (ASCII and binary, via `stl_io`), PLY (ASCII and binary little-
+//! and big-endian, any scalar types, extra properties skipped; Kerf's own reader) and OBJ (via `tobj`);
+//! writing binary PLY (with optional per-vertex scalars) and binary STL.
+//!
+//! Every loaded model is checked before it is returned: finite coordinates, face indices in range,
+//! faces present where the caller needs them, and a size that is plausible in millimetres. A model
+//! whose largest extent is below 1 unit is refused as "probably metres", with the hint to pass the
+//! unit explicitly.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Point3;
+
+use super::TriMesh;
+use super::ply;
+
+/// Length unit of a model file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Units {
+    /// Millimetres (the default and Kerf's internal unit).
+    #[default]
+    Mm,
+    /// Metres: coordinates are multiplied by 1000 on load.
+    M,
+}
+
+/// What the caller needs from a model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LoadOptions {
+    /// The file's unit.
+    pub units: Units,
+    /// Refuse a file without faces (a point set).
+    pub require_faces: bool,
+}
+
+impl LoadOptions {
+    /// A surface model in millimetres (faces required).
+    pub const SURFACE_MM: Self = Self {
+        units: Units::Mm,
+        require_faces: true,
+    };
+}
+
+/// Why a model could not be loaded or saved.
+#[derive(Debug)]
+pub enum MeshErrorKind {
+    /// The file could not be read or written.
+    Io(std::io::Error),
+    /// The extension is not .stl, .ply or .obj.
+    UnknownFormat,
+    /// The PLY header is not valid.
+    BadHeader(String),
+    /// The file ends before the data its header or structure announces.
+    Truncated(String),
+    /// A value in an ASCII file is not a number.
+    Parse(String),
+    /// A face refers to a vertex that does not exist.
+    IndexOutOfRange {
+        /// The face.
+        face: usize,
+        /// The index it holds.
+        index: i64,
+        /// How many vertices there are.
+        vertex_count: usize,
+    },
+    /// A face has fewer than three vertices.
+    BadFace {
+        /// The face.
+        face: usize,
+        /// Its vertex count.
+        count: usize,
+    },
+    /// A vertex coordinate is NaN or infinite.
+    NonFinite {
+        /// The vertex.
+        vertex: usize,
+    },
+    /// The file has no vertices.
+    NoVertices,
+    /// The file has no faces but a surface is required.
+    NoFaces,
+    /// The model is smaller than 1 unit in every direction: almost certainly metres.
+    LooksLikeMetres {
+        /// Its largest extent in file units.
+        extent: f64,
+    },
+    /// The STL or OBJ reader refused the file.
+    Format(String),
+}
+
+/// A model file that could not be loaded or saved: the file and the reason.
+#[derive(Debug)]
+pub struct MeshError {
+    /// The file.
+    pub path: PathBuf,
+    /// The reason.
+    pub kind: MeshErrorKind,
+}
+
+impl fmt::Display for MeshError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let p = self.path.display();
+        match &self.kind {
+            MeshErrorKind::Io(e) => write!(f, "{p}: {e}"),
+            MeshErrorKind::UnknownFormat => {
+                write!(f, "{p}: unknown model format; use .stl, .ply or .obj")
+            }
+            MeshErrorKind::BadHeader(m) => write!(f, "{p}: bad PLY header: {m}"),
+            MeshErrorKind::Truncated(m) => {
+                write!(f, "{p}: file is truncated ({m}); export or copy it again")
+            }
+            MeshErrorKind::Parse(m) => write!(f, "{p}: {m}"),
+            MeshErrorKind::IndexOutOfRange {
+                face,
+                index,
+                vertex_count,
+            } => write!(
+                f,
+                "{p}: face {face} refers to vertex {index}, but the file has {vertex_count} vertices"
+            ),
+            MeshErrorKind::BadFace { face, count } => {
+                write!(
+                    f,
+                    "{p}: face {face} has {count} vertices; a face needs at least 3"
+                )
+            }
+            MeshErrorKind::NonFinite { vertex } => write!(
+                f,
+                "{p}: vertex {vertex} has a NaN or infinite coordinate; repair or re-export the model"
+            ),
+            MeshErrorKind::NoVertices => write!(f, "{p}: the model has no vertices (empty scan?)"),
+            MeshErrorKind::NoFaces => write!(
+                f,
+                "{p}: the model has no faces, but a surface is needed here; export it as a mesh"
+            ),
+            MeshErrorKind::LooksLikeMetres { extent } => write!(
+                f,
+                "{p}: the model is only {extent:.4} units across; it is probably in metres. \
+                 Pass the unit explicitly with `--units m` (Kerf works in millimetres)"
+            ),
+            MeshErrorKind::Format(m) => write!(f, "{p}: {m}"),
+        }
+    }
+}
+
+impl std::error::Error for MeshError {}
+
+fn error(path: &Path, kind: MeshErrorKind) -> MeshError {
+    MeshError {
+        path: path.to_owned(),
+        kind,
+    }
+}
+
+/// Smallest plausible largest-extent of a model in millimetres.
+const MIN_EXTENT_MM: f64 = 1.0;
+
+/// Loads a model, converts it to millimetres and checks it (see the module documentation).
+pub fn load(path: &Path, options: LoadOptions) -> Result<TriMesh, MeshError> {
+    let extension = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let bytes = std::fs::read(path).map_err(|e| error(path, MeshErrorKind::Io(e)))?;
+    let mut mesh = match extension.as_deref() {
+        Some("ply") => ply::read(&bytes),
+        Some("stl") => read_stl(&bytes),
+        Some("obj") => read_obj(&bytes),
+        _ => Err(MeshErrorKind::UnknownFormat),
+    }
+    .map_err(|kind| error(path, kind))?;
+    check(&mesh, options.require_faces).map_err(|kind| error(path, kind))?;
+    let extent = mesh.bounds().map_or(0.0, |b| b.extent().max());
+    if options.units == Units::M {
+        for v in &mut mesh.vertices {
+            v.coords *= 1000.0;
+        }
+    } else if extent < MIN_EXTENT_MM {
+        return Err(error(path, MeshErrorKind::LooksLikeMetres { extent }));
+    }
+    Ok(mesh)
+}
+
+/// Finite coordinates, indices in range, faces present if required.
+fn check(mesh: &TriMesh, require_faces: bool) -> Result<(), MeshErrorKind> {
+    if mesh.vertices.is_empty() {
+        return Err(MeshErrorKind::NoVertices);
+    }
+    if let Some(vertex) = mesh
+        .vertices
+        .iter()
+        .position(|v| !v.coords.iter().all(|c| c.is_finite()))
+    {
+        return Err(MeshErrorKind::NonFinite { vertex });
+    }
+    let n = mesh.vertices.len();
+    for (face, f) in mesh.faces.iter().enumerate() {
+        if let Some(&index) = f.iter().find(|&&i| i as usize >= n) {
+            return Err(MeshErrorKind::IndexOutOfRange {
+                face,
+                index: index.into(),
+                vertex_count: n,
+            });
+        }
+    }
+    if require_faces && mesh.faces.is_empty() {
+        return Err(MeshErrorKind::NoFaces);
+    }
+    Ok(())
+}
+
+fn read_stl(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
+    let mut cursor = std::io::Cursor::new(bytes);
+    let stl = stl_io::read_stl(&mut cursor).map_err(|e| match e.kind() {
+        std::io::ErrorKind::UnexpectedEof => MeshErrorKind::Truncated(format!("STL: {e}")),
+        _ => MeshErrorKind::Format(format!("not a valid STL file: {e}")),
+    })?;
+    let vertices = stl
+        .vertices
+        .iter()
+        .map(|v| Point3::new(v[0].into(), v[1].into(), v[2].into()))
+        .collect();
+    let faces = stl
+        .faces
+        .iter()
+        .map(|t| t.vertices.map(|i| i as u32))
+        .collect();
+    Ok(TriMesh::new(vertices, faces))
+}
+
+fn read_obj(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
+    let mut reader = std::io::BufReader::new(bytes);
+    let options = tobj::LoadOptions {
+        triangulate: true,
+        single_index: false,
+        ignore_points: true,
+        ignore_lines: true,
+    };
+    let (models, _) = tobj::load_obj_buf(&mut reader, &options, |_| {
+        Err(tobj::LoadError::OpenFileFailed)
+    })
+    .map_err(|e| MeshErrorKind::Format(format!("not a valid OBJ file: {e}")))?;
+    let mut mesh = TriMesh::default();
+    for model in models {
+        let base = mesh.vertices.len() as u32;
+        let m = model.mesh;
+        mesh.vertices.extend(
+            m.positions
+                .chunks_exact(3)
+                .map(|p| Point3::new(p[0], p[1], p[2])),
+        );
+        mesh.faces.extend(
+            m.indices
+                .chunks_exact(3)
+                .map(|f| [base + f[0], base + f[1], base + f[2]]),
+        );
+    }
+    Ok(mesh)
+}
+
+/// A named per-vertex scalar written as a PLY `float` property (e.g. curvature, residual, gap).
+pub struct VertexScalar<'a> {
+    /// Property name.
+    pub name: &'a str,
+    /// One value per vertex.
+    pub values: &'a [f64],
+}
+
+/// Writes a binary little-endian PLY with the mesh's faces and the given per-vertex scalars.
+pub fn write_ply(
+    path: &Path,
+    mesh: &TriMesh,
+    scalars: &[VertexScalar<'_>],
+) -> Result<(), MeshError> {
+    let bytes = ply::write(mesh, scalars);
+    std::fs::write(path, bytes).map_err(|e| error(path, MeshErrorKind::Io(e)))
+}
+
+/// Writes a binary STL.
+pub fn write_stl(path: &Path, mesh: &TriMesh) -> Result<(), MeshError> {
+    let triangles: Vec<stl_io::Triangle> = (0..mesh.faces.len())
+        .map(|f| {
+            let n = mesh.face_normal_scaled(f).normalize();
+            stl_io::Triangle {
+                normal: stl_io::Normal::new([n.x as f32, n.y as f32, n.z as f32]),
+                vertices: mesh
+                    .triangle(f)
+                    .map(|p| stl_io::Vertex::new([p.x as f32, p.y as f32, p.z as f32])),
+            }
+        })
+        .collect();
+    let mut file = std::fs::File::create(path).map_err(|e| error(path, MeshErrorKind::Io(e)))?;
+    stl_io::write_stl(&mut file, triangles.iter()).map_err(|e| error(path, MeshErrorKind::Io(e)))
+}

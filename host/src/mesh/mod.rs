@@ -1,0 +1,202 @@
+//! Triangle meshes and point sets in millimetres: the data type, loading and saving, hygiene.
+//!
+//! - [`io`]: STL, PLY and OBJ readers and writers with errors that name the file and the reason;
+//! - [`hygiene`]: merging duplicate vertices, dropping degenerate faces, keeping large components.
+
+pub mod hygiene;
+pub mod io;
+mod ply;
+
+use nalgebra::{Point3, Vector3};
+
+/// A triangle mesh (or, with no faces, a point set) in millimetres.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TriMesh {
+    /// Vertex positions, mm.
+    pub vertices: Vec<Point3<f64>>,
+    /// Triangles as vertex indices, counter-clockwise seen from outside (normal by right-hand rule).
+    pub faces: Vec<[u32; 3]>,
+    /// Per-vertex unit normals read from the file, if it had them.
+    pub normals: Option<Vec<Vector3<f64>>>,
+}
+
+/// Axis-aligned bounds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds {
+    /// Minimum corner.
+    pub min: Point3<f64>,
+    /// Maximum corner.
+    pub max: Point3<f64>,
+}
+
+impl Bounds {
+    /// The box's edge lengths.
+    pub fn extent(&self) -> Vector3<f64> {
+        self.max - self.min
+    }
+}
+
+impl TriMesh {
+    /// A mesh from vertices and faces.
+    pub fn new(vertices: Vec<Point3<f64>>, faces: Vec<[u32; 3]>) -> Self {
+        Self {
+            vertices,
+            faces,
+            normals: None,
+        }
+    }
+
+    /// The bounding box, or `None` without vertices.
+    pub fn bounds(&self) -> Option<Bounds> {
+        let first = *self.vertices.first()?;
+        Some(self.vertices.iter().fold(
+            Bounds {
+                min: first,
+                max: first,
+            },
+            |b, p| Bounds {
+                min: b.min.inf(p),
+                max: b.max.sup(p),
+            },
+        ))
+    }
+
+    /// The three corners of face `f`.
+    pub fn triangle(&self, f: usize) -> [Point3<f64>; 3] {
+        self.faces[f].map(|i| self.vertices[i as usize])
+    }
+
+    /// The (unnormalized) normal of face `f`: its length is twice the face area.
+    pub fn face_normal_scaled(&self, f: usize) -> Vector3<f64> {
+        let [a, b, c] = self.triangle(f);
+        (b - a).cross(&(c - a))
+    }
+
+    /// Total surface area, mm².
+    pub fn area(&self) -> f64 {
+        (0..self.faces.len())
+            .map(|f| self.face_normal_scaled(f).norm() / 2.0)
+            .sum()
+    }
+
+    /// Area-weighted vertex normals (unit; zero for vertices with no face of non-zero area).
+    pub fn vertex_normals(&self) -> Vec<Vector3<f64>> {
+        let mut n = vec![Vector3::zeros(); self.vertices.len()];
+        for f in 0..self.faces.len() {
+            let w = self.face_normal_scaled(f);
+            for &i in &self.faces[f] {
+                n[i as usize] += w;
+            }
+        }
+        for v in &mut n {
+            let len = v.norm();
+            if len > 0.0 {
+                *v /= len;
+            }
+        }
+        n
+    }
+
+    /// The normals to use: those read from the file, else area-weighted ones from the faces.
+    pub fn normals_or_computed(&self) -> Vec<Vector3<f64>> {
+        match &self.normals {
+            Some(n) => n.clone(),
+            None => self.vertex_normals(),
+        }
+    }
+
+    /// Signed volume enclosed by the faces (positive for a closed, outward-wound mesh), mm³.
+    pub fn signed_volume(&self) -> f64 {
+        (0..self.faces.len())
+            .map(|f| {
+                let [a, b, c] = self.triangle(f);
+                a.coords.dot(&b.coords.cross(&c.coords)) / 6.0
+            })
+            .sum()
+    }
+
+    /// The sub-mesh of the vertices where `keep` is true and the faces whose three vertices are kept;
+    /// returns it with the map from new to old vertex indices.
+    pub fn select_vertices(&self, keep: &[bool]) -> (TriMesh, Vec<u32>) {
+        let mut new_index = vec![u32::MAX; self.vertices.len()];
+        let mut old_index = Vec::new();
+        for (i, _) in keep.iter().enumerate().filter(|(_, k)| **k) {
+            new_index[i] = old_index.len() as u32;
+            old_index.push(i as u32);
+        }
+        let faces = self
+            .faces
+            .iter()
+            .filter_map(|f| {
+                let m = f.map(|i| new_index[i as usize]);
+                m.iter().all(|&i| i != u32::MAX).then_some(m)
+            })
+            .collect();
+        let vertices = old_index
+            .iter()
+            .map(|&i| self.vertices[i as usize])
+            .collect();
+        let normals = self
+            .normals
+            .as_ref()
+            .map(|n| old_index.iter().map(|&i| n[i as usize]).collect());
+        (
+            TriMesh {
+                vertices,
+                faces,
+                normals,
+            },
+            old_index,
+        )
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod test_shapes {
+    use super::*;
+
+    /// An icosphere-like UV sphere of radius `r` with outward faces.
+    pub fn uv_sphere(r: f64, rings: usize, segments: usize) -> TriMesh {
+        let mut v = vec![Point3::new(0.0, 0.0, r)];
+        for i in 1..rings {
+            let th = std::f64::consts::PI * i as f64 / rings as f64;
+            for j in 0..segments {
+                let ph = std::f64::consts::TAU * j as f64 / segments as f64;
+                v.push(Point3::new(
+                    r * th.sin() * ph.cos(),
+                    r * th.sin() * ph.sin(),
+                    r * th.cos(),
+                ));
+            }
+        }
+        v.push(Point3::new(0.0, 0.0, -r));
+        let idx = |i: usize, j: usize| (1 + (i - 1) * segments + j % segments) as u32;
+        let mut f = Vec::new();
+        for j in 0..segments {
+            f.push([0, idx(1, j), idx(1, j + 1)]);
+        }
+        for i in 1..rings - 1 {
+            for j in 0..segments {
+                f.push([idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)]);
+                f.push([idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)]);
+            }
+        }
+        let last = (v.len() - 1) as u32;
+        for j in 0..segments {
+            f.push([idx(rings - 1, j), last, idx(rings - 1, j + 1)]);
+        }
+        TriMesh::new(v, f)
+    }
+
+    #[test]
+    fn sphere_normals_point_outward_and_volume_is_positive() {
+        let s = uv_sphere(10.0, 40, 80);
+        let n = s.vertex_normals();
+        for (p, n) in s.vertices.iter().zip(&n) {
+            assert!((p.coords / 10.0 - n).norm() < 0.01);
+        }
+        let exact = 4.0 / 3.0 * std::f64::consts::PI * 1000.0;
+        assert!((s.signed_volume() - exact).abs() / exact < 0.01);
+        assert!((s.area() - 4.0 * std::f64::consts::PI * 100.0).abs() / 1256.0 < 0.01);
+    }
+}

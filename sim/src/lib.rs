@@ -1,0 +1,6 @@
+//! Simulators of everything outside the two Kerf programs, with their own geometry: they share
+//! nothing with the code they check but the wire formats in `kerf-protocol`.
+//!
+//! - [`phantom`]: parametric skull phantoms with a crease-edged defect and simulated scans.
+
+pub mod phantom;

@@ -1,0 +1,591 @@
+//! Parametric skull phantom: a closed two-table cranial shell with a through defect whose outer edge
+//! is an exact crease of the mesh, and a simulated scan of the outer surface around the defect.
+//!
+//! Surface model (after the peer harness's `make_phantom.py`, re-implemented here): a radial surface
+//! `P(u) = r(u) u` over unit directions `u`, `r(u)` = an ellipsoid radius plus smooth Gaussian bumps,
+//! so that no rigid motion slides the surface onto itself. The defect is the set of directions within
+//! `theta_b(psi)` of the defect axis, `theta_b` a sum of harmonics (star-shaped about the axis).
+//!
+//! Mesh: rings of vertices at polar angles from the defect outline out to the antipode, each ring
+//! with as many vertices as its circumference needs, zipped together by strip triangulation; the
+//! inner table is the outer one offset by the thickness along the surface normal, with reversed
+//! faces; a wall of `K` rows joins the two outlines. The result is watertight and outward-wound.
+//! Every vertex carries its [`Layer`], which is the ground truth for outer-table tests.
+
+use nalgebra::{Point3, Rotation3, Unit, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use std::f64::consts::{PI, TAU};
+
+/// Which surface of the bone a vertex lies on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Layer {
+    /// Outer table (ectocranial surface), normals away from the head.
+    Outer,
+    /// Inner table (endocranial surface), normals into the cranial cavity.
+    Inner,
+    /// Defect wall between the two tables.
+    Wall,
+}
+
+/// Parameters of a phantom; every random draw derives from `seed`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PhantomParams {
+    /// Seed of every random draw.
+    pub seed: u64,
+    /// Full lengths of the cranium ellipsoid along x, y, z, mm.
+    pub axes_mm: [f64; 3],
+    /// Bone thickness, mm.
+    pub thickness_mm: f64,
+    /// Number of bumps.
+    pub bumps: usize,
+    /// Largest bump amplitude, mm.
+    pub bump_amplitude_mm: f64,
+    /// Bump width range (Gaussian sigma), radians.
+    pub bump_width_rad: [f64; 2],
+    /// Mean defect radius, mm.
+    pub defect_radius_mm: f64,
+    /// Defect axis tilt from +z, degrees (range).
+    pub defect_tilt_deg: [f64; 2],
+    /// Outline irregularity (harmonic amplitude scale).
+    pub irregularity: f64,
+    /// Target mesh edge length, mm.
+    pub edge_mm: f64,
+}
+
+impl Default for PhantomParams {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            axes_mm: [180.0, 150.0, 130.0],
+            thickness_mm: 6.0,
+            bumps: 40,
+            bump_amplitude_mm: 2.0,
+            bump_width_rad: [0.15, 0.3],
+            defect_radius_mm: 28.0,
+            defect_tilt_deg: [15.0, 35.0],
+            irregularity: 0.12,
+            edge_mm: 2.0,
+        }
+    }
+}
+
+/// The analytic cranium: ellipsoid plus bumps.
+#[derive(Debug, Clone)]
+struct Cranium {
+    semi_axes: Vector3<f64>,
+    bump_dirs: Vec<Vector3<f64>>,
+    bump_amps: Vec<f64>,
+    bump_widths: Vec<f64>,
+}
+
+fn unit(v: Vector3<f64>) -> Vector3<f64> {
+    v.normalize()
+}
+
+/// An orthonormal tangent basis at unit direction `u`.
+fn tangent_basis(u: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let k = if u.z.abs() < 0.9 {
+        Vector3::z()
+    } else {
+        Vector3::x()
+    };
+    let t1 = unit(u.cross(&k));
+    (t1, u.cross(&t1))
+}
+
+fn random_unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
+    let n = Normal::new(0.0, 1.0).unwrap_or_else(|_| unreachable!("unit normal"));
+    unit(Vector3::new(n.sample(rng), n.sample(rng), n.sample(rng)))
+}
+
+impl Cranium {
+    fn radius(&self, u: &Vector3<f64>) -> f64 {
+        let e = u.component_div(&self.semi_axes);
+        let mut r = 1.0 / e.norm();
+        for ((d, a), w) in self
+            .bump_dirs
+            .iter()
+            .zip(&self.bump_amps)
+            .zip(&self.bump_widths)
+        {
+            let ang = u.dot(d).clamp(-1.0, 1.0).acos();
+            r += a * (-ang * ang / (2.0 * w * w)).exp();
+        }
+        r
+    }
+
+    fn point(&self, u: &Vector3<f64>) -> Vector3<f64> {
+        self.radius(u) * u
+    }
+
+    /// Outward unit normal of the analytic surface at direction `u` (central differences).
+    fn normal(&self, u: &Vector3<f64>) -> Vector3<f64> {
+        let eps = 1e-5;
+        let (t1, t2) = tangent_basis(u);
+        let d1 = self.point(&unit(u + eps * t1)) - self.point(&unit(u - eps * t1));
+        let d2 = self.point(&unit(u + eps * t2)) - self.point(&unit(u - eps * t2));
+        let n = unit(d1.cross(&d2));
+        if n.dot(u) < 0.0 { -n } else { n }
+    }
+}
+
+/// The defect outline about its axis: directions with polar angle below `theta_b(psi)`.
+#[derive(Debug, Clone)]
+struct Outline {
+    axis: Vector3<f64>,
+    e1: Vector3<f64>,
+    e2: Vector3<f64>,
+    theta0: f64,
+    harmonics: Vec<(f64, f64, f64)>,
+}
+
+impl Outline {
+    fn theta_b(&self, psi: f64) -> f64 {
+        self.theta0
+            * (1.0
+                + self
+                    .harmonics
+                    .iter()
+                    .map(|(k, a, ph)| a * (k * psi + ph).cos())
+                    .sum::<f64>())
+    }
+
+    fn direction(&self, theta: f64, psi: f64) -> Vector3<f64> {
+        theta.cos() * self.axis + theta.sin() * (psi.cos() * self.e1 + psi.sin() * self.e2)
+    }
+
+    /// Polar angle and azimuth of a direction.
+    fn polar(&self, u: &Vector3<f64>) -> (f64, f64) {
+        (
+            u.dot(&self.axis).clamp(-1.0, 1.0).acos(),
+            u.dot(&self.e2).atan2(u.dot(&self.e1)),
+        )
+    }
+
+    fn inside(&self, u: &Vector3<f64>) -> bool {
+        let (theta, psi) = self.polar(u);
+        theta < self.theta_b(psi)
+    }
+}
+
+/// A generated phantom: the CT mesh of the defective skull with ground truth.
+#[derive(Debug, Clone)]
+pub struct Phantom {
+    /// The parameters it was made from.
+    pub params: PhantomParams,
+    /// CT mesh vertices, mm, CT frame.
+    pub vertices: Vec<Point3<f64>>,
+    /// CT mesh faces, outward-wound.
+    pub faces: Vec<[u32; 3]>,
+    /// Layer of each vertex.
+    pub layers: Vec<Layer>,
+    /// Vertex indices of the outer defect edge (the crease), in order around the defect.
+    pub outer_contour: Vec<u32>,
+    /// Vertex indices of the inner defect edge, in order.
+    pub inner_contour: Vec<u32>,
+    /// Centre of the defect on the outer surface.
+    pub defect_centre: Point3<f64>,
+    cranium: Cranium,
+    outline: Outline,
+}
+
+/// Triangulates the band between two closed rings given as (azimuth, vertex) sorted by azimuth.
+fn zip_rings(a: &[(f64, u32)], b: &[(f64, u32)], faces: &mut Vec<[u32; 3]>) {
+    let wrap = |r: &[(f64, u32)], i: usize| {
+        let (ang, v) = r[i % r.len()];
+        (ang + TAU * (i / r.len()) as f64, v)
+    };
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() || j < b.len() {
+        let advance_a = j == b.len() || (i < a.len() && wrap(a, i + 1).0 < wrap(b, j + 1).0);
+        if advance_a {
+            faces.push([wrap(a, i).1, wrap(a, i + 1).1, wrap(b, j).1]);
+            i += 1;
+        } else {
+            faces.push([wrap(a, i).1, wrap(b, j + 1).1, wrap(b, j).1]);
+            j += 1;
+        }
+    }
+}
+
+/// Orients each face so that its normal agrees with `outward(centroid)`.
+fn orient(
+    vertices: &[Vector3<f64>],
+    faces: &mut [[u32; 3]],
+    outward: impl Fn(&Vector3<f64>) -> Vector3<f64>,
+) {
+    for f in faces.iter_mut() {
+        let [a, b, c] = f.map(|i| vertices[i as usize]);
+        let n = (b - a).cross(&(c - a));
+        if n.dot(&outward(&((a + b + c) / 3.0))) < 0.0 {
+            f.swap(1, 2);
+        }
+    }
+}
+
+impl Phantom {
+    /// Generates the phantom (deterministic in `params`).
+    pub fn generate(params: &PhantomParams) -> Phantom {
+        let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
+        let semi_axes = Vector3::from(params.axes_mm) / 2.0;
+        let bump_dirs: Vec<_> = (0..params.bumps).map(|_| random_unit(&mut rng)).collect();
+        let bump_amps = (0..params.bumps)
+            .map(|_| rng.random_range(-params.bump_amplitude_mm..=params.bump_amplitude_mm))
+            .collect();
+        let [w0, w1] = params.bump_width_rad;
+        let bump_widths = (0..params.bumps)
+            .map(|_| rng.random_range(w0..=w1))
+            .collect();
+        let cranium = Cranium {
+            semi_axes,
+            bump_dirs,
+            bump_amps,
+            bump_widths,
+        };
+
+        let [t0, t1] = params.defect_tilt_deg;
+        let tilt = rng.random_range(t0..=t1).to_radians();
+        let azimuth = rng.random_range(0.0..TAU);
+        let axis = Vector3::new(
+            tilt.sin() * azimuth.cos(),
+            tilt.sin() * azimuth.sin(),
+            tilt.cos(),
+        );
+        let (e1, e2) = tangent_basis(&axis);
+        let mut harmonics: Vec<(f64, f64, f64)> = [2.0, 3.0, 4.0, 5.0, 7.0]
+            .iter()
+            .map(|&k: &f64| {
+                let a = params.irregularity * rng.random_range(0.3..1.0) / (k / 2.0).sqrt();
+                (k, a, rng.random_range(0.0..TAU))
+            })
+            .collect();
+        let total: f64 = harmonics.iter().map(|h| h.1).sum();
+        if total > 0.45 {
+            harmonics.iter_mut().for_each(|h| h.1 *= 0.45 / total);
+        }
+        let outline = Outline {
+            axis,
+            e1,
+            e2,
+            theta0: params.defect_radius_mm / cranium.radius(&axis),
+            harmonics,
+        };
+
+        let mean_r = (semi_axes.x + semi_axes.y + semi_axes.z) / 3.0;
+        let h = params.edge_mm / mean_r;
+        // Ring 0 is the outline itself, sampled at equal azimuth steps fine enough for its length.
+        let contour_len: f64 = (0..2000)
+            .map(|i| {
+                let (p0, p1) = (
+                    -PI + TAU * i as f64 / 2000.0,
+                    -PI + TAU * (i + 1) as f64 / 2000.0,
+                );
+                (outline.direction(outline.theta_b(p1), p1)
+                    - outline.direction(outline.theta_b(p0), p0))
+                .norm()
+            })
+            .sum();
+        let m0 = ((contour_len / h).round() as usize).max(12);
+        let rings = ((PI - outline.theta0) / h).round().max(4.0) as usize;
+        let mut dirs: Vec<Vector3<f64>> = Vec::new();
+        let mut ring_members: Vec<Vec<(f64, u32)>> = Vec::new();
+        for i in 0..rings {
+            let s = i as f64 / rings as f64;
+            let m = if i == 0 {
+                m0
+            } else {
+                let theta_mid = outline.theta0 + s * (PI - outline.theta0);
+                ((TAU * theta_mid.sin() / h).round() as usize).clamp(6, m0.max(6) * 4)
+            };
+            let offset = if i % 2 == 1 { 0.5 } else { 0.0 };
+            let mut ring = Vec::with_capacity(m);
+            for j in 0..m {
+                let psi = -PI + TAU * (j as f64 + offset) / m as f64;
+                let theta = outline.theta_b(psi) + s * (PI - outline.theta_b(psi));
+                ring.push((psi, dirs.len() as u32));
+                dirs.push(outline.direction(theta, psi));
+            }
+            ring_members.push(ring);
+        }
+        let pole = dirs.len() as u32;
+        dirs.push(-axis);
+        let mut outer_faces = Vec::new();
+        for w in ring_members.windows(2) {
+            zip_rings(&w[0], &w[1], &mut outer_faces);
+        }
+        let last = ring_members.last().map(Vec::as_slice).unwrap_or_default();
+        for k in 0..last.len() {
+            outer_faces.push([last[k].1, last[(k + 1) % last.len()].1, pole]);
+        }
+        let outer: Vec<Vector3<f64>> = dirs.iter().map(|u| cranium.point(u)).collect();
+        let normals: Vec<Vector3<f64>> = dirs.iter().map(|u| cranium.normal(u)).collect();
+        orient(&outer, &mut outer_faces, |c| c.normalize());
+
+        let nv = outer.len() as u32;
+        let thickness = params.thickness_mm;
+        let mut vertices: Vec<Vector3<f64>> = outer.clone();
+        vertices.extend(outer.iter().zip(&normals).map(|(p, n)| p - thickness * n));
+        let mut layers = vec![Layer::Outer; nv as usize];
+        layers.extend(std::iter::repeat_n(Layer::Inner, nv as usize));
+        let mut faces = outer_faces.clone();
+        faces.extend(
+            outer_faces
+                .iter()
+                .map(|f| [f[0] + nv, f[2] + nv, f[1] + nv]),
+        );
+
+        // Wall rows from the outer outline (row 0) to the inner outline (row K).
+        let contour: Vec<u32> = ring_members[0].iter().map(|&(_, v)| v).collect();
+        let k_rows = ((thickness / params.edge_mm).round() as usize).max(1);
+        let mut rows: Vec<Vec<u32>> = vec![contour.clone()];
+        for k in 1..k_rows {
+            let row: Vec<u32> = contour
+                .iter()
+                .map(|&c| {
+                    vertices.push(
+                        outer[c as usize]
+                            - (k as f64 / k_rows as f64) * thickness * normals[c as usize],
+                    );
+                    layers.push(Layer::Wall);
+                    vertices.len() as u32 - 1
+                })
+                .collect();
+            rows.push(row);
+        }
+        rows.push(contour.iter().map(|&c| c + nv).collect());
+        let mut wall = Vec::new();
+        for r in rows.windows(2) {
+            let m = contour.len();
+            for j in 0..m {
+                let (a, b) = (r[0][j], r[0][(j + 1) % m]);
+                let (c, d) = (r[1][(j + 1) % m], r[1][j]);
+                wall.push([a, b, c]);
+                wall.push([a, c, d]);
+            }
+        }
+        // The wall faces out of the bone: into the defect, toward the defect axis.
+        orient(&vertices, &mut wall, |c| -(c - c.dot(&axis) * axis));
+        faces.extend(wall);
+
+        let defect_centre = Point3::from(cranium.point(&axis));
+        Phantom {
+            params: params.clone(),
+            vertices: vertices.into_iter().map(Point3::from).collect(),
+            faces,
+            layers,
+            outer_contour: contour.clone(),
+            inner_contour: contour.iter().map(|&c| c + nv).collect(),
+            defect_centre,
+            cranium,
+            outline,
+        }
+    }
+
+    /// Outer defect edge as points, mm.
+    pub fn outer_contour_points(&self) -> Vec<Point3<f64>> {
+        self.outer_contour
+            .iter()
+            .map(|&i| self.vertices[i as usize])
+            .collect()
+    }
+
+    /// Simulates a scan of the outer surface around the defect (see [`ScanParams`]); returns it in
+    /// the scan frame with the true transform.
+    pub fn scan(&self, params: &ScanParams) -> Scan {
+        let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
+        let noise = Normal::new(0.0, params.noise_mm.max(0.0))
+            .unwrap_or_else(|_| unreachable!("sigma >= 0"));
+        let r = self.cranium.radius(&self.outline.axis);
+        let h = params.spacing_mm / r;
+        let theta_max = 2.0 * (params.patch_radius_mm / (2.0 * r)).asin().min(PI / 2.0) + 4.0 * h;
+        let rings = ((theta_max - self.outline.theta0) / h).ceil().max(2.0) as usize;
+        let start = rng.random_range(0.0..1.0);
+        let mut dirs = Vec::new();
+        let mut members: Vec<Vec<(f64, u32)>> = Vec::new();
+        for i in 0..rings {
+            let m =
+                ((TAU * (self.outline.theta0 + i as f64 * h).sin() / h).round() as usize).max(12);
+            let offset = rng.random_range(0.0..1.0);
+            let mut ring = Vec::with_capacity(m);
+            for j in 0..m {
+                let psi = -PI + TAU * (j as f64 + offset) / m as f64;
+                let theta = self.outline.theta_b(psi) + (i as f64 + start) * h;
+                ring.push((psi, dirs.len() as u32));
+                dirs.push(self.outline.direction(theta, psi));
+            }
+            members.push(ring);
+        }
+        let mut faces = Vec::new();
+        for w in members.windows(2) {
+            zip_rings(&w[0], &w[1], &mut faces);
+        }
+        let points: Vec<Vector3<f64>> = dirs.iter().map(|u| self.cranium.point(u)).collect();
+        orient(&points, &mut faces, |c| c.normalize());
+        let keep: Vec<bool> = points
+            .iter()
+            .zip(&dirs)
+            .map(|(p, u)| {
+                (p - self.defect_centre.coords).norm() <= params.patch_radius_mm
+                    && !self.outline.inside(u)
+            })
+            .collect();
+        let mut index = vec![u32::MAX; points.len()];
+        let mut kept = Vec::new();
+        for (i, p) in points.iter().enumerate().filter(|(i, _)| keep[*i]) {
+            index[i] = kept.len() as u32;
+            let jitter = Vector3::new(
+                noise.sample(&mut rng),
+                noise.sample(&mut rng),
+                noise.sample(&mut rng),
+            );
+            kept.push(p + jitter);
+        }
+        let faces: Vec<[u32; 3]> = faces
+            .iter()
+            .map(|f| f.map(|i| index[i as usize]))
+            .filter(|f| f.iter().all(|&i| i != u32::MAX))
+            .collect();
+
+        let angle = rng.random_range(0.5..=1.0) * params.max_rotation_deg.to_radians();
+        let rotation =
+            Rotation3::from_axis_angle(&Unit::new_normalize(random_unit(&mut rng)), angle);
+        let translation =
+            random_unit(&mut rng) * rng.random_range(0.5..=1.0) * params.max_translation_mm;
+        let ct_to_scan = nalgebra::Isometry3::from_parts(translation.into(), rotation.into());
+        Scan {
+            vertices: kept.iter().map(|p| ct_to_scan * Point3::from(*p)).collect(),
+            faces,
+            ct_to_scan,
+        }
+    }
+}
+
+/// How the simulated scan is taken.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanParams {
+    /// Seed of the sampling, noise and pose.
+    pub seed: u64,
+    /// Patch radius around the defect centre (3-D distance), mm.
+    pub patch_radius_mm: f64,
+    /// Point spacing, mm.
+    pub spacing_mm: f64,
+    /// Gaussian noise per coordinate, mm.
+    pub noise_mm: f64,
+    /// True pose rotation drawn in [max/2, max], degrees.
+    pub max_rotation_deg: f64,
+    /// True pose translation drawn in [max/2, max], mm.
+    pub max_translation_mm: f64,
+}
+
+impl Default for ScanParams {
+    fn default() -> Self {
+        Self {
+            seed: 7,
+            patch_radius_mm: 60.0,
+            spacing_mm: 0.8,
+            noise_mm: 0.05,
+            max_rotation_deg: 15.0,
+            max_translation_mm: 20.0,
+        }
+    }
+}
+
+/// A simulated scan in the scan frame.
+#[derive(Debug, Clone)]
+pub struct Scan {
+    /// Points, mm, scan frame.
+    pub vertices: Vec<Point3<f64>>,
+    /// Triangles, oriented toward the scanner (outward).
+    pub faces: Vec<[u32; 3]>,
+    /// The true transform from CT to scan: `p_scan = ct_to_scan * p_ct`.
+    pub ct_to_scan: nalgebra::Isometry3<f64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    fn phantom() -> Phantom {
+        Phantom::generate(&PhantomParams {
+            edge_mm: 3.0,
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn phantom_is_watertight_outward_and_deterministic() {
+        let p = phantom();
+        let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+        for f in &p.faces {
+            for k in 0..3 {
+                *edges.entry((f[k], f[(k + 1) % 3])).or_default() += 1;
+            }
+        }
+        for (&(a, b), &n) in &edges {
+            assert_eq!(n, 1, "edge {a}-{b} used {n} times in one direction");
+            assert_eq!(edges.get(&(b, a)), Some(&1), "edge {a}-{b} has no opposite");
+        }
+        let volume: f64 = p
+            .faces
+            .iter()
+            .map(|f| {
+                let [a, b, c] = f.map(|i| p.vertices[i as usize].coords);
+                a.dot(&b.cross(&c)) / 6.0
+            })
+            .sum();
+        assert!(volume > 0.0, "outward wound: volume {volume}");
+        let again = phantom();
+        assert_eq!(again.vertices, p.vertices);
+        assert_eq!(again.faces, p.faces);
+    }
+
+    #[test]
+    fn bone_volume_matches_thickness_times_area() {
+        let p = phantom();
+        let volume: f64 = p
+            .faces
+            .iter()
+            .map(|f| {
+                let [a, b, c] = f.map(|i| p.vertices[i as usize].coords);
+                a.dot(&b.cross(&c)) / 6.0
+            })
+            .sum();
+        let outer_area: f64 = p
+            .faces
+            .iter()
+            .filter(|f| f.iter().all(|&i| p.layers[i as usize] == Layer::Outer))
+            .map(|f| {
+                let [a, b, c] = f.map(|i| p.vertices[i as usize].coords);
+                (b - a).cross(&(c - a)).norm() / 2.0
+            })
+            .sum();
+        // A shell of thickness t under a surface of mean radius ~75 mm: V ~ A t (1 - t/R).
+        let expected = outer_area * 6.0 * (1.0 - 6.0 / 75.0);
+        assert!(
+            (volume - expected).abs() / expected < 0.05,
+            "{volume} vs {expected}"
+        );
+    }
+
+    #[test]
+    fn scan_lies_on_the_outer_surface_under_the_true_pose() {
+        let p = phantom();
+        let s = p.scan(&ScanParams {
+            noise_mm: 0.0,
+            spacing_mm: 2.0,
+            ..Default::default()
+        });
+        assert!(s.vertices.len() > 1000);
+        let inv = s.ct_to_scan.inverse();
+        for v in &s.vertices {
+            let q = inv * v;
+            let u = q.coords.normalize();
+            assert!((q.coords.norm() - p.cranium.radius(&u)).abs() < 1e-9);
+            assert!((q - p.defect_centre).norm() <= 60.0 + 1e-9);
+            assert!(!p.outline.inside(&u));
+        }
+    }
+}
