@@ -39,14 +39,13 @@ pub fn clean(mesh: &TriMesh, tolerance_mm: f64) -> (TriMesh, HygieneReport) {
         'search: for dx in -1..=1 {
             for dy in -1..=1 {
                 for dz in -1..=1 {
-                    if let Some(bucket) = grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                        if let Some(&j) = bucket
+                    if let Some(bucket) = grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz])
+                        && let Some(&j) = bucket
                             .iter()
                             .find(|&&j| (mesh.vertices[j as usize] - p).norm() <= tolerance_mm)
-                        {
-                            found = Some(j);
-                            break 'search;
-                        }
+                    {
+                        found = Some(j);
+                        break 'search;
                     }
                 }
             }

@@ -115,6 +115,24 @@ impl TriMesh {
             .sum()
     }
 
+    /// Flags the vertices on boundary edges (edges used by one face only): the rim of an open scan,
+    /// where coverage is partial and normals are least reliable.
+    pub fn boundary_vertices(&self) -> Vec<bool> {
+        let mut edges: Vec<u64> = self
+            .faces
+            .iter()
+            .flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
+            .map(|(a, b)| (u64::from(a.min(b)) << 32) | u64::from(a.max(b)))
+            .collect();
+        edges.sort_unstable();
+        let mut boundary = vec![false; self.vertices.len()];
+        for run in edges.chunk_by(|a, b| a == b).filter(|run| run.len() == 1) {
+            boundary[(run[0] >> 32) as usize] = true;
+            boundary[(run[0] & 0xffff_ffff) as usize] = true;
+        }
+        boundary
+    }
+
     /// The sub-mesh of the vertices where `keep` is true and the faces whose three vertices are kept;
     /// returns it with the map from new to old vertex indices.
     pub fn select_vertices(&self, keep: &[bool]) -> (TriMesh, Vec<u32>) {
@@ -186,6 +204,17 @@ pub(crate) mod test_shapes {
             f.push([idx(rings - 1, j), last, idx(rings - 1, j + 1)]);
         }
         TriMesh::new(v, f)
+    }
+
+    #[test]
+    fn a_closed_mesh_has_no_boundary_and_an_open_one_has_its_rim() {
+        let s = uv_sphere(10.0, 10, 20);
+        assert!(!s.boundary_vertices().iter().any(|&b| b));
+        let mut open = s.clone();
+        open.faces.truncate(20); // the top cap's fan: its rim is the first ring
+        let rim = open.boundary_vertices();
+        assert_eq!(rim.iter().filter(|&&b| b).count(), 20);
+        assert!(!rim[0], "the pole is inside the cap");
     }
 
     #[test]

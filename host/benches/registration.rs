@@ -1,0 +1,231 @@
+//! Registration figures on the peer harness's phantoms (`shared/peers/make_phantom.py`), side by side
+//! with the peers' own table when it is there.
+//!
+//! Run: `cargo bench -p kerf-host --bench registration` after generating the phantoms as
+//! `shared/peers/README.md` says (`$PEERS_DIR/data/p100k`, `$PEERS_DIR/data/p1m`; PEERS_DIR defaults
+//! to `~/kerf-peers`). Each case is timed `KERF_BENCH_REPEATS` times (default 3); medians are printed.
+//! Options through the environment: `KERF_BENCH_CASES=p100k,p1m`, `KERF_BENCH_SWEEP=10` (random
+//! starts at 3 deg / 3 mm and 5 deg / 5 mm).
+
+use kerf_host::frames::{Ct, Rigid, Scan};
+use kerf_host::mesh::io::{LoadOptions, load};
+use kerf_host::registration::icp::IcpParams;
+use kerf_host::registration::{OuterTableRule, register};
+use nalgebra::{Matrix4, Point3, Rotation3, Unit, Vector3};
+use std::path::{Path, PathBuf};
+
+fn matrix(v: &serde_json::Value) -> Matrix4<f64> {
+    Matrix4::from_fn(|i, j| v[i][j].as_f64().unwrap_or(f64::NAN))
+}
+
+fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Rotation error (deg) and target registration error at the true contour (mean, max mm).
+fn errors(
+    estimate: &Rigid<Scan, Ct>,
+    truth: &Rigid<Scan, Ct>,
+    contour: &[Point3<f64>],
+) -> (f64, f64, f64) {
+    let rot = (estimate.isometry().rotation * truth.isometry().rotation.inverse())
+        .angle()
+        .to_degrees();
+    let d: Vec<f64> = contour
+        .iter()
+        .map(|c| (estimate.apply(&truth.inverse().apply(c)) - c).norm())
+        .collect();
+    (
+        rot,
+        d.iter().sum::<f64>() / d.len() as f64,
+        d.iter().copied().fold(0.0, f64::max),
+    )
+}
+
+/// The truth perturbed by `deg` / `mm` about the scan centroid (CT frame), seeded.
+fn perturbed(
+    truth: &Rigid<Scan, Ct>,
+    centre: &Point3<f64>,
+    deg: f64,
+    mm: f64,
+    seed: u64,
+) -> Rigid<Scan, Ct> {
+    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let mut next = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    };
+    let axis = Unit::new_normalize(Vector3::new(next(), next(), next()));
+    let dir = Vector3::new(next(), next(), next()).normalize();
+    let r = Rotation3::from_axis_angle(&axis, deg.to_radians());
+    let delta: Rigid<Ct, Ct> = Rigid::from_parts(r, centre.coords - r * centre.coords + mm * dir);
+    delta * *truth
+}
+
+fn main() {
+    let peers = std::env::var_os("PEERS_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join("kerf-peers")
+        });
+    let repeats: usize = std::env::var("KERF_BENCH_REPEATS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3);
+    let sweep: u64 = std::env::var("KERF_BENCH_SWEEP")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let cases = std::env::var("KERF_BENCH_CASES").unwrap_or_else(|_| "p100k,p1m".into());
+    for case in cases.split(',') {
+        let dir = peers.join("data").join(case);
+        if !dir.join("ct.ply").exists() {
+            println!(
+                "{case}: no phantom at {} (see shared/peers/README.md)",
+                dir.display()
+            );
+            continue;
+        }
+        let t = std::time::Instant::now();
+        let ct =
+            load(&dir.join("ct.ply"), LoadOptions::SURFACE_MM).unwrap_or_else(|e| panic!("{e}"));
+        let scan =
+            load(&dir.join("scan.ply"), LoadOptions::SURFACE_MM).unwrap_or_else(|e| panic!("{e}"));
+        let load_s = t.elapsed().as_secs_f64();
+        let truth = Rigid::<Scan, Ct>::from_matrix(&matrix(
+            &read_json(&dir.join("gt_transform.json"))["T_scan_to_ct"],
+        ))
+        .expect("rigid truth");
+        let init = Rigid::<Scan, Ct>::from_matrix(&matrix(
+            &read_json(&dir.join("init.json"))["T_init_scan_to_ct"],
+        ))
+        .expect("rigid init");
+        let contour: Vec<Point3<f64>> = read_json(&dir.join("contour.json"))["outer_contour"]
+            .as_array()
+            .expect("outer_contour")
+            .iter()
+            .map(|p| {
+                Point3::new(
+                    p[0].as_f64().unwrap_or(f64::NAN),
+                    p[1].as_f64().unwrap_or(f64::NAN),
+                    p[2].as_f64().unwrap_or(f64::NAN),
+                )
+            })
+            .collect();
+        println!(
+            "\n{case}: CT {} faces / {} vertices, scan {} points; load {load_s:.2} s; start from init.json",
+            ct.faces.len(),
+            ct.vertices.len(),
+            scan.vertices.len()
+        );
+        println!(
+            "{:<24} {:>5} {:>9} {:>9} {:>9} {:>8} {:>9} {:>9} {:>10} {:>10}",
+            "kerf rule",
+            "iters",
+            "outer_s",
+            "prep_s",
+            "icp_s",
+            "total_s",
+            "rms_mm",
+            "rot_deg",
+            "TREc_mean",
+            "TREc_max"
+        );
+        // Ground truth by construction: vertices [0, nv) are the outer table, [nv, 2 nv) the inner one,
+        // the rest the defect wall (make_phantom.py's layout).
+        let cj = read_json(&dir.join("contour.json"));
+        let nv = (cj["inner_contour_vertex_ids"][0].as_u64().unwrap_or(0)
+            - cj["outer_contour_vertex_ids"][0].as_u64().unwrap_or(0)) as usize;
+        for rule in [OuterTableRule::Visibility, OuterTableRule::Seed] {
+            let mut times = kerf_host::registration::StageTimes::default();
+            let mask = kerf_host::registration::outer_table(&ct, rule, &mut times)
+                .unwrap_or_else(|e| panic!("{e}"));
+            let outer_lost = (0..nv).filter(|&i| !mask[i]).count();
+            let inner_left = (nv..2 * nv).filter(|&i| mask[i]).count();
+            let wall_kept = (2 * nv..mask.len()).filter(|&i| mask[i]).count();
+            println!(
+                "outer table {rule:?}: keeps {} of {} vertices; outer lost {:.3} % ({outer_lost}), inner left {:.3} % ({inner_left}), wall kept {wall_kept} of {}",
+                mask.iter().filter(|&&k| k).count(),
+                mask.len(),
+                100.0 * outer_lost as f64 / nv as f64,
+                100.0 * inner_left as f64 / nv as f64,
+                mask.len() - 2 * nv
+            );
+        }
+        let params = IcpParams::default();
+        for rule in [OuterTableRule::Visibility, OuterTableRule::Seed] {
+            let mut runs = Vec::new();
+            for _ in 0..repeats {
+                runs.push(
+                    register(&ct, &scan, init, rule, &params)
+                        .unwrap_or_else(|e| panic!("{case} {rule:?}: {e}")),
+                );
+            }
+            let r = &runs[0];
+            let (rot, mean, max) = errors(&r.icp.transform, &truth, &contour);
+            let m = |f: fn(&kerf_host::registration::StageTimes) -> f64| {
+                median(runs.iter().map(|r| f(&r.times)).collect())
+            };
+            println!(
+                "{:<24} {:>5} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>9.4} {:>9.4} {:>10.4} {:>10.4}",
+                format!("{rule:?} ({} pts)", r.outer_table_vertices),
+                r.icp.iterations,
+                m(|t| t.ct_normals_s + t.outer_table_s),
+                m(|t| t.scan_normals_s + t.target_index_s),
+                m(|t| t.icp_s),
+                m(|t| t.total_s()),
+                r.icp.rms_mm,
+                rot,
+                mean,
+                max
+            );
+        }
+        let peer_table = peers.join("logs").join(format!("icp_{case}_init2.txt"));
+        if let Ok(text) = std::fs::read_to_string(&peer_table) {
+            println!("peers, same inputs ({}):", peer_table.display());
+            for line in text.lines().filter(|l| {
+                l.starts_with("o3d_p2l")
+                    || l.starts_with("sg_")
+                    || l.starts_with("ml_icp ")
+                    || l.starts_with("method")
+            }) {
+                println!("  {line}");
+            }
+        }
+        if sweep > 0 {
+            let centre = Point3::from(
+                scan.vertices
+                    .iter()
+                    .map(|p| truth.apply(p).coords)
+                    .sum::<Vector3<f64>>()
+                    / scan.vertices.len() as f64,
+            );
+            for (deg, mm) in [(3.0, 3.0), (5.0, 5.0)] {
+                let mut ok = 0;
+                let mut worst: f64 = 0.0;
+                for seed in 0..sweep {
+                    let start = perturbed(&truth, &centre, deg, mm, seed + 1);
+                    if let Ok(r) = register(&ct, &scan, start, OuterTableRule::Visibility, &params)
+                    {
+                        let (_, _, max) = errors(&r.icp.transform, &truth, &contour);
+                        worst = worst.max(max);
+                        if max < 0.05 {
+                            ok += 1;
+                        }
+                    }
+                }
+                println!(
+                    "random starts {deg} deg / {mm} mm: {ok}/{sweep} converged to TREc_max < 0.05 mm (worst {worst:.4} mm)"
+                );
+            }
+        }
+    }
+}

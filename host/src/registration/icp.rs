@@ -1,0 +1,685 @@
+//! Robust point-to-plane ICP of a scan onto the CT outer table.
+//!
+//! Each iteration matches every scan point (mapped by the current pose) to its nearest target vertex
+//! (k-d tree), keeps the pair when it is within the distance gate and the normals agree within
+//! `max_normal_angle_deg`, and weights its point-to-plane residual `r = n . (T p - q)` with Tukey's
+//! biweight at a scale from the residuals' median absolute deviation. The weighted Gauss-Newton step
+//! over the six pose parameters is solved about the matches' centroid (well conditioned) and applied
+//! on the left. Work is spread over all cores.
+//!
+//! Coarse to fine: the first levels use a random subset of the scan (a prefix of a seeded shuffle)
+//! until the pose settles; the last level uses every point until the pose step itself is below the
+//! tolerances (rotation and translation), which is the convergence rule. The result is refused (an
+//! error with the figures) when the overlap or the residual is implausible, when the problem is
+//! ill-conditioned (a featureless scan), or when the iteration cap is reached first.
+
+use nalgebra::{Matrix6, Point3, Rotation3, Vector3, Vector6};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::frames::{Ct, Rigid, Scan};
+use crate::mesh::TriMesh;
+use crate::spatial::PointIndex;
+
+/// The target: the outer-table surface (vertices, triangles), indexed.
+///
+/// A query finds the closest point on the triangles around the nearest vertex: the residual is the
+/// distance to that triangle's plane, so the objective is the distance to the mesh itself (no
+/// curvature bias from a vertex's tangent plane, and creases such as the defect rim keep the normals
+/// of their own faces). Between iterations the pose moves little, so each scan point first tries
+/// the face it matched last time: when its projection still falls inside that face, that is the
+/// answer, at the cost of one barycentric test.
+pub struct IcpTarget {
+    mesh: TriMesh,
+    faces: Vec<FaceFrame>,
+    /// Faces around each vertex, in CSR form.
+    ring_start: Vec<u32>,
+    ring_faces: Vec<u32>,
+    index: PointIndex,
+    spacing_mm: f64,
+}
+
+/// A triangle prepared for projections: corner, edges, unit normal, inverse Gram terms.
+#[derive(Clone, Copy)]
+struct FaceFrame {
+    a: Vector3<f64>,
+    e0: Vector3<f64>,
+    e1: Vector3<f64>,
+    normal: Vector3<f64>,
+    d00: f64,
+    d01: f64,
+    d11: f64,
+    inv_den: f64,
+}
+
+impl FaceFrame {
+    fn new([a, b, c]: [Point3<f64>; 3]) -> Self {
+        let (e0, e1) = (b - a, c - a);
+        let (d00, d01, d11) = (e0.dot(&e0), e0.dot(&e1), e1.dot(&e1));
+        let den = d00 * d11 - d01 * d01;
+        Self {
+            a: a.coords,
+            e0,
+            e1,
+            normal: e0
+                .cross(&e1)
+                .try_normalize(0.0)
+                .unwrap_or_else(Vector3::zeros),
+            d00,
+            d01,
+            d11,
+            inv_den: if den > 0.0 { 1.0 / den } else { 0.0 },
+        }
+    }
+
+    /// The point of the triangle closest to `p` (Ericson, Real-Time Collision Detection, 5.1.5).
+    fn closest_point(&self, p: &Point3<f64>) -> Point3<f64> {
+        let a = self.a;
+        let (ab, ac) = (self.e0, self.e1);
+        let ap = p.coords - a;
+        let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
+        if d1 <= 0.0 && d2 <= 0.0 {
+            return Point3::from(a);
+        }
+        let bp = ap - ab;
+        let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
+        if d3 >= 0.0 && d4 <= d3 {
+            return Point3::from(a + ab);
+        }
+        let vc = d1 * d4 - d3 * d2;
+        if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+            return Point3::from(a + ab * (d1 / (d1 - d3)));
+        }
+        let cp = ap - ac;
+        let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
+        if d6 >= 0.0 && d5 <= d6 {
+            return Point3::from(a + ac);
+        }
+        let vb = d5 * d2 - d1 * d6;
+        if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+            return Point3::from(a + ac * (d2 / (d2 - d6)));
+        }
+        let va = d3 * d6 - d5 * d4;
+        if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
+            return Point3::from(a + ab + (ac - ab) * ((d4 - d3) / ((d4 - d3) + (d5 - d6))));
+        }
+        let denom = 1.0 / (va + vb + vc);
+        Point3::from(a + ab * (vb * denom) + ac * (vc * denom))
+    }
+
+    /// The projection of `p` onto the face's plane when it falls inside the face.
+    fn project_inside(&self, p: &Point3<f64>) -> Option<Point3<f64>> {
+        let q = p.coords - self.a;
+        let (d20, d21) = (q.dot(&self.e0), q.dot(&self.e1));
+        let v = (self.d11 * d20 - self.d01 * d21) * self.inv_den;
+        let w = (self.d00 * d21 - self.d01 * d20) * self.inv_den;
+        (v >= 0.0 && w >= 0.0 && v + w <= 1.0 && self.inv_den > 0.0)
+            .then(|| Point3::from(self.a + v * self.e0 + w * self.e1))
+    }
+}
+
+/// The closest point of the target to a query.
+struct Closest {
+    point: Point3<f64>,
+    normal: Vector3<f64>,
+    face: u32,
+}
+
+impl IcpTarget {
+    /// Indexes a target surface (CT frame); `None` without vertices or faces.
+    pub fn new(mesh: TriMesh) -> Option<Self> {
+        if mesh.faces.is_empty() {
+            return None;
+        }
+        let index = PointIndex::new(&mesh.vertices).ok()?;
+        let faces = (0..mesh.faces.len())
+            .map(|f| FaceFrame::new(mesh.triangle(f)))
+            .collect();
+        let mut ring_start = vec![0u32; mesh.vertices.len() + 1];
+        for f in &mesh.faces {
+            f.iter().for_each(|&v| ring_start[v as usize + 1] += 1);
+        }
+        for i in 0..mesh.vertices.len() {
+            ring_start[i + 1] += ring_start[i];
+        }
+        let mut fill = ring_start.clone();
+        let mut ring_faces = vec![0u32; 3 * mesh.faces.len()];
+        for (fi, f) in mesh.faces.iter().enumerate() {
+            for &v in f {
+                ring_faces[fill[v as usize] as usize] = fi as u32;
+                fill[v as usize] += 1;
+            }
+        }
+        let mut edges: Vec<f64> = mesh
+            .faces
+            .iter()
+            .step_by((mesh.faces.len() / 2000).max(1))
+            .map(|f| (mesh.vertices[f[0] as usize] - mesh.vertices[f[1] as usize]).norm())
+            .collect();
+        let spacing_mm = median(&mut edges).unwrap_or(1.0);
+        Some(Self {
+            mesh,
+            faces,
+            ring_start,
+            ring_faces,
+            index,
+            spacing_mm,
+        })
+    }
+
+    /// Number of target vertices.
+    pub fn len(&self) -> usize {
+        self.mesh.vertices.len()
+    }
+
+    /// Whether the target is empty (never true for a constructed target).
+    pub fn is_empty(&self) -> bool {
+        self.mesh.vertices.is_empty()
+    }
+
+    /// Median edge length of the target, mm.
+    pub fn spacing_mm(&self) -> f64 {
+        self.spacing_mm
+    }
+
+    fn ring(&self, v: u32) -> &[u32] {
+        &self.ring_faces
+            [self.ring_start[v as usize] as usize..self.ring_start[v as usize + 1] as usize]
+    }
+
+    /// The closest point on the target among faces whose normal is within the angle of
+    /// `direction` (`cos_max`): inside the face `hint` if `p` still projects into it, else on the
+    /// triangles around the vertex nearest to `p`.
+    fn closest(
+        &self,
+        p: &Point3<f64>,
+        direction: &Vector3<f64>,
+        cos_max: f64,
+        hint: Option<u32>,
+    ) -> Option<Closest> {
+        let compatible = |f: u32| self.faces[f as usize].normal.dot(direction) >= cos_max;
+        if let Some(f) = hint.filter(|&f| compatible(f)) {
+            let frame = &self.faces[f as usize];
+            if let Some(point) = frame.project_inside(p) {
+                return Some(Closest {
+                    point,
+                    normal: frame.normal,
+                    face: f,
+                });
+            }
+        }
+        let on_ring = |j: u32| {
+            self.ring(j)
+                .iter()
+                .filter(|&&f| compatible(f))
+                .map(|&f| {
+                    let point = self.faces[f as usize].closest_point(p);
+                    (f, point, (p - point).norm_squared())
+                })
+                .min_by(|x, y| x.2.total_cmp(&y.2))
+        };
+        // Near a crease (the defect rim) the nearest vertex may carry only faces of the other side:
+        // then look around the next nearest vertices.
+        on_ring(self.index.nearest(p).0)
+            .or_else(|| {
+                self.index
+                    .nearest_k(p, 6)
+                    .into_iter()
+                    .skip(1)
+                    .filter_map(on_ring)
+                    .min_by(|x, y| x.2.total_cmp(&y.2))
+            })
+            .map(|(f, point, _)| Closest {
+                point,
+                normal: self.faces[f as usize].normal,
+                face: f,
+            })
+    }
+}
+
+/// Parameters of the ICP.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct IcpParams {
+    /// Largest distance of a correspondence at the start, mm.
+    pub max_correspondence_mm: f64,
+    /// Largest angle between matched normals, degrees.
+    pub max_normal_angle_deg: f64,
+    /// Iteration cap over all levels.
+    pub max_iterations: usize,
+    /// Convergence: rotation step below this, radians.
+    pub rotation_tolerance_rad: f64,
+    /// Convergence: translation step below this, mm.
+    pub translation_tolerance_mm: f64,
+    /// Points of the coarse level (a random subset), run before the level with every point.
+    pub coarse_points: usize,
+    /// Refuse a result where fewer scan points than this fraction found a match.
+    pub min_overlap: f64,
+    /// Refuse a result whose inlier RMS residual is above this, mm.
+    pub max_rms_mm: f64,
+    /// Seed of the subset shuffle.
+    pub seed: u64,
+}
+
+impl Default for IcpParams {
+    fn default() -> Self {
+        Self {
+            max_correspondence_mm: 5.0,
+            max_normal_angle_deg: 45.0,
+            max_iterations: 100,
+            rotation_tolerance_rad: 2e-6,
+            translation_tolerance_mm: 1e-4,
+            coarse_points: 10_000,
+            min_overlap: 0.3,
+            max_rms_mm: 0.5,
+            seed: 0x6b65_7266,
+        }
+    }
+}
+
+/// Why the ICP stopped successfully.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum StopReason {
+    /// The pose step fell below both tolerances on the full point set.
+    Converged,
+}
+
+/// A registration that passed every check.
+#[derive(Debug, Clone, Serialize)]
+pub struct IcpResult {
+    /// The scan -> CT transform.
+    #[serde(skip)]
+    pub transform: Rigid<Scan, Ct>,
+    /// RMS of the inliers' point-to-plane residuals, mm.
+    pub rms_mm: f64,
+    /// Fraction of scan points with a correspondence (inliers) at the end.
+    pub overlap: f64,
+    /// Inlier count at the end.
+    pub inliers: usize,
+    /// Iterations over all levels.
+    pub iterations: usize,
+    /// Robust residual scale at the end (1.4826 MAD), mm.
+    pub residual_scale_mm: f64,
+    /// Ratio of the smallest to the largest eigenvalue of the scaled normal matrix.
+    pub conditioning: f64,
+    /// Why it stopped.
+    pub stop: StopReason,
+    /// Every iteration, in order.
+    pub history: Vec<Iteration>,
+}
+
+/// One ICP iteration, for reports.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Iteration {
+    /// Scan points used.
+    pub points: usize,
+    /// Rotation of the pose step, degrees.
+    pub rotation_step_deg: f64,
+    /// Translation of the pose step, mm.
+    pub translation_step_mm: f64,
+    /// Correspondences with non-zero weight.
+    pub inliers: usize,
+    /// Robust residual scale, mm.
+    pub residual_scale_mm: f64,
+    /// Correspondence distance gate used, mm.
+    pub gate_mm: f64,
+}
+
+/// Why the ICP refused to return a pose.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub enum IcpError {
+    /// Not enough scan or target points.
+    TooFewPoints {
+        /// Scan points.
+        scan: usize,
+        /// Target points.
+        target: usize,
+    },
+    /// Too few scan points found a correspondence: the scan does not overlap the CT here.
+    NoOverlap {
+        /// Fraction that matched.
+        overlap: f64,
+        /// Required fraction.
+        required: f64,
+    },
+    /// The residual is implausibly large for a correct registration.
+    ImplausibleResidual {
+        /// Inlier RMS, mm.
+        rms_mm: f64,
+        /// Limit, mm.
+        limit_mm: f64,
+    },
+    /// The surface does not constrain all six degrees of freedom (e.g. a plane or a sphere).
+    IllConditioned {
+        /// Smallest / largest eigenvalue of the scaled normal matrix.
+        conditioning: f64,
+    },
+    /// The pose was still moving when the iteration cap was reached.
+    NotConverged {
+        /// Iterations run.
+        iterations: usize,
+        /// Last rotation step, degrees.
+        last_rotation_step_deg: f64,
+        /// Last translation step, mm.
+        last_translation_step_mm: f64,
+    },
+}
+
+impl std::fmt::Display for IcpError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            IcpError::TooFewPoints { scan, target } => write!(
+                f,
+                "registration needs points: the scan has {scan} and the CT outer table {target}"
+            ),
+            IcpError::NoOverlap { overlap, required } => write!(
+                f,
+                "registration refused: only {:.1} % of the scan matched the CT (at least {:.0} % required); \
+                 check the landmarks or that the scan shows this skull",
+                overlap * 100.0,
+                required * 100.0
+            ),
+            IcpError::ImplausibleResidual { rms_mm, limit_mm } => write!(
+                f,
+                "registration refused: residual RMS {rms_mm:.3} mm exceeds {limit_mm:.3} mm; \
+                 the scan does not fit the CT (wrong landmarks, wrong patient, or moved tissue)"
+            ),
+            IcpError::IllConditioned { conditioning } => write!(
+                f,
+                "registration refused: the scanned surface does not fix the pose (conditioning {conditioning:.2e}); \
+                 scan a larger area with more shape"
+            ),
+            IcpError::NotConverged {
+                iterations,
+                last_rotation_step_deg,
+                last_translation_step_mm,
+            } => write!(
+                f,
+                "registration did not converge in {iterations} iterations (last step {last_rotation_step_deg:.2e} deg, \
+                 {last_translation_step_mm:.2e} mm); start closer (landmarks) or raise the iteration cap"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for IcpError {}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(*m)
+}
+
+/// One correspondence: scan point mapped to CT, target point and normal, residual.
+#[derive(Clone, Copy)]
+struct Pair {
+    p: Vector3<f64>,
+    n: Vector3<f64>,
+    r: f64,
+}
+
+/// The outcome of one linearization.
+struct Step {
+    delta: Rigid<Ct, Ct>,
+    rotation_rad: f64,
+    translation_mm: f64,
+    inliers: usize,
+    rms_mm: f64,
+    scale_mm: f64,
+    conditioning: f64,
+}
+
+/// A reproducible shuffle (SplitMix64 keys), so level subsets are uniform random prefixes.
+fn shuffled(n: usize, seed: u64) -> Vec<u32> {
+    let mut keyed: Vec<(u64, u32)> = (0..n as u32)
+        .map(|i| {
+            let mut z = seed.wrapping_add(u64::from(i).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            (z ^ (z >> 31), i)
+        })
+        .collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
+}
+
+/// Registers `scan` (with unit normals, scan frame) onto `target`, starting from `initial`.
+pub fn register(
+    scan: &[Point3<f64>],
+    scan_normals: &[Vector3<f64>],
+    target: &IcpTarget,
+    initial: Rigid<Scan, Ct>,
+    params: &IcpParams,
+) -> Result<IcpResult, IcpError> {
+    if scan.len() < 6 || target.len() < 6 || scan_normals.len() != scan.len() {
+        return Err(IcpError::TooFewPoints {
+            scan: scan.len(),
+            target: target.len(),
+        });
+    }
+    let order = shuffled(scan.len(), params.seed);
+    let natural: Vec<u32> = (0..scan.len() as u32).collect();
+    let mut levels = vec![scan.len()];
+    if params.coarse_points < scan.len() {
+        levels.insert(0, params.coarse_points.max(100));
+    }
+
+    let cos_max = params.max_normal_angle_deg.to_radians().cos();
+    let mut pose = initial;
+    let mut gate = params.max_correspondence_mm;
+    let mut iterations = 0;
+    let mut last = (f64::INFINITY, f64::INFINITY);
+    let mut history = Vec::new();
+    for (level, &count) in levels.iter().enumerate() {
+        let final_level = level + 1 == levels.len();
+        // The coarse level only brings the pose into the basin of the fine one.
+        let factor = if final_level { 1.0 } else { 100.0 };
+        // The coarse level is a random subset; the full level keeps the scan's own order, which is
+        // spatially coherent and so keeps the nearest-neighbour queries cache-friendly.
+        let subset = if final_level {
+            &natural[..]
+        } else {
+            &order[..count]
+        };
+        let mut hints = vec![u32::MAX; count];
+        loop {
+            if iterations >= params.max_iterations {
+                return Err(IcpError::NotConverged {
+                    iterations,
+                    last_rotation_step_deg: last.0.to_degrees(),
+                    last_translation_step_mm: last.1,
+                });
+            }
+            iterations += 1;
+            let step = linearize(
+                scan,
+                scan_normals,
+                subset,
+                &mut hints,
+                target,
+                &pose,
+                gate,
+                cos_max,
+            )
+            .ok_or(IcpError::NoOverlap {
+                overlap: 0.0,
+                required: params.min_overlap,
+            })?;
+            pose = step.delta * pose;
+            last = (step.rotation_rad, step.translation_mm);
+            history.push(Iteration {
+                points: count,
+                rotation_step_deg: step.rotation_rad.to_degrees(),
+                translation_step_mm: step.translation_mm,
+                inliers: step.inliers,
+                residual_scale_mm: step.scale_mm,
+                gate_mm: gate,
+            });
+            // The gate follows the residual scale once the pose is close: nothing beyond a few
+            // vertex spacings plus six robust sigmas is a true correspondence.
+            gate = gate.min(2.0 * target.spacing_mm + 6.0 * step.scale_mm);
+            let converged = step.rotation_rad < factor * params.rotation_tolerance_rad
+                && step.translation_mm < factor * params.translation_tolerance_mm;
+            if converged && final_level {
+                let overlap = step.inliers as f64 / count as f64;
+                if overlap < params.min_overlap {
+                    return Err(IcpError::NoOverlap {
+                        overlap,
+                        required: params.min_overlap,
+                    });
+                }
+                if step.conditioning < 1e-6 {
+                    return Err(IcpError::IllConditioned {
+                        conditioning: step.conditioning,
+                    });
+                }
+                if step.rms_mm > params.max_rms_mm {
+                    return Err(IcpError::ImplausibleResidual {
+                        rms_mm: step.rms_mm,
+                        limit_mm: params.max_rms_mm,
+                    });
+                }
+                return Ok(IcpResult {
+                    transform: pose,
+                    rms_mm: step.rms_mm,
+                    overlap,
+                    inliers: step.inliers,
+                    iterations,
+                    residual_scale_mm: step.scale_mm,
+                    conditioning: step.conditioning,
+                    stop: StopReason::Converged,
+                    history,
+                });
+            }
+            if converged {
+                break;
+            }
+        }
+    }
+    Err(IcpError::NotConverged {
+        iterations,
+        last_rotation_step_deg: last.0.to_degrees(),
+        last_translation_step_mm: last.1,
+    })
+}
+
+/// Matches the subset, weights the residuals and solves one Gauss-Newton step.
+#[allow(clippy::too_many_arguments)]
+fn linearize(
+    scan: &[Point3<f64>],
+    scan_normals: &[Vector3<f64>],
+    subset: &[u32],
+    hints: &mut [u32],
+    target: &IcpTarget,
+    pose: &Rigid<Scan, Ct>,
+    gate: f64,
+    cos_max: f64,
+) -> Option<Step> {
+    let gate2 = gate * gate;
+    let pairs: Vec<Pair> = subset
+        .par_iter()
+        .zip(hints.par_iter_mut())
+        .filter_map(|(&i, hint)| {
+            let p = pose.apply(&scan[i as usize]);
+            let direction = pose.apply_vector(&scan_normals[i as usize]);
+            let c = target.closest(
+                &p,
+                &direction,
+                cos_max,
+                (*hint != u32::MAX).then_some(*hint),
+            )?;
+            *hint = c.face;
+            if (p - c.point).norm_squared() > gate2 {
+                return None;
+            }
+            Some(Pair {
+                p: p.coords,
+                n: c.normal,
+                r: c.normal.dot(&(p - c.point)),
+            })
+        })
+        .collect();
+    if pairs.len() < 6 {
+        return None;
+    }
+    let mut abs: Vec<f64> = pairs.iter().map(|q| q.r.abs()).collect();
+    let scale = (1.4826 * median(&mut abs)?).max(1e-4);
+    let c = 4.685 * scale;
+    let weight = |r: f64| {
+        let u = r / c;
+        if u.abs() >= 1.0 {
+            0.0
+        } else {
+            (1.0 - u * u).powi(2)
+        }
+    };
+    let (sw, sp) = pairs
+        .par_iter()
+        .map(|q| {
+            let w = weight(q.r);
+            (w, w * q.p)
+        })
+        .reduce(|| (0.0, Vector3::zeros()), |a, b| (a.0 + b.0, a.1 + b.1));
+    if sw <= 0.0 {
+        return None;
+    }
+    let centre = sp / sw;
+    // Rotation columns scaled by the patch radius so the conditioning compares like with like.
+    let radius = (pairs
+        .iter()
+        .map(|q| (q.p - centre).norm_squared())
+        .sum::<f64>()
+        / pairs.len() as f64)
+        .sqrt()
+        .max(1.0);
+    let (h, g, inliers, sq) = pairs
+        .par_iter()
+        .fold(
+            || {
+                (
+                    Matrix6::<f64>::zeros(),
+                    Vector6::<f64>::zeros(),
+                    0usize,
+                    0.0f64,
+                )
+            },
+            |(mut h, mut g, mut n, mut sq), q| {
+                let w = weight(q.r);
+                if w > 0.0 {
+                    let a = (q.p - centre).cross(&q.n) / radius;
+                    let j = Vector6::new(a.x, a.y, a.z, q.n.x, q.n.y, q.n.z);
+                    h += w * j * j.transpose();
+                    g += w * q.r * j;
+                    n += 1;
+                    sq += q.r * q.r;
+                }
+                (h, g, n, sq)
+            },
+        )
+        .reduce(
+            || (Matrix6::zeros(), Vector6::zeros(), 0, 0.0),
+            |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3),
+        );
+    let eigen = h.symmetric_eigen().eigenvalues;
+    let (min_e, max_e) = eigen.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| {
+        (lo.min(e), hi.max(e))
+    });
+    let conditioning = if max_e > 0.0 { min_e / max_e } else { 0.0 };
+    let x = h.cholesky()?.solve(&(-g));
+    let omega = Vector3::new(x[0], x[1], x[2]) / radius;
+    let t = Vector3::new(x[3], x[4], x[5]);
+    let rotation = Rotation3::new(omega);
+    // Rotate about the centroid: p' = R (p - c) + c + t.
+    let delta = Rigid::from_parts(rotation, centre - rotation * centre + t);
+    Some(Step {
+        delta,
+        rotation_rad: omega.norm(),
+        translation_mm: t.norm(),
+        inliers,
+        rms_mm: (sq / inliers.max(1) as f64).sqrt(),
+        scale_mm: scale,
+        conditioning,
+    })
+}

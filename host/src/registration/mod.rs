@@ -1,0 +1,158 @@
+//! Registration of the intraoperative scan to the preoperative CT model: landmarks for the initial
+//! pose, the CT outer table as the only target, then robust ICP.
+//!
+//! - [`landmarks`]: paired-point rigid fit and the landmark file;
+//! - [`outer_table`]: which CT vertices a scan can see;
+//! - [`icp`]: robust point-to-plane ICP with explicit failure.
+
+pub mod icp;
+pub mod landmarks;
+pub mod outer_table;
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::frames::{Ct, Rigid, Scan};
+use crate::mesh::TriMesh;
+use icp::{IcpError, IcpParams, IcpResult, IcpTarget};
+use outer_table::{BadMesh, VisibilityParams};
+
+/// How to pick the CT vertices the scan may match.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+pub enum OuterTableRule {
+    /// Vertices visible from outside along their normal cone (default).
+    #[default]
+    Visibility,
+    /// The seed's rule `(q - o) . n > 0` (reference).
+    Seed,
+    /// Every CT vertex (only for CT models that are a single surface already).
+    All,
+}
+
+/// Seconds spent per stage.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct StageTimes {
+    /// CT vertex normals.
+    pub ct_normals_s: f64,
+    /// Outer-table selection.
+    pub outer_table_s: f64,
+    /// Scan rim removal and normals.
+    pub scan_normals_s: f64,
+    /// Target k-d tree.
+    pub target_index_s: f64,
+    /// The ICP itself.
+    pub icp_s: f64,
+}
+
+impl StageTimes {
+    /// All stages.
+    pub fn total_s(&self) -> f64 {
+        self.ct_normals_s
+            + self.outer_table_s
+            + self.scan_normals_s
+            + self.target_index_s
+            + self.icp_s
+    }
+}
+
+/// A successful registration with everything a report needs.
+#[derive(Debug, Clone, Serialize)]
+pub struct Registration {
+    /// The ICP outcome (transform, residual, overlap, iterations).
+    pub icp: IcpResult,
+    /// CT vertices kept as the outer table.
+    pub outer_table_vertices: usize,
+    /// CT vertices in all.
+    pub ct_vertices: usize,
+    /// Scan points used.
+    pub scan_points: usize,
+    /// Per-stage timings.
+    pub times: StageTimes,
+}
+
+/// Why a registration failed.
+#[derive(Debug)]
+pub enum RegistrationError {
+    /// The CT mesh could not be ray-cast.
+    Mesh(BadMesh),
+    /// The outer-table rule kept no vertex.
+    EmptyOuterTable,
+    /// The ICP refused to return a pose.
+    Icp(IcpError),
+}
+
+impl std::fmt::Display for RegistrationError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RegistrationError::Mesh(e) => e.fmt(f),
+            RegistrationError::EmptyOuterTable => f.write_str(
+                "no CT vertex was classified as outer table: is the CT mesh wound inside out?",
+            ),
+            RegistrationError::Icp(e) => e.fmt(f),
+        }
+    }
+}
+
+impl std::error::Error for RegistrationError {}
+
+/// Selects the outer table of `ct` by `rule`: one flag per CT vertex.
+pub fn outer_table(
+    ct: &TriMesh,
+    rule: OuterTableRule,
+    times: &mut StageTimes,
+) -> Result<Vec<bool>, BadMesh> {
+    let t = Instant::now();
+    let normals = ct.vertex_normals();
+    times.ct_normals_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let mask = match rule {
+        OuterTableRule::Visibility => {
+            outer_table::visible_from_outside(ct, &normals, &VisibilityParams::default())?
+        }
+        OuterTableRule::Seed => outer_table::seed_rule(ct, &normals),
+        OuterTableRule::All => vec![true; ct.vertices.len()],
+    };
+    times.outer_table_s = t.elapsed().as_secs_f64();
+    Ok(mask)
+}
+
+/// Registers `scan` to `ct`: outer table by `rule`, then ICP from `initial`.
+pub fn register(
+    ct: &TriMesh,
+    scan: &TriMesh,
+    initial: Rigid<Scan, Ct>,
+    rule: OuterTableRule,
+    params: &IcpParams,
+) -> Result<Registration, RegistrationError> {
+    let mut times = StageTimes::default();
+    let mask = outer_table(ct, rule, &mut times).map_err(RegistrationError::Mesh)?;
+    let t = Instant::now();
+    // The scan's own rim is left out: partial coverage and unreliable normals there would pull the
+    // pose toward whatever lies beyond it (on the phantoms: the defect wall).
+    let (scan, _) = scan.select_vertices(
+        &scan
+            .boundary_vertices()
+            .iter()
+            .map(|b| !b)
+            .collect::<Vec<_>>(),
+    );
+    let scan_normals = scan.normals_or_computed();
+    times.scan_normals_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let (outer, _) = ct.select_vertices(&mask);
+    let outer_table_vertices = outer.vertices.len();
+    let target = IcpTarget::new(outer).ok_or(RegistrationError::EmptyOuterTable)?;
+    times.target_index_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let icp = icp::register(&scan.vertices, &scan_normals, &target, initial, params)
+        .map_err(RegistrationError::Icp)?;
+    times.icp_s = t.elapsed().as_secs_f64();
+    Ok(Registration {
+        icp,
+        outer_table_vertices,
+        ct_vertices: ct.vertices.len(),
+        scan_points: scan.vertices.len(),
+        times,
+    })
+}
