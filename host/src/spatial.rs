@@ -23,6 +23,9 @@ impl std::error::Error for EmptyPointSet {}
 impl PointIndex {
     /// Indexes `points` (built in parallel).
     pub fn new(points: &[Point3<f64>]) -> Result<Self, EmptyPointSet> {
+        if points.is_empty() {
+            return Err(EmptyPointSet);
+        }
         let coords: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
         ImmutableKdTree::new_from_slice_parallel(&coords)
             .map(|tree| Self { tree })
