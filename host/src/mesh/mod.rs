@@ -221,7 +221,12 @@ pub(crate) mod test_shapes {
     fn sphere_normals_point_outward_and_volume_is_positive() {
         let s = uv_sphere(10.0, 40, 80);
         let n = s.vertex_normals();
-        let worst = s.vertices.iter().zip(&n).map(|(p, n)| (p.coords / 10.0 - n).norm()).fold(0.0, f64::max);
+        let worst = s
+            .vertices
+            .iter()
+            .zip(&n)
+            .map(|(p, n)| (p.coords / 10.0 - n).norm())
+            .fold(0.0, f64::max);
         // Area weighting is first-order accurate on the diagonally split quads of a UV sphere
         // (4.5 degree steps here): within 0.02 rad.
         assert!(worst < 0.02, "worst normal error {worst}");
