@@ -1,11 +1,13 @@
 //! Triangle meshes and point sets in millimetres: the data type, loading and saving, hygiene.
 //!
 //! - [`io`]: STL, PLY and OBJ readers and writers with errors that name the file and the reason;
-//! - [`hygiene`]: merging duplicate vertices, dropping degenerate faces, keeping large components.
+//! - [`hygiene`]: merging duplicate vertices, dropping degenerate faces, keeping large components;
+//! - [`point_normals`]: normals of a point set without faces.
 
 pub mod hygiene;
 pub mod io;
 mod ply;
+pub mod point_normals;
 
 use nalgebra::{Point3, Vector3};
 
@@ -97,10 +99,14 @@ impl TriMesh {
         n
     }
 
-    /// The normals to use: those read from the file, else area-weighted ones from the faces.
+    /// The normals to use: those read from the file, else area-weighted ones from the faces, else
+    /// (a point set) estimated from 12 nearest neighbours.
     pub fn normals_or_computed(&self) -> Vec<Vector3<f64>> {
         match &self.normals {
             Some(n) => n.clone(),
+            None if self.faces.is_empty() => {
+                point_normals::estimate_point_normals(&self.vertices, 12)
+            }
             None => self.vertex_normals(),
         }
     }

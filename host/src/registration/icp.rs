@@ -256,6 +256,9 @@ pub struct IcpParams {
     pub min_overlap: f64,
     /// Refuse a result whose inlier RMS residual is above this, mm.
     pub max_rms_mm: f64,
+    /// Refuse a result whose predicted uncertainty (one sigma, worst direction, at the patch
+    /// radius) is above this, mm: the surface does not pin the pose down.
+    pub max_uncertainty_mm: f64,
     /// Seed of the subset shuffle.
     pub seed: u64,
 }
@@ -271,6 +274,7 @@ impl Default for IcpParams {
             coarse_points: 10_000,
             min_overlap: 0.3,
             max_rms_mm: 0.5,
+            max_uncertainty_mm: 0.05,
             seed: 0x6b65_7266,
         }
     }
@@ -301,6 +305,9 @@ pub struct IcpResult {
     pub residual_scale_mm: f64,
     /// Ratio of the smallest to the largest eigenvalue of the scaled normal matrix.
     pub conditioning: f64,
+    /// Predicted pose uncertainty: one sigma of the displacement, in the worst direction, of a
+    /// point at the patch radius (residual scale over the root of the smallest eigenvalue), mm.
+    pub uncertainty_mm: f64,
     /// Why it stopped.
     pub stop: StopReason,
     /// Every iteration, in order.
@@ -348,10 +355,12 @@ pub enum IcpError {
         /// Limit, mm.
         limit_mm: f64,
     },
-    /// The surface does not constrain all six degrees of freedom (e.g. a plane or a sphere).
+    /// The surface does not pin down all six degrees of freedom (e.g. a plane or a sphere).
     IllConditioned {
-        /// Smallest / largest eigenvalue of the scaled normal matrix.
-        conditioning: f64,
+        /// Predicted uncertainty, mm (see [`IcpResult::uncertainty_mm`]).
+        uncertainty_mm: f64,
+        /// Limit, mm.
+        limit_mm: f64,
     },
     /// The pose was still moving when the iteration cap was reached.
     NotConverged {
@@ -383,10 +392,13 @@ impl std::fmt::Display for IcpError {
                 "registration refused: residual RMS {rms_mm:.3} mm exceeds {limit_mm:.3} mm; \
                  the scan does not fit the CT (wrong landmarks, wrong patient, or moved tissue)"
             ),
-            IcpError::IllConditioned { conditioning } => write!(
+            IcpError::IllConditioned {
+                uncertainty_mm,
+                limit_mm,
+            } => write!(
                 f,
-                "registration refused: the scanned surface does not fix the pose (conditioning {conditioning:.2e}); \
-                 scan a larger area with more shape"
+                "registration refused: the scanned surface does not pin the pose down (predicted uncertainty \
+                 {uncertainty_mm:.3} mm, limit {limit_mm:.3} mm); scan a larger area with more shape"
             ),
             IcpError::NotConverged {
                 iterations,
@@ -429,6 +441,7 @@ struct Step {
     rms_mm: f64,
     scale_mm: f64,
     conditioning: f64,
+    uncertainty_mm: f64,
 }
 
 /// A reproducible shuffle (SplitMix64 keys), so level subsets are uniform random prefixes.
@@ -471,6 +484,7 @@ pub fn register(
     let mut gate = params.max_correspondence_mm;
     let mut iterations = 0;
     let mut last = (f64::INFINITY, f64::INFINITY);
+    let mut last_uncertainty = 0.0;
     let mut history = Vec::new();
     for (level, &count) in levels.iter().enumerate() {
         let final_level = level + 1 == levels.len();
@@ -486,6 +500,14 @@ pub fn register(
         let mut hints = vec![u32::MAX; count];
         loop {
             if iterations >= params.max_iterations {
+                // A pose that keeps sliding along a direction the surface does not constrain is
+                // reported as what it is.
+                if last_uncertainty > params.max_uncertainty_mm {
+                    return Err(IcpError::IllConditioned {
+                        uncertainty_mm: last_uncertainty,
+                        limit_mm: params.max_uncertainty_mm,
+                    });
+                }
                 return Err(IcpError::NotConverged {
                     iterations,
                     last_rotation_step_deg: last.0.to_degrees(),
@@ -509,6 +531,7 @@ pub fn register(
             })?;
             pose = step.delta * pose;
             last = (step.rotation_rad, step.translation_mm);
+            last_uncertainty = step.uncertainty_mm;
             history.push(Iteration {
                 points: count,
                 rotation_step_deg: step.rotation_rad.to_degrees(),
@@ -530,9 +553,10 @@ pub fn register(
                         required: params.min_overlap,
                     });
                 }
-                if step.conditioning < 1e-6 {
+                if step.uncertainty_mm.is_nan() || step.uncertainty_mm > params.max_uncertainty_mm {
                     return Err(IcpError::IllConditioned {
-                        conditioning: step.conditioning,
+                        uncertainty_mm: step.uncertainty_mm,
+                        limit_mm: params.max_uncertainty_mm,
                     });
                 }
                 if step.rms_mm > params.max_rms_mm {
@@ -549,6 +573,7 @@ pub fn register(
                     iterations,
                     residual_scale_mm: step.scale_mm,
                     conditioning: step.conditioning,
+                    uncertainty_mm: step.uncertainty_mm,
                     stop: StopReason::Converged,
                     history,
                 });
@@ -681,5 +706,11 @@ fn linearize(
         rms_mm: (sq / inliers.max(1) as f64).sqrt(),
         scale_mm: scale,
         conditioning,
+        // No scanner is better than 0.02 mm: a noise-free residual must not hide a weak direction.
+        uncertainty_mm: if min_e > 0.0 {
+            scale.max(0.02) / min_e.sqrt()
+        } else {
+            f64::INFINITY
+        },
     })
 }
