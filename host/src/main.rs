@@ -1,5 +1,7 @@
 //! `kerf`: the planning host's command line.
 
+mod cmd;
+
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -16,6 +18,8 @@ struct Cli {
 enum Command {
     /// Print the kerf-link protocol this build speaks (version and schema hash).
     Protocol,
+    /// Register the intraoperative scan to the CT model (landmarks, outer table, robust ICP).
+    Register(cmd::register::RegisterArgs),
     /// Create a new pre-shared link key file (mode 0600; never overwrites).
     Keygen {
         /// Where to write the key.
@@ -26,6 +30,10 @@ enum Command {
 
 fn main() -> ExitCode {
     match Cli::parse().command {
+        Command::Register(args) => match cmd::register::run(args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(f) => f.report(),
+        },
         Command::Protocol => {
             println!("{}", kerf_protocol::link::ProtocolInfo);
             ExitCode::SUCCESS

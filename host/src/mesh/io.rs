@@ -25,6 +25,16 @@ pub enum Units {
     M,
 }
 
+impl Units {
+    /// Millimetres per file unit.
+    pub fn to_mm(self) -> f64 {
+        match self {
+            Units::Mm => 1.0,
+            Units::M => 1000.0,
+        }
+    }
+}
+
 /// What the caller needs from a model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LoadOptions {
@@ -137,7 +147,8 @@ impl fmt::Display for MeshError {
             MeshErrorKind::LooksLikeMetres { extent } => write!(
                 f,
                 "{p}: the model is only {extent:.4} units across; it is probably in metres. \
-                 Pass the unit explicitly with `--units m` (Kerf works in millimetres)"
+                 Pass its unit explicitly (`--units m`; `--scan-units m` or `--ct-units m` where a command \
+                 reads several models); Kerf works in millimetres"
             ),
             MeshErrorKind::Format(m) => write!(f, "{p}: {m}"),
         }
@@ -174,7 +185,7 @@ pub fn load(path: &Path, options: LoadOptions) -> Result<TriMesh, MeshError> {
     let extent = mesh.bounds().map_or(0.0, |b| b.extent().max());
     if options.units == Units::M {
         for v in &mut mesh.vertices {
-            v.coords *= 1000.0;
+            v.coords *= options.units.to_mm();
         }
     } else if extent < MIN_EXTENT_MM {
         return Err(error(path, MeshErrorKind::LooksLikeMetres { extent }));
