@@ -209,21 +209,21 @@ fn main() {
                     / scan.vertices.len() as f64,
             );
             for (deg, mm) in [(3.0, 3.0), (5.0, 5.0)] {
-                let mut ok = 0;
-                let mut worst: f64 = 0.0;
+                let (mut within_half, mut within_twentieth, mut worst, mut times) = (0, 0, 0.0f64, Vec::new());
                 for seed in 0..sweep {
                     let start = perturbed(&truth, &centre, deg, mm, seed + 1);
-                    if let Ok(r) = register(&ct, &scan, start, OuterTableRule::Visibility, &params)
-                    {
+                    if let Ok(r) = register(&ct, &scan, start, OuterTableRule::Visibility, &params) {
                         let (_, _, max) = errors(&r.icp.transform, &truth, &contour);
                         worst = worst.max(max);
-                        if max < 0.05 {
-                            ok += 1;
-                        }
+                        within_half += usize::from(max < 0.5);
+                        within_twentieth += usize::from(max < 0.05);
+                        times.push(r.times.total_s());
                     }
                 }
                 println!(
-                    "random starts {deg} deg / {mm} mm: {ok}/{sweep} converged to TREc_max < 0.05 mm (worst {worst:.4} mm)"
+                    "random starts {deg} deg / {mm} mm: {within_half}/{sweep} with TREc_max < 0.5 mm (the peers' criterion), \
+                     {within_twentieth}/{sweep} < 0.05 mm; worst {worst:.4} mm; median total {:.3} s",
+                    if times.is_empty() { f64::NAN } else { median(times) }
                 );
             }
         }
