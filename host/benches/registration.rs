@@ -11,7 +11,7 @@ use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::io::{LoadOptions, load};
 use kerf_host::registration::icp::IcpParams;
 use kerf_host::registration::{OuterTableRule, register};
-use nalgebra::{Matrix4, Point3, Rotation3, Unit, Vector3};
+use nalgebra::{Matrix4, Point3, Vector3};
 use std::path::{Path, PathBuf};
 
 fn matrix(v: &serde_json::Value) -> Matrix4<f64> {
@@ -56,18 +56,13 @@ fn perturbed(
     mm: f64,
     seed: u64,
 ) -> Rigid<Scan, Ct> {
-    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
-    let mut next = || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    };
-    let axis = Unit::new_normalize(Vector3::new(next(), next(), next()));
-    let dir = Vector3::new(next(), next(), next()).normalize();
-    let r = Rotation3::from_axis_angle(&axis, deg.to_radians());
-    let delta: Rigid<Ct, Ct> = Rigid::from_parts(r, centre.coords - r * centre.coords + mm * dir);
-    delta * *truth
+    Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+        truth.isometry(),
+        centre,
+        deg,
+        mm,
+        seed,
+    ))
 }
 
 fn main() {
@@ -209,10 +204,12 @@ fn main() {
                     / scan.vertices.len() as f64,
             );
             for (deg, mm) in [(3.0, 3.0), (5.0, 5.0)] {
-                let (mut within_half, mut within_twentieth, mut worst, mut times) = (0, 0, 0.0f64, Vec::new());
+                let (mut within_half, mut within_twentieth, mut worst, mut times) =
+                    (0, 0, 0.0f64, Vec::new());
                 for seed in 0..sweep {
                     let start = perturbed(&truth, &centre, deg, mm, seed + 1);
-                    if let Ok(r) = register(&ct, &scan, start, OuterTableRule::Visibility, &params) {
+                    if let Ok(r) = register(&ct, &scan, start, OuterTableRule::Visibility, &params)
+                    {
                         let (_, _, max) = errors(&r.icp.transform, &truth, &contour);
                         worst = worst.max(max);
                         within_half += usize::from(max < 0.5);
@@ -223,7 +220,11 @@ fn main() {
                 println!(
                     "random starts {deg} deg / {mm} mm: {within_half}/{sweep} with TREc_max < 0.5 mm (the peers' criterion), \
                      {within_twentieth}/{sweep} < 0.05 mm; worst {worst:.4} mm; median total {:.3} s",
-                    if times.is_empty() { f64::NAN } else { median(times) }
+                    if times.is_empty() {
+                        f64::NAN
+                    } else {
+                        median(times)
+                    }
                 );
             }
         }

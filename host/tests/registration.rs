@@ -9,7 +9,7 @@ use kerf_host::registration::{
     OuterTableRule, RegistrationError, StageTimes, outer_table, register,
 };
 use kerf_sim::phantom::{Layer, Phantom, PhantomParams, ScanParams};
-use nalgebra::{Point3, Rotation3, Unit, Vector3};
+use nalgebra::{Point3, Rotation3, Vector3};
 use std::sync::OnceLock;
 
 struct Case {
@@ -53,15 +53,6 @@ fn contour_error(c: &Case, estimate: &Rigid<Scan, Ct>) -> f64 {
 /// The truth moved by `deg` about a random axis through the scan centroid and `mm` along a random
 /// direction (both seeded).
 fn start(c: &Case, deg: f64, mm: f64, seed: u64) -> Rigid<Scan, Ct> {
-    let mut s = seed.wrapping_mul(0x2545_f491_4f6c_dd1d) | 1;
-    let mut next = || {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    };
-    let axis = Unit::new_normalize(Vector3::new(next(), next(), next()));
-    let dir = Vector3::new(next(), next(), next()).normalize();
     let centre = c
         .scan
         .vertices
@@ -69,9 +60,13 @@ fn start(c: &Case, deg: f64, mm: f64, seed: u64) -> Rigid<Scan, Ct> {
         .map(|p| c.truth.apply(p).coords)
         .sum::<Vector3<f64>>()
         / c.scan.vertices.len() as f64;
-    let r = Rotation3::from_axis_angle(&axis, deg.to_radians());
-    let delta: Rigid<Ct, Ct> = Rigid::from_parts(r, centre - r * centre + mm * dir);
-    delta * c.truth
+    Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+        c.truth.isometry(),
+        &Point3::from(centre),
+        deg,
+        mm,
+        seed,
+    ))
 }
 
 #[test]
