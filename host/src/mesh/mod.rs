@@ -1,9 +1,11 @@
 //! Triangle meshes and point sets in millimetres: the data type, loading and saving, hygiene.
 //!
+//! - [`adjacency`]: vertex-face and vertex-vertex connectivity;
 //! - [`io`]: STL, PLY and OBJ readers and writers with errors that name the file and the reason;
 //! - [`hygiene`]: merging duplicate vertices, dropping degenerate faces, keeping large components;
 //! - [`point_normals`]: normals of a point set without faces.
 
+pub mod adjacency;
 pub mod hygiene;
 pub mod io;
 mod ply;

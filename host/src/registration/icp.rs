@@ -19,6 +19,7 @@ use serde::Serialize;
 
 use crate::frames::{Ct, Rigid, Scan};
 use crate::mesh::TriMesh;
+use crate::mesh::adjacency::{Csr, vertex_faces};
 use crate::spatial::PointIndex;
 
 /// The target: the outer-table surface (vertices, triangles), indexed.
@@ -32,9 +33,7 @@ use crate::spatial::PointIndex;
 pub struct IcpTarget {
     mesh: TriMesh,
     faces: Vec<FaceFrame>,
-    /// Faces around each vertex, in CSR form.
-    ring_start: Vec<u32>,
-    ring_faces: Vec<u32>,
+    rings: Csr,
     index: PointIndex,
     spacing_mm: f64,
 }
@@ -135,21 +134,7 @@ impl IcpTarget {
         let faces = (0..mesh.faces.len())
             .map(|f| FaceFrame::new(mesh.triangle(f)))
             .collect();
-        let mut ring_start = vec![0u32; mesh.vertices.len() + 1];
-        for f in &mesh.faces {
-            f.iter().for_each(|&v| ring_start[v as usize + 1] += 1);
-        }
-        for i in 0..mesh.vertices.len() {
-            ring_start[i + 1] += ring_start[i];
-        }
-        let mut fill = ring_start.clone();
-        let mut ring_faces = vec![0u32; 3 * mesh.faces.len()];
-        for (fi, f) in mesh.faces.iter().enumerate() {
-            for &v in f {
-                ring_faces[fill[v as usize] as usize] = fi as u32;
-                fill[v as usize] += 1;
-            }
-        }
+        let rings = vertex_faces(&mesh);
         let mut edges: Vec<f64> = mesh
             .faces
             .iter()
@@ -160,8 +145,7 @@ impl IcpTarget {
         Some(Self {
             mesh,
             faces,
-            ring_start,
-            ring_faces,
+            rings,
             index,
             spacing_mm,
         })
@@ -180,11 +164,6 @@ impl IcpTarget {
     /// Median edge length of the target, mm.
     pub fn spacing_mm(&self) -> f64 {
         self.spacing_mm
-    }
-
-    fn ring(&self, v: u32) -> &[u32] {
-        &self.ring_faces
-            [self.ring_start[v as usize] as usize..self.ring_start[v as usize + 1] as usize]
     }
 
     /// The closest point on the target among faces whose normal is within the angle of
@@ -209,7 +188,8 @@ impl IcpTarget {
             }
         }
         let on_ring = |j: u32| {
-            self.ring(j)
+            self.rings
+                .row(j)
                 .iter()
                 .filter(|&&f| compatible(f))
                 .map(|&f| {

@@ -17,6 +17,7 @@ use nalgebra::{Point3, Rotation3, Unit, Vector3};
 use rayon::prelude::*;
 
 use crate::mesh::TriMesh;
+use crate::mesh::adjacency::vertex_neighbours;
 
 /// The reference rule: `(q - o) . n > 0` with `o` the vertex centroid.
 pub fn seed_rule(mesh: &TriMesh, normals: &[Vector3<f64>]) -> Vec<bool> {
@@ -266,9 +267,7 @@ pub fn visible_from_outside(
     let mut queue: std::collections::VecDeque<u32> = seeds.iter().copied().collect();
     while let Some(v) = queue.pop_front() {
         let label = verdict[v as usize];
-        for &w in
-            &neighbours.1[neighbours.0[v as usize] as usize..neighbours.0[v as usize + 1] as usize]
-        {
+        for &w in neighbours.row(v) {
             if verdict[w as usize].is_none() {
                 verdict[w as usize] = label;
                 queue.push_back(w);
@@ -283,32 +282,6 @@ pub fn visible_from_outside(
             known.unwrap_or_else(|| sees_outside(&grid, &mesh.vertices[v], &normals[v], params))
         })
         .collect())
-}
-
-/// Vertex adjacency over mesh edges in CSR form: (start offsets, neighbours).
-fn vertex_neighbours(mesh: &TriMesh) -> (Vec<u32>, Vec<u32>) {
-    let n = mesh.vertices.len();
-    let mut start = vec![0u32; n + 1];
-    for f in &mesh.faces {
-        for k in 0..3 {
-            start[f[k] as usize + 1] += 2;
-        }
-    }
-    for i in 0..n {
-        start[i + 1] += start[i];
-    }
-    let mut fill = start.clone();
-    let mut list = vec![0u32; start[n] as usize];
-    for f in &mesh.faces {
-        for k in 0..3 {
-            let v = f[k] as usize;
-            for w in [f[(k + 1) % 3], f[(k + 2) % 3]] {
-                list[fill[v] as usize] = w;
-                fill[v] += 1;
-            }
-        }
-    }
-    (start, list)
 }
 
 #[cfg(test)]
