@@ -49,26 +49,45 @@ pub fn vertex_faces(mesh: &TriMesh) -> Csr {
     Csr::build(mesh.vertices.len(), pairs)
 }
 
-/// The neighbours of each vertex along mesh edges, each once, in ascending order.
+/// The neighbours of each vertex along mesh edges, each once, in ascending order (built in
+/// parallel over blocks of vertices, then concatenated).
 pub fn vertex_neighbours(mesh: &TriMesh) -> Csr {
-    let pairs = mesh
-        .faces
-        .iter()
-        .flat_map(|f| (0..3).flat_map(move |k| [(f[k], f[(k + 1) % 3]), (f[(k + 1) % 3], f[k])]));
-    let mut csr = Csr::build(mesh.vertices.len(), pairs);
-    // Interior edges appear twice: sort and deduplicate each row in place.
-    let mut items = Vec::with_capacity(csr.items.len() / 2);
-    let mut start = vec![0u32; csr.rows() + 1];
-    for i in 0..csr.rows() {
-        let mut row = csr.row(i as u32).to_vec();
-        row.sort_unstable();
-        row.dedup();
-        items.extend_from_slice(&row);
-        start[i + 1] = items.len() as u32;
+    use rayon::prelude::*;
+    let faces = vertex_faces(mesh);
+    let n = mesh.vertices.len() as u32;
+    let block = (n / 32).max(1024);
+    let blocks: Vec<(Vec<u32>, Vec<u32>)> = (0..n.div_ceil(block))
+        .into_par_iter()
+        .map(|b| {
+            let (mut lengths, mut items, mut row) =
+                (Vec::new(), Vec::new(), Vec::with_capacity(32));
+            for v in b * block..((b + 1) * block).min(n) {
+                row.clear();
+                row.extend(
+                    faces
+                        .row(v)
+                        .iter()
+                        .flat_map(|&f| mesh.faces[f as usize])
+                        .filter(|&w| w != v),
+                );
+                row.sort_unstable();
+                row.dedup();
+                items.extend_from_slice(&row);
+                lengths.push(row.len() as u32);
+            }
+            (lengths, items)
+        })
+        .collect();
+    let mut start = Vec::with_capacity(n as usize + 1);
+    start.push(0u32);
+    let mut items = Vec::with_capacity(blocks.iter().map(|b| b.1.len()).sum());
+    for (lengths, block_items) in blocks {
+        for l in lengths {
+            start.push(start[start.len() - 1] + l);
+        }
+        items.extend_from_slice(&block_items);
     }
-    csr.items = items;
-    csr.start = start;
-    csr
+    Csr { start, items }
 }
 
 #[cfg(test)]
