@@ -141,7 +141,7 @@ fn main() {
             - cj["outer_contour_vertex_ids"][0].as_u64().unwrap_or(0)) as usize;
         for rule in [OuterTableRule::Visibility, OuterTableRule::Seed] {
             let mut times = kerf_host::registration::StageTimes::default();
-            let mask = kerf_host::registration::outer_table(&ct, rule, &mut times)
+            let mask = kerf_host::registration::select_outer_table(&ct, rule, &mut times)
                 .unwrap_or_else(|e| panic!("{e}"));
             let outer_lost = (0..nv).filter(|&i| !mask[i]).count();
             let inner_left = (nv..2 * nv).filter(|&i| mask[i]).count();

@@ -3,12 +3,14 @@
 //! Modules are grouped by domain; the `kerf` binary is a thin command-line layer over them.
 //! - [`frames`]: coordinate frames and frame-typed rigid transforms;
 //! - [`mesh`]: triangle meshes, their files and their hygiene;
+//! - [`calibration`]: tool-tip pivot calibration, sphere fitting, implant localization;
 //! - [`curvature`]: per-vertex mean curvature (cotangent Laplacian, quadric fit);
 //! - [`spatial`]: nearest-neighbour search;
 //! - [`registration`]: scan-to-CT registration (landmarks, outer table, robust ICP);
 //! - [`link_key`]: creating the pre-shared link key file.
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+pub mod calibration;
 pub mod curvature;
 pub mod frames;
 pub mod link_key;

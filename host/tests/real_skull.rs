@@ -12,7 +12,7 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::hygiene::keep_largest_components;
 use kerf_host::mesh::io::{LoadOptions, load};
 use kerf_host::registration::icp::IcpParams;
-use kerf_host::registration::{OuterTableRule, StageTimes, outer_table, register};
+use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
 use nalgebra::{Point3, Rotation3, Unit, Vector3};
 use parry3d_f64::query::{Ray, RayCast};
 use parry3d_f64::shape::TriMesh as ParryMesh;
@@ -99,7 +99,7 @@ fn outer_table_on_the_real_skullfix_skull_against_exact_visibility() {
     );
     let mut figures = Vec::new();
     for rule in [OuterTableRule::Visibility, OuterTableRule::Seed] {
-        let mask = outer_table(&ct, rule, &mut StageTimes::default()).unwrap();
+        let mask = select_outer_table(&ct, rule, &mut StageTimes::default()).unwrap();
         let inner_left = sample
             .iter()
             .zip(&truth)

@@ -6,7 +6,7 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::registration::icp::{IcpError, IcpParams, IcpTarget};
 use kerf_host::registration::landmarks::fit_rigid;
 use kerf_host::registration::{
-    OuterTableRule, RegistrationError, StageTimes, outer_table, register,
+    OuterTableRule, RegistrationError, StageTimes, register, select_outer_table,
 };
 use kerf_sim::phantom::{Layer, Phantom, PhantomParams, ScanParams};
 use nalgebra::{Point3, Rotation3, Vector3};
@@ -157,7 +157,7 @@ fn outer_table_rules_against_the_phantom_layers() {
         (OuterTableRule::Visibility, 0.005, 0.01),
         (OuterTableRule::Seed, 0.001, 0.001),
     ] {
-        let mask = outer_table(&c.ct, rule, &mut StageTimes::default()).unwrap();
+        let mask = select_outer_table(&c.ct, rule, &mut StageTimes::default()).unwrap();
         let count = |layer: Layer, kept: bool| {
             c.phantom
                 .layers

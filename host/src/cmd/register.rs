@@ -22,8 +22,8 @@ pub struct RegisterArgs {
     /// Intraoperative scan (mesh or point set).
     #[arg(long)]
     scan: PathBuf,
-    /// Landmark pairs for the initial pose (JSON: {"pairs": [{"name", "scan": [x,y,z], "ct": [x,y,z]}]},
-    /// each point in the unit of its model).
+    /// Landmark pairs for the initial pose: JSON `{"pairs": [{"name", "scan": [x, y, z], "ct": [x, y, z]}]}`,
+    /// each point in the unit of its model.
     #[arg(long, required_unless_present = "init", conflicts_with = "init")]
     landmarks: Option<PathBuf>,
     /// Initial scan -> CT transform instead of landmarks (a transform file written by `--out`).

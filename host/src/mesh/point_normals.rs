@@ -3,26 +3,11 @@
 //! that best fits the whole set. The orientation rule assumes what a cranial scan is: a patch of a
 //! convex surface seen from outside.
 
-use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
+use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
+use crate::calibration::sphere_fit::algebraic_centre;
 use crate::spatial::PointIndex;
-
-/// Centre of the least-squares sphere through `points` (algebraic fit), if determined.
-pub fn fit_sphere_centre(points: &[Point3<f64>]) -> Option<Point3<f64>> {
-    // |p|^2 = 2 c . p + (r^2 - |c|^2): linear in (c, d).
-    let mut a = Matrix4::<f64>::zeros();
-    let mut b = Vector4::<f64>::zeros();
-    let mean = points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / points.len().max(1) as f64;
-    for p in points {
-        let q = p.coords - mean;
-        let row = Vector4::new(2.0 * q.x, 2.0 * q.y, 2.0 * q.z, 1.0);
-        a += row * row.transpose();
-        b += row * q.norm_squared();
-    }
-    let x = a.lu().solve(&b)?;
-    Some(Point3::from(mean + Vector3::new(x[0], x[1], x[2])))
-}
 
 /// Unit normals for a point set (see the module documentation); zero where fewer than three
 /// neighbours exist.
@@ -30,7 +15,7 @@ pub fn estimate_point_normals(points: &[Point3<f64>], k: usize) -> Vec<Vector3<f
     let Ok(index) = PointIndex::new(points) else {
         return Vec::new();
     };
-    let centre = fit_sphere_centre(points);
+    let centre = algebraic_centre(points);
     points
         .par_iter()
         .map(|p| {
@@ -82,7 +67,7 @@ mod tests {
                 )
             })
             .collect();
-        let fitted = fit_sphere_centre(&points).unwrap();
+        let fitted = algebraic_centre(&points).unwrap();
         assert!((fitted.coords - centre).norm() < 1e-6);
         for (p, n) in points.iter().zip(estimate_point_normals(&points, 12)) {
             let radial = (p.coords - centre).normalize();

@@ -97,7 +97,7 @@ impl std::fmt::Display for RegistrationError {
 impl std::error::Error for RegistrationError {}
 
 /// Selects the outer table of `ct` by `rule`: one flag per CT vertex.
-pub fn outer_table(
+pub fn select_outer_table(
     ct: &TriMesh,
     rule: OuterTableRule,
     times: &mut StageTimes,
@@ -126,7 +126,7 @@ pub fn register(
     params: &IcpParams,
 ) -> Result<Registration, RegistrationError> {
     let mut times = StageTimes::default();
-    let mask = outer_table(ct, rule, &mut times).map_err(RegistrationError::Mesh)?;
+    let mask = select_outer_table(ct, rule, &mut times).map_err(RegistrationError::Mesh)?;
     let t = Instant::now();
     // The scan's own rim is left out: partial coverage and unreliable normals there would pull the
     // pose toward whatever lies beyond it (on the phantoms: the defect wall).

@@ -1,0 +1,138 @@
+//! Implant localization: fiducials whose centres are known in the implant frame are touched with
+//! the calibrated tool in the robot base frame; the paired-point fit gives `Implant -> Base` with
+//! its fiducial registration error. Each fiducial is a divot (or a sphere seated in the tool's ball
+//! tip), so the touched tool-tip position is the fiducial centre.
+
+use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
+
+use crate::frames::{Base, Implant};
+use crate::registration::landmarks::{PairedFit, PairedPointError, fit_rigid};
+
+/// One fiducial: its centre in the implant model and where the tool touched it in the base frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FiducialTouch {
+    /// The fiducial's name.
+    pub name: String,
+    /// Centre in the implant frame, mm.
+    pub implant: [f64; 3],
+    /// Tool-tip position when touching it, base frame, mm.
+    pub base: [f64; 3],
+}
+
+/// Why the implant could not be localized.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LocalizationError {
+    /// The paired-point fit failed (too few, collinear, non-finite).
+    Fit(PairedPointError),
+    /// The touches do not match the fiducials' layout (wrong order, missed divot, moved implant).
+    FreTooLarge {
+        /// RMS fiducial registration error, mm.
+        fre_rms_mm: f64,
+        /// Limit, mm.
+        limit_mm: f64,
+    },
+}
+
+impl std::fmt::Display for LocalizationError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LocalizationError::Fit(e) => write!(f, "implant localization: {e}"),
+            LocalizationError::FreTooLarge {
+                fre_rms_mm,
+                limit_mm,
+            } => write!(
+                f,
+                "implant localization refused: fiducial registration error {fre_rms_mm:.3} mm exceeds {limit_mm:.3} mm; \
+                 check the order of the touches and that the implant did not move"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for LocalizationError {}
+
+/// Localizes the implant from three or more fiducial touches; refuses an FRE above `max_fre_mm`.
+pub fn localize(
+    touches: &[FiducialTouch],
+    max_fre_mm: f64,
+) -> Result<PairedFit<Implant, Base>, LocalizationError> {
+    let implant: Vec<Point3<f64>> = touches.iter().map(|t| Point3::from(t.implant)).collect();
+    let base: Vec<Point3<f64>> = touches.iter().map(|t| Point3::from(t.base)).collect();
+    let fit = fit_rigid::<Implant, Base>(&implant, &base).map_err(LocalizationError::Fit)?;
+    if fit.fre_rms_mm > max_fre_mm {
+        return Err(LocalizationError::FreTooLarge {
+            fre_rms_mm: fit.fre_rms_mm,
+            limit_mm: max_fre_mm,
+        });
+    }
+    Ok(fit)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frames::Rigid;
+    use nalgebra::{Rotation3, Vector3};
+
+    fn touches(swap: bool) -> (Vec<FiducialTouch>, Rigid<Implant, Base>) {
+        let truth: Rigid<Implant, Base> = Rigid::from_parts(
+            Rotation3::from_euler_angles(0.1, 0.4, -1.0),
+            Vector3::new(650.0, -80.0, 230.0),
+        );
+        let centres = [
+            [0.0, 0.0, 0.0],
+            [60.0, 5.0, 2.0],
+            [10.0, 45.0, -3.0],
+            [40.0, 40.0, 8.0],
+        ];
+        let noise = [
+            [0.05, 0.0, 0.0],
+            [0.0, -0.05, 0.0],
+            [0.0, 0.0, 0.05],
+            [-0.03, 0.03, 0.0],
+        ];
+        let mut t: Vec<FiducialTouch> = centres
+            .iter()
+            .zip(noise)
+            .enumerate()
+            .map(|(i, (c, n))| FiducialTouch {
+                name: format!("F{i}"),
+                implant: *c,
+                base: (truth.apply(&Point3::from(*c)) + Vector3::from(n))
+                    .coords
+                    .into(),
+            })
+            .collect();
+        if swap {
+            let b = t[1].base;
+            t[1].base = t[2].base;
+            t[2].base = b;
+        }
+        (t, truth)
+    }
+
+    #[test]
+    fn recovers_the_implant_pose_with_its_fre() {
+        let (t, truth) = touches(false);
+        let fit = localize(&t, 0.5).unwrap();
+        let (deg, mm) = fit.transform.difference(&truth);
+        assert!(deg < 0.1 && mm < 0.1, "{deg} deg {mm} mm");
+        assert!(fit.fre_rms_mm > 0.0 && fit.fre_rms_mm < 0.1);
+    }
+
+    #[test]
+    fn touches_in_the_wrong_order_are_refused() {
+        let (t, _) = touches(true);
+        assert!(matches!(
+            localize(&t, 0.5),
+            Err(LocalizationError::FreTooLarge { .. })
+        ));
+        assert!(matches!(
+            localize(&t[..2], 0.5),
+            Err(LocalizationError::Fit(PairedPointError::TooFewPairs {
+                count: 2
+            }))
+        ));
+    }
+}
