@@ -4,6 +4,7 @@
 //! - [`frames`]: coordinate frames and frame-typed rigid transforms;
 //! - [`mesh`]: triangle meshes, their files and their hygiene;
 //! - [`calibration`]: tool-tip pivot calibration, sphere fitting, implant localization;
+//! - [`curve`]: the periodic closed curve through the defect contour;
 //! - [`curvature`]: per-vertex mean curvature (cotangent Laplacian, quadric fit);
 //! - [`spatial`]: nearest-neighbour search;
 //! - [`registration`]: scan-to-CT registration (landmarks, outer table, robust ICP);
@@ -12,6 +13,7 @@
 
 pub mod calibration;
 pub mod curvature;
+pub mod curve;
 pub mod frames;
 pub mod link_key;
 pub mod mesh;

@@ -1,0 +1,403 @@
+//! A smooth closed curve through the defect contour: periodic Fourier series, so the curve closes
+//! with no kink (the seed's degree-14 polynomial in theta does not).
+//!
+//! The contour's best-fit plane (PCA) gives a centroid, a normal and in-plane axes. When the contour
+//! is star-shaped about its centroid (its polar angle increases monotonically along it), the radius
+//! and the height above the plane are fitted as Fourier series in the polar angle theta: the
+//! seed's cylindrical coordinates (theta, r, h), made periodic. Otherwise (a concave, bean-shaped
+//! outline whose rays from the centroid cross it twice), the three coordinates are fitted as Fourier
+//! series in the normalized arc length, which is periodic too.
+//!
+//! The order `K` (harmonics 0..=K) is chosen by generalized cross-validation,
+//! `GCV(K) = N RSS / (N - (2K + 1))²`, minimized over `1 <= K <= min(40, N / 6)`: it trades the
+//! residual against the number of coefficients without a noise level given in advance.
+
+use nalgebra::{DMatrix, DVector, Point3, Vector3};
+use serde::Serialize;
+
+/// How the curve is parametrized.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Parametrization {
+    /// Radius and height as functions of the polar angle about the centroid.
+    PolarAngle,
+    /// x, y, z as functions of the normalized arc length.
+    ArcLength,
+}
+
+/// A fitted closed curve.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClosedCurve {
+    /// Centroid of the contour, mm.
+    pub centre: [f64; 3],
+    /// Unit normal of the best-fit plane.
+    pub normal: [f64; 3],
+    /// First in-plane axis.
+    pub axis_u: [f64; 3],
+    /// Second in-plane axis (`normal x axis_u`).
+    pub axis_v: [f64; 3],
+    /// The parametrization used.
+    pub parametrization: Parametrization,
+    /// Highest harmonic.
+    pub order: usize,
+    /// Fourier coefficients per fitted coordinate: `[a0, a1, b1, ..., aK, bK]`.
+    coefficients: Vec<Vec<f64>>,
+    /// RMS distance of the input points to their fitted positions, mm.
+    pub rms_mm: f64,
+    /// Largest such distance, mm.
+    pub max_mm: f64,
+}
+
+/// Why no curve was fitted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CurveError {
+    /// Fewer than 12 points.
+    TooFewPoints {
+        /// Given.
+        count: usize,
+    },
+    /// A coordinate is NaN or infinite.
+    NonFinite,
+}
+
+impl std::fmt::Display for CurveError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CurveError::TooFewPoints { count } => {
+                write!(
+                    f,
+                    "a closed curve needs at least 12 contour points, {count} given"
+                )
+            }
+            CurveError::NonFinite => f.write_str("a contour point is NaN or infinite"),
+        }
+    }
+}
+
+impl std::error::Error for CurveError {}
+
+/// `[1, cos t, sin t, ..., cos Kt, sin Kt]`.
+fn basis(t: f64, order: usize) -> Vec<f64> {
+    let mut row = Vec::with_capacity(2 * order + 1);
+    row.push(1.0);
+    for k in 1..=order {
+        let (s, c) = (k as f64 * t).sin_cos();
+        row.push(c);
+        row.push(s);
+    }
+    row
+}
+
+/// Derivative of the basis with respect to `t`.
+fn basis_derivative(t: f64, order: usize) -> Vec<f64> {
+    let mut row = Vec::with_capacity(2 * order + 1);
+    row.push(0.0);
+    for k in 1..=order {
+        let kf = k as f64;
+        let (s, c) = (kf * t).sin_cos();
+        row.push(-kf * s);
+        row.push(kf * c);
+    }
+    row
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Least-squares Fourier coefficients of each column of `values` over parameters `ts`, and the
+/// residual sum of squares summed over the columns.
+fn fit_series(ts: &[f64], values: &[Vec<f64>], order: usize) -> Option<(Vec<Vec<f64>>, f64)> {
+    let p = 2 * order + 1;
+    let a = DMatrix::from_fn(ts.len(), p, |i, j| basis(ts[i], order)[j]);
+    let svd = a.clone().svd(true, true);
+    let mut rss = 0.0;
+    let mut coefficients = Vec::new();
+    for column in values {
+        let b = DVector::from_column_slice(column);
+        let x = svd.solve(&b, 1e-10).ok()?;
+        rss += (&a * &x - &b).norm_squared();
+        coefficients.push(x.as_slice().to_vec());
+    }
+    Some((coefficients, rss))
+}
+
+/// Picks the order by GCV and returns it with its coefficients.
+fn fit_by_gcv(ts: &[f64], values: &[Vec<f64>]) -> Option<(usize, Vec<Vec<f64>>)> {
+    let n = ts.len();
+    let max_order = (n / 6).clamp(1, 40);
+    (1..=max_order)
+        .filter_map(|k| {
+            let (c, rss) = fit_series(ts, values, k)?;
+            let dof = n as f64 - (2 * k + 1) as f64;
+            (dof > 0.0).then(|| (k, c, n as f64 * rss / (dof * dof)))
+        })
+        .min_by(|a, b| a.2.total_cmp(&b.2))
+        .map(|(k, c, _)| (k, c))
+}
+
+impl ClosedCurve {
+    /// Fits a closed curve through contour points given in order around the contour.
+    pub fn fit(points: &[Point3<f64>]) -> Result<ClosedCurve, CurveError> {
+        if points.len() < 12 {
+            return Err(CurveError::TooFewPoints {
+                count: points.len(),
+            });
+        }
+        if !points
+            .iter()
+            .all(|p| p.coords.iter().all(|c| c.is_finite()))
+        {
+            return Err(CurveError::NonFinite);
+        }
+        let n = points.len() as f64;
+        let centre = points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
+        let cov = points
+            .iter()
+            .map(|p| (p.coords - centre) * (p.coords - centre).transpose())
+            .sum::<nalgebra::Matrix3<f64>>();
+        let eig = cov.symmetric_eigen();
+        let mut order: Vec<usize> = (0..3).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let axis_u: Vector3<f64> = eig.eigenvectors.column(order[0]).into_owned();
+        let mut normal: Vector3<f64> = eig.eigenvectors.column(order[2]).into_owned();
+        let mut axis_v = normal.cross(&axis_u);
+        // Orient the normal so that the points run counter-clockwise seen from its tip.
+        let local: Vec<[f64; 3]> = points
+            .iter()
+            .map(|p| {
+                let d = p.coords - centre;
+                [d.dot(&axis_u), d.dot(&axis_v), d.dot(&normal)]
+            })
+            .collect();
+        let signed_area: f64 = (0..local.len())
+            .map(|i| {
+                let (a, b) = (local[i], local[(i + 1) % local.len()]);
+                a[0] * b[1] - a[1] * b[0]
+            })
+            .sum();
+        let local: Vec<[f64; 3]> = if signed_area < 0.0 {
+            normal = -normal;
+            axis_v = -axis_v;
+            local.iter().map(|l| [l[0], -l[1], -l[2]]).collect()
+        } else {
+            local
+        };
+        let theta: Vec<f64> = local.iter().map(|l| l[1].atan2(l[0])).collect();
+        // Star-shaped: theta increases along the contour, wrapping once.
+        let steps: Vec<f64> = (0..theta.len())
+            .map(|i| {
+                let d = theta[(i + 1) % theta.len()] - theta[i];
+                (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+            })
+            .collect();
+        let star_shaped = steps.iter().all(|&d| d > 0.0)
+            && (steps.iter().sum::<f64>() - std::f64::consts::TAU).abs() < 1e-6;
+        let (parametrization, ts, values) = if star_shaped {
+            let r = local
+                .iter()
+                .map(|l| (l[0] * l[0] + l[1] * l[1]).sqrt())
+                .collect();
+            let h = local.iter().map(|l| l[2]).collect();
+            (Parametrization::PolarAngle, theta, vec![r, h])
+        } else {
+            let mut s = vec![0.0];
+            for i in 1..points.len() {
+                s.push(s[i - 1] + (points[i] - points[i - 1]).norm());
+            }
+            let total = s[s.len() - 1] + (points[0] - points[points.len() - 1]).norm();
+            let ts = s
+                .iter()
+                .map(|v| std::f64::consts::TAU * v / total)
+                .collect();
+            let cols = (0..3)
+                .map(|k| local.iter().map(|l| l[k]).collect())
+                .collect();
+            (Parametrization::ArcLength, ts, cols)
+        };
+        let (k, coefficients) = fit_by_gcv(&ts, &values).ok_or(CurveError::TooFewPoints {
+            count: points.len(),
+        })?;
+        let mut curve = ClosedCurve {
+            centre: centre.into(),
+            normal: normal.into(),
+            axis_u: axis_u.into(),
+            axis_v: axis_v.into(),
+            parametrization,
+            order: k,
+            coefficients,
+            rms_mm: 0.0,
+            max_mm: 0.0,
+        };
+        let errors: Vec<f64> = ts
+            .iter()
+            .zip(points)
+            .map(|(&t, p)| (curve.point(t) - p).norm())
+            .collect();
+        curve.rms_mm = (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+        curve.max_mm = errors.iter().copied().fold(0.0, f64::max);
+        Ok(curve)
+    }
+
+    fn frame(&self) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+        (
+            self.centre.into(),
+            self.axis_u.into(),
+            self.axis_v.into(),
+            self.normal.into(),
+        )
+    }
+
+    /// The point at parameter `t` (radians; period 2π).
+    pub fn point(&self, t: f64) -> Point3<f64> {
+        let (c, u, v, n) = self.frame();
+        let b = basis(t, self.order);
+        let local = match self.parametrization {
+            Parametrization::PolarAngle => {
+                let (r, h) = (
+                    dot(&b, &self.coefficients[0]),
+                    dot(&b, &self.coefficients[1]),
+                );
+                [r * t.cos(), r * t.sin(), h]
+            }
+            Parametrization::ArcLength => [0, 1, 2].map(|k| dot(&b, &self.coefficients[k])),
+        };
+        Point3::from(c + local[0] * u + local[1] * v + local[2] * n)
+    }
+
+    /// The derivative of the point with respect to `t`.
+    pub fn derivative(&self, t: f64) -> Vector3<f64> {
+        let (_, u, v, n) = self.frame();
+        let (b, db) = (basis(t, self.order), basis_derivative(t, self.order));
+        let local = match self.parametrization {
+            Parametrization::PolarAngle => {
+                let (r, dr) = (
+                    dot(&b, &self.coefficients[0]),
+                    dot(&db, &self.coefficients[0]),
+                );
+                let dh = dot(&db, &self.coefficients[1]);
+                let (s, c) = t.sin_cos();
+                [dr * c - r * s, dr * s + r * c, dh]
+            }
+            Parametrization::ArcLength => [0, 1, 2].map(|k| dot(&db, &self.coefficients[k])),
+        };
+        local[0] * u + local[1] * v + local[2] * n
+    }
+
+    /// Points at equal arc length `spacing_mm` apart (the last gap adjusted so the curve closes),
+    /// with their parameters, in the curve's counter-clockwise order.
+    pub fn sample(&self, spacing_mm: f64) -> Vec<(f64, Point3<f64>)> {
+        let dense = 20_000;
+        let ts: Vec<f64> = (0..=dense)
+            .map(|i| -std::f64::consts::PI + std::f64::consts::TAU * i as f64 / dense as f64)
+            .collect();
+        let pts: Vec<Point3<f64>> = ts.iter().map(|&t| self.point(t)).collect();
+        let mut length = vec![0.0];
+        for i in 1..pts.len() {
+            length.push(length[i - 1] + (pts[i] - pts[i - 1]).norm());
+        }
+        let total = length[length.len() - 1];
+        let count = (total / spacing_mm.max(1e-6)).round().max(3.0) as usize;
+        let mut out = Vec::with_capacity(count);
+        let mut j = 0;
+        for i in 0..count {
+            let target = total * i as f64 / count as f64;
+            while length[j + 1] < target {
+                j += 1;
+            }
+            let f = (target - length[j]) / (length[j + 1] - length[j]).max(1e-300);
+            let t = ts[j] + f * (ts[j + 1] - ts[j]);
+            out.push((t, self.point(t)));
+        }
+        out
+    }
+
+    /// Length of the curve, mm.
+    pub fn length_mm(&self) -> f64 {
+        let dense = 20_000;
+        (0..dense)
+            .map(|i| {
+                let t = std::f64::consts::TAU * i as f64 / dense as f64;
+                (self.point(t + std::f64::consts::TAU / dense as f64) - self.point(t)).norm()
+            })
+            .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::{PI, TAU};
+
+    /// A tilted, lobed outline with a bump in height, `n` points, deterministic noise.
+    fn lobed(n: usize, noise: f64) -> Vec<Point3<f64>> {
+        let tilt = nalgebra::Rotation3::from_euler_angles(0.3, -0.2, 0.7);
+        (0..n)
+            .map(|i| {
+                let t = -PI + TAU * i as f64 / n as f64;
+                let r = 30.0 * (1.0 + 0.12 * (3.0 * t).cos() + 0.05 * (5.0 * t + 0.4).sin());
+                let h = 2.0 * (2.0 * t).cos();
+                let jitter = noise * ((i as f64 * 12.9898).sin() * 43_758.545).fract();
+                Point3::from(
+                    tilt * Vector3::new((r + jitter) * t.cos(), (r + jitter) * t.sin(), h)
+                        + Vector3::new(100.0, -50.0, 20.0),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn star_shaped_outline_is_fitted_in_polar_angle_without_a_kink() {
+        let points = lobed(400, 0.05);
+        let c = ClosedCurve::fit(&points).unwrap();
+        assert_eq!(c.parametrization, Parametrization::PolarAngle);
+        assert!(c.order >= 5, "order {} misses the fifth harmonic", c.order);
+        assert!(c.rms_mm < 0.05, "rms {}", c.rms_mm);
+        // Closed and smooth across theta = +-pi: position and tangent agree on both sides.
+        let (a, b) = (c.point(PI - 1e-9), c.point(-PI + 1e-9));
+        assert!((a - b).norm() < 1e-6);
+        let (da, db) = (c.derivative(PI - 1e-9), c.derivative(-PI + 1e-9));
+        assert!((da - db).norm() < 1e-5 * da.norm());
+    }
+
+    #[test]
+    fn equal_arc_length_samples() {
+        let c = ClosedCurve::fit(&lobed(400, 0.0)).unwrap();
+        let samples = c.sample(0.5);
+        let gaps: Vec<f64> = (0..samples.len())
+            .map(|i| (samples[(i + 1) % samples.len()].1 - samples[i].1).norm())
+            .collect();
+        let (lo, hi) = gaps
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(l, h), &g| (l.min(g), h.max(g)));
+        assert!(lo > 0.49 && hi < 0.51, "gaps {lo}..{hi}");
+        assert!((gaps.iter().sum::<f64>() - c.length_mm()).abs() < 0.01);
+    }
+
+    #[test]
+    fn a_bean_shaped_outline_falls_back_to_arc_length() {
+        // A kidney: an ellipse whose top is pushed down past the centre by a smooth dent, so rays
+        // from the centroid cross the outline twice.
+        let n = 600;
+        let points: Vec<Point3<f64>> = (0..n)
+            .map(|i| {
+                let t = TAU * i as f64 / n as f64;
+                let dent = 28.0 * (-((t - PI / 2.0) / 0.7).powi(2)).exp();
+                Point3::new(30.0 * t.cos(), 20.0 * t.sin() - dent, 0.5 * t.sin())
+            })
+            .collect();
+        let c = ClosedCurve::fit(&points).unwrap();
+        assert_eq!(c.parametrization, Parametrization::ArcLength);
+        assert!(c.max_mm < 0.2, "max {}", c.max_mm);
+    }
+
+    #[test]
+    fn too_few_or_bad_points_are_refused() {
+        assert_eq!(
+            ClosedCurve::fit(&lobed(8, 0.0)).unwrap_err(),
+            CurveError::TooFewPoints { count: 8 }
+        );
+        let mut p = lobed(50, 0.0);
+        p[3].x = f64::NAN;
+        assert_eq!(ClosedCurve::fit(&p).unwrap_err(), CurveError::NonFinite);
+    }
+}
