@@ -7,6 +7,7 @@
 //! - [`curve`]: the periodic closed curve through the defect contour;
 //! - [`curvature`]: per-vertex mean curvature (cotangent Laplacian, quadric fit);
 //! - [`spatial`]: nearest-neighbour search;
+//! - [`toolpath`]: projection onto the implant and the bevelled, cutter-compensated path;
 //! - [`registration`]: scan-to-CT registration (landmarks, outer table, robust ICP);
 //! - [`link_key`]: creating the pre-shared link key file.
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -19,3 +20,4 @@ pub mod link_key;
 pub mod mesh;
 pub mod registration;
 pub mod spatial;
+pub mod toolpath;

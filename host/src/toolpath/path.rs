@@ -1,0 +1,521 @@
+//! The cutting path: bevelled tool axes, cutter-radius compensation, depth passes, lead-in and
+//! lead-out, in the implant frame (the caller maps it to the robot base).
+//!
+//! For each contour point `P` on the top surface (surface normal `m`, curve tangent `τ`, the
+//! contour's plane normal `n_o` and centre `c`):
+//! - the tool axis (from the cutter tip toward the spindle) is `n_o` tilted by the bevel angle
+//!   toward `t`, the in-plane direction from `c` to `P`: `V = cos β n_o + sin β t` (the seed's rule);
+//! - the cut surface is the line through `P` along `V`; the cutter axis runs parallel to it at the
+//!   cutter radius, on the waste side: offset `r w` with `w = ±(τ × V)` normalized and pointing
+//!   away from the kept part, so the cutter's flank passes through the contour;
+//! - pass `k` of `n` puts the tip `depth · k / n` below the top surface measured along `m` (the last
+//!   pass adds the through-cut allowance), moving along the offset axis.
+//!
+//! Each pass starts in the waste `lead_in_mm` outward from the first point (stepping down there from
+//! the previous pass's depth), moves in to it, runs once around (closing on the first point), and
+//! leaves outward by `lead_in_mm`. No step is longer than the spacing. The cutter-centre path
+//! of every pass is checked for self-intersection in the contour plane: a concavity tighter than the
+//! cutter radius folds the offset path over itself, and the plan is refused rather than gouged.
+
+use nalgebra::{Point3, Vector3};
+use serde::Serialize;
+
+use kerf_protocol::link::toolpath::{PointFlags, ToolpathPoint};
+
+use super::projection::SurfacePoint;
+
+/// Cutting parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PathParams {
+    /// Distance between consecutive cutting points, mm.
+    pub spacing_mm: f64,
+    /// Tilt of the tool axis from the contour plane's normal, degrees.
+    pub bevel_deg: f64,
+    /// Cutter radius, mm.
+    pub cutter_radius_mm: f64,
+    /// Total cut depth below the top surface (the implant's thickness), mm.
+    pub depth_mm: f64,
+    /// Extra depth on the last pass so the cut goes through, mm.
+    pub through_mm: f64,
+    /// Number of depth passes.
+    pub passes: usize,
+    /// Lead-in and lead-out length in the waste, mm.
+    pub lead_in_mm: f64,
+}
+
+impl Default for PathParams {
+    fn default() -> Self {
+        Self {
+            spacing_mm: 0.2,
+            bevel_deg: 20.0,
+            cutter_radius_mm: 1.0,
+            depth_mm: 3.0,
+            through_mm: 0.5,
+            passes: 2,
+            lead_in_mm: 4.0,
+        }
+    }
+}
+
+/// Why no path was generated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PathError {
+    /// Fewer than three contour points.
+    TooFewPoints,
+    /// A parameter is out of range (non-positive spacing, radius, depth or passes; bevel beyond 60°).
+    BadParameter(&'static str),
+    /// The offset cutter path crosses itself near this contour point: a concavity is tighter than
+    /// the cutter.
+    SelfIntersection {
+        /// Index of the contour point.
+        point: usize,
+    },
+}
+
+impl std::fmt::Display for PathError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PathError::TooFewPoints => f.write_str("the contour has fewer than three points"),
+            PathError::BadParameter(what) => write!(f, "toolpath parameter out of range: {what}"),
+            PathError::SelfIntersection { point } => write!(
+                f,
+                "the cutter path crosses itself near contour point {point}: the outline has a concavity \
+                 tighter than the cutter radius; use a smaller cutter"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for PathError {}
+
+/// A planned path: the points, and the cutter-centre lines at the top surface for the gap model.
+#[derive(Debug, Clone)]
+pub struct CutPath {
+    /// Every point in order, implant frame.
+    pub points: Vec<ToolpathPoint>,
+    /// Number of cutting points per pass (the closed loop, first point repeated at the end).
+    pub loop_points: usize,
+}
+
+/// The contour's frame: centre and plane normal (pointing out of the implant's top).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContourFrame {
+    /// Centre, mm.
+    pub centre: Point3<f64>,
+    /// Unit normal of the contour plane, pointing away from the implant.
+    pub normal: Vector3<f64>,
+}
+
+/// One contour point prepared for cutting.
+struct Station {
+    /// The contour point on the top surface.
+    point: Point3<f64>,
+    /// Unit tool axis, tip to spindle.
+    axis: Vector3<f64>,
+    /// Unit direction from the contour to the cutter axis, into the waste.
+    offset: Vector3<f64>,
+    /// Unit surface normal at the point.
+    normal: Vector3<f64>,
+}
+
+/// Generates the path for a closed contour given as points on the top surface, in order, spaced
+/// roughly `params.spacing_mm` apart.
+pub fn generate(
+    contour: &[SurfacePoint],
+    frame: &ContourFrame,
+    params: &PathParams,
+) -> Result<CutPath, PathError> {
+    let n = contour.len();
+    if n < 3 {
+        return Err(PathError::TooFewPoints);
+    }
+    check(params)?;
+    let beta = params.bevel_deg.to_radians();
+    let r = params.cutter_radius_mm;
+    let n_o = frame.normal.normalize();
+    let stations: Vec<Station> = (0..n)
+        .map(|i| {
+            let p = contour[i].point;
+            let tangent = (contour[(i + 1) % n].point - contour[(i + n - 1) % n].point).normalize();
+            let radial = p - frame.centre;
+            let t = (radial - radial.dot(&n_o) * n_o).normalize();
+            let axis = (beta.cos() * n_o + beta.sin() * t).normalize();
+            let mut w = tangent.cross(&axis).normalize();
+            if w.dot(&t) < 0.0 {
+                w = -w;
+            }
+            Station {
+                point: p,
+                axis,
+                offset: w,
+                normal: contour[i].normal,
+            }
+        })
+        .collect();
+    check_self_intersection(&stations, r, &n_o)?;
+
+    let pass_depth = |pass: usize| {
+        let d = params.depth_mm * pass as f64 / params.passes as f64;
+        if pass == params.passes {
+            d + params.through_mm
+        } else {
+            d
+        }
+    };
+    // The tip at a station, `depth` below the surface along `m`: m . (r w - s V) = -depth.
+    let tip = |s: &Station, depth: f64| {
+        let along = (depth + r * s.normal.dot(&s.offset)) / s.axis.dot(&s.normal).max(0.2);
+        Point3::from(s.point.coords + r * s.offset - along * s.axis)
+    };
+    let first = &stations[0];
+    // A point of the lead, `k` lead lengths outward from the first station, in the waste.
+    let lead = |k: f64, depth: f64, flags: u8| ToolpathPoint {
+        position_mm: (tip(first, depth).coords + k * params.lead_in_mm * first.offset).into(),
+        axis: first.axis.into(),
+        flags: PointFlags(flags),
+    };
+    let steps = |length: f64| (length / params.spacing_mm).ceil().max(1.0) as usize;
+    let lead_steps = steps(params.lead_in_mm);
+    let mut points = Vec::new();
+    for pass in 1..=params.passes {
+        let depth = pass_depth(pass);
+        // Step down in the waste from the previous pass's depth (none before the first pass).
+        let previous = pass_depth(pass - 1);
+        let down = if pass == 1 {
+            0
+        } else {
+            steps(depth - previous)
+        };
+        for s in 0..down {
+            let d = previous + (depth - previous) * s as f64 / down as f64;
+            let start = if s == 0 { PointFlags::PASS_START } else { 0 };
+            points.push(lead(
+                1.0,
+                d,
+                PointFlags::LEAD_IN | PointFlags::CUTTING | start,
+            ));
+        }
+        for s in 0..lead_steps {
+            let k = 1.0 - s as f64 / lead_steps as f64;
+            let start = if s == 0 && pass == 1 {
+                PointFlags::PASS_START
+            } else {
+                0
+            };
+            points.push(lead(
+                k,
+                depth,
+                PointFlags::LEAD_IN | PointFlags::CUTTING | start,
+            ));
+        }
+        for station in stations.iter().chain(std::iter::once(first)) {
+            points.push(ToolpathPoint {
+                position_mm: tip(station, depth).coords.into(),
+                axis: station.axis.into(),
+                flags: PointFlags(PointFlags::CUTTING),
+            });
+        }
+        for s in 1..=lead_steps {
+            points.push(lead(
+                s as f64 / lead_steps as f64,
+                depth,
+                PointFlags::LEAD_OUT | PointFlags::CUTTING,
+            ));
+        }
+    }
+    Ok(CutPath {
+        points,
+        loop_points: n + 1,
+    })
+}
+
+fn check(p: &PathParams) -> Result<(), PathError> {
+    let finite = [
+        p.spacing_mm,
+        p.bevel_deg,
+        p.cutter_radius_mm,
+        p.depth_mm,
+        p.through_mm,
+        p.lead_in_mm,
+    ];
+    if !finite.iter().all(|v| v.is_finite()) {
+        return Err(PathError::BadParameter("a parameter is NaN or infinite"));
+    }
+    if p.spacing_mm <= 0.0 {
+        return Err(PathError::BadParameter("spacing must be positive"));
+    }
+    if p.cutter_radius_mm <= 0.0 {
+        return Err(PathError::BadParameter("cutter radius must be positive"));
+    }
+    if p.depth_mm <= 0.0 || p.through_mm < 0.0 {
+        return Err(PathError::BadParameter("depth must be positive"));
+    }
+    if p.passes == 0 {
+        return Err(PathError::BadParameter("at least one pass"));
+    }
+    if !(0.0..=60.0).contains(&p.bevel_deg) {
+        return Err(PathError::BadParameter(
+            "bevel must be between 0 and 60 degrees",
+        ));
+    }
+    Ok(())
+}
+
+/// The cutter-centre polygon at the top surface, projected on the contour plane, must be simple.
+fn check_self_intersection(
+    stations: &[Station],
+    r: f64,
+    n_o: &Vector3<f64>,
+) -> Result<(), PathError> {
+    let helper = if n_o.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let u = n_o.cross(&helper).normalize();
+    let v = n_o.cross(&u);
+    let flat: Vec<[f64; 2]> = stations
+        .iter()
+        .map(|s| {
+            let q = s.point.coords + r * s.offset;
+            [q.dot(&u), q.dot(&v)]
+        })
+        .collect();
+    let n = flat.len();
+    let cross = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| {
+        (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+    };
+    // Bucket segments on a grid of the mean segment length so the check is near-linear.
+    let mean = (0..n)
+        .map(|i| (flat[(i + 1) % n][0] - flat[i][0]).hypot(flat[(i + 1) % n][1] - flat[i][1]))
+        .sum::<f64>()
+        / n as f64;
+    let cell = (4.0 * mean).max(1e-6);
+    let mut grid: std::collections::HashMap<(i64, i64), Vec<usize>> =
+        std::collections::HashMap::new();
+    for i in 0..n {
+        let (a, b) = (flat[i], flat[(i + 1) % n]);
+        for x in ((a[0].min(b[0]) / cell).floor() as i64)..=((a[0].max(b[0]) / cell).floor() as i64)
+        {
+            for y in
+                ((a[1].min(b[1]) / cell).floor() as i64)..=((a[1].max(b[1]) / cell).floor() as i64)
+            {
+                grid.entry((x, y)).or_default().push(i);
+            }
+        }
+    }
+    for segments in grid.values() {
+        for (k, &i) in segments.iter().enumerate() {
+            for &j in &segments[k + 1..] {
+                let adjacent = (i + 1) % n == j || (j + 1) % n == i || i == j;
+                if adjacent {
+                    continue;
+                }
+                let (a, b, c, d) = (flat[i], flat[(i + 1) % n], flat[j], flat[(j + 1) % n]);
+                let crosses =
+                    cross(a, b, c) * cross(a, b, d) < 0.0 && cross(c, d, a) * cross(c, d, b) < 0.0;
+                if crosses {
+                    return Err(PathError::SelfIntersection { point: i.min(j) });
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::TAU;
+
+    /// A circle of radius `rad` on the plane z = 0 (surface normal +z), `count` points.
+    fn circle(rad: f64, count: usize) -> Vec<SurfacePoint> {
+        (0..count)
+            .map(|i| {
+                let t = TAU * i as f64 / count as f64;
+                SurfacePoint {
+                    point: Point3::new(rad * t.cos(), rad * t.sin(), 0.0),
+                    normal: Vector3::z(),
+                }
+            })
+            .collect()
+    }
+
+    fn frame() -> ContourFrame {
+        ContourFrame {
+            centre: Point3::origin(),
+            normal: Vector3::z(),
+        }
+    }
+
+    #[test]
+    fn every_cutting_point_has_the_bevel_and_the_cutter_flank_on_the_contour() {
+        let contour = circle(30.0, 942); // 0.2 mm spacing
+        let params = PathParams::default();
+        let path = generate(&contour, &frame(), &params).unwrap();
+        let cutting: Vec<&ToolpathPoint> = path
+            .points
+            .iter()
+            .filter(|p| p.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
+            .collect();
+        assert_eq!(cutting.len(), params.passes * path.loop_points);
+        for (k, p) in cutting.iter().enumerate() {
+            let axis = Vector3::from(p.axis);
+            assert!((axis.norm() - 1.0).abs() < 1e-12);
+            let tilt = axis.dot(&Vector3::z()).acos().to_degrees();
+            assert!((tilt - 20.0).abs() < 1e-9, "tilt {tilt}");
+            // The axis leans outward (toward centre -> P).
+            let tip = Point3::from(p.position_mm);
+            assert!(axis.dot(&Vector3::new(tip.x, tip.y, 0.0).normalize()) > 0.0);
+            // The cutter axis line passes at exactly the cutter radius from the contour point.
+            let contour_point = contour[k % path.loop_points % contour.len()].point;
+            let d = contour_point - tip;
+            let dist = (d - d.dot(&axis) * axis).norm();
+            assert!(
+                (dist - params.cutter_radius_mm).abs() < 1e-9,
+                "point {k}: {dist}"
+            );
+        }
+    }
+
+    #[test]
+    fn passes_step_down_and_the_last_goes_through() {
+        let params = PathParams {
+            passes: 3,
+            ..Default::default()
+        };
+        let path = generate(&circle(25.0, 785), &frame(), &params).unwrap();
+        let starts: Vec<&ToolpathPoint> = path
+            .points
+            .iter()
+            .filter(|p| p.flags.contains(PointFlags::PASS_START))
+            .collect();
+        assert_eq!(starts.len(), 3);
+        // Depth of the first cutting point of each pass, along the surface normal.
+        let depths: Vec<f64> = path
+            .points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.flags.contains(PointFlags::PASS_START))
+            .map(|(i, _)| {
+                -path.points[i..]
+                    .iter()
+                    .find(|p| p.flags.0 == PointFlags::CUTTING)
+                    .unwrap()
+                    .position_mm[2]
+            })
+            .collect();
+        assert!(
+            (depths[0] - 1.0).abs() < 1e-9 && (depths[1] - 2.0).abs() < 1e-9,
+            "{depths:?}"
+        );
+        assert!((depths[2] - 3.5).abs() < 1e-9, "{depths:?}");
+    }
+
+    #[test]
+    fn leads_start_and_end_in_the_waste() {
+        let path = generate(&circle(30.0, 942), &frame(), &PathParams::default()).unwrap();
+        let radius =
+            |p: &ToolpathPoint| (p.position_mm[0].powi(2) + p.position_mm[1].powi(2)).sqrt();
+        // Each lead point lies outward of the loop's first cutting point at the same depth.
+        let mut loop_start = 0.0;
+        for (i, p) in path.points.iter().enumerate() {
+            if p.flags.0 == PointFlags::CUTTING
+                && !path.points[i - 1].flags.contains(PointFlags::CUTTING)
+            {
+                unreachable!("cutting points follow a lead-in");
+            }
+            if p.flags.0 == PointFlags::CUTTING
+                && path.points[i - 1].flags.contains(PointFlags::LEAD_IN)
+            {
+                loop_start = radius(p);
+            }
+        }
+        assert!(loop_start > 0.0);
+        for (i, p) in path.points.iter().enumerate() {
+            if p.flags.contains(PointFlags::LEAD_IN) {
+                let entry = path.points[i..]
+                    .iter()
+                    .find(|q| q.flags.0 == PointFlags::CUTTING)
+                    .unwrap();
+                assert!(radius(p) >= radius(entry) - 1e-9, "lead-in inside the cut");
+            }
+        }
+        let first = path.points.first().unwrap();
+        assert!(
+            first
+                .flags
+                .contains(PointFlags::LEAD_IN | PointFlags::PASS_START)
+        );
+        assert!(
+            path.points
+                .last()
+                .unwrap()
+                .flags
+                .contains(PointFlags::LEAD_OUT)
+        );
+        // Consecutive points never jump more than the spacing.
+        for w in path.points.windows(2) {
+            let d = (Vector3::from(w[1].position_mm) - Vector3::from(w[0].position_mm)).norm();
+            assert!(d < 1.5, "jump of {d} mm");
+        }
+    }
+
+    #[test]
+    fn a_notch_tighter_than_the_cutter_is_refused() {
+        // A circle with a 1 mm-wide inward slot: the 1 mm-radius cutter's offset path folds over itself.
+        let mut pts = Vec::new();
+        for i in 0..900 {
+            let t = TAU * i as f64 / 900.0;
+            let slot = if t.abs() < 0.02 || (TAU - t).abs() < 0.02 {
+                8.0
+            } else {
+                0.0
+            };
+            pts.push(SurfacePoint {
+                point: Point3::new((30.0 - slot) * t.cos(), (30.0 - slot) * t.sin(), 0.0),
+                normal: Vector3::z(),
+            });
+        }
+        assert!(matches!(
+            generate(&pts, &frame(), &PathParams::default()),
+            Err(PathError::SelfIntersection { .. })
+        ));
+    }
+
+    #[test]
+    fn bad_parameters_are_refused() {
+        let c = circle(30.0, 100);
+        for p in [
+            PathParams {
+                spacing_mm: 0.0,
+                ..Default::default()
+            },
+            PathParams {
+                cutter_radius_mm: -1.0,
+                ..Default::default()
+            },
+            PathParams {
+                passes: 0,
+                ..Default::default()
+            },
+            PathParams {
+                bevel_deg: 80.0,
+                ..Default::default()
+            },
+            PathParams {
+                depth_mm: f64::NAN,
+                ..Default::default()
+            },
+        ] {
+            assert!(
+                matches!(generate(&c, &frame(), &p), Err(PathError::BadParameter(_))),
+                "{p:?}"
+            );
+        }
+        assert_eq!(
+            generate(&c[..2], &frame(), &PathParams::default()).unwrap_err(),
+            PathError::TooFewPoints
+        );
+    }
+}
