@@ -4,6 +4,7 @@
 //! - [`frames`]: coordinate frames and frame-typed rigid transforms;
 //! - [`mesh`]: triangle meshes, their files and their hygiene;
 //! - [`calibration`]: tool-tip pivot calibration, sphere fitting, implant localization;
+//! - [`contour`]: the defect's outer edge from the registered scan and the intact CT;
 //! - [`curve`]: the periodic closed curve through the defect contour;
 //! - [`curvature`]: per-vertex mean curvature (cotangent Laplacian, quadric fit);
 //! - [`spatial`]: nearest-neighbour search;
@@ -13,6 +14,7 @@
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 pub mod calibration;
+pub mod contour;
 pub mod curvature;
 pub mod curve;
 pub mod frames;

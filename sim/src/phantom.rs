@@ -54,6 +54,18 @@ pub struct PhantomParams {
     pub edge_mm: f64,
 }
 
+impl PhantomParams {
+    /// The same skull without its defect (a pinhole of 0.5 mm stands for none): the preoperative
+    /// CT of single-stage surgery, where the defect is made in the operating room. Every random
+    /// draw is the same, so bumps and defect axis match the defective phantom of these parameters.
+    pub fn intact(&self) -> Self {
+        Self {
+            defect_radius_mm: 0.5,
+            ..self.clone()
+        }
+    }
+}
+
 impl Default for PhantomParams {
     fn default() -> Self {
         Self {
@@ -297,7 +309,7 @@ impl Phantom {
                 m0
             } else {
                 let theta_mid = outline.theta0 + s * (PI - outline.theta0);
-                ((TAU * theta_mid.sin() / h).round() as usize).clamp(6, m0.max(6) * 4)
+                ((TAU * theta_mid.sin() / h).round() as usize).max(6)
             };
             let offset = if i % 2 == 1 { 0.5 } else { 0.0 };
             let mut ring = Vec::with_capacity(m);
@@ -391,17 +403,127 @@ impl Phantom {
             .collect()
     }
 
-    /// Simulates a scan of the outer surface around the defect (see [`ScanParams`]); returns it in
-    /// the scan frame with the true transform.
+    /// Simulates a scan of the outer surface around the defect, the defect itself left out (as
+    /// the peer harness does); returns it in the scan frame with the true transform.
     pub fn scan(&self, params: &ScanParams) -> Scan {
         let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
-        let noise = Normal::new(0.0, params.noise_mm.max(0.0))
-            .unwrap_or_else(|_| unreachable!("sigma >= 0"));
+        let (points, faces, _) = self.outer_rings(params, &mut rng);
+        let dirs: Vec<Vector3<f64>> = points.iter().map(|p| p.normalize()).collect();
+        let keep: Vec<bool> = points
+            .iter()
+            .zip(&dirs)
+            .map(|(p, u)| {
+                (p - self.defect_centre.coords).norm() <= params.patch_radius_mm
+                    && !self.outline.inside(u)
+            })
+            .collect();
+        finish(points, faces, &keep, params, &mut rng)
+    }
+
+    /// Simulates a scan of an open defect, as in single-stage surgery: the outer surface around
+    /// the defect, the defect wall down to the bone's thickness, and the floor (dura on the inner
+    /// table's surface) inside it, one connected mesh. Use it with the intact skull
+    /// ([`PhantomParams::intact`]) as the CT.
+    pub fn defect_scan(&self, params: &ScanParams) -> Scan {
+        let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
+        let r = self.cranium.radius(&self.outline.axis);
+        let h = params.spacing_mm / r;
+        let t = self.params.thickness_mm;
+        let below =
+            |u: &Vector3<f64>, depth: f64| self.cranium.point(u) - depth * self.cranium.normal(u);
+        let columns = ((TAU * self.outline.theta0.sin() * 1.2 / h).round() as usize).max(24);
+        let psis: Vec<f64> = (0..columns)
+            .map(|j| -PI + TAU * j as f64 / columns as f64)
+            .collect();
+        let mut points: Vec<Vector3<f64>> = vec![below(&self.outline.axis, t)];
+        let mut faces = Vec::new();
+        let mut previous: Vec<(f64, u32)> = Vec::new();
+        // Floor rings from the centre out to the outline, at the bone's depth.
+        let floor_rings = ((self.outline.theta0 / h).round() as usize).max(2);
+        for i in 1..=floor_rings {
+            let s = i as f64 / floor_rings as f64;
+            let m = if i == floor_rings {
+                columns
+            } else {
+                ((columns as f64 * s).round() as usize).max(6)
+            };
+            let ring: Vec<(f64, u32)> = (0..m)
+                .map(|j| {
+                    let psi = if i == floor_rings {
+                        psis[j]
+                    } else {
+                        -PI + TAU * (j as f64 + 0.5 * (i % 2) as f64) / m as f64
+                    };
+                    points.push(below(
+                        &self.outline.direction(s * self.outline.theta_b(psi), psi),
+                        t,
+                    ));
+                    (psi, points.len() as u32 - 1)
+                })
+                .collect();
+            if previous.is_empty() {
+                for k in 0..ring.len() {
+                    faces.push([0, ring[k].1, ring[(k + 1) % ring.len()].1]);
+                }
+            } else {
+                zip_rings(&previous, &ring, &mut faces);
+            }
+            previous = ring;
+        }
+        let radial = |c: &Vector3<f64>| c.normalize();
+        orient(&points, &mut faces, radial);
+        // Wall rows up to the rim, in the outline's columns; the wall faces the defect's axis.
+        let floor_faces = faces.len();
+        let rows = ((t / params.spacing_mm).round() as usize).max(2);
+        for k in 1..=rows {
+            let depth = t * (1.0 - k as f64 / rows as f64);
+            let ring: Vec<(f64, u32)> = psis
+                .iter()
+                .map(|&psi| {
+                    points.push(below(
+                        &self.outline.direction(self.outline.theta_b(psi), psi),
+                        depth,
+                    ));
+                    (psi, points.len() as u32 - 1)
+                })
+                .collect();
+            zip_rings(&previous, &ring, &mut faces);
+            previous = ring;
+        }
+        let axis = self.outline.axis;
+        orient(&points, &mut faces[floor_faces..], |c| {
+            -(c - c.dot(&axis) * axis)
+        });
+        // The outer surface from the rim outward.
+        let base = points.len() as u32;
+        let (outer, outer_faces, first) = self.outer_rings(params, &mut rng);
+        let first: Vec<(f64, u32)> = first.into_iter().map(|(psi, i)| (psi, i + base)).collect();
+        let seam = faces.len();
+        zip_rings(&previous, &first, &mut faces);
+        points.extend(outer.iter().copied());
+        orient(&points, &mut faces[seam..], radial);
+        faces.extend(outer_faces.iter().map(|f| f.map(|i| i + base)));
+        let keep: Vec<bool> = points
+            .iter()
+            .map(|p| (p - self.defect_centre.coords).norm() <= params.patch_radius_mm + t)
+            .collect();
+        finish(points, faces, &keep, params, &mut rng)
+    }
+
+    /// Polar rings of the outer surface from the outline outward (from a random sub-step past it),
+    /// each with as many points as its circumference needs; returns the points (CT frame, no
+    /// noise), the outward faces and the first ring.
+    #[allow(clippy::type_complexity)]
+    fn outer_rings(
+        &self,
+        params: &ScanParams,
+        rng: &mut ChaCha8Rng,
+    ) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>, Vec<(f64, u32)>) {
         let r = self.cranium.radius(&self.outline.axis);
         let h = params.spacing_mm / r;
         let theta_max = 2.0 * (params.patch_radius_mm / (2.0 * r)).asin().min(PI / 2.0) + 4.0 * h;
         let rings = ((theta_max - self.outline.theta0) / h).ceil().max(2.0) as usize;
-        let start = rng.random_range(0.0..1.0);
+        let sub_step = rng.random_range(0.0..1.0);
         let mut dirs = Vec::new();
         let mut members: Vec<Vec<(f64, u32)>> = Vec::new();
         for i in 0..rings {
@@ -411,7 +533,7 @@ impl Phantom {
             let mut ring = Vec::with_capacity(m);
             for j in 0..m {
                 let psi = -PI + TAU * (j as f64 + offset) / m as f64;
-                let theta = self.outline.theta_b(psi) + (i as f64 + start) * h;
+                let theta = self.outline.theta_b(psi) + (i as f64 + sub_step) * h;
                 ring.push((psi, dirs.len() as u32));
                 dirs.push(self.outline.direction(theta, psi));
             }
@@ -423,42 +545,41 @@ impl Phantom {
         }
         let points: Vec<Vector3<f64>> = dirs.iter().map(|u| self.cranium.point(u)).collect();
         orient(&points, &mut faces, |c| c.normalize());
-        let keep: Vec<bool> = points
-            .iter()
-            .zip(&dirs)
-            .map(|(p, u)| {
-                (p - self.defect_centre.coords).norm() <= params.patch_radius_mm
-                    && !self.outline.inside(u)
-            })
-            .collect();
-        let mut index = vec![u32::MAX; points.len()];
-        let mut kept = Vec::new();
-        for (i, p) in points.iter().enumerate().filter(|(i, _)| keep[*i]) {
-            index[i] = kept.len() as u32;
-            let jitter = Vector3::new(
-                noise.sample(&mut rng),
-                noise.sample(&mut rng),
-                noise.sample(&mut rng),
-            );
-            kept.push(p + jitter);
-        }
-        let faces: Vec<[u32; 3]> = faces
-            .iter()
-            .map(|f| f.map(|i| index[i as usize]))
-            .filter(|f| f.iter().all(|&i| i != u32::MAX))
-            .collect();
+        let first = members.into_iter().next().unwrap_or_default();
+        (points, faces, first)
+    }
+}
 
-        let angle = rng.random_range(0.5..=1.0) * params.max_rotation_deg.to_radians();
-        let rotation =
-            Rotation3::from_axis_angle(&Unit::new_normalize(random_unit(&mut rng)), angle);
-        let translation =
-            random_unit(&mut rng) * rng.random_range(0.5..=1.0) * params.max_translation_mm;
-        let ct_to_scan = nalgebra::Isometry3::from_parts(translation.into(), rotation.into());
-        Scan {
-            vertices: kept.iter().map(|p| ct_to_scan * Point3::from(*p)).collect(),
-            faces,
-            ct_to_scan,
-        }
+/// Crops to `keep`, adds the noise, draws the true pose and maps into the scan frame.
+fn finish(
+    points: Vec<Vector3<f64>>,
+    faces: Vec<[u32; 3]>,
+    keep: &[bool],
+    params: &ScanParams,
+    rng: &mut ChaCha8Rng,
+) -> Scan {
+    let noise =
+        Normal::new(0.0, params.noise_mm.max(0.0)).unwrap_or_else(|_| unreachable!("sigma >= 0"));
+    let mut index = vec![u32::MAX; points.len()];
+    let mut kept = Vec::new();
+    for (i, p) in points.iter().enumerate().filter(|(i, _)| keep[*i]) {
+        index[i] = kept.len() as u32;
+        let jitter = Vector3::new(noise.sample(rng), noise.sample(rng), noise.sample(rng));
+        kept.push(p + jitter);
+    }
+    let faces: Vec<[u32; 3]> = faces
+        .iter()
+        .map(|f| f.map(|i| index[i as usize]))
+        .filter(|f| f.iter().all(|&i| i != u32::MAX))
+        .collect();
+    let angle = rng.random_range(0.5..=1.0) * params.max_rotation_deg.to_radians();
+    let rotation = Rotation3::from_axis_angle(&Unit::new_normalize(random_unit(rng)), angle);
+    let translation = random_unit(rng) * rng.random_range(0.5..=1.0) * params.max_translation_mm;
+    let ct_to_scan = nalgebra::Isometry3::from_parts(translation.into(), rotation.into());
+    Scan {
+        vertices: kept.iter().map(|p| ct_to_scan * Point3::from(*p)).collect(),
+        faces,
+        ct_to_scan,
     }
 }
 
@@ -568,6 +689,92 @@ mod tests {
             (volume - expected).abs() / expected < 0.05,
             "{volume} vs {expected}"
         );
+    }
+
+    #[test]
+    fn defect_scan_covers_floor_wall_and_outer_surface() {
+        let p = phantom();
+        let s = p.defect_scan(&ScanParams {
+            noise_mm: 0.0,
+            spacing_mm: 1.0,
+            ..Default::default()
+        });
+        let inv = s.ct_to_scan.inverse();
+        let (mut floor, mut outer) = (0, 0);
+        for v in &s.vertices {
+            let q = inv * v;
+            let u = q.coords.normalize();
+            let on_outer = (q.coords.norm() - p.cranium.radius(&u)).abs() < 1e-9;
+            if p.outline.inside(&u) && !on_outer {
+                floor += 1;
+            }
+            if on_outer && !p.outline.inside(&u) {
+                outer += 1;
+            }
+        }
+        assert!(floor > 500 && outer > 1000, "floor {floor} outer {outer}");
+        // One connected, consistently wound mesh: every interior edge is used once each way.
+        let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+        for f in &s.faces {
+            for k in 0..3 {
+                *edges.entry((f[k], f[(k + 1) % 3])).or_default() += 1;
+            }
+        }
+        assert!(
+            edges.values().all(|&n| n == 1),
+            "a directed edge is used twice: inconsistent winding"
+        );
+    }
+
+    /// Regression: ring sizes were capped at four times the outline's, so a tiny outline (the
+    /// intact skull) left 48 vertices per ring and chords millimetres off the surface.
+    #[test]
+    fn regression_intact_phantom_faces_follow_the_surface() {
+        for params in [
+            PhantomParams {
+                edge_mm: 1.0,
+                ..Default::default()
+            }
+            .intact(),
+            PhantomParams {
+                edge_mm: 1.0,
+                ..Default::default()
+            },
+        ] {
+            let p = Phantom::generate(&params);
+            let worst = p
+                .faces
+                .iter()
+                .filter(|f| f.iter().all(|&i| p.layers[i as usize] == Layer::Outer))
+                .map(|f| {
+                    let c = f
+                        .iter()
+                        .map(|&i| p.vertices[i as usize].coords)
+                        .sum::<Vector3<f64>>()
+                        / 3.0;
+                    (p.cranium.radius(&c.normalize()) - c.norm()).abs()
+                })
+                .fold(0.0, f64::max);
+            assert!(
+                worst < 0.05,
+                "a face centroid is {worst} mm off the surface"
+            );
+        }
+    }
+
+    #[test]
+    fn intact_skull_keeps_the_bumps_and_the_axis() {
+        let params = PhantomParams {
+            edge_mm: 3.0,
+            ..Default::default()
+        };
+        let (a, b) = (
+            Phantom::generate(&params),
+            Phantom::generate(&params.intact()),
+        );
+        assert_eq!(a.outline.axis, b.outline.axis);
+        assert_eq!(a.cranium.bump_amps, b.cranium.bump_amps);
+        assert!(b.outline.theta0 < 0.01);
     }
 
     #[test]

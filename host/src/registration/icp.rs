@@ -166,6 +166,13 @@ impl IcpTarget {
         self.spacing_mm
     }
 
+    /// Signed distance from `p` to the surface (positive on the side its normals point to) and the
+    /// closest point.
+    pub fn signed_distance(&self, p: &Point3<f64>) -> Option<(f64, Point3<f64>)> {
+        let c = self.closest(p, &Vector3::zeros(), -2.0, None)?;
+        Some((c.normal.dot(&(p - c.point)), c.point))
+    }
+
     /// The closest point on the target among faces whose normal is within the angle of
     /// `direction` (`cos_max`): inside the face `hint` if `p` still projects into it, else on the
     /// triangles around the vertex nearest to `p`.

@@ -1,0 +1,135 @@
+//! The automatic defect contour against the phantom's true outer defect edge: intact CT, scan of
+//! the open defect, registration, extraction, then the distance of every extracted point to the
+//! true edge polyline.
+
+use kerf_host::contour::{ContourError, ContourParams, extract};
+use kerf_host::curve::ClosedCurve;
+use kerf_host::frames::{Ct, Rigid, Scan};
+use kerf_host::mesh::TriMesh;
+use kerf_host::registration::icp::{IcpParams, IcpTarget};
+use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
+use kerf_sim::phantom::{Phantom, PhantomParams, ScanParams};
+use nalgebra::Point3;
+
+/// Distance from `p` to a closed polyline.
+fn to_polyline(p: &Point3<f64>, line: &[Point3<f64>]) -> f64 {
+    (0..line.len())
+        .map(|i| {
+            let (a, b) = (line[i], line[(i + 1) % line.len()]);
+            let ab = b - a;
+            let t = ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+            (a + t * ab - p).norm()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+struct Outcome {
+    mean_mm: f64,
+    max_mm: f64,
+    curve_max_mm: f64,
+}
+
+/// Runs the whole chain on a phantom of `seed`; returns the edge errors.
+fn run(seed: u64, irregularity: f64) -> Result<Outcome, ContourError> {
+    let params = PhantomParams {
+        seed,
+        edge_mm: 1.0,
+        irregularity,
+        ..Default::default()
+    };
+    let defective = Phantom::generate(&params);
+    let intact = Phantom::generate(&params.intact());
+    let ct = TriMesh::new(intact.vertices.clone(), intact.faces.clone());
+    let s = defective.defect_scan(&ScanParams {
+        spacing_mm: 0.5,
+        seed: seed + 100,
+        ..Default::default()
+    });
+    let scan = TriMesh::new(s.vertices, s.faces);
+    let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
+    let start = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+        truth.isometry(),
+        &defective.defect_centre,
+        2.0,
+        2.0,
+        seed,
+    ));
+    let reg = register(
+        &ct,
+        &scan,
+        start,
+        OuterTableRule::Visibility,
+        &IcpParams::default(),
+    )
+    .expect("registration");
+    let mask = select_outer_table(&ct, OuterTableRule::Visibility, &mut StageTimes::default())
+        .expect("outer table");
+    let target = IcpTarget::new(ct.select_vertices(&mask).0).expect("target");
+    let in_ct = TriMesh::new(
+        scan.vertices
+            .iter()
+            .map(|p| reg.icp.transform.apply(p))
+            .collect(),
+        scan.faces.clone(),
+    );
+    let contour = extract(&in_ct, &target, &ContourParams::default())?;
+    let true_edge = defective.outer_contour_points();
+    let d: Vec<f64> = contour
+        .points
+        .iter()
+        .map(|p| to_polyline(p, &true_edge))
+        .collect();
+    let curve = ClosedCurve::fit(&contour.points).expect("curve");
+    let curve_max_mm = curve
+        .sample(0.5)
+        .iter()
+        .map(|(_, p)| to_polyline(p, &true_edge))
+        .fold(0.0, f64::max);
+    Ok(Outcome {
+        mean_mm: d.iter().sum::<f64>() / d.len() as f64,
+        max_mm: d.iter().copied().fold(0.0, f64::max),
+        curve_max_mm,
+    })
+}
+
+#[test]
+fn extracted_edges_lie_on_the_true_defect_edge_for_several_outlines() {
+    for (seed, irregularity) in [(1, 0.12), (2, 0.12), (3, 0.2), (4, 0.05)] {
+        let o = run(seed, irregularity).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        println!(
+            "seed {seed}: edge mean {:.4} mm, max {:.4} mm; fitted curve max {:.4} mm",
+            o.mean_mm, o.max_mm, o.curve_max_mm
+        );
+        assert!(o.mean_mm <= 0.15, "seed {seed}: mean {} mm", o.mean_mm);
+        assert!(o.max_mm <= 0.5, "seed {seed}: max {} mm", o.max_mm);
+        assert!(
+            o.curve_max_mm <= 0.5,
+            "seed {seed}: curve max {} mm",
+            o.curve_max_mm
+        );
+    }
+}
+
+#[test]
+fn a_scan_without_a_defect_is_an_error_that_says_so() {
+    let params = PhantomParams {
+        edge_mm: 1.5,
+        ..Default::default()
+    };
+    let intact = Phantom::generate(&params.intact());
+    let ct = TriMesh::new(intact.vertices.clone(), intact.faces.clone());
+    let mask =
+        select_outer_table(&ct, OuterTableRule::Visibility, &mut StageTimes::default()).unwrap();
+    let target = IcpTarget::new(ct.select_vertices(&mask).0).unwrap();
+    // The intact phantom's own outer surface near the (absent) defect, already in the CT frame.
+    let s = intact.scan(&ScanParams {
+        max_rotation_deg: 0.0,
+        max_translation_mm: 0.0,
+        ..Default::default()
+    });
+    let scan = TriMesh::new(s.vertices, s.faces);
+    match extract(&scan, &target, &ContourParams::default()) {
+        Err(e @ ContourError::NoDefect { .. }) => assert!(e.to_string().contains("no defect")),
+        other => panic!("{other:?}"),
+    }
+}
