@@ -57,6 +57,22 @@ pub struct Contour {
     pub region_vertices: usize,
     /// Length of the edge, mm.
     pub length_mm: f64,
+    /// The defect wall's scan vertices (region vertices whose normal is more than 60 degrees from
+    /// the outer table's) with their depth below the CT's outer table, mm.
+    #[serde(skip)]
+    pub wall: Vec<(Point3<f64>, f64)>,
+}
+
+impl Contour {
+    /// The scanned wall at `depth_mm` below the outer table (wall vertices within half a
+    /// millimetre of that depth): the defect edge at an implant face that deep.
+    pub fn wall_at_depth(&self, depth_mm: f64) -> Vec<Point3<f64>> {
+        self.wall
+            .iter()
+            .filter(|(_, d)| (d - depth_mm).abs() <= 0.5)
+            .map(|(p, _)| *p)
+            .collect()
+    }
 }
 
 /// Why no contour was extracted.
@@ -266,11 +282,22 @@ pub fn extract(
     let length_mm = (0..points.len())
         .map(|i| (points[(i + 1) % points.len()] - points[i]).norm())
         .sum();
+    let normals = scan.vertex_normals();
+    let wall = (0..scan.vertices.len())
+        .filter(|&i| region[i])
+        .filter(|&i| {
+            ct_outer
+                .normal_at(&scan.vertices[i])
+                .is_some_and(|n| n.dot(&normals[i]).abs() < 0.5)
+        })
+        .map(|i| (scan.vertices[i], centre - depth[i]))
+        .collect();
     Ok(Contour {
         points,
         threshold_mm: threshold,
         sigma_mm: sigma,
         region_vertices: best.0,
         length_mm,
+        wall,
     })
 }

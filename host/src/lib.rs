@@ -10,6 +10,8 @@
 //! - [`spatial`]: nearest-neighbour search;
 //! - [`toolpath`]: projection onto the implant and the bevelled, cutter-compensated path;
 //! - [`registration`]: scan-to-CT registration (landmarks, outer table, robust ICP);
+//! - [`gap`]: the predicted gap between the planned cut and the defect;
+//! - [`plan`]: the whole planning pipeline, from models to a toolpath in the robot base;
 //! - [`link_key`]: creating the pre-shared link key file.
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -18,8 +20,10 @@ pub mod contour;
 pub mod curvature;
 pub mod curve;
 pub mod frames;
+pub mod gap;
 pub mod link_key;
 pub mod mesh;
+pub mod plan;
 pub mod registration;
 pub mod spatial;
 pub mod toolpath;

@@ -395,6 +395,30 @@ impl Phantom {
         }
     }
 
+    /// An oversized implant for this phantom: both tables of the skull within `radius_mm` of the
+    /// defect centre (3-D distance), as a slab without side walls (vertices, faces). Call it on the
+    /// intact phantom, whose tables span the defect.
+    pub fn implant_slab(&self, radius_mm: f64) -> (Vec<Point3<f64>>, Vec<[u32; 3]>) {
+        let keep: Vec<bool> = self
+            .vertices
+            .iter()
+            .map(|v| (v - self.defect_centre).norm() <= radius_mm)
+            .collect();
+        let mut index = vec![u32::MAX; self.vertices.len()];
+        let mut vertices = Vec::new();
+        for (i, v) in self.vertices.iter().enumerate().filter(|(i, _)| keep[*i]) {
+            index[i] = vertices.len() as u32;
+            vertices.push(*v);
+        }
+        let faces = self
+            .faces
+            .iter()
+            .map(|f| f.map(|i| index[i as usize]))
+            .filter(|f| f.iter().all(|&i| i != u32::MAX))
+            .collect();
+        (vertices, faces)
+    }
+
     /// Outer defect edge as points, mm.
     pub fn outer_contour_points(&self) -> Vec<Point3<f64>> {
         self.outer_contour

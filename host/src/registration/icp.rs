@@ -173,6 +173,12 @@ impl IcpTarget {
         Some((c.normal.dot(&(p - c.point)), c.point))
     }
 
+    /// Unit normal of the surface triangle closest to `p`.
+    pub fn normal_at(&self, p: &Point3<f64>) -> Option<Vector3<f64>> {
+        self.closest(p, &Vector3::zeros(), -2.0, None)
+            .map(|c| c.normal)
+    }
+
     /// The closest point on the target among faces whose normal is within the angle of
     /// `direction` (`cos_max`): inside the face `hint` if `p` still projects into it, else on the
     /// triangles around the vertex nearest to `p`.

@@ -1,0 +1,274 @@
+//! The planning pipeline, from loaded models to a toolpath in the robot base frame, with every
+//! transform, residual, parameter and timing recorded.
+//!
+//! Stages: CT outer table and scan registration ([`crate::registration`]); the defect contour in the
+//! CT frame ([`crate::contour`]); the periodic closed curve through it, refitted once without the
+//! points farther than three robust sigmas from the first fit ([`crate::curve`]); stations at the
+//! path spacing projected onto the implant's top ([`crate::toolpath::projection`]); the bevelled,
+//! compensated passes ([`crate::toolpath::path`]); the predicted gap at the top and bottom faces
+//! ([`crate::gap`]); finally the map into the robot base by the implant localization. The implant
+//! frame is the CT frame (the implant is designed on the CT).
+
+use std::time::Instant;
+
+use nalgebra::{Point3, Vector3};
+use serde::Serialize;
+
+use kerf_protocol::link::toolpath::ToolpathPoint;
+
+use crate::contour::{self, Contour, ContourError, ContourParams};
+use crate::curve::{ClosedCurve, CurveError};
+use crate::frames::{Base, Ct, Implant, Rigid, Scan, TransformRecord};
+use crate::gap::{self, GapStats};
+use crate::mesh::TriMesh;
+use crate::registration::icp::{IcpParams, IcpTarget};
+use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
+use crate::toolpath::path::{self, ContourFrame, PathError, PathParams};
+use crate::toolpath::projection::{NoTopSurface, TopSurface};
+
+/// Why planning stopped, stage by stage.
+#[derive(Debug)]
+pub enum PlanError {
+    /// Registration refused.
+    Registration(RegistrationError),
+    /// No contour.
+    Contour(ContourError),
+    /// No curve.
+    Curve(CurveError),
+    /// No top surface on the implant.
+    Implant(NoTopSurface),
+    /// No toolpath.
+    Path(PathError),
+}
+
+impl std::fmt::Display for PlanError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PlanError::Registration(e) => write!(f, "registration: {e}"),
+            PlanError::Contour(e) => write!(f, "defect contour: {e}"),
+            PlanError::Curve(e) => write!(f, "contour curve: {e}"),
+            PlanError::Implant(e) => write!(f, "implant: {e}"),
+            PlanError::Path(e) => write!(f, "toolpath: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for PlanError {}
+
+/// Seconds per planning stage.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct PlanTimes {
+    /// Registration, all its stages.
+    pub registration: StageTimes,
+    /// Contour extraction.
+    pub contour_s: f64,
+    /// Curve fit.
+    pub curve_s: f64,
+    /// Projection onto the implant.
+    pub projection_s: f64,
+    /// Toolpath generation.
+    pub toolpath_s: f64,
+    /// Gap prediction.
+    pub gap_s: f64,
+}
+
+/// Everything a report needs besides the point lists.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanReport {
+    /// Scan -> CT registration.
+    pub registration: Registration,
+    /// The contour extraction.
+    pub contour: Contour,
+    /// The fitted curve.
+    pub curve: ClosedCurve,
+    /// Contour points dropped as outliers before the final fit.
+    pub contour_outliers: usize,
+    /// Toolpath parameters.
+    pub path: PathParams,
+    /// Predicted gap at the implant's top face.
+    pub gap_top: Option<GapStats>,
+    /// Predicted gap at the implant's bottom face (against the scanned wall at that depth).
+    pub gap_bottom: Option<GapStats>,
+    /// Every transform the plan went through.
+    pub transforms: Vec<TransformRecord>,
+    /// Seconds per stage.
+    pub times: PlanTimes,
+}
+
+/// A plan: the toolpath in the robot base frame and what produced it.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Toolpath points, robot base frame.
+    pub points: Vec<ToolpathPoint>,
+    /// Extracted contour, CT frame.
+    pub contour: Vec<Point3<f64>>,
+    /// Stations on the implant's top, implant frame (the planned top edge).
+    pub stations: Vec<Point3<f64>>,
+    /// Per-contour-point predicted top gap, mm.
+    pub gaps_top: Vec<f64>,
+    /// The report.
+    pub report: PlanReport,
+}
+
+/// Inputs of [`plan`].
+pub struct PlanInputs<'a> {
+    /// CT skull model (intact, preoperative), CT frame.
+    pub ct: &'a TriMesh,
+    /// Scan of the open defect, scan frame.
+    pub scan: &'a TriMesh,
+    /// Implant model, implant (= CT) frame.
+    pub implant: &'a TriMesh,
+    /// Initial scan -> CT pose (from landmarks).
+    pub initial: Rigid<Scan, Ct>,
+    /// Implant -> robot base (from fiducial localization); identity when uncalibrated.
+    pub implant_to_base: Rigid<Implant, Base>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
+/// Runs the pipeline.
+pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, PlanError> {
+    let mut times = PlanTimes::default();
+    let registration = registration::register(
+        inputs.ct,
+        inputs.scan,
+        inputs.initial,
+        OuterTableRule::Visibility,
+        &IcpParams::default(),
+    )
+    .map_err(PlanError::Registration)?;
+    times.registration = registration.times;
+    let scan_to_ct = registration.icp.transform;
+
+    let t = Instant::now();
+    let mask = registration::select_outer_table(
+        inputs.ct,
+        OuterTableRule::Visibility,
+        &mut StageTimes::default(),
+    )
+    .map_err(|e| PlanError::Registration(RegistrationError::Mesh(e)))?;
+    let target = IcpTarget::new(inputs.ct.select_vertices(&mask).0)
+        .ok_or(PlanError::Registration(RegistrationError::EmptyOuterTable))?;
+    let scan_in_ct = TriMesh::new(
+        inputs
+            .scan
+            .vertices
+            .iter()
+            .map(|p| scan_to_ct.apply(p))
+            .collect(),
+        inputs.scan.faces.clone(),
+    );
+    let contour = contour::extract(&scan_in_ct, &target, &ContourParams::default())
+        .map_err(PlanError::Contour)?;
+    times.contour_s = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let first = ClosedCurve::fit(&contour.points).map_err(PlanError::Curve)?;
+    let residual = |c: &ClosedCurve, p: &Point3<f64>| {
+        let samples = c.sample(0.25);
+        let line: Vec<Point3<f64>> = samples.iter().map(|s| s.1).collect();
+        gap::distance_to_closed_polyline(p, &line)
+    };
+    let mut r: Vec<f64> = contour.points.iter().map(|p| residual(&first, p)).collect();
+    let scale = 1.4826 * median(&mut r.clone()).max(1e-3);
+    let kept: Vec<Point3<f64>> = contour
+        .points
+        .iter()
+        .zip(&r)
+        .filter(|(_, d)| **d <= 3.0 * scale.max(0.05))
+        .map(|(p, _)| *p)
+        .collect();
+    let outliers = contour.points.len() - kept.len();
+    let curve = ClosedCurve::fit(&kept).map_err(PlanError::Curve)?;
+    r.clear();
+    times.curve_s = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let normal = Vector3::from(curve.normal);
+    // The curve's normal is oriented by the contour's winding; the implant's top faces where the
+    // outer table's normals point along the contour.
+    let outward: Vector3<f64> = contour
+        .points
+        .iter()
+        .filter_map(|p| target.normal_at(p))
+        .sum();
+    let up = if normal.dot(&outward) < 0.0 {
+        -normal
+    } else {
+        normal
+    };
+    let top = TopSurface::new(inputs.implant, &up).map_err(PlanError::Implant)?;
+    let stations: Vec<_> = curve
+        .sample(path_params.spacing_mm)
+        .iter()
+        .map(|(_, p)| top.project(p))
+        .collect();
+    times.projection_s = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let frame = ContourFrame {
+        centre: Point3::from(curve.centre),
+        normal: up,
+    };
+    let cut = path::generate(&stations, &frame, path_params).map_err(PlanError::Path)?;
+    times.toolpath_s = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let top_edge: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
+    let (gaps_top, gap_top) = gap::predict(&contour.points, &top_edge);
+    let bottom_edge: Vec<Point3<f64>> = stations
+        .iter()
+        .zip(
+            cut.points
+                .iter()
+                .skip_while(|p| p.flags.0 != kerf_protocol::link::toolpath::PointFlags::CUTTING),
+        )
+        .map(|(s, p)| {
+            let axis = Vector3::from(p.axis);
+            s.point - (path_params.depth_mm / axis.dot(&s.normal).max(0.2)) * axis
+        })
+        .collect();
+    let (_, gap_bottom) = gap::predict(&contour.wall_at_depth(path_params.depth_mm), &bottom_edge);
+    times.gap_s = t.elapsed().as_secs_f64();
+
+    let to_base = |p: &ToolpathPoint| ToolpathPoint {
+        position_mm: inputs
+            .implant_to_base
+            .apply(&Point3::from(p.position_mm))
+            .coords
+            .into(),
+        axis: inputs
+            .implant_to_base
+            .apply_vector(&Vector3::from(p.axis))
+            .into(),
+        flags: p.flags,
+    };
+    let points = cut.points.iter().map(to_base).collect();
+    let ct_is_implant: Rigid<Ct, Implant> = Rigid::identity();
+    let report = PlanReport {
+        transforms: vec![
+            scan_to_ct.record(),
+            ct_is_implant.record(),
+            inputs.implant_to_base.record(),
+            (inputs.implant_to_base * ct_is_implant * scan_to_ct).record(),
+        ],
+        registration,
+        contour_outliers: outliers,
+        contour,
+        curve,
+        path: *path_params,
+        gap_top,
+        gap_bottom,
+        times,
+    };
+    Ok(Plan {
+        points,
+        contour: report.contour.points.clone(),
+        stations: top_edge,
+        gaps_top,
+        report,
+    })
+}
