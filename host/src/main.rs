@@ -6,6 +6,8 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use cmd::Failure;
+
 /// Kerf resizes an oversized cranial implant to fit the skull defect: scan, plan, cut.
 #[derive(Parser)]
 #[command(name = "kerf", version, about)]
@@ -16,10 +18,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Print the kerf-link protocol this build speaks (version and schema hash).
-    Protocol,
     /// Register the intraoperative scan to the CT model (landmarks, outer table, robust ICP).
     Register(cmd::register::RegisterArgs),
+    /// Plan the cut: registration, defect contour, curve, toolpath, predicted gap, report files.
+    Plan(cmd::plan::PlanArgs),
+    /// Print the kerf-link protocol this build speaks (version and schema hash).
+    Protocol,
     /// Create a new pre-shared link key file (mode 0600; never overwrites).
     Keygen {
         /// Where to write the key.
@@ -29,27 +33,24 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    match Cli::parse().command {
-        Command::Register(args) => match cmd::register::run(args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(f) => f.report(),
-        },
+    let outcome = match Cli::parse().command {
+        Command::Register(args) => cmd::register::run(args),
+        Command::Plan(args) => cmd::plan::run(args),
         Command::Protocol => {
             println!("{}", kerf_protocol::link::ProtocolInfo);
-            ExitCode::SUCCESS
+            Ok(())
         }
-        Command::Keygen { out } => match kerf_host::link_key::generate_key_file(&out) {
-            Ok(()) => {
+        Command::Keygen { out } => kerf_host::link_key::generate_key_file(&out)
+            .map(|()| {
                 println!(
                     "wrote a new link key to {}; copy it to the appliance's key file",
                     out.display()
-                );
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("error: cannot create key file {}: {e}", out.display());
-                ExitCode::FAILURE
-            }
-        },
+                )
+            })
+            .map_err(|e| Failure::Input(format!("cannot create key file {}: {e}", out.display()))),
+    };
+    match outcome {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => f.report(),
     }
 }

@@ -1,5 +1,6 @@
 //! The `kerf` subcommands: each parses nothing itself (clap did), calls the library, prints.
 
+pub mod plan;
 pub mod register;
 
 use std::process::ExitCode;

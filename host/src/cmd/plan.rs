@@ -1,0 +1,296 @@
+//! `kerf plan`: models in, plan and report out.
+//!
+//! Writes into `--out DIR`:
+//! - `plan.json`: the toolpath `kerf send` streams. `{"format": "kerf-plan-1", "frame": "Base" |
+//!   "Implant", "units": "mm", "parameters": {...}, "points": [[x, y, z, ax, ay, az, flags], ...]}`;
+//!   the frame is `Implant` when no calibration was given, which the appliance refuses to cut;
+//! - `report.json`: every transform, residual, parameter, stage time and the predicted gap;
+//! - `contour.ply`, `toolpath.ply` (points with the tool axis as `nx ny nz` and the `flags`),
+//!   `scan_curvature.ply` (the registered scan with its mean curvature per vertex): for MeshLab and
+//!   ParaView.
+
+use std::path::{Path, PathBuf};
+
+use kerf_host::calibration::fiducials::{FiducialTouch, localize};
+use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
+use kerf_host::frames::{Base, Implant, Rigid};
+use kerf_host::mesh::TriMesh;
+use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
+use kerf_host::plan::{PlanInputs, plan};
+use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
+use kerf_host::toolpath::path::PathParams;
+use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
+
+use super::Failure;
+
+/// Arguments of `kerf plan`.
+#[derive(clap::Args)]
+pub struct PlanArgs {
+    /// CT skull model (preoperative, intact), mm.
+    #[arg(long)]
+    ct: PathBuf,
+    /// Scan of the open defect.
+    #[arg(long)]
+    scan: PathBuf,
+    /// Implant model (designed on the CT, same frame).
+    #[arg(long)]
+    implant: PathBuf,
+    /// Landmark pairs for the initial pose (see `kerf register --help`).
+    #[arg(long)]
+    landmarks: PathBuf,
+    /// Implant localization: JSON `{"fiducials": [{"name", "implant": [x, y, z], "base": [x, y, z]}]}`;
+    /// without it the plan stays in the implant frame and cannot be cut.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// Output folder (created).
+    #[arg(long)]
+    out: PathBuf,
+    /// Unit of the CT, scan and implant files.
+    #[arg(long, value_enum, default_value_t = Units::Mm)]
+    units: Units,
+    /// Point spacing along the path, mm.
+    #[arg(long, default_value_t = 0.2)]
+    spacing: f64,
+    /// Bevel of the tool axis from the contour plane's normal, degrees.
+    #[arg(long, default_value_t = 20.0)]
+    bevel: f64,
+    /// Cutter radius, mm.
+    #[arg(long, default_value_t = 1.0)]
+    cutter_radius: f64,
+    /// Cut depth (the implant's thickness), mm.
+    #[arg(long, default_value_t = 3.0)]
+    depth: f64,
+    /// Depth passes.
+    #[arg(long, default_value_t = 2)]
+    passes: usize,
+    /// Feed while cutting, mm/s.
+    #[arg(long, default_value_t = 4.0)]
+    feed: f64,
+    /// Spindle speed, rpm.
+    #[arg(long, default_value_t = 30_000)]
+    spindle_rpm: u32,
+}
+
+/// The calibration file.
+#[derive(Deserialize)]
+struct CalibrationFile {
+    fiducials: Vec<FiducialTouch>,
+}
+
+/// The plan file's parameters.
+#[derive(Serialize, Deserialize)]
+struct PlanFileParameters {
+    cutter_radius_mm: f64,
+    cut_depth_mm: f64,
+    passes: usize,
+    bevel_deg: f64,
+    feed_mm_s: f64,
+    spindle_rpm: u32,
+    spacing_mm: f64,
+}
+
+/// The plan file.
+#[derive(Serialize, Deserialize)]
+struct PlanFile {
+    format: String,
+    frame: String,
+    units: String,
+    parameters: PlanFileParameters,
+    points: Vec<[f64; 7]>,
+}
+
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Failure> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| Failure::Input(e.to_string()))?;
+    std::fs::write(path, text + "\n")
+        .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))
+}
+
+/// Runs the command.
+pub fn run(args: PlanArgs) -> Result<(), Failure> {
+    let input = |e: kerf_host::mesh::io::MeshError| Failure::Input(e.to_string());
+    let surface = LoadOptions {
+        units: args.units,
+        require_faces: true,
+    };
+    let ct = load(&args.ct, surface).map_err(input)?;
+    let scan = load(&args.scan, surface).map_err(input)?;
+    let implant = load(&args.implant, surface).map_err(input)?;
+    let landmarks = read_landmarks(&args.landmarks).map_err(Failure::Input)?;
+    let scale = args.units.to_mm();
+    let scan_points: Vec<Point3<f64>> = landmarks
+        .pairs
+        .iter()
+        .map(|p| Point3::from(p.scan) * scale)
+        .collect();
+    let ct_points: Vec<Point3<f64>> = landmarks
+        .pairs
+        .iter()
+        .map(|p| Point3::from(p.ct) * scale)
+        .collect();
+    let initial = fit_rigid(&scan_points, &ct_points)
+        .map_err(|e| Failure::Input(format!("{}: {e}", args.landmarks.display())))?
+        .transform;
+    let (implant_to_base, frame): (Rigid<Implant, Base>, &str) = match &args.calibration {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?;
+            let file: CalibrationFile = serde_json::from_str(&text).map_err(|e| {
+                Failure::Input(format!("{}: not a calibration file ({e})", path.display()))
+            })?;
+            let fit = localize(&file.fiducials, 0.5)
+                .map_err(|e| Failure::Refused(format!("{}: {e}", path.display())))?;
+            (fit.transform, "Base")
+        }
+        None => {
+            eprintln!(
+                "warning: no --calibration: the plan stays in the implant frame and the appliance will refuse it"
+            );
+            (Rigid::identity(), "Implant")
+        }
+    };
+    let params = PathParams {
+        spacing_mm: args.spacing,
+        bevel_deg: args.bevel,
+        cutter_radius_mm: args.cutter_radius,
+        depth_mm: args.depth,
+        passes: args.passes,
+        ..Default::default()
+    };
+    let inputs = PlanInputs {
+        ct: &ct,
+        scan: &scan,
+        implant: &implant,
+        initial,
+        implant_to_base,
+    };
+    let p = plan(&inputs, &params).map_err(|e| Failure::Refused(e.to_string()))?;
+
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| Failure::Input(format!("{}: {e}", args.out.display())))?;
+    let file = PlanFile {
+        format: "kerf-plan-1".into(),
+        frame: frame.into(),
+        units: "mm".into(),
+        parameters: PlanFileParameters {
+            cutter_radius_mm: args.cutter_radius,
+            cut_depth_mm: args.depth,
+            passes: args.passes,
+            bevel_deg: args.bevel,
+            feed_mm_s: args.feed,
+            spindle_rpm: args.spindle_rpm,
+            spacing_mm: args.spacing,
+        },
+        points: p
+            .points
+            .iter()
+            .map(|q| {
+                [
+                    q.position_mm[0],
+                    q.position_mm[1],
+                    q.position_mm[2],
+                    q.axis[0],
+                    q.axis[1],
+                    q.axis[2],
+                    f64::from(q.flags.0),
+                ]
+            })
+            .collect(),
+    };
+    write_json(&args.out.join("plan.json"), &file)?;
+    write_json(&args.out.join("report.json"), &p.report)?;
+    let ply = |name: &str, mesh: &TriMesh, scalars: &[VertexScalar<'_>]| {
+        write_ply(&args.out.join(name), mesh, scalars).map_err(|e| Failure::Input(e.to_string()))
+    };
+    let gaps: Vec<f64> = p.gaps_top.clone();
+    ply(
+        "contour.ply",
+        &TriMesh::new(p.contour.clone(), Vec::new()),
+        &[VertexScalar {
+            name: "gap_mm",
+            values: &gaps,
+        }],
+    )?;
+    let tool = TriMesh::new(
+        p.points
+            .iter()
+            .map(|q| Point3::from(q.position_mm))
+            .collect(),
+        Vec::new(),
+    );
+    let axis: [Vec<f64>; 3] = [0, 1, 2].map(|k| p.points.iter().map(|q| q.axis[k]).collect());
+    let flags: Vec<f64> = p.points.iter().map(|q| f64::from(q.flags.0)).collect();
+    ply(
+        "toolpath.ply",
+        &tool,
+        &[
+            VertexScalar {
+                name: "nx",
+                values: &axis[0],
+            },
+            VertexScalar {
+                name: "ny",
+                values: &axis[1],
+            },
+            VertexScalar {
+                name: "nz",
+                values: &axis[2],
+            },
+            VertexScalar {
+                name: "flags",
+                values: &flags,
+            },
+        ],
+    )?;
+    let to_ct = p.report.registration.icp.transform;
+    let scan_ct = TriMesh::new(
+        scan.vertices.iter().map(|v| to_ct.apply(v)).collect(),
+        scan.faces.clone(),
+    );
+    let curvature = mean_curvature(&scan_ct, &QuadricParams::default());
+    ply(
+        "scan_curvature.ply",
+        &scan_ct,
+        &[VertexScalar {
+            name: "mean_curvature",
+            values: &curvature,
+        }],
+    )?;
+
+    let r = &p.report;
+    println!(
+        "registration: rms {:.4} mm, overlap {:.1} %, uncertainty {:.4} mm",
+        r.registration.icp.rms_mm,
+        100.0 * r.registration.icp.overlap,
+        r.registration.icp.uncertainty_mm
+    );
+    println!(
+        "contour: {} points, {:.1} mm long, threshold {:.3} mm; curve order {} ({:?}), rms {:.4} mm",
+        p.contour.len(),
+        r.contour.length_mm,
+        r.contour.threshold_mm,
+        r.curve.order,
+        r.curve.parametrization,
+        r.curve.rms_mm
+    );
+    for (face, gap) in [("top", r.gap_top), ("bottom", r.gap_bottom)] {
+        match gap {
+            Some(g) => println!(
+                "predicted gap at the {face}: mean {:.3} mm, max {:.3} mm, std {:.3}, rms {:.3}, {:.0} % under 1 mm, {:.0} % under 2 mm",
+                g.mean_mm,
+                g.max_mm,
+                g.std_mm,
+                g.rms_mm,
+                100.0 * g.under_1mm,
+                100.0 * g.under_2mm
+            ),
+            None => println!("predicted gap at the {face}: no scanned edge at that depth"),
+        }
+    }
+    println!(
+        "toolpath: {} points in the {frame} frame; wrote {}",
+        p.points.len(),
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,152 @@
+//! `kerf plan` as a user runs it: model files in, plan, report and PLY files out.
+
+use kerf_host::calibration::fiducials::FiducialTouch;
+use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
+use kerf_host::mesh::TriMesh;
+use kerf_host::mesh::io::{LoadOptions, Units, load, write_ply};
+use kerf_host::registration::landmarks::{LandmarkFile, LandmarkPair};
+use kerf_sim::phantom::{Phantom, PhantomParams, ScanParams};
+use nalgebra::{Point3, Rotation3, Vector3};
+use std::process::Command;
+
+#[test]
+fn plan_writes_the_plan_report_and_ply_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let params = PhantomParams {
+        seed: 2,
+        edge_mm: 1.2,
+        ..Default::default()
+    };
+    let defective = Phantom::generate(&params);
+    let intact = Phantom::generate(&params.intact());
+    write_ply(
+        &root.join("ct.ply"),
+        &TriMesh::new(intact.vertices.clone(), intact.faces.clone()),
+        &[],
+    )
+    .unwrap();
+    let (iv, if_) = intact.implant_slab(params.defect_radius_mm * 1.6 + 10.0);
+    write_ply(&root.join("implant.ply"), &TriMesh::new(iv, if_), &[]).unwrap();
+    let s = defective.defect_scan(&ScanParams {
+        spacing_mm: 0.6,
+        ..Default::default()
+    });
+    write_ply(
+        &root.join("scan.ply"),
+        &TriMesh::new(s.vertices.clone(), s.faces.clone()),
+        &[],
+    )
+    .unwrap();
+    let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
+    let edge = defective.outer_contour_points();
+    let picks = [edge[0], edge[edge.len() / 3], edge[2 * edge.len() / 3]];
+    let pairs = picks
+        .iter()
+        .enumerate()
+        .map(|(i, p)| LandmarkPair {
+            name: format!("L{i}"),
+            scan: (truth.inverse().apply(p) + Vector3::new(0.8, -0.5, 0.3))
+                .coords
+                .into(),
+            ct: p.coords.into(),
+        })
+        .collect();
+    std::fs::write(
+        root.join("landmarks.json"),
+        serde_json::to_string(&LandmarkFile { pairs }).unwrap(),
+    )
+    .unwrap();
+    let base: Rigid<Implant, Base> = Rigid::from_parts(
+        Rotation3::from_euler_angles(0.0, 0.1, 1.2),
+        Vector3::new(650.0, 0.0, 200.0),
+    );
+    let fiducials: Vec<FiducialTouch> =
+        [[20.0, 0.0, 60.0], [-30.0, 25.0, 55.0], [0.0, -30.0, 58.0]]
+            .iter()
+            .enumerate()
+            .map(|(i, c)| FiducialTouch {
+                name: format!("F{i}"),
+                implant: *c,
+                base: base.apply(&Point3::from(*c)).coords.into(),
+            })
+            .collect();
+    std::fs::write(
+        root.join("calibration.json"),
+        serde_json::json!({ "fiducials": fiducials }).to_string(),
+    )
+    .unwrap();
+
+    let out = root.join("plan");
+    let o = Command::new(env!("CARGO_BIN_EXE_kerf"))
+        .arg("plan")
+        .args([
+            "--ct",
+            "ct.ply",
+            "--scan",
+            "scan.ply",
+            "--implant",
+            "implant.ply",
+            "--landmarks",
+            "landmarks.json",
+        ])
+        .args(["--calibration", "calibration.json", "--depth", "6", "--out"])
+        .arg(&out)
+        .current_dir(root)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{}\n{text}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        text.contains("predicted gap at the top") && text.contains("Base frame"),
+        "{text}"
+    );
+
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
+    assert_eq!(plan["format"], "kerf-plan-1");
+    assert_eq!(plan["frame"], "Base");
+    let points = plan["points"].as_array().unwrap();
+    assert!(points.len() > 1000);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert!(report["gap_top"]["mean_mm"].as_f64().unwrap() < 0.2);
+    assert_eq!(report["transforms"].as_array().unwrap().len(), 4);
+    let points_only = LoadOptions {
+        units: Units::Mm,
+        require_faces: false,
+    };
+    for name in ["contour.ply", "toolpath.ply", "scan_curvature.ply"] {
+        let m = load(&out.join(name), points_only).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!m.vertices.is_empty(), "{name}");
+    }
+    let toolpath = load(&out.join("toolpath.ply"), points_only).unwrap();
+    assert_eq!(toolpath.vertices.len(), points.len());
+    assert!(toolpath.normals.is_some(), "tool axes readable as normals");
+}
+
+#[test]
+fn a_missing_model_is_an_input_error_naming_it() {
+    let o = Command::new(env!("CARGO_BIN_EXE_kerf"))
+        .args([
+            "plan",
+            "--ct",
+            "/nonexistent/ct.ply",
+            "--scan",
+            "s.ply",
+            "--implant",
+            "i.ply",
+            "--landmarks",
+            "l.json",
+            "--out",
+            "x",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/ct.ply"));
+}
