@@ -22,6 +22,11 @@ enum Command {
     Register(cmd::register::RegisterArgs),
     /// Plan the cut: registration, defect contour, curve, toolpath, predicted gap, report files.
     Plan(cmd::plan::PlanArgs),
+    /// Calibrate the tool.
+    #[command(subcommand)]
+    Calibrate(Calibrate),
+    /// Locate the implant in the robot base from fiducial touches.
+    Localize(cmd::calibrate::LocalizeArgs),
     /// Print the kerf-link protocol this build speaks (version and schema hash).
     Protocol,
     /// Create a new pre-shared link key file (mode 0600; never overwrites).
@@ -32,10 +37,18 @@ enum Command {
     },
 }
 
+#[derive(Subcommand)]
+enum Calibrate {
+    /// The tool tip from ten or more flange poses pivoting in one divot.
+    Tcp(cmd::calibrate::TcpArgs),
+}
+
 fn main() -> ExitCode {
     let outcome = match Cli::parse().command {
         Command::Register(args) => cmd::register::run(args),
         Command::Plan(args) => cmd::plan::run(args),
+        Command::Calibrate(Calibrate::Tcp(args)) => cmd::calibrate::run_tcp(args),
+        Command::Localize(args) => cmd::calibrate::run_localize(args),
         Command::Protocol => {
             println!("{}", kerf_protocol::link::ProtocolInfo);
             Ok(())

@@ -1,5 +1,6 @@
 //! The `kerf` subcommands: each parses nothing itself (clap did), calls the library, prints.
 
+pub mod calibrate;
 pub mod plan;
 pub mod register;
 
