@@ -7,9 +7,10 @@
 //! 2. the depth threshold comes from the data: six robust sigmas (1.4826 MAD of the distances,
 //!    which the intact bone dominates), and at least 0.2 mm;
 //! 3. the defect is the largest connected region of vertices deeper than that (others are noise);
-//! 4. its boundary loop (the shallowest ring of wall vertices) is traced over the scan's faces; a
-//!    second loop of comparable length, a region touching the scan's own rim, or no region at all
-//!    is an error that says what was seen;
+//! 4. its boundary loop (the shallowest ring of wall vertices) is traced over the scan's faces; when
+//!    the dura is not seen the region is the wall alone, a ring with two loops, and the shallower
+//!    loop is the edge; two loops at about the same depth, a region touching the scan's own rim
+//!    (other than that inner rim), or no region at all is an error that says what was seen;
 //! 5. each loop vertex is projected onto the CT's outer table: on a wall normal to the surface this
 //!    lands on the rim itself, and the error is the threshold depth times the tangent of the wall's
 //!    tilt (about 0.1 mm at 20 degrees).
@@ -203,8 +204,12 @@ pub fn extract(
         });
     }
     let region: Vec<bool> = label.iter().map(|&l| l == best.1).collect();
+    // The region may meet the scan's rim only at depth (the inner rim where an unseen dura
+    // begins), never near the surface: there the defect runs out of the scan.
     let rim = scan.boundary_vertices();
-    let on_rim = region.iter().zip(&rim).filter(|(r, b)| **r && **b).count();
+    let on_rim = (0..region.len())
+        .filter(|&i| region[i] && rim[i] && centre - depth[i] < 2.0 * threshold.max(1.0))
+        .count();
     if on_rim > 0 {
         return Err(ContourError::LeavesTheScan {
             rim_vertices: on_rim,
@@ -259,11 +264,22 @@ pub fn extract(
             .sum::<f64>()
     };
     loops.sort_by(|a, b| length(b).total_cmp(&length(a)));
+    let mean_depth = |l: &[u32]| {
+        l.iter().map(|&v| centre - depth[v as usize]).sum::<f64>() / l.len().max(1) as f64
+    };
     if loops.len() > 1 && length(&loops[1]) > 0.3 * length(&loops[0]) {
-        return Err(ContourError::TwoLoops {
-            first_mm: length(&loops[0]),
-            second_mm: length(&loops[1]),
-        });
+        // A ring-shaped region: the wall seen without its floor. Its upper loop is the edge, when
+        // the two loops are clearly at different depths.
+        let (a, b) = (mean_depth(&loops[0]), mean_depth(&loops[1]));
+        if (a - b).abs() < 1.0 {
+            return Err(ContourError::TwoLoops {
+                first_mm: length(&loops[0]),
+                second_mm: length(&loops[1]),
+            });
+        }
+        if b < a {
+            loops.swap(0, 1);
+        }
     }
     let edge_loop = loops.into_iter().next().ok_or(ContourError::NoDefect {
         deepest_mm: -deepest,

@@ -31,6 +31,10 @@ struct Outcome {
 
 /// Runs the whole chain on a phantom of `seed`; returns the edge errors.
 fn run(seed: u64, irregularity: f64) -> Result<Outcome, ContourError> {
+    run_with(seed, irregularity, true)
+}
+
+fn run_with(seed: u64, irregularity: f64, dura_visible: bool) -> Result<Outcome, ContourError> {
     let params = PhantomParams {
         seed,
         edge_mm: 1.0,
@@ -43,6 +47,7 @@ fn run(seed: u64, irregularity: f64) -> Result<Outcome, ContourError> {
     let s = defective.defect_scan(&ScanParams {
         spacing_mm: 0.5,
         seed: seed + 100,
+        dura_visible,
         ..Default::default()
     });
     let scan = TriMesh::new(s.vertices, s.faces);
@@ -108,6 +113,21 @@ fn extracted_edges_lie_on_the_true_defect_edge_for_several_outlines() {
             o.curve_max_mm
         );
     }
+}
+
+#[test]
+fn without_the_dura_the_upper_loop_of_the_wall_is_the_edge() {
+    let o = run_with(5, 0.12, false).unwrap_or_else(|e| panic!("{e}"));
+    println!(
+        "no dura: edge mean {:.4} mm, max {:.4} mm",
+        o.mean_mm, o.max_mm
+    );
+    assert!(
+        o.mean_mm <= 0.15 && o.max_mm <= 0.5,
+        "mean {} max {}",
+        o.mean_mm,
+        o.max_mm
+    );
 }
 
 #[test]

@@ -527,9 +527,25 @@ impl Phantom {
         points.extend(outer.iter().copied());
         orient(&points, &mut faces[seam..], radial);
         faces.extend(outer_faces.iter().map(|f| f.map(|i| i + base)));
+        // Without the dura the floor (every point before the wall's first row) is not seen.
+        let first_wall_point = 1
+            + (1..=floor_rings)
+                .map(|i| {
+                    if i == floor_rings {
+                        columns
+                    } else {
+                        ((columns as f64 * i as f64 / floor_rings as f64).round() as usize).max(6)
+                    }
+                })
+                .sum::<usize>()
+            - columns;
         let keep: Vec<bool> = points
             .iter()
-            .map(|p| (p - self.defect_centre.coords).norm() <= params.patch_radius_mm + t)
+            .enumerate()
+            .map(|(i, p)| {
+                (params.dura_visible || i >= first_wall_point)
+                    && (p - self.defect_centre.coords).norm() <= params.patch_radius_mm + t
+            })
             .collect();
         finish(points, faces, &keep, params, &mut rng)
     }
@@ -622,6 +638,9 @@ pub struct ScanParams {
     pub max_rotation_deg: f64,
     /// True pose translation drawn in [max/2, max], mm.
     pub max_translation_mm: f64,
+    /// Whether [`Phantom::defect_scan`] sees the floor of the defect (the dura); without it the
+    /// wall ends in the scan's inner rim, as when blood or fluid hides the dura.
+    pub dura_visible: bool,
 }
 
 impl Default for ScanParams {
@@ -633,6 +652,7 @@ impl Default for ScanParams {
             noise_mm: 0.05,
             max_rotation_deg: 15.0,
             max_translation_mm: 20.0,
+            dura_visible: true,
         }
     }
 }
