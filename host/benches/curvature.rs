@@ -6,9 +6,11 @@
 //! `KERF_BENCH_CASES`, repeats via `KERF_BENCH_REPEATS` (default 3; medians). Each estimate is also
 //! written as `DIR/curv/kerf_<method>.npy` for `curvature_peers.py --compare`.
 
+mod peers;
+
 use kerf_host::curvature::{cotangent, quadric};
 use kerf_host::mesh::io::{LoadOptions, load};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 /// Reads a little-endian float64 .npy vector.
@@ -50,28 +52,11 @@ fn write_npy(path: &Path, values: &[f64]) {
     std::fs::write(path, out).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        f64::NAN
-    } else {
-        v[v.len() / 2]
-    }
-}
-
 fn main() {
-    let peers = std::env::var_os("PEERS_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join("kerf-peers")
-        });
-    let repeats: usize = std::env::var("KERF_BENCH_REPEATS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(3);
-    let cases = std::env::var("KERF_BENCH_CASES").unwrap_or_else(|_| "p1m_jit".into());
-    for case in cases.split(',') {
-        let dir = peers.join("data").join(case);
+    let peers = peers::peers_dir();
+    let repeats: usize = peers::env_number("KERF_BENCH_REPEATS", 3);
+    for case in peers::cases("p1m_jit") {
+        let dir = peers.join("data").join(&case);
         if !dir.join("ct_H_true.npy").exists() {
             println!(
                 "{case}: no phantom at {} (see shared/peers/README.md)",
@@ -127,8 +112,8 @@ fn main() {
                 .unwrap_or(f64::NAN);
             println!(
                 "{name:<22} {:>10.3} {:>13.4}% {:>13.4}% {:>12}",
-                median(times),
-                100.0 * median(rel),
+                peers::median(times),
+                100.0 * peers::median(rel),
                 100.0 * p95,
                 h.iter().filter(|v| !v.is_finite()).count()
             );

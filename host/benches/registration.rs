@@ -7,12 +7,14 @@
 //! Options through the environment: `KERF_BENCH_CASES=p100k,p1m`, `KERF_BENCH_SWEEP=10` (random
 //! starts at 3 deg / 3 mm and 5 deg / 5 mm).
 
+mod peers;
+
 use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::io::{LoadOptions, load};
 use kerf_host::registration::icp::IcpParams;
 use kerf_host::registration::{OuterTableRule, register};
 use nalgebra::{Matrix4, Point3, Vector3};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 fn matrix(v: &serde_json::Value) -> Matrix4<f64> {
     Matrix4::from_fn(|i, j| v[i][j].as_f64().unwrap_or(f64::NAN))
@@ -21,11 +23,6 @@ fn matrix(v: &serde_json::Value) -> Matrix4<f64> {
 fn read_json(path: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 /// Rotation error (deg) and target registration error at the true contour (mean, max mm).
@@ -66,22 +63,11 @@ fn perturbed(
 }
 
 fn main() {
-    let peers = std::env::var_os("PEERS_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join("kerf-peers")
-        });
-    let repeats: usize = std::env::var("KERF_BENCH_REPEATS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(3);
-    let sweep: u64 = std::env::var("KERF_BENCH_SWEEP")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
-    let cases = std::env::var("KERF_BENCH_CASES").unwrap_or_else(|_| "p100k,p1m".into());
-    for case in cases.split(',') {
-        let dir = peers.join("data").join(case);
+    let peers = peers::peers_dir();
+    let repeats: usize = peers::env_number("KERF_BENCH_REPEATS", 3);
+    let sweep: u64 = peers::env_number("KERF_BENCH_SWEEP", 0);
+    for case in peers::cases("p100k,p1m") {
+        let dir = peers.join("data").join(&case);
         if !dir.join("ct.ply").exists() {
             println!(
                 "{case}: no phantom at {} (see shared/peers/README.md)",
@@ -167,7 +153,7 @@ fn main() {
             let r = &runs[0];
             let (rot, mean, max) = errors(&r.icp.transform, &truth, &contour);
             let m = |f: fn(&kerf_host::registration::StageTimes) -> f64| {
-                median(runs.iter().map(|r| f(&r.times)).collect())
+                peers::median(runs.iter().map(|r| f(&r.times)).collect())
             };
             println!(
                 "{:<24} {:>5} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>9.4} {:>9.4} {:>10.4} {:>10.4}",
@@ -223,7 +209,7 @@ fn main() {
                     if times.is_empty() {
                         f64::NAN
                     } else {
-                        median(times)
+                        peers::median(times)
                     }
                 );
             }

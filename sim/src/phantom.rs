@@ -673,6 +673,17 @@ mod tests {
     use super::*;
     use std::collections::HashMap;
 
+    /// Signed volume of the phantom's mesh, mm³.
+    fn signed_volume(p: &Phantom) -> f64 {
+        p.faces
+            .iter()
+            .map(|f| {
+                let [a, b, c] = f.map(|i| p.vertices[i as usize].coords);
+                a.dot(&b.cross(&c)) / 6.0
+            })
+            .sum()
+    }
+
     fn phantom() -> Phantom {
         Phantom::generate(&PhantomParams {
             edge_mm: 3.0,
@@ -693,14 +704,7 @@ mod tests {
             assert_eq!(n, 1, "edge {a}-{b} used {n} times in one direction");
             assert_eq!(edges.get(&(b, a)), Some(&1), "edge {a}-{b} has no opposite");
         }
-        let volume: f64 = p
-            .faces
-            .iter()
-            .map(|f| {
-                let [a, b, c] = f.map(|i| p.vertices[i as usize].coords);
-                a.dot(&b.cross(&c)) / 6.0
-            })
-            .sum();
+        let volume = signed_volume(&p);
         assert!(volume > 0.0, "outward wound: volume {volume}");
         let again = phantom();
         assert_eq!(again.vertices, p.vertices);
@@ -710,14 +714,7 @@ mod tests {
     #[test]
     fn bone_volume_matches_thickness_times_area() {
         let p = phantom();
-        let volume: f64 = p
-            .faces
-            .iter()
-            .map(|f| {
-                let [a, b, c] = f.map(|i| p.vertices[i as usize].coords);
-                a.dot(&b.cross(&c)) / 6.0
-            })
-            .sum();
+        let volume = signed_volume(&p);
         let outer_area: f64 = p
             .faces
             .iter()

@@ -32,26 +32,11 @@ impl Default for QuadricParams {
     }
 }
 
-/// Median edge length of a mesh (over a sample of faces), mm.
-pub fn median_edge(mesh: &TriMesh) -> f64 {
-    let mut e: Vec<f64> = mesh
-        .faces
-        .iter()
-        .step_by((mesh.faces.len() / 5000).max(1))
-        .map(|f| (mesh.vertices[f[0] as usize] - mesh.vertices[f[1] as usize]).norm())
-        .collect();
-    if e.is_empty() {
-        return 0.0;
-    }
-    let mid = e.len() / 2;
-    *e.select_nth_unstable_by(mid, f64::total_cmp).1
-}
-
 /// Mean curvature per vertex (`NaN` where too few neighbours exist for a fit).
 pub fn mean_curvature(mesh: &TriMesh, params: &QuadricParams) -> Vec<f64> {
     let neighbours = vertex_neighbours(mesh);
     let normals = mesh.vertex_normals();
-    let radius = params.radius_in_edges * median_edge(mesh);
+    let radius = params.radius_in_edges * mesh.median_edge_length();
     let n = mesh.vertices.len();
     (0..n as u32)
         .into_par_iter()

@@ -76,6 +76,21 @@ impl TriMesh {
         (b - a).cross(&(c - a))
     }
 
+    /// Median edge length over a sample of faces (every face of small meshes), mm; 0 without faces.
+    pub fn median_edge_length(&self) -> f64 {
+        let mut e: Vec<f64> = self
+            .faces
+            .iter()
+            .step_by((self.faces.len() / 5000).max(1))
+            .map(|f| (self.vertices[f[0] as usize] - self.vertices[f[1] as usize]).norm())
+            .collect();
+        if e.is_empty() {
+            return 0.0;
+        }
+        let mid = e.len() / 2;
+        *e.select_nth_unstable_by(mid, f64::total_cmp).1
+    }
+
     /// Total surface area, mm².
     pub fn area(&self) -> f64 {
         (0..self.faces.len())

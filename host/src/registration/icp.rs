@@ -135,13 +135,10 @@ impl IcpTarget {
             .map(|f| FaceFrame::new(mesh.triangle(f)))
             .collect();
         let rings = vertex_faces(&mesh);
-        let mut edges: Vec<f64> = mesh
-            .faces
-            .iter()
-            .step_by((mesh.faces.len() / 2000).max(1))
-            .map(|f| (mesh.vertices[f[0] as usize] - mesh.vertices[f[1] as usize]).norm())
-            .collect();
-        let spacing_mm = median(&mut edges).unwrap_or(1.0);
+        let spacing_mm = match mesh.median_edge_length() {
+            e if e > 0.0 => e,
+            _ => 1.0,
+        };
         Some(Self {
             mesh,
             faces,
