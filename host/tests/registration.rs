@@ -130,10 +130,11 @@ fn converges_from(deg: f64, mm: f64, seeds: std::ops::RangeInclusive<u64>) -> Ve
             r.icp.transform
         })
         .collect();
+    // Converged poses agree to a few times the convergence tolerance (2e-6 rad = 1.1e-4 deg).
     for p in &poses[1..] {
         let (deg, mm) = p.difference(&poses[0]);
         assert!(
-            deg < 1e-4 && mm < 1e-3,
+            deg < 5e-4 && mm < 1e-3,
             "starts converge to different poses: {deg} deg, {mm} mm"
         );
     }
@@ -215,7 +216,7 @@ fn the_scan_cannot_lock_onto_the_inner_table() {
         .transform
         .difference(&converges_from(3.0, 3.0, 1..=1)[0]);
     assert!(
-        deg < 1e-4 && mm < 1e-3,
+        deg < 5e-4 && mm < 1e-3,
         "{deg} deg {mm} mm from the outer-table pose"
     );
 }
