@@ -21,7 +21,7 @@ use crate::curve::{ClosedCurve, CurveError};
 use crate::frames::{Base, Ct, Implant, Rigid, Scan, TransformRecord};
 use crate::gap::{self, GapStats};
 use crate::mesh::TriMesh;
-use crate::registration::icp::{IcpParams, IcpTarget};
+use crate::registration::icp::IcpParams;
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
 use crate::toolpath::path::{self, ContourFrame, PathError, PathParams};
 use crate::toolpath::projection::{NoTopSurface, TopSurface};
@@ -132,26 +132,23 @@ fn median(v: &mut [f64]) -> f64 {
 /// Runs the pipeline.
 pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, PlanError> {
     let mut times = PlanTimes::default();
-    let registration = registration::register(
-        inputs.ct,
+    let mut stage_times = StageTimes::default();
+    let target =
+        registration::outer_table_target(inputs.ct, OuterTableRule::Visibility, &mut stage_times)
+            .map_err(PlanError::Registration)?;
+    let mut registration = registration::register_to_target(
+        &target,
         inputs.scan,
         inputs.initial,
-        OuterTableRule::Visibility,
         &IcpParams::default(),
+        stage_times,
     )
     .map_err(PlanError::Registration)?;
+    registration.ct_vertices = inputs.ct.vertices.len();
     times.registration = registration.times;
     let scan_to_ct = registration.icp.transform;
 
     let t = Instant::now();
-    let mask = registration::select_outer_table(
-        inputs.ct,
-        OuterTableRule::Visibility,
-        &mut StageTimes::default(),
-    )
-    .map_err(|e| PlanError::Registration(RegistrationError::Mesh(e)))?;
-    let target = IcpTarget::new(inputs.ct.select_vertices(&mask).0)
-        .ok_or(PlanError::Registration(RegistrationError::EmptyOuterTable))?;
     let scan_in_ct = TriMesh::new(
         inputs
             .scan

@@ -63,7 +63,7 @@ pub struct Registration {
     pub icp: IcpResult,
     /// CT vertices kept as the outer table.
     pub outer_table_vertices: usize,
-    /// CT vertices in all.
+    /// CT vertices in all (0 when registered to a prepared target).
     pub ct_vertices: usize,
     /// Scan points used.
     pub scan_points: usize,
@@ -117,6 +117,21 @@ pub fn select_outer_table(
     Ok(mask)
 }
 
+/// The CT's outer table by `rule`, indexed as the ICP target (also the surface the contour is
+/// measured against).
+pub fn outer_table_target(
+    ct: &TriMesh,
+    rule: OuterTableRule,
+    times: &mut StageTimes,
+) -> Result<IcpTarget, RegistrationError> {
+    let mask = select_outer_table(ct, rule, times).map_err(RegistrationError::Mesh)?;
+    let t = Instant::now();
+    let target =
+        IcpTarget::new(ct.select_vertices(&mask).0).ok_or(RegistrationError::EmptyOuterTable)?;
+    times.target_index_s = t.elapsed().as_secs_f64();
+    Ok(target)
+}
+
 /// Registers `scan` to `ct`: outer table by `rule`, then ICP from `initial`.
 pub fn register(
     ct: &TriMesh,
@@ -126,32 +141,35 @@ pub fn register(
     params: &IcpParams,
 ) -> Result<Registration, RegistrationError> {
     let mut times = StageTimes::default();
-    let mask = select_outer_table(ct, rule, &mut times).map_err(RegistrationError::Mesh)?;
+    let target = outer_table_target(ct, rule, &mut times)?;
+    let mut registration = register_to_target(&target, scan, initial, params, times)?;
+    registration.ct_vertices = ct.vertices.len();
+    Ok(registration)
+}
+
+/// Registers `scan` to a prepared outer-table target; `times` carries the stages already run.
+pub fn register_to_target(
+    target: &IcpTarget,
+    scan: &TriMesh,
+    initial: Rigid<Scan, Ct>,
+    params: &IcpParams,
+    mut times: StageTimes,
+) -> Result<Registration, RegistrationError> {
     let t = Instant::now();
     // The scan's own rim is left out: partial coverage and unreliable normals there would pull the
     // pose toward whatever lies beyond it (on the phantoms: the defect wall).
-    let (scan, _) = scan.select_vertices(
-        &scan
-            .boundary_vertices()
-            .iter()
-            .map(|b| !b)
-            .collect::<Vec<_>>(),
-    );
+    let keep: Vec<bool> = scan.boundary_vertices().iter().map(|b| !b).collect();
+    let (scan, _) = scan.select_vertices(&keep);
     let scan_normals = scan.normals_or_computed();
     times.scan_normals_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let (outer, _) = ct.select_vertices(&mask);
-    let outer_table_vertices = outer.vertices.len();
-    let target = IcpTarget::new(outer).ok_or(RegistrationError::EmptyOuterTable)?;
-    times.target_index_s = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let icp = icp::register(&scan.vertices, &scan_normals, &target, initial, params)
+    let icp = icp::register(&scan.vertices, &scan_normals, target, initial, params)
         .map_err(RegistrationError::Icp)?;
     times.icp_s = t.elapsed().as_secs_f64();
     Ok(Registration {
         icp,
-        outer_table_vertices,
-        ct_vertices: ct.vertices.len(),
+        outer_table_vertices: target.len(),
+        ct_vertices: 0,
         scan_points: scan.vertices.len(),
         times,
     })
