@@ -22,6 +22,7 @@ use serde::Serialize;
 use crate::mesh::TriMesh;
 use crate::mesh::adjacency::vertex_neighbours;
 use crate::registration::icp::IcpTarget;
+use crate::stats::median;
 
 /// Parameters of the extraction.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -136,14 +137,6 @@ impl std::fmt::Display for ContourError {
 
 impl std::error::Error for ContourError {}
 
-fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mid = v.len() / 2;
-    *v.select_nth_unstable_by(mid, f64::total_cmp).1
-}
-
 /// Extracts the defect edge from a scan already mapped into the CT frame.
 pub fn extract(
     scan: &TriMesh,
@@ -159,9 +152,9 @@ pub fn extract(
         .map(|p| ct_outer.signed_distance(p).map_or(f64::NAN, |(d, _)| d))
         .collect();
     let mut finite: Vec<f64> = depth.iter().copied().filter(|d| d.is_finite()).collect();
-    let centre = median(&mut finite);
+    let centre = median(&mut finite).unwrap_or(f64::NAN);
     let mut spread: Vec<f64> = finite.iter().map(|d| (d - centre).abs()).collect();
-    let sigma = 1.4826 * median(&mut spread);
+    let sigma = 1.4826 * median(&mut spread).unwrap_or(f64::NAN);
     let threshold = (params.depth_sigmas * sigma).max(params.min_depth_mm);
     let below: Vec<bool> = depth.iter().map(|&d| d < centre - threshold).collect();
 
@@ -223,16 +216,13 @@ pub fn extract(
         .filter(|f| f.iter().all(|&v| region[v as usize]))
         .copied()
         .collect();
-    let mut half_edges: std::collections::HashMap<(u32, u32), ()> =
-        std::collections::HashMap::new();
-    for f in &faces {
-        for k in 0..3 {
-            half_edges.insert((f[k], f[(k + 1) % 3]), ());
-        }
-    }
+    let half_edges: std::collections::HashSet<(u32, u32)> = faces
+        .iter()
+        .flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
+        .collect();
     let mut next: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
-    for &(a, b) in half_edges.keys() {
-        if !half_edges.contains_key(&(b, a)) {
+    for &(a, b) in &half_edges {
+        if !half_edges.contains(&(b, a)) {
             next.insert(a, b);
         }
     }

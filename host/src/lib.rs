@@ -8,6 +8,7 @@
 //! - [`curve`]: the periodic closed curve through the defect contour;
 //! - [`curvature`]: per-vertex mean curvature (cotangent Laplacian, quadric fit);
 //! - [`spatial`]: nearest-neighbour search;
+//! - [`stats`]: robust statistics;
 //! - [`toolpath`]: projection onto the implant and the bevelled, cutter-compensated path;
 //! - [`registration`]: scan-to-CT registration (landmarks, outer table, robust ICP);
 //! - [`gap`]: the predicted gap between the planned cut and the defect;
@@ -26,4 +27,5 @@ pub mod mesh;
 pub mod plan;
 pub mod registration;
 pub mod spatial;
+pub mod stats;
 pub mod toolpath;

@@ -23,6 +23,7 @@ use crate::gap::{self, GapStats};
 use crate::mesh::TriMesh;
 use crate::registration::icp::IcpParams;
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
+use crate::stats::median;
 use crate::toolpath::path::{self, ContourFrame, PathError, PathParams};
 use crate::toolpath::projection::{NoTopSurface, TopSurface};
 
@@ -124,11 +125,6 @@ pub struct PlanInputs<'a> {
     pub implant_to_base: Rigid<Implant, Base>,
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    let mid = v.len() / 2;
-    *v.select_nth_unstable_by(mid, f64::total_cmp).1
-}
-
 /// Runs the pipeline.
 pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, PlanError> {
     let mut times = PlanTimes::default();
@@ -164,13 +160,13 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
 
     let t = Instant::now();
     let first = ClosedCurve::fit(&contour.points).map_err(PlanError::Curve)?;
-    let residual = |c: &ClosedCurve, p: &Point3<f64>| {
-        let samples = c.sample(0.25);
-        let line: Vec<Point3<f64>> = samples.iter().map(|s| s.1).collect();
-        gap::distance_to_closed_polyline(p, &line)
-    };
-    let mut r: Vec<f64> = contour.points.iter().map(|p| residual(&first, p)).collect();
-    let scale = 1.4826 * median(&mut r.clone()).max(1e-3);
+    let first_line: Vec<Point3<f64>> = first.sample(0.25).into_iter().map(|(_, p)| p).collect();
+    let r: Vec<f64> = contour
+        .points
+        .iter()
+        .map(|p| gap::distance_to_closed_polyline(p, &first_line))
+        .collect();
+    let scale = 1.4826 * median(&mut r.clone()).unwrap_or(0.0).max(1e-3);
     let kept: Vec<Point3<f64>> = contour
         .points
         .iter()
@@ -180,7 +176,6 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
         .collect();
     let outliers = contour.points.len() - kept.len();
     let curve = ClosedCurve::fit(&kept).map_err(PlanError::Curve)?;
-    r.clear();
     times.curve_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();

@@ -5,23 +5,11 @@
 use kerf_host::contour::{ContourError, ContourParams, extract};
 use kerf_host::curve::ClosedCurve;
 use kerf_host::frames::{Ct, Rigid, Scan};
+use kerf_host::gap::distance_to_closed_polyline;
 use kerf_host::mesh::TriMesh;
 use kerf_host::registration::icp::{IcpParams, IcpTarget};
 use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
 use kerf_sim::phantom::{Phantom, PhantomParams, ScanParams};
-use nalgebra::Point3;
-
-/// Distance from `p` to a closed polyline.
-fn to_polyline(p: &Point3<f64>, line: &[Point3<f64>]) -> f64 {
-    (0..line.len())
-        .map(|i| {
-            let (a, b) = (line[i], line[(i + 1) % line.len()]);
-            let ab = b - a;
-            let t = ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
-            (a + t * ab - p).norm()
-        })
-        .fold(f64::INFINITY, f64::min)
-}
 
 struct Outcome {
     mean_mm: f64,
@@ -82,13 +70,13 @@ fn run_with(seed: u64, irregularity: f64, dura_visible: bool) -> Result<Outcome,
     let d: Vec<f64> = contour
         .points
         .iter()
-        .map(|p| to_polyline(p, &true_edge))
+        .map(|p| distance_to_closed_polyline(p, &true_edge))
         .collect();
     let curve = ClosedCurve::fit(&contour.points).expect("curve");
     let curve_max_mm = curve
         .sample(0.5)
         .iter()
-        .map(|(_, p)| to_polyline(p, &true_edge))
+        .map(|(_, p)| distance_to_closed_polyline(p, &true_edge))
         .fold(0.0, f64::max);
     Ok(Outcome {
         mean_mm: d.iter().sum::<f64>() / d.len() as f64,

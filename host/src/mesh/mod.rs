@@ -84,11 +84,7 @@ impl TriMesh {
             .step_by((self.faces.len() / 5000).max(1))
             .map(|f| (self.vertices[f[0] as usize] - self.vertices[f[1] as usize]).norm())
             .collect();
-        if e.is_empty() {
-            return 0.0;
-        }
-        let mid = e.len() / 2;
-        *e.select_nth_unstable_by(mid, f64::total_cmp).1
+        crate::stats::median(&mut e).unwrap_or(0.0)
     }
 
     /// Total surface area, mm².

@@ -21,6 +21,7 @@ use crate::frames::{Ct, Rigid, Scan};
 use crate::mesh::TriMesh;
 use crate::mesh::adjacency::{Csr, vertex_faces};
 use crate::spatial::PointIndex;
+use crate::stats::median;
 
 /// The target: the outer-table surface (vertices, triangles), indexed.
 ///
@@ -404,15 +405,6 @@ impl std::fmt::Display for IcpError {
 }
 
 impl std::error::Error for IcpError {}
-
-fn median(v: &mut [f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mid = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
-    Some(*m)
-}
 
 /// One correspondence: scan point mapped to CT, target point and normal, residual.
 #[derive(Clone, Copy)]
