@@ -30,26 +30,13 @@ fn time<F: FnMut()>(runs: usize, mut f: F) -> Duration {
     )
 }
 
-fn parameters() -> PlanParameters {
-    PlanParameters {
-        frame: CoordinateFrame::Base,
-        unit: LengthUnit::Millimetre,
-        cutter_radius_mm: 1.5,
-        cut_depth_mm: 3.0,
-        passes: 1,
-        bevel_deg: 20.0,
-        feed_mm_s: 4.0,
-        spindle_rpm: 30_000,
-    }
-}
-
 /// Every frame of a plan transfer: header, chunks, signed commit.
 fn plan_frames(points: &[QuantizedPoint], key: &LinkKey) -> Vec<Vec<u8>> {
-    let digest = PlanDigest::of_plan(1, &parameters(), points);
+    let digest = PlanDigest::of_plan(1, &support::sample_parameters(), points);
     let mut messages = vec![HostMessage::PlanHeader(PlanHeader {
         plan_id: 1,
         point_count: points.len() as u32,
-        parameters: parameters(),
+        parameters: support::sample_parameters(),
         digest,
     })];
     messages.extend(ChunkEncoder::new(1, points, CHUNK_DATA_MAX).map(HostMessage::Chunk));

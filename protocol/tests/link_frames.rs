@@ -129,19 +129,6 @@ fn to_hex(b: &[u8]) -> String {
 
 // ---------- golden vectors ----------
 
-fn sample_parameters() -> PlanParameters {
-    PlanParameters {
-        frame: CoordinateFrame::Base,
-        unit: LengthUnit::Millimetre,
-        cutter_radius_mm: 1.5,
-        cut_depth_mm: 3.0,
-        passes: 2,
-        bevel_deg: 20.0,
-        feed_mm_s: 4.0,
-        spindle_rpm: 30_000,
-    }
-}
-
 fn identity(model: &str, serial: &str, version: &str) -> Identity {
     Identity {
         model: model.try_into().unwrap(),
@@ -184,7 +171,7 @@ fn vector_cases() -> Vec<Case> {
         .iter()
         .map(|p| p.quantize().unwrap())
         .collect();
-    let digest = PlanDigest::of_plan(42, &sample_parameters(), &points);
+    let digest = PlanDigest::of_plan(42, &support::sample_parameters(), &points);
     let chunk = ChunkEncoder::new(42, &points, 1024).next().unwrap();
     let plan = PlanRef {
         plan_id: 42,
@@ -228,7 +215,7 @@ fn vector_cases() -> Vec<Case> {
             host(HostMessage::PlanHeader(PlanHeader {
                 plan_id: 42,
                 point_count: 40,
-                parameters: sample_parameters(),
+                parameters: support::sample_parameters(),
                 digest,
             })),
         ),

@@ -137,17 +137,8 @@ fn chunk_with_missing_or_extra_bytes_is_refused() {
 
 #[test]
 fn plan_digest_changes_with_any_point_or_parameter() {
-    use kerf_protocol::link::{CoordinateFrame, LengthUnit, PlanParameters};
-    let params = PlanParameters {
-        frame: CoordinateFrame::Base,
-        unit: LengthUnit::Millimetre,
-        cutter_radius_mm: 1.5,
-        cut_depth_mm: 3.0,
-        passes: 2,
-        bevel_deg: 20.0,
-        feed_mm_s: 5.0,
-        spindle_rpm: 30_000,
-    };
+    use kerf_protocol::link::PlanParameters;
+    let params = support::sample_parameters();
     let path = quantize_all(&defect_contour(100, 0.2, 20.0));
     let base = PlanDigest::of_plan(9, &params, &path);
     assert_eq!(

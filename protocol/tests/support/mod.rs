@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 use kerf_protocol::link::toolpath::{PointFlags, ToolpathPoint};
+use kerf_protocol::link::{CoordinateFrame, LengthUnit, PlanParameters};
 
 /// A closed contour of `n` points spaced `spacing_mm` apart on a sphere of radius 90 mm (a skull's
 /// curvature), lobed like a real defect outline, with the tool axis tilted `bevel_deg` from the
@@ -79,4 +80,18 @@ pub fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
     let s = (cross[0].powi(2) + cross[1].powi(2) + cross[2].powi(2)).sqrt();
     let c = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     s.atan2(c).to_degrees()
+}
+
+/// Cutting parameters of a typical plan (the golden vectors use these).
+pub fn sample_parameters() -> PlanParameters {
+    PlanParameters {
+        frame: CoordinateFrame::Base,
+        unit: LengthUnit::Millimetre,
+        cutter_radius_mm: 1.5,
+        cut_depth_mm: 3.0,
+        passes: 2,
+        bevel_deg: 20.0,
+        feed_mm_s: 4.0,
+        spindle_rpm: 30_000,
+    }
 }
