@@ -9,7 +9,7 @@ use kerf_host::gap::distance_to_closed_polyline;
 use kerf_host::mesh::TriMesh;
 use kerf_host::registration::icp::{IcpParams, IcpTarget};
 use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
-use kerf_sim::phantom::{Phantom, PhantomParams, ScanParams};
+use kerf_sim::phantom::{DefectShape, Phantom, PhantomParams, ScanParams};
 
 struct Outcome {
     mean_mm: f64,
@@ -17,16 +17,12 @@ struct Outcome {
     curve_max_mm: f64,
 }
 
-/// Runs the whole chain on a phantom of `seed`; returns the edge errors.
-fn run(seed: u64, irregularity: f64) -> Result<Outcome, ContourError> {
-    run_with(seed, irregularity, true)
-}
-
-fn run_with(seed: u64, irregularity: f64, dura_visible: bool) -> Result<Outcome, ContourError> {
+/// Runs the whole chain on a phantom of `seed` and `shape`; returns the edge errors.
+fn run(seed: u64, shape: DefectShape, dura_visible: bool) -> Result<Outcome, ContourError> {
     let params = PhantomParams {
         seed,
         edge_mm: 1.0,
-        irregularity,
+        shape,
         ..Default::default()
     };
     let defective = Phantom::generate(&params);
@@ -86,18 +82,18 @@ fn run_with(seed: u64, irregularity: f64, dura_visible: bool) -> Result<Outcome,
 }
 
 #[test]
-fn extracted_edges_lie_on_the_true_defect_edge_for_several_outlines() {
-    for (seed, irregularity) in [(1, 0.12), (2, 0.12), (3, 0.2), (4, 0.05)] {
-        let o = run(seed, irregularity).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+fn extracted_edges_lie_on_the_true_defect_edge_for_six_outlines() {
+    for (seed, shape) in (1..).zip(DefectShape::ALL) {
+        let o = run(seed, shape, true).unwrap_or_else(|e| panic!("{shape:?}: {e}"));
         println!(
-            "seed {seed}: edge mean {:.4} mm, max {:.4} mm; fitted curve max {:.4} mm",
+            "{shape:?} (seed {seed}): edge mean {:.4} mm, max {:.4} mm; fitted curve max {:.4} mm",
             o.mean_mm, o.max_mm, o.curve_max_mm
         );
-        assert!(o.mean_mm <= 0.15, "seed {seed}: mean {} mm", o.mean_mm);
-        assert!(o.max_mm <= 0.5, "seed {seed}: max {} mm", o.max_mm);
+        assert!(o.mean_mm <= 0.15, "{shape:?}: mean {} mm", o.mean_mm);
+        assert!(o.max_mm <= 0.5, "{shape:?}: max {} mm", o.max_mm);
         assert!(
             o.curve_max_mm <= 0.5,
-            "seed {seed}: curve max {} mm",
+            "{shape:?}: curve max {} mm",
             o.curve_max_mm
         );
     }
@@ -105,7 +101,7 @@ fn extracted_edges_lie_on_the_true_defect_edge_for_several_outlines() {
 
 #[test]
 fn without_the_dura_the_upper_loop_of_the_wall_is_the_edge() {
-    let o = run_with(5, 0.12, false).unwrap_or_else(|e| panic!("{e}"));
+    let o = run(5, DefectShape::Irregular, false).unwrap_or_else(|e| panic!("{e}"));
     println!(
         "no dura: edge mean {:.4} mm, max {:.4} mm",
         o.mean_mm, o.max_mm

@@ -4,7 +4,10 @@
 //! Surface model (after the peer harness's `make_phantom.py`, re-implemented here): a radial surface
 //! `P(u) = r(u) u` over unit directions `u`, `r(u)` = an ellipsoid radius plus smooth Gaussian bumps,
 //! so that no rigid motion slides the surface onto itself. The defect is the set of directions within
-//! `theta_b(psi)` of the defect axis, `theta_b` a sum of harmonics (star-shaped about the axis).
+//! `theta_b(psi)` of the defect axis, `theta_b` a sum of harmonics, seen through an optional swirl of
+//! the azimuth (a rotation that grows with the polar angle), which bends a lobed outline into hooks
+//! that are not star-shaped about the centre. [`DefectShape`] names the six outlines; one of them
+//! sits beside a brow ridge, a strongly curved rim like the orbit's.
 //!
 //! Mesh: rings of vertices at polar angles from the defect outline out to the antipode, each ring
 //! with as many vertices as its circumference needs, zipped together by strip triangulation; the
@@ -29,6 +32,50 @@ pub enum Layer {
     Wall,
 }
 
+/// The outline of the defect.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DefectShape {
+    /// Random harmonics 2, 3, 4, 5, 7 scaled by [`PhantomParams::irregularity`].
+    #[default]
+    Irregular,
+    /// A circle on the skull (polar angle constant about the axis).
+    Round,
+    /// An oval: second harmonic, 20 %.
+    Oval,
+    /// A peanut: second harmonic, 33 %, concave on both flanks yet star-shaped.
+    Peanut,
+    /// Three lobes (35 %) bent into hooks by a swirl of the azimuth: concave and not star-shaped
+    /// about its centre (rays from the centre cross the outline more than once).
+    Hooked,
+    /// The irregular outline beside a brow ridge (4 mm high, 6 mm wide) that runs 5 mm past the
+    /// outline's widest side: the rim of the defect next to a strongly curved region.
+    NearRim,
+}
+
+impl DefectShape {
+    /// All shapes, in a fixed order.
+    pub const ALL: [DefectShape; 6] = [
+        DefectShape::Irregular,
+        DefectShape::Round,
+        DefectShape::Oval,
+        DefectShape::Peanut,
+        DefectShape::Hooked,
+        DefectShape::NearRim,
+    ];
+
+    /// The shape's name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            DefectShape::Irregular => "irregular",
+            DefectShape::Round => "round",
+            DefectShape::Oval => "oval",
+            DefectShape::Peanut => "peanut",
+            DefectShape::Hooked => "hooked",
+            DefectShape::NearRim => "near-rim",
+        }
+    }
+}
+
 /// Parameters of a phantom; every random draw derives from `seed`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PhantomParams {
@@ -48,10 +95,15 @@ pub struct PhantomParams {
     pub defect_radius_mm: f64,
     /// Defect axis tilt from +z, degrees (range).
     pub defect_tilt_deg: [f64; 2],
-    /// Outline irregularity (harmonic amplitude scale).
+    /// Outline of the defect.
+    pub shape: DefectShape,
+    /// Outline irregularity (harmonic amplitude scale) of [`DefectShape::Irregular`] and
+    /// [`DefectShape::NearRim`].
     pub irregularity: f64,
     /// Target mesh edge length, mm.
     pub edge_mm: f64,
+    /// The skull without its defect: a round pinhole of 0.5 mm stands for none.
+    pub intact: bool,
 }
 
 impl PhantomParams {
@@ -60,7 +112,7 @@ impl PhantomParams {
     /// draw is the same, so bumps and defect axis match the defective phantom of these parameters.
     pub fn intact(&self) -> Self {
         Self {
-            defect_radius_mm: 0.5,
+            intact: true,
             ..self.clone()
         }
     }
@@ -77,19 +129,31 @@ impl Default for PhantomParams {
             bump_width_rad: [0.15, 0.3],
             defect_radius_mm: 28.0,
             defect_tilt_deg: [15.0, 35.0],
+            shape: DefectShape::Irregular,
             irregularity: 0.12,
             edge_mm: 2.0,
+            intact: false,
         }
     }
 }
 
-/// The analytic cranium: ellipsoid plus bumps.
+/// The analytic cranium: ellipsoid plus bumps, and an optional ridge.
 #[derive(Debug, Clone)]
 struct Cranium {
     semi_axes: Vector3<f64>,
     bump_dirs: Vec<Vector3<f64>>,
     bump_amps: Vec<f64>,
     bump_widths: Vec<f64>,
+    ridge: Option<Ridge>,
+}
+
+/// A ridge along the small circle `asin(u . pole) = offset`, Gaussian in profile.
+#[derive(Debug, Clone)]
+struct Ridge {
+    pole: Vector3<f64>,
+    offset_rad: f64,
+    width_rad: f64,
+    height_mm: f64,
 }
 
 fn unit(v: Vector3<f64>) -> Vector3<f64> {
@@ -125,6 +189,10 @@ impl Cranium {
             let ang = u.dot(d).clamp(-1.0, 1.0).acos();
             r += a * (-ang * ang / (2.0 * w * w)).exp();
         }
+        if let Some(ridge) = &self.ridge {
+            let d = u.dot(&ridge.pole).clamp(-1.0, 1.0).asin() - ridge.offset_rad;
+            r += ridge.height_mm * (-d * d / (2.0 * ridge.width_rad * ridge.width_rad)).exp();
+        }
         r
     }
 
@@ -143,7 +211,8 @@ impl Cranium {
     }
 }
 
-/// The defect outline about its axis: directions with polar angle below `theta_b(psi)`.
+/// The defect outline about its axis: directions with polar angle below `theta_b(psi)` in the
+/// swirled azimuth `psi`.
 #[derive(Debug, Clone)]
 struct Outline {
     axis: Vector3<f64>,
@@ -151,6 +220,8 @@ struct Outline {
     e2: Vector3<f64>,
     theta0: f64,
     harmonics: Vec<(f64, f64, f64)>,
+    /// Swirl of the azimuth per radian of polar angle across the outline (0: none).
+    swirl_rate: f64,
 }
 
 impl Outline {
@@ -164,15 +235,28 @@ impl Outline {
                     .sum::<f64>())
     }
 
-    fn direction(&self, theta: f64, psi: f64) -> Vector3<f64> {
-        theta.cos() * self.axis + theta.sin() * (psi.cos() * self.e1 + psi.sin() * self.e2)
+    /// The swirl at polar angle `theta`: a rotation about the axis growing at `swirl_rate` per
+    /// radian out to 1.5 `theta0`, then levelling off (a smoothstep in its rate) by 3 `theta0`.
+    /// The rate is constant across the outline, so the map is close to linear over every
+    /// triangle there and none folds over.
+    fn swirl(&self, theta: f64) -> f64 {
+        let (a, b) = (1.5 * self.theta0, 3.0 * self.theta0);
+        let t = ((theta - a) / (b - a)).clamp(0.0, 1.0);
+        let ramp = theta.min(a) + (b - a) * (t - t * t * t + t * t * t * t / 2.0);
+        self.swirl_rate * ramp
     }
 
-    /// Polar angle and azimuth of a direction.
+    fn direction(&self, theta: f64, psi: f64) -> Vector3<f64> {
+        let a = psi + self.swirl(theta);
+        theta.cos() * self.axis + theta.sin() * (a.cos() * self.e1 + a.sin() * self.e2)
+    }
+
+    /// Polar angle and (swirled) azimuth of a direction.
     fn polar(&self, u: &Vector3<f64>) -> (f64, f64) {
+        let theta = u.dot(&self.axis).clamp(-1.0, 1.0).acos();
         (
-            u.dot(&self.axis).clamp(-1.0, 1.0).acos(),
-            u.dot(&self.e2).atan2(u.dot(&self.e1)),
+            theta,
+            u.dot(&self.e2).atan2(u.dot(&self.e1)) - self.swirl(theta),
         )
     }
 
@@ -237,6 +321,16 @@ fn orient(
     }
 }
 
+/// Winds a consistently wound strip as a whole so that it meets `existing` (oriented) faces
+/// along their shared edges in opposite directions, as a closed surface needs.
+fn wind_against(existing: &[[u32; 3]], strip: &mut [[u32; 3]]) {
+    let directed = |f: &[u32; 3]| [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])];
+    let edges: std::collections::HashSet<(u32, u32)> = existing.iter().flat_map(directed).collect();
+    if strip.iter().flat_map(directed).any(|e| edges.contains(&e)) {
+        strip.iter_mut().for_each(|f| f.swap(1, 2));
+    }
+}
+
 impl Phantom {
     /// Generates the phantom (deterministic in `params`).
     pub fn generate(params: &PhantomParams) -> Phantom {
@@ -250,11 +344,12 @@ impl Phantom {
         let bump_widths = (0..params.bumps)
             .map(|_| rng.random_range(w0..=w1))
             .collect();
-        let cranium = Cranium {
+        let mut cranium = Cranium {
             semi_axes,
             bump_dirs,
             bump_amps,
             bump_widths,
+            ridge: None,
         };
 
         let [t0, t1] = params.defect_tilt_deg;
@@ -277,13 +372,41 @@ impl Phantom {
         if total > 0.45 {
             harmonics.iter_mut().for_each(|h| h.1 *= 0.45 / total);
         }
-        let outline = Outline {
+        let phase = harmonics[0].2;
+        let (harmonics, swirl_rate) = match params.shape {
+            DefectShape::Irregular | DefectShape::NearRim => (harmonics, 0.0),
+            DefectShape::Round => (Vec::new(), 0.0),
+            DefectShape::Oval => (vec![(2.0, 0.2, phase)], 0.0),
+            DefectShape::Peanut => (vec![(2.0, 0.33, phase)], 0.0),
+            DefectShape::Hooked => (vec![(3.0, 0.35, phase)], 3.5),
+        };
+        let mut outline = Outline {
             axis,
             e1,
             e2,
             theta0: params.defect_radius_mm / cranium.radius(&axis),
             harmonics,
+            swirl_rate,
         };
+        if params.shape == DefectShape::NearRim {
+            // Along the outline's widest azimuth, 5 mm past it; the axis itself is untouched.
+            let (widest, theta_max) = (0..720)
+                .map(|j| -PI + TAU * j as f64 / 720.0)
+                .map(|psi| (psi, outline.theta_b(psi)))
+                .fold((0.0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+            let r = cranium.radius(&axis);
+            cranium.ridge = Some(Ridge {
+                pole: widest.cos() * e1 + widest.sin() * e2,
+                offset_rad: theta_max + 5.0 / r,
+                width_rad: 6.0 / r,
+                height_mm: 4.0,
+            });
+        }
+        if params.intact {
+            outline.theta0 = 0.5 / cranium.radius(&axis);
+            outline.harmonics.clear();
+            outline.swirl_rate = 0.0;
+        }
 
         let mean_r = (semi_axes.x + semi_axes.y + semi_axes.z) / 3.0;
         let h = params.edge_mm / mean_r;
@@ -378,7 +501,7 @@ impl Phantom {
             }
         }
         // The wall faces out of the bone: into the defect, toward the defect axis.
-        orient(&vertices, &mut wall, |c| -(c - c.dot(&axis) * axis));
+        wind_against(&faces, &mut wall);
         faces.extend(wall);
 
         let defect_centre = Point3::from(cranium.point(&axis));
@@ -514,10 +637,8 @@ impl Phantom {
             zip_rings(&previous, &ring, &mut faces);
             previous = ring;
         }
-        let axis = self.outline.axis;
-        orient(&points, &mut faces[floor_faces..], |c| {
-            -(c - c.dot(&axis) * axis)
-        });
+        let (floor, wall) = faces.split_at_mut(floor_faces);
+        wind_against(floor, wall);
         // The outer surface from the rim outward.
         let base = points.len() as u32;
         let (outer, outer_faces, first) = self.outer_rings(params, &mut rng);
@@ -693,7 +814,90 @@ mod tests {
 
     #[test]
     fn phantom_is_watertight_outward_and_deterministic() {
-        let p = phantom();
+        for shape in DefectShape::ALL {
+            let p = Phantom::generate(&PhantomParams {
+                edge_mm: 3.0,
+                shape,
+                ..Default::default()
+            });
+            assert_watertight_and_outward(&p);
+        }
+        let (p, again) = (phantom(), phantom());
+        assert_eq!(again.vertices, p.vertices);
+        assert_eq!(again.faces, p.faces);
+    }
+
+    /// The outline's points in the tangent plane at its centroid, and their polar angles about it.
+    fn outline_angles(p: &Phantom) -> Vec<f64> {
+        let pts: Vec<Vector3<f64>> = p.outer_contour_points().iter().map(|q| q.coords).collect();
+        let c = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        let (e1, e2) = (p.outline.e1, p.outline.e2);
+        pts.iter()
+            .map(|q| (q - c).dot(&e2).atan2((q - c).dot(&e1)))
+            .collect()
+    }
+
+    #[test]
+    fn the_hooked_outline_is_not_star_shaped_and_the_others_are() {
+        for shape in DefectShape::ALL {
+            let p = Phantom::generate(&PhantomParams {
+                edge_mm: 1.0,
+                shape,
+                ..Default::default()
+            });
+            let a = outline_angles(&p);
+            let steps: Vec<f64> = (0..a.len())
+                .map(|i| {
+                    let d = a[(i + 1) % a.len()] - a[i];
+                    (d + PI).rem_euclid(TAU) - PI
+                })
+                .collect();
+            let backwards = steps.iter().filter(|&&d| d < 0.0).count();
+            if shape == DefectShape::Hooked {
+                assert!(
+                    backwards > a.len() / 20,
+                    "{shape:?}: only {backwards} of {} steps turn back",
+                    a.len()
+                );
+            } else {
+                assert_eq!(backwards, 0, "{shape:?} is star-shaped about its centroid");
+            }
+        }
+    }
+
+    #[test]
+    fn the_near_rim_outline_runs_beside_a_strongly_curved_ridge() {
+        let p = Phantom::generate(&PhantomParams {
+            edge_mm: 1.0,
+            shape: DefectShape::NearRim,
+            ..Default::default()
+        });
+        let ridge = p.cranium.ridge.clone().expect("a ridge");
+        // Second difference of the radius across the crest: curvature radius well under 20 mm,
+        // against about 75 mm for the cranium, at 3 to 8 mm from the outline.
+        let r = p.cranium.radius(&p.outline.axis);
+        let crest = |d: f64| {
+            let a = ridge.offset_rad + d;
+            p.cranium
+                .point(&(a.cos() * p.outline.axis + a.sin() * ridge.pole))
+        };
+        let h = 0.2 / r;
+        let (a, b, c) = (crest(-h), crest(0.0), crest(h));
+        let bend = (a + c - 2.0 * b).norm() / (0.2f64 * 0.2);
+        assert!(
+            1.0 / bend < 20.0,
+            "ridge curvature radius {} mm",
+            1.0 / bend
+        );
+        let gap = p
+            .outer_contour_points()
+            .iter()
+            .map(|q| (q.coords - b).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!((3.0..8.0).contains(&gap), "crest {gap} mm from the outline");
+    }
+
+    fn assert_watertight_and_outward(p: &Phantom) {
         let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
         for f in &p.faces {
             for k in 0..3 {
@@ -701,14 +905,26 @@ mod tests {
             }
         }
         for (&(a, b), &n) in &edges {
-            assert_eq!(n, 1, "edge {a}-{b} used {n} times in one direction");
+            assert_eq!(
+                n, 1,
+                "{:?}: edge {a}-{b} used {n} times in one direction",
+                p.params.shape
+            );
             assert_eq!(edges.get(&(b, a)), Some(&1), "edge {a}-{b} has no opposite");
         }
-        let volume = signed_volume(&p);
+        let volume = signed_volume(p);
         assert!(volume > 0.0, "outward wound: volume {volume}");
-        let again = phantom();
-        assert_eq!(again.vertices, p.vertices);
-        assert_eq!(again.faces, p.faces);
+        // Every face agrees with its layer's outward direction (the wall's with the bone's side).
+        let wrong = p
+            .faces
+            .iter()
+            .filter(|f| f.iter().all(|&i| p.layers[i as usize] == Layer::Outer))
+            .filter(|f| {
+                let [a, b, c] = f.map(|i| p.vertices[i as usize].coords);
+                (b - a).cross(&(c - a)).dot(&a) <= 0.0
+            })
+            .count();
+        assert_eq!(wrong, 0, "{:?}: outer faces wound inward", p.params.shape);
     }
 
     #[test]
