@@ -4,24 +4,34 @@
 //! registration the scan lies on the CT's outer table everywhere except in the defect, where it
 //! drops down the wall to the dura, a bone thickness below. So:
 //! 1. each scan vertex gets its signed distance to the CT outer table (along the face normal);
-//! 2. the depth threshold comes from the data: six robust sigmas (1.4826 MAD of the distances,
-//!    which the intact bone dominates), and at least 0.2 mm;
-//! 3. the defect is the largest connected region of vertices deeper than that (others are noise);
-//! 4. its boundary loop (the shallowest ring of wall vertices) is traced over the scan's faces; when
-//!    the dura is not seen the region is the wall alone, a ring with two loops, and the shallower
-//!    loop is the edge; two loops at about the same depth, a region touching the scan's own rim
-//!    (other than that inner rim), or no region at all is an error that says what was seen;
-//! 5. each loop vertex is projected onto the CT's outer table: on a wall normal to the surface this
-//!    lands on the rim itself, and the error is the threshold depth times the tangent of the wall's
-//!    tilt (about 0.1 mm at 20 degrees).
+//! 2. the depth threshold comes from the data: six robust sigmas of the scan's noise, and at least
+//!    0.2 mm. The defect only ever lies below the CT, so the noise is measured on the other side,
+//!    where only intact bone is: sigma = 1.4826 times the median height of the vertices above the
+//!    outer table (the half-normal's median is 0.6745 sigma). This holds however much of the scan
+//!    the defect covers (a tight scan of a large defect is mostly defect);
+//! 3. the defect is the largest connected region of vertices deeper than that which meets the
+//!    intact surface (others are noise, or dura seen apart from the wall);
+//! 4. the edge is where the intact surface ends around that region: the boundary loop of the
+//!    intact faces that runs beside the region, traced over the scan's faces. Where the wall is
+//!    seen it is the last ring above the threshold depth; where the wall is hidden (an overhang,
+//!    a shadow) it is the scan's own boundary at the rim, which is the edge too. Two loops that
+//!    both run beside the region at length, a region touching the scan's outer rim near the
+//!    surface, or no region at all is an error that says what was seen;
+//! 5. each loop vertex is projected onto the CT's outer table, then moved to where the scanned
+//!    wall meets the table (a plane fitted to the wall between 1 and 3 mm deep, cut with the
+//!    table's tangent plane): a sawn and scanned edge is rounded, and on an undercut wall the last
+//!    intact ring lies up to a millimetre short of the edge the implant must meet;
+//! 6. a running median along the edge (1.5 mm each way) removes the stray points a ragged scan
+//!    boundary leaves.
 
-use nalgebra::Point3;
+use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::mesh::TriMesh;
 use crate::mesh::adjacency::vertex_neighbours;
+use crate::mesh::{TriMesh, boundary_loops, loop_length};
 use crate::registration::icp::IcpTarget;
+use crate::spatial::PointIndex;
 use crate::stats::median;
 
 /// Parameters of the extraction.
@@ -33,6 +43,11 @@ pub struct ContourParams {
     pub min_depth_mm: f64,
     /// Smallest defect region, as a fraction of the scan's vertices.
     pub min_region_fraction: f64,
+    /// Depths below the outer table between which the wall is fitted to sharpen the edge, mm:
+    /// below the lip the scan rounds, above the floor.
+    pub wall_depth_mm: [f64; 2],
+    /// Half-width along the edge of the median filter that removes stray edge points, mm.
+    pub median_window_mm: f64,
 }
 
 impl Default for ContourParams {
@@ -41,6 +56,8 @@ impl Default for ContourParams {
             depth_sigmas: 6.0,
             min_depth_mm: 0.2,
             min_region_fraction: 0.01,
+            wall_depth_mm: [1.0, 3.0],
+            median_window_mm: 1.5,
         }
     }
 }
@@ -92,8 +109,8 @@ pub enum ContourError {
         /// Region vertices on the scan's rim.
         rim_vertices: usize,
     },
-    /// The region has two boundary loops of comparable length (a ring-shaped region, or two
-    /// defects joined): which one is the edge is not clear.
+    /// The intact surface ends beside the region along two loops of comparable length (an island
+    /// of intact bone inside the defect, or two defects joined): which is the edge is not clear.
     TwoLoops {
         /// Length of the longest loop, mm.
         first_mm: f64,
@@ -151,14 +168,13 @@ pub fn extract(
         .par_iter()
         .map(|p| ct_outer.signed_distance(p).map_or(f64::NAN, |(d, _)| d))
         .collect();
-    let mut finite: Vec<f64> = depth.iter().copied().filter(|d| d.is_finite()).collect();
-    let centre = median(&mut finite).unwrap_or(f64::NAN);
-    let mut spread: Vec<f64> = finite.iter().map(|d| (d - centre).abs()).collect();
-    let sigma = 1.4826 * median(&mut spread).unwrap_or(f64::NAN);
+    let mut above: Vec<f64> = depth.iter().copied().filter(|&d| d > 0.0).collect();
+    let sigma = 1.4826 * median(&mut above).unwrap_or(0.0);
     let threshold = (params.depth_sigmas * sigma).max(params.min_depth_mm);
-    let below: Vec<bool> = depth.iter().map(|&d| d < centre - threshold).collect();
+    let below: Vec<bool> = depth.iter().map(|&d| d < -threshold).collect();
 
-    // The largest connected region of deep vertices.
+    // The largest connected region of deep vertices that meets the intact surface (a deep piece
+    // on its own, such as dura the scanner saw apart from the wall, has no edge on the bone).
     let neighbours = vertex_neighbours(scan);
     let mut label = vec![u32::MAX; scan.vertices.len()];
     let mut best = (0usize, u32::MAX);
@@ -168,19 +184,23 @@ pub fn extract(
             continue;
         }
         let id = seed as u32;
-        let mut size = 0;
+        let (mut size, mut meets_surface) = (0, false);
         stack.push(id);
         label[seed] = id;
         while let Some(v) = stack.pop() {
             size += 1;
             for &w in neighbours.row(v) {
-                if below[w as usize] && label[w as usize] == u32::MAX {
-                    label[w as usize] = id;
-                    stack.push(w);
+                if below[w as usize] {
+                    if label[w as usize] == u32::MAX {
+                        label[w as usize] = id;
+                        stack.push(w);
+                    }
+                } else if depth[w as usize].is_finite() {
+                    meets_surface = true;
                 }
             }
         }
-        if size > best.0 {
+        if meets_surface && size > best.0 {
             best = (size, id);
         }
     }
@@ -197,11 +217,19 @@ pub fn extract(
         });
     }
     let region: Vec<bool> = label.iter().map(|&l| l == best.1).collect();
-    // The region may meet the scan's rim only at depth (the inner rim where an unseen dura
-    // begins), never near the surface: there the defect runs out of the scan.
-    let rim = scan.boundary_vertices();
+    // The region may meet the scan's outer rim (its longest boundary loop) only at depth (the
+    // inner rim where an unseen dura begins), never near the surface: there the defect runs out
+    // of the scan. Holes and shadows inside the scan are other loops.
+    let mut rim = vec![false; scan.vertices.len()];
+    let scan_loops = boundary_loops(&scan.faces);
+    if let Some(outer_rim) = scan_loops
+        .iter()
+        .max_by(|a, b| loop_length(&scan.vertices, a).total_cmp(&loop_length(&scan.vertices, b)))
+    {
+        outer_rim.iter().for_each(|&v| rim[v as usize] = true);
+    }
     let on_rim = (0..region.len())
-        .filter(|&i| region[i] && rim[i] && centre - depth[i] < 2.0 * threshold.max(1.0))
+        .filter(|&i| region[i] && rim[i] && -depth[i] < 2.0 * threshold.max(1.0))
         .count();
     if on_rim > 0 {
         return Err(ContourError::LeavesTheScan {
@@ -209,75 +237,46 @@ pub fn extract(
         });
     }
 
-    // Boundary loops of the region's faces (half-edges used once).
-    let faces: Vec<[u32; 3]> = scan
+    // The edge is where the intact surface ends around the region: the boundary loop of the
+    // intact faces (all three vertices within the threshold of the table) that runs beside the
+    // region. Where the wall is seen this is the last ring above the threshold depth; where it is
+    // hidden (an overhang, a shadow) it is the scan's own boundary at the rim, which is the edge
+    // too. The patch's outer rim and holes in the intact bone do not run beside the region.
+    let intact_faces: Vec<[u32; 3]> = scan
         .faces
         .iter()
-        .filter(|f| f.iter().all(|&v| region[v as usize]))
+        .filter(|f| f.iter().all(|&v| depth[v as usize] >= -threshold))
         .copied()
         .collect();
-    let half_edges: std::collections::HashSet<(u32, u32)> = faces
-        .iter()
-        .flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
-        .collect();
-    let mut next: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
-    for &(a, b) in &half_edges {
-        if !half_edges.contains(&(b, a)) {
-            next.insert(a, b);
-        }
-    }
-    let mut loops: Vec<Vec<u32>> = Vec::new();
-    let mut visited = std::collections::HashSet::new();
-    let mut starts: Vec<u32> = next.keys().copied().collect();
-    starts.sort_unstable();
-    for start in starts {
-        if visited.contains(&start) {
-            continue;
-        }
-        let mut chain = vec![start];
-        visited.insert(start);
-        let mut v = start;
-        while let Some(&w) = next.get(&v) {
-            if w == start || !visited.insert(w) {
-                break;
-            }
-            chain.push(w);
-            v = w;
-        }
-        loops.push(chain);
-    }
-    let length = |l: &[u32]| {
+    let beside_region = |v: u32| neighbours.row(v).iter().any(|&w| region[w as usize]);
+    let beside_length = |l: &[u32]| {
         (0..l.len())
+            .filter(|&i| beside_region(l[i]))
             .map(|i| {
                 (scan.vertices[l[(i + 1) % l.len()] as usize] - scan.vertices[l[i] as usize]).norm()
             })
             .sum::<f64>()
     };
-    loops.sort_by(|a, b| length(b).total_cmp(&length(a)));
-    let mean_depth = |l: &[u32]| {
-        l.iter().map(|&v| centre - depth[v as usize]).sum::<f64>() / l.len().max(1) as f64
-    };
-    if loops.len() > 1 && length(&loops[1]) > 0.3 * length(&loops[0]) {
-        // A ring-shaped region: the wall seen without its floor. Its upper loop is the edge, when
-        // the two loops are clearly at different depths.
-        let (a, b) = (mean_depth(&loops[0]), mean_depth(&loops[1]));
-        if (a - b).abs() < 1.0 {
-            return Err(ContourError::TwoLoops {
-                first_mm: length(&loops[0]),
-                second_mm: length(&loops[1]),
+    let mut loops = boundary_loops(&intact_faces);
+    loops.sort_by(|a, b| beside_length(b).total_cmp(&beside_length(a)));
+    if loops.len() > 1 && beside_length(&loops[1]) > 0.3 * beside_length(&loops[0]) {
+        return Err(ContourError::TwoLoops {
+            first_mm: beside_length(&loops[0]),
+            second_mm: beside_length(&loops[1]),
+        });
+    }
+    let edge_loop = match loops.into_iter().next() {
+        Some(l) if l.len() >= 3 => l,
+        _ => {
+            return Err(ContourError::NoDefect {
+                deepest_mm: -deepest,
+                threshold_mm: threshold,
             });
         }
-        if b < a {
-            loops.swap(0, 1);
-        }
-    }
-    let edge_loop = loops.into_iter().next().ok_or(ContourError::NoDefect {
-        deepest_mm: -deepest,
-        threshold_mm: threshold,
-    })?;
+    };
 
     // Up the wall onto the CT's outer table.
-    let points: Vec<Point3<f64>> = edge_loop
+    let on_table: Vec<Point3<f64>> = edge_loop
         .iter()
         .filter_map(|&v| {
             ct_outer
@@ -285,19 +284,25 @@ pub fn extract(
                 .map(|(_, p)| p)
         })
         .collect();
-    let length_mm = (0..points.len())
-        .map(|i| (points[(i + 1) % points.len()] - points[i]).norm())
-        .sum();
     let normals = scan.vertex_normals();
-    let wall = (0..scan.vertices.len())
+    let wall: Vec<(Point3<f64>, f64)> = (0..scan.vertices.len())
         .filter(|&i| region[i])
         .filter(|&i| {
             ct_outer
                 .normal_at(&scan.vertices[i])
                 .is_some_and(|n| n.dot(&normals[i]).abs() < 0.5)
         })
-        .map(|i| (scan.vertices[i], centre - depth[i]))
+        .map(|i| (scan.vertices[i], -depth[i]))
         .collect();
+    let region_depths: Vec<(Point3<f64>, f64)> = (0..scan.vertices.len())
+        .filter(|&i| region[i])
+        .map(|i| (scan.vertices[i], -depth[i]))
+        .collect();
+    let sharp = sharpen(&on_table, &region_depths, ct_outer, params);
+    let points = median_filter(&sharp, params.median_window_mm, ct_outer);
+    let length_mm = (0..points.len())
+        .map(|i| (points[(i + 1) % points.len()] - points[i]).norm())
+        .sum();
     Ok(Contour {
         points,
         threshold_mm: threshold,
@@ -306,4 +311,153 @@ pub fn extract(
         length_mm,
         wall,
     })
+}
+
+/// Each point replaced by the coordinate-wise median of the loop's points within `half_window_mm`
+/// of it along the loop, put back on the table: the scan's ragged boundary (its faces, pinches,
+/// a wall plane fitted across a corner) leaves single points a millimetre off, which a median
+/// removes while keeping corners, unlike a mean.
+fn median_filter(
+    points: &[Point3<f64>],
+    half_window_mm: f64,
+    ct_outer: &IcpTarget,
+) -> Vec<Point3<f64>> {
+    let n = points.len();
+    if n < 5 || half_window_mm <= 0.0 {
+        return points.to_vec();
+    }
+    (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let mut window = vec![points[i]];
+            for step in [1, n - 1] {
+                let (mut j, mut walked) = (i, 0.0);
+                loop {
+                    let k = (j + step) % n;
+                    walked += (points[k] - points[j]).norm();
+                    if walked > half_window_mm || k == i || window.len() >= n {
+                        break;
+                    }
+                    window.push(points[k]);
+                    j = k;
+                }
+            }
+            let mut m = Point3::origin();
+            for axis in 0..3 {
+                let mut values: Vec<f64> = window.iter().map(|p| p[axis]).collect();
+                m[axis] = median(&mut values).unwrap_or(points[i][axis]);
+            }
+            ct_outer.signed_distance(&m).map_or(m, |(_, p)| p)
+        })
+        .collect()
+}
+
+/// Radii about an edge point within which the wall is fitted, mm: the first whose wall is a
+/// plane wins (the smaller ones for the curved walls of burr holes and tight corners).
+const NEIGHBOURHOODS_MM: [f64; 3] = [4.0, 3.0, 2.2];
+
+/// Puts each edge point where the scanned wall meets the outer table: the wall's profile across
+/// the edge, fitted to the region's vertices near it between the depths `params.wall_depth_mm`
+/// (below the rounded lip, above the floor, whatever the wall's bevel), cut with the table's
+/// tangent plane; the closest point of that line, back on the table. A sawn edge is never quite
+/// sharp and the scan rounds it further, so the last intact ring lies up to a millimetre short
+/// of the edge on an undercut wall; the wall itself is what the implant must meet. A point keeps
+/// its place where the wall is not seen (fewer than 6 vertices in its profile), is not straight
+/// across even 2.2 mm about it (residual over 0.15 mm), lies within 30 degrees of the table, or would move
+/// more than 1.5 mm.
+fn sharpen(
+    points: &[Point3<f64>],
+    region: &[(Point3<f64>, f64)],
+    ct_outer: &IcpTarget,
+    params: &ContourParams,
+) -> Vec<Point3<f64>> {
+    let [d0, d1] = params.wall_depth_mm;
+    let below_lip: Vec<Point3<f64>> = region
+        .iter()
+        .filter(|(_, d)| (d0..=d1).contains(d))
+        .map(|(p, _)| *p)
+        .collect();
+    let Ok(index) = PointIndex::new(&below_lip) else {
+        return points.to_vec();
+    };
+    let count = points.len();
+    (0..count)
+        .into_par_iter()
+        .map(|i| {
+            let q = &points[i];
+            let Some(n) = ct_outer.normal_at(q) else {
+                return *q;
+            };
+            let Some(t) =
+                (points[(i + 2) % count] - points[(i + count - 2) % count]).try_normalize(1e-9)
+            else {
+                return *q;
+            };
+            let nearest: Vec<Point3<f64>> = index
+                .nearest_k(q, 128)
+                .into_iter()
+                .map(|i| below_lip[i as usize])
+                .collect();
+            NEIGHBOURHOODS_MM
+                .iter()
+                .find_map(|&radius| {
+                    let near: Vec<Point3<f64>> = nearest
+                        .iter()
+                        .filter(|p| (*p - q).norm() <= radius)
+                        .copied()
+                        .collect();
+                    wall_meets_table(q, &n, &t, &near)
+                })
+                .and_then(|x| ct_outer.signed_distance(&x).map(|(_, p)| p))
+                .filter(|x| (x - q).norm() <= 1.5)
+                .unwrap_or(*q)
+        })
+        .collect()
+}
+
+/// The point nearest `q` where the wall's profile across the edge meets the table: the wall
+/// points in a 1.5 mm slab across the edge (normal to its tangent `t`) are fitted with a line in
+/// that slab's plane, which with `t` spans the local wall plane; it is cut with the plane through
+/// `q` with normal `n`. The profile across the edge is straight even where the wall curves along
+/// it (a burr hole). `None` for too few points, a bent profile or a wall near the table's plane.
+fn wall_meets_table(
+    q: &Point3<f64>,
+    n: &Vector3<f64>,
+    t: &Vector3<f64>,
+    wall: &[Point3<f64>],
+) -> Option<Point3<f64>> {
+    let profile: Vec<Vector3<f64>> = wall
+        .iter()
+        .map(|p| p - q)
+        .filter(|d| t.dot(d).abs() <= 0.75)
+        .map(|d| d - t.dot(&d) * t)
+        .collect();
+    if profile.len() < 6 {
+        return None;
+    }
+    let mean = profile.iter().sum::<Vector3<f64>>() / profile.len() as f64;
+    let cov = profile.iter().fold(Matrix3::zeros(), |acc, d| {
+        let e = d - mean;
+        acc + e * e.transpose()
+    }) / profile.len() as f64;
+    let eig = cov.symmetric_eigen();
+    let along = eig.eigenvalues.imax();
+    let across = (0..3)
+        .filter(|&i| i != along)
+        .max_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]))?;
+    if eig.eigenvalues[across].max(0.0).sqrt() > 0.15 {
+        return None;
+    }
+    let m = t
+        .cross(&eig.eigenvectors.column(along).into_owned())
+        .try_normalize(1e-9)?;
+    let c = q.coords + mean;
+    let cos = n.dot(&m);
+    if cos.abs() > 30f64.to_radians().cos() {
+        return None;
+    }
+    // x = q + alpha n + beta m with n.(x - q) = 0 and m.(x - c) = 0.
+    let h = m.dot(&(c - q.coords));
+    let beta = h / (1.0 - cos * cos);
+    Some(q + (-cos * beta) * n + beta * m)
 }

@@ -1,4 +1,5 @@
-//! The outer table and registration on a real CT skull (SkullFix case 000, `shared/data/skulls/`).
+//! The outer table, registration and the defect contour on a real CT skull (SkullFix case 000,
+//! `shared/data/skulls/`).
 //!
 //! Ground truth is computed here independently of the library, by exact ray casting against the
 //! mesh (parry) in 64 directions spread over the sphere (not the library's normal cone, no voxels):
@@ -7,11 +8,13 @@
 //! glimpse the outside through a foramen or the defect); vertices in between (deep concavities,
 //! rims) are counted apart and left out of the rates.
 
+use kerf_host::contour::{ContourParams, extract};
 use kerf_host::frames::{Ct, Rigid, Scan};
+use kerf_host::gap::distance_to_closed_polyline;
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::hygiene::keep_largest_components;
 use kerf_host::mesh::io::{LoadOptions, load};
-use kerf_host::registration::icp::IcpParams;
+use kerf_host::registration::icp::{IcpParams, IcpTarget};
 use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
 use nalgebra::{Point3, Rotation3, Unit, Vector3};
 use parry3d_f64::query::{Ray, RayCast};
@@ -241,4 +244,273 @@ fn registration_on_the_real_skullfix_skull_with_a_synthetic_scan() {
     );
     assert!(deg < 0.05, "rotation error {deg} deg");
     assert!(worst < 0.05, "error at the defect {worst} mm");
+}
+
+/// The implant's outer rim, the true defect edge, as segments: the boundary edges of the implant
+/// faces that lie on the complete skull's outer table (within 1 mm of it, normals within 45
+/// degrees of its own) that touch the defect wall (within 1 mm of the defective skull), their
+/// ends put onto the outer table. Marching cubes rounds the voxel corner, so these sit about
+/// 0.15 mm inside the sharp edge.
+fn implant_rim(
+    implant: &TriMesh,
+    outer: &IcpTarget,
+    defective: &IcpTarget,
+) -> Vec<[Point3<f64>; 2]> {
+    let on_outer: Vec<bool> = (0..implant.faces.len())
+        .into_par_iter()
+        .map(|f| {
+            let [a, b, c] = implant.triangle(f);
+            let centroid = Point3::from((a.coords + b.coords + c.coords) / 3.0);
+            let n = implant.face_normal_scaled(f).normalize();
+            outer
+                .signed_distance(&centroid)
+                .is_some_and(|(d, _)| d.abs() < 1.0)
+                && outer
+                    .normal_at(&centroid)
+                    .is_some_and(|m| m.dot(&n) > 45f64.to_radians().cos())
+        })
+        .collect();
+    let half_edges: std::collections::HashSet<(u32, u32)> = implant
+        .faces
+        .iter()
+        .zip(&on_outer)
+        .filter(|&(_, &o)| o)
+        .flat_map(|(f, _)| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
+        .collect();
+    let on_table = |v: u32| {
+        outer
+            .signed_distance(&implant.vertices[v as usize])
+            .map(|(_, p)| p)
+    };
+    half_edges
+        .iter()
+        .filter(|(a, b)| !half_edges.contains(&(*b, *a)))
+        .filter(|(a, _)| {
+            defective
+                .signed_distance(&implant.vertices[*a as usize])
+                .is_some_and(|(d, _)| d.abs() < 1.0)
+        })
+        .filter_map(|&(a, b)| Some([on_table(a)?, on_table(b)?]))
+        .collect()
+}
+
+/// The rim segments moved to the implant's sharp edge: each end to where the plane of the
+/// implant's side (its vertices 1 to 3 mm under the outer table, within 3 mm) meets the table's
+/// tangent plane, back on the table; where the side is not flat there (RMS over 0.1 mm) or the
+/// move would exceed 0.6 mm, the end stays. Marching cubes rounds the voxel corner; the implant's side
+/// and the table are what the cut must meet.
+fn sharp_rim(
+    implant: &TriMesh,
+    outer: &IcpTarget,
+    rim: &[[Point3<f64>; 2]],
+) -> Vec<[Point3<f64>; 2]> {
+    let side: Vec<Point3<f64>> = implant
+        .vertices
+        .par_iter()
+        .filter(|p| {
+            outer
+                .signed_distance(p)
+                .is_some_and(|(d, _)| (-3.0..=-1.0).contains(&d))
+        })
+        .copied()
+        .collect();
+    let sharpen = |e: &Point3<f64>| -> Point3<f64> {
+        let near: Vec<Vector3<f64>> = side
+            .iter()
+            .filter(|p| (*p - e).norm() < 3.0)
+            .map(|p| p.coords)
+            .collect();
+        let Some(n) = outer.normal_at(e) else {
+            return *e;
+        };
+        if near.len() < 8 {
+            return *e;
+        }
+        let c = near.iter().sum::<Vector3<f64>>() / near.len() as f64;
+        let cov = near.iter().fold(nalgebra::Matrix3::zeros(), |a, p| {
+            a + (p - c) * (p - c).transpose()
+        });
+        let eig = cov.symmetric_eigen();
+        let i = eig.eigenvalues.imin();
+        let m: Vector3<f64> = eig.eigenvectors.column(i).into_owned();
+        let k = n.dot(&m);
+        // Only a flat side, and only as far as marching cubes rounds (half a voxel or so).
+        if k.abs() > 0.85 || eig.eigenvalues[i].max(0.0).sqrt() > 0.1 {
+            return *e;
+        }
+        let beta = m.dot(&(c - e.coords)) / (1.0 - k * k);
+        let x = e + (-k * beta) * n + beta * m;
+        outer
+            .signed_distance(&x)
+            .map(|(_, p)| p)
+            .filter(|p| (p - e).norm() <= 0.6)
+            .unwrap_or(*e)
+    };
+    rim.par_iter()
+        .map(|[a, b]| [sharpen(a), sharpen(b)])
+        .collect()
+}
+
+/// Distance from `p` to the nearest of `segments`.
+fn distance_to_segments(p: &Point3<f64>, segments: &[[Point3<f64>; 2]]) -> f64 {
+    segments
+        .iter()
+        .map(|[a, b]| {
+            let ab = b - a;
+            let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
+            (p - (a + t * ab)).norm()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_rim() {
+    // Single-stage surgery: the CT is the complete skull, the scan sees the opened skull (the
+    // defective mesh) and the dura at the bottom of the hole (the implant's inner surface).
+    let ct = skull("skullfix_000_complete_skull_1mm.ply");
+    let defective = skull("skullfix_000_defective_skull_1mm.ply");
+    let implant = skull("skullfix_000_implant.ply");
+    let mask = select_outer_table(&ct, OuterTableRule::Visibility, &mut StageTimes::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let outer = IcpTarget::new(ct.select_vertices(&mask).0).expect("outer table");
+    let centre = Point3::from(
+        implant
+            .vertices
+            .iter()
+            .map(|p| p.coords)
+            .sum::<Vector3<f64>>()
+            / implant.vertices.len() as f64,
+    );
+    let normals = ct.vertex_normals();
+    let view = Unit::new_normalize(
+        (0..ct.vertices.len())
+            .filter(|&i| mask[i] && (ct.vertices[i] - centre).norm() < 25.0)
+            .map(|i| normals[i])
+            .sum::<Vector3<f64>>(),
+    );
+    // The opened skull as the scanner sees it: the defective skull with its wall snapped onto the
+    // implant's side (every vertex more than 0.3 mm under the outer table and within 1 mm of the
+    // implant moved to the closest point on it),
+    // and the dura, the implant's bottom (its faces away from the scanner and off the wall),
+    // turned to face up. The snap makes the wall the ground truth's own surface: the defective
+    // mesh, made apart at 1 mm, puts its wall 0.16 mm from the implant's side at the median and
+    // 0.7 mm at the 90th percentile, and rounds the rim more; no truth for a tenth of a mm.
+    let wall = IcpTarget::new(defective.clone()).expect("defective skull");
+    let implant_surface = IcpTarget::new(implant.clone()).expect("implant");
+    let mut surface = kerf_sim::scanner::Surface {
+        vertices: defective
+            .vertices
+            .par_iter()
+            .map(|p| {
+                let on_table = outer.signed_distance(p).is_some_and(|(d, _)| d > -0.3);
+                match implant_surface.signed_distance(p) {
+                    Some((d, q)) if d.abs() < 1.0 && !on_table => q,
+                    _ => *p,
+                }
+            })
+            .collect(),
+        faces: defective.faces.clone(),
+    };
+    let base = surface.vertices.len() as u32;
+    surface.vertices.extend(implant.vertices.iter().copied());
+    for f in 0..implant.faces.len() {
+        let [a, b, c] = implant.triangle(f);
+        let centroid = Point3::from((a.coords + b.coords + c.coords) / 3.0);
+        if implant.face_normal_scaled(f).normalize().dot(&view) < -0.3
+            && wall
+                .signed_distance(&centroid)
+                .is_some_and(|(d, _)| d.abs() > 1.0)
+        {
+            let [a, b, c] = implant.faces[f];
+            surface.faces.push([a + base, c + base, b + base]);
+        }
+    }
+    let s = kerf_sim::scanner::scan(
+        &surface,
+        &kerf_sim::scanner::Surface::default(),
+        &centre,
+        &view,
+        &kerf_sim::scanner::ScannerParams {
+            patch_radius_mm: 75.0,
+            hole_clearance_mm: 60.0,
+            ..Default::default()
+        },
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let scan = TriMesh::new(s.vertices, s.faces);
+    let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
+    let start = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+        truth.isometry(),
+        &centre,
+        2.0,
+        2.0,
+        3,
+    ));
+    let reg = register(
+        &ct,
+        &scan,
+        start,
+        OuterTableRule::Visibility,
+        &IcpParams::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let in_ct = TriMesh::new(
+        scan.vertices
+            .iter()
+            .map(|p| reg.icp.transform.apply(p))
+            .collect(),
+        scan.faces.clone(),
+    );
+    let (deg, mm) = reg.icp.transform.difference(&truth);
+    assert!(
+        deg < 0.05 && mm < 0.05,
+        "registration off by {deg} deg, {mm} mm"
+    );
+    let contour =
+        extract(&in_ct, &outer, &ContourParams::default()).unwrap_or_else(|e| panic!("{e}"));
+    let rounded_rim = implant_rim(&implant, &outer, &wall);
+    let rim = sharp_rim(&implant, &outer, &rounded_rim);
+    let d: Vec<f64> = contour
+        .points
+        .iter()
+        .map(|p| distance_to_segments(p, &rim))
+        .collect();
+    let mean = d.iter().sum::<f64>() / d.len() as f64;
+    let mut sorted = d.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let max = sorted[sorted.len() - 1];
+    let within_half = d.iter().filter(|&&e| e <= 0.5).count() as f64 / d.len() as f64;
+    let rounded_mean = contour
+        .points
+        .iter()
+        .map(|p| distance_to_segments(p, &rounded_rim))
+        .sum::<f64>()
+        / d.len() as f64;
+    // Coverage: every rim segment has the contour near it (no part of the edge missing).
+    let uncovered = rim
+        .iter()
+        .map(|[a, b]| distance_to_closed_polyline(&nalgebra::center(a, b), &contour.points))
+        .fold(0.0, f64::max);
+    println!(
+        "SkullFix 000: scan {} vertices, contour {} points ({:.0} mm) against the implant's sharp rim ({} segments, {:.0} mm): mean {mean:.3} mm, median {median:.3} mm, {:.1} % within 0.5 mm, max {max:.3} mm, farthest rim point {uncovered:.3} mm (mean {rounded_mean:.3} mm against the rounded rim)",
+        scan.vertices.len(),
+        contour.points.len(),
+        contour.length_mm,
+        rim.len(),
+        rim.iter().map(|[a, b]| (b - a).norm()).sum::<f64>(),
+        100.0 * within_half,
+    );
+    // Measured: mean 0.19, median 0.10, 91 % within 0.5 mm, max 1.46 mm. The far points are in
+    // the two burr-hole caps, where the wall curves too tightly to be fitted and the truth is
+    // itself the rounded rim of a 0.45 mm voxel mesh. The goal (0.15 mean, 0.5 max) is
+    // met on the phantoms, not yet here.
+    assert!(mean <= 0.25, "mean {mean} mm");
+    assert!(median <= 0.15, "median {median} mm");
+    assert!(within_half >= 0.85, "only {within_half} within 0.5 mm");
+    assert!(max <= 2.0, "max {max} mm");
+    assert!(
+        uncovered <= 1.5,
+        "a rim point is {uncovered} mm from the contour"
+    );
 }

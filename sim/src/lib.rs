@@ -1,8 +1,10 @@
 //! Simulators of everything outside the two Kerf programs, with their own geometry: they share
 //! nothing with the code they check but the wire formats in `kerf-protocol`.
 //!
-//! - [`phantom`]: parametric skull phantoms with a crease-edged defect and simulated scans;
+//! - [`phantom`]: parametric skull phantoms with a crease-edged defect and exact scans of them;
+//! - [`scanner`]: the handheld scanner on any mesh (viewpoints, occlusion, noise, outliers, holes);
 //! - [`initial_pose`]: the error a landmark-based initial pose leaves.
 
 pub mod initial_pose;
 pub mod phantom;
+pub mod scanner;

@@ -15,10 +15,11 @@
 //! faces; a wall of `K` rows joins the two outlines. The result is watertight and outward-wound.
 //! Every vertex carries its [`Layer`], which is the ground truth for outer-table tests.
 
-use nalgebra::{Point3, Rotation3, Unit, Vector3};
+use nalgebra::{Point3, Vector3};
+
+use crate::scanner::{Scan, finish, random_unit};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use std::f64::consts::{PI, TAU};
 
 /// Which surface of the bone a vertex lies on.
@@ -169,11 +170,6 @@ fn tangent_basis(u: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
     };
     let t1 = unit(u.cross(&k));
     (t1, u.cross(&t1))
-}
-
-fn random_unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
-    let n = Normal::new(0.0, 1.0).unwrap_or_else(|_| unreachable!("unit normal"));
-    unit(Vector3::new(n.sample(rng), n.sample(rng), n.sample(rng)))
 }
 
 impl Cranium {
@@ -564,7 +560,7 @@ impl Phantom {
                     && !self.outline.inside(u)
             })
             .collect();
-        finish(points, faces, &keep, params, &mut rng)
+        params.finish(points, faces, &keep, &mut rng)
     }
 
     /// Simulates a scan of an open defect, as in single-stage surgery: the outer surface around
@@ -668,7 +664,7 @@ impl Phantom {
                     && (p - self.defect_centre.coords).norm() <= params.patch_radius_mm + t
             })
             .collect();
-        finish(points, faces, &keep, params, &mut rng)
+        params.finish(points, faces, &keep, &mut rng)
     }
 
     /// Polar rings of the outer surface from the outline outward (from a random sub-step past it),
@@ -711,39 +707,6 @@ impl Phantom {
     }
 }
 
-/// Crops to `keep`, adds the noise, draws the true pose and maps into the scan frame.
-fn finish(
-    points: Vec<Vector3<f64>>,
-    faces: Vec<[u32; 3]>,
-    keep: &[bool],
-    params: &ScanParams,
-    rng: &mut ChaCha8Rng,
-) -> Scan {
-    let noise =
-        Normal::new(0.0, params.noise_mm.max(0.0)).unwrap_or_else(|_| unreachable!("sigma >= 0"));
-    let mut index = vec![u32::MAX; points.len()];
-    let mut kept = Vec::new();
-    for (i, p) in points.iter().enumerate().filter(|(i, _)| keep[*i]) {
-        index[i] = kept.len() as u32;
-        let jitter = Vector3::new(noise.sample(rng), noise.sample(rng), noise.sample(rng));
-        kept.push(p + jitter);
-    }
-    let faces: Vec<[u32; 3]> = faces
-        .iter()
-        .map(|f| f.map(|i| index[i as usize]))
-        .filter(|f| f.iter().all(|&i| i != u32::MAX))
-        .collect();
-    let angle = rng.random_range(0.5..=1.0) * params.max_rotation_deg.to_radians();
-    let rotation = Rotation3::from_axis_angle(&Unit::new_normalize(random_unit(rng)), angle);
-    let translation = random_unit(rng) * rng.random_range(0.5..=1.0) * params.max_translation_mm;
-    let ct_to_scan = nalgebra::Isometry3::from_parts(translation.into(), rotation.into());
-    Scan {
-        vertices: kept.iter().map(|p| ct_to_scan * Point3::from(*p)).collect(),
-        faces,
-        ct_to_scan,
-    }
-}
-
 /// How the simulated scan is taken.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScanParams {
@@ -764,6 +727,27 @@ pub struct ScanParams {
     pub dura_visible: bool,
 }
 
+impl ScanParams {
+    /// Crops to `keep`, adds this scan's noise and draws its true pose.
+    fn finish(
+        &self,
+        points: Vec<Vector3<f64>>,
+        faces: Vec<[u32; 3]>,
+        keep: &[bool],
+        rng: &mut ChaCha8Rng,
+    ) -> Scan {
+        finish(
+            points,
+            faces,
+            keep,
+            self.noise_mm,
+            self.max_rotation_deg,
+            self.max_translation_mm,
+            rng,
+        )
+    }
+}
+
 impl Default for ScanParams {
     fn default() -> Self {
         Self {
@@ -776,17 +760,6 @@ impl Default for ScanParams {
             dura_visible: true,
         }
     }
-}
-
-/// A simulated scan in the scan frame.
-#[derive(Debug, Clone)]
-pub struct Scan {
-    /// Points, mm, scan frame.
-    pub vertices: Vec<Point3<f64>>,
-    /// Triangles, oriented toward the scanner (outward).
-    pub faces: Vec<[u32; 3]>,
-    /// The true transform from CT to scan: `p_scan = ct_to_scan * p_ct`.
-    pub ct_to_scan: nalgebra::Isometry3<f64>,
 }
 
 #[cfg(test)]

@@ -11,6 +11,8 @@ pub mod io;
 mod ply;
 pub mod point_normals;
 
+use std::collections::{HashMap, HashSet};
+
 use nalgebra::{Point3, Vector3};
 
 /// A triangle mesh (or, with no faces, a point set) in millimetres.
@@ -186,6 +188,49 @@ impl TriMesh {
             old_index,
         )
     }
+}
+
+/// The boundary loops of a consistently wound face set: the directed edges that no face uses the
+/// other way, walked into closed circuits. Where a loop touches itself at a vertex (two faces
+/// meeting only there) the walk goes on through it, so a pinched loop stays one loop. Each
+/// starts at its lowest vertex index (deterministic).
+pub fn boundary_loops(faces: &[[u32; 3]]) -> Vec<Vec<u32>> {
+    let half_edges: HashSet<(u32, u32)> = faces
+        .iter()
+        .flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
+        .collect();
+    let mut outgoing: HashMap<u32, Vec<u32>> = HashMap::new();
+    for &(a, b) in half_edges
+        .iter()
+        .filter(|(a, b)| !half_edges.contains(&(*b, *a)))
+    {
+        outgoing.entry(a).or_default().push(b);
+    }
+    outgoing
+        .values_mut()
+        .for_each(|v| v.sort_unstable_by(|a, b| b.cmp(a)));
+    let mut starts: Vec<u32> = outgoing.keys().copied().collect();
+    starts.sort_unstable();
+    let mut loops = Vec::new();
+    for start in starts {
+        let mut chain = Vec::new();
+        let mut v = start;
+        while let Some(w) = outgoing.get_mut(&v).and_then(Vec::pop) {
+            chain.push(v);
+            v = w;
+        }
+        if !chain.is_empty() {
+            loops.push(chain);
+        }
+    }
+    loops
+}
+
+/// Length of a closed loop of vertex indices, mm.
+pub fn loop_length(vertices: &[Point3<f64>], l: &[u32]) -> f64 {
+    (0..l.len())
+        .map(|i| (vertices[l[(i + 1) % l.len()] as usize] - vertices[l[i] as usize]).norm())
+        .sum()
 }
 
 #[cfg(test)]
