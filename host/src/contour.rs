@@ -80,6 +80,10 @@ pub struct Contour {
     /// the outer table's) with their depth below the CT's outer table, mm.
     #[serde(skip)]
     pub wall: Vec<(Point3<f64>, f64)>,
+    /// Per edge point, the scanned wall's direction up across the edge (unit, out of the bone
+    /// toward the scanner) where the wall was fitted there.
+    #[serde(skip)]
+    pub wall_axes: Vec<Option<Vector3<f64>>>,
 }
 
 impl Contour {
@@ -298,7 +302,10 @@ pub fn extract(
         .filter(|&i| region[i])
         .map(|i| (scan.vertices[i], -depth[i]))
         .collect();
-    let sharp = sharpen(&on_table, &region_depths, ct_outer, params);
+    let (sharp, wall_axes): (Vec<Point3<f64>>, Vec<Option<Vector3<f64>>>) =
+        sharpen(&on_table, &region_depths, ct_outer, params)
+            .into_iter()
+            .unzip();
     let points = median_filter(&sharp, params.median_window_mm, ct_outer);
     let length_mm = (0..points.len())
         .map(|i| (points[(i + 1) % points.len()] - points[i]).norm())
@@ -310,6 +317,7 @@ pub fn extract(
         region_vertices: best.0,
         length_mm,
         wall,
+        wall_axes,
     })
 }
 
@@ -370,7 +378,7 @@ fn sharpen(
     region: &[(Point3<f64>, f64)],
     ct_outer: &IcpTarget,
     params: &ContourParams,
-) -> Vec<Point3<f64>> {
+) -> Vec<(Point3<f64>, Option<Vector3<f64>>)> {
     let [d0, d1] = params.wall_depth_mm;
     let below_lip: Vec<Point3<f64>> = region
         .iter()
@@ -378,7 +386,7 @@ fn sharpen(
         .map(|(p, _)| *p)
         .collect();
     let Ok(index) = PointIndex::new(&below_lip) else {
-        return points.to_vec();
+        return points.iter().map(|p| (*p, None)).collect();
     };
     let count = points.len();
     (0..count)
@@ -386,12 +394,12 @@ fn sharpen(
         .map(|i| {
             let q = &points[i];
             let Some(n) = ct_outer.normal_at(q) else {
-                return *q;
+                return (*q, None);
             };
             let Some(t) =
                 (points[(i + 2) % count] - points[(i + count - 2) % count]).try_normalize(1e-9)
             else {
-                return *q;
+                return (*q, None);
             };
             let nearest: Vec<Point3<f64>> = index
                 .nearest_k(q, 128)
@@ -408,14 +416,15 @@ fn sharpen(
                         .collect();
                     wall_meets_table(q, &n, &t, &near)
                 })
-                .and_then(|x| ct_outer.signed_distance(&x).map(|(_, p)| p))
-                .filter(|x| (x - q).norm() <= 1.5)
-                .unwrap_or(*q)
+                .and_then(|(x, rise)| ct_outer.signed_distance(&x).map(|(_, p)| (p, rise)))
+                .filter(|(x, _)| (x - q).norm() <= 1.5)
+                .map_or((*q, None), |(x, rise)| (x, Some(rise)))
         })
         .collect()
 }
 
-/// The point nearest `q` where the wall's profile across the edge meets the table: the wall
+/// The point nearest `q` where the wall's profile across the edge meets the table, and the
+/// profile's direction up the wall (unit, toward the table's side of `n`): the wall
 /// points in a 1.5 mm slab across the edge (normal to its tangent `t`) are fitted with a line in
 /// that slab's plane, which with `t` spans the local wall plane; it is cut with the plane through
 /// `q` with normal `n`. The profile across the edge is straight even where the wall curves along
@@ -425,7 +434,7 @@ fn wall_meets_table(
     n: &Vector3<f64>,
     t: &Vector3<f64>,
     wall: &[Point3<f64>],
-) -> Option<Point3<f64>> {
+) -> Option<(Point3<f64>, Vector3<f64>)> {
     let profile: Vec<Vector3<f64>> = wall
         .iter()
         .map(|p| p - q)
@@ -448,9 +457,11 @@ fn wall_meets_table(
     if eig.eigenvalues[across].max(0.0).sqrt() > 0.15 {
         return None;
     }
-    let m = t
-        .cross(&eig.eigenvectors.column(along).into_owned())
-        .try_normalize(1e-9)?;
+    let mut rise: Vector3<f64> = eig.eigenvectors.column(along).into_owned();
+    if rise.dot(n) < 0.0 {
+        rise = -rise;
+    }
+    let m = t.cross(&rise).try_normalize(1e-9)?;
     let c = q.coords + mean;
     let cos = n.dot(&m);
     if cos.abs() > 30f64.to_radians().cos() {
@@ -459,5 +470,5 @@ fn wall_meets_table(
     // x = q + alpha n + beta m with n.(x - q) = 0 and m.(x - c) = 0.
     let h = m.dot(&(c - q.coords));
     let beta = h / (1.0 - cos * cos);
-    Some(q + (-cos * beta) * n + beta * m)
+    Some((q + (-cos * beta) * n + beta * m, rise))
 }

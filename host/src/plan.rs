@@ -23,6 +23,7 @@ use crate::gap::{self, GapStats};
 use crate::mesh::TriMesh;
 use crate::registration::icp::IcpParams;
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
+use crate::spatial::PointIndex;
 use crate::stats::median;
 use crate::toolpath::path::{self, ContourFrame, PathError, PathParams};
 use crate::toolpath::projection::{NoTopSurface, TopSurface};
@@ -205,7 +206,16 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
         centre: Point3::from(curve.centre),
         normal: up,
     };
-    let cut = path::generate(&stations, &frame, path_params).map_err(PlanError::Path)?;
+    // Each station takes the wall axis of the nearest contour point (the implant frame is the CT's).
+    let wall_axes: Vec<Option<Vector3<f64>>> = match PointIndex::new(&contour.points) {
+        Ok(index) => stations
+            .iter()
+            .map(|s| contour.wall_axes[index.nearest(&s.point).0 as usize])
+            .collect(),
+        Err(_) => Vec::new(),
+    };
+    let cut =
+        path::generate(&stations, &frame, path_params, &wall_axes).map_err(PlanError::Path)?;
     times.toolpath_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();

@@ -2,15 +2,17 @@
 //! landmark-quality start, known implant pose in the robot base.
 
 use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
+use kerf_host::gap::distance_to_closed_polyline;
 use kerf_host::mesh::TriMesh;
-use kerf_host::plan::{PlanInputs, plan};
-use kerf_host::toolpath::path::PathParams;
+use kerf_host::plan::{Plan, PlanInputs, plan};
+use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_protocol::link::toolpath::PointFlags;
 use kerf_sim::phantom::{Phantom, PhantomParams, ScanParams};
 use nalgebra::{Point3, Rotation3, Vector3};
 
-#[test]
-fn a_phantom_plan_has_the_predicted_gaps_and_lands_in_the_base_frame() {
+/// Plans the cut of phantom seed 3 (6 mm bone, cut through) with `bevel`; returns the plan, the
+/// defective phantom and the implant's pose in the base frame.
+fn phantom_plan(bevel: BevelRule) -> (Plan, Phantom, Rigid<Implant, Base>) {
     let params = PhantomParams {
         seed: 3,
         edge_mm: 1.0,
@@ -41,6 +43,7 @@ fn a_phantom_plan_has_the_predicted_gaps_and_lands_in_the_base_frame() {
     // The phantom's bone is 6 mm thick: cut through all of it.
     let path_params = PathParams {
         depth_mm: 6.0,
+        bevel,
         ..Default::default()
     };
     let inputs = PlanInputs {
@@ -51,6 +54,12 @@ fn a_phantom_plan_has_the_predicted_gaps_and_lands_in_the_base_frame() {
         implant_to_base,
     };
     let p = plan(&inputs, &path_params).unwrap_or_else(|e| panic!("{e}"));
+    (p, defective, implant_to_base)
+}
+
+#[test]
+fn a_phantom_plan_has_the_predicted_gaps_and_lands_in_the_base_frame() {
+    let (p, _, implant_to_base) = phantom_plan(BevelRule::Fixed);
     let r = &p.report;
     let top = r.gap_top.expect("top gap");
     let bottom = r.gap_bottom.expect("bottom gap");
@@ -95,4 +104,88 @@ fn a_phantom_plan_has_the_predicted_gaps_and_lands_in_the_base_frame() {
         .to_degrees();
     assert!((tilt - 20.0).abs() < 1e-6, "tilt {tilt}");
     assert!(r.times.registration.icp_s > 0.0 && r.times.contour_s > 0.0);
+}
+
+/// For every cutting point of `plan`, the angle between its tool axis and the phantom's true wall
+/// at the nearest station, degrees, and the distance from where the cut surface (the line
+/// through the station along the axis) reaches the bone's depth to the true inner edge, mm.
+fn against_the_true_wall(
+    plan: &Plan,
+    phantom: &Phantom,
+    implant_to_base: &Rigid<Implant, Base>,
+) -> (Vec<f64>, Vec<f64>) {
+    // The phantom's wall runs from each outer edge vertex to its inner one (along the skull's
+    // normal there): the true bevel, which varies around the rim.
+    let walls: Vec<(Point3<f64>, Vector3<f64>)> = phantom
+        .outer_contour
+        .iter()
+        .zip(&phantom.inner_contour)
+        .map(|(&o, &i)| {
+            let (o, i) = (phantom.vertices[o as usize], phantom.vertices[i as usize]);
+            (o, (o - i).normalize())
+        })
+        .collect();
+    let inner = phantom
+        .inner_contour
+        .iter()
+        .map(|&i| phantom.vertices[i as usize])
+        .collect::<Vec<_>>();
+    let to_implant = implant_to_base.inverse();
+    let first_pass = plan
+        .points
+        .iter()
+        .filter(|q| q.flags.0 == PointFlags::CUTTING)
+        .take(plan.stations.len());
+    first_pass
+        .zip(&plan.stations)
+        .map(|(q, station)| {
+            let axis = to_implant.apply_vector(&Vector3::from(q.axis));
+            let (_, wall) = walls
+                .iter()
+                .min_by(|a, b| (a.0 - station).norm().total_cmp(&(b.0 - station).norm()))
+                .unwrap();
+            let bottom = station - (phantom.params.thickness_mm / axis.dot(wall)) * axis;
+            (
+                axis.dot(wall).clamp(-1.0, 1.0).acos().to_degrees(),
+                distance_to_closed_polyline(&bottom, &inner),
+            )
+        })
+        .unzip()
+}
+
+fn median_and_max(mut v: Vec<f64>) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    (v[v.len() / 2], v[v.len() - 1])
+}
+
+#[test]
+fn the_wall_following_bevel_lies_along_the_true_wall_and_meets_the_bottom_edge() {
+    let (fixed, phantom, implant_to_base) = phantom_plan(BevelRule::Fixed);
+    let (follow, _, _) = phantom_plan(BevelRule::FollowWall);
+    let (fixed_angle, fixed_bottom) = against_the_true_wall(&fixed, &phantom, &implant_to_base);
+    let (angle, bottom) = against_the_true_wall(&follow, &phantom, &implant_to_base);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (angle_median, angle_max) = median_and_max(angle.clone());
+    let (_, bottom_max) = median_and_max(bottom.clone());
+    println!(
+        "tool axis against the true wall: median {angle_median:.2} deg, worst {angle_max:.2} deg (fixed 20 deg: mean {:.2} deg); \
+         bottom edge against the true inner edge: mean {:.3} mm, max {bottom_max:.3} mm (fixed: mean {:.3} mm, max {:.3} mm)",
+        mean(&fixed_angle),
+        mean(&bottom),
+        mean(&fixed_bottom),
+        median_and_max(fixed_bottom.clone()).1,
+    );
+    assert!(
+        angle_median < 3.0 && angle_max < 8.0,
+        "median {angle_median} worst {angle_max}"
+    );
+    assert!(
+        mean(&bottom) < 0.5 * mean(&fixed_bottom) && bottom_max < 0.5,
+        "bottom edge mean {} max {bottom_max} against the fixed bevel's {}",
+        mean(&bottom),
+        mean(&fixed_bottom)
+    );
+    // The top is unchanged: the axis turns about the top edge.
+    let top = follow.report.gap_top.expect("top gap");
+    assert!(top.mean_mm < 0.1 && top.max_mm < 0.4, "{top:?}");
 }

@@ -18,7 +18,7 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
-use kerf_host::toolpath::path::PathParams;
+use kerf_host::toolpath::path::{BevelRule, PathParams};
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
@@ -55,6 +55,10 @@ pub struct PlanArgs {
     /// Bevel of the tool axis from the contour plane's normal, degrees.
     #[arg(long, default_value_t = 20.0)]
     bevel: f64,
+    /// Tilt the tool axis along the scanned defect wall where the scan shows it (the --bevel
+    /// elsewhere), so the implant's edge gets the defect's own bevel.
+    #[arg(long)]
+    follow_wall: bool,
     /// Cutter radius, mm.
     #[arg(long, default_value_t = 1.0)]
     cutter_radius: f64,
@@ -85,6 +89,7 @@ struct PlanFileParameters {
     cut_depth_mm: f64,
     passes: usize,
     bevel_deg: f64,
+    bevel_follows_wall: bool,
     feed_mm_s: f64,
     spindle_rpm: u32,
     spacing_mm: f64,
@@ -152,6 +157,11 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     let params = PathParams {
         spacing_mm: args.spacing,
         bevel_deg: args.bevel,
+        bevel: if args.follow_wall {
+            BevelRule::FollowWall
+        } else {
+            BevelRule::Fixed
+        },
         cutter_radius_mm: args.cutter_radius,
         depth_mm: args.depth,
         passes: args.passes,
@@ -177,6 +187,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             cut_depth_mm: args.depth,
             passes: args.passes,
             bevel_deg: args.bevel,
+            bevel_follows_wall: args.follow_wall,
             feed_mm_s: args.feed,
             spindle_rpm: args.spindle_rpm,
             spacing_mm: args.spacing,

@@ -4,7 +4,11 @@
 //! For each contour point `P` on the top surface (surface normal `m`, curve tangent `τ`, the
 //! contour's plane normal `n_o` and centre `c`):
 //! - the tool axis (from the cutter tip toward the spindle) is `n_o` tilted by the bevel angle
-//!   toward `t`, the in-plane direction from `c` to `P`: `V = cos β n_o + sin β t` (the seed's rule);
+//!   toward `t`, the in-plane direction from `c` to `P`: `V = cos β n_o + sin β t` (the seed's rule,
+//!   [`BevelRule::Fixed`]); or, with [`BevelRule::FollowWall`], the scanned wall's direction up
+//!   across the edge at `P`, so the implant's edge gets the defect's own bevel where it varies
+//!   (the seed's stated limitation), the fixed rule where the wall was not seen, averaged over
+//!   2 mm of the path so the robot turns smoothly;
 //! - the cut surface is the line through `P` along `V`; the cutter axis runs parallel to it at the
 //!   cutter radius, on the waste side: offset `r w` with `w = ±(τ × V)` normalized and pointing
 //!   away from the kept part, so the cutter's flank passes through the contour;
@@ -24,6 +28,17 @@ use kerf_protocol::link::toolpath::{PointFlags, ToolpathPoint};
 
 use super::projection::SurfacePoint;
 
+/// How the tool axis is tilted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+pub enum BevelRule {
+    /// The seed's rule: a constant [`PathParams::bevel_deg`] from the contour plane's normal,
+    /// outward.
+    #[default]
+    Fixed,
+    /// Along the scanned defect wall where it was fitted; the fixed rule elsewhere.
+    FollowWall,
+}
+
 /// Cutting parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PathParams {
@@ -31,6 +46,8 @@ pub struct PathParams {
     pub spacing_mm: f64,
     /// Tilt of the tool axis from the contour plane's normal, degrees.
     pub bevel_deg: f64,
+    /// Whether the axis keeps that tilt or follows the scanned wall.
+    pub bevel: BevelRule,
     /// Cutter radius, mm.
     pub cutter_radius_mm: f64,
     /// Total cut depth below the top surface (the implant's thickness), mm.
@@ -48,6 +65,7 @@ impl Default for PathParams {
         Self {
             spacing_mm: 0.2,
             bevel_deg: 20.0,
+            bevel: BevelRule::Fixed,
             cutter_radius_mm: 1.0,
             depth_mm: 3.0,
             through_mm: 0.5,
@@ -118,12 +136,22 @@ struct Station {
     normal: Vector3<f64>,
 }
 
+/// Largest tilt of a followed wall from the contour plane's normal, degrees (as for the fixed
+/// bevel); a steeper fitted wall is taken as a misfit and the fixed rule used there.
+const MAX_BEVEL_DEG: f64 = 60.0;
+
+/// Length of path over which followed wall axes are averaged, mm.
+const WALL_AXIS_SMOOTHING_MM: f64 = 2.0;
+
 /// Generates the path for a closed contour given as points on the top surface, in order, spaced
-/// roughly `params.spacing_mm` apart.
+/// roughly `params.spacing_mm` apart. `wall_axes` gives, per contour point, the scanned wall's
+/// direction up across the edge where it is known (used by [`BevelRule::FollowWall`]; may be
+/// empty otherwise).
 pub fn generate(
     contour: &[SurfacePoint],
     frame: &ContourFrame,
     params: &PathParams,
+    wall_axes: &[Option<Vector3<f64>>],
 ) -> Result<CutPath, PathError> {
     let n = contour.len();
     if n < 3 {
@@ -133,13 +161,40 @@ pub fn generate(
     let beta = params.bevel_deg.to_radians();
     let r = params.cutter_radius_mm;
     let n_o = frame.normal.normalize();
+    let outward = |i: usize| {
+        let radial = contour[i].point - frame.centre;
+        (radial - radial.dot(&n_o) * n_o).normalize()
+    };
+    let fixed: Vec<Vector3<f64>> = (0..n)
+        .map(|i| (beta.cos() * n_o + beta.sin() * outward(i)).normalize())
+        .collect();
+    let axes = match params.bevel {
+        BevelRule::Fixed => fixed,
+        BevelRule::FollowWall => {
+            let steep = MAX_BEVEL_DEG.to_radians().cos();
+            let raw: Vec<Vector3<f64>> = (0..n)
+                .map(|i| match wall_axes.get(i).copied().flatten() {
+                    Some(a) if a.normalize().dot(&n_o) >= steep => a.normalize(),
+                    _ => fixed[i],
+                })
+                .collect();
+            let k = (WALL_AXIS_SMOOTHING_MM / (2.0 * params.spacing_mm)).ceil() as usize;
+            // Index i + j - k around the loop, for j in 0..=2k.
+            let back = n - k % n;
+            (0..n)
+                .map(|i| {
+                    let sum: Vector3<f64> = (0..=2 * k).map(|j| raw[(i + j + back) % n]).sum();
+                    sum.normalize()
+                })
+                .collect()
+        }
+    };
     let stations: Vec<Station> = (0..n)
         .map(|i| {
             let p = contour[i].point;
             let tangent = (contour[(i + 1) % n].point - contour[(i + n - 1) % n].point).normalize();
-            let radial = p - frame.centre;
-            let t = (radial - radial.dot(&n_o) * n_o).normalize();
-            let axis = (beta.cos() * n_o + beta.sin() * t).normalize();
+            let t = outward(i);
+            let axis = axes[i];
             let mut w = tangent.cross(&axis).normalize();
             if w.dot(&t) < 0.0 {
                 w = -w;
@@ -352,7 +407,7 @@ mod tests {
     fn every_cutting_point_has_the_bevel_and_the_cutter_flank_on_the_contour() {
         let contour = circle(30.0, 942); // 0.2 mm spacing
         let params = PathParams::default();
-        let path = generate(&contour, &frame(), &params).unwrap();
+        let path = generate(&contour, &frame(), &params, &[]).unwrap();
         let cutting: Vec<&ToolpathPoint> = path
             .points
             .iter()
@@ -384,7 +439,7 @@ mod tests {
             passes: 3,
             ..Default::default()
         };
-        let path = generate(&circle(25.0, 785), &frame(), &params).unwrap();
+        let path = generate(&circle(25.0, 785), &frame(), &params, &[]).unwrap();
         let starts: Vec<&ToolpathPoint> = path
             .points
             .iter()
@@ -414,7 +469,7 @@ mod tests {
 
     #[test]
     fn leads_start_and_end_in_the_waste() {
-        let path = generate(&circle(30.0, 942), &frame(), &PathParams::default()).unwrap();
+        let path = generate(&circle(30.0, 942), &frame(), &PathParams::default(), &[]).unwrap();
         let radius =
             |p: &ToolpathPoint| (p.position_mm[0].powi(2) + p.position_mm[1].powi(2)).sqrt();
         // Each lead point lies outward of the loop's first cutting point at the same depth.
@@ -478,7 +533,7 @@ mod tests {
             });
         }
         assert!(matches!(
-            generate(&pts, &frame(), &PathParams::default()),
+            generate(&pts, &frame(), &PathParams::default(), &[]),
             Err(PathError::SelfIntersection { .. })
         ));
     }
@@ -509,12 +564,15 @@ mod tests {
             },
         ] {
             assert!(
-                matches!(generate(&c, &frame(), &p), Err(PathError::BadParameter(_))),
+                matches!(
+                    generate(&c, &frame(), &p, &[]),
+                    Err(PathError::BadParameter(_))
+                ),
                 "{p:?}"
             );
         }
         assert_eq!(
-            generate(&c[..2], &frame(), &PathParams::default()).unwrap_err(),
+            generate(&c[..2], &frame(), &PathParams::default(), &[]).unwrap_err(),
             PathError::TooFewPoints
         );
     }
