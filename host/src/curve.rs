@@ -104,32 +104,37 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Least-squares Fourier coefficients of each column of `values` over parameters `ts`, and the
-/// residual sum of squares summed over the columns.
-fn fit_series(ts: &[f64], values: &[Vec<f64>], order: usize) -> Option<(Vec<Vec<f64>>, f64)> {
-    let p = 2 * order + 1;
-    let a = DMatrix::from_fn(ts.len(), p, |i, j| basis(ts[i], order)[j]);
-    let svd = a.clone().svd(true, true);
-    let mut rss = 0.0;
-    let mut coefficients = Vec::new();
-    for column in values {
-        let b = DVector::from_column_slice(column);
-        let x = svd.solve(&b, 1e-10).ok()?;
-        rss += (&a * &x - &b).norm_squared();
-        coefficients.push(x.as_slice().to_vec());
-    }
-    Some((coefficients, rss))
-}
-
-/// Picks the order by GCV and returns it with its coefficients.
+/// Picks the order by GCV and returns it with its coefficients (one series per column of
+/// `values`). The basis is nested (order `k` is the first `2k + 1` columns of order `K`), so the
+/// Gram matrix `AᵀA` and the moments `Aᵀb` are formed once at the largest order; each order
+/// solves its leading block (pseudo-inverse by SVD, robust to uneven sampling), and its residual
+/// is `bᵀb - xᵀAᵀb` at the least-squares optimum.
 fn fit_by_gcv(ts: &[f64], values: &[Vec<f64>]) -> Option<(usize, Vec<Vec<f64>>)> {
     let n = ts.len();
     let max_order = (n / 6).clamp(1, 40);
+    let width = 2 * max_order + 1;
+    let a = DMatrix::from_row_iterator(n, width, ts.iter().flat_map(|&t| basis(t, max_order)));
+    let gram = a.transpose() * &a;
+    let columns: Vec<DVector<f64>> = values.iter().map(|c| DVector::from_column_slice(c)).collect();
+    let moments: Vec<DVector<f64>> = columns.iter().map(|b| a.transpose() * b).collect();
+    let norms: Vec<f64> = columns.iter().map(|b| b.norm_squared()).collect();
     (1..=max_order)
         .filter_map(|k| {
-            let (c, rss) = fit_series(ts, values, k)?;
-            let dof = n as f64 - (2 * k + 1) as f64;
-            (dof > 0.0).then(|| (k, c, n as f64 * rss / (dof * dof)))
+            let p = 2 * k + 1;
+            let dof = n as f64 - p as f64;
+            if dof <= 0.0 {
+                return None;
+            }
+            let svd = gram.view((0, 0), (p, p)).into_owned().svd(true, true);
+            let mut rss = 0.0;
+            let mut coefficients = Vec::with_capacity(values.len());
+            for (m, bb) in moments.iter().zip(&norms) {
+                let m = m.rows(0, p).into_owned();
+                let x = svd.solve(&m, 1e-12).ok()?;
+                rss += (bb - x.dot(&m)).max(0.0);
+                coefficients.push(x.as_slice().to_vec());
+            }
+            Some((k, coefficients, n as f64 * rss / (dof * dof)))
         })
         .min_by(|a, b| a.2.total_cmp(&b.2))
         .map(|(k, c, _)| (k, c))

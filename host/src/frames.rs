@@ -29,8 +29,10 @@ macro_rules! frames {
 }
 
 frames!(
-    /// The handheld scanner's frame.
+    /// The handheld scanner's frame (the defect scan).
     Scan,
+    /// A first scan of a two-scan chain, with fiducial spheres on the drape.
+    DrapeScan,
     /// The preoperative CT model's frame.
     Ct,
     /// The implant model's frame (the CT frame after implant design).

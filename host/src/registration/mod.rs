@@ -3,11 +3,13 @@
 //!
 //! - [`landmarks`]: paired-point rigid fit and the landmark file;
 //! - [`outer_table`]: which CT vertices a scan can see;
-//! - [`icp`]: robust point-to-plane ICP with explicit failure.
+//! - [`icp`]: robust point-to-plane ICP with explicit failure;
+//! - [`two_scan`]: a defect scan chained to the CT through drape fiducials seen in a first scan.
 
 pub mod icp;
 pub mod landmarks;
 pub mod outer_table;
+pub mod two_scan;
 
 use std::time::Instant;
 

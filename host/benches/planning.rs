@@ -1,0 +1,108 @@
+//! The whole planner on a phantom, stage by stage: registration, contour, curve, projection,
+//! toolpath, gap prediction, and the total, as medians over repeats.
+//!
+//! Run: `cargo bench -p kerf-host --bench planning` (repeats via `KERF_BENCH_REPEATS`, default 5;
+//! bevel via `KERF_BENCH_FOLLOW_WALL=1`). The phantom is the default skull at 1 mm edges (about
+//! 130k CT faces), a 0.5 mm defect scan (about 60k points) and a 3 mm implant slab.
+
+use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
+use kerf_host::mesh::TriMesh;
+use kerf_host::plan::{PlanInputs, plan};
+use kerf_host::toolpath::path::{BevelRule, PathParams};
+use kerf_sim::phantom::{Phantom, PhantomParams, ScanParams};
+use std::time::Instant;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let repeats: usize = std::env::var("KERF_BENCH_REPEATS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5);
+    let follow_wall = std::env::var("KERF_BENCH_FOLLOW_WALL").is_ok_and(|v| v == "1");
+    let params = PhantomParams {
+        seed: 3,
+        edge_mm: 1.0,
+        ..Default::default()
+    };
+    let defective = Phantom::generate(&params);
+    let intact = Phantom::generate(&params.intact());
+    let ct = TriMesh::new(intact.vertices.clone(), intact.faces.clone());
+    let (iv, if_) = intact.implant_slab(params.defect_radius_mm * 1.6 + 10.0);
+    let implant = TriMesh::new(iv, if_);
+    let s = defective.defect_scan(&ScanParams {
+        spacing_mm: 0.5,
+        ..Default::default()
+    });
+    let scan = TriMesh::new(s.vertices, s.faces);
+    let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
+    let initial = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+        truth.isometry(),
+        &defective.defect_centre,
+        2.0,
+        2.0,
+        9,
+    ));
+    let inputs = PlanInputs {
+        ct: &ct,
+        scan: &scan,
+        implant: &implant,
+        initial,
+        implant_to_base: Rigid::<Implant, Base>::identity(),
+    };
+    let path_params = PathParams {
+        bevel: if follow_wall {
+            BevelRule::FollowWall
+        } else {
+            BevelRule::Fixed
+        },
+        ..Default::default()
+    };
+    println!(
+        "planning bench: CT {} faces, scan {} points, implant {} faces, {} repeats, bevel {:?}",
+        ct.faces.len(),
+        scan.vertices.len(),
+        implant.faces.len(),
+        repeats,
+        path_params.bevel
+    );
+    let mut stages: Vec<[f64; 7]> = Vec::new();
+    let mut points = 0;
+    for _ in 0..repeats {
+        let t = Instant::now();
+        let p = plan(&inputs, &path_params).unwrap_or_else(|e| panic!("{e}"));
+        let total = t.elapsed().as_secs_f64();
+        let times = &p.report.times;
+        points = p.points.len();
+        stages.push([
+            times.registration.total_s(),
+            times.contour_s,
+            times.curve_s,
+            times.projection_s,
+            times.toolpath_s,
+            times.gap_s,
+            total,
+        ]);
+    }
+    println!("{points} toolpath points");
+    println!("| stage | median s |");
+    println!("|---|---|");
+    let names = [
+        "registration (outer table + ICP)",
+        "contour",
+        "curve",
+        "projection",
+        "toolpath",
+        "gap prediction",
+        "total",
+    ];
+    for (k, name) in names.iter().enumerate() {
+        println!(
+            "| {name} | {:.3} |",
+            median(stages.iter().map(|s| s[k]).collect())
+        );
+    }
+}
