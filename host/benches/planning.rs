@@ -9,7 +9,8 @@ use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
 use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
-use kerf_sim::phantom::{Phantom, PhantomParams, ScanParams};
+use kerf_sim::phantom::DefectShape;
+use kerf_sim::specimen::Specimen;
 use std::time::Instant;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -23,29 +24,11 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(5);
     let follow_wall = std::env::var("KERF_BENCH_FOLLOW_WALL").is_ok_and(|v| v == "1");
-    let params = PhantomParams {
-        seed: 3,
-        edge_mm: 1.0,
-        ..Default::default()
-    };
-    let defective = Phantom::generate(&params);
-    let intact = Phantom::generate(&params.intact());
-    let ct = TriMesh::new(intact.vertices.clone(), intact.faces.clone());
-    let (iv, if_) = intact.implant_slab(params.defect_radius_mm * 1.6 + 10.0);
-    let implant = TriMesh::new(iv, if_);
-    let s = defective.defect_scan(&ScanParams {
-        spacing_mm: 0.5,
-        ..Default::default()
-    });
-    let scan = TriMesh::new(s.vertices, s.faces);
-    let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
-    let initial = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
-        truth.isometry(),
-        &defective.defect_centre,
-        2.0,
-        2.0,
-        9,
-    ));
+    let case = Specimen::new(3, DefectShape::Irregular, 1.0, 0.5);
+    let ct = TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone());
+    let implant = TriMesh::new(case.implant.0.clone(), case.implant.1.clone());
+    let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
+    let initial = Rigid::<Scan, Ct>::from_isometry(case.start);
     let inputs = PlanInputs {
         ct: &ct,
         scan: &scan,

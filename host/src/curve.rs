@@ -115,7 +115,10 @@ fn fit_by_gcv(ts: &[f64], values: &[Vec<f64>]) -> Option<(usize, Vec<Vec<f64>>)>
     let width = 2 * max_order + 1;
     let a = DMatrix::from_row_iterator(n, width, ts.iter().flat_map(|&t| basis(t, max_order)));
     let gram = a.transpose() * &a;
-    let columns: Vec<DVector<f64>> = values.iter().map(|c| DVector::from_column_slice(c)).collect();
+    let columns: Vec<DVector<f64>> = values
+        .iter()
+        .map(|c| DVector::from_column_slice(c))
+        .collect();
     let moments: Vec<DVector<f64>> = columns.iter().map(|b| a.transpose() * b).collect();
     let norms: Vec<f64> = columns.iter().map(|b| b.norm_squared()).collect();
     (1..=max_order)

@@ -7,35 +7,18 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::plan::{Plan, PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_protocol::link::toolpath::PointFlags;
-use kerf_sim::phantom::{Phantom, PhantomParams, ScanParams};
+use kerf_sim::phantom::{DefectShape, Phantom};
+use kerf_sim::specimen::Specimen;
 use nalgebra::{Point3, Rotation3, Vector3};
 
 /// Plans the cut of phantom seed 3 (6 mm bone, cut through) with `bevel`; returns the plan, the
 /// defective phantom and the implant's pose in the base frame.
 fn phantom_plan(bevel: BevelRule) -> (Plan, Phantom, Rigid<Implant, Base>) {
-    let params = PhantomParams {
-        seed: 3,
-        edge_mm: 1.0,
-        ..Default::default()
-    };
-    let defective = Phantom::generate(&params);
-    let intact = Phantom::generate(&params.intact());
-    let ct = TriMesh::new(intact.vertices.clone(), intact.faces.clone());
-    let (iv, if_) = intact.implant_slab(params.defect_radius_mm * 1.6 + 10.0);
-    let implant = TriMesh::new(iv, if_);
-    let s = defective.defect_scan(&ScanParams {
-        spacing_mm: 0.5,
-        ..Default::default()
-    });
-    let scan = TriMesh::new(s.vertices, s.faces);
-    let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
-    let initial = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
-        truth.isometry(),
-        &defective.defect_centre,
-        2.0,
-        2.0,
-        9,
-    ));
+    let case = Specimen::new(3, DefectShape::Irregular, 1.0, 0.5);
+    let ct = TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone());
+    let implant = TriMesh::new(case.implant.0.clone(), case.implant.1.clone());
+    let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
+    let initial = Rigid::<Scan, Ct>::from_isometry(case.start);
     let implant_to_base: Rigid<Implant, Base> = Rigid::from_parts(
         Rotation3::from_euler_angles(0.1, -0.2, 0.4),
         Vector3::new(600.0, -120.0, 240.0),
@@ -54,7 +37,7 @@ fn phantom_plan(bevel: BevelRule) -> (Plan, Phantom, Rigid<Implant, Base>) {
         implant_to_base,
     };
     let p = plan(&inputs, &path_params).unwrap_or_else(|e| panic!("{e}"));
-    (p, defective, implant_to_base)
+    (p, case.defective, implant_to_base)
 }
 
 #[test]

@@ -3,8 +3,10 @@
 //!
 //! - [`phantom`]: parametric skull phantoms with a crease-edged defect and exact scans of them;
 //! - [`scanner`]: the handheld scanner on any mesh (viewpoints, occlusion, noise, outliers, holes);
-//! - [`initial_pose`]: the error a landmark-based initial pose leaves.
+//! - [`initial_pose`]: the error a landmark-based initial pose leaves;
+//! - [`specimen`]: a whole planning case (CT, defect scan, implant, start pose).
 
 pub mod initial_pose;
 pub mod phantom;
 pub mod scanner;
+pub mod specimen;
