@@ -1,0 +1,156 @@
+//! The core's compute per FRI cycle and the whole-plan validation, on this machine.
+//!
+//! Run: `cargo bench -p kerf-appliance --bench control_cycle`. Goals (issue 6): per control cycle
+//! (interpolation + inverse kinematics + supervision) median at most 50 µs and 99.9th percentile at
+//! most 200 µs for a 5 ms cycle; validation of 16,384 points at most 1 s. The plan is a 25 mm
+//! circle at 0.2 mm spacing, tool axis 20° outward, stepping down 0.1 mm per turn to 16,384 points.
+
+use std::time::Instant;
+
+use kerf_appliance::core::kinematics::{Arm, READY};
+use kerf_appliance::core::limits::Limits;
+use kerf_appliance::core::machine::{Inputs, Machine, Reply};
+use kerf_appliance::core::store::CAPACITY;
+use kerf_appliance::core::validate::validate;
+use kerf_protocol::link::message::{
+    ApplianceState, CoordinateFrame, HostMessage, LengthUnit, PlanHeader, PlanParameters, PlanRef,
+};
+use kerf_protocol::link::toolpath::{
+    ChunkEncoder, PlanDigest, PointFlags, QuantizedPoint, ToolpathPoint,
+};
+use nalgebra::{Point3, Vector3};
+
+fn parameters() -> PlanParameters {
+    PlanParameters {
+        frame: CoordinateFrame::Base,
+        unit: LengthUnit::Millimetre,
+        cutter_radius_mm: 1.0,
+        cut_depth_mm: 3.0,
+        passes: 1,
+        bevel_deg: 20.0,
+        feed_mm_s: 4.0,
+        spindle_rpm: 30_000,
+    }
+}
+
+fn plan(points: usize) -> Vec<QuantizedPoint> {
+    let per_turn = (std::f64::consts::TAU * 25.0 / 0.2).round() as usize;
+    (0..points)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / per_turn as f64;
+            let radial = Vector3::new(a.cos(), a.sin(), 0.0);
+            let axis = (20f64.to_radians().cos() * Vector3::z()
+                + 20f64.to_radians().sin() * radial)
+                .normalize();
+            let depth = 0.1 * i as f64 / per_turn as f64;
+            let p = Point3::new(550.0, 0.0, 150.0 - depth) + 25.0 * radial;
+            ToolpathPoint {
+                position_mm: p.coords.into(),
+                axis: axis.into(),
+                flags: PointFlags(PointFlags::CUTTING),
+            }
+            .quantize()
+            .unwrap_or_default()
+        })
+        .collect()
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+fn main() {
+    let limits = Limits::default();
+    let arm = Arm::new(limits.flange_to_tcp);
+    let points = plan(CAPACITY);
+
+    let mut runs = Vec::new();
+    for _ in 0..5 {
+        let t = Instant::now();
+        let summary = validate(&parameters(), &points, &limits, &arm);
+        runs.push(t.elapsed().as_secs_f64());
+        assert!(summary.is_ok(), "{summary:?}");
+    }
+    runs.sort_by(f64::total_cmp);
+    println!(
+        "validation of {} points: median {:.3} s (5 runs, min {:.3} s)",
+        points.len(),
+        runs[2],
+        runs[0]
+    );
+
+    // The cut, on the core's own clock: ideal robot and spindle, healthy I/O.
+    let mut m = Machine::new(limits);
+    let mut inputs = Inputs::healthy(0, READY);
+    let mut now = 0u64;
+    let send = |m: &mut Machine, msg: HostMessage, now: u64| m.handle(&msg, now);
+    m.poll(now, &inputs);
+    let _ = send(&mut m, HostMessage::Reset, now);
+    let digest = PlanDigest::of_plan(1, &parameters(), &points);
+    let _ = send(
+        &mut m,
+        HostMessage::PlanHeader(PlanHeader {
+            plan_id: 1,
+            point_count: points.len() as u32,
+            parameters: parameters(),
+            digest,
+        }),
+        now,
+    );
+    for chunk in ChunkEncoder::new(1, &points, 1024) {
+        let _ = send(&mut m, HostMessage::Chunk(chunk), now);
+    }
+    let t = Instant::now();
+    let verdict = send(
+        &mut m,
+        HostMessage::Commit(PlanRef { plan_id: 1, digest }),
+        now,
+    );
+    println!(
+        "commit (digest + validation): {:.3} s",
+        t.elapsed().as_secs_f64()
+    );
+    assert!(
+        matches!(verdict, Ok(Reply::Verdict(ref v)) if v.rejection.is_none()),
+        "{verdict:?}"
+    );
+    let _ = send(&mut m, HostMessage::Arm { plan_id: 1 }, now);
+    let _ = send(&mut m, HostMessage::Start { plan_id: 1 }, now);
+    let mut cycle_us = Vec::new();
+    let cycles: u32 = 40_000;
+    for i in 0..cycles {
+        now += 5;
+        inputs.io.received_ms = Some(now);
+        if let Some(r) = inputs.robot.as_mut() {
+            r.received_ms = now;
+        }
+        if i.is_multiple_of(20) {
+            let _ = send(&mut m, HostMessage::Heartbeat { host_time_ms: now }, now);
+        }
+        let t = Instant::now();
+        let out = m.poll(now, &inputs);
+        cycle_us.push(t.elapsed().as_secs_f64() * 1e6);
+        inputs.io.spindle_rpm = if out.spindle_enable {
+            out.spindle_rpm
+        } else {
+            0
+        };
+        if let (Some(r), Some(q)) = (inputs.robot.as_mut(), out.joints) {
+            r.measured = q;
+        }
+        assert!(
+            !matches!(out.state, ApplianceState::Fault | ApplianceState::EStop),
+            "faulted: {:?}",
+            m.fault()
+        );
+    }
+    let cutting = m.state();
+    cycle_us.sort_by(f64::total_cmp);
+    println!(
+        "control cycle over {cycles} cycles (spindle ramp, approach, cutting; ends in {cutting:?}): median {:.1} µs, 99th {:.1} µs, 99.9th {:.1} µs, max {:.1} µs",
+        percentile(&cycle_us, 0.5),
+        percentile(&cycle_us, 0.99),
+        percentile(&cycle_us, 0.999),
+        cycle_us[cycle_us.len() - 1]
+    );
+}

@@ -1,0 +1,99 @@
+//! The limits the core enforces. The process fills them from its TOML configuration; tests and the
+//! simulator use [`Limits::default`], which describes the reference cell: an LBR iiwa 7 R800 on the
+//! cart, the implant fixture about 0.55 m in front of its base, a 3 mm burr on a 30,000 rpm spindle.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+/// Everything the core checks against.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Work envelope in the Base frame: minimum corner, mm.
+    pub envelope_min_mm: [f64; 3],
+    /// Work envelope in the Base frame: maximum corner, mm.
+    pub envelope_max_mm: [f64; 3],
+    /// Longest allowed step between consecutive points, mm.
+    pub max_segment_mm: f64,
+    /// Shortest allowed step (coincident points are a planning error), mm.
+    pub min_segment_mm: f64,
+    /// Largest tool-axis tilt from the Base +z axis, degrees.
+    pub max_tilt_deg: f64,
+    /// Largest total cut depth, mm.
+    pub max_depth_mm: f64,
+    /// Largest number of depth passes.
+    pub max_passes: u8,
+    /// Allowed feed while cutting, mm/s (range).
+    pub feed_mm_s: [f64; 2],
+    /// Allowed spindle speed, rpm (range).
+    pub spindle_rpm: [u32; 2],
+    /// Radius of the mounted cutter, mm.
+    pub cutter_radius_mm: f64,
+    /// Largest difference between the plan's cutter radius and the mounted one, mm.
+    pub cutter_radius_tolerance_mm: f64,
+    /// The spindle is at speed within this fraction of the commanded speed.
+    pub spindle_tolerance: f64,
+    /// Longest time the spindle may take to reach speed, ms.
+    pub spindle_ramp_timeout_ms: u32,
+    /// Longest time the spindle may take to stop, ms.
+    pub spindown_timeout_ms: u32,
+    /// Margin kept from every joint position limit, degrees.
+    pub joint_margin_deg: f64,
+    /// Fraction of the joint velocity limits the path may use.
+    pub joint_velocity_scale: f64,
+    /// Path acceleration and deceleration, mm/s².
+    pub path_accel_mm_s2: f64,
+    /// Feed of non-cutting moves (approach, retract), mm/s.
+    pub rapid_feed_mm_s: f64,
+    /// Retract distance along the tool axis on hold, abort and end, mm.
+    pub retract_mm: f64,
+    /// Height above the first cutting point at which the approach starts, along the tool axis, mm.
+    pub approach_mm: f64,
+    /// FRI cycle, ms.
+    pub cycle_ms: u32,
+    /// Largest deviation of a measured joint from its command, degrees.
+    pub following_error_deg: f64,
+    /// Host heartbeat timeout, ms.
+    pub host_heartbeat_timeout_ms: u32,
+    /// Cart I/O and spindle drive link timeout, ms.
+    pub io_timeout_ms: u32,
+    /// FRI monitoring message timeout, ms.
+    pub robot_timeout_ms: u32,
+    /// Flange -> TCP: the cutter tip in the flange frame, its z axis along the cutter (from the
+    /// spindle toward the tip).
+    pub flange_to_tcp: Isometry3<f64>,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            envelope_min_mm: [350.0, -200.0, 0.0],
+            envelope_max_mm: [750.0, 200.0, 400.0],
+            max_segment_mm: 1.0,
+            min_segment_mm: 0.0005,
+            max_tilt_deg: 60.0,
+            max_depth_mm: 12.0,
+            max_passes: 8,
+            feed_mm_s: [0.5, 10.0],
+            spindle_rpm: [5_000, 40_000],
+            cutter_radius_mm: 1.0,
+            cutter_radius_tolerance_mm: 0.01,
+            spindle_tolerance: 0.05,
+            spindle_ramp_timeout_ms: 3_000,
+            spindown_timeout_ms: 5_000,
+            joint_margin_deg: 5.0,
+            joint_velocity_scale: 0.5,
+            path_accel_mm_s2: 50.0,
+            rapid_feed_mm_s: 20.0,
+            retract_mm: 15.0,
+            approach_mm: 10.0,
+            cycle_ms: 5,
+            following_error_deg: 1.0,
+            host_heartbeat_timeout_ms: 1_000,
+            io_timeout_ms: 100,
+            robot_timeout_ms: 50,
+            flange_to_tcp: Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, 150.0),
+                UnitQuaternion::identity(),
+            ),
+        }
+    }
+}

@@ -1,0 +1,20 @@
+//! The safety core: everything that decides what the cart may do.
+//!
+//! - [`limits`]: the configured limits (envelope, tool, spindle, robot, timeouts);
+//! - [`kinematics`]: the LBR iiwa 7 R800's forward kinematics, Jacobian and a damped
+//!   least-squares inverse for position and tool axis;
+//! - [`store`]: the bounded toolpath store filled from chunks, with its digest;
+//! - [`validate`]: whole-plan validation before anything moves;
+//! - [`interlocks`]: the normally-closed inputs and what losing each one does;
+//! - [`spindle`]: spindle supervision (at speed, stall, spindown);
+//! - [`motion`]: interpolation along the path at the planned feed;
+//! - [`machine`]: the state machine tying them together.
+
+pub mod interlocks;
+pub mod kinematics;
+pub mod limits;
+pub mod machine;
+pub mod motion;
+pub mod spindle;
+pub mod store;
+pub mod validate;

@@ -1,0 +1,193 @@
+//! Motion along straight moves (approach, retract) and along the stored path, at a feed with an
+//! acceleration limit: each cycle the speed rises by at most `a dt`, never exceeds the feed, and
+//! never exceeds `sqrt(2 a d)` with `d` the distance left, so every move ends at rest on its last
+//! point. Positions are interpolated linearly, tool axes by normalized linear interpolation (the
+//! stored points are at most a millimetre apart, where the difference to a slerp is negligible).
+
+use kerf_protocol::link::toolpath::QuantizedPoint;
+
+use super::kinematics::TcpState;
+use super::validate::target;
+
+/// The speed law shared by every move.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Profile {
+    /// Current speed, mm/s.
+    pub speed_mm_s: f64,
+}
+
+impl Profile {
+    /// At rest.
+    pub const REST: Profile = Profile { speed_mm_s: 0.0 };
+
+    /// The distance to travel this cycle: accelerate toward `feed`, or decelerate when `stopping`
+    /// or to end at rest after `remaining_mm`.
+    pub fn advance(
+        &mut self,
+        dt_s: f64,
+        feed: f64,
+        accel: f64,
+        remaining_mm: f64,
+        stopping: bool,
+    ) -> f64 {
+        let target = if stopping { 0.0 } else { feed };
+        let mut v = if self.speed_mm_s < target {
+            (self.speed_mm_s + accel * dt_s).min(target)
+        } else {
+            (self.speed_mm_s - accel * dt_s).max(target)
+        };
+        v = v.min(libm::sqrt(2.0 * accel * remaining_mm.max(0.0)));
+        // The last cycles of a move would crawl: finish it when within one cycle's travel at the
+        // acceleration step.
+        let step = (v * dt_s).min(remaining_mm.max(0.0));
+        if !stopping && remaining_mm - step < 0.5 * accel * dt_s * dt_s {
+            self.speed_mm_s = 0.0;
+            return remaining_mm.max(0.0);
+        }
+        self.speed_mm_s = v;
+        step
+    }
+
+    /// Whether at rest.
+    pub fn at_rest(&self) -> bool {
+        self.speed_mm_s <= 0.0
+    }
+}
+
+fn lerp(a: &TcpState, b: &TcpState, f: f64) -> TcpState {
+    let axis = (a.axis * (1.0 - f) + b.axis * f)
+        .try_normalize(1e-12)
+        .unwrap_or(b.axis);
+    TcpState {
+        position: a.position + (b.position - a.position) * f,
+        axis,
+    }
+}
+
+/// A straight move between two poses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Line {
+    from: TcpState,
+    to: TcpState,
+    length_mm: f64,
+    travelled_mm: f64,
+    profile: Profile,
+}
+
+impl Line {
+    /// A move from `from` to `to`, starting at `profile`'s speed.
+    pub fn new(from: TcpState, to: TcpState, profile: Profile) -> Self {
+        Self {
+            from,
+            to,
+            length_mm: (to.position - from.position).norm(),
+            travelled_mm: 0.0,
+            profile,
+        }
+    }
+
+    /// The pose after one more cycle, and whether the move is complete.
+    pub fn step(&mut self, dt_s: f64, feed: f64, accel: f64) -> (TcpState, bool) {
+        let remaining = self.length_mm - self.travelled_mm;
+        self.travelled_mm += self.profile.advance(dt_s, feed, accel, remaining, false);
+        let f = if self.length_mm > 0.0 {
+            (self.travelled_mm / self.length_mm).min(1.0)
+        } else {
+            1.0
+        };
+        (lerp(&self.from, &self.to, f), f >= 1.0)
+    }
+}
+
+/// Following the stored path from a point onward.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathFollower {
+    /// Segment being travelled: from point `index` to `index + 1`.
+    index: usize,
+    /// Distance along it, mm.
+    offset_mm: f64,
+    profile: Profile,
+}
+
+/// Where a path step landed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathStep {
+    /// The pose.
+    pub pose: TcpState,
+    /// The point being approached (the segment's end).
+    pub index: usize,
+    /// The last point was reached.
+    pub done: bool,
+    /// The motion came to rest (stopping, or done).
+    pub at_rest: bool,
+}
+
+impl PathFollower {
+    /// At rest on point `index`.
+    pub fn new(index: usize) -> Self {
+        Self {
+            index,
+            offset_mm: 0.0,
+            profile: Profile::REST,
+        }
+    }
+
+    /// One cycle along `points` at `feed`; with `stopping`, decelerates to rest on the path.
+    pub fn step(
+        &mut self,
+        points: &[QuantizedPoint],
+        dt_s: f64,
+        feed: f64,
+        accel: f64,
+        stopping: bool,
+    ) -> PathStep {
+        let last = points.len().saturating_sub(1);
+        // Distance left, looked ahead only as far as stopping from this speed needs.
+        let horizon =
+            self.profile.speed_mm_s * self.profile.speed_mm_s / (2.0 * accel) + feed * dt_s + 1.0;
+        let mut remaining = -self.offset_mm;
+        let mut i = self.index;
+        while i < last && remaining < horizon {
+            remaining += (target(&points[i + 1]).position - target(&points[i]).position).norm();
+            i += 1;
+        }
+        let ahead = if i >= last { remaining } else { f64::INFINITY };
+        let mut travel = self.profile.advance(dt_s, feed, accel, ahead, stopping);
+        // Walk the travel along the segments (what would overrun the last point is dropped).
+        while self.index < last {
+            let (a, b) = (target(&points[self.index]), target(&points[self.index + 1]));
+            let length = (b.position - a.position).norm();
+            if self.offset_mm + travel < length {
+                self.offset_mm += travel;
+                break;
+            }
+            travel -= length - self.offset_mm;
+            self.index += 1;
+            self.offset_mm = 0.0;
+        }
+        let done = self.index >= last;
+        let pose = if done {
+            target(&points[last.min(points.len().saturating_sub(1))])
+        } else {
+            let (a, b) = (target(&points[self.index]), target(&points[self.index + 1]));
+            let length = (b.position - a.position).norm().max(1e-12);
+            lerp(&a, &b, self.offset_mm / length)
+        };
+        PathStep {
+            pose,
+            index: (self.index + 1).min(last),
+            done,
+            at_rest: self.profile.at_rest(),
+        }
+    }
+
+    /// The point index the follower stands on or is leaving.
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    /// The speed profile.
+    pub fn profile(&self) -> Profile {
+        self.profile
+    }
+}

@@ -1,0 +1,180 @@
+//! Whole-plan validation before anything moves (grbl's rule): every check runs over every point,
+//! and the first failure rejects the plan as a whole with its numbered reason and the index of
+//! the offending point. Checks, in order: frame and units; finite parameters; the mounted
+//! cutter; depth and passes; feed; spindle speed; then per point: finite, defined flags, inside
+//! the envelope, segment length, tool-axis tilt, reachable by the arm with the tool axis, every
+//! joint inside its limits with the margin, and every joint's speed at the planned feed inside its
+//! share of the velocity limit. The inverse kinematics runs along the whole path, each point
+//! starting from the previous solution, as the motion will.
+
+use kerf_protocol::link::codes::ErrorCode;
+use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters, Rejection};
+use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint};
+use nalgebra::{Point3, Vector3};
+
+use super::kinematics::{
+    Arm, IkTolerance, JOINTS, Joints, READY, TcpState, VELOCITY_LIMIT_DEG_S, outside_limits,
+};
+use super::limits::Limits;
+
+/// What a valid plan needs of the machine.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Summary {
+    /// Points.
+    pub points: u32,
+    /// Path length, mm.
+    pub length_mm: f64,
+    /// Time at the planned feed, s (without acceleration).
+    pub duration_s: f64,
+    /// Smallest distance of any joint from its limit along the path, degrees.
+    pub joint_margin_deg: f64,
+    /// Largest joint speed as a fraction of its limit.
+    pub peak_joint_speed: f64,
+    /// Joints at the first point (where the approach goes).
+    pub first_joints: Joints,
+}
+
+fn reject(code: ErrorCode, index: Option<usize>) -> Rejection {
+    Rejection {
+        code,
+        point_index: index.map(|i| i as u32),
+    }
+}
+
+/// Validates the plan's parameters against the limits.
+pub fn check_parameters(p: &PlanParameters, limits: &Limits) -> Result<(), Rejection> {
+    if p.frame != CoordinateFrame::Base {
+        return Err(reject(ErrorCode::WrongFrame, None));
+    }
+    if p.unit != LengthUnit::Millimetre {
+        return Err(reject(ErrorCode::WrongUnits, None));
+    }
+    let values = [p.cutter_radius_mm, p.cut_depth_mm, p.bevel_deg, p.feed_mm_s];
+    if !values.iter().all(|v| v.is_finite()) {
+        return Err(reject(ErrorCode::NonFinite, None));
+    }
+    if (f64::from(p.cutter_radius_mm) - limits.cutter_radius_mm).abs()
+        > limits.cutter_radius_tolerance_mm
+    {
+        return Err(reject(ErrorCode::CutterRadiusOutOfRange, None));
+    }
+    let depth = f64::from(p.cut_depth_mm);
+    if depth <= 0.0 || depth > limits.max_depth_mm || p.passes == 0 || p.passes > limits.max_passes
+    {
+        return Err(reject(ErrorCode::DepthExceeded, None));
+    }
+    let feed = f64::from(p.feed_mm_s);
+    if feed < limits.feed_mm_s[0] || feed > limits.feed_mm_s[1] {
+        return Err(reject(ErrorCode::FeedOutOfRange, None));
+    }
+    if p.spindle_rpm < limits.spindle_rpm[0] || p.spindle_rpm > limits.spindle_rpm[1] {
+        return Err(reject(ErrorCode::SpindleSpeedOutOfRange, None));
+    }
+    Ok(())
+}
+
+/// A stored point as position and unit tool axis.
+pub fn target(point: &QuantizedPoint) -> TcpState {
+    let p = point.dequantize();
+    TcpState {
+        position: Point3::from(p.position_mm),
+        axis: Vector3::from(p.axis),
+    }
+}
+
+/// Validates the whole plan; on success, what it needs of the machine.
+pub fn validate(
+    parameters: &PlanParameters,
+    points: &[QuantizedPoint],
+    limits: &Limits,
+    arm: &Arm,
+) -> Result<Summary, Rejection> {
+    check_parameters(parameters, limits)?;
+    if points.is_empty() {
+        return Err(reject(ErrorCode::EmptyPlan, None));
+    }
+    let feed = f64::from(parameters.feed_mm_s);
+    let cos_tilt = libm::cos(limits.max_tilt_deg.to_radians());
+    let tolerance = IkTolerance::default();
+    let first_tolerance = IkTolerance {
+        max_iterations: 400,
+        ..tolerance
+    };
+    let mut summary = Summary {
+        points: points.len() as u32,
+        length_mm: 0.0,
+        duration_s: 0.0,
+        joint_margin_deg: f64::INFINITY,
+        peak_joint_speed: 0.0,
+        first_joints: READY,
+    };
+    let mut previous: Option<(TcpState, Joints)> = None;
+    for (i, point) in points.iter().enumerate() {
+        let flags = point.flags.0;
+        if flags & !PointFlags::DEFINED != 0
+            || (flags & PointFlags::LEAD_IN != 0 && flags & PointFlags::LEAD_OUT != 0)
+        {
+            return Err(reject(ErrorCode::BadFlags, Some(i)));
+        }
+        let t = target(point);
+        if !t
+            .position
+            .iter()
+            .chain(t.axis.iter())
+            .all(|v| v.is_finite())
+        {
+            return Err(reject(ErrorCode::NonFinite, Some(i)));
+        }
+        let inside = (0..3).all(|k| {
+            (limits.envelope_min_mm[k]..=limits.envelope_max_mm[k]).contains(&t.position[k])
+        });
+        if !inside {
+            return Err(reject(ErrorCode::OutsideEnvelope, Some(i)));
+        }
+        if t.axis.z < cos_tilt * t.axis.norm() {
+            return Err(reject(ErrorCode::TiltExceeded, Some(i)));
+        }
+        let segment = previous.map(|(p, _)| (t.position - p.position).norm());
+        if let Some(s) = segment {
+            if s > limits.max_segment_mm {
+                return Err(reject(ErrorCode::SegmentTooLong, Some(i)));
+            }
+            if s < limits.min_segment_mm {
+                return Err(reject(ErrorCode::SegmentTooShort, Some(i)));
+            }
+        }
+        let (seed, tol) = match &previous {
+            Some((_, q)) => (*q, &tolerance),
+            None => (READY, &first_tolerance),
+        };
+        let q = arm
+            .inverse(&t, &seed, &READY, tol)
+            .map_err(|_| reject(ErrorCode::Unreachable, Some(i)))?;
+        if outside_limits(&q, limits.joint_margin_deg).is_some() {
+            return Err(reject(ErrorCode::JointLimit, Some(i)));
+        }
+        for (k, angle) in q.iter().enumerate() {
+            let limit = super::kinematics::POSITION_LIMIT_DEG[k];
+            summary.joint_margin_deg = summary
+                .joint_margin_deg
+                .min(limit - angle.to_degrees().abs());
+        }
+        if let (Some(s), Some((_, q0))) = (segment, &previous) {
+            let dt = s / feed;
+            for k in 0..JOINTS {
+                let speed = (q[k] - q0[k]).abs().to_degrees() / dt;
+                let share = speed / VELOCITY_LIMIT_DEG_S[k];
+                summary.peak_joint_speed = summary.peak_joint_speed.max(share);
+                if share > limits.joint_velocity_scale {
+                    return Err(reject(ErrorCode::JointVelocity, Some(i)));
+                }
+            }
+            summary.length_mm += s;
+        } else {
+            summary.first_joints = q;
+        }
+        previous = Some((t, q));
+    }
+    summary.duration_s = summary.length_mm / feed;
+    Ok(summary)
+}

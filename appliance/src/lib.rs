@@ -1,0 +1,11 @@
+//! The Kerf appliance: the cutting cart's firmware.
+//!
+//! The [`core`] is `no_std` and allocation-free: a state machine driven by time and inputs only
+//! (`Appliance::poll(now, inputs) -> outputs`, `Appliance::handle(frame)`), so the same code runs on
+//! a microcontroller (`thumbv7em-none-eabihf`), in a unit test with a simulated clock, and in the
+//! `kerf-appliance` process, which adds the serial/TCP link server, the FRI client socket, the cart
+//! I/O and spindle drivers, configuration and the event log.
+#![no_std]
+#![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+pub mod core;

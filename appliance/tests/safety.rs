@@ -1,0 +1,529 @@
+//! The safety requirements, one test each, named after the requirement's ID (the README's safety
+//! table maps each ID to its test). The core runs on a simulated clock against the rig in
+//! `support/`: healthy inputs, then one thing broken at a time.
+
+mod support;
+
+use kerf_appliance::core::kinematics::VELOCITY_LIMIT_DEG_S;
+use kerf_protocol::link::codes::{ErrorCode, FaultCode};
+use kerf_protocol::link::message::{ApplianceState as S, EventKind, HostMessage, PlanRef};
+use kerf_protocol::link::toolpath::{PlanDigest, ToolpathPoint};
+use support::{Rig, circle, parameters};
+
+fn events(rig: &mut Rig) -> Vec<EventKind> {
+    std::iter::from_fn(|| rig.machine.pop_event())
+        .map(|e| e.kind)
+        .collect()
+}
+
+#[test]
+fn saf_boot_1_boots_latched_with_the_spindle_off_and_nothing_commanded_to_move() {
+    let mut rig = Rig::new();
+    rig.run_ms(2_000);
+    assert_eq!(rig.state(), S::Fault);
+    assert_eq!(rig.machine.fault(), Some(FaultCode::PowerOn));
+    assert!(!rig.out.spindle_enable);
+    assert!(
+        rig.commands.windows(2).all(|w| w[0] == w[1]),
+        "no motion while latched"
+    );
+    // Nothing but a reset leaves the latch.
+    assert_eq!(
+        rig.send(HostMessage::Arm { plan_id: 1 }).unwrap_err().code,
+        ErrorCode::FaultLatched
+    );
+}
+
+#[test]
+fn saf_reset_1_reset_needs_the_cause_cleared_and_starts_nothing() {
+    let mut rig = Rig::new();
+    rig.inputs.io.guard_closed = false;
+    rig.run_ms(50);
+    assert_eq!(
+        rig.send(HostMessage::Reset).unwrap_err().code,
+        ErrorCode::CauseNotCleared
+    );
+    assert_eq!(rig.state(), S::Fault);
+    rig.inputs.io.guard_closed = true;
+    rig.run_ms(50);
+    rig.send(HostMessage::Reset).unwrap();
+    assert_eq!(rig.state(), S::Idle);
+    let before = rig.commands.len();
+    rig.run_ms(3_000);
+    assert_eq!(
+        rig.state(),
+        S::Idle,
+        "nothing starts by itself after a reset"
+    );
+    assert!(!rig.out.spindle_enable);
+    assert!(rig.commands[before..].windows(2).all(|w| w[0] == w[1]));
+}
+
+/// Breaks one input mid-cut; checks the spindle is off and the joint command frozen in the
+/// cycle the loss is seen, the state and fault latched, and the latch kept once it heals.
+fn stops_and_latches(
+    break_it: impl Fn(&mut Rig),
+    heal: impl Fn(&mut Rig),
+    state: S,
+    fault: FaultCode,
+) {
+    let mut rig = Rig::cutting(&circle(5.0));
+    rig.run_ms(500);
+    assert_eq!(rig.state(), S::Cutting);
+    let frozen = *rig.commands.last().unwrap();
+    break_it(&mut rig);
+    rig.cycle();
+    assert!(!rig.out.spindle_enable, "spindle off in the same cycle");
+    assert_eq!(rig.out.spindle_rpm, 0);
+    assert_eq!(rig.state(), state);
+    assert_eq!(rig.machine.fault(), Some(fault));
+    let n = rig.commands.len();
+    rig.run_ms(500);
+    assert!(
+        rig.commands[n - 1..]
+            .iter()
+            .all(|q| *q == rig.commands[n - 1]),
+        "motion frozen"
+    );
+    assert!(
+        rig.commands[n - 1]
+            .iter()
+            .zip(frozen)
+            .all(|(a, b)| (a - b).abs() < 1e-3)
+    );
+    heal(&mut rig);
+    rig.run_ms(500);
+    assert_eq!(rig.state(), state, "still latched after the cause cleared");
+    assert!(events(&mut rig).contains(&EventKind::FaultRaised(fault)));
+}
+
+#[test]
+fn saf_estop_1_estop_stops_spindle_and_motion_within_one_cycle_latched() {
+    stops_and_latches(
+        |r| r.inputs.io.estop_closed = false,
+        |r| r.inputs.io.estop_closed = true,
+        S::EStop,
+        FaultCode::EStop,
+    );
+}
+
+#[test]
+fn saf_guard_1_guard_open_stops_and_latches() {
+    stops_and_latches(
+        |r| r.inputs.io.guard_closed = false,
+        |r| r.inputs.io.guard_closed = true,
+        S::Fault,
+        FaultCode::GuardOpen,
+    );
+}
+
+#[test]
+fn saf_clamp_1_clamp_released_stops_and_latches() {
+    stops_and_latches(
+        |r| r.inputs.io.clamped = false,
+        |r| r.inputs.io.clamped = true,
+        S::Fault,
+        FaultCode::ClampReleased,
+    );
+}
+
+#[test]
+fn saf_tool_1_tool_missing_stops_and_latches() {
+    stops_and_latches(
+        |r| r.inputs.io.tool_present = false,
+        |r| r.inputs.io.tool_present = true,
+        S::Fault,
+        FaultCode::ToolMissing,
+    );
+}
+
+#[test]
+fn saf_drive_1_spindle_drive_fault_stops_and_latches() {
+    stops_and_latches(
+        |r| r.inputs.io.spindle_drive_ok = false,
+        |r| r.inputs.io.spindle_drive_ok = true,
+        S::Fault,
+        FaultCode::SpindleDriveFault,
+    );
+}
+
+#[test]
+fn saf_robot_1_robot_safety_stop_stops_and_latches() {
+    stops_and_latches(
+        |r| r.inputs.robot.as_mut().unwrap().safety_ok = false,
+        |r| r.inputs.robot.as_mut().unwrap().safety_ok = true,
+        S::Fault,
+        FaultCode::RobotSafetyStop,
+    );
+}
+
+#[test]
+fn saf_robot_2_robot_connection_quality_below_good_stops_and_latches() {
+    stops_and_latches(
+        |r| r.inputs.robot.as_mut().unwrap().quality_good = false,
+        |r| r.inputs.robot.as_mut().unwrap().quality_good = true,
+        S::Fault,
+        FaultCode::RobotLinkLost,
+    );
+}
+
+#[test]
+fn saf_robot_3_robot_link_silent_beyond_its_timeout_stops_and_latches() {
+    let mut rig = Rig::cutting(&circle(5.0));
+    rig.run_ms(300);
+    rig.robot_alive = false;
+    let timeout = u64::from(rig.machine.limits().robot_timeout_ms);
+    let lost_at = rig.now_ms;
+    assert!(rig.run_until(|r| r.state() == S::Fault, 1_000));
+    assert_eq!(rig.machine.fault(), Some(FaultCode::RobotLinkLost));
+    assert!(
+        rig.now_ms - lost_at <= timeout + 2 * 5,
+        "reacted {} ms after the last message",
+        rig.now_ms - lost_at
+    );
+    assert!(!rig.out.spindle_enable);
+}
+
+#[test]
+fn saf_robot_4_robot_leaving_commanding_mode_during_motion_latches() {
+    stops_and_latches(
+        |r| r.inputs.robot.as_mut().unwrap().commanding = false,
+        |r| r.inputs.robot.as_mut().unwrap().commanding = true,
+        S::Fault,
+        FaultCode::RobotNotCommanding,
+    );
+}
+
+#[test]
+fn saf_io_1_io_link_silent_beyond_its_timeout_stops_and_latches() {
+    let mut rig = Rig::cutting(&circle(5.0));
+    rig.run_ms(300);
+    rig.io_alive = false;
+    let lost_at = rig.now_ms;
+    assert!(rig.run_until(|r| r.state() == S::Fault, 1_000));
+    assert_eq!(rig.machine.fault(), Some(FaultCode::IoLinkLost));
+    assert!(rig.now_ms - lost_at <= u64::from(rig.machine.limits().io_timeout_ms) + 10);
+    assert!(!rig.out.spindle_enable);
+}
+
+#[test]
+fn saf_follow_1_following_error_beyond_its_limit_latches() {
+    stops_and_latches(
+        |r| r.robot_lag_rad = 0.05,
+        |r| r.robot_lag_rad = 0.0,
+        S::Fault,
+        FaultCode::FollowingError,
+    );
+}
+
+#[test]
+fn saf_spindle_1_no_motion_until_the_spindle_is_at_speed() {
+    let mut rig = Rig::loaded(&circle(5.0));
+    rig.send(HostMessage::Arm { plan_id: 7 }).unwrap();
+    rig.send(HostMessage::Start { plan_id: 7 }).unwrap();
+    let start = rig.commands.len();
+    assert!(rig.run_until(|r| r.state() == S::Approach, 5_000));
+    let tolerance = rig.machine.limits().spindle_tolerance;
+    assert!(
+        rig.commands[start..rig.commands.len() - 1]
+            .windows(2)
+            .all(|w| w[0] == w[1]),
+        "still during the ramp"
+    );
+    assert!(
+        (rig.spindle_rpm - 30_000.0).abs() <= tolerance * 30_000.0,
+        "at speed when the motion starts: {}",
+        rig.spindle_rpm
+    );
+}
+
+#[test]
+fn saf_spindle_2_spindle_not_at_speed_within_the_timeout_latches_without_moving() {
+    let mut rig = Rig::loaded(&circle(5.0));
+    rig.spindle_capacity = 0.8;
+    rig.send(HostMessage::Arm { plan_id: 7 }).unwrap();
+    rig.send(HostMessage::Start { plan_id: 7 }).unwrap();
+    let start = rig.commands.len();
+    assert!(rig.run_until(|r| r.state() == S::Fault, 10_000));
+    assert_eq!(rig.machine.fault(), Some(FaultCode::SpindleNotAtSpeed));
+    assert!(
+        rig.commands[start..].windows(2).all(|w| w[0] == w[1]),
+        "never moved"
+    );
+    assert!(!rig.out.spindle_enable);
+}
+
+#[test]
+fn saf_spindle_3_spindle_stall_while_cutting_stops_and_latches() {
+    let mut rig = Rig::cutting(&circle(5.0));
+    rig.run_ms(500);
+    // The drive loses half its torque: the speed sags out of the 5 % band within a few cycles.
+    rig.spindle_capacity = 0.5;
+    let mut last = *rig.commands.last().unwrap();
+    while rig.state() == S::Cutting {
+        last = *rig.commands.last().unwrap();
+        rig.cycle();
+        assert!(rig.now_ms < 60_000);
+    }
+    assert_eq!(
+        (rig.state(), rig.machine.fault()),
+        (S::Fault, Some(FaultCode::SpindleStall))
+    );
+    assert!(
+        !rig.out.spindle_enable,
+        "spindle off in the cycle the stall is seen"
+    );
+    assert!(
+        rig.spindle_rpm > 0.9 * 0.95 * 30_000.0 * 0.5,
+        "seen as soon as the speed left the band"
+    );
+    let n = rig.commands.len();
+    rig.run_ms(300);
+    assert!(
+        rig.commands[n - 1..].iter().all(|q| *q == last),
+        "motion frozen at the last command"
+    );
+}
+
+#[test]
+fn saf_hold_1_hold_retracts_along_the_tool_axis_then_stops_the_spindle() {
+    let mut rig = Rig::cutting(&circle(5.0));
+    rig.run_ms(1_000);
+    let at_hold = rig.tcp();
+    rig.send(HostMessage::Hold).unwrap();
+    let mut spindle_off_at = None;
+    let mut lift_at_spindle_off = 0.0;
+    while rig.state() != S::Held {
+        rig.cycle();
+        let lift = (rig.tcp().position - at_hold.position).dot(&at_hold.axis);
+        if spindle_off_at.is_none() && !rig.out.spindle_enable {
+            spindle_off_at = Some(rig.now_ms);
+            lift_at_spindle_off = lift;
+        }
+        assert!(rig.now_ms < 60_000, "reaches Held");
+    }
+    let retract = rig.machine.limits().retract_mm;
+    assert!(
+        lift_at_spindle_off > retract - 0.5,
+        "spindle stopped only after the retract ({lift_at_spindle_off} mm)"
+    );
+    let lateral = (rig.tcp().position - at_hold.position) - at_hold.axis * retract;
+    assert!(
+        lateral.norm() < 1.0,
+        "retracted along the tool axis: {} mm sideways",
+        lateral.norm()
+    );
+    assert!(rig.spindle_rpm < 100.0);
+}
+
+#[test]
+fn saf_resume_1_resume_spins_up_before_moving_and_finishes_the_cut() {
+    let mut rig = Rig::cutting(&circle(5.0));
+    rig.run_ms(1_000);
+    rig.send(HostMessage::Hold).unwrap();
+    assert!(rig.run_until(|r| r.state() == S::Held, 60_000));
+    rig.send(HostMessage::Resume).unwrap();
+    assert_eq!(rig.state(), S::Resuming);
+    let start = rig.commands.len();
+    assert!(rig.run_until(|r| r.state() == S::Approach, 5_000));
+    assert!(
+        rig.commands[start..rig.commands.len() - 1]
+            .windows(2)
+            .all(|w| w[0] == w[1]),
+        "no motion before speed"
+    );
+    assert!(
+        rig.run_until(|r| r.state() == S::Done, 60_000),
+        "the resumed cut finishes"
+    );
+    assert!(events(&mut rig).contains(&EventKind::CutComplete { plan_id: 7 }));
+}
+
+#[test]
+fn saf_host_1_host_heartbeat_lost_mid_cut_holds_without_latching() {
+    let mut rig = Rig::cutting(&circle(5.0));
+    rig.run_ms(500);
+    rig.host_alive = false;
+    assert!(rig.run_until(|r| r.state() == S::Held, 60_000));
+    assert_eq!(rig.machine.fault(), None, "a hold, not a fault");
+    assert!(!rig.out.spindle_enable);
+}
+
+#[test]
+fn saf_vel_1_every_commanded_joint_step_is_within_the_velocity_limits() {
+    let mut rig = Rig::cutting(&circle(5.0));
+    assert!(rig.run_until(|r| r.state() == S::Done, 60_000));
+    let dt = 0.005;
+    for w in rig.commands.windows(2) {
+        for k in 0..7 {
+            let speed = (w[1][k] - w[0][k]).abs().to_degrees() / dt;
+            assert!(
+                speed <= VELOCITY_LIMIT_DEG_S[k] + 1e-9,
+                "joint {k} at {speed} deg/s"
+            );
+        }
+    }
+}
+
+#[test]
+fn saf_cut_1_the_cutter_follows_the_validated_path() {
+    let points = circle(5.0);
+    let mut rig = Rig::cutting(&points);
+    let mut worst: f64 = 0.0;
+    while rig.state() == S::Cutting {
+        rig.cycle();
+        let p = rig.tcp().position;
+        let d = points
+            .windows(2)
+            .map(|w| {
+                let (a, b) = (w[0].dequantize().position_mm, w[1].dequantize().position_mm);
+                let (a, b) = (nalgebra::Point3::from(a), nalgebra::Point3::from(b));
+                let t = ((p - a).dot(&(b - a)) / (b - a).norm_squared()).clamp(0.0, 1.0);
+                (p - (a + (b - a) * t)).norm()
+            })
+            .fold(f64::INFINITY, f64::min);
+        worst = worst.max(d);
+        assert!(rig.now_ms < 60_000);
+    }
+    assert!(worst < 0.005, "cutter {worst} mm off the path");
+    assert!(rig.run_until(|r| r.state() == S::Done, 30_000));
+}
+
+#[test]
+fn saf_plan_1_a_point_outside_the_envelope_rejects_the_whole_plan_with_its_index() {
+    let mut points = circle(5.0);
+    let mut p = points[40].dequantize();
+    p.position_mm[2] = 900.0;
+    points[40] = p.quantize().unwrap();
+    let mut rig = Rig::idle();
+    let v = rig.load(3, &points, &parameters());
+    let r = v.rejection.expect("rejected");
+    assert_eq!(
+        (r.code, r.point_index),
+        (ErrorCode::OutsideEnvelope, Some(40))
+    );
+    assert_eq!(rig.state(), S::Idle);
+    assert!(rig.machine.loaded().is_none(), "nothing loaded");
+    assert_eq!(
+        rig.send(HostMessage::Arm { plan_id: 3 }).unwrap_err().code,
+        ErrorCode::WrongState
+    );
+}
+
+#[test]
+fn saf_plan_2_a_plan_whose_digest_differs_is_rejected() {
+    let points = circle(5.0);
+    let mut rig = Rig::idle();
+    let digest = PlanDigest::of_plan(4, &parameters(), &points);
+    let mut wrong = digest;
+    wrong[0] ^= 1;
+    rig.send(HostMessage::PlanHeader(
+        kerf_protocol::link::message::PlanHeader {
+            plan_id: 4,
+            point_count: points.len() as u32,
+            parameters: parameters(),
+            digest: wrong,
+        },
+    ))
+    .unwrap();
+    for chunk in kerf_protocol::link::toolpath::ChunkEncoder::new(4, &points, 1024) {
+        rig.send(HostMessage::Chunk(chunk)).unwrap();
+    }
+    let v = match rig.send(HostMessage::Commit(PlanRef { plan_id: 4, digest })) {
+        Ok(kerf_appliance::core::machine::Reply::Verdict(v)) => v,
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(v.rejection.map(|r| r.code), Some(ErrorCode::DigestMismatch));
+    assert!(rig.machine.loaded().is_none());
+}
+
+#[test]
+fn saf_plan_3_an_unreachable_or_too_fast_path_is_rejected_with_its_index() {
+    // Far beyond the arm's reach (inside a widened envelope): unreachable.
+    let mut far = circle(5.0);
+    let mut p = far[10].dequantize();
+    p.position_mm = [560.0, 0.0, 1500.0];
+    far[10] = p.quantize().unwrap();
+    let mut limits = kerf_appliance::core::limits::Limits::default();
+    limits.envelope_max_mm[2] = 2000.0;
+    limits.max_segment_mm = 5000.0;
+    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let r =
+        kerf_appliance::core::validate::validate(&parameters(), &far, &limits, &arm).unwrap_err();
+    assert_eq!((r.code, r.point_index), (ErrorCode::Unreachable, Some(10)));
+    // A sharp turn of the tool axis between neighbours: joint speed beyond its share at 4 mm/s.
+    let mut twist = circle(5.0);
+    for (i, q) in twist.iter_mut().enumerate().skip(20) {
+        let mut t: ToolpathPoint = q.dequantize();
+        let tilt = if i % 2 == 0 { 0.5 } else { -0.5 };
+        t.axis = [tilt, 0.0, 1.0];
+        *q = t.quantize().unwrap();
+    }
+    let r =
+        kerf_appliance::core::validate::validate(&parameters(), &twist, &limits, &arm).unwrap_err();
+    assert_eq!(
+        (r.code, r.point_index),
+        (ErrorCode::JointVelocity, Some(20))
+    );
+}
+
+#[test]
+fn saf_plan_4_check_only_validates_and_reports_without_loading_or_arming() {
+    let points = circle(5.0);
+    let mut rig = Rig::idle();
+    let digest = PlanDigest::of_plan(5, &parameters(), &points);
+    rig.send(HostMessage::PlanHeader(
+        kerf_protocol::link::message::PlanHeader {
+            plan_id: 5,
+            point_count: points.len() as u32,
+            parameters: parameters(),
+            digest,
+        },
+    ))
+    .unwrap();
+    for chunk in kerf_protocol::link::toolpath::ChunkEncoder::new(5, &points, 1024) {
+        rig.send(HostMessage::Chunk(chunk)).unwrap();
+    }
+    match rig.send(HostMessage::Check(PlanRef { plan_id: 5, digest })) {
+        Ok(kerf_appliance::core::machine::Reply::Verdict(v)) => {
+            assert!(v.check_only && v.rejection.is_none());
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(rig.machine.loaded().is_none());
+    assert_eq!(
+        rig.send(HostMessage::Arm { plan_id: 5 }).unwrap_err().code,
+        ErrorCode::WrongState
+    );
+    rig.run_ms(1_000);
+    assert!(!rig.out.spindle_enable);
+}
+
+#[test]
+fn saf_arm_1_arm_and_start_need_healthy_interlocks_and_the_loaded_plan() {
+    let mut rig = Rig::loaded(&circle(5.0));
+    assert_eq!(
+        rig.send(HostMessage::Start { plan_id: 7 })
+            .unwrap_err()
+            .code,
+        ErrorCode::WrongState
+    );
+    assert_eq!(
+        rig.send(HostMessage::Arm { plan_id: 8 }).unwrap_err().code,
+        ErrorCode::PlanIdMismatch
+    );
+    rig.host_alive = false;
+    rig.run_ms(1_500);
+    let refusal = rig.send(HostMessage::Arm { plan_id: 7 });
+    // The command itself is a sign of life: the heartbeat bit is fresh again, so it arms.
+    assert!(refusal.is_ok(), "{refusal:?}");
+    rig.send(HostMessage::Abort).unwrap();
+    let mut rig = Rig::loaded(&circle(5.0));
+    rig.inputs.io.tool_present = false;
+    rig.cycle();
+    assert_eq!(
+        rig.state(),
+        S::Fault,
+        "an open interlock latches even when idle"
+    );
+}

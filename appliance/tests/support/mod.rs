@@ -1,0 +1,239 @@
+//! A test rig around the core: a simulated clock at the FRI cycle, healthy cart I/O, an ideal
+//! robot that reaches each command by the next cycle, a first-order spindle (150 ms), and a host
+//! that sends a heartbeat every 100 ms. Tests break one thing at a time and watch the outputs.
+#![allow(dead_code)]
+
+use kerf_appliance::core::kinematics::{Arm, IkTolerance, READY, TcpState};
+use kerf_appliance::core::limits::Limits;
+use kerf_appliance::core::machine::{Inputs, Machine, Outputs, Refusal, Reply};
+use kerf_protocol::link::message::{
+    ApplianceState, CoordinateFrame, HostMessage, LengthUnit, PlanHeader, PlanParameters, PlanRef,
+    PlanVerdict,
+};
+use kerf_protocol::link::toolpath::{
+    ChunkEncoder, PlanDigest, PointFlags, QuantizedPoint, ToolpathPoint,
+};
+use nalgebra::{Point3, Vector3};
+
+/// The cut's parameters (reference tool: 1 mm cutter radius, 4 mm/s, 30,000 rpm).
+pub fn parameters() -> PlanParameters {
+    PlanParameters {
+        frame: CoordinateFrame::Base,
+        unit: LengthUnit::Millimetre,
+        cutter_radius_mm: 1.0,
+        cut_depth_mm: 3.0,
+        passes: 1,
+        bevel_deg: 20.0,
+        feed_mm_s: 4.0,
+        spindle_rpm: 30_000,
+    }
+}
+
+/// A closed circle of `radius_mm` about (550, 0, 150) in Base at 0.2 mm spacing, tool axis 20
+/// degrees outward from +z, every point cutting.
+pub fn circle(radius_mm: f64) -> Vec<QuantizedPoint> {
+    let n = (std::f64::consts::TAU * radius_mm / 0.2).round() as usize;
+    (0..=n)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / n as f64;
+            let radial = Vector3::new(a.cos(), a.sin(), 0.0);
+            let axis = (20f64.to_radians().cos() * Vector3::z()
+                + 20f64.to_radians().sin() * radial)
+                .normalize();
+            let p = Point3::new(550.0, 0.0, 150.0) + radius_mm * radial;
+            ToolpathPoint {
+                position_mm: p.coords.into(),
+                axis: axis.into(),
+                flags: PointFlags(
+                    PointFlags::CUTTING | if i == 0 { PointFlags::PASS_START } else { 0 },
+                ),
+            }
+            .quantize()
+            .unwrap()
+        })
+        .collect()
+}
+
+/// The rig.
+pub struct Rig {
+    pub machine: Machine,
+    pub now_ms: u64,
+    pub inputs: Inputs,
+    pub out: Outputs,
+    pub spindle_rpm: f64,
+    /// The spindle cannot exceed this fraction of its command (a stall or a weak drive).
+    pub spindle_capacity: f64,
+    pub host_alive: bool,
+    pub robot_alive: bool,
+    pub io_alive: bool,
+    /// The robot lags the command by this many radians on joint 1 (following error).
+    pub robot_lag_rad: f64,
+    /// Every joint command the robot received, in order.
+    pub commands: Vec<[f64; 7]>,
+}
+
+impl Rig {
+    /// A rig just powered on (the machine latched in PowerOn), every input healthy.
+    pub fn new() -> Rig {
+        let inputs = Inputs::healthy(0, READY);
+        let mut rig = Rig {
+            machine: Machine::new(Limits::default()),
+            now_ms: 0,
+            inputs,
+            out: Outputs {
+                spindle_enable: false,
+                spindle_rpm: 0,
+                joints: None,
+                state: ApplianceState::Fault,
+            },
+            spindle_rpm: 0.0,
+            spindle_capacity: 1.0,
+            host_alive: true,
+            robot_alive: true,
+            io_alive: true,
+            robot_lag_rad: 0.0,
+            commands: Vec::new(),
+        };
+        rig.cycle();
+        rig
+    }
+
+    /// A rig reset to Idle.
+    pub fn idle() -> Rig {
+        let mut rig = Rig::new();
+        rig.run_ms(20);
+        rig.send(HostMessage::Reset).unwrap();
+        assert_eq!(rig.state(), ApplianceState::Idle);
+        rig
+    }
+
+    /// A rig with `points` loaded (and validated).
+    pub fn loaded(points: &[QuantizedPoint]) -> Rig {
+        let mut rig = Rig::idle();
+        let verdict = rig.load(7, points, &parameters());
+        assert_eq!(verdict.rejection, None, "the plan must pass");
+        assert_eq!(rig.state(), ApplianceState::Loaded);
+        rig
+    }
+
+    /// A rig cutting `points`.
+    pub fn cutting(points: &[QuantizedPoint]) -> Rig {
+        let mut rig = Rig::loaded(points);
+        rig.send(HostMessage::Arm { plan_id: 7 }).unwrap();
+        rig.send(HostMessage::Start { plan_id: 7 }).unwrap();
+        assert!(
+            rig.run_until(|r| r.state() == ApplianceState::Cutting, 10_000),
+            "reaches cutting"
+        );
+        rig
+    }
+
+    pub fn state(&self) -> ApplianceState {
+        self.machine.state()
+    }
+
+    /// Sends a host message now.
+    pub fn send(&mut self, message: HostMessage) -> Result<Reply, Refusal> {
+        self.machine.handle(&message, self.now_ms)
+    }
+
+    /// Streams a plan and commits it; the verdict.
+    pub fn load(
+        &mut self,
+        plan_id: u32,
+        points: &[QuantizedPoint],
+        parameters: &PlanParameters,
+    ) -> PlanVerdict {
+        let digest = PlanDigest::of_plan(plan_id, parameters, points);
+        self.send(HostMessage::PlanHeader(PlanHeader {
+            plan_id,
+            point_count: points.len() as u32,
+            parameters: *parameters,
+            digest,
+        }))
+        .unwrap();
+        for chunk in ChunkEncoder::new(plan_id, points, 1024) {
+            self.send(HostMessage::Chunk(chunk)).unwrap();
+        }
+        match self.send(HostMessage::Commit(PlanRef { plan_id, digest })) {
+            Ok(Reply::Verdict(v)) => v,
+            other => panic!("commit answered {other:?}"),
+        }
+    }
+
+    /// One FRI cycle.
+    pub fn cycle(&mut self) {
+        let dt = f64::from(self.machine.limits().cycle_ms) / 1000.0;
+        if self.host_alive && self.now_ms.is_multiple_of(100) {
+            let _ = self.machine.handle(
+                &HostMessage::Heartbeat {
+                    host_time_ms: self.now_ms,
+                },
+                self.now_ms,
+            );
+        }
+        if self.io_alive {
+            self.inputs.io.received_ms = Some(self.now_ms);
+        }
+        let target = if self.out.spindle_enable {
+            f64::from(self.out.spindle_rpm) * self.spindle_capacity
+        } else {
+            0.0
+        };
+        self.spindle_rpm += (target - self.spindle_rpm) * (dt / 0.15).min(1.0);
+        self.inputs.io.spindle_rpm = self.spindle_rpm.round() as u32;
+        if let Some(r) = self.inputs.robot.as_mut() {
+            if let Some(q) = self.out.joints {
+                r.measured = q;
+                r.measured[0] += self.robot_lag_rad;
+            }
+            if self.robot_alive {
+                r.received_ms = self.now_ms;
+            }
+        }
+        self.out = self.machine.poll(self.now_ms, &self.inputs);
+        if let Some(q) = self.out.joints {
+            self.commands.push(q);
+        }
+        self.now_ms += u64::from(self.machine.limits().cycle_ms);
+    }
+
+    pub fn run_ms(&mut self, ms: u64) {
+        let end = self.now_ms + ms;
+        while self.now_ms < end {
+            self.cycle();
+        }
+    }
+
+    /// Cycles until `done` holds (true) or `max_ms` pass (false).
+    pub fn run_until(&mut self, done: impl Fn(&Rig) -> bool, max_ms: u64) -> bool {
+        let end = self.now_ms + max_ms;
+        while self.now_ms < end {
+            self.cycle();
+            if done(self) {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// The TCP the last command puts the cutter at.
+    pub fn tcp(&self) -> TcpState {
+        Arm::new(self.machine.limits().flange_to_tcp).tcp(self.commands.last().unwrap_or(&READY))
+    }
+
+    /// The joints for a pose near the cell's work area.
+    pub fn joints_for(&self, target: &TcpState) -> [f64; 7] {
+        Arm::new(self.machine.limits().flange_to_tcp)
+            .inverse(
+                target,
+                &READY,
+                &READY,
+                &IkTolerance {
+                    max_iterations: 400,
+                    ..Default::default()
+                },
+            )
+            .unwrap()
+    }
+}
