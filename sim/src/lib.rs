@@ -4,9 +4,11 @@
 //! - [`phantom`]: parametric skull phantoms with a crease-edged defect and exact scans of them;
 //! - [`scanner`]: the handheld scanner on any mesh (viewpoints, occlusion, noise, outliers, holes);
 //! - [`initial_pose`]: the error a landmark-based initial pose leaves;
-//! - [`specimen`]: a whole planning case (CT, defect scan, implant, start pose).
+//! - [`specimen`]: a whole planning case (CT, defect scan, implant, start pose);
+//! - [`robot`]: the robot controller (its own iiwa kinematics).
 
 pub mod initial_pose;
 pub mod phantom;
+pub mod robot;
 pub mod scanner;
 pub mod specimen;

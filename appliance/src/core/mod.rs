@@ -8,13 +8,15 @@
 //! - [`interlocks`]: the normally-closed inputs and what losing each one does;
 //! - [`spindle`]: spindle supervision (at speed, stall, spindown);
 //! - [`motion`]: interpolation along the path at the planned feed;
-//! - [`machine`]: the state machine tying them together.
+//! - [`machine`]: the state machine tying them together;
+//! - [`session`]: the kerf link in front of it (handshake, authentication, replay, nacks).
 
 pub mod interlocks;
 pub mod kinematics;
 pub mod limits;
 pub mod machine;
 pub mod motion;
+pub mod session;
 pub mod spindle;
 pub mod store;
 pub mod validate;

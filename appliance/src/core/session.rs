@@ -1,0 +1,155 @@
+//! The appliance's end of the kerf link: one received frame in, the replies out.
+//!
+//! In order: a frame the reader refused (too long, bad COBS, bad CRC) is nacked with its code and
+//! sequence 0; a handshake with another protocol version or schema is refused by what differs,
+//! read before the rest is decoded; a body that does not decode is nacked; every command before a
+//! successful `Hello` is refused; commit, arm, start, resume and reset must carry a valid tag with a
+//! counter above every one accepted before (the counter survives restarts through
+//! [`Session::last_counter`]); then the [`Machine`] decides. Every refusal is a nack with a code, and
+//! none changes the machine's state.
+
+use heapless::Vec;
+use kerf_protocol::link::codes::ErrorCode;
+use kerf_protocol::link::frame::{FrameError, HostFrame, MAX_FRAME_LEN, authenticate, decode_body};
+use kerf_protocol::link::message::{
+    ApplianceMessage, Capabilities, HostMessage, Identity, Welcome, WorkEnvelope,
+};
+use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, ReplayGuard, SCHEMA_HASH, peek_handshake};
+
+use super::limits::Limits;
+use super::machine::{Inputs, Machine, Reply};
+use super::store::CAPACITY;
+
+/// The replies to one frame (at most an ack and a verdict or a status).
+pub type Replies = Vec<ApplianceMessage, 2>;
+
+/// The link session.
+#[derive(Debug, Clone)]
+pub struct Session {
+    key: LinkKey,
+    guard: ReplayGuard,
+    open: bool,
+    device: Identity,
+}
+
+/// What the appliance tells the host it accepts.
+pub fn capabilities(limits: &Limits) -> Capabilities {
+    Capabilities {
+        max_points: CAPACITY as u32,
+        max_frame_len: MAX_FRAME_LEN as u16,
+        envelope: WorkEnvelope {
+            min_mm: limits.envelope_min_mm.map(|v| v as f32),
+            max_mm: limits.envelope_max_mm.map(|v| v as f32),
+        },
+        max_feed_mm_s: limits.feed_mm_s[1] as f32,
+        spindle_rpm: limits.spindle_rpm,
+        max_tilt_deg: limits.max_tilt_deg as f32,
+        max_depth_mm: limits.max_depth_mm as f32,
+        cutter_radius_mm: limits.cutter_radius_mm as f32,
+        max_segment_mm: limits.max_segment_mm as f32,
+    }
+}
+
+fn one(message: ApplianceMessage) -> Replies {
+    let mut r = Replies::new();
+    // Capacity two: one always fits.
+    let _ = r.push(message);
+    r
+}
+
+fn nack(seq: u32, code: ErrorCode, detail: u32) -> Replies {
+    one(ApplianceMessage::Nack { seq, code, detail })
+}
+
+impl Session {
+    /// A closed session with the link key and the last counter accepted before (from storage).
+    pub fn new(key: LinkKey, last_counter: u64, device: Identity) -> Self {
+        Self {
+            key,
+            guard: ReplayGuard::new(last_counter),
+            open: false,
+            device,
+        }
+    }
+
+    /// The last authentication counter accepted (to persist across restarts).
+    pub fn last_counter(&self) -> u64 {
+        self.guard.last_accepted()
+    }
+
+    /// The link dropped: the next command must be a `Hello` again.
+    pub fn close(&mut self) {
+        self.open = false;
+    }
+
+    /// Whether a handshake succeeded on this link.
+    pub fn is_open(&self) -> bool {
+        self.open
+    }
+
+    /// Handles one frame as the reader delivered it.
+    pub fn receive(
+        &mut self,
+        frame: Result<&[u8], FrameError>,
+        machine: &mut Machine,
+        inputs: &Inputs,
+        now_ms: u64,
+    ) -> Replies {
+        let body = match frame {
+            Ok(body) => body,
+            Err(e) => return nack(0, e.code(), 0),
+        };
+        if let Some((version, hash)) = peek_handshake(body) {
+            if version != PROTOCOL_VERSION {
+                return nack(0, ErrorCode::VersionMismatch, u32::from(PROTOCOL_VERSION));
+            }
+            if hash != SCHEMA_HASH {
+                return nack(0, ErrorCode::SchemaMismatch, 0);
+            }
+        }
+        let Ok(frame) = decode_body::<HostFrame>(body) else {
+            return nack(0, ErrorCode::FrameMalformed, 0);
+        };
+        let seq = frame.seq;
+        if let HostMessage::Hello(_) = frame.message {
+            self.open = true;
+            let _ = machine.handle(&frame.message, now_ms);
+            return one(ApplianceMessage::Welcome(Welcome {
+                protocol_version: PROTOCOL_VERSION,
+                schema_hash: SCHEMA_HASH,
+                device: self.device.clone(),
+                capabilities: capabilities(machine.limits()),
+                last_auth_counter: self.guard.last_accepted(),
+            }));
+        }
+        if !self.open {
+            return nack(seq, ErrorCode::NoHandshake, 0);
+        }
+        if let Err(code) = authenticate(&self.key, &mut self.guard, body, &frame) {
+            return nack(seq, code, 0);
+        }
+        let mut replies = Replies::new();
+        match machine.handle(&frame.message, now_ms) {
+            Ok(reply) => {
+                let _ = replies.push(ApplianceMessage::Ack { seq });
+                match reply {
+                    Reply::Verdict(v) => {
+                        let _ = replies.push(ApplianceMessage::Verdict(v));
+                    }
+                    Reply::Ack if frame.message == HostMessage::GetStatus => {
+                        let _ = replies.push(ApplianceMessage::Status(machine.status(inputs)));
+                    }
+                    Reply::Ack => {}
+                }
+            }
+            Err(refusal) => {
+                let _ = replies.push(ApplianceMessage::Nack {
+                    seq,
+                    code: refusal.code,
+                    detail: refusal.detail,
+                });
+            }
+        }
+        replies
+    }
+}

@@ -1,0 +1,211 @@
+//! The link session in front of the core: frames in, replies out. Each refusal is a nack with its
+//! code and leaves the machine's state as it was.
+
+mod support;
+
+use kerf_appliance::core::session::Session;
+use kerf_protocol::link::codes::ErrorCode;
+use kerf_protocol::link::frame::{FrameReader, encode_host};
+use kerf_protocol::link::message::{
+    ApplianceMessage, ApplianceState as S, Hello, HostMessage, Identity, PlanHeader, PlanRef,
+};
+use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest};
+use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, SCHEMA_HASH};
+use support::{Rig, circle, parameters};
+
+fn identity() -> Identity {
+    Identity {
+        model: "kerf-test".try_into().unwrap(),
+        serial: "0".try_into().unwrap(),
+        version: "0".try_into().unwrap(),
+    }
+}
+
+fn key() -> LinkKey {
+    LinkKey::from_hex(&"ab".repeat(32)).unwrap()
+}
+
+/// The host side: encodes frames, optionally signed with its own counter.
+struct Host {
+    key: LinkKey,
+    seq: u32,
+    counter: u64,
+}
+
+impl Host {
+    fn frame(&mut self, message: &HostMessage, sign: bool) -> Vec<u8> {
+        self.seq += 1;
+        let mut out = vec![0u8; 2048];
+        let auth = if sign && message.requires_auth() {
+            self.counter += 1;
+            Some((&self.key, self.counter))
+        } else {
+            None
+        };
+        let n = encode_host(self.seq, message, auth, &mut out).unwrap();
+        out.truncate(n);
+        out
+    }
+}
+
+/// Feeds a frame's bytes through a reader into the session; the replies.
+fn deliver(session: &mut Session, rig: &mut Rig, bytes: &[u8]) -> Vec<ApplianceMessage> {
+    let mut reader: FrameReader = FrameReader::new();
+    let mut replies = Vec::new();
+    for &b in bytes {
+        if let Some(frame) = reader.push(b) {
+            replies.extend(session.receive(frame, &mut rig.machine, &rig.inputs, rig.now_ms));
+        }
+    }
+    replies
+}
+
+fn hello() -> HostMessage {
+    HostMessage::Hello(Hello {
+        protocol_version: PROTOCOL_VERSION,
+        schema_hash: SCHEMA_HASH,
+        host: identity(),
+    })
+}
+
+fn nack_code(replies: &[ApplianceMessage]) -> Option<ErrorCode> {
+    replies.iter().find_map(|r| match r {
+        ApplianceMessage::Nack { code, .. } => Some(*code),
+        _ => None,
+    })
+}
+
+fn setup() -> (Session, Rig, Host) {
+    let rig = Rig::new();
+    let session = Session::new(key(), 0, identity());
+    let host = Host {
+        key: key(),
+        seq: 0,
+        counter: 100,
+    };
+    (session, rig, host)
+}
+
+#[test]
+fn saf_auth_1_commands_before_the_handshake_are_refused() {
+    let (mut s, mut rig, mut host) = setup();
+    let f = host.frame(&HostMessage::Reset, true);
+    assert_eq!(
+        nack_code(&deliver(&mut s, &mut rig, &f)),
+        Some(ErrorCode::NoHandshake)
+    );
+    assert_eq!(rig.state(), S::Fault);
+    let f = host.frame(&hello(), false);
+    let r = deliver(&mut s, &mut rig, &f);
+    assert!(
+        matches!(&r[..], [ApplianceMessage::Welcome(w)] if w.capabilities.max_points == 16_384)
+    );
+}
+
+#[test]
+fn saf_auth_2_unsigned_forged_and_replayed_commands_are_refused_and_change_nothing() {
+    let (mut s, mut rig, mut host) = setup();
+    let f = host.frame(&hello(), false);
+    deliver(&mut s, &mut rig, &f);
+    rig.run_ms(20);
+    // Unsigned reset.
+    let f = host.frame(&HostMessage::Reset, false);
+    assert_eq!(
+        nack_code(&deliver(&mut s, &mut rig, &f)),
+        Some(ErrorCode::AuthMissing)
+    );
+    assert_eq!(rig.state(), S::Fault);
+    // Signed with another key.
+    let mut forger = Host {
+        key: LinkKey::from_hex(&"cd".repeat(32)).unwrap(),
+        seq: 50,
+        counter: 500,
+    };
+    let f = forger.frame(&HostMessage::Reset, true);
+    assert_eq!(
+        nack_code(&deliver(&mut s, &mut rig, &f)),
+        Some(ErrorCode::AuthInvalid)
+    );
+    assert_eq!(rig.state(), S::Fault);
+    // A genuine reset, then the same bytes again.
+    let f = host.frame(&HostMessage::Reset, true);
+    assert_eq!(nack_code(&deliver(&mut s, &mut rig, &f)), None);
+    assert_eq!(rig.state(), S::Idle);
+    assert_eq!(
+        nack_code(&deliver(&mut s, &mut rig, &f)),
+        Some(ErrorCode::AuthReplay)
+    );
+    // A stale counter after a restart of the appliance (its guard restored from storage).
+    let mut restarted = Session::new(key(), s.last_counter(), identity());
+    let f = host.frame(&hello(), false);
+    deliver(&mut restarted, &mut rig, &f);
+    let mut stale = Host {
+        key: key(),
+        seq: 90,
+        counter: 100,
+    };
+    let f = stale.frame(&HostMessage::Reset, true);
+    assert_eq!(
+        nack_code(&deliver(&mut restarted, &mut rig, &f)),
+        Some(ErrorCode::AuthReplay)
+    );
+}
+
+#[test]
+fn saf_auth_3_a_frame_corrupted_on_the_line_or_from_another_schema_is_refused() {
+    let (mut s, mut rig, mut host) = setup();
+    let mut f = host.frame(&hello(), false);
+    f[5] ^= 0x10;
+    assert_eq!(
+        nack_code(&deliver(&mut s, &mut rig, &f)),
+        Some(ErrorCode::FrameCrc)
+    );
+    let other = HostMessage::Hello(Hello {
+        protocol_version: PROTOCOL_VERSION,
+        schema_hash: [0; 8],
+        host: identity(),
+    });
+    let f = host.frame(&other, false);
+    assert_eq!(
+        nack_code(&deliver(&mut s, &mut rig, &f)),
+        Some(ErrorCode::SchemaMismatch)
+    );
+    assert!(!s.is_open());
+}
+
+#[test]
+fn a_plan_streamed_through_the_session_is_validated_and_loaded() {
+    let (mut s, mut rig, mut host) = setup();
+    for m in [hello(), HostMessage::Reset] {
+        let f = host.frame(&m, true);
+        deliver(&mut s, &mut rig, &f);
+        rig.run_ms(20);
+    }
+    assert_eq!(rig.state(), S::Idle);
+    let points = circle(5.0);
+    let digest = PlanDigest::of_plan(9, &parameters(), &points);
+    let header = HostMessage::PlanHeader(PlanHeader {
+        plan_id: 9,
+        point_count: points.len() as u32,
+        parameters: parameters(),
+        digest,
+    });
+    let f = host.frame(&header, true);
+    assert_eq!(nack_code(&deliver(&mut s, &mut rig, &f)), None);
+    for chunk in ChunkEncoder::new(9, &points, 256) {
+        let f = host.frame(&HostMessage::Chunk(chunk), true);
+        assert_eq!(nack_code(&deliver(&mut s, &mut rig, &f)), None);
+    }
+    let f = host.frame(&HostMessage::Commit(PlanRef { plan_id: 9, digest }), true);
+    let r = deliver(&mut s, &mut rig, &f);
+    assert!(
+        r.iter().any(
+            |m| matches!(m, ApplianceMessage::Verdict(v) if v.rejection.is_none() && !v.check_only)
+        ),
+        "{r:?}"
+    );
+    assert_eq!(rig.state(), S::Loaded);
+    let f = host.frame(&HostMessage::GetStatus, true);
+    let r = deliver(&mut s, &mut rig, &f);
+    assert!(r.iter().any(|m| matches!(m, ApplianceMessage::Status(st) if st.progress.point_count == points.len() as u32)));
+}

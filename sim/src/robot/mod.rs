@@ -1,0 +1,5 @@
+//! The robot cell's side of FRI: an LBR iiwa 7 R800 behind a Sunrise controller.
+//!
+//! - [`kinematics`]: the arm's own forward kinematics (product of exponentials).
+
+pub mod kinematics;
