@@ -1,0 +1,440 @@
+//! The Sunrise controller's side of an FRI session, as a pure state machine (the UDP runner and
+//! the fault injection around it live in the `robot` command).
+//!
+//! Every send period the controller emits a monitoring message (`Controller::monitoring`), and the
+//! client answers every `receive_multiplier`-th one (`Controller::command`). From the replies the
+//! controller derives the connection quality over the last [`QUALITY_WINDOW`] expected replies (a
+//! reply counts when it reflects the message it answers and arrives within one period of it):
+//! all of them EXCELLENT, 90 % GOOD, 70 % FAIR, less POOR. The session moves as
+//! `shared/specs/kuka-fri.md` says: MONITORING_WAIT while the quality is below GOOD,
+//! MONITORING_READY at GOOD or better, COMMANDING_WAIT when the robot application starts
+//! commanding ([`ControllerParams::ready_periods`] periods at GOOD), COMMANDING_ACTIVE once a
+//! command carries a joint position, and back to MONITORING_READY when the quality drops below
+//! GOOD while commanding (the robot stops on its path). In COMMANDING_WAIT/ACTIVE every command
+//! must hold seven finite joint positions inside the position limits whose step from the last is
+//! inside the velocity limits over the command period; a violation is a safety stop (SS1), reported
+//! in the monitoring message, and the robot stops where it was.
+
+use std::collections::VecDeque;
+
+use heapless::Vec as HVec;
+use kerf_protocol::fri::{COMMAND_MESSAGE_ID, FriVersion, MONITORING_MESSAGE_ID};
+use kerf_protocol::fri::{
+    ClientCommandMode, CommandMessage, ConnectionInfo, ConnectionQuality, ControlMode, DriveState,
+    JointValues, MessageHeader, MessageIpoData, MessageMonitorData, MonitoringMessage,
+    OperationMode, OverlayType, RobotInfo, SafetyState, SessionState, TimeStamp,
+};
+
+use super::kinematics::{VELOCITY_LIMIT_DEG_S, within_limits};
+
+/// Expected replies over which the quality is measured.
+pub const QUALITY_WINDOW: usize = 20;
+
+/// How the controller is set up.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerParams {
+    /// FRI framing of the controller's Sunrise version.
+    pub version: FriVersion,
+    /// Send period, ms.
+    pub send_period_ms: u32,
+    /// The client answers every this-many monitoring messages.
+    pub receive_multiplier: u32,
+    /// Joint positions at start, radians.
+    pub start_joints: [f64; 7],
+    /// Periods at GOOD or better in MONITORING_READY before the application starts commanding.
+    pub ready_periods: u32,
+    /// Operation mode reported.
+    pub operation_mode: OperationMode,
+}
+
+impl Default for ControllerParams {
+    fn default() -> Self {
+        Self {
+            version: FriVersion::V2,
+            send_period_ms: 5,
+            receive_multiplier: 1,
+            start_joints: [0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0],
+            ready_periods: 20,
+            operation_mode: OperationMode::TestMode1,
+        }
+    }
+}
+
+/// Why a command was refused with a safety stop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Violation {
+    /// The command in a commanding state had no joint position (or not seven).
+    MissingJointPosition,
+    /// A joint outside its position limits (or non-finite).
+    PositionLimit,
+    /// A joint's step from the last command beyond its velocity limit over the command period.
+    VelocityLimit {
+        /// The joint.
+        joint: usize,
+        /// Its speed, degrees per second.
+        speed_deg_s: f64,
+    },
+}
+
+/// Everything a monitoring message reports, as the controller has it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    /// Header.
+    pub header: MessageHeader,
+    /// Session state.
+    pub session: SessionState,
+    /// Connection quality.
+    pub quality: ConnectionQuality,
+    /// Send period, ms.
+    pub send_period_ms: u32,
+    /// Receive multiplier.
+    pub receive_multiplier: u32,
+    /// Safety state.
+    pub safety: SafetyState,
+    /// Drives on.
+    pub drives_on: bool,
+    /// Operation mode.
+    pub operation_mode: OperationMode,
+    /// Measured joints, radians.
+    pub measured: [f64; 7],
+    /// Last commanded joints, radians (1.x reports them).
+    pub commanded: [f64; 7],
+    /// Measured, commanded and external torques, N m.
+    pub torques: [[f64; 7]; 3],
+    /// Interpolator position, radians.
+    pub ipo: [f64; 7],
+    /// Tracking performance, 0..1.
+    pub tracking_performance: f64,
+    /// Controller clock.
+    pub timestamp: TimeStamp,
+}
+
+fn joints(values: &[f64; 7]) -> JointValues {
+    // Seven values always fit the seven-joint bound.
+    JointValues::from_slice(values).unwrap_or_default()
+}
+
+impl Snapshot {
+    /// The monitoring message of this snapshot in `version`'s field set (1.x adds the commanded
+    /// joint position; no interpolator data once IDLE), as the captures in `shared/data/fri/`
+    /// carry it.
+    pub fn message(&self, version: FriVersion) -> MonitoringMessage {
+        let drive = if self.drives_on {
+            DriveState::Active
+        } else {
+            DriveState::Off
+        };
+        let mut drive_state = HVec::new();
+        for _ in 0..7 {
+            let _ = drive_state.push(drive);
+        }
+        MonitoringMessage {
+            header: self.header,
+            robot_info: Some(RobotInfo {
+                number_of_joints: Some(7),
+                safety_state: Some(self.safety),
+                drive_state,
+                operation_mode: Some(self.operation_mode),
+                control_mode: Some(ControlMode::Position),
+            }),
+            monitor_data: Some(MessageMonitorData {
+                measured_joint_position: Some(joints(&self.measured)),
+                measured_torque: Some(joints(&self.torques[0])),
+                commanded_joint_position: (version == FriVersion::V1)
+                    .then(|| joints(&self.commanded)),
+                commanded_torque: Some(joints(&self.torques[1])),
+                external_torque: Some(joints(&self.torques[2])),
+                read_io_request: HVec::new(),
+                timestamp: Some(self.timestamp),
+            }),
+            connection_info: Some(ConnectionInfo {
+                session_state: self.session,
+                quality: self.quality,
+                send_period: Some(self.send_period_ms),
+                receive_multiplier: Some(self.receive_multiplier),
+            }),
+            // No interpolator runs once the session has ended.
+            ipo_data: (self.session != SessionState::Idle).then(|| MessageIpoData {
+                joint_position: Some(joints(&self.ipo)),
+                client_command_mode: Some(ClientCommandMode::Position),
+                overlay_type: Some(OverlayType::Joint),
+                tracking_performance: Some(self.tracking_performance),
+            }),
+            requested_transformations: HVec::new(),
+            end_of_message_data: None,
+        }
+    }
+}
+
+/// The controller.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    params: ControllerParams,
+    session: SessionState,
+    quality: ConnectionQuality,
+    sequence: u32,
+    reflected: u32,
+    measured: [f64; 7],
+    commanded: [f64; 7],
+    safety: SafetyState,
+    drives_on: bool,
+    operation_mode: OperationMode,
+    /// Whether each expected reply came in time, newest last.
+    replies: VecDeque<bool>,
+    /// The monitoring message a reply is awaited for: its sequence number and time.
+    awaiting: Option<(u32, u64)>,
+    ready_periods: u32,
+    now_ms: u64,
+    violation: Option<Violation>,
+}
+
+impl Controller {
+    /// A controller that has just opened the session (MONITORING_WAIT, quality POOR).
+    pub fn new(params: ControllerParams) -> Self {
+        Self {
+            session: SessionState::MonitoringWait,
+            quality: ConnectionQuality::Poor,
+            sequence: 0,
+            reflected: 0,
+            measured: params.start_joints,
+            commanded: params.start_joints,
+            safety: SafetyState::NormalOperation,
+            drives_on: true,
+            operation_mode: params.operation_mode,
+            replies: VecDeque::new(),
+            awaiting: None,
+            ready_periods: 0,
+            now_ms: 0,
+            violation: None,
+            params,
+        }
+    }
+
+    /// The session state.
+    pub fn session(&self) -> SessionState {
+        self.session
+    }
+
+    /// The connection quality.
+    pub fn quality(&self) -> ConnectionQuality {
+        self.quality
+    }
+
+    /// The safety state.
+    pub fn safety(&self) -> SafetyState {
+        self.safety
+    }
+
+    /// Measured joints, radians.
+    pub fn measured(&self) -> [f64; 7] {
+        self.measured
+    }
+
+    /// The last violation that caused a safety stop.
+    pub fn violation(&self) -> Option<Violation> {
+        self.violation
+    }
+
+    /// Performs a safety stop of `level` (injected, or on a violation): commanding ends, the
+    /// robot stops where it is.
+    pub fn safety_stop(&mut self, level: SafetyState) {
+        self.safety = level;
+        if matches!(
+            self.session,
+            SessionState::CommandingWait | SessionState::CommandingActive
+        ) {
+            self.session = SessionState::MonitoringReady;
+        }
+        self.ready_periods = 0;
+    }
+
+    /// Clears a safety stop (the operator acknowledged it on the pendant).
+    pub fn acknowledge(&mut self) {
+        self.safety = SafetyState::NormalOperation;
+        self.violation = None;
+    }
+
+    /// Switches the drives (off: a drive fault or the enabling switch released).
+    pub fn set_drives(&mut self, on: bool) {
+        self.drives_on = on;
+        if !on {
+            self.safety_stop(self.safety);
+        }
+    }
+
+    /// Changes the operation mode (the controller ends commanding, as Sunrise does).
+    pub fn set_operation_mode(&mut self, mode: OperationMode) {
+        self.operation_mode = mode;
+        self.safety_stop(self.safety);
+    }
+
+    /// Ends the session (the application stopped FRI).
+    pub fn close(&mut self) {
+        self.session = SessionState::Idle;
+    }
+
+    fn update_quality(&mut self) {
+        let timely = self.replies.iter().filter(|&&r| r).count();
+        let n = self.replies.len();
+        self.quality = if n < QUALITY_WINDOW {
+            if n > 0 && timely == n {
+                ConnectionQuality::Fair
+            } else {
+                ConnectionQuality::Poor
+            }
+        } else if timely == n {
+            ConnectionQuality::Excellent
+        } else if timely * 10 >= n * 9 {
+            ConnectionQuality::Good
+        } else if timely * 10 >= n * 7 {
+            ConnectionQuality::Fair
+        } else {
+            ConnectionQuality::Poor
+        };
+    }
+
+    fn record_reply(&mut self, timely: bool) {
+        self.replies.push_back(timely);
+        while self.replies.len() > QUALITY_WINDOW {
+            self.replies.pop_front();
+        }
+    }
+
+    /// The monitoring message for the period starting at `now_ms` (call once per send period).
+    pub fn monitoring(&mut self, now_ms: u64) -> MonitoringMessage {
+        self.now_ms = now_ms;
+        if self.session != SessionState::Idle {
+            // The reply to the previous expected message, if it did not come, counts as missed.
+            if self.awaiting.take().is_some() {
+                self.record_reply(false);
+            }
+            self.update_quality();
+            let good = matches!(
+                self.quality,
+                ConnectionQuality::Good | ConnectionQuality::Excellent
+            );
+            let healthy = good && self.safety == SafetyState::NormalOperation && self.drives_on;
+            self.session = match self.session {
+                SessionState::MonitoringWait if good => SessionState::MonitoringReady,
+                SessionState::MonitoringReady if !good => SessionState::MonitoringWait,
+                SessionState::MonitoringReady if healthy => {
+                    self.ready_periods += 1;
+                    if self.ready_periods >= self.params.ready_periods {
+                        SessionState::CommandingWait
+                    } else {
+                        SessionState::MonitoringReady
+                    }
+                }
+                SessionState::CommandingWait | SessionState::CommandingActive if !good => {
+                    self.ready_periods = 0;
+                    SessionState::MonitoringReady
+                }
+                s => s,
+            };
+        }
+        self.sequence = self.sequence.wrapping_add(1);
+        if self
+            .sequence
+            .is_multiple_of(self.params.receive_multiplier.max(1))
+        {
+            self.awaiting = Some((self.sequence, now_ms));
+        }
+        let secs = now_ms / 1000;
+        self.snapshot(TimeStamp {
+            sec: secs as u32,
+            nanosec: ((now_ms % 1000) * 1_000_000) as u32,
+        })
+        .message(self.params.version)
+    }
+
+    fn snapshot(&self, timestamp: TimeStamp) -> Snapshot {
+        Snapshot {
+            header: MessageHeader {
+                message_identifier: MONITORING_MESSAGE_ID,
+                sequence_counter: self.sequence,
+                reflected_sequence_counter: self.reflected,
+            },
+            session: self.session,
+            quality: self.quality,
+            send_period_ms: self.params.send_period_ms,
+            receive_multiplier: self.params.receive_multiplier,
+            safety: self.safety,
+            drives_on: self.drives_on,
+            operation_mode: self.operation_mode,
+            measured: self.measured,
+            commanded: self.commanded,
+            torques: [[0.0; 7]; 3],
+            ipo: self.measured,
+            tracking_performance: 1.0,
+            timestamp,
+        }
+    }
+
+    /// A command datagram's message, received at `now_ms`.
+    pub fn command(&mut self, message: &CommandMessage, now_ms: u64) -> Result<(), Violation> {
+        if message.header.message_identifier != COMMAND_MESSAGE_ID {
+            return Ok(());
+        }
+        if let Some((seq, sent_ms)) = self.awaiting
+            && message.header.reflected_sequence_counter == seq
+        {
+            let timely = now_ms.saturating_sub(sent_ms) <= u64::from(self.params.send_period_ms);
+            self.record_reply(timely);
+            self.awaiting = None;
+        }
+        self.reflected = message.header.sequence_counter;
+        if !matches!(
+            self.session,
+            SessionState::CommandingWait | SessionState::CommandingActive
+        ) {
+            return Ok(());
+        }
+        let q = message
+            .command_data
+            .as_ref()
+            .and_then(|d| d.joint_position.as_ref())
+            .filter(|j| j.value.len() == 7)
+            .map(|j| {
+                let mut q = [0.0; 7];
+                q.copy_from_slice(&j.value);
+                q
+            });
+        let outcome = match q {
+            None => Err(Violation::MissingJointPosition),
+            Some(q) if !within_limits(&q) => Err(Violation::PositionLimit),
+            Some(q) => {
+                let dt =
+                    f64::from(self.params.send_period_ms * self.params.receive_multiplier.max(1))
+                        / 1000.0;
+                match (0..7)
+                    .map(|k| (k, (q[k] - self.commanded[k]).abs().to_degrees() / dt))
+                    .find(|&(k, speed)| speed > VELOCITY_LIMIT_DEG_S[k])
+                {
+                    Some((joint, speed_deg_s)) => {
+                        Err(Violation::VelocityLimit { joint, speed_deg_s })
+                    }
+                    None => Ok(q),
+                }
+            }
+        };
+        match outcome {
+            Ok(q) => {
+                self.session = SessionState::CommandingActive;
+                // The position controller reaches each command by the next period.
+                self.commanded = q;
+                self.measured = q;
+                Ok(())
+            }
+            Err(v) => {
+                self.violation = Some(v);
+                self.safety_stop(SafetyState::SafetyStopLevel1);
+                Err(v)
+            }
+        }
+    }
+
+    /// The framing this controller speaks.
+    pub fn version(&self) -> FriVersion {
+        self.params.version
+    }
+}
