@@ -9,3 +9,5 @@
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 pub mod core;
+#[cfg(feature = "std")]
+pub mod fri_client;

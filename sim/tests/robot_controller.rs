@@ -219,7 +219,7 @@ fn losing_replies_degrades_the_quality_and_ends_commanding() {
     let mut c = Controller::new(ControllerParams::default());
     for period in 0..60u64 {
         let m = c.monitoring(period * 5);
-        let _ = answer(&mut c, &m, &mut seq, period * 5 + 7, [0.0; 7]);
+        let _ = answer(&mut c, &m, &mut seq, period * 5 + 12, [0.0; 7]);
     }
     assert_eq!(c.quality(), ConnectionQuality::Poor);
 }

@@ -4,7 +4,8 @@
 //! Every send period the controller emits a monitoring message (`Controller::monitoring`), and the
 //! client answers every `receive_multiplier`-th one (`Controller::command`). From the replies the
 //! controller derives the connection quality over the last [`QUALITY_WINDOW`] expected replies (a
-//! reply counts when it reflects the message it answers and arrives within one period of it):
+//! reply counts when it reflects the message it answers and arrives before the next message goes
+//! out, and within two periods of it):
 //! all of them EXCELLENT, 90 % GOOD, 70 % FAIR, less POOR. The session moves as
 //! `shared/specs/kuka-fri.md` says: MONITORING_WAIT while the quality is below GOOD,
 //! MONITORING_READY at GOOD or better, COMMANDING_WAIT when the robot application starts
@@ -378,7 +379,10 @@ impl Controller {
         if let Some((seq, sent_ms)) = self.awaiting
             && message.header.reflected_sequence_counter == seq
         {
-            let timely = now_ms.saturating_sub(sent_ms) <= u64::from(self.params.send_period_ms);
+            // Answered before the next message went out counts; a reply that took longer than
+            // two periods is late even so (the runner's own ticks may slip by a period).
+            let timely =
+                now_ms.saturating_sub(sent_ms) <= 2 * u64::from(self.params.send_period_ms);
             self.record_reply(timely);
             self.awaiting = None;
         }

@@ -1,0 +1,230 @@
+//! The appliance core drives the simulated robot over real FRI datagrams on loopback UDP: the
+//! controller in its own thread and real time (`kerf_sim::robot::udp`), the appliance's FRI client
+//! and core in this one, the cart's I/O healthy and a first-order spindle. The robot's own log
+//! (its measured joints through its own kinematics) must show the planned cut.
+
+use std::net::UdpSocket;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use kerf_appliance::core::kinematics::{Arm, IkTolerance, READY, TcpState};
+use kerf_appliance::core::limits::Limits;
+use kerf_appliance::core::machine::{Inputs, Machine, Reply};
+use kerf_appliance::fri_client::FriClient;
+use kerf_protocol::fri::{FriVersion, SafetyState};
+use kerf_protocol::link::codes::FaultCode;
+use kerf_protocol::link::message::{
+    ApplianceState, CoordinateFrame, HostMessage, LengthUnit, PlanHeader, PlanParameters, PlanRef,
+};
+use kerf_protocol::link::toolpath::{
+    ChunkEncoder, PlanDigest, PointFlags, QuantizedPoint, ToolpathPoint,
+};
+use kerf_sim::robot::controller::ControllerParams;
+use kerf_sim::robot::udp::{Faults, LogRow, run};
+use nalgebra::{Point3, Vector3};
+
+const CENTRE: [f64; 3] = [550.0, 0.0, 150.0];
+const RADIUS: f64 = 5.0;
+
+fn parameters() -> PlanParameters {
+    PlanParameters {
+        frame: CoordinateFrame::Base,
+        unit: LengthUnit::Millimetre,
+        cutter_radius_mm: 1.0,
+        cut_depth_mm: 3.0,
+        passes: 1,
+        bevel_deg: 20.0,
+        feed_mm_s: 8.0,
+        spindle_rpm: 30_000,
+    }
+}
+
+fn circle() -> Vec<QuantizedPoint> {
+    let n = (std::f64::consts::TAU * RADIUS / 0.2).round() as usize;
+    (0..=n)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / n as f64;
+            let radial = Vector3::new(a.cos(), a.sin(), 0.0);
+            let axis = (20f64.to_radians().cos() * Vector3::z()
+                + 20f64.to_radians().sin() * radial)
+                .normalize();
+            ToolpathPoint {
+                position_mm: (Point3::from(CENTRE) + RADIUS * radial).coords.into(),
+                axis: axis.into(),
+                flags: PointFlags(PointFlags::CUTTING),
+            }
+            .quantize()
+            .unwrap()
+        })
+        .collect()
+}
+
+/// Runs the robot simulator with `faults` and the appliance against it until `until` holds for
+/// the machine or `max` passes; returns the machine and the robot's log.
+fn session(
+    faults: Faults,
+    max: Duration,
+    until: impl Fn(&Machine) -> bool,
+) -> (Machine, Vec<LogRow>) {
+    let limits = Limits::default();
+    let points = circle();
+    // The robot starts 10 mm above the first point, the cutter along its axis.
+    let first = points[0].dequantize();
+    let above = TcpState {
+        position: Point3::from(first.position_mm) + Vector3::from(first.axis) * 10.0,
+        axis: Vector3::from(first.axis),
+    };
+    let start_joints = Arm::new(limits.flange_to_tcp)
+        .inverse(
+            &above,
+            &READY,
+            &READY,
+            &IkTolerance {
+                max_iterations: 400,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+    let mut client = FriClient::bind("127.0.0.1:0".parse().unwrap(), FriVersion::V2).unwrap();
+    let client_addr = client.local_addr().unwrap();
+    let robot_socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let robot = {
+        let stop = stop.clone();
+        let tcp = limits.flange_to_tcp;
+        std::thread::spawn(move || {
+            let params = ControllerParams {
+                version: FriVersion::V2,
+                start_joints,
+                ..Default::default()
+            };
+            run(
+                params,
+                &robot_socket,
+                client_addr,
+                faults,
+                tcp,
+                &stop,
+                Some(Duration::from_secs(120)),
+            )
+            .unwrap()
+        })
+    };
+
+    let mut m = Machine::new(limits);
+    let t0 = Instant::now();
+    let mut inputs = Inputs::healthy(0, READY);
+    inputs.robot = None;
+    let mut spindle_rpm = 0.0f64;
+    let mut last_heartbeat = 0;
+    let mut plan_sent = false;
+    let mut started = false;
+    let digest = PlanDigest::of_plan(1, &parameters(), &points);
+    while t0.elapsed() < max && !until(&m) {
+        let received = client.receive(Duration::from_millis(20)).unwrap();
+        let now = t0.elapsed().as_millis() as u64;
+        if let Some(r) = &received {
+            inputs.robot = FriClient::robot_inputs(&r.message, now);
+        }
+        inputs.io.received_ms = Some(now);
+        inputs.io.spindle_rpm = spindle_rpm.round() as u32;
+        let out = m.poll(now, &inputs);
+        let target = if out.spindle_enable {
+            f64::from(out.spindle_rpm)
+        } else {
+            0.0
+        };
+        spindle_rpm += (target - spindle_rpm) * (5.0 / 150.0);
+        if let Some(r) = &received {
+            client.answer(r, out.joints).unwrap();
+        }
+        if now >= last_heartbeat + 100 {
+            last_heartbeat = now;
+            let _ = m.handle(&HostMessage::Heartbeat { host_time_ms: now }, now);
+        }
+        let commanding = inputs.robot.is_some_and(|r| r.commanding && r.quality_good);
+
+        match m.state() {
+            ApplianceState::Fault if m.fault() == Some(FaultCode::PowerOn) && commanding => {
+                let _ = m.handle(&HostMessage::Reset, now);
+            }
+            ApplianceState::Idle if !plan_sent => {
+                plan_sent = true;
+                m.handle(
+                    &HostMessage::PlanHeader(PlanHeader {
+                        plan_id: 1,
+                        point_count: points.len() as u32,
+                        parameters: parameters(),
+                        digest,
+                    }),
+                    now,
+                )
+                .unwrap();
+                for chunk in ChunkEncoder::new(1, &points, 1024) {
+                    m.handle(&HostMessage::Chunk(chunk), now).unwrap();
+                }
+                let verdict = m.handle(&HostMessage::Commit(PlanRef { plan_id: 1, digest }), now);
+                assert!(
+                    matches!(verdict, Ok(Reply::Verdict(ref v)) if v.rejection.is_none()),
+                    "{verdict:?}"
+                );
+            }
+            ApplianceState::Loaded if commanding && !started => {
+                started = true;
+                m.handle(&HostMessage::Arm { plan_id: 1 }, now).unwrap();
+                m.handle(&HostMessage::Start { plan_id: 1 }, now).unwrap();
+            }
+            _ => {}
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    (m, robot.join().unwrap())
+}
+
+#[test]
+fn the_appliance_cuts_a_circle_through_the_simulated_robot_over_fri() {
+    let (m, log) = session(Faults::default(), Duration::from_secs(60), |m| {
+        m.state() == ApplianceState::Done
+    });
+    assert_eq!(m.state(), ApplianceState::Done, "fault: {:?}", m.fault());
+    assert!(
+        log.iter().all(|r| r.safety == SafetyState::NormalOperation),
+        "no safety stop"
+    );
+    // On the cut's plane the robot's own TCP lies on the circle, all the way round.
+    let mut bins = [false; 36];
+    let mut worst: f64 = 0.0;
+    for row in log
+        .iter()
+        .filter(|r| (r.tcp.translation.z - CENTRE[2]).abs() < 0.01)
+    {
+        let d = Vector3::new(
+            row.tcp.translation.x - CENTRE[0],
+            row.tcp.translation.y - CENTRE[1],
+            0.0,
+        );
+        worst = worst.max((d.norm() - RADIUS).abs());
+        let a = d.y.atan2(d.x).to_degrees().rem_euclid(360.0);
+        bins[(a / 10.0) as usize % 36] = true;
+    }
+    println!("robot TCP on the cutting plane: worst radial error {worst:.4} mm");
+    assert!(
+        bins.iter().all(|b| *b),
+        "the cut went all the way round: {bins:?}"
+    );
+    assert!(worst < 0.01, "TCP {worst} mm off the circle");
+}
+
+#[test]
+fn the_appliance_latches_when_the_simulated_robot_goes_silent() {
+    let faults = Faults {
+        silent_after_ms: Some(1_500),
+        ..Default::default()
+    };
+    let (m, _) = session(faults, Duration::from_secs(10), |m| {
+        m.fault() == Some(FaultCode::RobotLinkLost)
+    });
+    assert_eq!(m.fault(), Some(FaultCode::RobotLinkLost));
+    assert!(matches!(m.state(), ApplianceState::Fault));
+}
