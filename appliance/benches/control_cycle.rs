@@ -12,48 +12,8 @@ use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::{Inputs, Machine, Reply};
 use kerf_appliance::core::store::CAPACITY;
 use kerf_appliance::core::validate::validate;
-use kerf_protocol::link::message::{
-    ApplianceState, CoordinateFrame, HostMessage, LengthUnit, PlanHeader, PlanParameters, PlanRef,
-};
-use kerf_protocol::link::toolpath::{
-    ChunkEncoder, PlanDigest, PointFlags, QuantizedPoint, ToolpathPoint,
-};
-use nalgebra::{Point3, Vector3};
-
-fn parameters() -> PlanParameters {
-    PlanParameters {
-        frame: CoordinateFrame::Base,
-        unit: LengthUnit::Millimetre,
-        cutter_radius_mm: 1.0,
-        cut_depth_mm: 3.0,
-        passes: 1,
-        bevel_deg: 20.0,
-        feed_mm_s: 4.0,
-        spindle_rpm: 30_000,
-    }
-}
-
-fn plan(points: usize) -> Vec<QuantizedPoint> {
-    let per_turn = (std::f64::consts::TAU * 25.0 / 0.2).round() as usize;
-    (0..points)
-        .map(|i| {
-            let a = std::f64::consts::TAU * i as f64 / per_turn as f64;
-            let radial = Vector3::new(a.cos(), a.sin(), 0.0);
-            let axis = (20f64.to_radians().cos() * Vector3::z()
-                + 20f64.to_radians().sin() * radial)
-                .normalize();
-            let depth = 0.1 * i as f64 / per_turn as f64;
-            let p = Point3::new(550.0, 0.0, 150.0 - depth) + 25.0 * radial;
-            ToolpathPoint {
-                position_mm: p.coords.into(),
-                axis: axis.into(),
-                flags: PointFlags(PointFlags::CUTTING),
-            }
-            .quantize()
-            .unwrap_or_default()
-        })
-        .collect()
-}
+use kerf_protocol::link::message::{ApplianceState, HostMessage, PlanHeader, PlanRef};
+use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest};
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
@@ -62,12 +22,12 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 fn main() {
     let limits = Limits::default();
     let arm = Arm::new(limits.flange_to_tcp);
-    let points = plan(CAPACITY);
+    let points = kerf_sim::plans::circle(25.0, 0.1, Some(CAPACITY));
 
     let mut runs = Vec::new();
     for _ in 0..5 {
         let t = Instant::now();
-        let summary = validate(&parameters(), &points, &limits, &arm);
+        let summary = validate(&kerf_sim::plans::parameters(4.0), &points, &limits, &arm);
         runs.push(t.elapsed().as_secs_f64());
         assert!(summary.is_ok(), "{summary:?}");
     }
@@ -86,13 +46,13 @@ fn main() {
     let send = |m: &mut Machine, msg: HostMessage, now: u64| m.handle(&msg, now);
     m.poll(now, &inputs);
     let _ = send(&mut m, HostMessage::Reset, now);
-    let digest = PlanDigest::of_plan(1, &parameters(), &points);
+    let digest = PlanDigest::of_plan(1, &kerf_sim::plans::parameters(4.0), &points);
     let _ = send(
         &mut m,
         HostMessage::PlanHeader(PlanHeader {
             plan_id: 1,
             point_count: points.len() as u32,
-            parameters: parameters(),
+            parameters: kerf_sim::plans::parameters(4.0),
             digest,
         }),
         now,

@@ -5,10 +5,12 @@
 //! - [`scanner`]: the handheld scanner on any mesh (viewpoints, occlusion, noise, outliers, holes);
 //! - [`initial_pose`]: the error a landmark-based initial pose leaves;
 //! - [`specimen`]: a whole planning case (CT, defect scan, implant, start pose);
-//! - [`robot`]: the robot controller (its own iiwa kinematics).
+//! - [`robot`]: the robot controller (its own iiwa kinematics, FRI over UDP, fault injection);
+//! - [`plans`]: reference toolpaths for the cell, in the base frame.
 
 pub mod initial_pose;
 pub mod phantom;
+pub mod plans;
 pub mod robot;
 pub mod scanner;
 pub mod specimen;

@@ -15,49 +15,22 @@ use kerf_appliance::fri_client::FriClient;
 use kerf_protocol::fri::{FriVersion, SafetyState};
 use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::message::{
-    ApplianceState, CoordinateFrame, HostMessage, LengthUnit, PlanHeader, PlanParameters, PlanRef,
+    ApplianceState, HostMessage, PlanHeader, PlanParameters, PlanRef,
 };
-use kerf_protocol::link::toolpath::{
-    ChunkEncoder, PlanDigest, PointFlags, QuantizedPoint, ToolpathPoint,
-};
+use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest, QuantizedPoint};
 use kerf_sim::robot::controller::ControllerParams;
 use kerf_sim::robot::udp::{Faults, LogRow, run};
 use nalgebra::{Point3, Vector3};
 
-const CENTRE: [f64; 3] = [550.0, 0.0, 150.0];
+const CENTRE: [f64; 3] = kerf_sim::plans::FIXTURE_MM;
 const RADIUS: f64 = 5.0;
 
 fn parameters() -> PlanParameters {
-    PlanParameters {
-        frame: CoordinateFrame::Base,
-        unit: LengthUnit::Millimetre,
-        cutter_radius_mm: 1.0,
-        cut_depth_mm: 3.0,
-        passes: 1,
-        bevel_deg: 20.0,
-        feed_mm_s: 8.0,
-        spindle_rpm: 30_000,
-    }
+    kerf_sim::plans::parameters(8.0)
 }
 
 fn circle() -> Vec<QuantizedPoint> {
-    let n = (std::f64::consts::TAU * RADIUS / 0.2).round() as usize;
-    (0..=n)
-        .map(|i| {
-            let a = std::f64::consts::TAU * i as f64 / n as f64;
-            let radial = Vector3::new(a.cos(), a.sin(), 0.0);
-            let axis = (20f64.to_radians().cos() * Vector3::z()
-                + 20f64.to_radians().sin() * radial)
-                .normalize();
-            ToolpathPoint {
-                position_mm: (Point3::from(CENTRE) + RADIUS * radial).coords.into(),
-                axis: axis.into(),
-                flags: PointFlags(PointFlags::CUTTING),
-            }
-            .quantize()
-            .unwrap()
-        })
-        .collect()
+    kerf_sim::plans::circle(RADIUS, 0.0, None)
 }
 
 /// Runs the robot simulator with `faults` and the appliance against it until `until` holds for

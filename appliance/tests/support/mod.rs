@@ -7,51 +7,18 @@ use kerf_appliance::core::kinematics::{Arm, IkTolerance, READY, TcpState};
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::{Inputs, Machine, Outputs, Refusal, Reply};
 use kerf_protocol::link::message::{
-    ApplianceState, CoordinateFrame, HostMessage, LengthUnit, PlanHeader, PlanParameters, PlanRef,
-    PlanVerdict,
+    ApplianceState, HostMessage, PlanHeader, PlanParameters, PlanRef, PlanVerdict,
 };
-use kerf_protocol::link::toolpath::{
-    ChunkEncoder, PlanDigest, PointFlags, QuantizedPoint, ToolpathPoint,
-};
-use nalgebra::{Point3, Vector3};
+use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest, QuantizedPoint};
 
-/// The cut's parameters (reference tool: 1 mm cutter radius, 4 mm/s, 30,000 rpm).
+/// The reference cut's parameters at 4 mm/s.
 pub fn parameters() -> PlanParameters {
-    PlanParameters {
-        frame: CoordinateFrame::Base,
-        unit: LengthUnit::Millimetre,
-        cutter_radius_mm: 1.0,
-        cut_depth_mm: 3.0,
-        passes: 1,
-        bevel_deg: 20.0,
-        feed_mm_s: 4.0,
-        spindle_rpm: 30_000,
-    }
+    kerf_sim::plans::parameters(4.0)
 }
 
-/// A closed circle of `radius_mm` about (550, 0, 150) in Base at 0.2 mm spacing, tool axis 20
-/// degrees outward from +z, every point cutting.
+/// One closed turn of `radius_mm` about the fixture (see [`kerf_sim::plans::circle`]).
 pub fn circle(radius_mm: f64) -> Vec<QuantizedPoint> {
-    let n = (std::f64::consts::TAU * radius_mm / 0.2).round() as usize;
-    (0..=n)
-        .map(|i| {
-            let a = std::f64::consts::TAU * i as f64 / n as f64;
-            let radial = Vector3::new(a.cos(), a.sin(), 0.0);
-            let axis = (20f64.to_radians().cos() * Vector3::z()
-                + 20f64.to_radians().sin() * radial)
-                .normalize();
-            let p = Point3::new(550.0, 0.0, 150.0) + radius_mm * radial;
-            ToolpathPoint {
-                position_mm: p.coords.into(),
-                axis: axis.into(),
-                flags: PointFlags(
-                    PointFlags::CUTTING | if i == 0 { PointFlags::PASS_START } else { 0 },
-                ),
-            }
-            .quantize()
-            .unwrap()
-        })
-        .collect()
+    kerf_sim::plans::circle(radius_mm, 0.0, None)
 }
 
 /// The rig.
