@@ -6,8 +6,12 @@
 //! - [`initial_pose`]: the error a landmark-based initial pose leaves;
 //! - [`specimen`]: a whole planning case (CT, defect scan, implant, start pose);
 //! - [`robot`]: the robot controller (its own iiwa kinematics, FRI over UDP, fault injection);
-//! - [`plans`]: reference toolpaths for the cell, in the base frame.
+//! - [`plans`]: reference toolpaths for the cell, in the base frame;
+//! - [`cut`]: what the swept cutter leaves of the implant at its top and bottom faces;
+//! - [`gap`]: the gap between the cut implant and the defect edge.
 
+pub mod cut;
+pub mod gap;
 pub mod initial_pose;
 pub mod phantom;
 pub mod plans;

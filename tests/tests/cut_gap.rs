@@ -1,0 +1,96 @@
+//! The whole geometry chain measured by the simulators' own geometry: a phantom is planned by the
+//! host (registration, contour, curve, projection, toolpath), the planned cutter positions are
+//! swept through the implant by the cut simulator, and the gap simulator measures the resized
+//! implant's edges against the phantom's true defect edges (top: the outer table's rim; bottom:
+//! the inner table's).
+
+use kerf_host::frames::{Ct, Rigid, Scan};
+use kerf_host::mesh::TriMesh;
+use kerf_host::plan::{PlanInputs, plan};
+use kerf_host::toolpath::path::{BevelRule, PathParams};
+use kerf_protocol::link::toolpath::PointFlags;
+use kerf_sim::cut::{CutterPose, Face, edge};
+use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
+use kerf_sim::phantom::DefectShape;
+use kerf_sim::specimen::Specimen;
+use nalgebra::{Point3, Vector3};
+
+fn measured(bevel: BevelRule) -> (GapSummary, GapSummary) {
+    let case = Specimen::new(3, DefectShape::Irregular, 1.0, 0.5);
+    let ct = TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone());
+    let implant = TriMesh::new(case.implant.0.clone(), case.implant.1.clone());
+    let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
+    let params = PathParams {
+        depth_mm: case.defective.params.thickness_mm,
+        bevel,
+        ..Default::default()
+    };
+    let inputs = PlanInputs {
+        ct: &ct,
+        scan: &scan,
+        implant: &implant,
+        initial: Rigid::<Scan, Ct>::from_isometry(case.start),
+        implant_to_base: Rigid::identity(),
+    };
+    let p = plan(&inputs, &params).unwrap_or_else(|e| panic!("{e}"));
+    // The contour loop of the last pass (leads are in the waste).
+    let loop_poses: Vec<CutterPose> = p
+        .points
+        .iter()
+        .filter(|q| q.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
+        .map(|q| CutterPose {
+            tip: Point3::from(q.position_mm),
+            axis: Vector3::from(q.axis),
+        })
+        .collect();
+    let outward = case.defective.defect_centre.coords.normalize();
+    let (v, f) = (&case.implant.0, &case.implant.1);
+    let top = Face::of(v, f, &outward).unwrap();
+    let bottom = Face::of(v, f, &-outward).unwrap();
+    let r = params.cutter_radius_mm;
+    let top_edge = edge(&top, &loop_poses, r);
+    let bottom_edge = edge(&bottom, &loop_poses, r);
+    let outer = case.defective.outer_contour_points();
+    let inner: Vec<Point3<f64>> = case
+        .defective
+        .inner_contour
+        .iter()
+        .map(|&i| case.defective.vertices[i as usize])
+        .collect();
+    (
+        summarize(&signed_gaps(&outer, &top_edge)).expect("top gap"),
+        summarize(&signed_gaps(&inner, &bottom_edge)).expect("bottom gap"),
+    )
+}
+
+#[test]
+fn the_simulated_cut_of_a_planned_phantom_fits_its_defect() {
+    let (top, bottom) = measured(BevelRule::Fixed);
+    let (top_w, bottom_w) = measured(BevelRule::FollowWall);
+    for (name, s) in [
+        ("top, fixed bevel", top),
+        ("bottom, fixed bevel", bottom),
+        ("top, wall bevel", top_w),
+        ("bottom, wall bevel", bottom_w),
+    ] {
+        println!(
+            "{name}: mean {:.3} mm, max {:.3} mm, rms {:.3} mm, under 1 mm {:.0} %, too large at {:.1} % (worst {:.3} mm)",
+            s.mean_mm,
+            s.max_mm,
+            s.rms_mm,
+            100.0 * s.under_1mm,
+            100.0 * s.too_large,
+            s.worst_interference_mm
+        );
+    }
+    assert!(top.mean_mm < 0.1 && top.max_mm < 0.5, "{top:?}");
+    assert!(top_w.mean_mm < 0.1 && top_w.max_mm < 0.5, "{top_w:?}");
+    assert!(
+        bottom_w.mean_mm < 0.15 && bottom_w.max_mm < 0.5,
+        "{bottom_w:?}"
+    );
+    assert!(
+        bottom_w.mean_mm < bottom.mean_mm,
+        "the wall bevel fits the bottom better"
+    );
+}
