@@ -1,0 +1,181 @@
+//! The seed's comparison, reproduced on six phantom specimens with the cell's error models: the
+//! mean gap between the resized implant and the defect, beside the seed paper's manual, optical
+//! tracking and 3-D scanning results (six specimens each).
+//!
+//! Run: `cargo bench -p kerf-tests --bench seed_comparison`. Each specimen (one of the six defect
+//! shapes) is planned by the host from a 0.05 mm-noise scan; the implant is localized from four
+//! fiducial touches with 0.1 mm touch error (`kerf_host::calibration::fiducials::localize`); the
+//! tool tip carries a constant 0.1 mm TCP calibration error; the robot reaches each point with
+//! ±0.1 mm repeatability (3 sigma, Gaussian); the cut simulator sweeps the cutter and the gap
+//! simulator measures the top edge against the true defect edge.
+
+use kerf_host::calibration::fiducials::{FiducialTouch, localize};
+use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
+use kerf_host::mesh::TriMesh;
+use kerf_host::plan::{PlanInputs, plan};
+use kerf_host::toolpath::path::{BevelRule, PathParams};
+use kerf_protocol::link::toolpath::PointFlags;
+use kerf_sim::cut::{CutterPose, Face, edge};
+use kerf_sim::gap::{signed_gaps, summarize};
+use kerf_sim::phantom::DefectShape;
+use kerf_sim::specimen::Specimen;
+use nalgebra::{Point3, Rotation3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// The seed's mean gaps per specimen, mm (manual, optical tracking, 3-D scanning).
+const SEED: [[f64; 6]; 3] = [
+    [2.25, 4.02, 2.47, 1.92, 1.78, 2.42],
+    [1.45, 1.59, 2.47, 1.78, 1.45, 1.71],
+    [0.92, 0.71, 1.40, 1.14, 0.80, 1.13],
+];
+
+/// Error models.
+const TOUCH_SIGMA_MM: f64 = 0.1;
+const TCP_ERROR_MM: f64 = 0.1;
+const REPEATABILITY_3SIGMA_MM: f64 = 0.1;
+
+fn unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
+    let n = Normal::new(0.0, 1.0).unwrap();
+    Vector3::new(n.sample(rng), n.sample(rng), n.sample(rng)).normalize()
+}
+
+fn main() {
+    println!(
+        "| specimen | shape | manual | optical | seed's 3-D scan | Kerf mean | Kerf max | Kerf bottom mean | Kerf too large |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let mut kerf_means = Vec::new();
+    for (k, shape) in DefectShape::ALL.iter().enumerate() {
+        let seed = 11 + k as u64;
+        let case = Specimen::new(seed, *shape, 1.0, 0.5);
+        let ct = TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone());
+        let implant = TriMesh::new(case.implant.0.clone(), case.implant.1.clone());
+        let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        // The implant on its fixture in the base frame, and its localization from four touches.
+        let truth: Rigid<Implant, Base> = Rigid::from_parts(
+            Rotation3::from_euler_angles(0.05 * k as f64, -0.1, 0.3),
+            Vector3::new(550.0, 20.0 * k as f64 - 50.0, 150.0),
+        );
+        let c = case.defective.defect_centre;
+        let (u, v) = {
+            let a = c.coords.normalize();
+            let u = a.cross(&Vector3::z()).normalize();
+            (u, a.cross(&u))
+        };
+        let touch_noise = Normal::new(0.0, TOUCH_SIGMA_MM).unwrap();
+        let touches: Vec<FiducialTouch> = (0..4)
+            .map(|i| {
+                let phi = std::f64::consts::FRAC_PI_2 * i as f64 + 0.4;
+                let centre = c + 50.0 * (phi.cos() * u + phi.sin() * v);
+                let touched = truth.apply(&centre)
+                    + Vector3::new(
+                        touch_noise.sample(&mut rng),
+                        touch_noise.sample(&mut rng),
+                        touch_noise.sample(&mut rng),
+                    );
+                FiducialTouch {
+                    name: format!("F{i}"),
+                    implant: centre.coords.into(),
+                    base: touched.coords.into(),
+                }
+            })
+            .collect();
+        let estimated = localize(&touches, 0.5)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .transform;
+        let params = PathParams {
+            depth_mm: case.defective.params.thickness_mm,
+            bevel: BevelRule::FollowWall,
+            ..Default::default()
+        };
+        let inputs = PlanInputs {
+            ct: &ct,
+            scan: &scan,
+            implant: &implant,
+            initial: Rigid::<Scan, Ct>::from_isometry(case.start),
+            implant_to_base: estimated,
+        };
+        let p = match plan(&inputs, &params) {
+            Ok(p) => p,
+            Err(e) => {
+                // A refusal is the system's answer for this specimen: nothing is cut.
+                println!(
+                    "| {} | {} | {:.2} | {:.2} | {:.2} | refused: {e} | | | |",
+                    k + 1,
+                    shape.name(),
+                    SEED[0][k],
+                    SEED[1][k],
+                    SEED[2][k]
+                );
+                continue;
+            }
+        };
+        // What the robot does: each base-frame point with the TCP error and its repeatability;
+        // seen from the implant, which sits at its true pose.
+        let tcp_error = unit(&mut rng) * TCP_ERROR_MM;
+        let repeat = Normal::new(0.0, REPEATABILITY_3SIGMA_MM / 3.0).unwrap();
+        let to_implant = truth.inverse();
+        let poses: Vec<CutterPose> = p
+            .points
+            .iter()
+            .filter(|q| q.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
+            .map(|q| {
+                let jitter = Vector3::new(
+                    repeat.sample(&mut rng),
+                    repeat.sample(&mut rng),
+                    repeat.sample(&mut rng),
+                );
+                let reached = Point3::from(q.position_mm) + tcp_error + jitter;
+                CutterPose {
+                    tip: to_implant.apply(&reached),
+                    axis: to_implant.apply_vector(&Vector3::from(q.axis)),
+                }
+            })
+            .collect();
+        let outward = c.coords.normalize();
+        let (vs, fs) = (&case.implant.0, &case.implant.1);
+        let top = edge(
+            &Face::of(vs, fs, &outward).unwrap(),
+            &poses,
+            params.cutter_radius_mm,
+        );
+        let bottom = edge(
+            &Face::of(vs, fs, &-outward).unwrap(),
+            &poses,
+            params.cutter_radius_mm,
+        );
+        let inner: Vec<Point3<f64>> = case
+            .defective
+            .inner_contour
+            .iter()
+            .map(|&i| case.defective.vertices[i as usize])
+            .collect();
+        let t = summarize(&signed_gaps(&case.defective.outer_contour_points(), &top)).expect("top");
+        let b = summarize(&signed_gaps(&inner, &bottom)).expect("bottom");
+        kerf_means.push(t.mean_mm);
+        println!(
+            "| {} | {} | {:.2} | {:.2} | {:.2} | **{:.2}** | {:.2} | {:.2} | {:.0} % |",
+            k + 1,
+            shape.name(),
+            SEED[0][k],
+            SEED[1][k],
+            SEED[2][k],
+            t.mean_mm,
+            t.max_mm,
+            b.mean_mm,
+            100.0 * t.too_large
+        );
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    println!(
+        "| all (Kerf: the {} cut) | | {:.2} | {:.2} | {:.2} | **{:.2}** | | | |",
+        kerf_means.len(),
+        mean(&SEED[0]),
+        mean(&SEED[1]),
+        mean(&SEED[2]),
+        mean(&kerf_means)
+    );
+}
