@@ -366,3 +366,40 @@ fn a_featureless_sphere_is_ill_conditioned() {
         ),
     }
 }
+
+/// Regression: ICP diverged from 2 deg / 2 mm starts on the open-defect scan of a peanut-shaped
+/// defect (three of five starts), the undamped first steps pulled off by the dura and wall, which
+/// the intact CT does not have. Found by the six-specimen comparison (specimen 4).
+#[test]
+fn regression_icp_diverged_from_close_starts_on_a_scan_with_a_large_open_defect() {
+    use kerf_sim::phantom::DefectShape;
+    use kerf_sim::specimen::Specimen;
+    let case = Specimen::new(14, DefectShape::Peanut, 1.0, 0.5);
+    let ct = TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone());
+    let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
+    let truth = Rigid::<Scan, Ct>::from_isometry(case.scan_to_ct());
+    for s in [0u64, 1, 2, 3, 20] {
+        let start = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+            truth.isometry(),
+            &case.defective.defect_centre,
+            2.0,
+            2.0,
+            s,
+        ));
+        let r = register(
+            &ct,
+            &scan,
+            start,
+            OuterTableRule::Visibility,
+            &IcpParams::default(),
+        )
+        .unwrap_or_else(|e| panic!("start {s}: {e}"));
+        let worst = ct
+            .vertices
+            .iter()
+            .filter(|p| (*p - case.defective.defect_centre).norm() < 40.0)
+            .map(|p| (r.icp.transform.apply(&truth.inverse().apply(p)) - p).norm())
+            .fold(0.0, f64::max);
+        assert!(worst < 0.05, "start {s}: {worst} mm at the defect");
+    }
+}

@@ -513,7 +513,10 @@ pub fn register(
             })?;
             pose = step.delta * pose;
             last = (step.rotation_rad, step.translation_mm);
-            last_uncertainty = step.uncertainty_mm;
+            // What the geometry alone allows (residuals at the noise floor): a pose still far off
+            // has large residuals, which must not read as an ill-conditioned surface.
+            last_uncertainty =
+                step.uncertainty_mm * NOISE_FLOOR_MM / step.scale_mm.max(NOISE_FLOOR_MM);
             history.push(Iteration {
                 points: count,
                 rotation_step_deg: step.rotation_rad.to_degrees(),
@@ -571,6 +574,14 @@ pub fn register(
         last_translation_step_mm: last.1,
     })
 }
+
+/// No scanner is better than this, mm: the residual scale's floor in the predicted uncertainty.
+const NOISE_FLOOR_MM: f64 = 0.02;
+
+/// Largest rotation of one ICP step, radians (1 degree).
+const MAX_STEP_RAD: f64 = core::f64::consts::PI / 180.0;
+/// Largest translation of one ICP step, mm.
+const MAX_STEP_MM: f64 = 2.0;
 
 /// Matches the subset, weights the residuals and solves one Gauss-Newton step.
 #[allow(clippy::too_many_arguments)]
@@ -675,8 +686,17 @@ fn linearize(
     });
     let conditioning = if max_e > 0.0 { min_e / max_e } else { 0.0 };
     let x = h.cholesky()?.solve(&(-g));
-    let omega = Vector3::new(x[0], x[1], x[2]) / radius;
-    let t = Vector3::new(x[3], x[4], x[5]);
+    // A trust region: no step turns by more than 1 degree or moves by more than 2 mm. Far from
+    // the solution the linearization is poor, and the correspondences a misaligned scan finds in
+    // an open defect (wall and dura, which the intact CT lacks) would throw an undamped step off.
+    let (omega, t) = (
+        Vector3::new(x[0], x[1], x[2]) / radius,
+        Vector3::new(x[3], x[4], x[5]),
+    );
+    let shrink = 1.0f64
+        .min(MAX_STEP_RAD / omega.norm().max(1e-300))
+        .min(MAX_STEP_MM / t.norm().max(1e-300));
+    let (omega, t) = (omega * shrink, t * shrink);
     let rotation = Rotation3::new(omega);
     // Rotate about the centroid: p' = R (p - c) + c + t.
     let delta = Rigid::from_parts(rotation, centre - rotation * centre + t);
@@ -690,7 +710,7 @@ fn linearize(
         conditioning,
         // No scanner is better than 0.02 mm: a noise-free residual must not hide a weak direction.
         uncertainty_mm: if min_e > 0.0 {
-            scale.max(0.02) / min_e.sqrt()
+            scale.max(NOISE_FLOOR_MM) / min_e.sqrt()
         } else {
             f64::INFINITY
         },
