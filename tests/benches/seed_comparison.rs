@@ -43,9 +43,9 @@ fn unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
 
 fn main() {
     println!(
-        "| specimen | shape | manual | optical | seed's 3-D scan | Kerf mean | Kerf max | Kerf bottom mean | Kerf too large |"
+        "| specimen | shape | manual | optical | seed's 3-D scan | Kerf mean | Kerf max | Kerf bottom mean | Kerf too large | deepest interference (mm) |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     let mut kerf_means = Vec::new();
     for (k, shape) in DefectShape::ALL.iter().enumerate() {
         let seed = 11 + k as u64;
@@ -103,7 +103,7 @@ fn main() {
             Err(e) => {
                 // A refusal is the system's answer for this specimen: nothing is cut.
                 println!(
-                    "| {} | {} | {:.2} | {:.2} | {:.2} | refused: {e} | | | |",
+                    "| {} | {} | {:.2} | {:.2} | {:.2} | refused: {e} | | | | |",
                     k + 1,
                     shape.name(),
                     SEED[0][k],
@@ -157,7 +157,7 @@ fn main() {
         let b = summarize(&signed_gaps(&inner, &bottom)).expect("bottom");
         kerf_means.push(t.mean_mm);
         println!(
-            "| {} | {} | {:.2} | {:.2} | {:.2} | **{:.2}** | {:.2} | {:.2} | {:.0} % |",
+            "| {} | {} | {:.2} | {:.2} | {:.2} | **{:.2}** | {:.2} | {:.2} | {:.0} % | {:.3} |",
             k + 1,
             shape.name(),
             SEED[0][k],
@@ -166,12 +166,13 @@ fn main() {
             t.mean_mm,
             t.max_mm,
             b.mean_mm,
-            100.0 * t.too_large
+            100.0 * t.too_large,
+            t.worst_interference_mm
         );
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     println!(
-        "| all (Kerf: the {} cut) | | {:.2} | {:.2} | {:.2} | **{:.2}** | | | |",
+        "| all (Kerf: the {} cut) | | {:.2} | {:.2} | {:.2} | **{:.2}** | | | | |",
         kerf_means.len(),
         mean(&SEED[0]),
         mean(&SEED[1]),
