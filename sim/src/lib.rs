@@ -8,9 +8,11 @@
 //! - [`robot`]: the robot controller (its own iiwa kinematics, FRI over UDP, fault injection);
 //! - [`plans`]: reference toolpaths for the cell, in the base frame;
 //! - [`cut`]: what the swept cutter leaves of the implant at its top and bottom faces;
-//! - [`gap`]: the gap between the cut implant and the defect edge.
+//! - [`gap`]: the gap between the cut implant and the defect edge;
+//! - [`files`]: the PLY, JSON and CSV files the simulators write.
 
 pub mod cut;
+pub mod files;
 pub mod gap;
 pub mod initial_pose;
 pub mod phantom;

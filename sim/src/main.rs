@@ -1,9 +1,14 @@
 //! `kerf-sim`: simulators of everything outside the two Kerf programs.
-//!
-//! This build carries the wire formats only; the specimen, scanner, robot, cart and cut simulators
-//! are not in it yet.
+
+mod cli;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use kerf_sim::robot::udp::Faults;
 
 /// Kerf simulators.
 #[derive(Parser)]
@@ -17,10 +22,143 @@ struct Cli {
 enum Command {
     /// Print the kerf-link protocol this build speaks (version and schema hash).
     Protocol,
+    /// Write a phantom specimen: ct.ply (intact skull), defective.ply, implant.ply, scan.ply (the
+    /// open defect, scan frame), truth.json (true scan pose, defect edges) and landmarks.json.
+    Specimen {
+        /// Seed of every random draw (the same seed gives the same bytes).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Defect outline: irregular, round, oval, peanut, hooked, near-rim.
+        #[arg(long, default_value = "irregular")]
+        shape: String,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Play the Sunrise controller of an LBR iiwa 7 R800 over FRI on UDP.
+    Robot {
+        /// Address to send from (the controller's).
+        #[arg(long, default_value = "127.0.0.1:30201")]
+        bind: SocketAddr,
+        /// The FRI client's address (the appliance).
+        #[arg(long, default_value = "127.0.0.1:30200")]
+        client: SocketAddr,
+        /// FRI version: 1.15 or 2.7.
+        #[arg(long, default_value = "2.7")]
+        fri: String,
+        /// Send period, ms.
+        #[arg(long, default_value_t = 5)]
+        period_ms: u32,
+        /// Flange -> cutter tip along the flange's z axis, mm.
+        #[arg(long, default_value_t = 150.0)]
+        tool_length_mm: f64,
+        /// Run for this long, s.
+        #[arg(long, default_value_t = 60.0)]
+        duration_s: f64,
+        /// Write the trajectory (every period) as CSV here.
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// Probability of losing a monitoring message.
+        #[arg(long, default_value_t = 0.0)]
+        loss_out: f64,
+        /// Probability of losing a command.
+        #[arg(long, default_value_t = 0.0)]
+        loss_in: f64,
+        /// Extra latency of every monitoring message, ms.
+        #[arg(long, default_value_t = 0)]
+        latency_ms: u64,
+        /// Probability of sending a monitoring message twice.
+        #[arg(long, default_value_t = 0.0)]
+        duplicate: f64,
+        /// Go silent after this many ms.
+        #[arg(long)]
+        silent_after_ms: Option<u64>,
+        /// Safety stop at this time, ms.
+        #[arg(long)]
+        safety_stop_at_ms: Option<u64>,
+        /// Level of that safety stop (0, 1, 2).
+        #[arg(long, default_value_t = 1)]
+        safety_stop_level: u8,
+        /// Switch the drives off at this time, ms.
+        #[arg(long)]
+        drives_off_at_ms: Option<u64>,
+        /// Change the operation mode at this time, ms.
+        #[arg(long)]
+        mode_change_at_ms: Option<u64>,
+        /// Seed of the random faults.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
 }
 
-fn main() {
-    match Cli::parse().command {
-        Command::Protocol => println!("{}", kerf_protocol::link::ProtocolInfo),
+fn main() -> ExitCode {
+    let outcome = match Cli::parse().command {
+        Command::Protocol => {
+            println!("{}", kerf_protocol::link::ProtocolInfo);
+            Ok(())
+        }
+        Command::Specimen { seed, shape, out } => cli::specimen::shape(&shape)
+            .and_then(|s| cli::specimen::run(seed, s, &out))
+            .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
+        Command::Robot {
+            bind,
+            client,
+            fri,
+            period_ms,
+            tool_length_mm,
+            duration_s,
+            log,
+            loss_out,
+            loss_in,
+            latency_ms,
+            duplicate,
+            silent_after_ms,
+            safety_stop_at_ms,
+            safety_stop_level,
+            drives_off_at_ms,
+            mode_change_at_ms,
+            seed,
+        } => (|| {
+            let version = cli::robot::version(&fri)?;
+            let level = cli::robot::stop_level(safety_stop_level)?;
+            if !(duration_s.is_finite() && duration_s > 0.0) {
+                return Err(format!(
+                    "--duration-s {duration_s}: a positive number of seconds"
+                ));
+            }
+            let faults = Faults {
+                seed,
+                loss_to_client: loss_out,
+                loss_from_client: loss_in,
+                latency_ms,
+                duplicate,
+                silent_after_ms,
+                safety_stop_at_ms: safety_stop_at_ms.map(|t| (t, level)),
+                drives_off_at_ms,
+                mode_change_at_ms,
+            };
+            let rows = cli::robot::run(
+                bind,
+                client,
+                version,
+                period_ms,
+                tool_length_mm,
+                faults,
+                Duration::from_secs_f64(duration_s),
+            )?;
+            if let Some(path) = log {
+                cli::robot::write_log(&path, &rows)
+                    .map_err(|e| format!("{}: {e}", path.display()))?;
+                println!("wrote {} periods to {}", rows.len(), path.display());
+            }
+            Ok(())
+        })(),
+    };
+    match outcome {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("kerf-sim: {e}");
+            ExitCode::from(1)
+        }
     }
 }

@@ -1,0 +1,4 @@
+//! The `kerf-sim` subcommands.
+
+pub mod robot;
+pub mod specimen;

@@ -1,0 +1,94 @@
+//! `kerf-sim robot`: the Sunrise controller on UDP, with faults, logging the TCP each period.
+
+use std::io::Write;
+use std::net::{SocketAddr, UdpSocket};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use kerf_protocol::fri::{FriVersion, SafetyState};
+use kerf_sim::robot::controller::ControllerParams;
+use kerf_sim::robot::udp::{Faults, LogRow, run as serve};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+/// The FRI version named on the command line (`1.15` or `2.7`).
+pub fn version(name: &str) -> Result<FriVersion, String> {
+    match name {
+        "1.15" | "1" => Ok(FriVersion::V1),
+        "2.7" | "2" => Ok(FriVersion::V2),
+        other => Err(format!("unknown FRI version {other:?}; 1.15 or 2.7")),
+    }
+}
+
+/// The safety stop level named on the command line (0, 1 or 2).
+pub fn stop_level(level: u8) -> Result<SafetyState, String> {
+    match level {
+        0 => Ok(SafetyState::SafetyStopLevel0),
+        1 => Ok(SafetyState::SafetyStopLevel1),
+        2 => Ok(SafetyState::SafetyStopLevel2),
+        other => Err(format!("safety stop level {other}: 0, 1 or 2")),
+    }
+}
+
+/// Writes the log as CSV: time, session, quality, safety, seven joints (rad), TCP position (mm)
+/// and the TCP's z axis (out of the tool).
+pub fn write_log(path: &Path, log: &[LogRow]) -> std::io::Result<()> {
+    let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(
+        out,
+        "time_ms,session,quality,safety,q1,q2,q3,q4,q5,q6,q7,x_mm,y_mm,z_mm,zx,zy,zz"
+    )?;
+    for r in log {
+        let z = r.tcp.rotation * nalgebra::Vector3::z();
+        let t = r.tcp.translation.vector;
+        let q: Vec<String> = r.measured.iter().map(|v| format!("{v:.9}")).collect();
+        writeln!(
+            out,
+            "{},{:?},{:?},{:?},{},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9}",
+            r.time_ms,
+            r.session,
+            r.quality,
+            r.safety,
+            q.join(","),
+            t.x,
+            t.y,
+            t.z,
+            z.x,
+            z.y,
+            z.z
+        )?;
+    }
+    out.flush()
+}
+
+/// Serves until `duration` passes; returns the log.
+pub fn run(
+    bind: SocketAddr,
+    client: SocketAddr,
+    version: FriVersion,
+    period_ms: u32,
+    tool_length_mm: f64,
+    faults: Faults,
+    duration: Duration,
+) -> Result<Vec<LogRow>, String> {
+    let socket = UdpSocket::bind(bind).map_err(|e| format!("bind {bind}: {e}"))?;
+    let params = ControllerParams {
+        version,
+        send_period_ms: period_ms,
+        ..Default::default()
+    };
+    let tcp = Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, tool_length_mm),
+        UnitQuaternion::identity(),
+    );
+    serve(
+        params,
+        &socket,
+        client,
+        faults,
+        tcp,
+        &AtomicBool::new(false),
+        Some(duration),
+    )
+    .map_err(|e| format!("FRI socket: {e}"))
+}

@@ -1,0 +1,107 @@
+//! A newcomer's path through the files: `kerf-sim specimen` writes a case, `kerf plan` plans it
+//! from those files alone (with the specimen's landmarks for the start pose), and the planned top
+//! edge lies on the specimen's true defect edge (`truth.json`).
+
+use std::process::Command;
+
+use kerf_tests::binary;
+
+fn edge(json: &serde_json::Value, key: &str) -> Vec<[f64; 3]> {
+    serde_json::from_value(json[key].clone()).unwrap()
+}
+
+fn distance_to_polyline(p: &[f64; 3], line: &[[f64; 3]]) -> f64 {
+    let sub = |a: &[f64; 3], b: &[f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    (0..line.len())
+        .map(|i| {
+            let (a, b) = (&line[i], &line[(i + 1) % line.len()]);
+            let ab = sub(b, a);
+            let t = (dot(&sub(p, a), &ab) / dot(&ab, &ab).max(1e-18)).clamp(0.0, 1.0);
+            let q = [a[0] + t * ab[0], a[1] + t * ab[1], a[2] + t * ab[2]];
+            dot(&sub(p, &q), &sub(p, &q)).sqrt()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn a_specimen_written_by_the_simulator_is_planned_by_kerf_from_its_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = dir.path().join("case");
+    let run = |cmd: &mut Command| {
+        let out = cmd.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{cmd:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out
+    };
+    run(Command::new(binary("kerf-sim"))
+        .args(["specimen", "--seed", "5", "--shape", "hooked", "--out"])
+        .arg(&case));
+    // The same seed gives the same bytes.
+    let again = dir.path().join("again");
+    run(Command::new(binary("kerf-sim"))
+        .args(["specimen", "--seed", "5", "--shape", "hooked", "--out"])
+        .arg(&again));
+    for f in [
+        "ct.ply",
+        "scan.ply",
+        "implant.ply",
+        "truth.json",
+        "landmarks.json",
+    ] {
+        assert_eq!(
+            std::fs::read(case.join(f)).unwrap(),
+            std::fs::read(again.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    let plan_dir = dir.path().join("plan");
+    run(Command::new(binary("kerf"))
+        .arg("plan")
+        .arg("--ct")
+        .arg(case.join("ct.ply"))
+        .arg("--scan")
+        .arg(case.join("scan.ply"))
+        .arg("--implant")
+        .arg(case.join("implant.ply"))
+        .arg("--landmarks")
+        .arg(case.join("landmarks.json"))
+        .arg("--depth")
+        .arg("6")
+        .arg("--out")
+        .arg(&plan_dir));
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(case.join("truth.json")).unwrap()).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(plan_dir.join("report.json")).unwrap())
+            .unwrap();
+    let outer = edge(&truth, "outer_edge");
+    assert!(outer.len() > 100);
+    let top = &report["gap_top"];
+    println!("kerf plan on the simulator's files: predicted top gap {top}");
+    assert!(top["mean_mm"].as_f64().unwrap() < 0.1, "{top}");
+    // The extracted contour (CT frame) against the simulator's true outer edge.
+    let contour = kerf_host::mesh::io::load(
+        &plan_dir.join("contour.ply"),
+        kerf_host::mesh::io::LoadOptions {
+            units: kerf_host::mesh::io::Units::Mm,
+            require_faces: false,
+        },
+    )
+    .unwrap();
+    let d: Vec<f64> = contour
+        .vertices
+        .iter()
+        .map(|p| distance_to_polyline(&[p.x, p.y, p.z], &outer))
+        .collect();
+    let mean = d.iter().sum::<f64>() / d.len() as f64;
+    let max = d.iter().copied().fold(0.0, f64::max);
+    println!(
+        "contour against truth.json: mean {mean:.3} mm, max {max:.3} mm over {} points",
+        d.len()
+    );
+    assert!(mean < 0.15 && max < 0.5, "mean {mean} max {max}");
+}
