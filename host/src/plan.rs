@@ -21,7 +21,7 @@ use crate::curve::{ClosedCurve, CurveError};
 use crate::frames::{Base, Ct, Implant, Rigid, Scan, TransformRecord};
 use crate::gap::{self, GapStats};
 use crate::mesh::TriMesh;
-use crate::registration::icp::IcpParams;
+use crate::registration::icp::{IcpParams, IcpTarget};
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
 use crate::spatial::PointIndex;
 use crate::stats::median;
@@ -110,6 +110,30 @@ pub struct Plan {
     pub gaps_top: Vec<f64>,
     /// The report.
     pub report: PlanReport,
+}
+
+/// The defect's edge `depth_mm` below the outer table: down each fitted wall profile from its
+/// edge point (the wall's straight line, measured along the table's normal), where the scan showed
+/// the wall near the edge; the scanned wall points at that depth where too few profiles were fitted.
+/// At the bone's full depth the scanned points crowd the rounded corner with the dura, so the
+/// profile's line is the better estimate of where the implant's bottom must end.
+fn defect_edge_at_depth(contour: &Contour, table: &IcpTarget, depth_mm: f64) -> Vec<Point3<f64>> {
+    let along_walls: Vec<Point3<f64>> = contour
+        .points
+        .iter()
+        .zip(&contour.wall_axes)
+        .filter_map(|(q, rise)| {
+            let rise = (*rise)?;
+            let n = table.normal_at(q)?;
+            let down = rise.dot(&n);
+            (down > 0.2).then(|| q - rise * (depth_mm / down))
+        })
+        .collect();
+    if along_walls.len() * 2 >= contour.points.len() {
+        along_walls
+    } else {
+        contour.wall_at_depth(depth_mm)
+    }
 }
 
 /// Inputs of [`plan`].
@@ -233,7 +257,10 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
             s.point - (path_params.depth_mm / axis.dot(&s.normal).max(0.2)) * axis
         })
         .collect();
-    let (_, gap_bottom) = gap::predict(&contour.wall_at_depth(path_params.depth_mm), &bottom_edge);
+    let (_, gap_bottom) = gap::predict(
+        &defect_edge_at_depth(&contour, &target, path_params.depth_mm),
+        &bottom_edge,
+    );
     times.gap_s = t.elapsed().as_secs_f64();
 
     let to_base = |p: &ToolpathPoint| ToolpathPoint {

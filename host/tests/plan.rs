@@ -55,11 +55,12 @@ fn a_phantom_plan_has_the_predicted_gaps_and_lands_in_the_base_frame() {
     // At the bottom the uniform 20 degree bevel leans in by 6 x tan 20 = 2.2 mm, and so does the
     // phantom's wall, which follows the skull's normal (about 21 degrees from the contour plane's
     // normal at this rim): the prediction is the small difference, not the 2.2 mm.
+    // (The cut simulator measures 0.21 mm mean here, `tests/tests/cut_gap.rs`.)
     assert!(
         bottom.points > 50,
         "the scanned wall at the implant's bottom was found"
     );
-    assert!(bottom.mean_mm < 1.0 && bottom.max_mm < 1.5, "{bottom:?}");
+    assert!(bottom.mean_mm < 0.35 && bottom.max_mm < 1.0, "{bottom:?}");
 
     // Every transform is recorded, and the points are in the base frame.
     assert_eq!(r.transforms.len(), 4);

@@ -15,7 +15,8 @@ use kerf_sim::phantom::DefectShape;
 use kerf_sim::specimen::Specimen;
 use nalgebra::{Point3, Vector3};
 
-fn measured(bevel: BevelRule) -> (GapSummary, GapSummary) {
+/// The simulators' top and bottom gaps, and the planner's own predictions of their means.
+fn measured(bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)) {
     let case = Specimen::new(3, DefectShape::Irregular, 1.0, 0.5);
     let ct = TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone());
     let implant = TriMesh::new(case.implant.0.clone(), case.implant.1.clone());
@@ -33,6 +34,10 @@ fn measured(bevel: BevelRule) -> (GapSummary, GapSummary) {
         implant_to_base: Rigid::identity(),
     };
     let p = plan(&inputs, &params).unwrap_or_else(|e| panic!("{e}"));
+    let predicted = (
+        p.report.gap_top.expect("predicted top").mean_mm,
+        p.report.gap_bottom.expect("predicted bottom").mean_mm,
+    );
     // The contour loop of the last pass (leads are in the waste).
     let loop_poses: Vec<CutterPose> = p
         .points
@@ -60,13 +65,24 @@ fn measured(bevel: BevelRule) -> (GapSummary, GapSummary) {
     (
         summarize(&signed_gaps(&outer, &top_edge)).expect("top gap"),
         summarize(&signed_gaps(&inner, &bottom_edge)).expect("bottom gap"),
+        predicted,
     )
 }
 
 #[test]
 fn the_simulated_cut_of_a_planned_phantom_fits_its_defect() {
-    let (top, bottom) = measured(BevelRule::Fixed);
-    let (top_w, bottom_w) = measured(BevelRule::FollowWall);
+    let (top, bottom, predicted) = measured(BevelRule::Fixed);
+    let (top_w, bottom_w, predicted_w) = measured(BevelRule::FollowWall);
+    // The planner's report predicts what the cut will measure.
+    for (what, p, m) in [
+        ("top, fixed", predicted.0, top.mean_mm),
+        ("bottom, fixed", predicted.1, bottom.mean_mm),
+        ("top, wall", predicted_w.0, top_w.mean_mm),
+        ("bottom, wall", predicted_w.1, bottom_w.mean_mm),
+    ] {
+        println!("{what}: planner predicted {p:.3} mm, simulators measured {m:.3} mm");
+        assert!((p - m).abs() < 0.05, "{what}: predicted {p} measured {m}");
+    }
     for (name, s) in [
         ("top, fixed bevel", top),
         ("bottom, fixed bevel", bottom),
