@@ -8,6 +8,8 @@
 #![no_std]
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+#[cfg(feature = "std")]
+pub mod cart_io;
 pub mod core;
 #[cfg(feature = "std")]
 pub mod fri_client;

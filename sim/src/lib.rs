@@ -9,8 +9,10 @@
 //! - [`plans`]: reference toolpaths for the cell, in the base frame;
 //! - [`cut`]: what the swept cutter leaves of the implant at its top and bottom faces;
 //! - [`gap`]: the gap between the cut implant and the defect edge;
-//! - [`files`]: the PLY, JSON and CSV files the simulators write.
+//! - [`files`]: the PLY, JSON and CSV files the simulators write;
+//! - [`cart`]: the cart's I/O and spindle drive over Modbus TCP.
 
+pub mod cart;
 pub mod cut;
 pub mod files;
 pub mod gap;

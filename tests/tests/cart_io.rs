@@ -1,0 +1,139 @@
+//! The appliance core with its Modbus TCP cart driver against the simulated cart (remote I/O and
+//! spindle VFD, `kerf_sim::cart`), in real time on loopback: the spindle ramps through the VFD
+//! before the motion starts, an e-stop on the cart stops everything, a silent coupler latches.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use kerf_appliance::cart_io::CartIo;
+use kerf_appliance::core::kinematics::READY;
+use kerf_appliance::core::limits::Limits;
+use kerf_appliance::core::machine::{Inputs, Machine};
+use kerf_protocol::link::codes::FaultCode;
+use kerf_protocol::link::message::{ApplianceState as S, HostMessage, PlanHeader, PlanRef};
+use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest};
+use kerf_sim::cart::{Cart, serve};
+
+/// Serves a healthy cart on a loopback port in its own thread; the cart and its address.
+fn cart() -> (Arc<Mutex<Cart>>, std::net::SocketAddr) {
+    let cart = Arc::new(Mutex::new(Cart::default()));
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let address = listener.local_addr().unwrap();
+    listener.set_nonblocking(true).unwrap();
+    let shared = cart.clone();
+    std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        runtime.block_on(async move {
+            let listener = tokio::net::TcpListener::from_std(listener).unwrap();
+            let _ = serve(listener, shared).await;
+        });
+    });
+    (cart, address)
+}
+
+/// Runs the core against the cart, an ideal robot and a live host for up to `max`, cutting a
+/// 5 mm circle; `inject` may change the cart once the cut is under way. Returns the machine and
+/// the time from the injection to the state `until` (if reached).
+fn cut(
+    inject: impl Fn(&mut Cart),
+    until: S,
+    max: Duration,
+) -> (Machine, Option<Duration>, Arc<Mutex<Cart>>) {
+    let (cart, address) = cart();
+    let mut io = CartIo::connect(address, Duration::from_millis(20)).unwrap();
+    let mut m = Machine::new(Limits::default());
+    let mut inputs = Inputs::healthy(0, READY);
+    let mut out = m.poll(0, &inputs);
+    let points = kerf_sim::plans::circle(5.0, 0.0, None);
+    let parameters = kerf_sim::plans::parameters(4.0);
+    let digest = PlanDigest::of_plan(1, &parameters, &points);
+    let t0 = Instant::now();
+    let (mut injected, mut reacted) = (None, None);
+    // A few cycles more after the reaction, so the outputs reach the cart.
+    let mut linger = 5;
+    while t0.elapsed() < max && linger > 0 {
+        if reacted.is_some() {
+            linger -= 1;
+        }
+        let now = t0.elapsed().as_millis() as u64;
+        if let Ok(i) = io.exchange(&out, now) {
+            inputs.io = i;
+        }
+        if let Some(r) = inputs.robot.as_mut() {
+            r.received_ms = now;
+            if let Some(q) = out.joints {
+                r.measured = q;
+            }
+        }
+        out = m.poll(now, &inputs);
+        if now % 100 < 6 {
+            let _ = m.handle(&HostMessage::Heartbeat { host_time_ms: now }, now);
+        }
+        match m.state() {
+            S::Fault if m.fault() == Some(FaultCode::PowerOn) && now > 50 => {
+                m.handle(&HostMessage::Reset, now).unwrap();
+                m.handle(
+                    &HostMessage::PlanHeader(PlanHeader {
+                        plan_id: 1,
+                        point_count: points.len() as u32,
+                        parameters,
+                        digest,
+                    }),
+                    now,
+                )
+                .unwrap();
+                for chunk in ChunkEncoder::new(1, &points, 1024) {
+                    m.handle(&HostMessage::Chunk(chunk), now).unwrap();
+                }
+                m.handle(&HostMessage::Commit(PlanRef { plan_id: 1, digest }), now)
+                    .unwrap();
+                m.handle(&HostMessage::Arm { plan_id: 1 }, now).unwrap();
+                m.handle(&HostMessage::Start { plan_id: 1 }, now).unwrap();
+            }
+            S::Cutting if injected.is_none() && now > 1_500 => {
+                inject(&mut cart.lock().unwrap());
+                injected = Some(Instant::now());
+            }
+            s if s == until && reacted.is_none() && (injected.is_some() || until == S::Done) => {
+                reacted = Some(injected.map_or(Duration::ZERO, |t| t.elapsed()));
+            }
+            _ => {}
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    (m, reacted, cart)
+}
+
+#[test]
+fn the_spindle_ramps_through_the_vfd_and_the_cut_completes() {
+    let (m, reacted, cart) = cut(|_| {}, S::Done, Duration::from_secs(30));
+    assert_eq!(m.state(), S::Done, "fault {:?}", m.fault());
+    assert!(reacted.is_some());
+    let c = cart.lock().unwrap();
+    assert!(!c.run, "the spindle run coil is off after the cut");
+}
+
+#[test]
+fn an_estop_on_the_cart_stops_the_cut_and_the_drive() {
+    let (m, reacted, cart) = cut(|c| c.inputs[0] = false, S::EStop, Duration::from_secs(30));
+    assert_eq!(m.fault(), Some(FaultCode::EStop));
+    let dt = reacted.expect("reached EStop");
+    println!("e-stop seen {} ms after the contact opened", dt.as_millis());
+    assert!(dt < Duration::from_millis(100), "{dt:?}");
+    assert!(
+        !cart.lock().unwrap().run,
+        "the drive's run coil was switched off"
+    );
+}
+
+#[test]
+fn a_silent_io_coupler_latches_io_link_lost() {
+    let (m, reacted, _) = cut(|c| c.online = false, S::Fault, Duration::from_secs(30));
+    assert_eq!(m.fault(), Some(FaultCode::IoLinkLost));
+    let dt = reacted.expect("latched");
+    println!("I/O link loss latched after {} ms", dt.as_millis());
+    assert!(dt < Duration::from_millis(300), "{dt:?}");
+}
