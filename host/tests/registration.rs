@@ -403,3 +403,28 @@ fn regression_icp_diverged_from_close_starts_on_a_scan_with_a_large_open_defect(
         assert!(worst < 0.05, "start {s}: {worst} mm at the defect");
     }
 }
+
+/// Regression: the ICP's parallel sums followed the threads' work split, so the same inputs gave
+/// poses differing in the last bits, enough to move threshold decisions downstream (a contour
+/// point, a gap statistic) between runs.
+#[test]
+fn regression_registration_was_not_bitwise_repeatable() {
+    let c = case();
+    let run = || {
+        register(
+            &c.ct,
+            &c.scan,
+            start(c, 3.0, 3.0, 4),
+            OuterTableRule::Visibility,
+            &IcpParams::default(),
+        )
+        .unwrap_or_else(|e| panic!("{e}"))
+        .icp
+        .transform
+        .matrix()
+    };
+    let first = run();
+    for _ in 0..3 {
+        assert_eq!(run(), first, "the same inputs gave another pose");
+    }
+}

@@ -578,6 +578,9 @@ pub fn register(
 /// No scanner is better than this, mm: the residual scale's floor in the predicted uncertainty.
 const NOISE_FLOOR_MM: f64 = 0.02;
 
+/// Correspondences per chunk of the ICP's sums (fixed, so the sums are deterministic).
+const REDUCTION_CHUNK: usize = 4096;
+
 /// Largest rotation of one ICP step, radians (1 degree).
 const MAX_STEP_RAD: f64 = core::f64::consts::PI / 180.0;
 /// Largest translation of one ICP step, mm.
@@ -633,13 +636,19 @@ fn linearize(
             (1.0 - u * u).powi(2)
         }
     };
+    // Sums run over fixed chunks in order, so the result does not depend on how the threads
+    // split the work: the same inputs give the same pose to the last bit.
     let (sw, sp) = pairs
-        .par_iter()
-        .map(|q| {
-            let w = weight(q.r);
-            (w, w * q.p)
+        .par_chunks(REDUCTION_CHUNK)
+        .map(|chunk| {
+            chunk.iter().fold((0.0, Vector3::zeros()), |(sw, sp), q| {
+                let w = weight(q.r);
+                (sw + w, sp + w * q.p)
+            })
         })
-        .reduce(|| (0.0, Vector3::zeros()), |a, b| (a.0 + b.0, a.1 + b.1));
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold((0.0, Vector3::zeros()), |a, b| (a.0 + b.0, a.1 + b.1));
     if sw <= 0.0 {
         return None;
     }
@@ -652,34 +661,35 @@ fn linearize(
         / pairs.len() as f64)
         .sqrt()
         .max(1.0);
-    let (h, g, inliers, sq) = pairs
-        .par_iter()
-        .fold(
-            || {
-                (
-                    Matrix6::<f64>::zeros(),
-                    Vector6::<f64>::zeros(),
-                    0usize,
-                    0.0f64,
-                )
-            },
-            |(mut h, mut g, mut n, mut sq), q| {
-                let w = weight(q.r);
-                if w > 0.0 {
-                    let a = (q.p - centre).cross(&q.n) / radius;
-                    let j = Vector6::new(a.x, a.y, a.z, q.n.x, q.n.y, q.n.z);
-                    h += w * j * j.transpose();
-                    g += w * q.r * j;
-                    n += 1;
-                    sq += q.r * q.r;
-                }
-                (h, g, n, sq)
-            },
+    let zero = || {
+        (
+            Matrix6::<f64>::zeros(),
+            Vector6::<f64>::zeros(),
+            0usize,
+            0.0f64,
         )
-        .reduce(
-            || (Matrix6::zeros(), Vector6::zeros(), 0, 0.0),
-            |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3),
-        );
+    };
+    let (h, g, inliers, sq) = pairs
+        .par_chunks(REDUCTION_CHUNK)
+        .map(|chunk| {
+            chunk
+                .iter()
+                .fold(zero(), |(mut h, mut g, mut n, mut sq), q| {
+                    let w = weight(q.r);
+                    if w > 0.0 {
+                        let a = (q.p - centre).cross(&q.n) / radius;
+                        let j = Vector6::new(a.x, a.y, a.z, q.n.x, q.n.y, q.n.z);
+                        h += w * j * j.transpose();
+                        g += w * q.r * j;
+                        n += 1;
+                        sq += q.r * q.r;
+                    }
+                    (h, g, n, sq)
+                })
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold(zero(), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3));
     let eigen = h.symmetric_eigen().eigenvalues;
     let (min_e, max_e) = eigen.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| {
         (lo.min(e), hi.max(e))
