@@ -298,8 +298,10 @@ pub fn extract(
         })
         .map(|i| (scan.vertices[i], -depth[i]))
         .collect();
+    // Every deep vertex may show the wall, not only the region's: where a shadow hides the lip,
+    // the wall below it is a piece of its own.
     let region_depths: Vec<(Point3<f64>, f64)> = (0..scan.vertices.len())
-        .filter(|&i| region[i])
+        .filter(|&i| below[i])
         .map(|i| (scan.vertices[i], -depth[i]))
         .collect();
     let (sharp, wall_axes): (Vec<Point3<f64>>, Vec<Option<Vector3<f64>>>) =
@@ -406,7 +408,7 @@ fn sharpen(
                 .into_iter()
                 .map(|i| below_lip[i as usize])
                 .collect();
-            NEIGHBOURHOODS_MM
+            let fitted = NEIGHBOURHOODS_MM
                 .iter()
                 .find_map(|&radius| {
                     let near: Vec<Point3<f64>> = nearest
@@ -416,7 +418,8 @@ fn sharpen(
                         .collect();
                     wall_meets_table(q, &n, &t, &near)
                 })
-                .and_then(|(x, rise)| ct_outer.signed_distance(&x).map(|(_, p)| (p, rise)))
+                .and_then(|(x, rise)| ct_outer.signed_distance(&x).map(|(_, p)| (p, rise)));
+            fitted
                 .filter(|(x, _)| (x - q).norm() <= 1.5)
                 .map_or((*q, None), |(x, rise)| (x, Some(rise)))
         })

@@ -501,14 +501,13 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
         rim.iter().map(|[a, b]| (b - a).norm()).sum::<f64>(),
         100.0 * within_half,
     );
-    // Measured: mean 0.19, median 0.10, 91 % within 0.5 mm, max 1.46 mm. The far points are in
-    // the two burr-hole caps, where the wall curves too tightly to be fitted and the truth is
-    // itself the rounded rim of a 0.45 mm voxel mesh. The goal (0.15 mean, 0.5 max) is
-    // met on the phantoms, not yet here.
-    assert!(mean <= 0.25, "mean {mean} mm");
-    assert!(median <= 0.15, "median {median} mm");
-    assert!(within_half >= 0.85, "only {within_half} within 0.5 mm");
-    assert!(max <= 2.0, "max {max} mm");
+    // Measured: mean 0.115, median 0.050, 96.7 % within 0.5 mm, max 1.42 mm. The goal
+    // for the mean (0.15) is met; its goal for the max (0.5) is not: the far points are in the two
+    // burr-hole caps, where the truth itself is the staircase of a 0.45 mm voxel mesh.
+    assert!(mean <= 0.15, "mean {mean} mm");
+    assert!(median <= 0.08, "median {median} mm");
+    assert!(within_half >= 0.95, "only {within_half} within 0.5 mm");
+    assert!(max <= 1.6, "max {max} mm");
     assert!(
         uncovered <= 1.5,
         "a rim point is {uncovered} mm from the contour"
