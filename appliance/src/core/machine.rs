@@ -344,6 +344,17 @@ impl Machine {
         )
     }
 
+    /// States a hold can stop: the spindle running or coming up, the tool on its way or cutting.
+    fn holdable(&self) -> bool {
+        matches!(
+            self.state,
+            ApplianceState::SpindleRamp
+                | ApplianceState::Approach
+                | ApplianceState::Cutting
+                | ApplianceState::Resuming
+        )
+    }
+
     fn latched(&self) -> bool {
         matches!(self.state, ApplianceState::Fault | ApplianceState::EStop)
     }
@@ -371,13 +382,7 @@ impl Machine {
             }
         }
         if !self.latched() && !self.interlocks.healthy(Interlocks::HOST_HEARTBEAT) {
-            self.hold_requested |= matches!(
-                self.state,
-                ApplianceState::SpindleRamp
-                    | ApplianceState::Approach
-                    | ApplianceState::Cutting
-                    | ApplianceState::Resuming
-            );
+            self.hold_requested |= self.holdable();
         }
         self.supervise_spindle(inputs.io.spindle_rpm);
         if !self.latched() {
@@ -596,12 +601,7 @@ impl Machine {
                 Ok(Reply::Ack)
             }
             HostMessage::Hold => {
-                if matches!(
-                    self.state,
-                    S::SpindleRamp | S::Approach | S::Cutting | S::Resuming
-                ) {
-                    self.hold_requested = true;
-                }
+                self.hold_requested |= self.holdable();
                 Ok(Reply::Ack)
             }
             HostMessage::Abort => {

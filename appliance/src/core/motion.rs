@@ -167,7 +167,7 @@ impl PathFollower {
         }
         let done = self.index >= last;
         let pose = if done {
-            target(&points[last.min(points.len().saturating_sub(1))])
+            target(&points[last])
         } else {
             let (a, b) = (target(&points[self.index]), target(&points[self.index + 1]));
             let length = (b.position - a.position).norm().max(1e-12);

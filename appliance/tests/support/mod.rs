@@ -3,7 +3,7 @@
 //! that sends a heartbeat every 100 ms. Tests break one thing at a time and watch the outputs.
 #![allow(dead_code)]
 
-use kerf_appliance::core::kinematics::{Arm, IkTolerance, READY, TcpState};
+use kerf_appliance::core::kinematics::{Arm, READY, TcpState};
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::{Inputs, Machine, Outputs, Refusal, Reply};
 use kerf_protocol::link::message::{
@@ -187,20 +187,5 @@ impl Rig {
     /// The TCP the last command puts the cutter at.
     pub fn tcp(&self) -> TcpState {
         Arm::new(self.machine.limits().flange_to_tcp).tcp(self.commands.last().unwrap_or(&READY))
-    }
-
-    /// The joints for a pose near the cell's work area.
-    pub fn joints_for(&self, target: &TcpState) -> [f64; 7] {
-        Arm::new(self.machine.limits().flange_to_tcp)
-            .inverse(
-                target,
-                &READY,
-                &READY,
-                &IkTolerance {
-                    max_iterations: 400,
-                    ..Default::default()
-                },
-            )
-            .unwrap()
     }
 }
