@@ -4,6 +4,8 @@
 
 use nalgebra::{Isometry3, Point3};
 
+use crate::cut::{BadFace, CutterPose, Face, edge};
+use crate::gap::{GapSummary, signed_gaps, summarize};
 use crate::initial_pose::perturb;
 use crate::phantom::{DefectShape, Phantom, PhantomParams, ScanParams};
 use crate::scanner::Scan;
@@ -65,5 +67,30 @@ impl Specimen {
     /// The true scan -> CT pose.
     pub fn scan_to_ct(&self) -> Isometry3<f64> {
         self.scan.ct_to_scan.inverse()
+    }
+
+    /// Sweeps a cutter of `radius_mm` along `poses` (implant frame) through the implant and
+    /// measures the resized implant against the true defect: the gap at its top face (against
+    /// the outer table's rim) and at its bottom face (the inner table's); `None` for a face the
+    /// cut does not close around.
+    pub fn measure_cut(
+        &self,
+        poses: &[CutterPose],
+        radius_mm: f64,
+    ) -> Result<(Option<GapSummary>, Option<GapSummary>), BadFace> {
+        let d = &self.defective;
+        let outward = d.defect_centre.coords.normalize();
+        let (v, f) = (&self.implant.0, &self.implant.1);
+        let top = edge(&Face::of(v, f, &outward)?, poses, radius_mm);
+        let bottom = edge(&Face::of(v, f, &-outward)?, poses, radius_mm);
+        let inner: Vec<Point3<f64>> = d
+            .inner_contour
+            .iter()
+            .map(|&i| d.vertices[i as usize])
+            .collect();
+        Ok((
+            summarize(&signed_gaps(&d.outer_contour_points(), &top)),
+            summarize(&signed_gaps(&inner, &bottom)),
+        ))
     }
 }

@@ -15,8 +15,7 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_protocol::link::toolpath::PointFlags;
-use kerf_sim::cut::{CutterPose, Face, edge};
-use kerf_sim::gap::{signed_gaps, summarize};
+use kerf_sim::cut::CutterPose;
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::specimen::Specimen;
 use nalgebra::{Point3, Rotation3, Vector3};
@@ -135,26 +134,8 @@ fn main() {
                 }
             })
             .collect();
-        let outward = c.coords.normalize();
-        let (vs, fs) = (&case.implant.0, &case.implant.1);
-        let top = edge(
-            &Face::of(vs, fs, &outward).unwrap(),
-            &poses,
-            params.cutter_radius_mm,
-        );
-        let bottom = edge(
-            &Face::of(vs, fs, &-outward).unwrap(),
-            &poses,
-            params.cutter_radius_mm,
-        );
-        let inner: Vec<Point3<f64>> = case
-            .defective
-            .inner_contour
-            .iter()
-            .map(|&i| case.defective.vertices[i as usize])
-            .collect();
-        let t = summarize(&signed_gaps(&case.defective.outer_contour_points(), &top)).expect("top");
-        let b = summarize(&signed_gaps(&inner, &bottom)).expect("bottom");
+        let (t, b) = case.measure_cut(&poses, params.cutter_radius_mm).unwrap();
+        let (t, b) = (t.expect("top"), b.expect("bottom"));
         kerf_means.push(t.mean_mm);
         println!(
             "| {} | {} | {:.2} | {:.2} | {:.2} | **{:.2}** | {:.2} | {:.2} | {:.0} % | {:.3} |",

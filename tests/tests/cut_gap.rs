@@ -9,8 +9,8 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_protocol::link::toolpath::PointFlags;
-use kerf_sim::cut::{CutterPose, Face, edge};
-use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
+use kerf_sim::cut::CutterPose;
+use kerf_sim::gap::GapSummary;
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::specimen::Specimen;
 use nalgebra::{Point3, Vector3};
@@ -48,23 +48,12 @@ fn measured(bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)) {
             axis: Vector3::from(q.axis),
         })
         .collect();
-    let outward = case.defective.defect_centre.coords.normalize();
-    let (v, f) = (&case.implant.0, &case.implant.1);
-    let top = Face::of(v, f, &outward).unwrap();
-    let bottom = Face::of(v, f, &-outward).unwrap();
-    let r = params.cutter_radius_mm;
-    let top_edge = edge(&top, &loop_poses, r);
-    let bottom_edge = edge(&bottom, &loop_poses, r);
-    let outer = case.defective.outer_contour_points();
-    let inner: Vec<Point3<f64>> = case
-        .defective
-        .inner_contour
-        .iter()
-        .map(|&i| case.defective.vertices[i as usize])
-        .collect();
+    let (top, bottom) = case
+        .measure_cut(&loop_poses, params.cutter_radius_mm)
+        .unwrap();
     (
-        summarize(&signed_gaps(&outer, &top_edge)).expect("top gap"),
-        summarize(&signed_gaps(&inner, &bottom_edge)).expect("bottom gap"),
+        top.expect("top gap"),
+        bottom.expect("bottom gap"),
         predicted,
     )
 }
