@@ -21,8 +21,8 @@
 //!    wall meets the table (a plane fitted to the wall between 1 and 3 mm deep, cut with the
 //!    table's tangent plane): a sawn and scanned edge is rounded, and on an undercut wall the last
 //!    intact ring lies up to a millimetre short of the edge the implant must meet;
-//! 6. a running median along the edge (1.5 mm each way) removes the stray points a ragged scan
-//!    boundary leaves.
+//! 6. two running medians along the edge (coordinate-wise over 1.5 mm each way, then across the
+//!    edge over five points) remove the stray points a ragged scan boundary leaves.
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
@@ -323,41 +323,81 @@ pub fn extract(
     })
 }
 
-/// Each point replaced by the coordinate-wise median of the loop's points within `half_window_mm`
-/// of it along the loop, put back on the table: the scan's ragged boundary (its faces, pinches,
-/// a wall plane fitted across a corner) leaves single points a millimetre off, which a median
-/// removes while keeping corners, unlike a mean.
+/// Neighbours on each side that the median filters take however far apart they are: a lone
+/// point a millimetre off with its neighbours more than the window away would be its own median.
+const MEDIAN_MIN_NEIGHBOURS: usize = 2;
+
+/// The loop's points within `half_window_mm` of point `i` along the loop (and at least
+/// `MEDIAN_MIN_NEIGHBOURS` each way), `i` first, and the window's two ends.
+fn window(
+    points: &[Point3<f64>],
+    i: usize,
+    half_window_mm: f64,
+) -> (Vec<Point3<f64>>, [Point3<f64>; 2]) {
+    let n = points.len();
+    let mut window = vec![points[i]];
+    let mut ends = [points[i]; 2];
+    for (end, step) in ends.iter_mut().zip([1, n - 1]) {
+        let (mut j, mut walked, mut taken) = (i, 0.0, 0);
+        loop {
+            let k = (j + step) % n;
+            walked += (points[k] - points[j]).norm();
+            if (walked > half_window_mm && taken >= MEDIAN_MIN_NEIGHBOURS)
+                || k == i
+                || window.len() >= n
+            {
+                break;
+            }
+            window.push(points[k]);
+            *end = points[k];
+            taken += 1;
+            j = k;
+        }
+    }
+    (window, ends)
+}
+
+/// The loop filtered by two running medians over `half_window_mm` each way, put back on the
+/// table: the scan's ragged boundary (its faces, pinches, a wall plane fitted across a corner)
+/// leaves single points a millimetre off, which a median removes while keeping corners, unlike a
+/// mean. First the coordinate-wise median, which evens the spacing along the loop; then the median
+/// of the offsets across the edge (in the table, normal to the chord) of each point and its
+/// `MEDIAN_MIN_NEIGHBOURS` neighbours each way, which removes a point the first keeps because it
+/// sits mid-order in one coordinate (few points, so a tight bend does not bias it inward).
 fn median_filter(
     points: &[Point3<f64>],
     half_window_mm: f64,
     ct_outer: &IcpTarget,
 ) -> Vec<Point3<f64>> {
-    let n = points.len();
-    if n < 5 || half_window_mm <= 0.0 {
+    if points.len() < 5 || half_window_mm <= 0.0 {
         return points.to_vec();
     }
-    (0..n)
+    let on_table = |m: Point3<f64>| ct_outer.signed_distance(&m).map_or(m, |(_, p)| p);
+    let along: Vec<Point3<f64>> = (0..points.len())
         .into_par_iter()
         .map(|i| {
-            let mut window = vec![points[i]];
-            for step in [1, n - 1] {
-                let (mut j, mut walked) = (i, 0.0);
-                loop {
-                    let k = (j + step) % n;
-                    walked += (points[k] - points[j]).norm();
-                    if walked > half_window_mm || k == i || window.len() >= n {
-                        break;
-                    }
-                    window.push(points[k]);
-                    j = k;
-                }
-            }
+            let (window, _) = window(points, i, half_window_mm);
             let mut m = Point3::origin();
             for axis in 0..3 {
                 let mut values: Vec<f64> = window.iter().map(|p| p[axis]).collect();
                 m[axis] = median(&mut values).unwrap_or(points[i][axis]);
             }
-            ct_outer.signed_distance(&m).map_or(m, |(_, p)| p)
+            on_table(m)
+        })
+        .collect();
+    (0..along.len())
+        .into_par_iter()
+        .map(|i| {
+            let (window, [ahead, behind]) = window(&along, i, 0.0);
+            let Some(across) = ct_outer
+                .normal_at(&along[i])
+                .and_then(|normal| normal.cross(&(ahead - behind)).try_normalize(1e-9))
+            else {
+                return along[i];
+            };
+            let mut offsets: Vec<f64> =
+                window.iter().map(|p| (p - along[i]).dot(&across)).collect();
+            on_table(along[i] + median(&mut offsets).unwrap_or(0.0) * across)
         })
         .collect()
 }
@@ -474,4 +514,37 @@ fn wall_meets_table(
     let h = m.dot(&(c - q.coords));
     let beta = h / (1.0 - cos * cos);
     Some((q + (-cos * beta) * n + beta * m, rise))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A flat table 100 mm square at z = 0.
+    fn flat_table() -> IcpTarget {
+        let corners = [(-50.0, -50.0), (50.0, -50.0), (50.0, 50.0), (-50.0, 50.0)];
+        let vertices = corners
+            .iter()
+            .map(|&(x, y)| Point3::new(x, y, 0.0))
+            .collect();
+        IcpTarget::new(TriMesh::new(vertices, vec![[0, 1, 2], [0, 2, 3]])).expect("table")
+    }
+
+    /// Regression (SkullFix 000, 1.42 mm off): a point 1 mm off the edge whose neighbours both lie
+    /// farther than the window was its own median, so the filter kept it.
+    #[test]
+    fn median_filter_removes_a_lone_point_whose_neighbours_lie_beyond_the_window() {
+        let radius = 10.0;
+        let count = 40; // 1.57 mm apart, more than the 1.5 mm window
+        let mut points: Vec<Point3<f64>> = (0..count)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / count as f64;
+                Point3::new(radius * a.cos(), radius * a.sin(), 0.0)
+            })
+            .collect();
+        points[7] = Point3::from(points[7].coords * (radius + 1.0) / radius);
+        let filtered = median_filter(&points, 1.5, &flat_table());
+        let off = (filtered[7].coords.xy().norm() - radius).abs();
+        assert!(off < 0.2, "the lone point is still {off} mm off the edge");
+    }
 }

@@ -397,17 +397,32 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
     // 0.7 mm at the 90th percentile, and rounds the rim more; no truth for a tenth of a mm.
     let wall = IcpTarget::new(defective.clone()).expect("defective skull");
     let implant_surface = IcpTarget::new(implant.clone()).expect("implant");
+    let snapped: Vec<Option<Point3<f64>>> = defective
+        .vertices
+        .par_iter()
+        .map(|p| {
+            let on_table = outer.signed_distance(p).is_some_and(|(d, _)| d > -0.3);
+            match implant_surface.signed_distance(p) {
+                Some((d, q)) if d.abs() < 1.0 && !on_table => Some(q),
+                _ => None,
+            }
+        })
+        .collect();
+    // The scanned bone's own edge, to a vertex (1 mm mesh): the vertices left on the table that
+    // share a face with a wall vertex.
+    let bone_edge: Vec<Point3<f64>> = defective
+        .faces
+        .iter()
+        .filter(|f| f.iter().any(|&v| snapped[v as usize].is_some()))
+        .flat_map(|f| f.iter().filter(|&&v| snapped[v as usize].is_none()))
+        .map(|&v| defective.vertices[v as usize])
+        .collect();
     let mut surface = kerf_sim::scanner::Surface {
         vertices: defective
             .vertices
-            .par_iter()
-            .map(|p| {
-                let on_table = outer.signed_distance(p).is_some_and(|(d, _)| d > -0.3);
-                match implant_surface.signed_distance(p) {
-                    Some((d, q)) if d.abs() < 1.0 && !on_table => q,
-                    _ => *p,
-                }
-            })
+            .iter()
+            .zip(&snapped)
+            .map(|(p, s)| s.unwrap_or(*p))
             .collect(),
         faces: defective.faces.clone(),
     };
@@ -487,13 +502,28 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
         .map(|p| distance_to_segments(p, &rounded_rim))
         .sum::<f64>()
         / d.len() as f64;
+    // Where the contour is over 0.5 mm from the implant's rim, how far it is from the scanned
+    // bone's own edge: the two meshes of the dataset disagree by up to a millimetre at the
+    // burr-hole caps (the bone, resampled to 1 mm, overhangs the implant's rounded corner).
+    let far_from_bone = contour
+        .points
+        .iter()
+        .zip(&d)
+        .filter(|&(_, &e)| e > 0.5)
+        .map(|(p, _)| {
+            bone_edge
+                .iter()
+                .map(|q| (q - p).norm())
+                .fold(f64::INFINITY, f64::min)
+        })
+        .fold(0.0, f64::max);
     // Coverage: every rim segment has the contour near it (no part of the edge missing).
     let uncovered = rim
         .iter()
         .map(|[a, b]| distance_to_closed_polyline(&nalgebra::center(a, b), &contour.points))
         .fold(0.0, f64::max);
     println!(
-        "SkullFix 000: scan {} vertices, contour {} points ({:.0} mm) against the implant's sharp rim ({} segments, {:.0} mm): mean {mean:.3} mm, median {median:.3} mm, {:.1} % within 0.5 mm, max {max:.3} mm, farthest rim point {uncovered:.3} mm (mean {rounded_mean:.3} mm against the rounded rim)",
+        "SkullFix 000: scan {} vertices, contour {} points ({:.0} mm) against the implant's sharp rim ({} segments, {:.0} mm): mean {mean:.3} mm, median {median:.3} mm, {:.1} % within 0.5 mm, max {max:.3} mm, farthest rim point {uncovered:.3} mm (mean {rounded_mean:.3} mm against the rounded rim); the points over 0.5 mm are within {far_from_bone:.3} mm of the scanned bone's last vertex on the table",
         scan.vertices.len(),
         contour.points.len(),
         contour.length_mm,
@@ -501,13 +531,19 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
         rim.iter().map(|[a, b]| (b - a).norm()).sum::<f64>(),
         100.0 * within_half,
     );
-    // Measured: mean 0.115, median 0.050, 96.7 % within 0.5 mm, max 1.42 mm. The goal
-    // for the mean (0.15) is met; its goal for the max (0.5) is not: the far points are in the two
-    // burr-hole caps, where the truth itself is the staircase of a 0.45 mm voxel mesh.
-    assert!(mean <= 0.15, "mean {mean} mm");
-    assert!(median <= 0.08, "median {median} mm");
-    assert!(within_half >= 0.95, "only {within_half} within 0.5 mm");
-    assert!(max <= 1.6, "max {max} mm");
+    // Measured: mean 0.105, median 0.045, 97.1 % within 0.5 mm, max 1.05 mm; the points over
+    // 0.5 mm all lie within about half a millimetre of the scanned bone's last vertex on the table
+    // (its mesh is 1 mm): the contour follows the bone there, the implant's rim does not. The
+    // issue's goal for the mean (0.15) is met; its goal for the max (0.5) is not, against this
+    // truth.
+    assert!(mean <= 0.13, "mean {mean} mm");
+    assert!(median <= 0.06, "median {median} mm");
+    assert!(within_half >= 0.96, "only {within_half} within 0.5 mm");
+    assert!(max <= 1.2, "max {max} mm");
+    assert!(
+        far_from_bone <= 0.7,
+        "a point {far_from_bone} mm from both the implant's rim and the bone's edge"
+    );
     assert!(
         uncovered <= 1.5,
         "a rim point is {uncovered} mm from the contour"
