@@ -456,7 +456,7 @@ fn sharpen(
                         .filter(|p| (*p - q).norm() <= radius)
                         .copied()
                         .collect();
-                    wall_meets_table(q, &n, &t, &near)
+                    wall_meets_table(q, &n, &t, &near, radius * 0.1875)
                 })
                 .and_then(|(x, rise)| ct_outer.signed_distance(&x).map(|(_, p)| (p, rise)));
             fitted
@@ -477,11 +477,12 @@ fn wall_meets_table(
     n: &Vector3<f64>,
     t: &Vector3<f64>,
     wall: &[Point3<f64>],
+    half_slab: f64,
 ) -> Option<(Point3<f64>, Vector3<f64>)> {
     let profile: Vec<Vector3<f64>> = wall
         .iter()
         .map(|p| p - q)
-        .filter(|d| t.dot(d).abs() <= 0.75)
+        .filter(|d| t.dot(d).abs() <= half_slab)
         .map(|d| d - t.dot(&d) * t)
         .collect();
     if profile.len() < 6 {

@@ -294,11 +294,12 @@ fn implant_rim(
         .collect()
 }
 
-/// The rim segments moved to the implant's sharp edge: each end to where the plane of the
-/// implant's side (its vertices 1 to 3 mm under the outer table, within 3 mm) meets the table's
-/// tangent plane, back on the table; where the side is not flat there (RMS over 0.1 mm) or the
-/// move would exceed 0.6 mm, the end stays. Marching cubes rounds the voxel corner; the implant's side
-/// and the table are what the cut must meet.
+/// The rim segments moved to the implant's sharp edge, the corner of its voxel mask that the
+/// blur and the meshing round: each end to where the implant's side, fitted across the rim (its
+/// vertices 1 to 3 mm under the outer table, within 3 mm of the end and 0.5 mm of the plane
+/// normal to the rim there, as a straight line of offset against depth), meets the table. Where
+/// the side is not straight across (RMS over 0.1 mm) or the move would exceed 1 mm, the end stays.
+/// The profile across the rim stays straight where the side curves along it (a burr hole).
 fn sharp_rim(
     implant: &TriMesh,
     outer: &IcpTarget,
@@ -314,40 +315,53 @@ fn sharp_rim(
         })
         .copied()
         .collect();
-    let sharpen = |e: &Point3<f64>| -> Point3<f64> {
-        let near: Vec<Vector3<f64>> = side
-            .iter()
-            .filter(|p| (*p - e).norm() < 3.0)
-            .map(|p| p.coords)
-            .collect();
+    let sharpen = |e: &Point3<f64>, along: &Vector3<f64>| -> Point3<f64> {
         let Some(n) = outer.normal_at(e) else {
             return *e;
         };
-        if near.len() < 8 {
+        let Some(t) = (along - along.dot(&n) * n).try_normalize(1e-9) else {
+            return *e;
+        };
+        let m = n.cross(&t);
+        // (offset across the rim, height above the table) of the side's vertices in the slab.
+        let profile: Vec<(f64, f64)> = side
+            .iter()
+            .map(|p| p - e)
+            .filter(|d| d.norm() < 3.0 && d.dot(&t).abs() <= 0.5)
+            .map(|d| (d.dot(&m), d.dot(&n)))
+            .collect();
+        if profile.len() < 6 {
             return *e;
         }
-        let c = near.iter().sum::<Vector3<f64>>() / near.len() as f64;
-        let cov = near.iter().fold(nalgebra::Matrix3::zeros(), |a, p| {
-            a + (p - c) * (p - c).transpose()
-        });
-        let eig = cov.symmetric_eigen();
-        let i = eig.eigenvalues.imin();
-        let m: Vector3<f64> = eig.eigenvectors.column(i).into_owned();
-        let k = n.dot(&m);
-        // Only a flat side, and only as far as marching cubes rounds (half a voxel or so).
-        if k.abs() > 0.85 || eig.eigenvalues[i].max(0.0).sqrt() > 0.1 {
+        let k = profile.len() as f64;
+        let (mu, mh) = profile
+            .iter()
+            .fold((0.0, 0.0), |(a, b), (u, h)| (a + u / k, b + h / k));
+        let shh: f64 = profile.iter().map(|(_, h)| (h - mh).powi(2)).sum();
+        let suh: f64 = profile.iter().map(|(u, h)| (u - mu) * (h - mh)).sum();
+        if shh < 1e-9 {
             return *e;
         }
-        let beta = m.dot(&(c - e.coords)) / (1.0 - k * k);
-        let x = e + (-k * beta) * n + beta * m;
+        let slope = suh / shh;
+        let rms = (profile
+            .iter()
+            .map(|(u, h)| (u - mu - slope * (h - mh)).powi(2))
+            .sum::<f64>()
+            / k)
+            .sqrt();
+        let at_table = mu - slope * mh;
+        if rms > 0.1 || at_table.abs() > 1.0 {
+            return *e;
+        }
         outer
-            .signed_distance(&x)
-            .map(|(_, p)| p)
-            .filter(|p| (p - e).norm() <= 0.6)
-            .unwrap_or(*e)
+            .signed_distance(&(e + at_table * m))
+            .map_or(*e, |(_, p)| p)
     };
     rim.par_iter()
-        .map(|[a, b]| [sharpen(a), sharpen(b)])
+        .map(|[a, b]| {
+            let along = b - a;
+            [sharpen(a, &along), sharpen(b, &along)]
+        })
         .collect()
 }
 
@@ -363,13 +377,49 @@ fn distance_to_segments(p: &Point3<f64>, segments: &[[Point3<f64>; 2]]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// The defective skull's and the implant's voxel masks meshed the same way on their native grid
+/// (0.3 mm blur, level 0.5, as the shipped implant mesh was), cropped 35 mm around the implant.
+/// The shipped defective-skull mesh was resampled to 1 mm first: at the two burr-hole caps its lip
+/// overhangs the implant's rounded corner by up to a millimetre, so the two meshes disagree on
+/// where the edge is; meshed alike they meet where the voxels meet.
+fn native_masks() -> (TriMesh, TriMesh) {
+    let read = |name: &str| {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../../shared/data/skulls")
+            .join(name);
+        kerf_sim::volume::Volume::read_nrrd(&path).unwrap_or_else(|e| panic!("{e}"))
+    };
+    let implant = read("skullfix_000_implant.nrrd");
+    let defective = read("skullfix_000_defective_skull.nrrd");
+    let implant_samples: Vec<Point3<f64>> = (0..implant.values.len())
+        .filter(|&i| implant.values[i] > 0.0)
+        .map(|i| {
+            let [nx, ny, _] = implant.sizes;
+            let ijk = Vector3::new(
+                (i % nx) as f64,
+                ((i / nx) % ny) as f64,
+                (i / (nx * ny)) as f64,
+            );
+            implant.position(&ijk)
+        })
+        .collect();
+    let mesh = |v: &kerf_sim::volume::Volume| {
+        let s = v
+            .crop_around(&implant_samples, 35.0)
+            .map(|x| f32::from(x > 0.0))
+            .blurred(0.3)
+            .isosurface(0.5);
+        keep_largest_components(&TriMesh::new(s.vertices, s.faces), 1)
+    };
+    (mesh(&defective), mesh(&implant))
+}
+
 #[test]
 fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_rim() {
     // Single-stage surgery: the CT is the complete skull, the scan sees the opened skull (the
-    // defective mesh) and the dura at the bottom of the hole (the implant's inner surface).
+    // defective skull) and the dura at the bottom of the hole (the implant's inner surface).
     let ct = skull("skullfix_000_complete_skull_1mm.ply");
-    let defective = skull("skullfix_000_defective_skull_1mm.ply");
-    let implant = skull("skullfix_000_implant.ply");
+    let (defective, implant) = native_masks();
     let mask = select_outer_table(&ct, OuterTableRule::Visibility, &mut StageTimes::default())
         .unwrap_or_else(|e| panic!("{e}"));
     let outer = IcpTarget::new(ct.select_vertices(&mask).0).expect("outer table");
@@ -388,42 +438,11 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
             .map(|i| normals[i])
             .sum::<Vector3<f64>>(),
     );
-    // The opened skull as the scanner sees it: the defective skull with its wall snapped onto the
-    // implant's side (every vertex more than 0.3 mm under the outer table and within 1 mm of the
-    // implant moved to the closest point on it),
-    // and the dura, the implant's bottom (its faces away from the scanner and off the wall),
-    // turned to face up. The snap makes the wall the ground truth's own surface: the defective
-    // mesh, made apart at 1 mm, puts its wall 0.16 mm from the implant's side at the median and
-    // 0.7 mm at the 90th percentile, and rounds the rim more; no truth for a tenth of a mm.
+    // The opened skull as the scanner sees it: the defective skull, and the dura, the implant's
+    // bottom (its faces away from the scanner and off the wall), turned to face up.
     let wall = IcpTarget::new(defective.clone()).expect("defective skull");
-    let implant_surface = IcpTarget::new(implant.clone()).expect("implant");
-    let snapped: Vec<Option<Point3<f64>>> = defective
-        .vertices
-        .par_iter()
-        .map(|p| {
-            let on_table = outer.signed_distance(p).is_some_and(|(d, _)| d > -0.3);
-            match implant_surface.signed_distance(p) {
-                Some((d, q)) if d.abs() < 1.0 && !on_table => Some(q),
-                _ => None,
-            }
-        })
-        .collect();
-    // The scanned bone's own edge, to a vertex (1 mm mesh): the vertices left on the table that
-    // share a face with a wall vertex.
-    let bone_edge: Vec<Point3<f64>> = defective
-        .faces
-        .iter()
-        .filter(|f| f.iter().any(|&v| snapped[v as usize].is_some()))
-        .flat_map(|f| f.iter().filter(|&&v| snapped[v as usize].is_none()))
-        .map(|&v| defective.vertices[v as usize])
-        .collect();
     let mut surface = kerf_sim::scanner::Surface {
-        vertices: defective
-            .vertices
-            .iter()
-            .zip(&snapped)
-            .map(|(p, s)| s.unwrap_or(*p))
-            .collect(),
+        vertices: defective.vertices.clone(),
         faces: defective.faces.clone(),
     };
     let base = surface.vertices.len() as u32;
@@ -440,112 +459,94 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
             surface.faces.push([a + base, c + base, b + base]);
         }
     }
-    let s = kerf_sim::scanner::scan(
-        &surface,
-        &kerf_sim::scanner::Surface::default(),
-        &centre,
-        &view,
-        &kerf_sim::scanner::ScannerParams {
-            patch_radius_mm: 75.0,
-            hole_clearance_mm: 60.0,
-            ..Default::default()
-        },
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    let scan = TriMesh::new(s.vertices, s.faces);
-    let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
-    let start = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
-        truth.isometry(),
-        &centre,
-        2.0,
-        2.0,
-        3,
-    ));
-    let reg = register(
-        &ct,
-        &scan,
-        start,
-        OuterTableRule::Visibility,
-        &IcpParams::default(),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    let in_ct = TriMesh::new(
-        scan.vertices
-            .iter()
-            .map(|p| reg.icp.transform.apply(p))
-            .collect(),
-        scan.faces.clone(),
-    );
-    let (deg, mm) = reg.icp.transform.difference(&truth);
-    assert!(
-        deg < 0.05 && mm < 0.05,
-        "registration off by {deg} deg, {mm} mm"
-    );
-    let contour =
-        extract(&in_ct, &outer, &ContourParams::default()).unwrap_or_else(|e| panic!("{e}"));
     let rounded_rim = implant_rim(&implant, &outer, &wall);
     let rim = sharp_rim(&implant, &outer, &rounded_rim);
-    let d: Vec<f64> = contour
-        .points
-        .iter()
-        .map(|p| distance_to_segments(p, &rim))
-        .collect();
-    let mean = d.iter().sum::<f64>() / d.len() as f64;
-    let mut sorted = d.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    let max = sorted[sorted.len() - 1];
-    let within_half = d.iter().filter(|&&e| e <= 0.5).count() as f64 / d.len() as f64;
-    let rounded_mean = contour
-        .points
-        .iter()
-        .map(|p| distance_to_segments(p, &rounded_rim))
-        .sum::<f64>()
-        / d.len() as f64;
-    // Where the contour is over 0.5 mm from the implant's rim, how far it is from the scanned
-    // bone's own edge: the two meshes of the dataset disagree by up to a millimetre at the
-    // burr-hole caps (the bone, resampled to 1 mm, overhangs the implant's rounded corner).
-    let far_from_bone = contour
-        .points
-        .iter()
-        .zip(&d)
-        .filter(|&(_, &e)| e > 0.5)
-        .map(|(p, _)| {
-            bone_edge
+    // Three scans, each with its own viewpoints, noise, outliers, holes and pose.
+    for seed in 1..=3 {
+        let s = kerf_sim::scanner::scan(
+            &surface,
+            &kerf_sim::scanner::Surface::default(),
+            &centre,
+            &view,
+            &kerf_sim::scanner::ScannerParams {
+                seed,
+                patch_radius_mm: 75.0,
+                hole_clearance_mm: 60.0,
+                ..Default::default()
+            },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let scan = TriMesh::new(s.vertices, s.faces);
+        let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
+        let start = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+            truth.isometry(),
+            &centre,
+            2.0,
+            2.0,
+            3,
+        ));
+        let reg = register(
+            &ct,
+            &scan,
+            start,
+            OuterTableRule::Visibility,
+            &IcpParams::default(),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let in_ct = TriMesh::new(
+            scan.vertices
                 .iter()
-                .map(|q| (q - p).norm())
-                .fold(f64::INFINITY, f64::min)
-        })
-        .fold(0.0, f64::max);
-    // Coverage: every rim segment has the contour near it (no part of the edge missing).
-    let uncovered = rim
-        .iter()
-        .map(|[a, b]| distance_to_closed_polyline(&nalgebra::center(a, b), &contour.points))
-        .fold(0.0, f64::max);
-    println!(
-        "SkullFix 000: scan {} vertices, contour {} points ({:.0} mm) against the implant's sharp rim ({} segments, {:.0} mm): mean {mean:.3} mm, median {median:.3} mm, {:.1} % within 0.5 mm, max {max:.3} mm, farthest rim point {uncovered:.3} mm (mean {rounded_mean:.3} mm against the rounded rim); the points over 0.5 mm are within {far_from_bone:.3} mm of the scanned bone's last vertex on the table",
-        scan.vertices.len(),
-        contour.points.len(),
-        contour.length_mm,
-        rim.len(),
-        rim.iter().map(|[a, b]| (b - a).norm()).sum::<f64>(),
-        100.0 * within_half,
-    );
-    // Measured: mean 0.105, median 0.045, 97.1 % within 0.5 mm, max 1.05 mm; the points over
-    // 0.5 mm all lie within about half a millimetre of the scanned bone's last vertex on the table
-    // (its mesh is 1 mm): the contour follows the bone there, the implant's rim does not. The
-    // issue's goal for the mean (0.15) is met; its goal for the max (0.5) is not, against this
-    // truth.
-    assert!(mean <= 0.13, "mean {mean} mm");
-    assert!(median <= 0.06, "median {median} mm");
-    assert!(within_half >= 0.96, "only {within_half} within 0.5 mm");
-    assert!(max <= 1.2, "max {max} mm");
-    assert!(
-        far_from_bone <= 0.7,
-        "a point {far_from_bone} mm from both the implant's rim and the bone's edge"
-    );
-    assert!(
-        uncovered <= 1.5,
-        "a rim point is {uncovered} mm from the contour"
-    );
+                .map(|p| reg.icp.transform.apply(p))
+                .collect(),
+            scan.faces.clone(),
+        );
+        let (deg, mm) = reg.icp.transform.difference(&truth);
+        assert!(
+            deg < 0.05 && mm < 0.05,
+            "scan {seed}: registration off by {deg} deg, {mm} mm"
+        );
+        let contour =
+            extract(&in_ct, &outer, &ContourParams::default()).unwrap_or_else(|e| panic!("{e}"));
+        let d: Vec<f64> = contour
+            .points
+            .iter()
+            .map(|p| distance_to_segments(p, &rim))
+            .collect();
+        let mean = d.iter().sum::<f64>() / d.len() as f64;
+        let mut sorted = d.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        let max = sorted[sorted.len() - 1];
+        let within_half = d.iter().filter(|&&e| e <= 0.5).count() as f64 / d.len() as f64;
+        let rounded_mean = contour
+            .points
+            .iter()
+            .map(|p| distance_to_segments(p, &rounded_rim))
+            .sum::<f64>()
+            / d.len() as f64;
+        // Coverage: every rim segment has the contour near it (no part of the edge missing).
+        let uncovered = rim
+            .iter()
+            .map(|[a, b]| distance_to_closed_polyline(&nalgebra::center(a, b), &contour.points))
+            .fold(0.0, f64::max);
+        println!(
+            "SkullFix 000, scan {seed}: {} vertices, contour {} points ({:.0} mm) against the implant's sharp rim ({} segments): mean {mean:.3} mm, median {median:.3} mm, {:.1} % within 0.5 mm, max {max:.3} mm, farthest rim point {uncovered:.3} mm (mean {rounded_mean:.3} mm against the rounded rim)",
+            scan.vertices.len(),
+            contour.points.len(),
+            contour.length_mm,
+            rim.len(),
+            100.0 * within_half,
+        );
+        // Measured on scans 1-3: mean 0.059-0.062 mm, median 0.036-0.038, all within 0.5 mm,
+        // max 0.39-0.50 mm (the targets: mean 0.15, max 0.5). The farthest rim point is
+        // about 1.1 mm from the contour where the implant's top, meshed, leaves short doubled
+        // pieces of rim beside the edge.
+        assert!(mean <= 0.08, "scan {seed}: mean {mean} mm");
+        assert!(median <= 0.05, "scan {seed}: median {median} mm");
+        assert!(max <= 0.5, "scan {seed}: max {max} mm");
+        assert!(
+            uncovered <= 1.3,
+            "scan {seed}: a rim point is {uncovered} mm from the contour"
+        );
+    }
 }

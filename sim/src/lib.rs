@@ -11,6 +11,7 @@
 //! - [`gap`]: the gap between the cut implant and the defect edge;
 //! - [`files`]: the PLY, JSON and CSV files the simulators write;
 //! - [`cart`]: the cart's I/O and spindle drive over Modbus TCP.
+//! - [`volume`]: CT volumes (NRRD) and their surfaces on the native voxel grid.
 
 pub mod cart;
 pub mod cut;
@@ -22,3 +23,4 @@ pub mod plans;
 pub mod robot;
 pub mod scanner;
 pub mod specimen;
+pub mod volume;
