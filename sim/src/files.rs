@@ -1,11 +1,14 @@
 //! What the simulators write for the programs under test: binary PLY meshes, the specimen's
-//! ground truth and landmark pairs as JSON, the robot's trajectory as CSV. The formats are the
-//! interface (as the wire formats are); nothing here is shared with the host's readers.
+//! ground truth and landmark pairs as JSON, the robot's trajectory as CSV; and the binary PLY
+//! meshes they read (the shipped CT models). The formats are the interface (as the wire formats
+//! are); nothing here is shared with the host's readers.
 
 use std::io::{self, Write};
 use std::path::Path;
 
 use nalgebra::{Isometry3, Point3};
+
+use crate::scanner::Surface;
 use serde::Serialize;
 
 /// Writes a binary little-endian PLY with float positions and int faces.
@@ -31,6 +34,110 @@ pub fn write_ply(path: &Path, vertices: &[Point3<f64>], faces: &[[u32; 3]]) -> i
     out.flush()
 }
 
+/// Reads a binary little-endian PLY's vertex positions (`float` or `double` x, y, z first) and
+/// triangles (`list uchar int|uint`), as the shipped SkullFix meshes and [`write_ply`] store them.
+pub fn read_ply(path: &Path) -> io::Result<Surface> {
+    let bytes = std::fs::read(path)?;
+    let bad = |why: &str| {
+        io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("{}: {why}", path.display()),
+        )
+    };
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .ok_or_else(|| bad("no end_header"))?;
+    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| bad("header is not text"))?;
+    if !header.contains("format binary_little_endian 1.0") {
+        return Err(bad("only binary little-endian PLY is read here"));
+    }
+    let (mut vertices, mut faces, mut element) = (0usize, 0usize, "");
+    let mut properties: Vec<(String, usize)> = Vec::new();
+    for line in header.lines() {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        match words.as_slice() {
+            ["element", "vertex", n] => {
+                vertices = n.parse().map_err(|_| bad("bad vertex count"))?;
+                element = "vertex";
+            }
+            ["element", "face", n] => {
+                faces = n.parse().map_err(|_| bad("bad face count"))?;
+                element = "face";
+            }
+            ["element", ..] => return Err(bad("elements other than vertex and face")),
+            ["property", "list", count, index, _]
+                if element == "face"
+                    && (*count != "uchar" || !matches!(*index, "int" | "uint")) =>
+            {
+                return Err(bad("faces must be `list uchar int`"));
+            }
+            ["property", kind, name] if element == "vertex" => {
+                let width = match *kind {
+                    "float" | "int" | "uint" => 4,
+                    "double" => 8,
+                    "uchar" | "char" => 1,
+                    "short" | "ushort" => 2,
+                    _ => return Err(bad("unknown vertex property type")),
+                };
+                properties.push((format!("{kind} {name}"), width));
+            }
+            _ => {}
+        }
+    }
+    let xyz: Vec<&str> = properties.iter().take(3).map(|(p, _)| p.as_str()).collect();
+    let double = match xyz.as_slice() {
+        ["float x", "float y", "float z"] => false,
+        ["double x", "double y", "double z"] => true,
+        _ => {
+            return Err(bad(
+                "vertex properties must start with x, y, z as float or double",
+            ));
+        }
+    };
+    let stride: usize = properties.iter().map(|(_, w)| w).sum();
+    let mut at = end + 11;
+    let mut points = Vec::with_capacity(vertices);
+    for _ in 0..vertices {
+        let record = bytes
+            .get(at..at + stride)
+            .ok_or_else(|| bad("truncated vertices"))?;
+        let c = |k: usize| {
+            if double {
+                f64::from_le_bytes(record[8 * k..8 * k + 8].try_into().unwrap_or([0; 8]))
+            } else {
+                f64::from(f32::from_le_bytes(
+                    record[4 * k..4 * k + 4].try_into().unwrap_or([0; 4]),
+                ))
+            }
+        };
+        points.push(Point3::new(c(0), c(1), c(2)));
+        at += stride;
+    }
+    let mut triangles = Vec::with_capacity(faces);
+    for _ in 0..faces {
+        let record = bytes
+            .get(at..at + 13)
+            .ok_or_else(|| bad("truncated faces"))?;
+        if record[0] != 3 {
+            return Err(bad("a face is not a triangle"));
+        }
+        let i = |k: usize| {
+            u32::from_le_bytes(record[1 + 4 * k..5 + 4 * k].try_into().unwrap_or([0; 4]))
+        };
+        let f = [i(0), i(1), i(2)];
+        if f.iter().any(|&v| v as usize >= points.len()) {
+            return Err(bad("a face indexes past the vertices"));
+        }
+        triangles.push(f);
+        at += 13;
+    }
+    Ok(Surface {
+        vertices: points,
+        faces: triangles,
+    })
+}
+
 /// A rigid transform as a row-major 4x4 matrix.
 pub fn matrix(t: &Isometry3<f64>) -> [[f64; 4]; 4] {
     let m = t.to_homogeneous();
@@ -52,4 +159,30 @@ pub fn points(p: &[Point3<f64>]) -> Vec<[f64; 3]> {
 pub fn write_json(path: &Path, value: &impl Serialize) -> io::Result<()> {
     let text = serde_json::to_string_pretty(value).map_err(io::Error::other)?;
     std::fs::write(path, text + "\n")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_written_ply_reads_back_and_a_truncated_one_is_refused() {
+        let dir = std::env::temp_dir().join(format!("kerf-sim-ply-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = dir.join("t.ply");
+        let vertices = vec![
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(1.5, 0.0, 0.0),
+            Point3::new(0.0, 2.25, -1.0),
+        ];
+        write_ply(&path, &vertices, &[[0, 1, 2]]).expect("write");
+        let s = read_ply(&path).expect("read");
+        assert_eq!(s.vertices, vertices);
+        assert_eq!(s.faces, vec![[0, 1, 2]]);
+        let bytes = std::fs::read(&path).expect("read bytes");
+        std::fs::write(&path, &bytes[..bytes.len() - 4]).expect("truncate");
+        let e = read_ply(&path).expect_err("truncated");
+        assert!(e.to_string().contains("truncated faces"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

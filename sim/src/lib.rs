@@ -5,6 +5,7 @@
 //! - [`scanner`]: the handheld scanner on any mesh (viewpoints, occlusion, noise, outliers, holes);
 //! - [`initial_pose`]: the error a landmark-based initial pose leaves;
 //! - [`specimen`]: a whole planning case (CT, defect scan, implant, start pose);
+//! - [`real_case`]: the same from a real CT's voxel masks (SkullFix), with its true edges;
 //! - [`robot`]: the robot controller (its own iiwa kinematics, FRI over UDP, fault injection);
 //! - [`plans`]: reference toolpaths for the cell, in the base frame;
 //! - [`cut`]: what the swept cutter leaves of the implant at its top and bottom faces;
@@ -20,6 +21,7 @@ pub mod gap;
 pub mod initial_pose;
 pub mod phantom;
 pub mod plans;
+pub mod real_case;
 pub mod robot;
 pub mod scanner;
 pub mod specimen;

@@ -17,6 +17,31 @@ use nalgebra::{Matrix3, Point3, Vector3};
 
 use crate::scanner::Surface;
 
+/// Which neighbours of a sample count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Connectivity {
+    /// The six that share a face.
+    Faces,
+    /// All 26 that share a face, an edge or a corner.
+    Full,
+}
+
+/// The 26 offsets to a sample's neighbours.
+const OFFSETS: [[isize; 3]; 26] = {
+    let mut out = [[0isize; 3]; 26];
+    let mut n = 0;
+    let mut code = 0;
+    while code < 27 {
+        let d = [code % 3 - 1, (code / 3) % 3 - 1, code / 9 - 1];
+        if code != 13 {
+            out[n] = d;
+            n += 1;
+        }
+        code += 1;
+    }
+    out
+};
+
 /// A scalar field on a regular (possibly sheared) grid: sample `(i, j, k)` sits at
 /// `origin + directions * (i, j, k)`, mm.
 #[derive(Debug, Clone, PartialEq)]
@@ -239,6 +264,109 @@ impl Volume {
     pub fn map(&self, f: impl Fn(f32) -> f32) -> Volume {
         Volume {
             values: self.values.iter().map(|&v| f(v)).collect(),
+            ..self.clone()
+        }
+    }
+
+    /// Sample coordinates `(i, j, k)` of the value at `index` in `values`.
+    fn sample_of(&self, index: usize) -> [usize; 3] {
+        let [nx, ny, _] = self.sizes;
+        [index % nx, (index / nx) % ny, index / (nx * ny)]
+    }
+
+    /// Position of the value at `index` in `values`, mm.
+    pub fn position_of(&self, index: usize) -> Point3<f64> {
+        self.position(&Vector3::from(self.sample_of(index).map(|c| c as f64)))
+    }
+
+    /// Indices of the samples that share a face, an edge or a corner with sample `index`.
+    fn neighbours(&self, index: usize, reach: Connectivity) -> impl Iterator<Item = usize> + '_ {
+        let here = self.sample_of(index);
+        OFFSETS
+            .iter()
+            .filter(move |d| {
+                reach == Connectivity::Full || d.iter().map(|c| c.abs()).sum::<isize>() == 1
+            })
+            .filter_map(move |d| {
+                let mut at = [0usize; 3];
+                for axis in 0..3 {
+                    let c = here[axis] as isize + d[axis];
+                    if c < 0 || c >= self.sizes[axis] as isize {
+                        return None;
+                    }
+                    at[axis] = c as usize;
+                }
+                Some(self.index(at[0], at[1], at[2]))
+            })
+    }
+
+    /// A 0/1 mask of the largest face-connected set of samples above zero (a label map's specks
+    /// and fragments dropped).
+    pub fn largest_component(&self) -> Volume {
+        let mut label = vec![u32::MAX; self.values.len()];
+        let (mut best, mut best_size, mut stack) = (u32::MAX, 0usize, Vec::new());
+        for seed in 0..self.values.len() {
+            if self.values[seed] <= 0.0 || label[seed] != u32::MAX {
+                continue;
+            }
+            let id = seed as u32;
+            let mut size = 0;
+            label[seed] = id;
+            stack.push(seed);
+            while let Some(v) = stack.pop() {
+                size += 1;
+                for w in self.neighbours(v, Connectivity::Faces) {
+                    if self.values[w] > 0.0 && label[w] == u32::MAX {
+                        label[w] = id;
+                        stack.push(w);
+                    }
+                }
+            }
+            if size > best_size {
+                (best, best_size) = (id, size);
+            }
+        }
+        Volume {
+            values: label
+                .iter()
+                .map(|&l| f32::from(l == best && best != u32::MAX))
+                .collect(),
+            ..self.clone()
+        }
+    }
+
+    /// A 0/1 mask of the samples above zero that lie within `distance_mm` of a sample above zero
+    /// of `seeds` (same grid). The nearest seed travels from sample to sample (a multi-source
+    /// breadth-first search that keeps the nearer seed), so the distance is Euclidean to within a
+    /// fraction of a sample.
+    pub fn within_distance_of(&self, seeds: &Volume, distance_mm: f64) -> Volume {
+        let mut nearest = vec![usize::MAX; self.values.len()];
+        let mut queue = std::collections::VecDeque::new();
+        for (i, &v) in seeds.values.iter().enumerate().take(self.values.len()) {
+            if v > 0.0 {
+                nearest[i] = i;
+                queue.push_back(i);
+            }
+        }
+        while let Some(v) = queue.pop_front() {
+            let source = self.position_of(nearest[v]);
+            for w in self.neighbours(v, Connectivity::Full).collect::<Vec<_>>() {
+                let d = (self.position_of(w) - source).norm();
+                let better = nearest[w] == usize::MAX
+                    || d + 1e-9 < (self.position_of(w) - self.position_of(nearest[w])).norm();
+                if d <= distance_mm && better {
+                    nearest[w] = nearest[v];
+                    queue.push_back(w);
+                }
+            }
+        }
+        Volume {
+            values: self
+                .values
+                .iter()
+                .zip(&nearest)
+                .map(|(&v, &n)| f32::from(v > 0.0 && n != usize::MAX))
+                .collect(),
             ..self.clone()
         }
     }
@@ -482,6 +610,46 @@ mod tests {
             Volume::parse_nrrd(b"P6\n4 4\n\n"),
             Err(VolumeError::Header(_))
         ));
+    }
+
+    /// A volume of `n`-cubed unit samples from `value`.
+    fn grid(n: usize, value: impl Fn(usize, usize, usize) -> f32) -> Volume {
+        let mut values = Vec::new();
+        for k in 0..n {
+            for j in 0..n {
+                for i in 0..n {
+                    values.push(value(i, j, k));
+                }
+            }
+        }
+        Volume {
+            sizes: [n; 3],
+            origin: Vector3::zeros(),
+            directions: Matrix3::identity(),
+            values,
+        }
+    }
+
+    #[test]
+    fn the_largest_component_drops_specks() {
+        // A 4-cube and a single sample apart from it.
+        let v = grid(10, |i, j, k| {
+            f32::from((i < 4 && j < 4 && k < 4) || (i, j, k) == (8, 8, 8))
+        });
+        let c = v.largest_component();
+        assert_eq!(c.values.iter().sum::<f32>(), 64.0);
+        assert_eq!(c.at(8, 8, 8), 0.0);
+    }
+
+    #[test]
+    fn within_distance_keeps_what_lies_within_the_euclidean_distance() {
+        let all = grid(21, |_, _, _| 1.0);
+        let seed = grid(21, |i, j, k| f32::from((i, j, k) == (10, 10, 10)));
+        let near = all.within_distance_of(&seed, 6.0);
+        for (index, &v) in near.values.iter().enumerate() {
+            let d = (near.position_of(index) - Point3::new(10.0, 10.0, 10.0)).norm();
+            assert_eq!(v > 0.0, d <= 6.0, "sample at {d} mm");
+        }
     }
 
     /// A ball of radius 6 mm on a 0.5 mm grid, blurred and meshed: every vertex within a

@@ -1,0 +1,380 @@
+//! A planning case from real CT data (SkullFix, `shared/data/skulls/`): the CT model, a scan of
+//! the opened skull, an oversized implant, and the true defect edges, all from one case's voxel
+//! masks.
+//!
+//! - **CT**: the complete skull as shipped (the 1 mm mesh a hospital's segmentation gives).
+//! - **Opened skull**: the defective skull's mask meshed on its native grid
+//!   ([`crate::volume`]), cropped about the defect; the dura is the true implant's bottom, turned
+//!   to face up. The scanner ([`crate::scanner`]) scans both.
+//! - **Oversized implant**: the complete skull's voxels within `implant_margin_mm` of the true
+//!   implant's, meshed the same way: the bone's two tables inside a dilated outline.
+//! - **Truth**: the true implant's rims on the outer and inner tables (the boundaries of its faces
+//!   that lie on the complete skull's surface), each end moved to the voxel corner that the blur
+//!   and meshing round: where the implant's side, fitted across the rim, meets the surface.
+//!
+//! All surfaces come from the masks meshed alike, so the bone and the implant meet where their
+//! voxels meet (the shipped 1 mm defective-skull mesh overhangs the implant's corner by up to a
+//! millimetre at tight walls).
+
+use std::collections::HashSet;
+use std::path::Path;
+
+use nalgebra::{Isometry3, Point3, Unit, Vector3};
+use parry3d_f64::query::PointQueryWithLocation;
+use parry3d_f64::shape::TriMesh as ParryMesh;
+
+use crate::files::read_ply;
+use crate::initial_pose::perturb;
+use crate::scanner::{Scan, ScannerParams, Surface, scan};
+use crate::volume::Volume;
+
+/// How a real case is made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RealCaseParams {
+    /// Seed of the scan (viewpoints, noise, outliers, holes, pose) and of the start pose.
+    pub seed: u64,
+    /// Margin of the oversized implant beyond the true one, mm.
+    pub implant_margin_mm: f64,
+    /// Margin of the scanned bone beyond the true implant, mm (the scan's patch lies within it).
+    pub crop_margin_mm: f64,
+    /// Gaussian blur before meshing, mm (the shipped meshes' 0.3 mm).
+    pub blur_mm: f64,
+}
+
+impl Default for RealCaseParams {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            implant_margin_mm: 8.0,
+            crop_margin_mm: 35.0,
+            blur_mm: 0.3,
+        }
+    }
+}
+
+/// A planning case from one SkullFix case.
+#[derive(Debug, Clone)]
+pub struct RealCase {
+    /// The CT model: the complete skull's shipped mesh, CT frame, mm.
+    pub ct: Surface,
+    /// The opened skull on the native grid, cropped about the defect.
+    pub defective: Surface,
+    /// The true implant (the bone that was removed) on the native grid.
+    pub true_implant: Surface,
+    /// The oversized implant to be resized.
+    pub implant: Surface,
+    /// What the scanner sees: the opened skull and the dura.
+    pub scene: Surface,
+    /// The scan of the opened skull and the dura, with its true pose.
+    pub scan: Scan,
+    /// The true defect edge on the outer table, as segments, mm.
+    pub outer_edge: Vec<[Point3<f64>; 2]>,
+    /// The true defect edge on the inner table, as segments, mm.
+    pub inner_edge: Vec<[Point3<f64>; 2]>,
+    /// Centre of the true implant, mm.
+    pub centre: Point3<f64>,
+    /// The mean outward direction of the implant's top (the scanner looks down it).
+    pub outward: Unit<Vector3<f64>>,
+    /// The scan -> CT start pose, 2 degrees and 2 mm off the truth about the centre.
+    pub start: Isometry3<f64>,
+}
+
+/// Closest points on a surface with its smoothed normal there.
+struct Nearest {
+    mesh: ParryMesh,
+    faces: Vec<[u32; 3]>,
+    normals: Vec<Vector3<f64>>,
+}
+
+/// Rounds of neighbour averaging of the vertex normals: a surface net's faces tilt by the voxel
+/// steps; three rounds smooth the normal over about a millimetre and a half.
+const NORMAL_SMOOTHING_ROUNDS: usize = 3;
+
+impl Nearest {
+    fn new(s: &Surface) -> Result<Nearest, String> {
+        let mut normals = vec![Vector3::zeros(); s.vertices.len()];
+        for f in &s.faces {
+            let [a, b, c] = f.map(|i| s.vertices[i as usize]);
+            let n = (b - a).cross(&(c - a));
+            f.iter().for_each(|&i| normals[i as usize] += n);
+        }
+        for _ in 0..NORMAL_SMOOTHING_ROUNDS {
+            let unit: Vec<Vector3<f64>> = normals
+                .iter()
+                .map(|n| n.try_normalize(1e-18).unwrap_or_default())
+                .collect();
+            normals.iter_mut().for_each(|n| *n = Vector3::zeros());
+            for f in &s.faces {
+                let sum: Vector3<f64> = f.iter().map(|&i| unit[i as usize]).sum();
+                f.iter().for_each(|&i| normals[i as usize] += sum);
+            }
+        }
+        let normals = normals
+            .iter()
+            .map(|n| n.try_normalize(1e-18).unwrap_or_default())
+            .collect();
+        let mesh = ParryMesh::new(s.vertices.clone(), s.faces.clone())
+            .map_err(|e| format!("surface for closest points: {e}"))?;
+        Ok(Nearest {
+            mesh,
+            faces: s.faces.clone(),
+            normals,
+        })
+    }
+
+    /// The closest point on the surface to `p`, its distance and the smoothed normal there (the
+    /// mean of its face's vertex normals).
+    fn closest(&self, p: &Point3<f64>) -> (Point3<f64>, f64, Vector3<f64>) {
+        let (projection, (face, _)) = self.mesh.project_local_point_and_get_location(p, false);
+        let normal = self.faces[face as usize]
+            .iter()
+            .map(|&i| self.normals[i as usize])
+            .sum::<Vector3<f64>>()
+            .try_normalize(1e-18)
+            .unwrap_or_default();
+        (projection.point, (projection.point - p).norm(), normal)
+    }
+}
+
+/// Reads `name` in `dir` as a volume.
+fn volume(dir: &Path, name: &str) -> Result<Volume, String> {
+    Volume::read_nrrd(&dir.join(name)).map_err(|e| format!("{}: {e}", dir.join(name).display()))
+}
+
+/// The mask's surface: blurred by `blur_mm`, at level one half.
+fn mesh(mask: &Volume, blur_mm: f64) -> Surface {
+    mask.blurred(blur_mm).isosurface(0.5)
+}
+
+impl RealCase {
+    /// The case `case` (e.g. `"000"`) of the SkullFix files in `dir`:
+    /// `skullfix_{case}_{complete_skull,defective_skull,implant}.nrrd` and
+    /// `skullfix_{case}_complete_skull_1mm.ply`.
+    pub fn skullfix(dir: &Path, case: &str, params: &RealCaseParams) -> Result<RealCase, String> {
+        let implant_volume = volume(dir, &format!("skullfix_{case}_implant.nrrd"))?;
+        let defective_volume = volume(dir, &format!("skullfix_{case}_defective_skull.nrrd"))?;
+        let complete_volume = volume(dir, &format!("skullfix_{case}_complete_skull.nrrd"))?;
+        if implant_volume.sizes != defective_volume.sizes
+            || implant_volume.sizes != complete_volume.sizes
+        {
+            return Err(format!(
+                "SkullFix case {case}: the three volumes are on different grids"
+            ));
+        }
+        let ct_path = dir.join(format!("skullfix_{case}_complete_skull_1mm.ply"));
+        let ct = read_ply(&ct_path).map_err(|e| format!("{}: {e}", ct_path.display()))?;
+
+        let samples: Vec<Point3<f64>> = (0..implant_volume.values.len())
+            .filter(|&i| implant_volume.values[i] > 0.0)
+            .map(|i| implant_volume.position_of(i))
+            .collect();
+        if samples.is_empty() {
+            return Err(format!("SkullFix case {case}: the implant mask is empty"));
+        }
+        let centre = Point3::from(
+            samples.iter().map(|p| p.coords).sum::<Vector3<f64>>() / samples.len() as f64,
+        );
+        let near = |v: &Volume, margin: f64| v.crop_around(&samples, margin);
+        let defective = mesh(
+            &near(&defective_volume, params.crop_margin_mm).largest_component(),
+            params.blur_mm,
+        );
+        let reach = params.implant_margin_mm + 2.0;
+        let true_mask = near(&implant_volume, reach).largest_component();
+        let true_implant = mesh(&true_mask, params.blur_mm);
+        let complete_mask = near(&complete_volume, reach).map(|v| f32::from(v > 0.0));
+        let implant = mesh(
+            &complete_mask
+                .within_distance_of(&true_mask, params.implant_margin_mm)
+                .largest_component(),
+            params.blur_mm,
+        );
+        let complete = Nearest::new(&mesh(&complete_mask, params.blur_mm))?;
+
+        // The scanner looks down the mean normal of the implant's faces on the complete
+        // skull's outer side (those that point away from the head's centre of mass).
+        let head = Point3::from(
+            ct.vertices.iter().map(|p| p.coords).sum::<Vector3<f64>>() / ct.vertices.len() as f64,
+        );
+        let away = (centre - head)
+            .try_normalize(1e-9)
+            .ok_or("the implant sits at the head's centre")?;
+        let face_normal = |f: &[u32; 3]| {
+            let [a, b, c] = f.map(|i| true_implant.vertices[i as usize]);
+            (b - a).cross(&(c - a))
+        };
+        let outward = Unit::try_new(
+            true_implant
+                .faces
+                .iter()
+                .map(face_normal)
+                .filter(|n| n.dot(&away) > 0.0)
+                .sum::<Vector3<f64>>(),
+            1e-9,
+        )
+        .ok_or("the implant has no outer faces")?;
+
+        let bone = Nearest::new(&defective)?;
+        let outer_edge = rim(&true_implant, &complete, &bone, &outward);
+        let inner_edge = rim(&true_implant, &complete, &bone, &-outward);
+        if outer_edge.len() < 3 || inner_edge.len() < 3 {
+            return Err(format!(
+                "SkullFix case {case}: the implant's rims were not found on the complete skull"
+            ));
+        }
+
+        // The opened skull with the dura, the implant's bottom turned up (off the wall).
+        let mut seen = defective.clone();
+        let base = seen.vertices.len() as u32;
+        seen.vertices.extend(true_implant.vertices.iter().copied());
+        for f in &true_implant.faces {
+            let [a, b, c] = f.map(|i| true_implant.vertices[i as usize]);
+            let centroid = Point3::from((a.coords + b.coords + c.coords) / 3.0);
+            let n = face_normal(f).try_normalize(1e-18).unwrap_or_default();
+            if n.dot(&outward) < -0.3 && bone.closest(&centroid).1 > 1.0 {
+                seen.faces.push([f[0] + base, f[2] + base, f[1] + base]);
+            }
+        }
+        let mut case = RealCase {
+            ct,
+            defective,
+            true_implant,
+            implant,
+            scene: seen,
+            scan: Scan {
+                vertices: Vec::new(),
+                faces: Vec::new(),
+                ct_to_scan: Isometry3::identity(),
+            },
+            outer_edge,
+            inner_edge,
+            centre,
+            outward,
+            start: Isometry3::identity(),
+        };
+        (case.scan, case.start) = case.rescan(params.seed)?;
+        Ok(case)
+    }
+
+    /// Another scan of the same opened skull with `seed`, and its start pose.
+    pub fn rescan(&self, seed: u64) -> Result<(Scan, Isometry3<f64>), String> {
+        let scan = scan(
+            &self.scene,
+            &Surface::default(),
+            &self.centre,
+            &self.outward,
+            &ScannerParams {
+                seed,
+                patch_radius_mm: 75.0,
+                hole_clearance_mm: 60.0,
+                ..Default::default()
+            },
+        )
+        .map_err(|e| format!("scanning the real case: {e}"))?;
+        let start = perturb(&scan.ct_to_scan.inverse(), &self.centre, 2.0, 2.0, seed + 6);
+        Ok((scan, start))
+    }
+
+    /// The true scan -> CT pose.
+    pub fn scan_to_ct(&self) -> Isometry3<f64> {
+        self.scan.ct_to_scan.inverse()
+    }
+}
+
+/// The true implant's rim on the side `side` points to (the outer table's for the outward
+/// direction, the inner's for its opposite): the boundary of its faces that lie on the complete
+/// skull (within 0.5 mm, normals within 45 degrees, facing `side`) beside the bone (start within
+/// 1 mm of it), ends put on the complete skull, then moved to the voxel corner ([`sharpen`]).
+fn rim(
+    implant: &Surface,
+    complete: &Nearest,
+    bone: &Nearest,
+    side: &Vector3<f64>,
+) -> Vec<[Point3<f64>; 2]> {
+    let on_surface: Vec<bool> = implant
+        .faces
+        .iter()
+        .map(|f| {
+            let [a, b, c] = f.map(|i| implant.vertices[i as usize]);
+            let Some(n) = (b - a).cross(&(c - a)).try_normalize(1e-18) else {
+                return false;
+            };
+            let centroid = Point3::from((a.coords + b.coords + c.coords) / 3.0);
+            let (_, d, m) = complete.closest(&centroid);
+            n.dot(side) > 0.0 && d < 0.5 && n.dot(&m) > 45f64.to_radians().cos()
+        })
+        .collect();
+    let half_edges: HashSet<(u32, u32)> = implant
+        .faces
+        .iter()
+        .zip(&on_surface)
+        .filter(|&(_, &on)| on)
+        .flat_map(|(f, _)| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
+        .collect();
+    half_edges
+        .iter()
+        .filter(|(a, b)| !half_edges.contains(&(*b, *a)))
+        .filter(|(a, _)| bone.closest(&implant.vertices[*a as usize]).1 < 1.0)
+        .map(|&(a, b)| {
+            let (pa, pb) = (
+                complete.closest(&implant.vertices[a as usize]),
+                complete.closest(&implant.vertices[b as usize]),
+            );
+            let along = pb.0 - pa.0;
+            [
+                sharpen(&pa.0, &pa.2, &along, &implant.vertices, complete),
+                sharpen(&pb.0, &pb.2, &along, &implant.vertices, complete),
+            ]
+        })
+        .collect()
+}
+
+/// The rim point `e` (on a surface of normal `n`, the rim running along `along`) moved to where
+/// the implant's side, fitted across the rim (its vertices 1 to 3 mm beneath the surface, within
+/// 3 mm of `e` and 0.5 mm of the plane normal to the rim, as a straight line of offset against
+/// depth), meets the surface; it stays where the side is not straight across (RMS over 0.1 mm)
+/// or the move would exceed 1 mm. The profile across the rim stays straight where the side
+/// curves along it (a burr hole).
+fn sharpen(
+    e: &Point3<f64>,
+    n: &Vector3<f64>,
+    along: &Vector3<f64>,
+    implant: &[Point3<f64>],
+    surface: &Nearest,
+) -> Point3<f64> {
+    let Some(t) = (along - along.dot(n) * n).try_normalize(1e-9) else {
+        return *e;
+    };
+    let m = n.cross(&t);
+    // (offset across the rim, height above the surface) of the side's vertices in the slab.
+    let profile: Vec<(f64, f64)> = implant
+        .iter()
+        .map(|p| p - e)
+        .filter(|d| d.norm() < 3.0 && d.dot(&t).abs() <= 0.5 && (-3.0..=-1.0).contains(&d.dot(n)))
+        .map(|d| (d.dot(&m), d.dot(n)))
+        .collect();
+    if profile.len() < 6 {
+        return *e;
+    }
+    let k = profile.len() as f64;
+    let (mu, mh) = profile
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (u, h)| (a + u / k, b + h / k));
+    let shh: f64 = profile.iter().map(|(_, h)| (h - mh).powi(2)).sum();
+    let suh: f64 = profile.iter().map(|(u, h)| (u - mu) * (h - mh)).sum();
+    if shh < 1e-9 {
+        return *e;
+    }
+    let slope = suh / shh;
+    let rms = (profile
+        .iter()
+        .map(|(u, h)| (u - mu - slope * (h - mh)).powi(2))
+        .sum::<f64>()
+        / k)
+        .sqrt();
+    let at_surface = mu - slope * mh;
+    if rms > 0.1 || at_surface.abs() > 1.0 {
+        return *e;
+    }
+    surface.closest(&(e + at_surface * m)).0
+}
