@@ -3,9 +3,9 @@
 //!
 //! Each trajectory sample is the cutter's tip and axis (from the tip toward the spindle). Where the
 //! axis line crosses a face (exact ray cast on the face's triangles) the cutter's cross-section is
-//! an ellipse, and the kept part's edge there is the point of it on the kept side, perpendicular to
-//! the path: at distance `r / |n × a|` from the crossing along the face's in-surface normal `n` of
-//! the path (`a` the axis). Points inside any other sample's cylinder (an inner corner, where the
+//! an ellipse, and the kept part's edge there is the point of it on the kept side where its
+//! boundary runs along the path (the swept envelope; straight across from the crossing, at
+//! `r / |n × a|`, only when the axis does not lean both toward the part and along the path). Points inside any other sample's cylinder (an inner corner, where the
 //! envelope folds) are removed. The kept side is the one toward the path's centroid (a closed cut
 //! around the part).
 
@@ -116,9 +116,9 @@ pub fn edge(face: &Face, trajectory: &[CutterPose], radius_mm: f64) -> Vec<Point
         if inward.dot(&(centroid - c)) < 0.0 {
             inward = -inward;
         }
-        let a = trajectory[i].axis;
-        let spread = inward.cross(&a).norm().max(1e-6);
-        candidates.push(c + inward * (radius_mm / spread));
+        if let Some(p) = envelope_point(&c, &t, &inward, &trajectory[i].axis, radius_mm) {
+            candidates.push(p);
+        }
     }
     // Remove what another position's cylinder cut away (inner corners).
     let inside_a_cutter = |p: &Point3<f64>| {
@@ -132,6 +132,28 @@ pub fn edge(face: &Face, trajectory: &[CutterPose], radius_mm: f64) -> Vec<Point
         .into_iter()
         .filter(|p| !inside_a_cutter(p))
         .collect()
+}
+
+/// The point of the cutter's cross-section with the face (the ellipse where the cylinder of
+/// `radius_mm` about the axis `a` through `c` meets the face's tangent plane, spanned by the path
+/// direction `t` and the in-face normal `inward`) where its boundary runs along the path, on the
+/// `inward` side: the swept cutter's envelope there. In the plane's coordinates `y` the ellipse
+/// is `yᵀ G y = r²` with `G_ij = (P e_i)·(P e_j)`, `P = I - a aᵀ`; its normal `G y` is across the
+/// path where `y ∝ G⁻¹ inward`. When the axis leans both toward the part and along the path the
+/// ellipse is turned, and this point is not straight across from `c`.
+fn envelope_point(
+    c: &Point3<f64>,
+    t: &Vector3<f64>,
+    inward: &Vector3<f64>,
+    a: &Vector3<f64>,
+    radius_mm: f64,
+) -> Option<Point3<f64>> {
+    let project = |e: &Vector3<f64>| e - a * a.dot(e);
+    let (pi, pt) = (project(inward), project(t));
+    let g = nalgebra::Matrix2::new(pi.dot(&pi), pi.dot(&pt), pt.dot(&pi), pt.dot(&pt));
+    let d = g.try_inverse()? * nalgebra::Vector2::new(1.0, 0.0);
+    let scale = radius_mm / d.x.max(1e-12).sqrt();
+    Some(c + scale * (d.x * inward + d.y * t))
 }
 
 #[cfg(test)]
@@ -204,6 +226,53 @@ mod tests {
                     "radius {r} expected {expected}"
                 );
             }
+        }
+    }
+
+    /// Regression (real SkullFix plan: the cut simulator read 0.1 mm more gap than the plan):
+    /// an axis that leans toward the part and along the path turns the ellipse; the envelope of a
+    /// straight pass is then where the ellipse reaches farthest across the path, found here by
+    /// walking round the cylinder's circle to the plane.
+    #[test]
+    fn a_cutter_leaning_along_the_path_leaves_its_widest_reach_across_it() {
+        let (v, f) = slab();
+        let top = Face::of(&v, &f, &Vector3::z()).unwrap();
+        let axis = Vector3::new(0.5, 0.4, 1.0).normalize();
+        let r = 1.5;
+        let mut path: Vec<CutterPose> = (0..=600)
+            .map(|i| CutterPose {
+                tip: Point3::new(-30.0 + 0.1 * i as f64, 10.0, -0.5),
+                axis,
+            })
+            .collect();
+        path.extend((0..=600).map(|i| CutterPose {
+            tip: Point3::new(30.0 - 0.1 * i as f64, 30.0, -0.5),
+            axis: Vector3::z(),
+        }));
+        // The cylinder's circle about the tip, each point carried along the axis to the top face.
+        let b1 = axis.cross(&Vector3::x()).normalize();
+        let b2 = axis.cross(&b1);
+        let tip = Point3::new(0.0, 10.0, -0.5);
+        let widest = (0..100_000)
+            .map(|k| {
+                let th = std::f64::consts::TAU * k as f64 / 100_000.0;
+                let q = tip + r * (th.cos() * b1 + th.sin() * b2);
+                let on_top = q + axis * ((3.0 - q.z) / axis.z);
+                on_top.y
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        let e = edge(&top, &path, r);
+        let on_first: Vec<&Point3<f64>> = e
+            .iter()
+            .filter(|p| p.y < 20.0 && p.x.abs() < 25.0)
+            .collect();
+        assert!(on_first.len() > 400);
+        for p in on_first {
+            assert!(
+                (p.y - widest).abs() < 1e-6,
+                "edge at y = {}, widest reach {widest}",
+                p.y
+            );
         }
     }
 

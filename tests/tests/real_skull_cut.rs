@@ -1,0 +1,122 @@
+//! The whole geometry chain on real anatomy (SkullFix case 000, `kerf_sim::real_case`): the host
+//! plans the resizing of an oversized implant cut from the complete skull 8 mm beyond the true
+//! one (registration, contour, curve, projection, toolpath), the cut simulator sweeps the planned
+//! cutter through that implant, and the gap simulator measures the resized implant's edges against
+//! the true implant's rims on the outer and inner tables.
+
+use std::path::PathBuf;
+
+use kerf_host::frames::{Ct, Rigid, Scan};
+use kerf_host::mesh::TriMesh;
+use kerf_host::mesh::hygiene::keep_largest_components;
+use kerf_host::plan::{PlanInputs, plan};
+use kerf_host::toolpath::path::{BevelRule, PathParams};
+use kerf_protocol::link::toolpath::PointFlags;
+use kerf_sim::cut::{CutterPose, Face, edge};
+use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
+use kerf_sim::real_case::{RealCase, RealCaseParams};
+use nalgebra::{Point3, Vector3};
+
+/// The measured top and bottom gaps of the cut planned with `bevel`, and the planner's own
+/// predictions of their means.
+fn cut(case: &RealCase, bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)) {
+    let ct = keep_largest_components(
+        &TriMesh::new(case.ct.vertices.clone(), case.ct.faces.clone()),
+        1,
+    );
+    let implant = TriMesh::new(case.implant.vertices.clone(), case.implant.faces.clone());
+    let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
+    // Through the whole bone (SkullFix 000 is up to about 9 mm thick at the defect).
+    let params = PathParams {
+        depth_mm: 10.0,
+        bevel,
+        ..Default::default()
+    };
+    let inputs = PlanInputs {
+        ct: &ct,
+        scan: &scan,
+        implant: &implant,
+        initial: Rigid::<Scan, Ct>::from_isometry(case.start),
+        implant_to_base: Rigid::identity(),
+    };
+    let p = plan(&inputs, &params).unwrap_or_else(|e| panic!("{e}"));
+    let predicted = (
+        p.report.gap_top.expect("predicted top").mean_mm,
+        p.report.gap_bottom.expect("predicted bottom").mean_mm,
+    );
+    // The contour loops of the passes (the leads are in the waste).
+    let poses: Vec<CutterPose> = p
+        .points
+        .iter()
+        .filter(|q| q.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
+        .map(|q| CutterPose {
+            tip: Point3::from(q.position_mm),
+            axis: Vector3::from(q.axis),
+        })
+        .collect();
+    let (v, f) = (&case.implant.vertices, &case.implant.faces);
+    let top = edge(
+        &Face::of(v, f, &case.outward).expect("top face"),
+        &poses,
+        params.cutter_radius_mm,
+    );
+    let bottom = edge(
+        &Face::of(v, f, &-case.outward.into_inner()).expect("bottom face"),
+        &poses,
+        params.cutter_radius_mm,
+    );
+    let truth = |segments: &[[Point3<f64>; 2]]| -> Vec<Point3<f64>> {
+        segments.iter().map(|[a, _]| *a).collect()
+    };
+    (
+        summarize(&signed_gaps(&truth(&case.outer_edge), &top)).expect("top gap"),
+        summarize(&signed_gaps(&truth(&case.inner_edge), &bottom)).expect("bottom gap"),
+        predicted,
+    )
+}
+
+#[test]
+fn the_simulated_cut_of_a_planned_real_skull_implant_fits_its_defect() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/skulls");
+    let case = RealCase::skullfix(&dir, "000", &RealCaseParams::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let (top, bottom, predicted) = cut(&case, BevelRule::Fixed);
+    let (top_w, bottom_w, predicted_w) = cut(&case, BevelRule::FollowWall);
+    for (name, s, p) in [
+        ("top, fixed bevel", top, predicted.0),
+        ("bottom, fixed bevel", bottom, predicted.1),
+        ("top, wall bevel", top_w, predicted_w.0),
+        ("bottom, wall bevel", bottom_w, predicted_w.1),
+    ] {
+        println!(
+            "SkullFix 000 {name}: mean {:.3} mm, max {:.3} mm, rms {:.3} mm, under 1 mm {:.1} %, too large at {:.1} % (worst {:.3} mm); planner predicted mean {p:.3} mm",
+            s.mean_mm,
+            s.max_mm,
+            s.rms_mm,
+            100.0 * s.under_1mm,
+            100.0 * s.too_large,
+            s.worst_interference_mm
+        );
+    }
+    // Measured: top 0.19 mm mean, 0.81 mm max with either bevel (the planner predicts 0.09 mm
+    // against its own contour; the rest is the contour's error against the truth and the 1 mm CT
+    // mesh's height off the bone); bottom 3.4 mm mean with the fixed 20 degrees (this defect's
+    // walls lean up to 55 degrees, many of them undercut), 0.66 mm with the wall bevel, predicted
+    // 0.63 mm. The bottom's worst points (7.4 mm) are where the wall was not seen and the wall
+    // bevel falls back to the fixed rule.
+    for s in [top, top_w] {
+        assert!(s.mean_mm < 0.25 && s.max_mm < 0.9, "{s:?}");
+        assert_eq!(s.too_large, 0.0, "the implant must fit: {s:?}");
+    }
+    assert!(bottom_w.mean_mm < 0.8, "{bottom_w:?}");
+    assert!(
+        bottom_w.mean_mm < bottom.mean_mm / 3.0,
+        "the wall bevel fits the bottom better: {bottom_w:?} vs {bottom:?}"
+    );
+    assert!(
+        (predicted_w.1 - bottom_w.mean_mm).abs() < 0.1,
+        "the planner predicts the wall bevel's bottom gap: {} vs {}",
+        predicted_w.1,
+        bottom_w.mean_mm
+    );
+}
