@@ -4,16 +4,13 @@
 //! implant's edges against the phantom's true defect edges (top: the outer table's rim; bottom:
 //! the inner table's).
 
-use kerf_host::frames::{Ct, Rigid, Scan};
+mod support;
+
 use kerf_host::mesh::TriMesh;
-use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
-use kerf_protocol::link::toolpath::PointFlags;
-use kerf_sim::cut::CutterPose;
 use kerf_sim::gap::GapSummary;
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::specimen::Specimen;
-use nalgebra::{Point3, Vector3};
 
 /// The simulators' top and bottom gaps, and the planner's own predictions of their means.
 fn measured(bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)) {
@@ -26,28 +23,11 @@ fn measured(bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)) {
         bevel,
         ..Default::default()
     };
-    let inputs = PlanInputs {
-        ct: &ct,
-        scan: &scan,
-        implant: &implant,
-        initial: Rigid::<Scan, Ct>::from_isometry(case.start),
-        implant_to_base: Rigid::identity(),
-    };
-    let p = plan(&inputs, &params).unwrap_or_else(|e| panic!("{e}"));
+    let (p, loop_poses) = support::planned_cut(&ct, &scan, &implant, case.start, &params);
     let predicted = (
         p.report.gap_top.expect("predicted top").mean_mm,
         p.report.gap_bottom.expect("predicted bottom").mean_mm,
     );
-    // The contour loop of the last pass (leads are in the waste).
-    let loop_poses: Vec<CutterPose> = p
-        .points
-        .iter()
-        .filter(|q| q.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
-        .map(|q| CutterPose {
-            tip: Point3::from(q.position_mm),
-            axis: Vector3::from(q.axis),
-        })
-        .collect();
     let (top, bottom) = case
         .measure_cut(&loop_poses, params.cutter_radius_mm)
         .unwrap();

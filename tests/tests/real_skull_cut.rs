@@ -4,18 +4,17 @@
 //! cutter through that implant, and the gap simulator measures the resized implant's edges against
 //! the true implant's rims on the outer and inner tables.
 
+mod support;
+
 use std::path::PathBuf;
 
-use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::hygiene::keep_largest_components;
-use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
-use kerf_protocol::link::toolpath::PointFlags;
-use kerf_sim::cut::{CutterPose, Face, edge};
+use kerf_sim::cut::{Face, edge};
 use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
 use kerf_sim::real_case::{RealCase, RealCaseParams};
-use nalgebra::{Point3, Vector3};
+use nalgebra::Point3;
 
 /// The measured top and bottom gaps of the cut planned with `bevel`, and the planner's own
 /// predictions of their means.
@@ -32,28 +31,11 @@ fn cut(case: &RealCase, bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)
         bevel,
         ..Default::default()
     };
-    let inputs = PlanInputs {
-        ct: &ct,
-        scan: &scan,
-        implant: &implant,
-        initial: Rigid::<Scan, Ct>::from_isometry(case.start),
-        implant_to_base: Rigid::identity(),
-    };
-    let p = plan(&inputs, &params).unwrap_or_else(|e| panic!("{e}"));
+    let (p, poses) = support::planned_cut(&ct, &scan, &implant, case.start, &params);
     let predicted = (
         p.report.gap_top.expect("predicted top").mean_mm,
         p.report.gap_bottom.expect("predicted bottom").mean_mm,
     );
-    // The contour loops of the passes (the leads are in the waste).
-    let poses: Vec<CutterPose> = p
-        .points
-        .iter()
-        .filter(|q| q.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
-        .map(|q| CutterPose {
-            tip: Point3::from(q.position_mm),
-            axis: Vector3::from(q.axis),
-        })
-        .collect();
     let (v, f) = (&case.implant.vertices, &case.implant.faces);
     let top = edge(
         &Face::of(v, f, &case.outward).expect("top face"),

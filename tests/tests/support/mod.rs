@@ -1,0 +1,38 @@
+//! Shared by the geometry tests: a planned cut as the cut simulator takes it.
+
+use kerf_host::frames::{Ct, Rigid, Scan};
+use kerf_host::mesh::TriMesh;
+use kerf_host::plan::{Plan, PlanInputs, plan};
+use kerf_host::toolpath::path::PathParams;
+use kerf_protocol::link::toolpath::PointFlags;
+use kerf_sim::cut::CutterPose;
+use nalgebra::{Isometry3, Point3, Vector3};
+
+/// Plans the case (the implant frame is the robot base) and returns the plan with the cutter
+/// poses of its contour loops (the leads are in the waste).
+pub fn planned_cut(
+    ct: &TriMesh,
+    scan: &TriMesh,
+    implant: &TriMesh,
+    start: Isometry3<f64>,
+    params: &PathParams,
+) -> (Plan, Vec<CutterPose>) {
+    let inputs = PlanInputs {
+        ct,
+        scan,
+        implant,
+        initial: Rigid::<Scan, Ct>::from_isometry(start),
+        implant_to_base: Rigid::identity(),
+    };
+    let p = plan(&inputs, params).unwrap_or_else(|e| panic!("{e}"));
+    let poses = p
+        .points
+        .iter()
+        .filter(|q| q.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
+        .map(|q| CutterPose {
+            tip: Point3::from(q.position_mm),
+            axis: Vector3::from(q.axis),
+        })
+        .collect();
+    (p, poses)
+}
