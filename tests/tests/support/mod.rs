@@ -4,12 +4,11 @@ use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
 use kerf_host::plan::{Plan, PlanInputs, plan};
 use kerf_host::toolpath::path::PathParams;
-use kerf_protocol::link::toolpath::PointFlags;
 use kerf_sim::cut::CutterPose;
 use nalgebra::{Isometry3, Point3, Vector3};
 
-/// Plans the case (the implant frame is the robot base) and returns the plan with the cutter
-/// poses of its contour loops (the leads are in the waste).
+/// Plans the case (the implant frame is the robot base) and returns the plan with its cutter
+/// poses, leads and all (the cut simulator sweeps whatever the robot would).
 pub fn planned_cut(
     ct: &TriMesh,
     scan: &TriMesh,
@@ -28,7 +27,6 @@ pub fn planned_cut(
     let poses = p
         .points
         .iter()
-        .filter(|q| q.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
         .map(|q| CutterPose {
             tip: Point3::from(q.position_mm),
             axis: Vector3::from(q.axis),
