@@ -80,17 +80,18 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
             s.worst_interference_mm
         );
     }
-    // Measured (a known limitation on this case, see the README): top 0.21 mm mean, 95 % under
-    // 1 mm, with either bevel; the worst points are at the two burr-hole necks, where the bone's
-    // cusp is sharper than the 1 mm cutter (0.8 mm too large, the cutter's fillet) and the offset
-    // path folds (up to 2 mm cut away). Bottom: 3.4 mm mean with the fixed 20 degrees (the walls
-    // lean up to 55 degrees, many of them undercut), 0.65 mm with the wall bevel (predicted
-    // 0.63 mm), too large by up to 4.4 mm where an undercut wall widens the hole toward the
-    // dura: an implant that fills it could not be put in from above.
+    // Measured (limits of the planner on this case, see the README): top 0.14 mm mean, 0.82 mm
+    // max, all under 1 mm, with either bevel; too large at about half the edge (the plan aims at
+    // the contour with no clearance), worst 0.82 mm at the two burr-hole necks, where the bone's
+    // cusp is sharper than the 1 mm cutter can follow (its fillet stays on the implant). Bottom:
+    // 3.5 mm mean with the fixed 20 degrees (the walls lean up to 55 degrees, many of them
+    // undercut), 0.60 mm with the wall bevel (predicted 0.63 mm), too large by up to 4.4 mm where
+    // an undercut wall widens the hole toward the dura: an implant that fills it could not be put
+    // in from above.
     for s in [top, top_w] {
-        assert!(s.mean_mm < 0.25 && s.under_1mm > 0.9, "{s:?}");
+        assert!(s.mean_mm < 0.2 && s.max_mm < 1.0, "{s:?}");
     }
-    assert!(bottom_w.mean_mm < 0.8, "{bottom_w:?}");
+    assert!(bottom_w.mean_mm < 0.7, "{bottom_w:?}");
     assert!(
         bottom_w.mean_mm < bottom.mean_mm / 3.0,
         "the wall bevel fits the bottom better: {bottom_w:?} vs {bottom:?}"

@@ -11,7 +11,9 @@
 //!   2 mm of the path so the robot turns smoothly;
 //! - the cut surface is the line through `P` along `V`; the cutter axis runs parallel to it at the
 //!   cutter radius, on the waste side: offset `r w` with `w = ±(τ × V)` normalized and pointing
-//!   away from the kept part, so the cutter's flank passes through the contour;
+//!   out of the loop (along its outward normal in the plane, from its winding; not away from `c`,
+//!   which points into the part along the inner side of a hook), so the cutter's flank passes
+//!   through the contour;
 //! - pass `k` of `n` puts the tip `depth · k / n` below the top surface measured along `m` (the last
 //!   pass adds the through-cut allowance), moving along the offset axis.
 //!
@@ -161,12 +163,31 @@ pub fn generate(
     let beta = params.bevel_deg.to_radians();
     let r = params.cutter_radius_mm;
     let n_o = frame.normal.normalize();
+    // The seed's bevel leans along the direction out of the centre.
+    let radial = |i: usize| {
+        let r = contour[i].point - frame.centre;
+        (r - r.dot(&n_o) * n_o).normalize()
+    };
+    // The waste side is the loop's in-plane outward normal, from its tangent and its winding
+    // about the plane's normal: the direction out of the centre points into the part along the
+    // inner side of a hook (an outline that is not star-shaped), which put the cutter there.
+    let winding: f64 = (0..n)
+        .map(|i| {
+            let (a, b) = (
+                contour[i].point - frame.centre,
+                contour[(i + 1) % n].point - frame.centre,
+            );
+            a.cross(&b).dot(&n_o)
+        })
+        .sum::<f64>()
+        .signum();
     let outward = |i: usize| {
-        let radial = contour[i].point - frame.centre;
-        (radial - radial.dot(&n_o) * n_o).normalize()
+        let tangent = contour[(i + 1) % n].point - contour[(i + n - 1) % n].point;
+        let normal = winding * tangent.cross(&n_o);
+        (normal - normal.dot(&n_o) * n_o).normalize()
     };
     let fixed: Vec<Vector3<f64>> = (0..n)
-        .map(|i| (beta.cos() * n_o + beta.sin() * outward(i)).normalize())
+        .map(|i| (beta.cos() * n_o + beta.sin() * radial(i)).normalize())
         .collect();
     let axes = match params.bevel {
         BevelRule::Fixed => fixed,
@@ -400,6 +421,64 @@ mod tests {
         ContourFrame {
             centre: Point3::origin(),
             normal: Vector3::z(),
+        }
+    }
+
+    /// Whether `p` lies inside the closed outline `poly` in the plane z = 0.
+    fn inside(p: &Point3<f64>, poly: &[Point3<f64>]) -> bool {
+        let mut inside = false;
+        for i in 0..poly.len() {
+            let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+            if (a.y > p.y) != (b.y > p.y) && p.x < a.x + (p.y - a.y) * (b.x - a.x) / (b.y - a.y) {
+                inside = !inside;
+            }
+        }
+        inside
+    }
+
+    /// Regression (the cut simulator on the hooked phantom: 2 mm cut away along each hook's inner
+    /// side): the waste side came from the direction out of the contour's centre, which points
+    /// into the part along the inner side of a hook. A C-shaped outline (its centre outside the
+    /// part) must have every cutter axis outside it.
+    #[test]
+    fn on_an_outline_that_is_not_star_shaped_the_cutter_stays_in_the_waste() {
+        let arc = |rad: f64, from: f64, to: f64, count: usize| -> Vec<SurfacePoint> {
+            (0..count)
+                .map(|i| {
+                    let t = (from + (to - from) * i as f64 / count as f64).to_radians();
+                    SurfacePoint {
+                        point: Point3::new(rad * t.cos(), rad * t.sin(), 0.0),
+                        normal: Vector3::z(),
+                    }
+                })
+                .collect()
+        };
+        let mut outline = arc(20.0, 0.0, 300.0, 600);
+        outline.extend(arc(10.0, 300.0, 0.0, 300));
+        let centroid =
+            outline.iter().map(|s| s.point.coords).sum::<Vector3<f64>>() / outline.len() as f64;
+        let c_frame = ContourFrame {
+            centre: Point3::from(centroid),
+            normal: Vector3::z(),
+        };
+        let params = PathParams {
+            bevel_deg: 0.0,
+            ..Default::default()
+        };
+        let path = generate(&outline, &c_frame, &params, &[]).expect("a valid path");
+        let polygon: Vec<Point3<f64>> = outline.iter().map(|s| s.point).collect();
+        let cutting: Vec<&ToolpathPoint> = path
+            .points
+            .iter()
+            .filter(|p| p.flags.0 == PointFlags::CUTTING)
+            .collect();
+        assert!(!cutting.is_empty());
+        for p in cutting {
+            let tip = Point3::new(p.position_mm[0], p.position_mm[1], 0.0);
+            assert!(
+                !inside(&tip, &polygon),
+                "the cutter at {tip:?} is inside the part"
+            );
         }
     }
 
