@@ -6,8 +6,9 @@
 use std::io::{self, Write};
 use std::path::Path;
 
-use nalgebra::{Isometry3, Point3};
+use nalgebra::{Isometry3, Point3, Vector3};
 
+use crate::cut::CutterPose;
 use crate::scanner::Surface;
 use serde::Serialize;
 
@@ -136,6 +137,100 @@ pub fn read_ply(path: &Path) -> io::Result<Surface> {
         vertices: points,
         faces: triangles,
     })
+}
+
+/// Reads the cutter positions of a robot log (`kerf-sim robot --log`): the TCP position
+/// (`x_mm,y_mm,z_mm`) and its z axis (`zx,zy,zz`, out of the tool), found by the header's names;
+/// the cutter's axis points back up the tool.
+pub fn read_trajectory(path: &Path) -> io::Result<Vec<CutterPose>> {
+    let text = std::fs::read_to_string(path)?;
+    let bad = |line: usize, why: &str| {
+        io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("{}:{line}: {why}", path.display()),
+        )
+    };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| bad(1, "empty file"))?
+        .split(',')
+        .collect();
+    let column = |name: &str| {
+        header.iter().position(|h| h.trim() == name).ok_or_else(|| {
+            bad(
+                1,
+                &format!("no `{name}` column (is this a kerf-sim robot log?)"),
+            )
+        })
+    };
+    let columns = ["x_mm", "y_mm", "z_mm", "zx", "zy", "zz"]
+        .map(column)
+        .into_iter()
+        .collect::<io::Result<Vec<usize>>>()?;
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(k, line)| {
+            let fields: Vec<&str> = line.split(',').collect();
+            let v = columns
+                .iter()
+                .map(|&c| {
+                    fields
+                        .get(c)
+                        .and_then(|f| f.trim().parse::<f64>().ok())
+                        .filter(|x| x.is_finite())
+                        .ok_or_else(|| bad(k + 2, "a position or axis is missing or not a number"))
+                })
+                .collect::<io::Result<Vec<f64>>>()?;
+            let axis = -Vector3::new(v[3], v[4], v[5])
+                .try_normalize(1e-9)
+                .ok_or_else(|| bad(k + 2, "the tool axis is zero"))?;
+            Ok(CutterPose {
+                tip: Point3::new(v[0], v[1], v[2]),
+                axis,
+            })
+        })
+        .collect()
+}
+
+/// Writes points as CSV (`x_mm,y_mm,z_mm`, one per line).
+pub fn write_points_csv(path: &Path, points: &[Point3<f64>]) -> io::Result<()> {
+    let mut out = io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(out, "x_mm,y_mm,z_mm")?;
+    for p in points {
+        writeln!(out, "{:.6},{:.6},{:.6}", p.x, p.y, p.z)?;
+    }
+    out.flush()
+}
+
+/// Reads points written by [`write_points_csv`].
+pub fn read_points_csv(path: &Path) -> io::Result<Vec<Point3<f64>>> {
+    let text = std::fs::read_to_string(path)?;
+    text.lines()
+        .enumerate()
+        .skip(1)
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(k, line)| {
+            let v: Vec<f64> = line
+                .split(',')
+                .map(|f| f.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| {
+                    io::Error::new(
+                        io::ErrorKind::InvalidData,
+                        format!("{}:{}: not three numbers", path.display(), k + 1),
+                    )
+                })?;
+            match v.as_slice() {
+                [x, y, z] => Ok(Point3::new(*x, *y, *z)),
+                _ => Err(io::Error::new(
+                    io::ErrorKind::InvalidData,
+                    format!("{}:{}: not three numbers", path.display(), k + 1),
+                )),
+            }
+        })
+        .collect()
 }
 
 /// A rigid transform as a row-major 4x4 matrix.

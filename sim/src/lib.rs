@@ -4,6 +4,7 @@
 //! - [`phantom`]: parametric skull phantoms with a crease-edged defect and exact scans of them;
 //! - [`scanner`]: the handheld scanner on any mesh (viewpoints, occlusion, noise, outliers, holes);
 //! - [`initial_pose`]: the error a landmark-based initial pose leaves;
+//! - [`error_model`]: the cell's error models (repeatability, TCP, touches, scanner noise);
 //! - [`specimen`]: a whole planning case (CT, defect scan, implant, start pose);
 //! - [`real_case`]: the same from a real CT's voxel masks (SkullFix), with its true edges;
 //! - [`robot`]: the robot controller (its own iiwa kinematics, FRI over UDP, fault injection);
@@ -16,6 +17,7 @@
 
 pub mod cart;
 pub mod cut;
+pub mod error_model;
 pub mod files;
 pub mod gap;
 pub mod initial_pose;

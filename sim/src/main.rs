@@ -22,8 +22,9 @@ struct Cli {
 enum Command {
     /// Print the kerf-link protocol this build speaks (version and schema hash).
     Protocol,
-    /// Write a phantom specimen: ct.ply (intact skull), defective.ply, implant.ply, scan.ply (the
-    /// open defect, scan frame), truth.json (true scan pose, defect edges) and landmarks.json.
+    /// Write a specimen: ct.ply (intact skull), defective.ply, implant.ply (oversized),
+    /// scan.ply (the open defect, scan frame), truth.json (true scan pose, defect edges) and
+    /// landmarks.json; a phantom, or with --skullfix a real CT case.
     Specimen {
         /// Seed of every random draw (the same seed gives the same bytes).
         #[arg(long, default_value_t = 1)]
@@ -31,9 +32,59 @@ enum Command {
         /// Defect outline: irregular, round, oval, peanut, hooked, near-rim.
         #[arg(long, default_value = "irregular")]
         shape: String,
+        /// Make the case from the SkullFix files in this directory instead (the NRRD masks and
+        /// the complete skull's 1 mm mesh).
+        #[arg(long)]
+        skullfix: Option<PathBuf>,
+        /// The SkullFix case number.
+        #[arg(long, default_value = "000")]
+        case: String,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Sweep the cutter along a recorded trajectory (the robot's CSV log) through the implant and
+    /// write the resized implant's edges at its top and bottom faces.
+    Cut {
+        /// The implant mesh (PLY), implant frame.
+        #[arg(long)]
+        implant: PathBuf,
+        /// The robot's log (`kerf-sim robot --log`): TCP position and z axis per period, base frame.
+        #[arg(long)]
+        trajectory: PathBuf,
+        /// Cutter radius, mm.
+        #[arg(long)]
+        cutter_radius: f64,
+        /// The implant's pose in the robot base (JSON: a row-major 4x4 `implant_to_base`);
+        /// identity when absent.
+        #[arg(long)]
+        implant_pose: Option<PathBuf>,
+        /// Output directory (top_edge.csv, bottom_edge.csv, cut.json).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Serve the cart's I/O and spindle drive on Modbus TCP (register map: `kerf_sim::cart`).
+    Cart {
+        /// Address to serve on.
+        #[arg(long, default_value = "127.0.0.1:5020")]
+        bind: SocketAddr,
+        /// Serve for this long, s.
+        #[arg(long, default_value_t = 60.0)]
+        duration_s: f64,
+        #[command(flatten)]
+        faults: cli::cart::CartFaults,
+    },
+    /// Measure the gap between a cut (from `kerf-sim cut`) and the true defect edges.
+    Gap {
+        /// The specimen's truth.json.
+        #[arg(long)]
+        truth: PathBuf,
+        /// The directory `kerf-sim cut` wrote.
+        #[arg(long)]
+        cut: PathBuf,
+        /// Print the summary as JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// Play the Sunrise controller of an LBR iiwa 7 R800 over FRI on UDP.
     Robot {
@@ -91,15 +142,54 @@ enum Command {
     },
 }
 
+/// The `--duration-s` value as a duration, refused unless a positive number of seconds.
+fn seconds(value: f64) -> Result<Duration, String> {
+    if value.is_finite() && value > 0.0 {
+        Ok(Duration::from_secs_f64(value))
+    } else {
+        Err(format!(
+            "--duration-s {value}: a positive number of seconds"
+        ))
+    }
+}
+
 fn main() -> ExitCode {
     let outcome = match Cli::parse().command {
         Command::Protocol => {
             println!("{}", kerf_protocol::link::ProtocolInfo);
             Ok(())
         }
-        Command::Specimen { seed, shape, out } => cli::specimen::shape(&shape)
-            .and_then(|s| cli::specimen::run(seed, s, &out))
-            .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
+        Command::Specimen {
+            seed,
+            shape,
+            skullfix,
+            case,
+            out,
+        } => match skullfix {
+            Some(dir) => cli::specimen::run_skullfix(&dir, &case, seed, &out),
+            None => cli::specimen::shape(&shape).and_then(|s| cli::specimen::run(seed, s, &out)),
+        }
+        .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
+        Command::Cut {
+            implant,
+            trajectory,
+            cutter_radius,
+            implant_pose,
+            out,
+        } => cli::cut::run(
+            &implant,
+            &trajectory,
+            cutter_radius,
+            implant_pose.as_deref(),
+            &out,
+        )
+        .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
+        Command::Gap { truth, cut, json } => cli::gap::run(&truth, &cut, json),
+        Command::Cart {
+            bind,
+            duration_s,
+            faults,
+        } => seconds(duration_s).and_then(|d| cli::cart::run(bind, faults, d)),
         Command::Robot {
             bind,
             client,
@@ -121,11 +211,7 @@ fn main() -> ExitCode {
         } => (|| {
             let version = cli::robot::version(&fri)?;
             let level = cli::robot::stop_level(safety_stop_level)?;
-            if !(duration_s.is_finite() && duration_s > 0.0) {
-                return Err(format!(
-                    "--duration-s {duration_s}: a positive number of seconds"
-                ));
-            }
+            let duration = seconds(duration_s)?;
             let faults = Faults {
                 seed,
                 loss_to_client: loss_out,
@@ -144,7 +230,7 @@ fn main() -> ExitCode {
                 period_ms,
                 tool_length_mm,
                 faults,
-                Duration::from_secs_f64(duration_s),
+                duration,
             )?;
             if let Some(path) = log {
                 cli::robot::write_log(&path, &rows)

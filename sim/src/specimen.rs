@@ -5,6 +5,7 @@
 use nalgebra::{Isometry3, Point3};
 
 use crate::cut::{BadFace, CutterPose, Face, edge};
+use crate::error_model::ErrorModel;
 use crate::gap::{GapSummary, signed_gaps, summarize};
 use crate::initial_pose::perturb;
 use crate::phantom::{DefectShape, Phantom, PhantomParams, ScanParams};
@@ -32,8 +33,26 @@ pub struct Specimen {
 }
 
 impl Specimen {
-    /// The case of `seed` and `shape` with meshes at `edge_mm` and a scan at `scan_spacing_mm`.
+    /// The case of `seed` and `shape` with meshes at `edge_mm` and a scan at `scan_spacing_mm`,
+    /// with the default scanner noise.
     pub fn new(seed: u64, shape: DefectShape, edge_mm: f64, scan_spacing_mm: f64) -> Specimen {
+        Self::with_errors(
+            seed,
+            shape,
+            edge_mm,
+            scan_spacing_mm,
+            &ErrorModel::default(),
+        )
+    }
+
+    /// The same with the scanner noise of `errors`.
+    pub fn with_errors(
+        seed: u64,
+        shape: DefectShape,
+        edge_mm: f64,
+        scan_spacing_mm: f64,
+        errors: &ErrorModel,
+    ) -> Specimen {
         let params = PhantomParams {
             seed,
             shape,
@@ -46,6 +65,7 @@ impl Specimen {
             intact.implant_slab(params.defect_radius_mm * IMPLANT_SCALE + IMPLANT_MARGIN_MM);
         let scan = defective.defect_scan(&ScanParams {
             spacing_mm: scan_spacing_mm,
+            noise_mm: errors.scan_noise_mm,
             ..Default::default()
         });
         let start = perturb(

@@ -7,7 +7,8 @@
 //! fiducial touches with 0.1 mm touch error (`kerf_host::calibration::fiducials::localize`); the
 //! tool tip carries a constant 0.1 mm TCP calibration error; the robot reaches each point with
 //! ±0.1 mm repeatability (3 sigma, Gaussian); the cut simulator sweeps the cutter and the gap
-//! simulator measures the top edge against the true defect edge.
+//! simulator measures the top edge against the true defect edge. The errors are
+//! `kerf_sim::error_model::ErrorModel`'s defaults; `KERF_ERRORS=file.json` overrides them.
 
 use kerf_host::calibration::fiducials::{FiducialTouch, localize};
 use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
@@ -16,12 +17,12 @@ use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_protocol::link::toolpath::PointFlags;
 use kerf_sim::cut::CutterPose;
+use kerf_sim::error_model::ErrorModel;
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::specimen::Specimen;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
 /// The seed's mean gaps per specimen, mm (manual, optical tracking, 3-D scanning).
 const SEED: [[f64; 6]; 3] = [
@@ -30,17 +31,14 @@ const SEED: [[f64; 6]; 3] = [
     [0.92, 0.71, 1.40, 1.14, 0.80, 1.13],
 ];
 
-/// Error models.
-const TOUCH_SIGMA_MM: f64 = 0.1;
-const TCP_ERROR_MM: f64 = 0.1;
-const REPEATABILITY_3SIGMA_MM: f64 = 0.1;
-
-fn unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
-    let n = Normal::new(0.0, 1.0).unwrap();
-    Vector3::new(n.sample(rng), n.sample(rng), n.sample(rng)).normalize()
-}
-
 fn main() {
+    let errors = match std::env::var_os("KERF_ERRORS") {
+        Some(path) => {
+            ErrorModel::from_json(std::path::Path::new(&path)).unwrap_or_else(|e| panic!("{e}"))
+        }
+        None => ErrorModel::default(),
+    };
+    println!("error models: {errors:?}");
     println!(
         "| specimen | shape | manual | optical | seed's 3-D scan | Kerf mean | Kerf max | Kerf bottom mean | Kerf too large | deepest interference (mm) |"
     );
@@ -48,7 +46,7 @@ fn main() {
     let mut kerf_means = Vec::new();
     for (k, shape) in DefectShape::ALL.iter().enumerate() {
         let seed = 11 + k as u64;
-        let case = Specimen::new(seed, *shape, 1.0, 0.5);
+        let case = Specimen::with_errors(seed, *shape, 1.0, 0.5, &errors);
         let ct = TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone());
         let implant = TriMesh::new(case.implant.0.clone(), case.implant.1.clone());
         let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
@@ -64,17 +62,11 @@ fn main() {
             let u = a.cross(&Vector3::z()).normalize();
             (u, a.cross(&u))
         };
-        let touch_noise = Normal::new(0.0, TOUCH_SIGMA_MM).unwrap();
         let touches: Vec<FiducialTouch> = (0..4)
             .map(|i| {
                 let phi = std::f64::consts::FRAC_PI_2 * i as f64 + 0.4;
                 let centre = c + 50.0 * (phi.cos() * u + phi.sin() * v);
-                let touched = truth.apply(&centre)
-                    + Vector3::new(
-                        touch_noise.sample(&mut rng),
-                        touch_noise.sample(&mut rng),
-                        touch_noise.sample(&mut rng),
-                    );
+                let touched = truth.apply(&centre) + errors.touch(&mut rng);
                 FiducialTouch {
                     name: format!("F{i}"),
                     implant: centre.coords.into(),
@@ -114,20 +106,15 @@ fn main() {
         };
         // What the robot does: each base-frame point with the TCP error and its repeatability;
         // seen from the implant, which sits at its true pose.
-        let tcp_error = unit(&mut rng) * TCP_ERROR_MM;
-        let repeat = Normal::new(0.0, REPEATABILITY_3SIGMA_MM / 3.0).unwrap();
+        let tcp_error = errors.tcp_offset(&mut rng);
         let to_implant = truth.inverse();
         let poses: Vec<CutterPose> = p
             .points
             .iter()
             .filter(|q| q.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
             .map(|q| {
-                let jitter = Vector3::new(
-                    repeat.sample(&mut rng),
-                    repeat.sample(&mut rng),
-                    repeat.sample(&mut rng),
-                );
-                let reached = Point3::from(q.position_mm) + tcp_error + jitter;
+                let reached =
+                    Point3::from(q.position_mm) + tcp_error + errors.repeatability(&mut rng);
                 CutterPose {
                     tip: to_implant.apply(&reached),
                     axis: to_implant.apply_vector(&Vector3::from(q.axis)),

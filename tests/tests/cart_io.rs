@@ -137,3 +137,56 @@ fn a_silent_io_coupler_latches_io_link_lost() {
     println!("I/O link loss latched after {} ms", dt.as_millis());
     assert!(dt < Duration::from_millis(300), "{dt:?}");
 }
+
+/// `kerf-sim cart` as a process: it serves the I/O on the address it is given and injects its
+/// faults at their times (here the e-stop and a drive fault at 3 s).
+#[test]
+fn the_cart_command_serves_the_io_and_injects_its_faults_on_time() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let started = Instant::now();
+    let mut child = std::process::Command::new(kerf_tests::binary("kerf-sim"))
+        .args(["cart", "--bind", &format!("127.0.0.1:{port}")])
+        .args([
+            "--duration-s",
+            "6",
+            "--estop-at-ms",
+            "1500",
+            "--drive-fault-at-ms",
+            "1500",
+        ])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let address = format!("127.0.0.1:{port}").parse().unwrap();
+    let mut io = loop {
+        match CartIo::connect(address, Duration::from_millis(200)) {
+            Ok(io) => break io,
+            Err(_) if started.elapsed() < Duration::from_secs(5) => {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(e) => panic!("kerf-sim cart did not serve on {address}: {e}"),
+        }
+    };
+    let idle = kerf_appliance::core::machine::Outputs {
+        spindle_enable: false,
+        spindle_rpm: 0,
+        joints: None,
+        state: S::Idle,
+    };
+    let before = io.exchange(&idle, 0).unwrap();
+    assert!(
+        started.elapsed() < Duration::from_millis(2800),
+        "the cart took too long to start for this test"
+    );
+    assert!(before.estop_closed && before.spindle_drive_ok, "{before:?}");
+    std::thread::sleep(Duration::from_millis(3200).saturating_sub(started.elapsed()));
+    let after = io.exchange(&idle, 0).unwrap();
+    assert!(!after.estop_closed && !after.spindle_drive_ok, "{after:?}");
+    assert!(after.guard_closed && after.clamped && after.tool_present);
+    child.kill().ok();
+    child.wait().ok();
+}

@@ -33,9 +33,10 @@ fn circle() -> Vec<QuantizedPoint> {
     kerf_sim::plans::circle(RADIUS, 0.0, None)
 }
 
-/// Runs the robot simulator with `faults` and the appliance against it until `until` holds for
-/// the machine or `max` passes; returns the machine and the robot's log.
+/// Runs the robot simulator with `faults` and the appliance against it, both on FRI `version`,
+/// until `until` holds for the machine or `max` passes; returns the machine and the robot's log.
 fn session(
+    version: FriVersion,
     faults: Faults,
     max: Duration,
     until: impl Fn(&Machine) -> bool,
@@ -59,7 +60,7 @@ fn session(
             },
         )
         .unwrap();
-    let mut client = FriClient::bind("127.0.0.1:0".parse().unwrap(), FriVersion::V2).unwrap();
+    let mut client = FriClient::bind("127.0.0.1:0".parse().unwrap(), version).unwrap();
     let client_addr = client.local_addr().unwrap();
     let robot_socket = UdpSocket::bind("127.0.0.1:0").unwrap();
     let stop = Arc::new(AtomicBool::new(false));
@@ -68,7 +69,7 @@ fn session(
         let tcp = limits.flange_to_tcp;
         std::thread::spawn(move || {
             let params = ControllerParams {
-                version: FriVersion::V2,
+                version,
                 start_joints,
                 ..Default::default()
             };
@@ -157,36 +158,48 @@ fn session(
 
 #[test]
 fn the_appliance_cuts_a_circle_through_the_simulated_robot_over_fri() {
-    let (m, log) = session(Faults::default(), Duration::from_secs(60), |m| {
-        m.state() == ApplianceState::Done
-    });
-    assert_eq!(m.state(), ApplianceState::Done, "fault: {:?}", m.fault());
-    assert!(
-        log.iter().all(|r| r.safety == SafetyState::NormalOperation),
-        "no safety stop"
-    );
-    // On the cut's plane the robot's own TCP lies on the circle, all the way round.
-    let mut bins = [false; 36];
-    let mut worst: f64 = 0.0;
-    for row in log
-        .iter()
-        .filter(|r| (r.tcp.translation.z - CENTRE[2]).abs() < 0.01)
-    {
-        let d = Vector3::new(
-            row.tcp.translation.x - CENTRE[0],
-            row.tcp.translation.y - CENTRE[1],
-            0.0,
+    for version in [FriVersion::V1, FriVersion::V2] {
+        let (m, log) = session(version, Faults::default(), Duration::from_secs(60), |m| {
+            m.state() == ApplianceState::Done
+        });
+        assert_eq!(
+            m.state(),
+            ApplianceState::Done,
+            "FRI {version:?}: fault {:?}",
+            m.fault()
         );
-        worst = worst.max((d.norm() - RADIUS).abs());
-        let a = d.y.atan2(d.x).to_degrees().rem_euclid(360.0);
-        bins[(a / 10.0) as usize % 36] = true;
+        assert!(
+            log.iter().all(|r| r.safety == SafetyState::NormalOperation),
+            "FRI {version:?}: no safety stop"
+        );
+        // On the cut's plane the robot's own TCP lies on the circle, all the way round.
+        let mut bins = [false; 36];
+        let mut worst: f64 = 0.0;
+        for row in log
+            .iter()
+            .filter(|r| (r.tcp.translation.z - CENTRE[2]).abs() < 0.01)
+        {
+            let d = Vector3::new(
+                row.tcp.translation.x - CENTRE[0],
+                row.tcp.translation.y - CENTRE[1],
+                0.0,
+            );
+            worst = worst.max((d.norm() - RADIUS).abs());
+            let a = d.y.atan2(d.x).to_degrees().rem_euclid(360.0);
+            bins[(a / 10.0) as usize % 36] = true;
+        }
+        println!(
+            "FRI {version:?}: robot TCP on the cutting plane: worst radial error {worst:.4} mm"
+        );
+        assert!(
+            bins.iter().all(|b| *b),
+            "FRI {version:?}: the cut went all the way round: {bins:?}"
+        );
+        assert!(
+            worst < 0.01,
+            "FRI {version:?}: TCP {worst} mm off the circle"
+        );
     }
-    println!("robot TCP on the cutting plane: worst radial error {worst:.4} mm");
-    assert!(
-        bins.iter().all(|b| *b),
-        "the cut went all the way round: {bins:?}"
-    );
-    assert!(worst < 0.01, "TCP {worst} mm off the circle");
 }
 
 #[test]
@@ -195,7 +208,7 @@ fn the_appliance_latches_when_the_simulated_robot_goes_silent() {
         silent_after_ms: Some(1_500),
         ..Default::default()
     };
-    let (m, _) = session(faults, Duration::from_secs(10), |m| {
+    let (m, _) = session(FriVersion::V2, faults, Duration::from_secs(10), |m| {
         m.fault() == Some(FaultCode::RobotLinkLost)
     });
     assert_eq!(m.fault(), Some(FaultCode::RobotLinkLost));

@@ -1,6 +1,7 @@
 //! A newcomer's path through the files: `kerf-sim specimen` writes a case, `kerf plan` plans it
-//! from those files alone (with the specimen's landmarks for the start pose), and the planned top
-//! edge lies on the specimen's true defect edge (`truth.json`).
+//! from those files alone (with the specimen's landmarks for the start pose), the planned top
+//! edge lies on the specimen's true defect edge (`truth.json`), and `kerf-sim cut` and
+//! `kerf-sim gap` measure what the plan, run as a robot log, cuts.
 
 use std::process::Command;
 
@@ -104,4 +105,57 @@ fn a_specimen_written_by_the_simulator_is_planned_by_kerf_from_its_files() {
         d.len()
     );
     assert!(mean < 0.15 && max < 0.5, "mean {mean} max {max}");
+
+    // The plan's points as the robot's log records them (TCP position, its z axis out of the
+    // tool), swept through the implant and measured against the truth.
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(plan_dir.join("plan.json")).unwrap())
+            .unwrap();
+    let points: Vec<[f64; 7]> = serde_json::from_value(plan["points"].clone()).unwrap();
+    let mut log = String::from("time_ms,x_mm,y_mm,z_mm,zx,zy,zz\n");
+    for (k, p) in points.iter().enumerate() {
+        log += &format!(
+            "{k},{},{},{},{},{},{}\n",
+            p[0], p[1], p[2], -p[3], -p[4], -p[5]
+        );
+    }
+    std::fs::write(dir.path().join("log.csv"), log).unwrap();
+    let cut = dir.path().join("cut");
+    run(Command::new(binary("kerf-sim"))
+        .arg("cut")
+        .arg("--implant")
+        .arg(case.join("implant.ply"))
+        .arg("--trajectory")
+        .arg(dir.path().join("log.csv"))
+        .args(["--cutter-radius", "1.0", "--out"])
+        .arg(&cut));
+    let out = run(Command::new(binary("kerf-sim"))
+        .args(["gap", "--json", "--truth"])
+        .arg(case.join("truth.json"))
+        .arg("--cut")
+        .arg(&cut));
+    let gaps: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    println!("kerf-sim gap: {gaps}");
+    let top = &gaps["top"];
+    assert!(top["mean_mm"].as_f64().unwrap() < 0.15, "{top}");
+    assert!(top["max_mm"].as_f64().unwrap() < 0.5, "{top}");
+    assert!(cut.join("gap_top.csv").exists() && cut.join("gap.json").exists());
+    // A log that is not a robot log is refused with the reason.
+    std::fs::write(dir.path().join("bad.csv"), "a,b\n1,2\n").unwrap();
+    let out = Command::new(binary("kerf-sim"))
+        .arg("cut")
+        .arg("--implant")
+        .arg(case.join("implant.ply"))
+        .arg("--trajectory")
+        .arg(dir.path().join("bad.csv"))
+        .args(["--cutter-radius", "1.0", "--out"])
+        .arg(&cut)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no `x_mm` column"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

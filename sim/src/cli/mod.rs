@@ -1,4 +1,7 @@
 //! The `kerf-sim` subcommands.
 
+pub mod cart;
+pub mod cut;
+pub mod gap;
 pub mod robot;
 pub mod specimen;

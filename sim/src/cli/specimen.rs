@@ -1,8 +1,10 @@
-//! `kerf-sim specimen`: a phantom planning case on disk.
+//! `kerf-sim specimen`: a planning case on disk, from a phantom or from a real CT (SkullFix).
 
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Point3, Vector3};
+use parry3d_f64::query::{Ray, RayCast};
+use parry3d_f64::shape::TriMesh as ParryMesh;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -10,6 +12,7 @@ use serde::Serialize;
 
 use kerf_sim::files::{matrix, points, write_json, write_ply};
 use kerf_sim::phantom::{DefectShape, Layer};
+use kerf_sim::real_case::{RealCase, RealCaseParams};
 use kerf_sim::specimen::Specimen;
 
 /// Landmark picking error, mm (Gaussian per coordinate).
@@ -19,16 +22,21 @@ const LANDMARK_SIGMA_MM: f64 = 0.5;
 struct Truth {
     format: &'static str,
     seed: u64,
-    shape: &'static str,
+    /// The defect outline's name, or `skullfix-NNN` for a real case.
+    shape: String,
     units: &'static str,
     /// CT -> scan, row-major 4x4: `p_scan = M p_ct`.
     ct_to_scan: [[f64; 4]; 4],
     defect_centre: [f64; 3],
-    /// The defect edge at the top of the wall (outer table), CT frame, in order.
+    /// Away from the head at the defect (the implant's top faces this way).
+    outward: [f64; 3],
+    /// Points along the defect edge at the top of the wall (outer table), CT frame; in order for
+    /// a phantom, in no particular order for a real case.
     outer_edge: Vec<[f64; 3]>,
-    /// The defect edge at the bottom of the wall (inner table).
+    /// Points along the defect edge at the bottom of the wall (inner table).
     inner_edge: Vec<[f64; 3]>,
-    bone_thickness_mm: f64,
+    /// The phantom's bone thickness; none for a real case.
+    bone_thickness_mm: Option<f64>,
 }
 
 #[derive(Serialize)]
@@ -62,16 +70,122 @@ fn failed(path: &Path) -> impl Fn(std::io::Error) -> String + '_ {
     move |e| format!("{}: {e}", path.display())
 }
 
+/// A planning case, whichever kind, as the files need it.
+struct Case<'a> {
+    ct: MeshRef<'a>,
+    defective: MeshRef<'a>,
+    implant: MeshRef<'a>,
+    scan: MeshRef<'a>,
+    truth: Truth,
+    /// Where a landmark aimed at a point lands on the CT's outer table.
+    on_ct: &'a dyn Fn(&Point3<f64>) -> Point3<f64>,
+}
+
 /// Writes the specimen of `seed` and `shape` into `out`.
 pub fn run(seed: u64, shape: DefectShape, out: &Path) -> Result<Vec<PathBuf>, String> {
-    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let case = Specimen::new(seed, shape, 1.0, 0.5);
     let d = &case.defective;
+    let inner: Vec<Point3<f64>> = d
+        .inner_contour
+        .iter()
+        .map(|&i| d.vertices[i as usize])
+        .collect();
+    let outer_table: Vec<Point3<f64>> = case
+        .intact
+        .vertices
+        .iter()
+        .zip(&case.intact.layers)
+        .filter(|(_, l)| **l == Layer::Outer)
+        .map(|(p, _)| *p)
+        .collect();
+    // The intact skull's outer-table vertex nearest to the aim: a point on the bone.
+    let on_ct = |aim: &Point3<f64>| {
+        outer_table
+            .iter()
+            .copied()
+            .min_by(|x, y| (x - aim).norm().total_cmp(&(y - aim).norm()))
+            .unwrap_or(*aim)
+    };
+    let outward = d.defect_centre.coords.normalize();
+    write(
+        &Case {
+            ct: (&case.intact.vertices, &case.intact.faces),
+            defective: (&d.vertices, &d.faces),
+            implant: (&case.implant.0, &case.implant.1),
+            scan: (&case.scan.vertices, &case.scan.faces),
+            truth: Truth {
+                format: "kerf-specimen-1",
+                seed,
+                shape: shape.name().to_string(),
+                units: "mm",
+                ct_to_scan: matrix(&case.scan.ct_to_scan),
+                defect_centre: [d.defect_centre.x, d.defect_centre.y, d.defect_centre.z],
+                outward: [outward.x, outward.y, outward.z],
+                outer_edge: points(&d.outer_contour_points()),
+                inner_edge: points(&inner),
+                bone_thickness_mm: Some(d.params.thickness_mm),
+            },
+            on_ct: &on_ct,
+        },
+        out,
+    )
+}
+
+/// Writes SkullFix case `name` (e.g. `000`) from the files in `dir` into `out`, scanned with
+/// `seed` (see [`RealCase`]).
+pub fn run_skullfix(dir: &Path, name: &str, seed: u64, out: &Path) -> Result<Vec<PathBuf>, String> {
+    let case = RealCase::skullfix(
+        dir,
+        name,
+        &RealCaseParams {
+            seed,
+            ..Default::default()
+        },
+    )?;
+    let ct_mesh = ParryMesh::new(case.ct.vertices.clone(), case.ct.faces.clone())
+        .map_err(|e| format!("the CT mesh: {e}"))?;
+    let up = case.outward.into_inner();
+    // The first bone a ray coming down toward the aim meets: the outer table.
+    let on_ct = |aim: &Point3<f64>| {
+        let ray = Ray::new(aim + 60.0 * up, -up);
+        ct_mesh
+            .cast_local_ray(&ray, 120.0, false)
+            .map_or(*aim, |t| ray.point_at(t))
+    };
+    let start_points =
+        |edge: &[[Point3<f64>; 2]]| -> Vec<Point3<f64>> { edge.iter().map(|[a, _]| *a).collect() };
+    write(
+        &Case {
+            ct: (&case.ct.vertices, &case.ct.faces),
+            defective: (&case.defective.vertices, &case.defective.faces),
+            implant: (&case.implant.vertices, &case.implant.faces),
+            scan: (&case.scan.vertices, &case.scan.faces),
+            truth: Truth {
+                format: "kerf-specimen-1",
+                seed,
+                shape: format!("skullfix-{name}"),
+                units: "mm",
+                ct_to_scan: matrix(&case.scan.ct_to_scan),
+                defect_centre: [case.centre.x, case.centre.y, case.centre.z],
+                outward: [up.x, up.y, up.z],
+                outer_edge: points(&start_points(&case.outer_edge)),
+                inner_edge: points(&start_points(&case.inner_edge)),
+                bone_thickness_mm: None,
+            },
+            on_ct: &on_ct,
+        },
+        out,
+    )
+}
+
+/// Writes `case`'s meshes, truth and landmarks into `out`.
+fn write(case: &Case<'_>, out: &Path) -> Result<Vec<PathBuf>, String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let meshes: [(&str, MeshRef); 4] = [
-        ("ct.ply", (&case.intact.vertices, &case.intact.faces)),
-        ("defective.ply", (&d.vertices, &d.faces)),
-        ("implant.ply", (&case.implant.0, &case.implant.1)),
-        ("scan.ply", (&case.scan.vertices, &case.scan.faces)),
+        ("ct.ply", case.ct),
+        ("defective.ply", case.defective),
+        ("implant.ply", case.implant),
+        ("scan.ply", case.scan),
     ];
     let mut written = Vec::new();
     for (name, (vertices, faces)) in meshes {
@@ -79,30 +193,20 @@ pub fn run(seed: u64, shape: DefectShape, out: &Path) -> Result<Vec<PathBuf>, St
         write_ply(&path, vertices, faces).map_err(failed(&path))?;
         written.push(path);
     }
-    let inner: Vec<Point3<f64>> = d
-        .inner_contour
-        .iter()
-        .map(|&i| d.vertices[i as usize])
-        .collect();
-    let truth = Truth {
-        format: "kerf-specimen-1",
-        seed,
-        shape: shape.name(),
-        units: "mm",
-        ct_to_scan: matrix(&case.scan.ct_to_scan),
-        defect_centre: [d.defect_centre.x, d.defect_centre.y, d.defect_centre.z],
-        outer_edge: points(&d.outer_contour_points()),
-        inner_edge: points(&inner),
-        bone_thickness_mm: d.params.thickness_mm,
-    };
     let path = out.join("truth.json");
-    write_json(&path, &truth).map_err(failed(&path))?;
+    write_json(&path, &case.truth).map_err(failed(&path))?;
     written.push(path);
     // Four landmarks on the intact bone around the defect, picked with 0.5 mm error in each.
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6c61_6e64);
+    let mut rng = ChaCha8Rng::seed_from_u64(case.truth.seed ^ 0x6c61_6e64);
     let noise = Normal::new(0.0, LANDMARK_SIGMA_MM).map_err(|e| e.to_string())?;
-    let a = d.defect_centre.coords.normalize();
-    let u = a.cross(&Vector3::z()).normalize();
+    let centre = Point3::from(case.truth.defect_centre);
+    let a = Vector3::from(case.truth.outward).normalize();
+    let helper = if a.z.abs() < 0.9 {
+        Vector3::z()
+    } else {
+        Vector3::x()
+    };
+    let u = a.cross(&helper).normalize();
     let v = a.cross(&u);
     let mut jitter = || {
         Vector3::new(
@@ -111,22 +215,13 @@ pub fn run(seed: u64, shape: DefectShape, out: &Path) -> Result<Vec<PathBuf>, St
             noise.sample(&mut rng),
         )
     };
+    let ct_to_scan = nalgebra::Matrix4::from_fn(|r, c| case.truth.ct_to_scan[r][c]);
     let pairs = (0..4)
         .map(|k| {
             let phi = std::f64::consts::FRAC_PI_2 * k as f64 + 0.3;
-            let aim = d.defect_centre + 45.0 * (phi.cos() * u + phi.sin() * v);
-            // The intact skull's outer-table vertex nearest to the aim: a point on the bone.
-            let on_ct = case
-                .intact
-                .vertices
-                .iter()
-                .zip(&case.intact.layers)
-                .filter(|(_, l)| **l == Layer::Outer)
-                .map(|(p, _)| *p)
-                .min_by(|x, y| (x - aim).norm().total_cmp(&(y - aim).norm()))
-                .unwrap_or(aim);
+            let on_ct = (case.on_ct)(&(centre + 45.0 * (phi.cos() * u + phi.sin() * v)));
             let ct = on_ct + jitter();
-            let scan = case.scan.ct_to_scan * on_ct + jitter();
+            let scan = ct_to_scan.transform_point(&on_ct) + jitter();
             Pair {
                 name: format!("L{}", k + 1),
                 scan: [scan.x, scan.y, scan.z],
