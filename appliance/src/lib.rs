@@ -10,6 +10,14 @@
 
 #[cfg(feature = "std")]
 pub mod cart_io;
+#[cfg(feature = "std")]
+pub mod config;
 pub mod core;
 #[cfg(feature = "std")]
+pub mod event_log;
+#[cfg(feature = "std")]
 pub mod fri_client;
+#[cfg(feature = "std")]
+pub mod link_tcp;
+#[cfg(feature = "std")]
+pub mod process;

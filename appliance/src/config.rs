@@ -1,0 +1,284 @@
+//! The process's configuration file (TOML): the links' addresses, the FRI version, the key file,
+//! where the event log lives, and the cell's limits over their defaults.
+//!
+//! ```toml
+//! [link]
+//! tcp = "127.0.0.1:7878"        # the kerf link on TCP (loopback unless configured)
+//! serial = "/dev/ttyUSB0"       # and/or on a serial port
+//! baud = 115200
+//! key_file = "link.key"         # 64 hex digits, mode 0600 or stricter
+//!
+//! [fri]
+//! version = "2.7"               # or "1.15", as the controller's FRI
+//! bind = "127.0.0.1:30200"      # the port the controller sends to
+//!
+//! [cart]
+//! address = "127.0.0.1:5020"    # the I/O coupler and spindle drive (Modbus TCP)
+//!
+//! [log]
+//! dir = "/var/lib/kerf"         # events.log (append-only) and auth_counter
+//!
+//! [limits]                      # any of these; the rest keep their defaults
+//! envelope_min_mm = [300.0, -400.0, -100.0]
+//! envelope_max_mm = [900.0, 400.0, 600.0]
+//! cutter_radius_mm = 1.0
+//! tool_length_mm = 150.0
+//! ```
+//!
+//! Relative paths are read from the configuration file's directory. Unknown keys are errors (a
+//! misspelt limit must not silently keep its default).
+
+extern crate std;
+
+use std::format;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::string::String;
+
+use kerf_protocol::fri::FriVersion;
+use nalgebra::{Isometry3, Translation3};
+use serde::Deserialize;
+
+use crate::core::limits::Limits;
+
+/// The kerf link's endpoints and key.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkConfig {
+    /// TCP address to serve the link on.
+    pub tcp: Option<SocketAddr>,
+    /// Serial port to serve the link on.
+    pub serial: Option<PathBuf>,
+    /// Serial baud rate.
+    #[serde(default = "default_baud")]
+    pub baud: u32,
+    /// The link key file.
+    pub key_file: PathBuf,
+}
+
+fn default_baud() -> u32 {
+    115_200
+}
+
+/// The FRI client.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FriConfig {
+    /// `"1.15"` or `"2.7"`.
+    pub version: String,
+    /// The address the controller sends to.
+    pub bind: SocketAddr,
+}
+
+/// The cart's I/O coupler.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CartConfig {
+    /// Its Modbus TCP address.
+    pub address: SocketAddr,
+}
+
+/// Where the event log and the authentication counter live.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogConfig {
+    /// The directory.
+    pub dir: PathBuf,
+}
+
+/// Overrides of [`Limits`]' defaults.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsConfig {
+    /// Work envelope, minimum corner, base frame, mm.
+    pub envelope_min_mm: Option<[f64; 3]>,
+    /// Work envelope, maximum corner, base frame, mm.
+    pub envelope_max_mm: Option<[f64; 3]>,
+    /// Largest tool-axis tilt from the base's +z, degrees.
+    pub max_tilt_deg: Option<f64>,
+    /// Largest cut depth, mm.
+    pub max_depth_mm: Option<f64>,
+    /// Allowed cutting feed, mm/s (range).
+    pub feed_mm_s: Option<[f64; 2]>,
+    /// Allowed spindle speed, rpm (range).
+    pub spindle_rpm: Option<[u32; 2]>,
+    /// The mounted cutter's radius, mm.
+    pub cutter_radius_mm: Option<f64>,
+    /// Flange to cutter tip along the flange's z axis, mm.
+    pub tool_length_mm: Option<f64>,
+    /// FRI cycle, ms.
+    pub cycle_ms: Option<u32>,
+    /// Host heartbeat timeout, ms.
+    pub host_heartbeat_timeout_ms: Option<u32>,
+    /// Cart I/O timeout, ms.
+    pub io_timeout_ms: Option<u32>,
+    /// FRI monitoring timeout, ms.
+    pub robot_timeout_ms: Option<u32>,
+}
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// The kerf link.
+    pub link: LinkConfig,
+    /// The FRI client.
+    pub fri: FriConfig,
+    /// The cart's I/O.
+    pub cart: CartConfig,
+    /// The event log.
+    pub log: LogConfig,
+    /// Limit overrides.
+    #[serde(default)]
+    pub limits: LimitsConfig,
+}
+
+impl Config {
+    /// Reads and checks the file at `path`; relative paths in it become relative to its directory.
+    pub fn read(path: &Path) -> Result<Config, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read configuration {}: {e}", path.display()))?;
+        let mut config: Config =
+            toml::from_str(&text).map_err(|e| format!("configuration {}: {e}", path.display()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in [&mut config.link.key_file, &mut config.log.dir] {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        if let Some(s) = config.link.serial.as_mut().filter(|s| s.is_relative()) {
+            *s = base.join(&*s);
+        }
+        if config.link.tcp.is_none() && config.link.serial.is_none() {
+            return Err(format!(
+                "configuration {}: [link] names neither `tcp` nor `serial`: the host could not reach the appliance",
+                path.display()
+            ));
+        }
+        config.fri_version()?;
+        config.limits()?;
+        Ok(config)
+    }
+
+    /// The configured FRI version.
+    pub fn fri_version(&self) -> Result<FriVersion, String> {
+        match self.fri.version.as_str() {
+            "1.15" | "1" => Ok(FriVersion::V1),
+            "2.7" | "2" => Ok(FriVersion::V2),
+            other => Err(format!(
+                "[fri] version {other:?}: \"1.15\" or \"2.7\", as the robot controller's FRI"
+            )),
+        }
+    }
+
+    /// The limits: the defaults with the file's overrides, checked for sense.
+    pub fn limits(&self) -> Result<Limits, String> {
+        let mut l = Limits::default();
+        let o = &self.limits;
+        // Each override that is present replaces its default.
+        macro_rules! take {
+            ($($field:ident),*) => {
+                $(if let Some(v) = o.$field {
+                    l.$field = v;
+                })*
+            };
+        }
+        take!(
+            envelope_min_mm,
+            envelope_max_mm,
+            max_tilt_deg,
+            max_depth_mm,
+            feed_mm_s,
+            spindle_rpm,
+            cutter_radius_mm,
+            cycle_ms,
+            host_heartbeat_timeout_ms,
+            io_timeout_ms,
+            robot_timeout_ms
+        );
+        if let Some(v) = o.tool_length_mm {
+            l.flange_to_tcp =
+                Isometry3::from_parts(Translation3::new(0.0, 0.0, v), l.flange_to_tcp.rotation);
+        }
+        if let Some(v) = o.cycle_ms {
+            l.cycle_ms = v;
+        }
+        if let Some(v) = o.host_heartbeat_timeout_ms {
+            l.host_heartbeat_timeout_ms = v;
+        }
+        if let Some(v) = o.io_timeout_ms {
+            l.io_timeout_ms = v;
+        }
+        if let Some(v) = o.robot_timeout_ms {
+            l.robot_timeout_ms = v;
+        }
+        let bad = |what: &str| Err(format!("[limits] {what}"));
+        if (0..3).any(|k| {
+            l.envelope_min_mm[k].partial_cmp(&l.envelope_max_mm[k])
+                != Some(core::cmp::Ordering::Less)
+        }) {
+            return bad("envelope_min_mm must lie below envelope_max_mm on every axis");
+        }
+        if !(l.feed_mm_s[0] > 0.0 && l.feed_mm_s[0] <= l.feed_mm_s[1]) {
+            return bad("feed_mm_s must be a positive range [low, high]");
+        }
+        if !(l.spindle_rpm[0] > 0 && l.spindle_rpm[0] <= l.spindle_rpm[1]) {
+            return bad("spindle_rpm must be a positive range [low, high]");
+        }
+        if !(l.cutter_radius_mm > 0.0 && l.max_depth_mm > 0.0 && l.max_tilt_deg > 0.0) {
+            return bad("cutter_radius_mm, max_depth_mm and max_tilt_deg must be positive");
+        }
+        if !(1..=10).contains(&l.cycle_ms) {
+            return bad("cycle_ms must be 1 to 10 (FRI)");
+        }
+        Ok(l)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(text: &str) -> (std::path::PathBuf, PathBuf) {
+        let dir =
+            std::env::temp_dir().join(format!("kerf-config-{}-{}", std::process::id(), text.len()));
+        std::fs::create_dir_all(&dir).ok();
+        let path = dir.join("appliance.toml");
+        std::fs::write(&path, text).ok();
+        (dir, path)
+    }
+
+    const GOOD: &str = "[link]\ntcp = \"127.0.0.1:7878\"\nkey_file = \"link.key\"\n[fri]\nversion = \"1.15\"\nbind = \"127.0.0.1:30200\"\n[cart]\naddress = \"127.0.0.1:5020\"\n[log]\ndir = \"log\"\n[limits]\ncutter_radius_mm = 1.5\n";
+
+    #[test]
+    fn a_configuration_reads_with_its_overrides_and_paths_beside_it() {
+        let (dir, path) = write(GOOD);
+        let c = Config::read(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.link.key_file, dir.join("link.key"));
+        assert_eq!(c.log.dir, dir.join("log"));
+        assert_eq!(c.fri_version(), Ok(FriVersion::V1));
+        let l = c.limits().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(l.cutter_radius_mm, 1.5);
+        assert_eq!(l.max_depth_mm, Limits::default().max_depth_mm);
+    }
+
+    #[test]
+    fn a_misspelt_key_a_bad_limit_or_no_link_is_refused_with_the_reason() {
+        for (text, says) in [
+            (
+                GOOD.replace("cutter_radius_mm", "cuter_radius_mm"),
+                "cuter_radius_mm",
+            ),
+            (GOOD.replace("1.5", "-1.0"), "must be positive"),
+            (
+                GOOD.replace("tcp = \"127.0.0.1:7878\"\n", ""),
+                "neither `tcp` nor `serial`",
+            ),
+            (GOOD.replace("\"1.15\"", "\"3\""), "\"1.15\" or \"2.7\""),
+        ] {
+            let (_, path) = write(&text);
+            let e = Config::read(&path).expect_err("refused");
+            assert!(e.contains(says), "{e}");
+        }
+    }
+}

@@ -1,0 +1,175 @@
+//! The `kerf-appliance run` process: the core driven at the FRI cycle by the robot's monitoring
+//! messages, with the cart's I/O exchanged each cycle, the kerf link's frames handed to the link
+//! session, the core's events appended to the on-disk log, and the authentication counter saved
+//! as it rises.
+//!
+//! The core boots latched in `Fault(PowerOn)` with the spindle off; nothing here moves or spins
+//! anything that the core did not command. A restart (a crash, `kill -9`, a power loss) comes back
+//! the same way: latched, the event log intact and one `Boot` line longer, the counter restored so
+//! that a command replayed from before the restart is refused.
+
+extern crate std;
+
+use std::format;
+use std::string::{String, ToString};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
+use kerf_protocol::link::key_file::load_key_file;
+use kerf_protocol::link::message::Identity;
+
+use crate::cart_io::CartIo;
+use crate::config::Config;
+use crate::core::machine::{Inputs, Machine};
+use crate::core::session::Session;
+use crate::event_log::EventLog;
+use crate::fri_client::FriClient;
+use crate::link_tcp::{LinkEvent, TcpLink};
+
+/// How long a Modbus transaction may take before the exchange counts as failed.
+const CART_TIMEOUT: Duration = Duration::from_millis(20);
+/// How often a lost cart connection is tried again.
+const CART_RETRY: Duration = Duration::from_millis(200);
+
+/// Everything the process opened at start, before the loop runs.
+pub struct Appliance {
+    machine: Machine,
+    session: Session,
+    log: EventLog,
+    fri: FriClient,
+    link: Option<TcpLink>,
+    config: Config,
+}
+
+impl Appliance {
+    /// Opens everything `config` names; refuses to start on a key file others can read, an event
+    /// log that cannot be written, or an address that cannot be bound.
+    pub fn start(config: Config) -> Result<Appliance, String> {
+        let limits = config.limits()?;
+        let key = load_key_file(&config.link.key_file).map_err(|e| e.to_string())?;
+        let log = EventLog::open(&config.log.dir).map_err(|e| {
+            format!(
+                "cannot open the event log in {}: {e}",
+                config.log.dir.display()
+            )
+        })?;
+        let identity = Identity {
+            model: "kerf-appliance".try_into().unwrap_or_default(),
+            serial: format!("boot-{}", log.boot())
+                .as_str()
+                .try_into()
+                .unwrap_or_default(),
+            version: env!("CARGO_PKG_VERSION").try_into().unwrap_or_default(),
+        };
+        let session = Session::new(key, log.counter(), identity);
+        let fri = FriClient::bind(config.fri.bind, config.fri_version()?)
+            .map_err(|e| format!("cannot bind the FRI client on {}: {e}", config.fri.bind))?;
+        let link = match config.link.tcp {
+            Some(address) => Some(
+                TcpLink::serve(address)
+                    .map_err(|e| format!("cannot serve the kerf link on {address}: {e}"))?,
+            ),
+            None => None,
+        };
+        if config.link.serial.is_some() {
+            return Err("[link] serial is not served by this build yet; use tcp".to_string());
+        }
+        Ok(Appliance {
+            machine: Machine::new(limits),
+            session,
+            log,
+            fri,
+            link,
+            config,
+        })
+    }
+
+    /// The kerf link's TCP address, if served.
+    pub fn link_address(&self) -> Option<std::net::SocketAddr> {
+        self.link.as_ref().map(TcpLink::local_addr)
+    }
+
+    /// Runs until `stop` is set.
+    pub fn run(mut self, stop: &AtomicBool) -> Result<(), String> {
+        let start = Instant::now();
+        let now_ms = || start.elapsed().as_millis() as u64;
+        let cycle = Duration::from_millis(u64::from(self.machine.limits().cycle_ms));
+        let mut inputs = Inputs::default();
+        let mut outputs = self.machine.poll(now_ms(), &inputs);
+        let mut cart: Option<CartIo> = None;
+        let mut cart_tried: Option<Instant> = None;
+        let mut reader: FrameReader = FrameReader::new();
+        let mut seq = 0u32;
+        let mut out = [0u8; MAX_FRAME_LEN + 1];
+        let logged = |e: std::io::Error| format!("the event log failed: {e}; stopping");
+        while !stop.load(Ordering::Relaxed) {
+            // The robot sets the pace: wait up to a cycle for its monitoring message.
+            let received = match self.fri.receive(cycle) {
+                Ok(r) => r,
+                Err(e) => {
+                    self.log.append(0, now_ms(), &e).map_err(logged)?;
+                    None
+                }
+            };
+            if let Some(r) = &received {
+                inputs.robot = FriClient::robot_inputs(&r.message, now_ms()).or(inputs.robot);
+            }
+            // The cart: exchanged each cycle; a failed exchange drops the connection, and the
+            // core's I/O timeout decides what that means.
+            if cart.is_none() && cart_tried.is_none_or(|t| t.elapsed() >= CART_RETRY) {
+                cart_tried = Some(Instant::now());
+                cart = CartIo::connect(self.config.cart.address, CART_TIMEOUT).ok();
+            }
+            if let Some(c) = cart.as_mut() {
+                match c.exchange(&outputs, now_ms()) {
+                    Ok(io) => inputs.io = io,
+                    Err(_) => cart = None,
+                }
+            }
+            // The host's frames.
+            while let Some(event) = self.link.as_ref().and_then(TcpLink::try_recv) {
+                match event {
+                    LinkEvent::Connected(_) | LinkEvent::Closed => {
+                        reader.clear();
+                        self.session.close();
+                    }
+                    LinkEvent::Bytes(bytes) => {
+                        for byte in bytes {
+                            let Some(frame) = reader.push(byte) else {
+                                continue;
+                            };
+                            let replies =
+                                self.session
+                                    .receive(frame, &mut self.machine, &inputs, now_ms());
+                            for reply in replies {
+                                seq = seq.wrapping_add(1);
+                                if let (Ok(n), Some(link)) =
+                                    (encode_appliance(seq, &reply, &mut out), &self.link)
+                                {
+                                    link.send(&out[..n]).ok();
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            outputs = self.machine.poll(now_ms(), &inputs);
+            if let Some(Err(e)) = received
+                .as_ref()
+                .map(|r| self.fri.answer(r, outputs.joints))
+            {
+                self.log.append(0, now_ms(), &e).map_err(logged)?;
+            }
+            while let Some(e) = self.machine.pop_event() {
+                self.log
+                    .append(e.number, e.time_ms, &e.kind)
+                    .map_err(logged)?;
+            }
+            self.log
+                .save_counter(self.session.last_counter())
+                .map_err(logged)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,212 @@
+//! `kerf-appliance run` as a process: it refuses a key file others can read, serves the kerf link
+//! on its configured TCP address, boots latched, keeps its event log and its authentication
+//! counter across a `kill -9`, and refuses after the restart a command replayed from before it.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use kerf_appliance::event_log::EventLog;
+use kerf_protocol::link::codes::ErrorCode;
+use kerf_protocol::link::frame::{ApplianceFrame, FrameReader, decode_body, encode_host};
+use kerf_protocol::link::message::{
+    ApplianceMessage, ApplianceState, Hello, HostMessage, Identity,
+};
+use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, SCHEMA_HASH};
+use kerf_tests::binary;
+
+const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a";
+
+/// A configuration in `dir` with the key file at `mode`: the link on a free loopback port, the
+/// FRI client on another, the cart at a port nobody serves.
+fn configure(dir: &Path, mode: u32) -> PathBuf {
+    let key = dir.join("link.key");
+    std::fs::write(&key, format!("{KEY_HEX}\n")).unwrap();
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(mode)).unwrap();
+    let config = dir.join("appliance.toml");
+    std::fs::write(
+        &config,
+        "[link]\ntcp = \"127.0.0.1:0\"\nkey_file = \"link.key\"\n\
+         [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:0\"\n\
+         [cart]\naddress = \"127.0.0.1:9\"\n[log]\ndir = \"log\"\n",
+    )
+    .unwrap();
+    config
+}
+
+/// Starts the appliance; the child and the link address it prints.
+fn start(config: &Path) -> (Child, String) {
+    let mut child = Command::new(binary("kerf-appliance"))
+        .arg("run")
+        .arg("--config")
+        .arg(config)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let address = line
+        .trim()
+        .strip_prefix("kerf link on tcp://")
+        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+        .to_string();
+    (child, address)
+}
+
+/// The host's side of one connection.
+struct Host {
+    stream: TcpStream,
+    reader: FrameReader,
+    seq: u32,
+    pending: std::collections::VecDeque<ApplianceMessage>,
+}
+
+impl Host {
+    fn connect(address: &str) -> Host {
+        let stream = TcpStream::connect(address).unwrap();
+        stream
+            .set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        Host {
+            stream,
+            reader: FrameReader::new(),
+            seq: 0,
+            pending: Default::default(),
+        }
+    }
+
+    /// Encodes `message` (signed with `counter` when given).
+    fn frame(&mut self, message: &HostMessage, auth: Option<(&LinkKey, u64)>) -> Vec<u8> {
+        self.seq += 1;
+        let mut out = vec![0u8; 2048];
+        let n = encode_host(self.seq, message, auth, &mut out).unwrap();
+        out.truncate(n);
+        out
+    }
+
+    /// Sends raw frame bytes and returns the next reply.
+    fn exchange(&mut self, bytes: &[u8]) -> ApplianceMessage {
+        self.stream.write_all(bytes).unwrap();
+        self.next()
+    }
+
+    /// The next message from the appliance, waiting up to 3 s.
+    fn next(&mut self) -> ApplianceMessage {
+        let deadline = Instant::now() + Duration::from_secs(3);
+        let mut buf = [0u8; 512];
+        while self.pending.is_empty() {
+            assert!(Instant::now() < deadline, "no reply within 3 s");
+            let n = match self.stream.read(&mut buf) {
+                Ok(0) => panic!("the appliance closed the link"),
+                Ok(n) => n,
+                Err(_) => continue,
+            };
+            for &b in &buf[..n] {
+                if let Some(Ok(body)) = self.reader.push(b) {
+                    let frame: ApplianceFrame = decode_body(body).unwrap();
+                    self.pending.push_back(frame.message);
+                }
+            }
+        }
+        self.pending.pop_front().unwrap()
+    }
+}
+
+fn hello() -> HostMessage {
+    HostMessage::Hello(Hello {
+        protocol_version: PROTOCOL_VERSION,
+        schema_hash: SCHEMA_HASH,
+        host: Identity {
+            model: "kerf-test".try_into().unwrap(),
+            serial: "0".try_into().unwrap(),
+            version: "0".try_into().unwrap(),
+        },
+    })
+}
+
+#[test]
+fn saf_key_1_the_appliance_refuses_to_start_with_a_key_file_others_can_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = configure(dir.path(), 0o644);
+    let out = Command::new(binary("kerf-appliance"))
+        .arg("run")
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("chmod 600"), "{err}");
+    assert!(!err.contains(KEY_HEX), "the key must never be printed");
+}
+
+#[test]
+fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_refuses_a_replay() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = configure(dir.path(), 0o600);
+    let key = LinkKey::from_hex(KEY_HEX).unwrap();
+    let (mut first, address) = start(&config);
+    let mut host = Host::connect(&address);
+    let hello_frame = host.frame(&hello(), None);
+    match host.exchange(&hello_frame) {
+        ApplianceMessage::Welcome(w) => assert_eq!(w.last_auth_counter, 0),
+        other => panic!("expected a welcome, got {other:?}"),
+    }
+    // A signed reset: its counter is accepted (the reset itself is refused: no cart I/O).
+    let reset = host.frame(&HostMessage::Reset, Some((&key, 1)));
+    let reply = host.exchange(&reset);
+    assert!(
+        !matches!(
+            reply,
+            ApplianceMessage::Nack {
+                code: ErrorCode::AuthReplay | ErrorCode::AuthInvalid | ErrorCode::AuthMissing,
+                ..
+            }
+        ),
+        "{reply:?}"
+    );
+    // Power loss.
+    std::thread::sleep(Duration::from_millis(100));
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let log_dir = dir.path().join("log");
+    let before = EventLog::read_lines(&log_dir).unwrap();
+
+    let (mut second, address) = start(&config);
+    let mut host = Host::connect(&address);
+    let hello_frame = host.frame(&hello(), None);
+    match host.exchange(&hello_frame) {
+        ApplianceMessage::Welcome(w) => assert_eq!(w.last_auth_counter, 1, "counter restored"),
+        other => panic!("expected a welcome, got {other:?}"),
+    }
+    // The reset from before the restart, byte for byte: refused as a replay.
+    match host.exchange(&reset) {
+        ApplianceMessage::Nack { code, .. } => assert_eq!(code, ErrorCode::AuthReplay),
+        other => panic!("a replayed reset must be refused, got {other:?}"),
+    }
+    // Latched, as at every boot.
+    let get = host.frame(&HostMessage::GetStatus, None);
+    assert!(matches!(host.exchange(&get), ApplianceMessage::Ack { .. }));
+    match host.next() {
+        ApplianceMessage::Status(s) => {
+            assert_eq!(s.state, ApplianceState::Fault, "latched at boot")
+        }
+        other => panic!("expected the status, got {other:?}"),
+    }
+    second.kill().unwrap();
+    second.wait().unwrap();
+    // The log only grew, and holds both boots.
+    let after = EventLog::read_lines(&log_dir).unwrap();
+    assert_eq!(&after[..before.len()], &before[..], "the log was rewritten");
+    let boots = after
+        .iter()
+        .filter(|l| l.contains("\"event\": \"Boot\""))
+        .count();
+    assert_eq!(boots, 2, "{after:#?}");
+}
