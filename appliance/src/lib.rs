@@ -18,6 +18,6 @@ pub mod event_log;
 #[cfg(feature = "std")]
 pub mod fri_client;
 #[cfg(feature = "std")]
-pub mod link_tcp;
+pub mod link;
 #[cfg(feature = "std")]
 pub mod process;

@@ -55,6 +55,9 @@ fn main() -> ExitCode {
                     if let Some(address) = appliance.link_address() {
                         println!("kerf link on tcp://{address}");
                     }
+                    for name in appliance.link_names() {
+                        eprintln!("kerf-appliance: serving the kerf link on {name}");
+                    }
                     appliance.run(&AtomicBool::new(false))
                 })
         }

@@ -14,6 +14,7 @@ use std::format;
 use std::string::{String, ToString};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use std::vec::Vec;
 
 use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
 use kerf_protocol::link::key_file::load_key_file;
@@ -25,7 +26,7 @@ use crate::core::machine::{Inputs, Machine};
 use crate::core::session::Session;
 use crate::event_log::EventLog;
 use crate::fri_client::FriClient;
-use crate::link_tcp::{LinkEvent, TcpLink};
+use crate::link::{Link, LinkEvent};
 
 /// How long a Modbus transaction may take before the exchange counts as failed.
 const CART_TIMEOUT: Duration = Duration::from_millis(20);
@@ -38,7 +39,8 @@ pub struct Appliance {
     session: Session,
     log: EventLog,
     fri: FriClient,
-    link: Option<TcpLink>,
+    links: Vec<Link>,
+    tcp_address: Option<std::net::SocketAddr>,
     config: Config,
 }
 
@@ -65,29 +67,41 @@ impl Appliance {
         let session = Session::new(key, log.counter(), identity);
         let fri = FriClient::bind(config.fri.bind, config.fri_version()?)
             .map_err(|e| format!("cannot bind the FRI client on {}: {e}", config.fri.bind))?;
-        let link = match config.link.tcp {
-            Some(address) => Some(
-                TcpLink::serve(address)
-                    .map_err(|e| format!("cannot serve the kerf link on {address}: {e}"))?,
-            ),
-            None => None,
-        };
-        if config.link.serial.is_some() {
-            return Err("[link] serial is not served by this build yet; use tcp".to_string());
+        let mut links = Vec::new();
+        let mut tcp_address = None;
+        if let Some(address) = config.link.tcp {
+            let (link, bound) = Link::tcp(address)
+                .map_err(|e| format!("cannot serve the kerf link on {address}: {e}"))?;
+            links.push(link);
+            tcp_address = Some(bound);
+        }
+        if let Some(path) = &config.link.serial {
+            links.push(Link::serial(path, config.link.baud).map_err(|e| {
+                format!(
+                    "cannot open the kerf link's serial port {}: {e}",
+                    path.display()
+                )
+            })?);
         }
         Ok(Appliance {
             machine: Machine::new(limits),
             session,
             log,
             fri,
-            link,
+            links,
+            tcp_address,
             config,
         })
     }
 
     /// The kerf link's TCP address, if served.
     pub fn link_address(&self) -> Option<std::net::SocketAddr> {
-        self.link.as_ref().map(TcpLink::local_addr)
+        self.tcp_address
+    }
+
+    /// What each link serves on.
+    pub fn link_names(&self) -> Vec<String> {
+        self.links.iter().map(|l| l.name().to_string()).collect()
     }
 
     /// Runs until `stop` is set.
@@ -99,7 +113,7 @@ impl Appliance {
         let mut outputs = self.machine.poll(now_ms(), &inputs);
         let mut cart: Option<CartIo> = None;
         let mut cart_tried: Option<Instant> = None;
-        let mut reader: FrameReader = FrameReader::new();
+        let mut readers: Vec<FrameReader> = self.links.iter().map(|_| FrameReader::new()).collect();
         let mut seq = 0u32;
         let mut out = [0u8; MAX_FRAME_LEN + 1];
         let logged = |e: std::io::Error| format!("the event log failed: {e}; stopping");
@@ -127,27 +141,30 @@ impl Appliance {
                     Err(_) => cart = None,
                 }
             }
-            // The host's frames.
-            while let Some(event) = self.link.as_ref().and_then(TcpLink::try_recv) {
-                match event {
-                    LinkEvent::Connected(_) | LinkEvent::Closed => {
-                        reader.clear();
-                        self.session.close();
-                    }
-                    LinkEvent::Bytes(bytes) => {
-                        for byte in bytes {
-                            let Some(frame) = reader.push(byte) else {
-                                continue;
-                            };
-                            let replies =
-                                self.session
-                                    .receive(frame, &mut self.machine, &inputs, now_ms());
-                            for reply in replies {
-                                seq = seq.wrapping_add(1);
-                                if let (Ok(n), Some(link)) =
-                                    (encode_appliance(seq, &reply, &mut out), &self.link)
-                                {
-                                    link.send(&out[..n]).ok();
+            // The host's frames, answered on the link they came from.
+            for (link, reader) in self.links.iter().zip(readers.iter_mut()) {
+                while let Some(event) = link.try_recv() {
+                    match event {
+                        LinkEvent::Connected(_) | LinkEvent::Closed => {
+                            reader.clear();
+                            self.session.close();
+                        }
+                        LinkEvent::Bytes(bytes) => {
+                            for byte in bytes {
+                                let Some(frame) = reader.push(byte) else {
+                                    continue;
+                                };
+                                let replies = self.session.receive(
+                                    frame,
+                                    &mut self.machine,
+                                    &inputs,
+                                    now_ms(),
+                                );
+                                for reply in replies {
+                                    seq = seq.wrapping_add(1);
+                                    if let Ok(n) = encode_appliance(seq, &reply, &mut out) {
+                                        link.send(&out[..n]).ok();
+                                    }
                                 }
                             }
                         }

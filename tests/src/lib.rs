@@ -21,10 +21,22 @@ pub fn binary(name: &str) -> PathBuf {
     dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
 }
 
+/// Regression (a `--release` test run used stale binaries): the binaries are built with the
+/// profile whose directory holds this test executable (`target/<profile>/deps`), and found there.
 fn build_all() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let dir = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .map(PathBuf::from)
+        .ok_or_else(|| format!("unexpected test executable location {}", exe.display()))?;
+    let profile = match dir.file_name().and_then(|n| n.to_str()) {
+        Some("debug") | None => "dev".to_string(),
+        Some(name) => name.to_string(),
+    };
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.args(["build", "--quiet", "--bins"]);
+    cmd.args(["build", "--quiet", "--bins", "--profile", &profile]);
     for (package, _) in PROGRAMS {
         cmd.args(["-p", package]);
     }
@@ -32,10 +44,5 @@ fn build_all() -> Result<PathBuf, String> {
     if !status.success() {
         return Err(format!("building the workspace binaries failed: {status}"));
     }
-    // This test executable lives in target/<profile>/deps; the binaries in target/<profile>.
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    exe.parent()
-        .and_then(|deps| deps.parent())
-        .map(PathBuf::from)
-        .ok_or_else(|| format!("unexpected test executable location {}", exe.display()))
+    Ok(dir)
 }

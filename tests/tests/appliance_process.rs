@@ -1,6 +1,7 @@
 //! `kerf-appliance run` as a process: it refuses a key file others can read, serves the kerf link
 //! on its configured TCP address, boots latched, keeps its event log and its authentication
-//! counter across a `kill -9`, and refuses after the restart a command replayed from before it.
+//! counter across a `kill -9`, refuses after the restart a command replayed from before it, and
+//! cuts a plan through `kerf-sim robot` (FRI on UDP) and `kerf-sim cart` (Modbus TCP).
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -13,32 +14,67 @@ use kerf_appliance::event_log::EventLog;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::frame::{ApplianceFrame, FrameReader, decode_body, encode_host};
 use kerf_protocol::link::message::{
-    ApplianceMessage, ApplianceState, Hello, HostMessage, Identity,
+    ApplianceMessage, ApplianceState, Hello, HostMessage, Identity, PlanHeader, PlanRef,
 };
+use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest};
 use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, SCHEMA_HASH};
 use kerf_tests::binary;
 
 const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a";
 
+/// A child process that is killed when the test ends, passing or not.
+struct Running(Child);
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        self.0.kill().ok();
+        self.0.wait().ok();
+    }
+}
+
+/// A free loopback port.
+fn free_port(udp: bool) -> u16 {
+    if udp {
+        std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    } else {
+        std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    }
+}
+
 /// A configuration in `dir` with the key file at `mode`: the link on a free loopback port, the
 /// FRI client on another, the cart at a port nobody serves.
 fn configure(dir: &Path, mode: u32) -> PathBuf {
+    configure_with(dir, mode, "127.0.0.1:0", "127.0.0.1:9")
+}
+
+/// The same with the FRI client's and the cart's addresses.
+fn configure_with(dir: &Path, mode: u32, fri: &str, cart: &str) -> PathBuf {
     let key = dir.join("link.key");
     std::fs::write(&key, format!("{KEY_HEX}\n")).unwrap();
     std::fs::set_permissions(&key, std::fs::Permissions::from_mode(mode)).unwrap();
     let config = dir.join("appliance.toml");
     std::fs::write(
         &config,
-        "[link]\ntcp = \"127.0.0.1:0\"\nkey_file = \"link.key\"\n\
-         [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:0\"\n\
-         [cart]\naddress = \"127.0.0.1:9\"\n[log]\ndir = \"log\"\n",
+        format!(
+            "[link]\ntcp = \"127.0.0.1:0\"\nkey_file = \"link.key\"\n\
+             [fri]\nversion = \"2.7\"\nbind = \"{fri}\"\n\
+             [cart]\naddress = \"{cart}\"\n[log]\ndir = \"log\"\n"
+        ),
     )
     .unwrap();
     config
 }
 
 /// Starts the appliance; the child and the link address it prints.
-fn start(config: &Path) -> (Child, String) {
+fn start(config: &Path) -> (Running, String) {
     let mut child = Command::new(binary("kerf-appliance"))
         .arg("run")
         .arg("--config")
@@ -56,7 +92,7 @@ fn start(config: &Path) -> (Child, String) {
         .strip_prefix("kerf link on tcp://")
         .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
         .to_string();
-    (child, address)
+    (Running(child), address)
 }
 
 /// The host's side of one connection.
@@ -88,6 +124,42 @@ impl Host {
         let n = encode_host(self.seq, message, auth, &mut out).unwrap();
         out.truncate(n);
         out
+    }
+
+    /// Sends `message` and returns the reply to it (its ack or nack) and what came with it,
+    /// skipping messages that answer nothing (statuses of earlier requests).
+    fn request(
+        &mut self,
+        message: &HostMessage,
+        auth: Option<(&LinkKey, u64)>,
+    ) -> (ApplianceMessage, Vec<ApplianceMessage>) {
+        let bytes = self.frame(message, auth);
+        let seq = self.seq;
+        self.stream.write_all(&bytes).unwrap();
+        let mut extra = Vec::new();
+        loop {
+            let m = self.next();
+            match m {
+                ApplianceMessage::Ack { seq: s } | ApplianceMessage::Nack { seq: s, .. }
+                    if s == seq =>
+                {
+                    // What belongs to the reply follows it at once (a status, a verdict).
+                    std::thread::sleep(Duration::from_millis(20));
+                    let mut buf = [0u8; 512];
+                    if let Ok(n) = self.stream.read(&mut buf) {
+                        for &b in &buf[..n] {
+                            if let Some(Ok(body)) = self.reader.push(b) {
+                                let frame: ApplianceFrame = decode_body(body).unwrap();
+                                self.pending.push_back(frame.message);
+                            }
+                        }
+                    }
+                    extra.extend(self.pending.drain(..));
+                    return (m, extra);
+                }
+                other => extra.push(other),
+            }
+        }
     }
 
     /// Sends raw frame bytes and returns the next reply.
@@ -173,12 +245,12 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
     );
     // Power loss.
     std::thread::sleep(Duration::from_millis(100));
-    first.kill().unwrap();
-    first.wait().unwrap();
+    first.0.kill().unwrap();
+    first.0.wait().unwrap();
     let log_dir = dir.path().join("log");
     let before = EventLog::read_lines(&log_dir).unwrap();
 
-    let (mut second, address) = start(&config);
+    let (second, address) = start(&config);
     let mut host = Host::connect(&address);
     let hello_frame = host.frame(&hello(), None);
     match host.exchange(&hello_frame) {
@@ -199,8 +271,7 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
         }
         other => panic!("expected the status, got {other:?}"),
     }
-    second.kill().unwrap();
-    second.wait().unwrap();
+    drop(second);
     // The log only grew, and holds both boots.
     let after = EventLog::read_lines(&log_dir).unwrap();
     assert_eq!(&after[..before.len()], &before[..], "the log was rewritten");
@@ -209,4 +280,209 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
         .filter(|l| l.contains("\"event\": \"Boot\""))
         .count();
     assert_eq!(boots, 2, "{after:#?}");
+}
+
+/// A 5 mm circle cut by the appliance process through the simulated robot and cart, commanded
+/// over the kerf link as the host would: handshake, reset, plan, commit, arm, start, heartbeats.
+#[test]
+fn the_appliance_process_cuts_a_plan_through_the_simulated_robot_and_cart() {
+    let dir = tempfile::tempdir().unwrap();
+    let (fri_port, robot_port, cart_port) = (free_port(true), free_port(true), free_port(false));
+    let cart_address = format!("127.0.0.1:{cart_port}");
+    let cart = Running(
+        Command::new(binary("kerf-sim"))
+            .args(["cart", "--bind", &cart_address, "--duration-s", "90"])
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let config = configure_with(
+        dir.path(),
+        0o600,
+        &format!("127.0.0.1:{fri_port}"),
+        &cart_address,
+    );
+    let (appliance, address) = start(&config);
+    let robot = Running(
+        Command::new(binary("kerf-sim"))
+            .args(["robot", "--bind", &format!("127.0.0.1:{robot_port}")])
+            .args(["--client", &format!("127.0.0.1:{fri_port}"), "--fri", "2.7"])
+            .args(["--duration-s", "90"])
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let key = LinkKey::from_hex(KEY_HEX).unwrap();
+    let mut host = Host::connect(&address);
+    let mut counter = 0;
+    let mut signed = |host: &mut Host, message: &HostMessage| {
+        counter += 1;
+        host.request(message, Some((&key, counter)))
+    };
+    let hello_frame = host.frame(&hello(), None);
+    assert!(matches!(
+        host.exchange(&hello_frame),
+        ApplianceMessage::Welcome(_)
+    ));
+    let points = kerf_sim::plans::circle(5.0, 0.0, None);
+    let parameters = kerf_sim::plans::parameters(4.0);
+    let digest = PlanDigest::of_plan(1, &parameters, &points);
+    let state = |host: &mut Host| -> ApplianceState {
+        let (_, extra) = host.request(&HostMessage::GetStatus, None);
+        extra
+            .iter()
+            .find_map(|m| match m {
+                ApplianceMessage::Status(s) => Some(s.state),
+                _ => None,
+            })
+            .unwrap_or(ApplianceState::Fault)
+    };
+    let beat = |host: &mut Host, t: u64| {
+        host.request(&HostMessage::Heartbeat { host_time_ms: t }, None);
+    };
+    // Reset once the robot commands and the cart answers.
+    let t0 = Instant::now();
+    while state(&mut host) != ApplianceState::Idle {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "never reset to idle"
+        );
+        beat(&mut host, t0.elapsed().as_millis() as u64);
+        signed(&mut host, &HostMessage::Reset);
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    host.request(
+        &HostMessage::PlanHeader(PlanHeader {
+            plan_id: 1,
+            point_count: points.len() as u32,
+            parameters,
+            digest,
+        }),
+        None,
+    );
+    for chunk in ChunkEncoder::new(1, &points, usize::MAX) {
+        let (reply, _) = host.request(&HostMessage::Chunk(chunk), None);
+        assert!(matches!(reply, ApplianceMessage::Ack { .. }), "{reply:?}");
+    }
+    let (reply, extra) = signed(
+        &mut host,
+        &HostMessage::Commit(PlanRef { plan_id: 1, digest }),
+    );
+    assert!(matches!(reply, ApplianceMessage::Ack { .. }), "{reply:?}");
+    assert!(
+        extra
+            .iter()
+            .any(|m| matches!(m, ApplianceMessage::Verdict(v) if v.rejection.is_none())),
+        "{extra:?}"
+    );
+    for command in [
+        HostMessage::Arm { plan_id: 1 },
+        HostMessage::Start { plan_id: 1 },
+    ] {
+        let (reply, _) = signed(&mut host, &command);
+        assert!(
+            matches!(reply, ApplianceMessage::Ack { .. }),
+            "{command:?}: {reply:?}"
+        );
+    }
+    let mut seen = Vec::new();
+    let done = loop {
+        let s = state(&mut host);
+        if seen.last() != Some(&s) {
+            seen.push(s);
+        }
+        if matches!(
+            s,
+            ApplianceState::Done | ApplianceState::Fault | ApplianceState::EStop
+        ) {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(80), "no end: {seen:?}");
+        beat(&mut host, t0.elapsed().as_millis() as u64);
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    drop((appliance, robot, cart));
+    println!("states: {seen:?}");
+    assert_eq!(done, ApplianceState::Done, "{seen:?}");
+    let log = EventLog::read_lines(&dir.path().join("log")).unwrap();
+    for expected in ["PlanAccepted", "Cutting", "Done"] {
+        assert!(
+            log.iter().any(|l| l.contains(expected)),
+            "the event log has no {expected}: {log:#?}"
+        );
+    }
+}
+
+/// The kerf link on a serial port: a pseudo-terminal stands in for the cable (the appliance opens
+/// its slave side by path, the host talks on the master side).
+#[test]
+fn the_appliance_serves_the_link_on_a_serial_port() {
+    use nix::pty::openpty;
+    use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
+    let dir = tempfile::tempdir().unwrap();
+    let pty = openpty(None, None).unwrap();
+    let mut raw = tcgetattr(&pty.slave).unwrap();
+    cfmakeraw(&mut raw);
+    tcsetattr(&pty.slave, SetArg::TCSANOW, &raw).unwrap();
+    let slave = nix::unistd::ttyname(&pty.slave).unwrap();
+    let key = dir.path().join("link.key");
+    std::fs::write(&key, format!("{KEY_HEX}\n")).unwrap();
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let config = dir.path().join("appliance.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[link]\nserial = \"{}\"\nbaud = 115200\nkey_file = \"link.key\"\n\
+             [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:0\"\n\
+             [cart]\naddress = \"127.0.0.1:9\"\n[log]\ndir = \"log\"\n",
+            slave.display()
+        ),
+    )
+    .unwrap();
+    let mut appliance = Running(
+        Command::new(binary("kerf-appliance"))
+            .arg("run")
+            .arg("--config")
+            .arg(&config)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut line = String::new();
+    BufReader::new(appliance.0.stderr.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.contains("serving the kerf link on"), "{line}");
+    // The host's side: the master, read in a thread.
+    let master = std::fs::File::from(pty.master);
+    let mut writer = master.try_clone().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut reader = master;
+        let mut buf = [0u8; 256];
+        while let Ok(n) = reader.read(&mut buf) {
+            if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
+                return;
+            }
+        }
+    });
+    let mut frame = vec![0u8; 2048];
+    let n = encode_host(1, &hello(), None, &mut frame).unwrap();
+    writer.write_all(&frame[..n]).unwrap();
+    let mut reader: FrameReader = FrameReader::new();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let reply = 'wait: loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let bytes = rx
+            .recv_timeout(left)
+            .expect("no reply on the serial link within 5 s");
+        for b in bytes {
+            if let Some(Ok(body)) = reader.push(b) {
+                break 'wait decode_body::<ApplianceFrame>(body).unwrap().message;
+            }
+        }
+    };
+    drop(appliance);
+    assert!(matches!(reply, ApplianceMessage::Welcome(_)), "{reply:?}");
 }
