@@ -55,7 +55,8 @@ fn configure(dir: &Path, mode: u32) -> PathBuf {
     configure_with(dir, mode, "127.0.0.1:0", "127.0.0.1:9")
 }
 
-/// The same with the FRI client's and the cart's addresses.
+/// The same with the FRI client's and the cart's addresses. The FRI cycle is 10 ms: the test
+/// machine runs the robot, the cart, the appliance and the test on two cores.
 fn configure_with(dir: &Path, mode: u32, fri: &str, cart: &str) -> PathBuf {
     let key = dir.join("link.key");
     std::fs::write(&key, format!("{KEY_HEX}\n")).unwrap();
@@ -66,7 +67,8 @@ fn configure_with(dir: &Path, mode: u32, fri: &str, cart: &str) -> PathBuf {
         format!(
             "[link]\ntcp = \"127.0.0.1:0\"\nkey_file = \"link.key\"\n\
              [fri]\nversion = \"2.7\"\nbind = \"{fri}\"\n\
-             [cart]\naddress = \"{cart}\"\n[log]\ndir = \"log\"\n"
+             [cart]\naddress = \"{cart}\"\n[log]\ndir = \"log\"\n\
+             [limits]\ncycle_ms = 10\nrobot_timeout_ms = 100\n"
         ),
     )
     .unwrap();
@@ -307,7 +309,7 @@ fn the_appliance_process_cuts_a_plan_through_the_simulated_robot_and_cart() {
         Command::new(binary("kerf-sim"))
             .args(["robot", "--bind", &format!("127.0.0.1:{robot_port}")])
             .args(["--client", &format!("127.0.0.1:{fri_port}"), "--fri", "2.7"])
-            .args(["--duration-s", "90"])
+            .args(["--period-ms", "10", "--duration-s", "90"])
             .stdout(Stdio::null())
             .spawn()
             .unwrap(),
@@ -380,10 +382,10 @@ fn the_appliance_process_cuts_a_plan_through_the_simulated_robot_and_cart() {
         HostMessage::Start { plan_id: 1 },
     ] {
         let (reply, _) = signed(&mut host, &command);
-        assert!(
-            matches!(reply, ApplianceMessage::Ack { .. }),
-            "{command:?}: {reply:?}"
-        );
+        if !matches!(reply, ApplianceMessage::Ack { .. }) {
+            let (_, status) = host.request(&HostMessage::GetStatus, None);
+            panic!("{command:?}: {reply:?}; status {status:?}");
+        }
     }
     let mut seen = Vec::new();
     let done = loop {
