@@ -30,8 +30,11 @@ fn build_all() -> Result<PathBuf, String> {
         .and_then(|deps| deps.parent())
         .map(PathBuf::from)
         .ok_or_else(|| format!("unexpected test executable location {}", exe.display()))?;
+    // `target/debug` holds the `test` profile's output too: build the binaries optimized like the
+    // tests (the appliance's real-time loop must keep the robot's 10 ms cycle while it validates
+    // a plan, which an unoptimized build does not).
     let profile = match dir.file_name().and_then(|n| n.to_str()) {
-        Some("debug") | None => "dev".to_string(),
+        Some("debug") | None => "test".to_string(),
         Some(name) => name.to_string(),
     };
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
