@@ -137,6 +137,8 @@ struct Sweep<'a> {
     radius_mm: f64,
     cell_mm: f64,
     cells: HashMap<[i64; 3], Vec<u32>>,
+    /// Mean of the axes' crossings with the face (none when no axis crosses it).
+    centre: Option<Point3<f64>>,
 }
 
 impl<'a> Sweep<'a> {
@@ -145,12 +147,15 @@ impl<'a> Sweep<'a> {
         // degrees from the face's side are covered.
         let cell_mm = radius_mm / 20f64.to_radians().sin() + GRID_MM;
         let mut cells: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+        let (mut sum, mut count) = (Vector3::zeros(), 0usize);
         for (i, pose) in poses.iter().enumerate() {
             if let Some(c) = face.crossing(pose, reach_mm) {
                 cells
                     .entry(cell_of(&c, cell_mm))
                     .or_default()
                     .push(i as u32);
+                sum += c.coords;
+                count += 1;
             }
         }
         Sweep {
@@ -158,6 +163,7 @@ impl<'a> Sweep<'a> {
             radius_mm,
             cell_mm,
             cells,
+            centre: (count > 0).then(|| Point3::from(sum / count as f64)),
         }
     }
 
@@ -273,14 +279,9 @@ pub fn edge(face: &Face, trajectory: &[CutterPose], radius_mm: f64) -> Vec<Point
         .collect();
     let left = |k: usize| sample[k] == Sample::Left;
     // The kept part: the remaining samples connected to the one nearest the axes' crossings.
-    let crossings: Vec<Point3<f64>> = trajectory
-        .iter()
-        .filter_map(|p| face.crossing(p, reach + 50.0))
-        .collect();
-    if crossings.is_empty() {
+    let Some(centre) = sweep.centre.map(|c| c.coords) else {
         return Vec::new();
-    }
-    let centre = crossings.iter().map(|p| p.coords).sum::<Vector3<f64>>() / crossings.len() as f64;
+    };
     let (cu, cv) = (
         (centre - origin.coords).dot(&e1),
         (centre - origin.coords).dot(&e2),

@@ -23,11 +23,8 @@ fn measured(bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)) {
         bevel,
         ..Default::default()
     };
-    let (p, loop_poses) = support::planned_cut(&ct, &scan, &implant, case.start, &params);
-    let predicted = (
-        p.report.gap_top.expect("predicted top").mean_mm,
-        p.report.gap_bottom.expect("predicted bottom").mean_mm,
-    );
+    let (_, loop_poses, predicted) =
+        support::planned_cut(&ct, &scan, &implant, case.start, &params);
     let (top, bottom) = case
         .measure_cut(&loop_poses, params.cutter_radius_mm)
         .unwrap();

@@ -31,11 +31,7 @@ fn cut(case: &RealCase, bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)
         bevel,
         ..Default::default()
     };
-    let (p, poses) = support::planned_cut(&ct, &scan, &implant, case.start, &params);
-    let predicted = (
-        p.report.gap_top.expect("predicted top").mean_mm,
-        p.report.gap_bottom.expect("predicted bottom").mean_mm,
-    );
+    let (_, poses, predicted) = support::planned_cut(&ct, &scan, &implant, case.start, &params);
     let (v, f) = (&case.implant.vertices, &case.implant.faces);
     let top = edge(
         &Face::of(v, f, &case.outward).expect("top face"),

@@ -8,14 +8,15 @@ use kerf_sim::cut::CutterPose;
 use nalgebra::{Isometry3, Point3, Vector3};
 
 /// Plans the case (the implant frame is the robot base) and returns the plan with its cutter
-/// poses, leads and all (the cut simulator sweeps whatever the robot would).
+/// poses, leads and all (the cut simulator sweeps whatever the robot would), and the planner's
+/// predicted mean gaps at the top and bottom faces.
 pub fn planned_cut(
     ct: &TriMesh,
     scan: &TriMesh,
     implant: &TriMesh,
     start: Isometry3<f64>,
     params: &PathParams,
-) -> (Plan, Vec<CutterPose>) {
+) -> (Plan, Vec<CutterPose>, (f64, f64)) {
     let inputs = PlanInputs {
         ct,
         scan,
@@ -32,5 +33,9 @@ pub fn planned_cut(
             axis: Vector3::from(q.axis),
         })
         .collect();
-    (p, poses)
+    let predicted = (
+        p.report.gap_top.expect("predicted top").mean_mm,
+        p.report.gap_bottom.expect("predicted bottom").mean_mm,
+    );
+    (p, poses, predicted)
 }
