@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use kerf_appliance::core::kinematics::{Arm, READY};
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::machine::{Inputs, Machine, Reply};
+use kerf_appliance::core::machine::{Inputs, Machine};
 use kerf_appliance::core::store::CAPACITY;
 use kerf_appliance::core::validate::validate;
 use kerf_protocol::link::message::{ApplianceState, HostMessage, PlanHeader, PlanRef};
@@ -60,19 +60,39 @@ fn main() {
     for chunk in ChunkEncoder::new(1, &points, 1024) {
         let _ = send(&mut m, HostMessage::Chunk(chunk), now);
     }
+    // The commit checks the digest; the validation then runs a slice per cycle.
     let t = Instant::now();
-    let verdict = send(
+    let committed = send(
         &mut m,
         HostMessage::Commit(PlanRef { plan_id: 1, digest }),
         now,
     );
+    assert!(committed.is_ok(), "{committed:?}");
+    let commit_s = t.elapsed().as_secs_f64();
+    let mut slice_us = Vec::new();
+    let verdict = loop {
+        now += 5;
+        inputs.io.received_ms = Some(now);
+        if let Some(r) = inputs.robot.as_mut() {
+            r.received_ms = now;
+        }
+        let t = Instant::now();
+        m.poll(now, &inputs);
+        slice_us.push(t.elapsed().as_secs_f64() * 1e6);
+        if let Some(v) = m.take_verdict() {
+            break v;
+        }
+    };
+    assert!(verdict.rejection.is_none(), "{verdict:?}");
+    slice_us.sort_by(f64::total_cmp);
     println!(
-        "commit (digest + validation): {:.3} s",
-        t.elapsed().as_secs_f64()
-    );
-    assert!(
-        matches!(verdict, Ok(Reply::Verdict(ref v)) if v.rejection.is_none()),
-        "{verdict:?}"
+        "commit: digest {:.3} s, then validation in {} cycles of {} points: {:.3} s in all, median cycle {:.0} µs, longest {:.0} µs",
+        commit_s,
+        slice_us.len(),
+        m.limits().validation_points_per_cycle,
+        slice_us.iter().sum::<f64>() / 1e6,
+        percentile(&slice_us, 0.5),
+        slice_us[slice_us.len() - 1]
     );
     let _ = send(&mut m, HostMessage::Arm { plan_id: 1 }, now);
     let _ = send(&mut m, HostMessage::Start { plan_id: 1 }, now);

@@ -4,12 +4,20 @@
 //! Each cycle [`CartIo::exchange`] reads the four discrete inputs and the VFD's two input
 //! registers, and writes the run coil and the speed set-point when they change. A failed exchange
 //! is an error and the caller keeps the last inputs, whose age then trips the core's I/O timeout.
+//!
+//! [`CartLink`] runs the exchange on a thread of its own at the FRI cycle, as a fieldbus master
+//! does: the control loop publishes its outputs and reads the latest inputs without waiting for
+//! a Modbus round trip (which on a loaded machine can take longer than the cycle). The spindle
+//! command reaches the drive within one cycle plus one exchange.
 
 extern crate std;
 
 use std::io;
 use std::net::SocketAddr;
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use tokio_modbus::client::sync::{self, Reader, Writer};
 
@@ -105,5 +113,86 @@ impl CartIo {
             spindle_rpm: u32::from(speed) * 10,
             received_ms: Some(now_ms),
         })
+    }
+}
+
+/// How long a Modbus transaction may take before the exchange counts as failed.
+const CART_TIMEOUT: Duration = Duration::from_millis(20);
+/// How often a lost connection is tried again.
+const CART_RETRY: Duration = Duration::from_millis(200);
+
+/// The outputs to write and the inputs last read.
+type Image = (Outputs, Option<IoInputs>);
+
+/// The cart exchanged each cycle on its own thread; stopped when dropped.
+pub struct CartLink {
+    image: Arc<Mutex<Image>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl CartLink {
+    /// Starts exchanging with the coupler at `address` every `cycle`, with `received_ms` on the
+    /// clock that started at `clock`, beginning with `outputs`; connects and reconnects by itself.
+    pub fn spawn(
+        address: SocketAddr,
+        cycle: Duration,
+        clock: Instant,
+        outputs: Outputs,
+    ) -> io::Result<CartLink> {
+        let image = Arc::new(Mutex::new((outputs, None)));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (shared, stopping) = (Arc::clone(&image), Arc::clone(&stop));
+        let thread = std::thread::Builder::new()
+            .name("cart-io".into())
+            .spawn(move || {
+                let mut cart: Option<CartIo> = None;
+                let mut tried: Option<Instant> = None;
+                let mut tick = Instant::now();
+                while !stopping.load(Ordering::Relaxed) {
+                    if cart.is_none() && tried.is_none_or(|t| t.elapsed() >= CART_RETRY) {
+                        tried = Some(Instant::now());
+                        cart = CartIo::connect(address, CART_TIMEOUT).ok();
+                    }
+                    let outputs = shared.lock().map(|i| i.0).ok();
+                    if let (Some(c), Some(o)) = (cart.as_mut(), outputs) {
+                        match c.exchange(&o, clock.elapsed().as_millis() as u64) {
+                            Ok(io) => {
+                                if let Ok(mut i) = shared.lock() {
+                                    i.1 = Some(io);
+                                }
+                            }
+                            Err(_) => cart = None,
+                        }
+                    }
+                    tick += cycle;
+                    match tick.checked_duration_since(Instant::now()) {
+                        Some(wait) => std::thread::sleep(wait),
+                        // Late: the next exchange is a cycle from now, not a burst.
+                        None => tick = Instant::now(),
+                    }
+                }
+            })?;
+        Ok(CartLink {
+            image,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    /// Publishes this cycle's outputs; the inputs last read (`None`: none yet).
+    pub fn exchange(&self, outputs: &Outputs) -> Option<IoInputs> {
+        let mut image = self.image.lock().ok()?;
+        image.0 = *outputs;
+        image.1
+    }
+}
+
+impl Drop for CartLink {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            t.join().ok();
+        }
     }
 }

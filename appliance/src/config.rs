@@ -114,6 +114,8 @@ pub struct LimitsConfig {
     pub io_timeout_ms: Option<u32>,
     /// FRI monitoring timeout, ms.
     pub robot_timeout_ms: Option<u32>,
+    /// Plan points validated per control cycle.
+    pub validation_points_per_cycle: Option<u32>,
 }
 
 /// The whole file.
@@ -194,23 +196,12 @@ impl Config {
             cycle_ms,
             host_heartbeat_timeout_ms,
             io_timeout_ms,
-            robot_timeout_ms
+            robot_timeout_ms,
+            validation_points_per_cycle
         );
         if let Some(v) = o.tool_length_mm {
             l.flange_to_tcp =
                 Isometry3::from_parts(Translation3::new(0.0, 0.0, v), l.flange_to_tcp.rotation);
-        }
-        if let Some(v) = o.cycle_ms {
-            l.cycle_ms = v;
-        }
-        if let Some(v) = o.host_heartbeat_timeout_ms {
-            l.host_heartbeat_timeout_ms = v;
-        }
-        if let Some(v) = o.io_timeout_ms {
-            l.io_timeout_ms = v;
-        }
-        if let Some(v) = o.robot_timeout_ms {
-            l.robot_timeout_ms = v;
         }
         let bad = |what: &str| Err(format!("[limits] {what}"));
         if (0..3).any(|k| {
@@ -227,6 +218,9 @@ impl Config {
         }
         if !(l.cutter_radius_mm > 0.0 && l.max_depth_mm > 0.0 && l.max_tilt_deg > 0.0) {
             return bad("cutter_radius_mm, max_depth_mm and max_tilt_deg must be positive");
+        }
+        if l.validation_points_per_cycle == 0 {
+            return bad("validation_points_per_cycle must be at least 1");
         }
         if !(1..=10).contains(&l.cycle_ms) {
             return bad("cycle_ms must be 1 to 10 (FRI)");

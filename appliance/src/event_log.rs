@@ -8,8 +8,16 @@
 //! `unix_ms` the wall clock, and `event` the event as the core describes it. The file is opened for
 //! appending only and each line is flushed to the disk before the call returns.
 //!
-//! `auth_counter` holds the counter as decimal text; it is replaced atomically (written beside,
-//! synced, renamed) each time the counter rises.
+//! `auth_counter` ([`CounterFile`]) holds, as decimal text, a reservation: a counter at or above
+//! every counter the appliance has accepted. It is replaced atomically (written beside, synced,
+//! renamed) *before* a command whose counter exceeds it is handled, and then reserves
+//! [`COUNTER_RESERVE`] counters ahead, so the disk is written once per boot and once per that many
+//! signed commands, never for every command. After a restart every counter up to the
+//! reservation is refused: a command from before it cannot be replayed, and the host continues
+//! above the reservation, which the handshake tells it.
+//!
+//! The control loop never waits for the event log: [`LogWriter`] owns it on a thread of its own
+//! and takes events through a queue; a disk that fails is reported back to the loop, which stops.
 
 extern crate std;
 
@@ -17,7 +25,10 @@ use std::fmt::Debug;
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufRead, Write};
 use std::path::{Path, PathBuf};
-use std::string::String;
+use std::string::{String, ToString};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::{SystemTime, UNIX_EPOCH};
 use std::{format, vec::Vec};
 
@@ -29,9 +40,63 @@ struct Boot;
 #[derive(Debug)]
 pub struct EventLog {
     file: File,
-    counter_path: PathBuf,
     boot: u64,
-    counter: u64,
+}
+
+/// Counters reserved ahead of the one that made a reservation necessary.
+pub const COUNTER_RESERVE: u64 = 1024;
+
+/// The authentication counter's reservation on disk.
+#[derive(Debug)]
+pub struct CounterFile {
+    path: PathBuf,
+    saved: u64,
+}
+
+impl CounterFile {
+    /// Reads the reservation in `dir` (0 when there is none yet); refuses a file that is not a
+    /// counter rather than guess one.
+    pub fn open(dir: &Path) -> io::Result<CounterFile> {
+        std::fs::create_dir_all(dir)?;
+        let path = dir.join("auth_counter");
+        let saved = match std::fs::read_to_string(&path) {
+            Ok(text) => text.trim().parse().map_err(|_| {
+                io::Error::new(
+                    io::ErrorKind::InvalidData,
+                    format!(
+                        "{}: not a counter; the appliance will not guess one (restore it or reset the link key)",
+                        path.display()
+                    ),
+                )
+            })?,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => 0,
+            Err(e) => return Err(e),
+        };
+        Ok(CounterFile { path, saved })
+    }
+
+    /// The reservation saved.
+    pub fn saved(&self) -> u64 {
+        self.saved
+    }
+
+    /// Makes sure `counter` is covered: when it exceeds the reservation, saves `counter` plus
+    /// [`COUNTER_RESERVE`] (atomically: beside, synced, renamed) before returning.
+    pub fn cover(&mut self, counter: u64) -> io::Result<()> {
+        if counter <= self.saved {
+            return Ok(());
+        }
+        let reserved = counter.saturating_add(COUNTER_RESERVE);
+        let beside = self.path.with_extension("new");
+        {
+            let mut f = File::create(&beside)?;
+            f.write_all(format!("{reserved}\n").as_bytes())?;
+            f.sync_all()?;
+        }
+        std::fs::rename(&beside, &self.path)?;
+        self.saved = reserved;
+        Ok(())
+    }
 }
 
 /// JSON string escaping for an event's text.
@@ -66,25 +131,9 @@ impl EventLog {
             Err(e) => return Err(e),
         };
         let file = OpenOptions::new().append(true).create(true).open(&path)?;
-        let counter_path = dir.join("auth_counter");
-        let counter = match std::fs::read_to_string(&counter_path) {
-            Ok(text) => text.trim().parse().map_err(|_| {
-                io::Error::new(
-                    io::ErrorKind::InvalidData,
-                    format!(
-                        "{}: not a counter; the appliance will not guess one (restore it or reset the link key)",
-                        counter_path.display()
-                    ),
-                )
-            })?,
-            Err(e) if e.kind() == io::ErrorKind::NotFound => 0,
-            Err(e) => return Err(e),
-        };
         let mut log = EventLog {
             file,
-            counter_path,
             boot: boots + 1,
-            counter,
         };
         log.append(0, 0, &Boot)?;
         Ok(log)
@@ -95,39 +144,23 @@ impl EventLog {
         self.boot
     }
 
-    /// The last authentication counter saved.
-    pub fn counter(&self) -> u64 {
-        self.counter
-    }
-
     /// Appends one event and syncs it to the disk.
     pub fn append(&mut self, number: u32, time_ms: u64, event: &impl Debug) -> io::Result<()> {
+        self.append_text(number, time_ms, &format!("{event:?}"))
+    }
+
+    /// Appends one event described by `text` and syncs it to the disk.
+    pub fn append_text(&mut self, number: u32, time_ms: u64, text: &str) -> io::Result<()> {
         let unix_ms = SystemTime::now()
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| d.as_millis());
         let line = format!(
             "{{\"boot\": {}, \"number\": {number}, \"time_ms\": {time_ms}, \"unix_ms\": {unix_ms}, \"event\": {}}}\n",
             self.boot,
-            quoted(&format!("{event:?}"))
+            quoted(text)
         );
         self.file.write_all(line.as_bytes())?;
         self.file.sync_data()
-    }
-
-    /// Saves `counter` if it is above the saved one (atomically: beside, synced, renamed).
-    pub fn save_counter(&mut self, counter: u64) -> io::Result<()> {
-        if counter <= self.counter {
-            return Ok(());
-        }
-        let beside = self.counter_path.with_extension("new");
-        {
-            let mut f = File::create(&beside)?;
-            f.write_all(format!("{counter}\n").as_bytes())?;
-            f.sync_all()?;
-        }
-        std::fs::rename(&beside, &self.counter_path)?;
-        self.counter = counter;
-        Ok(())
     }
 
     /// Every line in the log in `dir` (for tests and `kerf-appliance events`).
@@ -137,32 +170,143 @@ impl EventLog {
     }
 }
 
+/// Entries waiting for the disk.
+const QUEUE: usize = 4096;
+
+/// What the control loop hands the writer.
+struct Entry {
+    number: u32,
+    time_ms: u64,
+    text: String,
+}
+
+/// The event log written on its own thread: [`LogWriter::event`] queues without touching the disk (they wait only if 4,096 entries are already queued);
+/// [`LogWriter::failure`] tells the first disk error; dropping the writer writes what is queued
+/// and joins the thread.
+pub struct LogWriter {
+    queue: Option<SyncSender<Entry>>,
+    failure: Arc<Mutex<Option<String>>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl LogWriter {
+    /// Moves the open `log` to a writer thread.
+    pub fn spawn(mut log: EventLog) -> io::Result<LogWriter> {
+        let (queue, entries): (SyncSender<Entry>, Receiver<Entry>) = sync_channel(QUEUE);
+        let failure = Arc::new(Mutex::new(None));
+        let report = Arc::clone(&failure);
+        let thread = std::thread::Builder::new()
+            .name("event-log".into())
+            .spawn(move || {
+                for e in entries {
+                    if let Err(e) = log.append_text(e.number, e.time_ms, &e.text) {
+                        if let Ok(mut f) = report.lock() {
+                            f.get_or_insert(e.to_string());
+                        }
+                        return;
+                    }
+                }
+            })?;
+        Ok(LogWriter {
+            queue: Some(queue),
+            failure,
+            thread: Some(thread),
+        })
+    }
+
+    /// Queues one event.
+    pub fn event(&self, number: u32, time_ms: u64, event: &impl Debug) {
+        if let Some(q) = &self.queue {
+            let text = format!("{event:?}");
+            // A send fails only when the thread has stopped on an error, which `failure` tells.
+            q.send(Entry {
+                number,
+                time_ms,
+                text,
+            })
+            .ok();
+        }
+    }
+
+    /// The first disk error, once one happened.
+    pub fn failure(&self) -> Option<String> {
+        self.failure.lock().ok().and_then(|f| f.clone())
+    }
+}
+
+impl Drop for LogWriter {
+    fn drop(&mut self) {
+        self.queue = None;
+        if let Some(t) = self.thread.take() {
+            t.join().ok();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::string::ToString;
 
     #[test]
-    fn the_log_survives_a_restart_and_keeps_every_line_and_the_counter() {
+    fn the_log_survives_a_restart_and_keeps_every_line() {
         let dir = std::env::temp_dir().join(format!("kerf-events-{}", std::process::id()));
         std::fs::remove_dir_all(&dir).ok();
         {
             let mut log = EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
-            assert_eq!((log.boot(), log.counter()), (1, 0));
+            assert_eq!(log.boot(), 1);
             log.append(1, 5, &kerf_protocol::link::codes::FaultCode::EStop)
                 .unwrap_or_else(|e| panic!("{e}"));
-            log.save_counter(7).unwrap_or_else(|e| panic!("{e}"));
-            log.save_counter(3).unwrap_or_else(|e| panic!("{e}"));
         }
         let log = EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!((log.boot(), log.counter()), (2, 7));
+        assert_eq!(log.boot(), 2);
         let lines = EventLog::read_lines(&dir).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(lines.len(), 3, "{lines:?}");
         assert!(lines[1].contains("\"boot\": 1") && lines[1].contains("\"event\": \"EStop\""));
         assert!(lines[2].contains("\"boot\": 2") && lines[2].contains("Boot"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn the_counter_reservation_covers_every_counter_and_is_written_only_when_exceeded() {
+        let dir = std::env::temp_dir().join(format!("kerf-counter-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        {
+            let mut c = CounterFile::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(c.saved(), 0);
+            c.cover(7).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(c.saved(), 7 + COUNTER_RESERVE);
+            std::fs::remove_file(dir.join("auth_counter")).unwrap_or_else(|e| panic!("{e}"));
+            // Covered by the reservation: no write (the file stays gone).
+            c.cover(7 + COUNTER_RESERVE)
+                .unwrap_or_else(|e| panic!("{e}"));
+            assert!(!dir.join("auth_counter").exists());
+            c.cover(8 + COUNTER_RESERVE)
+                .unwrap_or_else(|e| panic!("{e}"));
+        }
+        let c = CounterFile::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(c.saved(), 8 + 2 * COUNTER_RESERVE);
         std::fs::write(dir.join("auth_counter"), "seven").unwrap_or_else(|e| panic!("{e}"));
-        let e = EventLog::open(&dir).expect_err("a corrupt counter");
+        let e = CounterFile::open(&dir).expect_err("a corrupt counter");
         assert!(e.to_string().contains("not a counter"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn the_writer_thread_writes_every_queued_entry_before_it_is_dropped() {
+        let dir = std::env::temp_dir().join(format!("kerf-writer-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        {
+            let log = EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+            let writer = LogWriter::spawn(log).unwrap_or_else(|e| panic!("{e}"));
+            for n in 1..=100u32 {
+                writer.event(n, u64::from(n), &n);
+            }
+            assert_eq!(writer.failure(), None);
+        }
+        let lines = EventLog::read_lines(&dir).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(lines.len(), 101, "the boot line and every event");
+        assert!(lines[100].contains("\"number\": 100"), "{}", lines[100]);
         std::fs::remove_dir_all(&dir).ok();
     }
 }

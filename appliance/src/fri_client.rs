@@ -106,6 +106,28 @@ impl FriClient {
         }
     }
 
+    /// Waits up to `timeout` for a monitoring message, then takes any that queued behind it and
+    /// returns the newest: after a stall the loop answers the controller's latest period, not a
+    /// backlog of stale ones. Undecodable datagrams in the backlog are skipped.
+    pub fn receive_latest(&self, timeout: Duration) -> Result<Option<Received>, FriClientError> {
+        let Some(mut latest) = self.receive(timeout)? else {
+            return Ok(None);
+        };
+        self.socket
+            .set_nonblocking(true)
+            .map_err(FriClientError::Io)?;
+        let mut buf = [0u8; MAX_DATAGRAM_LEN];
+        while let Ok((n, from)) = self.socket.recv_from(&mut buf) {
+            if let Ok(message) = decode(self.version, &buf[..n]) {
+                latest = Received { message, from };
+            }
+        }
+        self.socket
+            .set_nonblocking(false)
+            .map_err(FriClientError::Io)?;
+        Ok(Some(latest))
+    }
+
     /// What the core reads from a monitoring message received at `now_ms`.
     pub fn robot_inputs(message: &MonitoringMessage, now_ms: u64) -> Option<RobotInputs> {
         let measured = seven(&message.monitor_data.as_ref()?.measured_joint_position)?;

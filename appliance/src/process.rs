@@ -1,7 +1,8 @@
 //! The `kerf-appliance run` process: the core driven at the FRI cycle by the robot's monitoring
 //! messages, with the cart's I/O exchanged each cycle, the kerf link's frames handed to the link
-//! session, the core's events appended to the on-disk log, and the authentication counter saved
-//! as it rises.
+//! session, the core's events appended to the on-disk log (by a writer thread: the loop never
+//! waits for the disk), and the authentication counter's reservation made durable before a
+//! command that exceeds it is handled. The cart's I/O is exchanged on its own thread too.
 //!
 //! The core boots latched in `Fault(PowerOn)` with the spindle off; nothing here moves or spins
 //! anything that the core did not command. A restart (a crash, `kill -9`, a power loss) comes back
@@ -20,24 +21,20 @@ use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
 use kerf_protocol::link::key_file::load_key_file;
 use kerf_protocol::link::message::Identity;
 
-use crate::cart_io::CartIo;
+use crate::cart_io::CartLink;
 use crate::config::Config;
 use crate::core::machine::{Inputs, Machine};
 use crate::core::session::Session;
-use crate::event_log::EventLog;
+use crate::event_log::{CounterFile, EventLog, LogWriter};
 use crate::fri_client::FriClient;
 use crate::link::{Link, LinkEvent};
-
-/// How long a Modbus transaction may take before the exchange counts as failed.
-const CART_TIMEOUT: Duration = Duration::from_millis(20);
-/// How often a lost cart connection is tried again.
-const CART_RETRY: Duration = Duration::from_millis(200);
 
 /// Everything the process opened at start, before the loop runs.
 pub struct Appliance {
     machine: Machine,
     session: Session,
-    log: EventLog,
+    log: LogWriter,
+    counter: CounterFile,
     fri: FriClient,
     links: Vec<Link>,
     tcp_address: Option<std::net::SocketAddr>,
@@ -64,7 +61,10 @@ impl Appliance {
                 .unwrap_or_default(),
             version: env!("CARGO_PKG_VERSION").try_into().unwrap_or_default(),
         };
-        let session = Session::new(key, log.counter(), identity);
+        let counter = CounterFile::open(&config.log.dir).map_err(|e| e.to_string())?;
+        let session = Session::new(key, counter.saved(), identity);
+        let log = LogWriter::spawn(log)
+            .map_err(|e| format!("cannot start the event log's writer: {e}"))?;
         let fri = FriClient::bind(config.fri.bind, config.fri_version()?)
             .map_err(|e| format!("cannot bind the FRI client on {}: {e}", config.fri.bind))?;
         let mut links = Vec::new();
@@ -87,6 +87,7 @@ impl Appliance {
             machine: Machine::new(limits),
             session,
             log,
+            counter,
             fri,
             links,
             tcp_address,
@@ -111,38 +112,32 @@ impl Appliance {
         let cycle = Duration::from_millis(u64::from(self.machine.limits().cycle_ms));
         let mut inputs = Inputs::default();
         let mut outputs = self.machine.poll(now_ms(), &inputs);
-        let mut cart: Option<CartIo> = None;
-        let mut cart_tried: Option<Instant> = None;
+        let cart = CartLink::spawn(self.config.cart.address, cycle, start, outputs)
+            .map_err(|e| format!("cannot start the cart I/O thread: {e}"))?;
         let mut readers: Vec<FrameReader> = self.links.iter().map(|_| FrameReader::new()).collect();
         let mut seq = 0u32;
         let mut out = [0u8; MAX_FRAME_LEN + 1];
-        let logged = |e: std::io::Error| format!("the event log failed: {e}; stopping");
+        // The link the host last spoke on: where what the core says unasked goes.
+        let mut active: Option<usize> = None;
         while !stop.load(Ordering::Relaxed) {
             // The robot sets the pace: wait up to a cycle for its monitoring message.
-            let received = match self.fri.receive(cycle) {
+            let received = match self.fri.receive_latest(cycle) {
                 Ok(r) => r,
                 Err(e) => {
-                    self.log.append(0, now_ms(), &e).map_err(logged)?;
+                    self.log.event(0, now_ms(), &e);
                     None
                 }
             };
             if let Some(r) = &received {
                 inputs.robot = FriClient::robot_inputs(&r.message, now_ms()).or(inputs.robot);
             }
-            // The cart: exchanged each cycle; a failed exchange drops the connection, and the
+            // The cart: exchanged on its own thread; inputs that stop arriving age, and the
             // core's I/O timeout decides what that means.
-            if cart.is_none() && cart_tried.is_none_or(|t| t.elapsed() >= CART_RETRY) {
-                cart_tried = Some(Instant::now());
-                cart = CartIo::connect(self.config.cart.address, CART_TIMEOUT).ok();
-            }
-            if let Some(c) = cart.as_mut() {
-                match c.exchange(&outputs, now_ms()) {
-                    Ok(io) => inputs.io = io,
-                    Err(_) => cart = None,
-                }
+            if let Some(io) = cart.exchange(&outputs) {
+                inputs.io = io;
             }
             // The host's frames, answered on the link they came from.
-            for (link, reader) in self.links.iter().zip(readers.iter_mut()) {
+            for (index, (link, reader)) in self.links.iter().zip(readers.iter_mut()).enumerate() {
                 while let Some(event) = link.try_recv() {
                     match event {
                         LinkEvent::Connected(_) | LinkEvent::Closed => {
@@ -154,6 +149,17 @@ impl Appliance {
                                 let Some(frame) = reader.push(byte) else {
                                     continue;
                                 };
+                                active = Some(index);
+                                if let Some(c) = frame
+                                    .ok()
+                                    .and_then(|body| self.session.counter_to_accept(body))
+                                {
+                                    self.counter.cover(c).map_err(|e| {
+                                        format!(
+                                            "cannot save the authentication counter: {e}; stopping"
+                                        )
+                                    })?;
+                                }
                                 let replies = self.session.receive(
                                     frame,
                                     &mut self.machine,
@@ -172,20 +178,25 @@ impl Appliance {
                 }
             }
             outputs = self.machine.poll(now_ms(), &inputs);
+            if let Some(message) = self.session.unsolicited(&mut self.machine) {
+                seq = seq.wrapping_add(1);
+                let link = active.and_then(|i| self.links.get(i));
+                if let (Some(link), Ok(n)) = (link, encode_appliance(seq, &message, &mut out)) {
+                    link.send(&out[..n]).ok();
+                }
+            }
             if let Some(Err(e)) = received
                 .as_ref()
                 .map(|r| self.fri.answer(r, outputs.joints))
             {
-                self.log.append(0, now_ms(), &e).map_err(logged)?;
+                self.log.event(0, now_ms(), &e);
             }
             while let Some(e) = self.machine.pop_event() {
-                self.log
-                    .append(e.number, e.time_ms, &e.kind)
-                    .map_err(logged)?;
+                self.log.event(e.number, e.time_ms, &e.kind);
             }
-            self.log
-                .save_counter(self.session.last_counter())
-                .map_err(logged)?;
+            if let Some(e) = self.log.failure() {
+                return Err(format!("the event log failed: {e}; stopping"));
+            }
         }
         Ok(())
     }

@@ -410,6 +410,33 @@ fn saf_plan_1_a_point_outside_the_envelope_rejects_the_whole_plan_with_its_index
     );
 }
 
+/// The validation of a long plan is spread over cycles, each checking a bounded number of points,
+/// so a maximum-size commit never stalls the control cycle; the verdict and the offending index
+/// are those of validating the plan at once.
+#[test]
+fn saf_plan_5_validation_runs_in_bounded_slices_with_the_verdict_of_the_whole() {
+    let mut points = kerf_sim::plans::circle(25.0, 0.1, Some(3_000));
+    let mut p = points[2_345].dequantize();
+    p.position_mm[1] = 900.0;
+    points[2_345] = p.quantize().unwrap();
+    let mut rig = Rig::idle();
+    let limits = *rig.machine.limits();
+    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let whole = kerf_appliance::core::validate::validate(&parameters(), &points, &limits, &arm);
+    let before = rig.now_ms;
+    let v = rig.load(6, &points, &parameters());
+    let cycles = (rig.now_ms - before) / u64::from(limits.cycle_ms);
+    assert_eq!(v.rejection, whole.err());
+    assert_eq!(
+        v.rejection.map(|r| (r.code, r.point_index)),
+        Some((ErrorCode::OutsideEnvelope, Some(2_345)))
+    );
+    let per_cycle = u64::from(limits.validation_points_per_cycle);
+    assert_eq!(cycles, 2_346u64.div_ceil(per_cycle), "cycles of validation");
+    assert_eq!(rig.state(), S::Idle);
+    assert!(rig.machine.loaded().is_none());
+}
+
 #[test]
 fn saf_plan_2_a_plan_whose_digest_differs_is_rejected() {
     let points = circle(5.0);
@@ -429,10 +456,7 @@ fn saf_plan_2_a_plan_whose_digest_differs_is_rejected() {
     for chunk in kerf_protocol::link::toolpath::ChunkEncoder::new(4, &points, 1024) {
         rig.send(HostMessage::Chunk(chunk)).unwrap();
     }
-    let v = match rig.send(HostMessage::Commit(PlanRef { plan_id: 4, digest })) {
-        Ok(kerf_appliance::core::machine::Reply::Verdict(v)) => v,
-        other => panic!("{other:?}"),
-    };
+    let v = rig.conclude(HostMessage::Commit(PlanRef { plan_id: 4, digest }));
     assert_eq!(v.rejection.map(|r| r.code), Some(ErrorCode::DigestMismatch));
     assert!(rig.machine.loaded().is_none());
 }
@@ -484,12 +508,8 @@ fn saf_plan_4_check_only_validates_and_reports_without_loading_or_arming() {
     for chunk in kerf_protocol::link::toolpath::ChunkEncoder::new(5, &points, 1024) {
         rig.send(HostMessage::Chunk(chunk)).unwrap();
     }
-    match rig.send(HostMessage::Check(PlanRef { plan_id: 5, digest })) {
-        Ok(kerf_appliance::core::machine::Reply::Verdict(v)) => {
-            assert!(v.check_only && v.rejection.is_none());
-        }
-        other => panic!("{other:?}"),
-    }
+    let v = rig.conclude(HostMessage::Check(PlanRef { plan_id: 5, digest }));
+    assert!(v.check_only && v.rejection.is_none());
     assert!(rig.machine.loaded().is_none());
     assert_eq!(
         rig.send(HostMessage::Arm { plan_id: 5 }).unwrap_err().code,

@@ -198,12 +198,19 @@ fn a_plan_streamed_through_the_session_is_validated_and_loaded() {
     }
     let f = host.frame(&HostMessage::Commit(PlanRef { plan_id: 9, digest }), true);
     let r = deliver(&mut s, &mut rig, &f);
+    assert_eq!(nack_code(&r), None);
+    assert_eq!(rig.state(), S::Validating);
+    // The validation runs a slice per cycle; its verdict is the session's to send, once.
+    let mut verdict = None;
+    while verdict.is_none() {
+        rig.cycle();
+        verdict = s.unsolicited(&mut rig.machine);
+    }
     assert!(
-        r.iter().any(
-            |m| matches!(m, ApplianceMessage::Verdict(v) if v.rejection.is_none() && !v.check_only)
-        ),
-        "{r:?}"
+        matches!(&verdict, Some(ApplianceMessage::Verdict(v)) if v.rejection.is_none() && !v.check_only),
+        "{verdict:?}"
     );
+    assert_eq!(s.unsolicited(&mut rig.machine), None);
     assert_eq!(rig.state(), S::Loaded);
     let f = host.frame(&HostMessage::GetStatus, true);
     let r = deliver(&mut s, &mut rig, &f);

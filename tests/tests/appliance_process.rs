@@ -256,7 +256,11 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
     let mut host = Host::connect(&address);
     let hello_frame = host.frame(&hello(), None);
     match host.exchange(&hello_frame) {
-        ApplianceMessage::Welcome(w) => assert_eq!(w.last_auth_counter, 1, "counter restored"),
+        ApplianceMessage::Welcome(w) => assert_eq!(
+            w.last_auth_counter,
+            1 + kerf_appliance::event_log::COUNTER_RESERVE,
+            "the reservation made for counter 1 before the reset was handled"
+        ),
         other => panic!("expected a welcome, got {other:?}"),
     }
     // The reset from before the restart, byte for byte: refused as a replay.
@@ -287,7 +291,6 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
 /// A 5 mm circle cut by the appliance process through the simulated robot and cart, commanded
 /// over the kerf link as the host would: handshake, reset, plan, commit, arm, start, heartbeats.
 #[test]
-#[ignore = "real time on four processes: passes on a quiet machine, faults during the approach on the 2-core CI runner; run with --ignored (issue 6 follow-up)"]
 fn the_appliance_process_cuts_a_plan_through_the_simulated_robot_and_cart() {
     let dir = tempfile::tempdir().unwrap();
     let (fri_port, robot_port, cart_port) = (free_port(true), free_port(true), free_port(false));
@@ -372,12 +375,15 @@ fn the_appliance_process_cuts_a_plan_through_the_simulated_robot_and_cart() {
         &HostMessage::Commit(PlanRef { plan_id: 1, digest }),
     );
     assert!(matches!(reply, ApplianceMessage::Ack { .. }), "{reply:?}");
-    assert!(
-        extra
-            .iter()
-            .any(|m| matches!(m, ApplianceMessage::Verdict(v) if v.rejection.is_none())),
-        "{extra:?}"
-    );
+    // The validation runs a slice per cycle; the verdict follows on its own.
+    let mut extra = extra.into_iter();
+    let verdict = loop {
+        match extra.next().unwrap_or_else(|| host.next()) {
+            ApplianceMessage::Verdict(v) => break v,
+            _ => continue,
+        }
+    };
+    assert!(verdict.rejection.is_none(), "{verdict:?}");
     for command in [
         HostMessage::Arm { plan_id: 1 },
         HostMessage::Start { plan_id: 1 },
@@ -406,8 +412,9 @@ fn the_appliance_process_cuts_a_plan_through_the_simulated_robot_and_cart() {
     };
     drop((appliance, robot, cart));
     println!("states: {seen:?}");
-    assert_eq!(done, ApplianceState::Done, "{seen:?}");
     let log = EventLog::read_lines(&dir.path().join("log")).unwrap();
+    let faults: Vec<&String> = log.iter().filter(|l| l.contains("Fault")).collect();
+    assert_eq!(done, ApplianceState::Done, "{seen:?}; {faults:#?}");
     for expected in ["PlanAccepted", "Cutting", "Done"] {
         assert!(
             log.iter().any(|l| l.contains(expected)),

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use kerf_appliance::core::kinematics::{Arm, IkTolerance, READY, TcpState};
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::machine::{Inputs, Machine, Reply};
+use kerf_appliance::core::machine::{Inputs, Machine};
 use kerf_appliance::fri_client::FriClient;
 use kerf_protocol::fri::{FriVersion, SafetyState};
 use kerf_protocol::link::codes::FaultCode;
@@ -118,6 +118,9 @@ fn session(
             let _ = m.handle(&HostMessage::Heartbeat { host_time_ms: now }, now);
         }
         let commanding = inputs.robot.is_some_and(|r| r.commanding && r.quality_good);
+        if let Some(verdict) = m.take_verdict() {
+            assert!(verdict.rejection.is_none(), "{verdict:?}");
+        }
 
         match m.state() {
             ApplianceState::Fault if m.fault() == Some(FaultCode::PowerOn) && commanding => {
@@ -138,11 +141,8 @@ fn session(
                 for chunk in ChunkEncoder::new(1, &points, 1024) {
                     m.handle(&HostMessage::Chunk(chunk), now).unwrap();
                 }
-                let verdict = m.handle(&HostMessage::Commit(PlanRef { plan_id: 1, digest }), now);
-                assert!(
-                    matches!(verdict, Ok(Reply::Verdict(ref v)) if v.rejection.is_none()),
-                    "{verdict:?}"
-                );
+                m.handle(&HostMessage::Commit(PlanRef { plan_id: 1, digest }), now)
+                    .unwrap();
             }
             ApplianceState::Loaded if commanding && !started => {
                 started = true;

@@ -57,6 +57,9 @@ pub struct Limits {
     pub io_timeout_ms: u32,
     /// FRI monitoring message timeout, ms.
     pub robot_timeout_ms: u32,
+    /// Plan points validated per control cycle (each runs the inverse kinematics once): bounds the
+    /// cycle's compute while a committed plan is validated.
+    pub validation_points_per_cycle: u32,
     /// Flange -> TCP: the cutter tip in the flange frame, its z axis along the cutter (from the
     /// spindle toward the tip).
     pub flange_to_tcp: Isometry3<f64>,
@@ -90,6 +93,7 @@ impl Default for Limits {
             host_heartbeat_timeout_ms: 1_000,
             io_timeout_ms: 100,
             robot_timeout_ms: 50,
+            validation_points_per_cycle: 256,
             flange_to_tcp: Isometry3::from_parts(
                 Translation3::new(0.0, 0.0, 150.0),
                 UnitQuaternion::identity(),

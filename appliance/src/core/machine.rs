@@ -7,7 +7,9 @@
 //!
 //! States (see the README's diagram): boot latched in `Fault(PowerOn)`; an authenticated reset
 //! with every interlock healthy leads to `Idle`, and nothing starts by itself after it.
-//! `Idle -> Receiving -> Loaded` (commit: digest, then whole-plan validation) `-> Armed` (arm,
+//! `Idle -> Receiving -> Validating -> Loaded` (commit: the digest, then the whole-plan
+//! validation, a bounded slice of points per cycle; the verdict is taken with
+//! [`Machine::take_verdict`]) `-> Armed` (arm,
 //! interlocks and robot commanding) `-> SpindleRamp` (start) `-> Approach -> Cutting -> Retract ->
 //! Done`. A hold (operator, or the host's heartbeat lost) decelerates on the path, retracts along
 //! the tool axis, then stops the spindle (`Holding -> Held`); a resume spins up, waits for speed and
@@ -29,7 +31,7 @@ use super::limits::Limits;
 use super::motion::{Line, PathFollower, Profile};
 use super::spindle::{Spindle, SpindleEvent};
 use super::store::Store;
-use super::validate::{Summary, target, validate};
+use super::validate::{Summary, Validation, target};
 
 /// Events kept until the process drains them.
 pub const EVENT_QUEUE: usize = 64;
@@ -131,13 +133,12 @@ impl Refusal {
     }
 }
 
-/// What accepting a host command produced besides the ack.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Reply {
-    /// Only the ack.
-    Ack,
-    /// A validation verdict (commit or check).
-    Verdict(PlanVerdict),
+/// A plan being validated, a slice per cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PendingVerdict {
+    plan: PlanRef,
+    check_only: bool,
+    validation: Validation,
 }
 
 /// The motion in progress.
@@ -169,6 +170,8 @@ pub struct Machine {
     fault: Option<FaultCode>,
     store: Store,
     loaded: Option<(PlanRef, Summary)>,
+    validating: Option<PendingVerdict>,
+    verdict: Option<PlanVerdict>,
     spindle: Spindle,
     motion: Motion,
     hold_requested: bool,
@@ -176,6 +179,7 @@ pub struct Machine {
     progress_index: usize,
     commanded: Option<Joints>,
     measured: Option<Joints>,
+    robot_received_ms: Option<u64>,
     interlocks: Interlocks,
     last_host_ms: Option<u64>,
     now_ms: u64,
@@ -199,12 +203,15 @@ impl Machine {
             fault: None,
             store: Store::new(),
             loaded: None,
+            validating: None,
+            verdict: None,
             motion: Motion::None,
             hold_requested: false,
             resume_index: 0,
             progress_index: 0,
             commanded: None,
             measured: None,
+            robot_received_ms: None,
             interlocks: Interlocks(0),
             last_host_ms: None,
             now_ms: 0,
@@ -239,6 +246,11 @@ impl Machine {
     /// The limits.
     pub fn limits(&self) -> &Limits {
         &self.limits
+    }
+
+    /// The verdict on the last committed or checked plan, once (the session sends it to the host).
+    pub fn take_verdict(&mut self) -> Option<PlanVerdict> {
+        self.verdict.take()
     }
 
     /// The next event, oldest first.
@@ -283,6 +295,13 @@ impl Machine {
         self.spindle.stop(self.now_ms);
         self.motion = Motion::None;
         self.hold_requested = false;
+        if let Some(pending) = self.validating.take() {
+            let rejection = Rejection {
+                code: ErrorCode::FaultLatched,
+                point_index: None,
+            };
+            self.conclude(pending.plan, pending.check_only, Err(rejection));
+        }
         let to = if fault == FaultCode::EStop {
             ApplianceState::EStop
         } else {
@@ -365,12 +384,18 @@ impl Machine {
         self.arm.tcp(&q)
     }
 
-    /// One control cycle.
+    /// One control cycle. The motion advances one cycle per new monitoring message from the
+    /// robot (a new `received_ms`): the controller sets the pace, as in FRI, and a cycle without
+    /// one holds the last command instead of running ahead of the arm.
     pub fn poll(&mut self, now_ms: u64, inputs: &Inputs) -> Outputs {
         self.now_ms = now_ms;
         self.interlocks = self.evaluate_interlocks(inputs, now_ms);
+        let fresh = inputs
+            .robot
+            .is_some_and(|r| self.robot_received_ms != Some(r.received_ms));
         if let Some(r) = inputs.robot {
             self.measured = Some(r.measured);
+            self.robot_received_ms = Some(r.received_ms);
         }
         if !self.latched() {
             if let Some(fault) = first_fault(self.interlocks) {
@@ -385,7 +410,8 @@ impl Machine {
             self.hold_requested |= self.holdable();
         }
         self.supervise_spindle(inputs.io.spindle_rpm);
-        if !self.latched() {
+        self.step_validation();
+        if !self.latched() && fresh {
             // Standing still is commanding where the robot is.
             self.commanded = self.commanded.or(self.measured);
             self.step_motion();
@@ -590,7 +616,7 @@ impl Machine {
     }
 
     /// Handles a host command that passed the link's checks.
-    pub fn handle(&mut self, message: &HostMessage, now_ms: u64) -> Result<Reply, Refusal> {
+    pub fn handle(&mut self, message: &HostMessage, now_ms: u64) -> Result<(), Refusal> {
         self.now_ms = now_ms;
         // Any command from the host is a sign of life.
         self.last_host_ms = Some(now_ms);
@@ -598,11 +624,11 @@ impl Machine {
         use ApplianceState as S;
         match message {
             HostMessage::Hello(_) | HostMessage::Heartbeat { .. } | HostMessage::GetStatus => {
-                Ok(Reply::Ack)
+                Ok(())
             }
             HostMessage::Hold => {
                 self.hold_requested |= self.holdable();
-                Ok(Reply::Ack)
+                Ok(())
             }
             HostMessage::Abort => {
                 match self.state {
@@ -610,14 +636,15 @@ impl Machine {
                         self.enter(S::Retract);
                         self.retract(S::Idle);
                     }
-                    S::Held | S::Loaded | S::Armed | S::Receiving | S::Done => {
+                    S::Held | S::Loaded | S::Armed | S::Receiving | S::Validating | S::Done => {
+                        self.validating = None;
                         self.loaded = None;
                         self.store.clear();
                         self.enter(S::Idle);
                     }
                     _ => {}
                 }
-                Ok(Reply::Ack)
+                Ok(())
             }
             HostMessage::Reset => self.reset(),
             _ if self.latched() => Err(Refusal::of(ErrorCode::FaultLatched)),
@@ -628,7 +655,7 @@ impl Machine {
                 self.loaded = None;
                 let begun = self.store.begin(header);
                 self.enter(if begun.is_ok() { S::Receiving } else { S::Idle });
-                begun.map(|_| Reply::Ack).map_err(|e| Refusal {
+                begun.map_err(|e| Refusal {
                     code: e.code,
                     detail: e.index.unwrap_or(0),
                 })
@@ -637,20 +664,18 @@ impl Machine {
                 if self.state != S::Receiving {
                     return Err(Refusal::of(ErrorCode::WrongState));
                 }
-                self.store
-                    .append(chunk)
-                    .map(|_| Reply::Ack)
-                    .map_err(|e| Refusal {
-                        code: e.code,
-                        detail: e.index.unwrap_or(0),
-                    })
+                self.store.append(chunk).map_err(|e| Refusal {
+                    code: e.code,
+                    detail: e.index.unwrap_or(0),
+                })
             }
             HostMessage::Commit(plan) | HostMessage::Check(plan) => {
                 let check_only = matches!(message, HostMessage::Check(_));
                 if self.state != S::Receiving {
                     return Err(Refusal::of(ErrorCode::WrongState));
                 }
-                Ok(Reply::Verdict(self.verify(plan, check_only)))
+                self.verify(plan, check_only);
+                Ok(())
             }
             HostMessage::Arm { plan_id } => {
                 if self.state != S::Loaded {
@@ -659,7 +684,7 @@ impl Machine {
                 self.require_plan(*plan_id)?;
                 self.require_interlocks()?;
                 self.enter(S::Armed);
-                Ok(Reply::Ack)
+                Ok(())
             }
             HostMessage::Start { plan_id } => {
                 if self.state != S::Armed {
@@ -671,7 +696,7 @@ impl Machine {
                 self.resume_index = 0;
                 self.progress_index = 0;
                 self.enter(S::SpindleRamp);
-                Ok(Reply::Ack)
+                Ok(())
             }
             HostMessage::Resume => {
                 if self.state != S::Held {
@@ -680,7 +705,7 @@ impl Machine {
                 self.require_interlocks()?;
                 self.start_spindle();
                 self.enter(S::Resuming);
-                Ok(Reply::Ack)
+                Ok(())
             }
         }
     }
@@ -709,9 +734,10 @@ impl Machine {
         }
     }
 
-    /// Digest, then whole-plan validation; loads the plan on a passing commit.
-    fn verify(&mut self, plan: &PlanRef, check_only: bool) -> PlanVerdict {
-        let outcome = self
+    /// Checks the digest and begins the whole-plan validation, which [`Machine::poll`] runs a
+    /// slice per cycle; a digest or parameter failure is the verdict at once.
+    fn verify(&mut self, plan: &PlanRef, check_only: bool) {
+        let begun = self
             .store
             .finish(plan)
             .map_err(|e| Rejection {
@@ -719,38 +745,67 @@ impl Machine {
                 point_index: e.index,
             })
             .and_then(|()| match self.store.parameters() {
-                Some(p) => validate(p, self.store.points(), &self.limits, &self.arm),
+                Some(p) => Validation::begin(p, self.store.points(), &self.limits),
                 None => Err(Rejection {
                     code: ErrorCode::NoPlanHeader,
                     point_index: None,
                 }),
             });
+        let pending = |validation| PendingVerdict {
+            plan: *plan,
+            check_only,
+            validation,
+        };
+        match begun {
+            Ok(validation) => {
+                self.validating = Some(pending(validation));
+                self.enter(ApplianceState::Validating);
+            }
+            Err(rejection) => self.conclude(*plan, check_only, Err(rejection)),
+        }
+    }
+
+    /// One slice of the validation in progress; its verdict when it ends.
+    fn step_validation(&mut self) {
+        let Some(mut pending) = self.validating.take() else {
+            return;
+        };
+        let budget = self.limits.validation_points_per_cycle as usize;
+        match pending
+            .validation
+            .step(self.store.points(), &self.limits, &self.arm, budget)
+        {
+            Some(outcome) => self.conclude(pending.plan, pending.check_only, outcome),
+            None => self.validating = Some(pending),
+        }
+    }
+
+    /// The verdict: a passing commit loads the plan, a failing one clears the store; a check
+    /// returns to receiving either way (nothing loaded, nothing armed).
+    fn conclude(&mut self, plan: PlanRef, check_only: bool, outcome: Result<Summary, Rejection>) {
         let rejection = outcome.err();
         match (check_only, outcome) {
             (false, Ok(summary)) => {
-                self.loaded = Some((*plan, summary));
-                self.emit(EventKind::PlanAccepted(*plan));
+                self.loaded = Some((plan, summary));
+                self.emit(EventKind::PlanAccepted(plan));
                 self.enter(ApplianceState::Loaded);
             }
             (false, Err(rejection)) => {
                 self.store.clear();
-                self.emit(EventKind::PlanRejected {
-                    plan: *plan,
-                    rejection,
-                });
+                self.emit(EventKind::PlanRejected { plan, rejection });
                 self.enter(ApplianceState::Idle);
             }
-            (true, _) => {}
+            (true, _) => self.enter(ApplianceState::Receiving),
         }
-        PlanVerdict {
-            plan: *plan,
+        self.verdict = Some(PlanVerdict {
+            plan,
             check_only,
             rejection,
-        }
+        });
     }
 
     /// Clears a latched fault when its cause has cleared and every interlock is healthy.
-    fn reset(&mut self) -> Result<Reply, Refusal> {
+    fn reset(&mut self) -> Result<(), Refusal> {
         let Some(fault) = self.fault.filter(|_| self.latched()) else {
             return Err(Refusal::of(ErrorCode::WrongState));
         };
@@ -770,7 +825,7 @@ impl Machine {
         self.commanded = None;
         self.motion = Motion::None;
         self.enter(ApplianceState::Idle);
-        Ok(Reply::Ack)
+        Ok(())
     }
 
     /// The status report.

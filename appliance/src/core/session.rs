@@ -5,7 +5,7 @@
 //! read before the rest is decoded; a body that does not decode is nacked; every command before a
 //! successful `Hello` is refused; commit, arm, start, resume and reset must carry a valid tag with a
 //! counter above every one accepted before (the counter survives restarts through
-//! [`Session::last_counter`]); then the [`Machine`] decides. Every refusal is a nack with a code, and
+//! [`Session::last_counter`]; the process makes [`Session::counter_to_accept`] durable first); then the [`Machine`] decides. Every refusal is a nack with a code, and
 //! none changes the machine's state.
 
 use heapless::Vec;
@@ -17,10 +17,10 @@ use kerf_protocol::link::message::{
 use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, ReplayGuard, SCHEMA_HASH, peek_handshake};
 
 use super::limits::Limits;
-use super::machine::{Inputs, Machine, Reply};
+use super::machine::{Inputs, Machine};
 use super::store::CAPACITY;
 
-/// The replies to one frame (at most an ack and a verdict or a status).
+/// The replies to one frame (at most an ack and a status).
 pub type Replies = Vec<ApplianceMessage, 2>;
 
 /// The link session.
@@ -87,6 +87,24 @@ impl Session {
         self.open
     }
 
+    /// The counter that handling `body` (a frame's body as the reader delivered it) would accept:
+    /// `Some` only for an authentic, signed frame with a fresh counter. The process makes that
+    /// counter durable before it hands the frame to [`Session::receive`].
+    pub fn counter_to_accept(&self, body: &[u8]) -> Option<u64> {
+        let frame = decode_body::<HostFrame>(body).ok()?;
+        let auth = frame.auth?;
+        let mut guard = self.guard;
+        authenticate(&self.key, &mut guard, body, &frame).ok()?;
+        (frame.message.requires_auth() && guard.last_accepted() == auth.counter)
+            .then_some(auth.counter)
+    }
+
+    /// What the machine has to tell the host unasked, after a poll: the verdict on a committed or
+    /// checked plan once its validation ends.
+    pub fn unsolicited(&self, machine: &mut Machine) -> Option<ApplianceMessage> {
+        machine.take_verdict().map(ApplianceMessage::Verdict)
+    }
+
     /// Handles one frame as the reader delivered it.
     pub fn receive(
         &mut self,
@@ -130,16 +148,10 @@ impl Session {
         }
         let mut replies = Replies::new();
         match machine.handle(&frame.message, now_ms) {
-            Ok(reply) => {
+            Ok(()) => {
                 let _ = replies.push(ApplianceMessage::Ack { seq });
-                match reply {
-                    Reply::Verdict(v) => {
-                        let _ = replies.push(ApplianceMessage::Verdict(v));
-                    }
-                    Reply::Ack if frame.message == HostMessage::GetStatus => {
-                        let _ = replies.push(ApplianceMessage::Status(machine.status(inputs)));
-                    }
-                    Reply::Ack => {}
+                if frame.message == HostMessage::GetStatus {
+                    let _ = replies.push(ApplianceMessage::Status(machine.status(inputs)));
                 }
             }
             Err(refusal) => {

@@ -5,7 +5,8 @@
 //! the envelope, segment length, tool-axis tilt, reachable by the arm with the tool axis, every
 //! joint inside its limits with the margin, and every joint's speed at the planned feed inside its
 //! share of the velocity limit. The inverse kinematics runs along the whole path, each point
-//! starting from the previous solution, as the motion will.
+//! starting from the previous solution, as the motion will. [`Validation`] does the same in
+//! slices of a bounded number of points, one slice per control cycle.
 
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters, Rejection};
@@ -82,34 +83,95 @@ pub fn target(point: &QuantizedPoint) -> TcpState {
     }
 }
 
-/// Validates the whole plan; on success, what it needs of the machine.
+/// Validates the whole plan at once; on success, what it needs of the machine.
 pub fn validate(
     parameters: &PlanParameters,
     points: &[QuantizedPoint],
     limits: &Limits,
     arm: &Arm,
 ) -> Result<Summary, Rejection> {
-    check_parameters(parameters, limits)?;
-    if points.is_empty() {
-        return Err(reject(ErrorCode::EmptyPlan, None));
+    let mut validation = Validation::begin(parameters, points, limits)?;
+    loop {
+        if let Some(verdict) = validation.step(points, limits, arm, usize::MAX) {
+            return verdict;
+        }
     }
-    let feed = f64::from(parameters.feed_mm_s);
-    let cos_tilt = libm::cos(limits.max_tilt_deg.to_radians());
-    let tolerance = IkTolerance::default();
-    let first_tolerance = IkTolerance {
-        max_iterations: 400,
-        ..tolerance
-    };
-    let mut summary = Summary {
-        points: points.len() as u32,
-        length_mm: 0.0,
-        duration_s: 0.0,
-        joint_margin_deg: f64::INFINITY,
-        peak_joint_speed: 0.0,
-        first_joints: READY,
-    };
-    let mut previous: Option<(TcpState, Joints)> = None;
-    for (i, point) in points.iter().enumerate() {
+}
+
+/// Whole-plan validation in slices: [`Validation::step`] checks at most a given number of points
+/// per call, so that the control cycle that runs it stays bounded however long the plan is. The
+/// checks and their order are those of [`validate`]; so are the verdict and the offending index.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Validation {
+    next: usize,
+    feed: f64,
+    cos_tilt: f64,
+    previous: Option<(TcpState, Joints)>,
+    summary: Summary,
+}
+
+impl Validation {
+    /// Checks the parameters and that there are points; the per-point checks follow in `step`.
+    pub fn begin(
+        parameters: &PlanParameters,
+        points: &[QuantizedPoint],
+        limits: &Limits,
+    ) -> Result<Self, Rejection> {
+        check_parameters(parameters, limits)?;
+        if points.is_empty() {
+            return Err(reject(ErrorCode::EmptyPlan, None));
+        }
+        Ok(Self {
+            next: 0,
+            feed: f64::from(parameters.feed_mm_s),
+            cos_tilt: libm::cos(limits.max_tilt_deg.to_radians()),
+            previous: None,
+            summary: Summary {
+                points: points.len() as u32,
+                length_mm: 0.0,
+                duration_s: 0.0,
+                joint_margin_deg: f64::INFINITY,
+                peak_joint_speed: 0.0,
+                first_joints: READY,
+            },
+        })
+    }
+
+    /// Points checked so far.
+    pub fn checked(&self) -> usize {
+        self.next
+    }
+
+    /// Checks up to `budget` more points of `points` (the same slice as at `begin`); the verdict
+    /// once the last point is checked or one fails, `None` while points remain.
+    pub fn step(
+        &mut self,
+        points: &[QuantizedPoint],
+        limits: &Limits,
+        arm: &Arm,
+        budget: usize,
+    ) -> Option<Result<Summary, Rejection>> {
+        let end = self.next.saturating_add(budget).min(points.len());
+        for point in points.get(self.next..end).unwrap_or(&[]) {
+            if let Err(rejection) = self.check_point(self.next, point, limits, arm) {
+                self.next = points.len();
+                return Some(Err(rejection));
+            }
+            self.next += 1;
+        }
+        (self.next == points.len()).then(|| {
+            self.summary.duration_s = self.summary.length_mm / self.feed;
+            Ok(self.summary)
+        })
+    }
+
+    fn check_point(
+        &mut self,
+        i: usize,
+        point: &QuantizedPoint,
+        limits: &Limits,
+        arm: &Arm,
+    ) -> Result<(), Rejection> {
         let flags = point.flags.0;
         if flags & !PointFlags::DEFINED != 0
             || (flags & PointFlags::LEAD_IN != 0 && flags & PointFlags::LEAD_OUT != 0)
@@ -131,10 +193,10 @@ pub fn validate(
         if !inside {
             return Err(reject(ErrorCode::OutsideEnvelope, Some(i)));
         }
-        if t.axis.z < cos_tilt * t.axis.norm() {
+        if t.axis.z < self.cos_tilt * t.axis.norm() {
             return Err(reject(ErrorCode::TiltExceeded, Some(i)));
         }
-        let segment = previous.map(|(p, _)| (t.position - p.position).norm());
+        let segment = self.previous.map(|(p, _)| (t.position - p.position).norm());
         if let Some(s) = segment {
             if s > limits.max_segment_mm {
                 return Err(reject(ErrorCode::SegmentTooLong, Some(i)));
@@ -143,24 +205,32 @@ pub fn validate(
                 return Err(reject(ErrorCode::SegmentTooShort, Some(i)));
             }
         }
-        let (seed, tol) = match &previous {
-            Some((_, q)) => (*q, &tolerance),
-            None => (READY, &first_tolerance),
+        let tolerance = IkTolerance::default();
+        let (seed, tol) = match &self.previous {
+            Some((_, q)) => (*q, tolerance),
+            None => (
+                READY,
+                IkTolerance {
+                    max_iterations: 400,
+                    ..tolerance
+                },
+            ),
         };
         let q = arm
-            .inverse(&t, &seed, &READY, tol)
+            .inverse(&t, &seed, &READY, &tol)
             .map_err(|_| reject(ErrorCode::Unreachable, Some(i)))?;
         if outside_limits(&q, limits.joint_margin_deg).is_some() {
             return Err(reject(ErrorCode::JointLimit, Some(i)));
         }
+        let summary = &mut self.summary;
         for (k, angle) in q.iter().enumerate() {
             let limit = super::kinematics::POSITION_LIMIT_DEG[k];
             summary.joint_margin_deg = summary
                 .joint_margin_deg
                 .min(limit - angle.to_degrees().abs());
         }
-        if let (Some(s), Some((_, q0))) = (segment, &previous) {
-            let dt = s / feed;
+        if let (Some(s), Some((_, q0))) = (segment, &self.previous) {
+            let dt = s / self.feed;
             for k in 0..JOINTS {
                 let speed = (q[k] - q0[k]).abs().to_degrees() / dt;
                 let share = speed / VELOCITY_LIMIT_DEG_S[k];
@@ -173,8 +243,7 @@ pub fn validate(
         } else {
             summary.first_joints = q;
         }
-        previous = Some((t, q));
+        self.previous = Some((t, q));
+        Ok(())
     }
-    summary.duration_s = summary.length_mm / feed;
-    Ok(summary)
 }

@@ -5,7 +5,7 @@
 
 use kerf_appliance::core::kinematics::{Arm, READY, TcpState};
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::machine::{Inputs, Machine, Outputs, Refusal, Reply};
+use kerf_appliance::core::machine::{Inputs, Machine, Outputs, Refusal};
 use kerf_protocol::link::message::{
     ApplianceState, HostMessage, PlanHeader, PlanParameters, PlanRef, PlanVerdict,
 };
@@ -100,7 +100,7 @@ impl Rig {
     }
 
     /// Sends a host message now.
-    pub fn send(&mut self, message: HostMessage) -> Result<Reply, Refusal> {
+    pub fn send(&mut self, message: HostMessage) -> Result<(), Refusal> {
         self.machine.handle(&message, self.now_ms)
     }
 
@@ -122,10 +122,22 @@ impl Rig {
         for chunk in ChunkEncoder::new(plan_id, points, 1024) {
             self.send(HostMessage::Chunk(chunk)).unwrap();
         }
-        match self.send(HostMessage::Commit(PlanRef { plan_id, digest })) {
-            Ok(Reply::Verdict(v)) => v,
-            other => panic!("commit answered {other:?}"),
+        self.conclude(HostMessage::Commit(PlanRef { plan_id, digest }))
+    }
+
+    /// Sends a commit or a check and runs cycles until its verdict (validation runs a slice of
+    /// points per cycle).
+    pub fn conclude(&mut self, commit_or_check: HostMessage) -> PlanVerdict {
+        if let Err(refusal) = self.send(commit_or_check) {
+            panic!("refused: {refusal:?}");
         }
+        for _ in 0..100_000 {
+            if let Some(verdict) = self.machine.take_verdict() {
+                return verdict;
+            }
+            self.cycle();
+        }
+        panic!("no verdict after 100,000 cycles");
     }
 
     /// One FRI cycle.

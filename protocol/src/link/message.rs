@@ -260,6 +260,9 @@ pub enum ApplianceState {
     Retract,
     /// Plan finished.
     Done,
+    /// Validating a committed (or checked) plan, a bounded slice of points per cycle; the verdict
+    /// follows as its own message.
+    Validating,
 }
 
 /// Interlock signals as a bit set; a set bit means the signal is healthy.
