@@ -13,7 +13,9 @@
 //! - [`registration`]: scan-to-CT registration (landmarks, outer table, robust ICP);
 //! - [`gap`]: the predicted gap between the planned cut and the defect;
 //! - [`plan`]: the whole planning pipeline, from models to a toolpath in the robot base;
-//! - [`link_key`]: creating the pre-shared link key file.
+//! - [`plan_file`]: the plan file `kerf plan` writes and `kerf send` streams;
+//! - [`link_key`]: creating the pre-shared link key file;
+//! - [`link_client`]: the host's end of the kerf link (handshake, requests, plans, status).
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 pub mod calibration;
@@ -22,9 +24,11 @@ pub mod curvature;
 pub mod curve;
 pub mod frames;
 pub mod gap;
+pub mod link_client;
 pub mod link_key;
 pub mod mesh;
 pub mod plan;
+pub mod plan_file;
 pub mod registration;
 pub mod spatial;
 pub mod stats;

@@ -27,6 +27,14 @@ enum Command {
     Calibrate(Calibrate),
     /// Locate the implant in the robot base from fiducial touches.
     Localize(cmd::calibrate::LocalizeArgs),
+    /// Send a plan to the appliance over the kerf link; it validates it as a whole.
+    Send(cmd::link::SendArgs),
+    /// Arm and start the loaded plan after confirmation and follow the cut.
+    Run(cmd::link::RunArgs),
+    /// One look at the appliance.
+    Status(cmd::link::StatusArgs),
+    /// Plan and cut a phantom end to end with the simulated cell (no arguments needed).
+    Demo(cmd::demo::DemoArgs),
     /// Print the kerf-link protocol this build speaks (version and schema hash).
     Protocol,
     /// Create a new pre-shared link key file (mode 0600; never overwrites).
@@ -49,6 +57,10 @@ fn main() -> ExitCode {
         Command::Plan(args) => cmd::plan::run(args),
         Command::Calibrate(Calibrate::Tcp(args)) => cmd::calibrate::run_tcp(args),
         Command::Localize(args) => cmd::calibrate::run_localize(args),
+        Command::Send(args) => cmd::link::run_send(args),
+        Command::Run(args) => cmd::link::run_cut(args),
+        Command::Status(args) => cmd::link::run_status(args),
+        Command::Demo(args) => cmd::demo::run_demo(args),
         Command::Protocol => {
             println!("{}", kerf_protocol::link::ProtocolInfo);
             Ok(())

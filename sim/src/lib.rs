@@ -6,6 +6,7 @@
 //! - [`initial_pose`]: the error a landmark-based initial pose leaves;
 //! - [`error_model`]: the cell's error models (repeatability, TCP, touches, scanner noise);
 //! - [`specimen`]: a whole planning case (CT, defect scan, implant, start pose);
+//! - [`fixture`]: the implant's true pose on the cell's fixture and its fiducial touches;
 //! - [`real_case`]: the same from a real CT's voxel masks (SkullFix), with its true edges;
 //! - [`robot`]: the robot controller (its own iiwa kinematics, FRI over UDP, fault injection);
 //! - [`plans`]: reference toolpaths for the cell, in the base frame;
@@ -19,6 +20,7 @@ pub mod cart;
 pub mod cut;
 pub mod error_model;
 pub mod files;
+pub mod fixture;
 pub mod gap;
 pub mod initial_pose;
 pub mod phantom;

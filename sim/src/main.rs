@@ -23,8 +23,10 @@ enum Command {
     /// Print the kerf-link protocol this build speaks (version and schema hash).
     Protocol,
     /// Write a specimen: ct.ply (intact skull), defective.ply, implant.ply (oversized),
-    /// scan.ply (the open defect, scan frame), truth.json (true scan pose, defect edges) and
-    /// landmarks.json; a phantom, or with --skullfix a real CT case.
+    /// scan.ply (the open defect, scan frame), truth.json (true scan pose, defect edges),
+    /// landmarks.json, implant_pose.json (the implant on the cell's fixture, for `cut
+    /// --implant-pose`) and touches.json (its fiducials as the tool touched them, for `kerf plan
+    /// --calibration`); a phantom, or with --skullfix a real CT case.
     Specimen {
         /// Seed of every random draw (the same seed gives the same bytes).
         #[arg(long, default_value_t = 1)]
@@ -136,6 +138,9 @@ enum Command {
         /// Change the operation mode at this time, ms.
         #[arg(long)]
         mode_change_at_ms: Option<u64>,
+        /// Stop (and write the log) when standard input closes, as well as at --duration-s.
+        #[arg(long)]
+        until_stdin_closes: bool,
         /// Seed of the random faults.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -207,6 +212,7 @@ fn main() -> ExitCode {
             safety_stop_level,
             drives_off_at_ms,
             mode_change_at_ms,
+            until_stdin_closes,
             seed,
         } => (|| {
             let version = cli::robot::version(&fri)?;
@@ -231,6 +237,7 @@ fn main() -> ExitCode {
                 tool_length_mm,
                 faults,
                 duration,
+                until_stdin_closes,
             )?;
             if let Some(path) = log {
                 cli::robot::write_log(&path, &rows)

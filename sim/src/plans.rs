@@ -6,8 +6,9 @@ use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters};
 use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint, ToolpathPoint};
 use nalgebra::{Point3, Vector3};
 
-/// Where the implant fixture holds the implant in the reference cell, Base frame, mm.
-pub const FIXTURE_MM: [f64; 3] = [550.0, 0.0, 150.0];
+/// Where the implant fixture holds the implant in the reference cell, Base frame, mm: far enough
+/// from the base that tool axes tilted toward it keep the elbow (joint 4) clear of its limit.
+pub const FIXTURE_MM: [f64; 3] = [620.0, 0.0, 150.0];
 
 /// The reference cut's parameters at `feed_mm_s`.
 pub fn parameters(feed_mm_s: f32) -> PlanParameters {

@@ -90,6 +90,9 @@ fn cut(
                 }
                 m.handle(&HostMessage::Commit(PlanRef { plan_id: 1, digest }), now)
                     .unwrap();
+            }
+            // Validated a slice per cycle: arm and start once loaded.
+            S::Loaded => {
                 m.handle(&HostMessage::Arm { plan_id: 1 }, now).unwrap();
                 m.handle(&HostMessage::Start { plan_id: 1 }, now).unwrap();
             }

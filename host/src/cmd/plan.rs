@@ -1,9 +1,8 @@
 //! `kerf plan`: models in, plan and report out.
 //!
 //! Writes into `--out DIR`:
-//! - `plan.json`: the toolpath `kerf send` streams. `{"format": "kerf-plan-1", "frame": "Base" |
-//!   "Implant", "units": "mm", "parameters": {...}, "points": [[x, y, z, ax, ay, az, flags], ...]}`;
-//!   the frame is `Implant` when no calibration was given, which the appliance refuses to cut;
+//! - `plan.json`: the toolpath `kerf send` streams ([`kerf_host::plan_file`]); the frame is
+//!   `Implant` when no calibration was given, which cannot be sent;
 //! - `report.json`: every transform, residual, parameter, stage time and the predicted gap;
 //! - `contour.ply`, `toolpath.ply` (points with the tool axis as `nx ny nz` and the `flags`),
 //!   `scan_curvature.ply` (the registered scan with its mean curvature per vertex): for MeshLab and
@@ -17,6 +16,7 @@ use kerf_host::frames::{Base, Implant, Rigid};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{PlanInputs, plan};
+use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters};
 use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use nalgebra::Point3;
@@ -80,29 +80,6 @@ pub struct PlanArgs {
 #[derive(Deserialize)]
 struct CalibrationFile {
     fiducials: Vec<FiducialTouch>,
-}
-
-/// The plan file's parameters.
-#[derive(Serialize, Deserialize)]
-struct PlanFileParameters {
-    cutter_radius_mm: f64,
-    cut_depth_mm: f64,
-    passes: usize,
-    bevel_deg: f64,
-    bevel_follows_wall: bool,
-    feed_mm_s: f64,
-    spindle_rpm: u32,
-    spacing_mm: f64,
-}
-
-/// The plan file.
-#[derive(Serialize, Deserialize)]
-struct PlanFile {
-    format: String,
-    frame: String,
-    units: String,
-    parameters: PlanFileParameters,
-    points: Vec<[f64; 7]>,
 }
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Failure> {
@@ -179,7 +156,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     std::fs::create_dir_all(&args.out)
         .map_err(|e| Failure::Input(format!("{}: {e}", args.out.display())))?;
     let file = PlanFile {
-        format: "kerf-plan-1".into(),
+        format: FORMAT.into(),
         frame: frame.into(),
         units: "mm".into(),
         parameters: PlanFileParameters {

@@ -262,27 +262,18 @@ pub fn generate(
         } else {
             steps(depth - previous)
         };
-        for s in 0..down {
+        // The pass's first point carries PASS_START. The step-down leaves the previous pass's
+        // last point (already there) and ends on the lead-in's first (pushed next): neither twice.
+        let mut start = PointFlags::PASS_START;
+        for s in 1..down {
             let d = previous + (depth - previous) * s as f64 / down as f64;
-            let start = if s == 0 { PointFlags::PASS_START } else { 0 };
-            points.push(lead(
-                1.0,
-                d,
-                PointFlags::LEAD_IN | PointFlags::CUTTING | start,
-            ));
+            let flags = PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
+            points.push(lead(1.0, d, flags));
         }
         for s in 0..lead_steps {
             let k = 1.0 - s as f64 / lead_steps as f64;
-            let start = if s == 0 && pass == 1 {
-                PointFlags::PASS_START
-            } else {
-                0
-            };
-            points.push(lead(
-                k,
-                depth,
-                PointFlags::LEAD_IN | PointFlags::CUTTING | start,
-            ));
+            let flags = PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
+            points.push(lead(k, depth, flags));
         }
         for station in stations.iter().chain(std::iter::once(first)) {
             points.push(ToolpathPoint {
@@ -544,6 +535,21 @@ mod tests {
             "{depths:?}"
         );
         assert!((depths[2] - 3.5).abs() < 1e-9, "{depths:?}");
+    }
+
+    /// Regression: the step-down between passes began on the previous pass's last point, so two
+    /// consecutive points coincided and the appliance refused the plan (SegmentTooShort).
+    #[test]
+    fn no_two_consecutive_points_coincide_across_passes() {
+        let params = PathParams {
+            passes: 3,
+            ..PathParams::default()
+        };
+        let path = generate(&circle(15.0, 300), &frame(), &params, &[]).unwrap();
+        for (i, w) in path.points.windows(2).enumerate() {
+            let d = (Point3::from(w[1].position_mm) - Point3::from(w[0].position_mm)).norm();
+            assert!(d > 1e-3, "points {i} and {} are {d} mm apart", i + 1);
+        }
     }
 
     #[test]

@@ -3,7 +3,8 @@
 use std::io::Write;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
-use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use kerf_protocol::fri::{FriVersion, SafetyState};
@@ -61,7 +62,9 @@ pub fn write_log(path: &Path, log: &[LogRow]) -> std::io::Result<()> {
     out.flush()
 }
 
-/// Serves until `duration` passes; returns the log.
+/// Serves until `duration` passes (or, with `until_stdin_closes`, standard input closes);
+/// returns the log.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     bind: SocketAddr,
     client: SocketAddr,
@@ -70,7 +73,16 @@ pub fn run(
     tool_length_mm: f64,
     faults: Faults,
     duration: Duration,
+    until_stdin_closes: bool,
 ) -> Result<Vec<LogRow>, String> {
+    let stop = Arc::new(AtomicBool::new(false));
+    if until_stdin_closes {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || {
+            std::io::copy(&mut std::io::stdin(), &mut std::io::sink()).ok();
+            stop.store(true, Ordering::Relaxed);
+        });
+    }
     let socket = UdpSocket::bind(bind).map_err(|e| format!("bind {bind}: {e}"))?;
     let params = ControllerParams {
         version,
@@ -81,14 +93,6 @@ pub fn run(
         Translation3::new(0.0, 0.0, tool_length_mm),
         UnitQuaternion::identity(),
     );
-    serve(
-        params,
-        &socket,
-        client,
-        faults,
-        tcp,
-        &AtomicBool::new(false),
-        Some(duration),
-    )
-    .map_err(|e| format!("FRI socket: {e}"))
+    serve(params, &socket, client, faults, tcp, &stop, Some(duration))
+        .map_err(|e| format!("FRI socket: {e}"))
 }

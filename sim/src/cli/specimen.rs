@@ -10,7 +10,9 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 
+use kerf_sim::error_model::ErrorModel;
 use kerf_sim::files::{matrix, points, write_json, write_ply};
+use kerf_sim::fixture::{Fixture, Touch, across};
 use kerf_sim::phantom::{DefectShape, Layer};
 use kerf_sim::real_case::{RealCase, RealCaseParams};
 use kerf_sim::specimen::Specimen;
@@ -49,6 +51,19 @@ struct Pair {
 #[derive(Serialize)]
 struct Landmarks {
     pairs: Vec<Pair>,
+}
+
+/// The implant's true pose on the fixture (what `kerf-sim cut --implant-pose` reads).
+#[derive(Serialize)]
+struct ImplantPose {
+    /// Implant (CT) frame -> robot base, row-major 4x4.
+    implant_to_base: [[f64; 4]; 4],
+}
+
+/// The fiducial touches (what `kerf plan --calibration` reads).
+#[derive(Serialize)]
+struct Touches {
+    fiducials: Vec<Touch>,
 }
 
 /// The shape named on the command line.
@@ -201,13 +216,7 @@ fn write(case: &Case<'_>, out: &Path) -> Result<Vec<PathBuf>, String> {
     let noise = Normal::new(0.0, LANDMARK_SIGMA_MM).map_err(|e| e.to_string())?;
     let centre = Point3::from(case.truth.defect_centre);
     let a = Vector3::from(case.truth.outward).normalize();
-    let helper = if a.z.abs() < 0.9 {
-        Vector3::z()
-    } else {
-        Vector3::x()
-    };
-    let u = a.cross(&helper).normalize();
-    let v = a.cross(&u);
+    let (u, v) = across(&a);
     let mut jitter = || {
         Vector3::new(
             noise.sample(&mut rng),
@@ -231,6 +240,26 @@ fn write(case: &Case<'_>, out: &Path) -> Result<Vec<PathBuf>, String> {
         .collect();
     let path = out.join("landmarks.json");
     write_json(&path, &Landmarks { pairs }).map_err(failed(&path))?;
+    written.push(path);
+    // The implant on the cell's fixture: its true pose, and its fiducials as the tool touched them.
+    let fixture = Fixture::hold(&centre, &a, &ErrorModel::default(), &mut rng);
+    let path = out.join("implant_pose.json");
+    write_json(
+        &path,
+        &ImplantPose {
+            implant_to_base: matrix(&fixture.implant_to_base),
+        },
+    )
+    .map_err(failed(&path))?;
+    written.push(path);
+    let path = out.join("touches.json");
+    write_json(
+        &path,
+        &Touches {
+            fiducials: fixture.touches,
+        },
+    )
+    .map_err(failed(&path))?;
     written.push(path);
     Ok(written)
 }

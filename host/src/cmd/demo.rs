@@ -1,0 +1,371 @@
+//! `kerf demo`: a phantom planned and cut end to end on this computer, with nothing to set up.
+//!
+//! The simulators and the appliance run as child processes, all on loopback, as they would on
+//! the cart: `kerf-sim specimen` writes a case (CT, scan, implant, landmarks, the implant's pose
+//! on the fixture and its fiducial touches); `kerf plan` plans it into the robot base; `kerf-sim
+//! cart` serves the cart's I/O and spindle drive, `kerf-appliance run` serves the kerf link on a
+//! pseudo-terminal (a real serial line discipline) and drives `kerf-sim robot` over FRI on UDP;
+//! this process sends the plan over the pseudo-terminal, resets, arms, starts and follows the cut;
+//! then `kerf-sim cut` sweeps the robot's recorded trajectory through the implant and `kerf-sim
+//! gap` measures the fit against the specimen's true defect edge. Everything lands in `--out`.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use kerf_host::link_client::Client;
+use kerf_protocol::link::key_file::load_key_file;
+use nix::pty::openpty;
+use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
+
+use super::Failure;
+use super::link::{Outcome, bar, cut, describe, failed, identity, reset_to_idle, send_plan};
+
+/// Arguments of `kerf demo`.
+#[derive(clap::Args)]
+pub struct DemoArgs {
+    /// Working folder (created; files of an earlier demo in it are replaced).
+    #[arg(long, default_value = "kerf-demo")]
+    out: PathBuf,
+    /// Seed of the specimen (the same seed gives the same specimen).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Defect outline: irregular, round, oval, peanut, hooked, near-rim.
+    #[arg(long, default_value = "irregular")]
+    shape: String,
+    /// Print the summary as JSON on standard output.
+    #[arg(long)]
+    json: bool,
+}
+
+/// A child process killed when dropped.
+struct Running(Child);
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        self.0.kill().ok();
+        self.0.wait().ok();
+    }
+}
+
+/// The program `name` installed beside this one.
+fn sibling(name: &str) -> Result<PathBuf, Failure> {
+    let me = std::env::current_exe().map_err(|e| Failure::Input(e.to_string()))?;
+    let path = me.with_file_name(name);
+    if path.exists() {
+        Ok(path)
+    } else {
+        Err(Failure::Input(format!(
+            "kerf demo runs {name}, which is not beside {} (build the workspace: `cargo build --release`)",
+            me.display()
+        )))
+    }
+}
+
+/// Runs `command` to its end; its standard output, or its error output in the failure.
+fn run(what: &str, command: &mut Command) -> Result<String, Failure> {
+    let out = command
+        .output()
+        .map_err(|e| Failure::Input(format!("{what}: cannot start: {e}")))?;
+    if !out.status.success() {
+        return Err(Failure::Refused(format!(
+            "{what} failed: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+/// A free loopback port (UDP or TCP).
+fn free_port(udp: bool) -> Result<u16, Failure> {
+    let port = if udp {
+        std::net::UdpSocket::bind("127.0.0.1:0").and_then(|s| s.local_addr())
+    } else {
+        std::net::TcpListener::bind("127.0.0.1:0").and_then(|s| s.local_addr())
+    };
+    port.map(|a| a.port())
+        .map_err(|e| Failure::Input(format!("no free loopback port: {e}")))
+}
+
+/// Prints a step's heading.
+struct Steps {
+    start: Instant,
+    count: usize,
+    done: usize,
+}
+
+impl Steps {
+    fn next(&mut self, what: &str) {
+        self.done += 1;
+        eprintln!(
+            "[{}/{}] {what} ({:.1} s)",
+            self.done,
+            self.count,
+            self.start.elapsed().as_secs_f64()
+        );
+    }
+}
+
+fn io(what: &str) -> impl Fn(std::io::Error) -> Failure + '_ {
+    move |e| Failure::Input(format!("{what}: {e}"))
+}
+
+/// Waits until the appliance's error output (in `log`) says it serves the link.
+fn wait_for_appliance(appliance: &mut Running, log: &Path) -> Result<(), Failure> {
+    let t0 = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if text.contains("serving the kerf link on") {
+            return Ok(());
+        }
+        let exited = appliance.0.try_wait().ok().flatten();
+        if exited.is_some() || t0.elapsed() > Duration::from_secs(10) {
+            return Err(Failure::Refused(format!(
+                "the appliance did not start: {}",
+                text.trim()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Runs `kerf demo`.
+pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
+    let (sim, appliance_bin) = (sibling("kerf-sim")?, sibling("kerf-appliance")?);
+    let me = std::env::current_exe().map_err(|e| Failure::Input(e.to_string()))?;
+    let w = &args.out;
+    std::fs::create_dir_all(w).map_err(io("the demo folder"))?;
+    let w = w.canonicalize().map_err(io("the demo folder"))?;
+    let mut steps = Steps {
+        start: Instant::now(),
+        count: 7,
+        done: 0,
+    };
+
+    steps.next(&format!(
+        "specimen: a phantom with the {} defect outline (seed {})",
+        args.shape, args.seed
+    ));
+    let case = w.join("case");
+    run(
+        "kerf-sim specimen",
+        Command::new(&sim)
+            .args(["specimen", "--seed", &args.seed.to_string()])
+            .args(["--shape", &args.shape, "--out"])
+            .arg(&case),
+    )?;
+    let truth: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(case.join("truth.json")).map_err(io("truth.json"))?,
+    )
+    .map_err(|e| Failure::Input(format!("truth.json: {e}")))?;
+    // Through the implant: its thickness (the bone's) and half a millimetre more.
+    let depth = truth["bone_thickness_mm"].as_f64().unwrap_or(3.0) + 0.5;
+
+    steps.next("plan: register the scan, extract the contour, plan the toolpath in the robot base");
+    let plan_dir = w.join("plan");
+    let planned = run(
+        "kerf plan",
+        Command::new(&me)
+            .arg("plan")
+            .arg("--ct")
+            .arg(case.join("ct.ply"))
+            .arg("--scan")
+            .arg(case.join("scan.ply"))
+            .arg("--implant")
+            .arg(case.join("implant.ply"))
+            .arg("--landmarks")
+            .arg(case.join("landmarks.json"))
+            .arg("--calibration")
+            .arg(case.join("touches.json"))
+            // One pass at the appliance's top feed keeps the demo under a minute.
+            .args(["--depth", &format!("{depth:.2}"), "--passes", "1"])
+            .args(["--feed", "10", "--out"])
+            .arg(&plan_dir),
+    )?;
+    for line in planned.lines() {
+        eprintln!("      {line}");
+    }
+
+    steps.next("cell: cart I/O, appliance on a pseudo-terminal, robot controller over FRI");
+    let key_path = w.join("link.key");
+    std::fs::remove_file(&key_path).ok();
+    kerf_host::link_key::generate_key_file(&key_path)
+        .map_err(|e| Failure::Input(format!("link key: {e}")))?;
+    let key = load_key_file(&key_path).map_err(|e| Failure::Input(e.to_string()))?;
+    let pty = openpty(None, None).map_err(|e| Failure::Input(format!("pseudo-terminal: {e}")))?;
+    let mut raw = tcgetattr(&pty.slave).map_err(|e| Failure::Input(format!("termios: {e}")))?;
+    cfmakeraw(&mut raw);
+    tcsetattr(&pty.slave, SetArg::TCSANOW, &raw)
+        .map_err(|e| Failure::Input(format!("termios: {e}")))?;
+    let serial = nix::unistd::ttyname(&pty.slave)
+        .map_err(|e| Failure::Input(format!("pseudo-terminal name: {e}")))?;
+    let (fri, robot_port, cart_port) = (free_port(true)?, free_port(true)?, free_port(false)?);
+    let log_dir = w.join("appliance-log");
+    std::fs::remove_dir_all(&log_dir).ok();
+    let config = w.join("appliance.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[link]\nserial = \"{}\"\nbaud = 115200\nkey_file = \"link.key\"\n\
+             [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:{fri}\"\n\
+             [cart]\naddress = \"127.0.0.1:{cart_port}\"\n[log]\ndir = \"appliance-log\"\n\
+             [limits]\ncycle_ms = 10\nrobot_timeout_ms = 100\n",
+            serial.display()
+        ),
+    )
+    .map_err(io("appliance.toml"))?;
+    let _cart = Running(
+        Command::new(&sim)
+            .args(["cart", "--bind", &format!("127.0.0.1:{cart_port}")])
+            .args(["--duration-s", "600"])
+            .stdout(Stdio::null())
+            .spawn()
+            .map_err(io("kerf-sim cart"))?,
+    );
+    let appliance_log = w.join("appliance.log");
+    let mut appliance = Running(
+        Command::new(&appliance_bin)
+            .arg("run")
+            .arg("--config")
+            .arg(&config)
+            .stdout(Stdio::null())
+            .stderr(File::create(&appliance_log).map_err(io("appliance.log"))?)
+            .spawn()
+            .map_err(io("kerf-appliance"))?,
+    );
+    wait_for_appliance(&mut appliance, &appliance_log)?;
+    let trajectory = w.join("robot.csv");
+    let mut robot = Running(
+        Command::new(&sim)
+            .args(["robot", "--bind", &format!("127.0.0.1:{robot_port}")])
+            .args(["--client", &format!("127.0.0.1:{fri}"), "--fri", "2.7"])
+            .args([
+                "--period-ms",
+                "10",
+                "--duration-s",
+                "600",
+                "--until-stdin-closes",
+            ])
+            .arg("--log")
+            .arg(&trajectory)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .spawn()
+            .map_err(io("kerf-sim robot"))?,
+    );
+
+    steps.next(&format!("send the plan over {}", serial.display()));
+    let master = File::from(pty.master);
+    let reader = master.try_clone().map_err(io("pseudo-terminal"))?;
+    let mut client = Client::over(Box::new(reader), Box::new(master), key);
+    client.handshake(identity()).map_err(failed)?;
+    reset_to_idle(&mut client, Duration::from_secs(20))?;
+    let plan_id = send_plan(&mut client, &plan_dir, false, false)?;
+
+    steps.next("cut: arm, start, follow");
+    let mut shown = Instant::now();
+    let (outcome, last) = cut(&mut client, plan_id, None, &mut |s| {
+        if shown.elapsed() > Duration::from_millis(250) {
+            shown = Instant::now();
+            eprint!(
+                "\r      {:?} {} spindle {} rpm   ",
+                s.state,
+                bar(
+                    s.progress.point_index as usize,
+                    s.progress.point_count as usize
+                ),
+                s.spindle.actual_rpm
+            );
+        }
+    })?;
+    eprintln!();
+    // The robot writes its log when its standard input closes.
+    drop(robot.0.stdin.take());
+    let t0 = Instant::now();
+    while robot.0.try_wait().ok().flatten().is_none() && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(appliance);
+    if outcome != Outcome::Done {
+        return Err(Failure::Refused(format!(
+            "the cut did not finish: {}; the appliance's events are in {}",
+            describe(&last),
+            log_dir.join("events.log").display()
+        )));
+    }
+
+    steps.next("sweep the recorded robot trajectory through the implant");
+    let cut_dir = w.join("cut");
+    run(
+        "kerf-sim cut",
+        Command::new(&sim)
+            .arg("cut")
+            .arg("--implant")
+            .arg(case.join("implant.ply"))
+            .arg("--trajectory")
+            .arg(&trajectory)
+            .args(["--cutter-radius", "1.0"])
+            .arg("--implant-pose")
+            .arg(case.join("implant_pose.json"))
+            .arg("--out")
+            .arg(&cut_dir),
+    )?;
+
+    steps.next("measure the gap against the true defect edge");
+    let gaps = run(
+        "kerf-sim gap",
+        Command::new(&sim)
+            .args(["gap", "--json", "--truth"])
+            .arg(case.join("truth.json"))
+            .arg("--cut")
+            .arg(&cut_dir),
+    )?;
+    let gaps: serde_json::Value = serde_json::from_str(&gaps)
+        .map_err(|e| Failure::Input(format!("kerf-sim gap's output: {e}")))?;
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(plan_dir.join("report.json")).map_err(io("report.json"))?,
+    )
+    .map_err(|e| Failure::Input(format!("report.json: {e}")))?;
+    let summary = serde_json::json!({
+        "specimen": {"seed": args.seed, "shape": args.shape},
+        "plan_id": plan_id,
+        "points": last.progress.point_count,
+        "seconds": steps.start.elapsed().as_secs_f64(),
+        "predicted": {"top": report["gap_top"], "bottom": report["gap_bottom"]},
+        "measured": gaps,
+        "folder": w.display().to_string(),
+    });
+    let summary_path = w.join("summary.json");
+    std::fs::write(
+        &summary_path,
+        serde_json::to_string_pretty(&summary).unwrap_or_default() + "\n",
+    )
+    .map_err(io("summary.json"))?;
+    if args.json {
+        println!("{summary}");
+    } else {
+        let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        println!("gap between the cut implant and the true defect edge (mm):");
+        println!("| face | mean | max | RMS | under 1 mm | too large | predicted mean |");
+        println!("|---|---|---|---|---|---|---|");
+        for (face, key) in [("top", "gap_top"), ("bottom", "gap_bottom")] {
+            let g = &gaps[face];
+            println!(
+                "| {face} | {:.3} | {:.3} | {:.3} | {:.0} % | {:.0} % | {:.3} |",
+                f(g, "mean_mm"),
+                f(g, "max_mm"),
+                f(g, "rms_mm"),
+                100.0 * f(g, "under_1mm"),
+                100.0 * f(g, "too_large"),
+                f(&report[key], "mean_mm"),
+            );
+        }
+        println!(
+            "done in {:.0} s; everything is in {} (summary.json, plan/, cut/, robot.csv, appliance-log/)",
+            steps.start.elapsed().as_secs_f64(),
+            w.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,49 @@
+//! `kerf demo` end to end, as a newcomer runs it: host -> pseudo-terminal serial link ->
+//! `kerf-appliance` -> FRI over UDP -> `kerf-sim robot`, with `kerf-sim cart` for the I/O; the
+//! robot's recorded trajectory swept through the implant by `kerf-sim cut` and measured by
+//! `kerf-sim gap` against the specimen's true defect edge (issue 7's bounds: mean gap at most
+//! 0.3 mm, max at most 0.8 mm on the default specimen with the default error models).
+
+use std::process::Command;
+
+use kerf_tests::binary;
+
+#[test]
+fn the_demo_plans_sends_cuts_and_measures_the_default_specimen_within_the_gap_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    // Build the siblings `kerf demo` runs.
+    binary("kerf-sim");
+    let out = Command::new(binary("kerf"))
+        .args(["demo", "--json", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "kerf demo failed: {stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    println!("{summary:#}");
+    for step in ["[1/7]", "[4/7] send the plan over", "[7/7]"] {
+        assert!(stderr.contains(step), "no step {step} shown: {stderr}");
+    }
+    let top = &summary["measured"]["top"];
+    let mean = top["mean_mm"].as_f64().unwrap();
+    let max = top["max_mm"].as_f64().unwrap();
+    assert!(mean <= 0.3, "mean gap {mean} mm");
+    assert!(max <= 0.8, "max gap {max} mm");
+    // The appliance's event log tells the cut.
+    let log = std::fs::read_to_string(dir.path().join("appliance-log/events.log")).unwrap();
+    for expected in ["PlanAccepted", "to: Cutting", "CutComplete", "to: Done"] {
+        assert!(
+            log.contains(expected),
+            "no {expected} in the event log:\n{log}"
+        );
+    }
+    for file in [
+        "summary.json",
+        "robot.csv",
+        "plan/plan.json",
+        "cut/gap.json",
+    ] {
+        assert!(dir.path().join(file).exists(), "{file}");
+    }
+}
