@@ -15,7 +15,8 @@
 //! - [`plan`]: the whole planning pipeline, from models to a toolpath in the robot base;
 //! - [`plan_file`]: the plan file `kerf plan` writes and `kerf send` streams;
 //! - [`link_key`]: creating the pre-shared link key file;
-//! - [`link_client`]: the host's end of the kerf link (handshake, requests, plans, status).
+//! - [`link_client`]: the host's end of the kerf link (handshake, requests, plans, status);
+//! - [`report`]: `report.html`, the figures of a plan and its cut.
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 pub mod calibration;
@@ -30,6 +31,7 @@ pub mod mesh;
 pub mod plan;
 pub mod plan_file;
 pub mod registration;
+pub mod report;
 pub mod spatial;
 pub mod stats;
 pub mod toolpath;

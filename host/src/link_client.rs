@@ -90,8 +90,17 @@ pub struct Client {
     key: LinkKey,
     seq: u32,
     counter: u64,
+    /// A TCP link's socket, shut down on [`Client::close`] and on drop (its reader thread holds
+    /// a clone of it that would otherwise keep it open).
+    tcp: Option<TcpStream>,
     /// What the appliance said in the handshake.
     pub welcome: Option<Welcome>,
+}
+
+impl Drop for Client {
+    fn drop(&mut self) {
+        self.close();
+    }
 }
 
 impl Client {
@@ -126,7 +135,15 @@ impl Client {
             key,
             seq: 0,
             counter: 0,
+            tcp: None,
             welcome: None,
+        }
+    }
+
+    /// Closes the link (a TCP connection is shut down at once; the appliance sees the host go).
+    pub fn close(&mut self) {
+        if let Some(s) = self.tcp.take() {
+            s.shutdown(std::net::Shutdown::Both).ok();
         }
     }
 
@@ -142,7 +159,10 @@ impl Client {
             .map_err(|e| open(e.to_string()))?;
         stream.set_nodelay(true).ok();
         let reader = stream.try_clone().map_err(|e| open(e.to_string()))?;
-        Ok(Client::over(Box::new(reader), Box::new(stream), key))
+        let handle = stream.try_clone().map_err(|e| open(e.to_string()))?;
+        let mut client = Client::over(Box::new(reader), Box::new(stream), key);
+        client.tcp = Some(handle);
+        Ok(client)
     }
 
     /// Opens the serial port at `path` at `baud`, 8N1, no flow control.

@@ -75,6 +75,10 @@ enum Command {
         duration_s: f64,
         #[command(flatten)]
         faults: cli::cart::CartFaults,
+        /// Also start each fault a line on standard input names, when it is read (estop, guard,
+        /// clamp, tool, stall, drive-fault, silent).
+        #[arg(long)]
+        faults_from_stdin: bool,
     },
     /// Measure the gap between a cut (from `kerf-sim cut`) and the true defect edges.
     Gap {
@@ -138,7 +142,8 @@ enum Command {
         /// Change the operation mode at this time, ms.
         #[arg(long)]
         mode_change_at_ms: Option<u64>,
-        /// Stop (and write the log) when standard input closes, as well as at --duration-s.
+        /// Stop (and write the log) when standard input closes, as well as at --duration-s; each
+        /// line before starts the fault it names then (silent, safety-stop, drives-off).
         #[arg(long)]
         until_stdin_closes: bool,
         /// Seed of the random faults.
@@ -194,7 +199,8 @@ fn main() -> ExitCode {
             bind,
             duration_s,
             faults,
-        } => seconds(duration_s).and_then(|d| cli::cart::run(bind, faults, d)),
+            faults_from_stdin,
+        } => seconds(duration_s).and_then(|d| cli::cart::run(bind, faults, faults_from_stdin, d)),
         Command::Robot {
             bind,
             client,

@@ -1,4 +1,7 @@
-//! Support for cross-process tests: building and locating the workspace's binaries.
+//! Support for cross-process tests: building and locating the workspace's binaries, and the
+//! simulated cell as processes ([`cell`]).
+
+pub mod cell;
 
 use std::path::PathBuf;
 use std::process::Command;

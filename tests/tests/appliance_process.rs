@@ -1,75 +1,39 @@
 //! `kerf-appliance run` as a process: it refuses a key file others can read, serves the kerf link
 //! on its configured TCP address, boots latched, keeps its event log and its authentication
 //! counter across a `kill -9`, refuses after the restart a command replayed from before it, and
-//! cuts a plan through `kerf-sim robot` (FRI on UDP) and `kerf-sim cart` (Modbus TCP).
+//! serves the link on a serial port. (Cuts through the processes: `cut_faults.rs`, `demo.rs`.)
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use kerf_appliance::event_log::EventLog;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::frame::{ApplianceFrame, FrameReader, decode_body, encode_host};
 use kerf_protocol::link::message::{
-    ApplianceMessage, ApplianceState, Hello, HostMessage, Identity, PlanHeader, PlanRef,
+    ApplianceMessage, ApplianceState, Hello, HostMessage, Identity,
 };
-use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest};
 use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, SCHEMA_HASH};
 use kerf_tests::binary;
+use kerf_tests::cell::Running;
 
 const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a";
-
-/// A child process that is killed when the test ends, passing or not.
-struct Running(Child);
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        self.0.kill().ok();
-        self.0.wait().ok();
-    }
-}
-
-/// A free loopback port.
-fn free_port(udp: bool) -> u16 {
-    if udp {
-        std::net::UdpSocket::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port()
-    } else {
-        std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port()
-    }
-}
 
 /// A configuration in `dir` with the key file at `mode`: the link on a free loopback port, the
 /// FRI client on another, the cart at a port nobody serves.
 fn configure(dir: &Path, mode: u32) -> PathBuf {
-    configure_with(dir, mode, "127.0.0.1:0", "127.0.0.1:9")
-}
-
-/// The same with the FRI client's and the cart's addresses. The FRI cycle is 10 ms: the test
-/// machine runs the robot, the cart, the appliance and the test on two cores.
-fn configure_with(dir: &Path, mode: u32, fri: &str, cart: &str) -> PathBuf {
     let key = dir.join("link.key");
     std::fs::write(&key, format!("{KEY_HEX}\n")).unwrap();
     std::fs::set_permissions(&key, std::fs::Permissions::from_mode(mode)).unwrap();
     let config = dir.join("appliance.toml");
     std::fs::write(
         &config,
-        format!(
-            "[link]\ntcp = \"127.0.0.1:0\"\nkey_file = \"link.key\"\n\
-             [fri]\nversion = \"2.7\"\nbind = \"{fri}\"\n\
-             [cart]\naddress = \"{cart}\"\n[log]\ndir = \"log\"\n\
-             [limits]\ncycle_ms = 10\nrobot_timeout_ms = 100\n"
-        ),
+        "[link]\ntcp = \"127.0.0.1:0\"\nkey_file = \"link.key\"\n\
+             [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:0\"\n\
+             [cart]\naddress = \"127.0.0.1:9\"\n[log]\ndir = \"log\"\n",
     )
     .unwrap();
     config
@@ -126,42 +90,6 @@ impl Host {
         let n = encode_host(self.seq, message, auth, &mut out).unwrap();
         out.truncate(n);
         out
-    }
-
-    /// Sends `message` and returns the reply to it (its ack or nack) and what came with it,
-    /// skipping messages that answer nothing (statuses of earlier requests).
-    fn request(
-        &mut self,
-        message: &HostMessage,
-        auth: Option<(&LinkKey, u64)>,
-    ) -> (ApplianceMessage, Vec<ApplianceMessage>) {
-        let bytes = self.frame(message, auth);
-        let seq = self.seq;
-        self.stream.write_all(&bytes).unwrap();
-        let mut extra = Vec::new();
-        loop {
-            let m = self.next();
-            match m {
-                ApplianceMessage::Ack { seq: s } | ApplianceMessage::Nack { seq: s, .. }
-                    if s == seq =>
-                {
-                    // What belongs to the reply follows it at once (a status, a verdict).
-                    std::thread::sleep(Duration::from_millis(20));
-                    let mut buf = [0u8; 512];
-                    if let Ok(n) = self.stream.read(&mut buf) {
-                        for &b in &buf[..n] {
-                            if let Some(Ok(body)) = self.reader.push(b) {
-                                let frame: ApplianceFrame = decode_body(body).unwrap();
-                                self.pending.push_back(frame.message);
-                            }
-                        }
-                    }
-                    extra.extend(self.pending.drain(..));
-                    return (m, extra);
-                }
-                other => extra.push(other),
-            }
-        }
     }
 
     /// Sends raw frame bytes and returns the next reply.
@@ -286,141 +214,6 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
         .filter(|l| l.contains("\"event\": \"Boot\""))
         .count();
     assert_eq!(boots, 2, "{after:#?}");
-}
-
-/// A 5 mm circle cut by the appliance process through the simulated robot and cart, commanded
-/// over the kerf link as the host would: handshake, reset, plan, commit, arm, start, heartbeats.
-#[test]
-fn the_appliance_process_cuts_a_plan_through_the_simulated_robot_and_cart() {
-    let dir = tempfile::tempdir().unwrap();
-    let (fri_port, robot_port, cart_port) = (free_port(true), free_port(true), free_port(false));
-    let cart_address = format!("127.0.0.1:{cart_port}");
-    let cart = Running(
-        Command::new(binary("kerf-sim"))
-            .args(["cart", "--bind", &cart_address, "--duration-s", "90"])
-            .stdout(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let config = configure_with(
-        dir.path(),
-        0o600,
-        &format!("127.0.0.1:{fri_port}"),
-        &cart_address,
-    );
-    let (appliance, address) = start(&config);
-    let robot = Running(
-        Command::new(binary("kerf-sim"))
-            .args(["robot", "--bind", &format!("127.0.0.1:{robot_port}")])
-            .args(["--client", &format!("127.0.0.1:{fri_port}"), "--fri", "2.7"])
-            .args(["--period-ms", "10", "--duration-s", "90"])
-            .stdout(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let key = LinkKey::from_hex(KEY_HEX).unwrap();
-    let mut host = Host::connect(&address);
-    let mut counter = 0;
-    let mut signed = |host: &mut Host, message: &HostMessage| {
-        counter += 1;
-        host.request(message, Some((&key, counter)))
-    };
-    let hello_frame = host.frame(&hello(), None);
-    assert!(matches!(
-        host.exchange(&hello_frame),
-        ApplianceMessage::Welcome(_)
-    ));
-    let points = kerf_sim::plans::circle(5.0, 0.0, None);
-    let parameters = kerf_sim::plans::parameters(4.0);
-    let digest = PlanDigest::of_plan(1, &parameters, &points);
-    let state = |host: &mut Host| -> ApplianceState {
-        let (_, extra) = host.request(&HostMessage::GetStatus, None);
-        extra
-            .iter()
-            .find_map(|m| match m {
-                ApplianceMessage::Status(s) => Some(s.state),
-                _ => None,
-            })
-            .unwrap_or(ApplianceState::Fault)
-    };
-    let beat = |host: &mut Host, t: u64| {
-        host.request(&HostMessage::Heartbeat { host_time_ms: t }, None);
-    };
-    // Reset once the robot commands and the cart answers.
-    let t0 = Instant::now();
-    while state(&mut host) != ApplianceState::Idle {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "never reset to idle"
-        );
-        beat(&mut host, t0.elapsed().as_millis() as u64);
-        signed(&mut host, &HostMessage::Reset);
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    host.request(
-        &HostMessage::PlanHeader(PlanHeader {
-            plan_id: 1,
-            point_count: points.len() as u32,
-            parameters,
-            digest,
-        }),
-        None,
-    );
-    for chunk in ChunkEncoder::new(1, &points, usize::MAX) {
-        let (reply, _) = host.request(&HostMessage::Chunk(chunk), None);
-        assert!(matches!(reply, ApplianceMessage::Ack { .. }), "{reply:?}");
-    }
-    let (reply, extra) = signed(
-        &mut host,
-        &HostMessage::Commit(PlanRef { plan_id: 1, digest }),
-    );
-    assert!(matches!(reply, ApplianceMessage::Ack { .. }), "{reply:?}");
-    // The validation runs a slice per cycle; the verdict follows on its own.
-    let mut extra = extra.into_iter();
-    let verdict = loop {
-        match extra.next().unwrap_or_else(|| host.next()) {
-            ApplianceMessage::Verdict(v) => break v,
-            _ => continue,
-        }
-    };
-    assert!(verdict.rejection.is_none(), "{verdict:?}");
-    for command in [
-        HostMessage::Arm { plan_id: 1 },
-        HostMessage::Start { plan_id: 1 },
-    ] {
-        let (reply, _) = signed(&mut host, &command);
-        if !matches!(reply, ApplianceMessage::Ack { .. }) {
-            let (_, status) = host.request(&HostMessage::GetStatus, None);
-            panic!("{command:?}: {reply:?}; status {status:?}");
-        }
-    }
-    let mut seen = Vec::new();
-    let done = loop {
-        let s = state(&mut host);
-        if seen.last() != Some(&s) {
-            seen.push(s);
-        }
-        if matches!(
-            s,
-            ApplianceState::Done | ApplianceState::Fault | ApplianceState::EStop
-        ) {
-            break s;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(80), "no end: {seen:?}");
-        beat(&mut host, t0.elapsed().as_millis() as u64);
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    drop((appliance, robot, cart));
-    println!("states: {seen:?}");
-    let log = EventLog::read_lines(&dir.path().join("log")).unwrap();
-    let faults: Vec<&String> = log.iter().filter(|l| l.contains("Fault")).collect();
-    assert_eq!(done, ApplianceState::Done, "{seen:?}; {faults:#?}");
-    for expected in ["PlanAccepted", "Cutting", "Done"] {
-        assert!(
-            log.iter().any(|l| l.contains(expected)),
-            "the event log has no {expected}: {log:#?}"
-        );
-    }
 }
 
 /// The kerf link on a serial port: a pseudo-terminal stands in for the cable (the appliance opens

@@ -77,7 +77,7 @@ fn session(
                 params,
                 &robot_socket,
                 client_addr,
-                faults,
+                &std::sync::Mutex::new(faults),
                 tcp,
                 &stop,
                 Some(Duration::from_secs(120)),

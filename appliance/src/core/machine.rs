@@ -180,6 +180,7 @@ pub struct Machine {
     commanded: Option<Joints>,
     measured: Option<Joints>,
     robot_received_ms: Option<u64>,
+    robot_commanding: bool,
     interlocks: Interlocks,
     last_host_ms: Option<u64>,
     now_ms: u64,
@@ -212,6 +213,7 @@ impl Machine {
             commanded: None,
             measured: None,
             robot_received_ms: None,
+            robot_commanding: false,
             interlocks: Interlocks(0),
             last_host_ms: None,
             now_ms: 0,
@@ -397,6 +399,7 @@ impl Machine {
             self.measured = Some(r.measured);
             self.robot_received_ms = Some(r.received_ms);
         }
+        self.robot_commanding = inputs.robot.is_some_and(|r| r.commanding);
         if !self.latched() {
             if let Some(fault) = first_fault(self.interlocks) {
                 self.latch(fault);
@@ -683,6 +686,7 @@ impl Machine {
                 }
                 self.require_plan(*plan_id)?;
                 self.require_interlocks()?;
+                self.require_commanding()?;
                 self.enter(S::Armed);
                 Ok(())
             }
@@ -692,6 +696,7 @@ impl Machine {
                 }
                 self.require_plan(*plan_id)?;
                 self.require_interlocks()?;
+                self.require_commanding()?;
                 self.start_spindle();
                 self.resume_index = 0;
                 self.progress_index = 0;
@@ -703,6 +708,7 @@ impl Machine {
                     return Err(Refusal::of(ErrorCode::WrongState));
                 }
                 self.require_interlocks()?;
+                self.require_commanding()?;
                 self.start_spindle();
                 self.enter(S::Resuming);
                 Ok(())
@@ -724,6 +730,15 @@ impl Machine {
             code: ErrorCode::InterlockOpen,
             detail: u32::from(!self.interlocks.0 & Interlocks::ALL),
         })
+    }
+
+    /// The robot controller commanding: motion is about to be asked of it.
+    fn require_commanding(&self) -> Result<(), Refusal> {
+        if self.robot_commanding {
+            Ok(())
+        } else {
+            Err(Refusal::of(ErrorCode::RobotNotCommanding))
+        }
     }
 
     fn require_plan(&self, plan_id: u32) -> Result<(), Refusal> {

@@ -5,8 +5,9 @@
 //! read before the rest is decoded; a body that does not decode is nacked; every command before a
 //! successful `Hello` is refused; commit, arm, start, resume and reset must carry a valid tag with a
 //! counter above every one accepted before (the counter survives restarts through
-//! [`Session::last_counter`]; the process makes [`Session::counter_to_accept`] durable first); then the [`Machine`] decides. Every refusal is a nack with a code, and
-//! none changes the machine's state.
+//! [`Session::last_counter`]; the process makes [`Session::counter_to_accept`] durable first);
+//! then the [`Machine`] decides. Every refusal is a nack with a code, and none changes the
+//! machine's state.
 
 use heapless::Vec;
 use kerf_protocol::link::codes::ErrorCode;

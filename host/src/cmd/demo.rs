@@ -14,10 +14,17 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
 use kerf_host::link_client::Client;
+use kerf_host::mesh::io::{LoadOptions, Units, load};
+use kerf_host::plan_file::PlanFile;
+use kerf_host::report::{ReportInputs, html};
 use kerf_protocol::link::key_file::load_key_file;
+use nalgebra::{Point3, Vector3};
 use nix::pty::openpty;
 use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
+use parry3d_f64::query::PointQuery;
+use parry3d_f64::shape::TriMesh as ParryMesh;
 
 use super::Failure;
 use super::link::{Outcome, bar, cut, describe, failed, identity, reset_to_idle, send_plan};
@@ -128,6 +135,131 @@ fn wait_for_appliance(appliance: &mut Running, log: &Path) -> Result<(), Failure
         }
         std::thread::sleep(Duration::from_millis(50));
     }
+}
+
+/// The per-point gaps `kerf-sim gap` wrote (`x_mm,y_mm,z_mm,gap_mm`).
+fn read_gaps(path: &Path) -> Result<Vec<(Point3<f64>, f64)>, Failure> {
+    let text = std::fs::read_to_string(path).map_err(io("the measured gaps"))?;
+    text.lines()
+        .skip(1)
+        .map(|line| {
+            let v: Vec<f64> = line
+                .split(',')
+                .filter_map(|x| x.trim().parse().ok())
+                .collect();
+            match v[..] {
+                [x, y, z, g] => Ok((Point3::new(x, y, z), g)),
+                _ => Err(Failure::Input(format!(
+                    "{}: bad line {line:?}",
+                    path.display()
+                ))),
+            }
+        })
+        .collect()
+}
+
+/// `report.html` from the demo's files and `summary`.
+fn write_report(w: &Path, summary: &serde_json::Value, path: &Path) -> Result<(), Failure> {
+    let options = LoadOptions {
+        units: Units::Mm,
+        require_faces: false,
+    };
+    let load_mesh = |p: PathBuf| load(&p, options).map_err(|e| Failure::Input(e.to_string()));
+    let scan = load_mesh(w.join("plan/scan_curvature.ply"))?;
+    let contour = load_mesh(w.join("plan/contour.ply"))?;
+    let ct = load_mesh(w.join("case/ct.ply"))?;
+    let curvature = mean_curvature(&scan, &QuadricParams::default());
+    let ct_mesh = ParryMesh::new(ct.vertices.clone(), ct.faces.clone())
+        .map_err(|e| Failure::Input(format!("the CT mesh: {e}")))?;
+    let residual: Vec<f64> = scan
+        .vertices
+        .iter()
+        .map(|p| ct_mesh.distance_to_local_point(p, true))
+        .collect();
+    let plan = PlanFile::read(&w.join("plan")).map_err(Failure::Input)?;
+    let toolpath: Vec<(Point3<f64>, Vector3<f64>)> = plan
+        .points
+        .iter()
+        .map(|q| {
+            (
+                Point3::new(q[0], q[1], q[2]),
+                Vector3::new(q[3], q[4], q[5]),
+            )
+        })
+        .collect();
+    let (top, bottom) = (
+        read_gaps(&w.join("cut/gap_top.csv"))?,
+        read_gaps(&w.join("cut/gap_bottom.csv"))?,
+    );
+    let mut table = Vec::new();
+    let mut row = |name: &str, value: String| table.push((name.to_string(), value));
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(w.join("plan/report.json")).map_err(io("report.json"))?,
+    )
+    .map_err(|e| Failure::Input(format!("report.json: {e}")))?;
+    let icp = &report["registration"]["icp"];
+    let mm = |v: &serde_json::Value| v.as_f64().map_or("-".into(), |x| format!("{x:.3} mm"));
+    let pct = |v: &serde_json::Value| {
+        v.as_f64()
+            .map_or("-".into(), |x| format!("{:.0} %", 100.0 * x))
+    };
+    row("registration RMS", mm(&icp["rms_mm"]));
+    row("registration overlap", pct(&icp["overlap"]));
+    row("registration uncertainty", mm(&icp["uncertainty_mm"]));
+    row("contour length", mm(&report["contour"]["length_mm"]));
+    row("contour points", contour.vertices.len().to_string());
+    row("toolpath points", toolpath.len().to_string());
+    for face in ["top", "bottom"] {
+        let predicted = &summary["predicted"][face];
+        let measured = &summary["measured"][face];
+        row(
+            &format!("predicted gap, {face}: mean"),
+            mm(&predicted["mean_mm"]),
+        );
+        row(
+            &format!("predicted gap, {face}: max"),
+            mm(&predicted["max_mm"]),
+        );
+        row(
+            &format!("measured gap, {face}: mean"),
+            mm(&measured["mean_mm"]),
+        );
+        row(
+            &format!("measured gap, {face}: max"),
+            mm(&measured["max_mm"]),
+        );
+        row(
+            &format!("measured gap, {face}: RMS"),
+            mm(&measured["rms_mm"]),
+        );
+        row(
+            &format!("measured, {face}: under 1 mm"),
+            pct(&measured["under_1mm"]),
+        );
+        row(
+            &format!("measured, {face}: implant too large"),
+            pct(&measured["too_large"]),
+        );
+    }
+    row(
+        "demo duration",
+        summary["seconds"]
+            .as_f64()
+            .map_or("-".into(), |s| format!("{s:.0} s")),
+    );
+    let page = html(&ReportInputs {
+        title: "Kerf demo: plan and cut of a phantom",
+        scan: &scan.vertices,
+        scan_curvature: &curvature,
+        scan_residual: &residual,
+        contour: &contour.vertices,
+        toolpath: &toolpath,
+        gaps_top: &top,
+        gaps_bottom: &bottom,
+        table: &table,
+    })
+    .map_err(Failure::Input)?;
+    std::fs::write(path, page).map_err(io("report.html"))
 }
 
 /// Runs `kerf demo`.
@@ -336,6 +468,8 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         "measured": gaps,
         "folder": w.display().to_string(),
     });
+    let report_path = w.join("report.html");
+    write_report(&w, &summary, &report_path)?;
     let summary_path = w.join("summary.json");
     std::fs::write(
         &summary_path,
@@ -362,7 +496,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             );
         }
         println!(
-            "done in {:.0} s; everything is in {} (summary.json, plan/, cut/, robot.csv, appliance-log/)",
+            "done in {:.0} s; everything is in {} (report.html, summary.json, plan/, cut/, robot.csv, appliance-log/)",
             steps.start.elapsed().as_secs_f64(),
             w.display()
         );

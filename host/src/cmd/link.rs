@@ -332,17 +332,28 @@ pub fn reset_to_idle(client: &mut Client, within: Duration) -> Result<(), Failur
     }
 }
 
-/// Arms and starts the loaded plan and follows the cut to its end, sending heartbeats and the
-/// operator's keys, showing each status through `show`.
+/// Arms (waiting up to 10 s for the robot controller to command) and starts the loaded plan, and
+/// follows the cut to its end, sending heartbeats and the operator's keys, showing each status
+/// through `show`.
 pub fn cut(
     client: &mut Client,
     plan_id: u32,
     keys: Option<&Receiver<Operator>>,
     show: &mut dyn FnMut(&Status),
 ) -> Result<(Outcome, Status), Failure> {
-    client
-        .request("arm", &HostMessage::Arm { plan_id })
-        .map_err(failed)?;
+    // The robot controller's FRI application may still be starting: arm once it commands.
+    let t0 = Instant::now();
+    loop {
+        match client.request("arm", &HostMessage::Arm { plan_id }) {
+            Err(LinkError::Refused {
+                code: ErrorCode::RobotNotCommanding,
+                ..
+            }) if t0.elapsed() < Duration::from_secs(10) => {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            outcome => break outcome.map_err(failed)?,
+        }
+    }
     client
         .request("start", &HostMessage::Start { plan_id })
         .map_err(failed)?;

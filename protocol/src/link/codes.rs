@@ -119,6 +119,7 @@ numbered_codes!(
         NoPlanLoaded = 82, "No validated plan is loaded.";
         FaultLatched = 83, "A fault is latched; clear its cause, then send an authenticated reset.";
         CauseNotCleared = 84, "Reset refused: the cause of the latched fault is still present.";
+        RobotNotCommanding = 85, "The robot controller is not commanding (FRI COMMANDING_ACTIVE): start its FRI application, wait for it, then arm or start.";
     }
 );
 

@@ -1,4 +1,6 @@
-//! `kerf-sim cart`: the cart's I/O and spindle drive on Modbus TCP, with faults at set times.
+//! `kerf-sim cart`: the cart's I/O and spindle drive on Modbus TCP, with faults at set times or
+//! when a line on standard input names one (`--faults-from-stdin`: `estop`, `guard`, `clamp`,
+//! `tool`, `stall`, `drive-fault`, `silent`), so a test can inject a fault in a given state.
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -32,7 +34,39 @@ pub struct CartFaults {
     pub silent_at_ms: Option<u64>,
 }
 
+/// The names `--faults-from-stdin` takes, in the order of [`CartFaults`]' fields.
+pub const FAULT_NAMES: [&str; 7] = [
+    "estop",
+    "guard",
+    "clamp",
+    "tool",
+    "stall",
+    "drive-fault",
+    "silent",
+];
+
 impl CartFaults {
+    /// Starts the fault called `name` at `elapsed_ms` (unless it is due earlier already).
+    pub fn trigger(&mut self, name: &str, elapsed_ms: u64) -> Result<(), String> {
+        let at = match name {
+            "estop" => &mut self.estop_at_ms,
+            "guard" => &mut self.guard_open_at_ms,
+            "clamp" => &mut self.clamp_released_at_ms,
+            "tool" => &mut self.tool_missing_at_ms,
+            "stall" => &mut self.stall_at_ms,
+            "drive-fault" => &mut self.drive_fault_at_ms,
+            "silent" => &mut self.silent_at_ms,
+            other => {
+                return Err(format!(
+                    "unknown fault {other:?}; one of {}",
+                    FAULT_NAMES.join(", ")
+                ));
+            }
+        };
+        *at = Some(at.map_or(elapsed_ms, |t| t.min(elapsed_ms)));
+        Ok(())
+    }
+
     /// Applies the faults due by `elapsed_ms` to `cart` (each once, from its time on).
     fn apply(&self, elapsed_ms: u64, cart: &mut Cart) {
         let due = |t: Option<u64>| t.is_some_and(|t| elapsed_ms >= t);
@@ -58,8 +92,33 @@ impl CartFaults {
     }
 }
 
-/// Serves a healthy cart on `bind` for `duration`, injecting `faults` at their times.
-pub fn run(bind: SocketAddr, faults: CartFaults, duration: Duration) -> Result<(), String> {
+/// Serves a healthy cart on `bind` for `duration`, injecting `faults` at their times, and with
+/// `from_stdin` each fault a line on standard input names, when it is read.
+pub fn run(
+    bind: SocketAddr,
+    faults: CartFaults,
+    from_stdin: bool,
+    duration: Duration,
+) -> Result<(), String> {
+    let start = Instant::now();
+    let faults = Arc::new(Mutex::new(faults));
+    if from_stdin {
+        let faults = Arc::clone(&faults);
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::stdin().lock().lines().map_while(Result::ok) {
+                let elapsed = start.elapsed().as_millis() as u64;
+                let triggered = faults
+                    .lock()
+                    .map_err(|e| e.to_string())
+                    .and_then(|mut f| f.trigger(line.trim(), elapsed));
+                match triggered {
+                    Ok(()) => println!("fault {} at {elapsed} ms", line.trim()),
+                    Err(e) => eprintln!("kerf-sim cart: {e}"),
+                }
+            }
+        });
+    }
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -74,10 +133,10 @@ pub fn run(bind: SocketAddr, faults: CartFaults, duration: Duration) -> Result<(
         );
         let cart = Arc::new(Mutex::new(Cart::default()));
         let server = tokio::spawn(serve(listener, cart.clone()));
-        let start = Instant::now();
         while start.elapsed() < duration {
-            if let Ok(mut c) = cart.lock() {
-                faults.apply(start.elapsed().as_millis() as u64, &mut c);
+            let due = faults.lock().map(|f| *f);
+            if let (Ok(mut c), Ok(f)) = (cart.lock(), due) {
+                f.apply(start.elapsed().as_millis() as u64, &mut c);
             }
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
@@ -108,5 +167,20 @@ mod tests {
         assert!(cart.online);
         faults.apply(30, &mut cart);
         assert!(!cart.online && !cart.drive_fault);
+    }
+
+    #[test]
+    fn a_fault_named_on_standard_input_starts_when_read() {
+        let mut faults = CartFaults::default();
+        for name in FAULT_NAMES {
+            faults.trigger(name, 40).unwrap_or_else(|e| panic!("{e}"));
+        }
+        let mut cart = Cart::default();
+        faults.apply(39, &mut cart);
+        assert_eq!(cart, Cart::default());
+        faults.apply(40, &mut cart);
+        assert!(cart.inputs.iter().take(4).all(|i| !i));
+        assert!(cart.drive_fault && !cart.online && cart.capacity == 0.5);
+        assert!(faults.trigger("smoke", 50).is_err());
     }
 }

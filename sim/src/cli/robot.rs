@@ -1,10 +1,11 @@
 //! `kerf-sim robot`: the Sunrise controller on UDP, with faults, logging the TCP each period.
 
+use std::io::BufRead;
 use std::io::Write;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use kerf_protocol::fri::{FriVersion, SafetyState};
@@ -62,7 +63,8 @@ pub fn write_log(path: &Path, log: &[LogRow]) -> std::io::Result<()> {
     out.flush()
 }
 
-/// Serves until `duration` passes (or, with `until_stdin_closes`, standard input closes);
+/// Serves until `duration` passes (or, with `until_stdin_closes`, standard input closes, each
+/// line read before starting the fault it names: `silent`, `safety-stop`, `drives-off`);
 /// returns the log.
 #[allow(clippy::too_many_arguments)]
 pub fn run(
@@ -76,10 +78,26 @@ pub fn run(
     until_stdin_closes: bool,
 ) -> Result<Vec<LogRow>, String> {
     let stop = Arc::new(AtomicBool::new(false));
+    let faults = Arc::new(Mutex::new(faults));
     if until_stdin_closes {
-        let stop = Arc::clone(&stop);
+        let (stop, faults) = (Arc::clone(&stop), Arc::clone(&faults));
+        let start = std::time::Instant::now();
         std::thread::spawn(move || {
-            std::io::copy(&mut std::io::stdin(), &mut std::io::sink()).ok();
+            for line in std::io::stdin().lock().lines().map_while(Result::ok) {
+                let now = start.elapsed().as_millis() as u64;
+                if let Ok(mut f) = faults.lock() {
+                    match line.trim() {
+                        "silent" => f.silent_after_ms = Some(now),
+                        "safety-stop" => {
+                            f.safety_stop_at_ms = Some((now, SafetyState::SafetyStopLevel1))
+                        }
+                        "drives-off" => f.drives_off_at_ms = Some(now),
+                        other => eprintln!(
+                            "kerf-sim robot: unknown fault {other:?}; silent, safety-stop or drives-off"
+                        ),
+                    }
+                }
+            }
             stop.store(true, Ordering::Relaxed);
         });
     }
@@ -93,6 +111,6 @@ pub fn run(
         Translation3::new(0.0, 0.0, tool_length_mm),
         UnitQuaternion::identity(),
     );
-    serve(params, &socket, client, faults, tcp, &stop, Some(duration))
+    serve(params, &socket, client, &faults, tcp, &stop, Some(duration))
         .map_err(|e| format!("FRI socket: {e}"))
 }

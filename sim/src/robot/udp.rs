@@ -6,6 +6,7 @@
 
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -60,18 +61,20 @@ pub struct LogRow {
     pub tcp: Isometry3<f64>,
 }
 
-/// Runs the controller against the client at `client` until `stop` is set or `duration` passes.
+/// Runs the controller against the client at `client` until `stop` is set or `duration` passes,
+/// with the faults `faults` holds (read each period: another thread may add one while it runs).
 pub fn run(
     params: ControllerParams,
     socket: &UdpSocket,
     client: SocketAddr,
-    faults: Faults,
+    faults: &Mutex<Faults>,
     flange_to_tcp: Isometry3<f64>,
     stop: &AtomicBool,
     duration: Option<Duration>,
 ) -> io::Result<Vec<LogRow>> {
     let mut controller = Controller::new(params);
-    let mut rng = ChaCha8Rng::seed_from_u64(faults.seed);
+    let current = || faults.lock().map(|f| *f).unwrap_or_default();
+    let mut rng = ChaCha8Rng::seed_from_u64(current().seed);
     let period = Duration::from_millis(u64::from(params.send_period_ms.max(1)));
     let start = Instant::now();
     let mut log = Vec::new();
@@ -80,6 +83,7 @@ pub fn run(
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {
         // Replies until the tick (the wait is the receive timeout: no separate sleep to
         // overshoot on a loaded machine).
+        let faults = current();
         while let Some(left) = next_tick.checked_duration_since(Instant::now()) {
             socket.set_read_timeout(Some(left.max(Duration::from_micros(100))))?;
             match socket.recv_from(&mut buf) {

@@ -1,0 +1,455 @@
+//! `report.html`: the figures of a plan and its cut, as one self-contained page (inline SVG drawn
+//! with `plotters`, no scripts, no external files) that opens offline in any browser.
+//!
+//! Figures: the defect contour over the registered scan coloured by mean curvature; the
+//! registration residual map (each scan point's distance to the CT surface); the toolpath in the
+//! robot base with its tool axes; the measured gap along the edge as a colour map and along the
+//! edge's length; the gap histograms at the top and bottom faces; and a table of every figure.
+//! Views of the CT frame look along the contour plane's normal (its centroid at the origin).
+
+use nalgebra::{Matrix3, Point3, Vector3};
+use plotters::coord::Shift;
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
+use plotters::prelude::*;
+
+/// Everything the report shows.
+pub struct ReportInputs<'a> {
+    /// Page title.
+    pub title: &'a str,
+    /// Registered scan points, CT frame.
+    pub scan: &'a [Point3<f64>],
+    /// Mean curvature per scan point, 1/mm.
+    pub scan_curvature: &'a [f64],
+    /// Distance of each scan point to the CT surface, mm.
+    pub scan_residual: &'a [f64],
+    /// The extracted defect contour, CT frame.
+    pub contour: &'a [Point3<f64>],
+    /// Toolpath points and tool axes, robot base.
+    pub toolpath: &'a [(Point3<f64>, Vector3<f64>)],
+    /// Measured gap along the true edge at the top face: edge point (CT frame) and gap, mm.
+    pub gaps_top: &'a [(Point3<f64>, f64)],
+    /// The same at the bottom face.
+    pub gaps_bottom: &'a [(Point3<f64>, f64)],
+    /// Every figure as (name, value) rows.
+    pub table: &'a [(String, String)],
+}
+
+/// The plane the CT-frame views look at: centroid and two in-plane axes.
+struct View {
+    centre: Point3<f64>,
+    u: Vector3<f64>,
+    v: Vector3<f64>,
+}
+
+impl View {
+    /// The contour's best-fit plane (principal axes).
+    fn of(points: &[Point3<f64>]) -> View {
+        let n = points.len().max(1) as f64;
+        let centre = Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
+        let covariance = points.iter().fold(Matrix3::zeros(), |m, p| {
+            let d = p - centre;
+            m + d * d.transpose()
+        });
+        let eigen = covariance.symmetric_eigen();
+        let mut order = [0, 1, 2];
+        order.sort_by(|&a, &b| eigen.eigenvalues[b].total_cmp(&eigen.eigenvalues[a]));
+        View {
+            centre,
+            u: eigen.eigenvectors.column(order[0]).into_owned(),
+            v: eigen.eigenvectors.column(order[1]).into_owned(),
+        }
+    }
+
+    fn project(&self, p: &Point3<f64>) -> (f64, f64) {
+        let d = p - self.centre;
+        (d.dot(&self.u), d.dot(&self.v))
+    }
+}
+
+/// Blue (negative) through light grey (zero) to red (positive), saturating at `scale`.
+fn diverging(value: f64, scale: f64) -> RGBColor {
+    let t = (value / scale.max(1e-12)).clamp(-1.0, 1.0);
+    let mix = |a: f64, b: f64, f: f64| (a + (b - a) * f).round() as u8;
+    if t < 0.0 {
+        RGBColor(
+            mix(220.0, 30.0, -t),
+            mix(220.0, 80.0, -t),
+            mix(220.0, 200.0, -t),
+        )
+    } else {
+        RGBColor(
+            mix(220.0, 200.0, t),
+            mix(220.0, 30.0, t),
+            mix(220.0, 30.0, t),
+        )
+    }
+}
+
+/// Light to dark blue over `0..=scale`.
+fn sequential(value: f64, scale: f64) -> RGBColor {
+    let t = (value / scale.max(1e-12)).clamp(0.0, 1.0);
+    let mix = |a: f64, b: f64| (a + (b - a) * t).round() as u8;
+    RGBColor(mix(235.0, 10.0), mix(235.0, 50.0), mix(240.0, 140.0))
+}
+
+fn quantile(values: &[f64], q: f64) -> f64 {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// At most `max` evenly spaced indices of `0..n`.
+fn thinned(n: usize, max: usize) -> impl Iterator<Item = usize> {
+    let step = n.div_ceil(max.max(1)).max(1);
+    (0..n).step_by(step)
+}
+
+/// A square range around the points, padded.
+fn extent(points: &[(f64, f64)]) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(x, y) in points {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if x0 > x1 {
+        return (-1.0..1.0, -1.0..1.0);
+    }
+    let half = 0.55 * (x1 - x0).max(y1 - y0).max(1e-6);
+    let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+    (cx - half..cx + half, cy - half..cy + half)
+}
+
+type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
+type Chart<'a, 'b, X, Y> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<X, Y>>;
+
+fn failed<E: std::fmt::Debug>(e: E) -> String {
+    format!("drawing the report: {e:?}")
+}
+
+/// Draws one SVG figure of `size` with `draw`.
+fn svg(size: (u32, u32), draw: impl FnOnce(&Area) -> Result<(), String>) -> Result<String, String> {
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, size).into_drawing_area();
+        root.fill(&WHITE).map_err(failed)?;
+        draw(&root)?;
+        root.present().map_err(failed)?;
+    }
+    Ok(out)
+}
+
+/// A chart on `root` titled `caption` over `x` and `y`, with its grid and axis names drawn.
+fn axes<'a, 'b, X, Y>(
+    root: &'a Area<'b>,
+    caption: &str,
+    (x, x_desc): (X, &str),
+    (y, y_desc): (Y, &str),
+) -> Result<Chart<'a, 'b, X::CoordDescType, Y::CoordDescType>, String>
+where
+    X: AsRangedCoord,
+    Y: AsRangedCoord,
+    X::CoordDescType: ValueFormatter<X::Value>,
+    Y::CoordDescType: ValueFormatter<Y::Value>,
+{
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, ("sans-serif", 16))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(52)
+        .build_cartesian_2d(x, y)
+        .map_err(failed)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .draw()
+        .map_err(failed)?;
+    Ok(chart)
+}
+
+/// Scattered points coloured by `colour`, with an optional polyline over them, in a square view.
+fn map_figure(
+    caption: &str,
+    points: &[((f64, f64), RGBColor)],
+    line: &[(f64, f64)],
+    axis_label: &str,
+) -> Result<String, String> {
+    let all: Vec<(f64, f64)> = points
+        .iter()
+        .map(|(p, _)| *p)
+        .chain(line.iter().copied())
+        .collect();
+    let (xs, ys) = extent(&all);
+    svg((560, 560), |root| {
+        let mut chart = axes(
+            root,
+            caption,
+            (xs, &format!("{axis_label} u (mm)")),
+            (ys, &format!("{axis_label} v (mm)")),
+        )?;
+        chart
+            .draw_series(points.iter().map(|(p, c)| Circle::new(*p, 2, c.filled())))
+            .map_err(failed)?;
+        if !line.is_empty() {
+            let closed = line.iter().copied().chain(line.first().copied());
+            chart
+                .draw_series(LineSeries::new(closed, RED.stroke_width(2)))
+                .map_err(failed)?;
+        }
+        Ok(())
+    })
+}
+
+fn toolpath_figure(toolpath: &[(Point3<f64>, Vector3<f64>)]) -> Result<String, String> {
+    let xy: Vec<(f64, f64)> = toolpath.iter().map(|(p, _)| (p.x, p.y)).collect();
+    let (xs, ys) = extent(&xy);
+    svg((560, 560), |root| {
+        let mut chart = axes(
+            root,
+            "Toolpath and tool axes, robot base, from above",
+            (xs, "base x (mm)"),
+            (ys, "base y (mm)"),
+        )?;
+        chart
+            .draw_series(LineSeries::new(xy.iter().copied(), BLUE.stroke_width(1)))
+            .map_err(failed)?;
+        // Every 25th tool axis, 8 mm of it, as seen from above.
+        chart
+            .draw_series(thinned(toolpath.len(), toolpath.len() / 25).map(|i| {
+                let (p, a) = &toolpath[i];
+                let q = p + 8.0 * a;
+                PathElement::new(vec![(p.x, p.y), (q.x, q.y)], BLACK.stroke_width(1))
+            }))
+            .map_err(failed)?;
+        Ok(())
+    })
+}
+
+fn gap_profile_figure(
+    top: &[(Point3<f64>, f64)],
+    bottom: &[(Point3<f64>, f64)],
+) -> Result<String, String> {
+    let along = |gaps: &[(Point3<f64>, f64)]| -> Vec<(f64, f64)> {
+        let mut s = 0.0;
+        gaps.iter()
+            .enumerate()
+            .map(|(i, (p, g))| {
+                if i > 0 {
+                    s += (p - gaps[i - 1].0).norm();
+                }
+                (s, *g)
+            })
+            .collect()
+    };
+    let (t, b) = (along(top), along(bottom));
+    let length = t.iter().chain(&b).map(|p| p.0).fold(1.0, f64::max);
+    let low = t.iter().chain(&b).map(|p| p.1).fold(-0.1, f64::min);
+    let high = t.iter().chain(&b).map(|p| p.1).fold(0.1, f64::max);
+    svg((760, 320), |root| {
+        let mut chart = axes(
+            root,
+            "Measured gap along the edge (negative: implant too large)",
+            (0.0..length, "along the edge (mm)"),
+            (low * 1.1..high * 1.1, "gap (mm)"),
+        )?;
+        chart
+            .draw_series(LineSeries::new(t.iter().copied(), RED.stroke_width(2)))
+            .map_err(failed)?
+            .label("top face")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], RED));
+        chart
+            .draw_series(LineSeries::new(b.iter().copied(), BLUE.stroke_width(2)))
+            .map_err(failed)?
+            .label("bottom face")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLUE));
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(failed)?;
+        Ok(())
+    })
+}
+
+fn histogram_figure(
+    top: &[(Point3<f64>, f64)],
+    bottom: &[(Point3<f64>, f64)],
+) -> Result<String, String> {
+    let values: Vec<f64> = top.iter().chain(bottom).map(|g| g.1).collect();
+    let low = values.iter().copied().fold(0.0, f64::min);
+    let high = values.iter().copied().fold(0.1, f64::max);
+    let bins = 30;
+    let width = (high - low) / bins as f64;
+    let count = |gaps: &[(Point3<f64>, f64)]| -> Vec<usize> {
+        let mut c = vec![0; bins];
+        for (_, g) in gaps {
+            let k = (((g - low) / width) as usize).min(bins - 1);
+            c[k] += 1;
+        }
+        c
+    };
+    let (ct, cb) = (count(top), count(bottom));
+    let most = ct.iter().chain(&cb).copied().max().unwrap_or(1).max(1);
+    svg((760, 320), |root| {
+        let mut chart = axes(
+            root,
+            "Gap histogram (top red, bottom blue)",
+            (low..high, "gap (mm)"),
+            (0usize..most + 1, "edge points"),
+        )?;
+        for (counts, colour, shift) in [(&ct, RED, 0.0), (&cb, BLUE, 0.5)] {
+            chart
+                .draw_series(counts.iter().enumerate().map(|(k, &n)| {
+                    let x0 = low + (k as f64 + shift * 0.5) * width;
+                    Rectangle::new([(x0, 0), (x0 + 0.5 * width, n)], colour.mix(0.7).filled())
+                }))
+                .map_err(failed)?;
+        }
+        Ok(())
+    })
+}
+
+fn escape(text: &str) -> String {
+    text.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+/// The report page.
+pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
+    let view = View::of(r.contour);
+    let keep: Vec<usize> = thinned(r.scan.len(), 6_000).collect();
+    let curvature_scale = quantile(
+        &r.scan_curvature.iter().map(|h| h.abs()).collect::<Vec<_>>(),
+        0.95,
+    );
+    let residual_scale = quantile(r.scan_residual, 0.95);
+    let contour: Vec<(f64, f64)> = r.contour.iter().map(|p| view.project(p)).collect();
+    let scan_by =
+        |value: &[f64], colour: &dyn Fn(f64) -> RGBColor| -> Vec<((f64, f64), RGBColor)> {
+            keep.iter()
+                .filter_map(|&i| Some((view.project(&r.scan[i]), colour(*value.get(i)?))))
+                .collect()
+        };
+    let gap_scale = quantile(
+        &r.gaps_top.iter().map(|g| g.1.abs()).collect::<Vec<_>>(),
+        1.0,
+    )
+    .max(0.05);
+    let gap_points: Vec<((f64, f64), RGBColor)> = r
+        .gaps_top
+        .iter()
+        .map(|(p, g)| (view.project(p), diverging(*g, gap_scale)))
+        .collect();
+    let figures = [
+        (
+            "The defect contour over the registered scan",
+            "Scan points coloured by mean curvature (blue concave, red convex, saturating at the 95th percentile); the extracted contour in red.",
+            map_figure(
+                "Contour over the scan (mean curvature)",
+                &scan_by(r.scan_curvature, &|h| diverging(h, curvature_scale)),
+                &contour,
+                "contour plane",
+            )?,
+        ),
+        (
+            "Registration residual map",
+            "Each scan point's distance to the CT surface after registration (dark: far); the open defect stands out, the bone around it should be light.",
+            map_figure(
+                "Registration residual (distance to the CT)",
+                &scan_by(r.scan_residual, &|d| sequential(d, residual_scale)),
+                &contour,
+                "contour plane",
+            )?,
+        ),
+        (
+            "Toolpath",
+            "The cutter tip's path in the robot base with every 25th tool axis (8 mm of it), seen from above.",
+            toolpath_figure(r.toolpath)?,
+        ),
+        (
+            "Measured gap along the edge, top face",
+            "Each true edge point coloured by the gap the simulated cut left (red: gap, blue: implant too large).",
+            map_figure("Gap at the top face", &gap_points, &[], "contour plane")?,
+        ),
+        (
+            "Gap profile",
+            "The gap along the edge's length at the top and bottom faces.",
+            gap_profile_figure(r.gaps_top, r.gaps_bottom)?,
+        ),
+        (
+            "Gap histogram",
+            "How many edge points have each gap.",
+            histogram_figure(r.gaps_top, r.gaps_bottom)?,
+        ),
+    ];
+    let mut page = format!(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{0}</title>\n\
+         <style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222}}\
+         figure{{display:inline-block;vertical-align:top;margin:0.5em}}figcaption{{max-width:560px;font-size:0.9em}}\
+         table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:0.2em 0.6em;text-align:left}}</style>\n\
+         </head><body><h1>{0}</h1>\n<h2>Figures</h2>\n<table><tr><th>figure</th><th>value</th></tr>\n",
+        escape(r.title)
+    );
+    for (name, value) in r.table {
+        page += &format!(
+            "<tr><td>{}</td><td>{}</td></tr>\n",
+            escape(name),
+            escape(value)
+        );
+    }
+    page += "</table>\n";
+    for (title, caption, figure) in figures {
+        page += &format!(
+            "<figure><h2>{}</h2>{figure}<figcaption>{}</figcaption></figure>\n",
+            escape(title),
+            escape(caption)
+        );
+    }
+    page += "</body></html>\n";
+    Ok(page)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_report_is_one_page_with_every_figure_inline() {
+        let ring: Vec<Point3<f64>> = (0..100)
+            .map(|i| {
+                let t = std::f64::consts::TAU * f64::from(i) / 100.0;
+                Point3::new(10.0 * t.cos(), 10.0 * t.sin(), 5.0)
+            })
+            .collect();
+        let curvature: Vec<f64> = (0..100).map(|i| f64::from(i) * 1e-3).collect();
+        let tool: Vec<(Point3<f64>, Vector3<f64>)> =
+            ring.iter().map(|p| (*p, Vector3::z())).collect();
+        let gaps: Vec<(Point3<f64>, f64)> = ring.iter().map(|p| (*p, 0.1)).collect();
+        let table = [("mean gap".to_string(), "0.1 mm".to_string())];
+        let page = html(&ReportInputs {
+            title: "test <report>",
+            scan: &ring,
+            scan_curvature: &curvature,
+            scan_residual: &curvature,
+            contour: &ring,
+            toolpath: &tool,
+            gaps_top: &gaps,
+            gaps_bottom: &gaps,
+            table: &table,
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(page.matches("<svg").count(), 6);
+        assert!(page.contains("test &lt;report&gt;"));
+        assert!(
+            !page.contains("<script") && !page.contains("src="),
+            "self-contained"
+        );
+    }
+}

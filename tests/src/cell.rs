@@ -1,0 +1,248 @@
+//! The simulated cell as separate processes on loopback, for tests that run a real cut: `kerf-sim
+//! cart` and `kerf-sim robot` (both taking faults on their standard input), `kerf-appliance run`
+//! with its kerf link on TCP, and the host's link client.
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::fs::PermissionsExt;
+use std::path::PathBuf;
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use kerf_host::link_client::{Client, LinkError};
+use kerf_protocol::link::LinkKey;
+use kerf_protocol::link::codes::ErrorCode;
+use kerf_protocol::link::message::{ApplianceState, HostMessage, Identity, Status};
+
+use crate::binary;
+
+/// The link key every test cell uses.
+const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a";
+
+/// A child process killed when dropped, passing or not.
+pub struct Running(pub Child);
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        self.0.kill().ok();
+        self.0.wait().ok();
+    }
+}
+
+/// A free loopback port.
+pub fn free_port(udp: bool) -> u16 {
+    let port = if udp {
+        std::net::UdpSocket::bind("127.0.0.1:0").and_then(|s| s.local_addr())
+    } else {
+        std::net::TcpListener::bind("127.0.0.1:0").and_then(|s| s.local_addr())
+    };
+    port.map(|a| a.port())
+        .unwrap_or_else(|e| panic!("no free port: {e}"))
+}
+
+/// The running cell.
+pub struct Cell {
+    /// Where the configuration, key and event log live.
+    pub dir: tempfile::TempDir,
+    /// The kerf link's TCP address.
+    pub address: String,
+    /// The host's client, handshake done.
+    pub client: Client,
+    cart: Running,
+    robot: Running,
+    appliance: Running,
+}
+
+fn stdin_of(child: &mut Running) -> &mut ChildStdin {
+    child
+        .0
+        .stdin
+        .as_mut()
+        .unwrap_or_else(|| panic!("the child's standard input is not piped"))
+}
+
+impl Cell {
+    /// Starts the cart, the appliance (10 ms FRI cycle, 100 ms robot timeout) and the robot, and
+    /// connects the host.
+    pub fn start() -> Cell {
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let (fri, robot_port, cart_port) = (free_port(true), free_port(true), free_port(false));
+        let key = dir.path().join("link.key");
+        std::fs::write(&key, format!("{KEY_HEX}\n")).unwrap_or_else(|e| panic!("{e}"));
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let config = dir.path().join("appliance.toml");
+        std::fs::write(
+            &config,
+            format!(
+                "[link]\ntcp = \"127.0.0.1:0\"\nkey_file = \"link.key\"\n\
+                 [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:{fri}\"\n\
+                 [cart]\naddress = \"127.0.0.1:{cart_port}\"\n[log]\ndir = \"log\"\n\
+                 [limits]\ncycle_ms = 10\nrobot_timeout_ms = 100\n"
+            ),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let spawn = |command: &mut Command| {
+            Running(
+                command
+                    .stdin(Stdio::piped())
+                    .stdout(Stdio::null())
+                    .spawn()
+                    .unwrap_or_else(|e| panic!("{command:?}: {e}")),
+            )
+        };
+        let cart = spawn(
+            Command::new(binary("kerf-sim"))
+                .args(["cart", "--bind", &format!("127.0.0.1:{cart_port}")])
+                .args(["--duration-s", "300", "--faults-from-stdin"]),
+        );
+        let mut appliance = Running(
+            Command::new(binary("kerf-appliance"))
+                .arg("run")
+                .arg("--config")
+                .arg(&config)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap_or_else(|e| panic!("kerf-appliance: {e}")),
+        );
+        let mut line = String::new();
+        if let Some(out) = appliance.0.stdout.take() {
+            BufReader::new(out).read_line(&mut line).ok();
+        }
+        let address = line
+            .trim()
+            .strip_prefix("kerf link on tcp://")
+            .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+            .to_string();
+        let robot = spawn(
+            Command::new(binary("kerf-sim"))
+                .args(["robot", "--bind", &format!("127.0.0.1:{robot_port}")])
+                .args(["--client", &format!("127.0.0.1:{fri}"), "--fri", "2.7"])
+                .args(["--period-ms", "10", "--duration-s", "300"])
+                .arg("--until-stdin-closes"),
+        );
+        let client = Cell::connect(&address);
+        Cell {
+            dir,
+            address,
+            client,
+            cart,
+            robot,
+            appliance,
+        }
+    }
+
+    /// A new host connection to the appliance at `address`, handshake done.
+    pub fn connect(address: &str) -> Client {
+        let key = LinkKey::from_hex(KEY_HEX).unwrap_or_else(|e| panic!("{e:?}"));
+        let mut client = Client::tcp(address, key).unwrap_or_else(|e| panic!("{e}"));
+        let host = Identity {
+            model: "kerf-test".try_into().unwrap_or_default(),
+            serial: "0".try_into().unwrap_or_default(),
+            version: "0".try_into().unwrap_or_default(),
+        };
+        client.handshake(host).unwrap_or_else(|e| panic!("{e}"));
+        client
+    }
+
+    /// Names a fault to the cart (see `kerf-sim cart --faults-from-stdin`).
+    pub fn cart_fault(&mut self, name: &str) {
+        writeln!(stdin_of(&mut self.cart), "{name}").unwrap_or_else(|e| panic!("{e}"));
+    }
+
+    /// Names a fault to the robot controller (`silent`, `safety-stop`, `drives-off`).
+    pub fn robot_fault(&mut self, name: &str) {
+        writeln!(stdin_of(&mut self.robot), "{name}").unwrap_or_else(|e| panic!("{e}"));
+    }
+
+    /// Sends heartbeats and polls the status every 50 ms until `done` holds for it; the status, or
+    /// a panic naming the last one after `within`.
+    pub fn wait_for(&mut self, within: Duration, done: impl Fn(&Status) -> bool) -> Status {
+        let t0 = Instant::now();
+        loop {
+            self.client
+                .request("the heartbeat", &HostMessage::Heartbeat { host_time_ms: 0 })
+                .unwrap_or_else(|e| panic!("{e}"));
+            let s = self.client.status().unwrap_or_else(|e| panic!("{e}"));
+            if done(&s) {
+                return s;
+            }
+            assert!(
+                t0.elapsed() < within,
+                "waited {within:?}; last status {s:?}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Resets until idle, loads a 5 mm circle at the fixture, arms and starts it, and waits until
+    /// the cutter is cutting; the plan's id.
+    pub fn start_cutting(&mut self) -> u32 {
+        let t0 = Instant::now();
+        loop {
+            self.client
+                .request("the heartbeat", &HostMessage::Heartbeat { host_time_ms: 0 })
+                .unwrap_or_else(|e| panic!("{e}"));
+            match self.client.request("the reset", &HostMessage::Reset) {
+                Ok(()) | Err(LinkError::Refused { .. }) => {}
+                Err(e) => panic!("{e}"),
+            }
+            let s = self.client.status().unwrap_or_else(|e| panic!("{e}"));
+            if s.state == ApplianceState::Idle {
+                break;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(20), "never idle: {s:?}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let points = kerf_sim::plans::circle(5.0, 0.0, None);
+        let parameters = kerf_sim::plans::parameters(4.0);
+        let verdict = self
+            .client
+            .send_plan(1, &parameters, &points, false, &mut |_, _| {})
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(verdict.rejection.is_none(), "{verdict:?}");
+        // Arm once the controller's FRI application commands.
+        loop {
+            match self.client.request("arm", &HostMessage::Arm { plan_id: 1 }) {
+                Ok(()) => break,
+                Err(LinkError::Refused {
+                    code: ErrorCode::RobotNotCommanding,
+                    ..
+                }) if t0.elapsed() < Duration::from_secs(30) => {
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                Err(e) => panic!("{e}"),
+            }
+        }
+        self.client
+            .request("start", &HostMessage::Start { plan_id: 1 })
+            .unwrap_or_else(|e| panic!("{e}"));
+        self.wait_for(Duration::from_secs(60), |s| {
+            s.state == ApplianceState::Cutting || s.active_fault.is_some()
+        });
+        1
+    }
+
+    /// The event log's lines so far.
+    pub fn events(&self) -> Vec<String> {
+        let path: PathBuf = self.dir.path().join("log/events.log");
+        std::fs::read_to_string(&path)
+            .unwrap_or_default()
+            .lines()
+            .map(str::to_string)
+            .collect()
+    }
+
+    /// Closes the host's link, waits `silent`, and connects again.
+    pub fn reconnect_after(&mut self, silent: Duration) {
+        self.client.close();
+        std::thread::sleep(silent);
+        self.client = Cell::connect(&self.address);
+    }
+
+    /// Kills the appliance process (a power loss).
+    pub fn kill_appliance(&mut self) {
+        self.appliance.0.kill().ok();
+        self.appliance.0.wait().ok();
+    }
+}
