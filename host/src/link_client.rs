@@ -95,6 +95,8 @@ pub struct Client {
     tcp: Option<TcpStream>,
     /// What the appliance said in the handshake.
     pub welcome: Option<Welcome>,
+    /// Requests sent again (after a timeout or a damaged-frame nack) since the link opened.
+    pub retransmissions: u32,
 }
 
 impl Drop for Client {
@@ -137,6 +139,7 @@ impl Client {
             counter: 0,
             tcp: None,
             welcome: None,
+            retransmissions: 0,
         }
     }
 
@@ -225,11 +228,15 @@ impl Client {
     }
 
     /// Sends `message` (signed when the protocol requires it) and waits for its ack; sends it
-    /// again on a timeout. Messages that arrive meanwhile and answer nothing (statuses,
-    /// verdicts) are kept for [`Client::next_message`].
+    /// again on a timeout or when the appliance could not read it (a nack with sequence 0: a
+    /// damaged frame). Messages that arrive meanwhile and answer nothing (statuses, verdicts)
+    /// are kept for [`Client::next_message`].
     pub fn request(&mut self, what: &'static str, message: &HostMessage) -> Result<(), LinkError> {
         let mut kept = VecDeque::new();
-        for _ in 0..ATTEMPTS {
+        for attempt in 0..ATTEMPTS {
+            if attempt > 0 {
+                self.retransmissions += 1;
+            }
             let seq = self.write(message, message.requires_auth())?;
             let deadline = Instant::now() + REPLY_TIMEOUT;
             while let Some(m) = self.next_message(deadline)? {
@@ -238,11 +245,13 @@ impl Client {
                         self.pending.extend(kept);
                         return Ok(());
                     }
+                    // Seq 0: the frame arrived damaged (CRC, framing); send it again.
+                    ApplianceMessage::Nack { seq: 0, .. } => break,
                     ApplianceMessage::Nack {
                         seq: s,
                         code,
                         detail,
-                    } if s == seq || s == 0 => {
+                    } if s == seq => {
                         self.pending.extend(kept);
                         return Err(LinkError::Refused { what, code, detail });
                     }
@@ -339,7 +348,18 @@ impl Client {
         let mut sent = 0;
         for chunk in ChunkEncoder::new(plan_id, points, CHUNK_DATA) {
             let count = usize::from(chunk.point_count);
-            self.request("a chunk of the plan", &HostMessage::Chunk(chunk))?;
+            let next = chunk.first_index + u32::from(chunk.point_count);
+            match self.request("a chunk of the plan", &HostMessage::Chunk(chunk)) {
+                Ok(()) => {}
+                // Sent again after its ack was lost: the appliance already has it and expects
+                // the next one.
+                Err(LinkError::Refused {
+                    code: ErrorCode::ChunkOutOfOrder,
+                    detail,
+                    ..
+                }) if detail == next => {}
+                Err(e) => return Err(e),
+            }
             sent += count;
             progress(sent, points.len());
         }

@@ -27,6 +27,8 @@ enum Command {
     Calibrate(Calibrate),
     /// Locate the implant in the robot base from fiducial touches.
     Localize(cmd::calibrate::LocalizeArgs),
+    /// Score a cut implant's measured edge against the defect contour the plan extracted.
+    Evaluate(cmd::evaluate::EvaluateArgs),
     /// Send a plan to the appliance over the kerf link; it validates it as a whole.
     Send(cmd::link::SendArgs),
     /// Arm and start the loaded plan after confirmation and follow the cut.
@@ -57,6 +59,7 @@ fn main() -> ExitCode {
         Command::Plan(args) => cmd::plan::run(args),
         Command::Calibrate(Calibrate::Tcp(args)) => cmd::calibrate::run_tcp(args),
         Command::Localize(args) => cmd::calibrate::run_localize(args),
+        Command::Evaluate(args) => cmd::evaluate::run(args),
         Command::Send(args) => cmd::link::run_send(args),
         Command::Run(args) => cmd::link::run_cut(args),
         Command::Status(args) => cmd::link::run_status(args),

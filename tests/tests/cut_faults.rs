@@ -111,6 +111,11 @@ fn the_host_link_lost_mid_cut_holds_retracted_and_resumes_to_the_end() {
     let end = cell.wait_for(Duration::from_secs(90), |s| {
         s.state == ApplianceState::Done || s.active_fault.is_some()
     });
-    assert_eq!(end.state, ApplianceState::Done, "{end:?}\n{:#?}", cell.events());
+    assert_eq!(
+        end.state,
+        ApplianceState::Done,
+        "{end:?}\n{:#?}",
+        cell.events()
+    );
     logged(&cell, "to: Done");
 }

@@ -140,6 +140,26 @@ fn a_specimen_written_by_the_simulator_is_planned_by_kerf_from_its_files() {
     assert!(top["mean_mm"].as_f64().unwrap() < 0.15, "{top}");
     assert!(top["max_mm"].as_f64().unwrap() < 0.5, "{top}");
     assert!(cut.join("gap_top.csv").exists() && cut.join("gap.json").exists());
+    // `kerf evaluate`: the cut edge against the extracted contour (what a scan of the cut part
+    // would give in the operating room), close to the truth's figure.
+    let scored = plan_dir.join("contour_gap.ply");
+    let out = run(Command::new(binary("kerf"))
+        .arg("evaluate")
+        .arg("--contour")
+        .arg(plan_dir.join("contour.ply"))
+        .arg("--edge")
+        .arg(cut.join("top_edge.csv"))
+        .arg("--json")
+        .arg("--out")
+        .arg(&scored));
+    let evaluated: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    println!("kerf evaluate: {evaluated}");
+    let mean = evaluated["mean_mm"].as_f64().unwrap();
+    assert!(
+        (mean - top["mean_mm"].as_f64().unwrap()).abs() < 0.1 && mean < 0.2,
+        "{evaluated}"
+    );
+    assert!(scored.exists());
     // A log that is not a robot log is refused with the reason.
     std::fs::write(dir.path().join("bad.csv"), "a,b\n1,2\n").unwrap();
     let out = Command::new(binary("kerf-sim"))

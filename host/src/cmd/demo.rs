@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
 use kerf_host::link_client::Client;
-use kerf_host::mesh::io::{LoadOptions, Units, load};
+use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan_file::PlanFile;
 use kerf_host::report::{ReportInputs, html};
 use kerf_protocol::link::key_file::load_key_file;
@@ -176,6 +176,16 @@ fn write_report(w: &Path, summary: &serde_json::Value, path: &Path) -> Result<()
         .iter()
         .map(|p| ct_mesh.distance_to_local_point(p, true))
         .collect();
+    // The residual map for MeshLab and ParaView too.
+    write_ply(
+        &w.join("scan_residual.ply"),
+        &scan,
+        &[VertexScalar {
+            name: "residual_mm",
+            values: &residual,
+        }],
+    )
+    .map_err(|e| Failure::Input(e.to_string()))?;
     let plan = PlanFile::read(&w.join("plan")).map_err(Failure::Input)?;
     let toolpath: Vec<(Point3<f64>, Vector3<f64>)> = plan
         .points
@@ -496,7 +506,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             );
         }
         println!(
-            "done in {:.0} s; everything is in {} (report.html, summary.json, plan/, cut/, robot.csv, appliance-log/)",
+            "done in {:.0} s; everything is in {} (report.html, summary.json, scan_residual.ply, plan/, cut/, robot.csv, appliance-log/)",
             steps.start.elapsed().as_secs_f64(),
             w.display()
         );

@@ -1,0 +1,123 @@
+//! `kerf evaluate`: how well a cut implant fits, from its measured edge.
+//!
+//! The edge of the cut implant at one face (measured: a scan of the cut part, or `kerf-sim cut`'s
+//! `top_edge.csv`), in the implant frame, is scored against the defect contour `kerf plan`
+//! extracted (`contour.ply`, the same frame): for every contour point, the distance to the cut
+//! edge. The figures are the planner's (`kerf plan` predicts them before the cut): max, mean,
+//! standard deviation, RMS, under 1 mm and 2 mm. `--out` writes the contour with its per-point gap
+//! as a PLY scalar for MeshLab or ParaView.
+
+use std::path::{Path, PathBuf};
+
+use kerf_host::gap::predict;
+use kerf_host::mesh::TriMesh;
+use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
+use nalgebra::Point3;
+
+use super::Failure;
+
+/// Arguments of `kerf evaluate`.
+#[derive(clap::Args)]
+pub struct EvaluateArgs {
+    /// The defect contour `kerf plan` wrote (`contour.ply`), implant (CT) frame.
+    #[arg(long)]
+    contour: PathBuf,
+    /// The cut edge, in order along it: CSV with `x_mm,y_mm,z_mm` columns, or a PLY of points.
+    #[arg(long)]
+    edge: PathBuf,
+    /// Write the contour with its per-point gap (`gap_mm`) here (PLY).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the figures as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The points of a CSV file with `x_mm`, `y_mm` and `z_mm` columns.
+fn read_csv_points(path: &Path) -> Result<Vec<Point3<f64>>, Failure> {
+    let at = |what: String| Failure::Input(format!("{}: {what}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| at(e.to_string()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(str::trim)
+        .collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| at(format!("no `{name}` column (x_mm, y_mm, z_mm needed)")))
+    };
+    let (x, y, z) = (column("x_mm")?, column("y_mm")?, column("z_mm")?);
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, line)| {
+            let v: Vec<&str> = line.split(',').map(str::trim).collect();
+            let get = |k: usize| {
+                v.get(k)
+                    .and_then(|s| s.parse::<f64>().ok())
+                    .filter(|f| f.is_finite())
+                    .ok_or_else(|| at(format!("line {}: not a finite number in column {k}", i + 2)))
+            };
+            Ok(Point3::new(get(x)?, get(y)?, get(z)?))
+        })
+        .collect()
+}
+
+/// Runs the command.
+pub fn run(args: EvaluateArgs) -> Result<(), Failure> {
+    let options = LoadOptions {
+        units: Units::Mm,
+        require_faces: false,
+    };
+    let contour = load(&args.contour, options).map_err(|e| Failure::Input(e.to_string()))?;
+    let edge = if args.edge.extension().is_some_and(|e| e == "csv") {
+        read_csv_points(&args.edge)?
+    } else {
+        load(&args.edge, options)
+            .map_err(|e| Failure::Input(e.to_string()))?
+            .vertices
+    };
+    if edge.len() < 3 {
+        return Err(Failure::Input(format!(
+            "{}: {} edge points; a closed edge needs at least three",
+            args.edge.display(),
+            edge.len()
+        )));
+    }
+    let (gaps, stats) = predict(&contour.vertices, &edge);
+    let stats = stats
+        .ok_or_else(|| Failure::Input(format!("{}: no contour points", args.contour.display())))?;
+    if let Some(out) = &args.out {
+        write_ply(
+            out,
+            &TriMesh::new(contour.vertices.clone(), Vec::new()),
+            &[VertexScalar {
+                name: "gap_mm",
+                values: &gaps,
+            }],
+        )
+        .map_err(|e| Failure::Input(e.to_string()))?;
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&stats).map_err(|e| Failure::Input(e.to_string()))?
+        );
+    } else {
+        println!(
+            "gap over {} contour points: mean {:.3} mm, max {:.3} mm, std {:.3}, rms {:.3}, {:.0} % under 1 mm, {:.0} % under 2 mm",
+            stats.points,
+            stats.mean_mm,
+            stats.max_mm,
+            stats.std_mm,
+            stats.rms_mm,
+            100.0 * stats.under_1mm,
+            100.0 * stats.under_2mm
+        );
+    }
+    Ok(())
+}
