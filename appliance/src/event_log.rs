@@ -2,10 +2,13 @@
 //! and the last accepted authentication counter, so that a replayed command stays refused after
 //! a restart.
 //!
-//! `events.log` holds one JSON object per line: `{"boot": B, "number": N, "time_ms": T,
-//! "unix_ms": U, "event": "..."}`, where `boot` counts the process starts recorded in the file
-//! (each start writes a `Boot` line first), `number` and `time_ms` are the core's (from its boot),
-//! `unix_ms` the wall clock, and `event` the event as the core describes it. The file is opened for
+//! `events.log` holds one JSON object per line: `{"boot": B, "source": S, "number": N,
+//! "time_ms": T, "unix_ms": U, "event": "..."}`, where `boot` counts the process starts recorded
+//! in the file (each start writes a `Boot` line first), `source` says who recorded it (`process`,
+//! `core`: the safety core's events, numbered; `link`: commands the link refused, with their
+//! sequence and code; `fri`: FRI datagrams that failed), `number` is the core's event number
+//! (`null` for the other sources), `time_ms` the time from the process's start, `unix_ms` the
+//! wall clock, and `event` the entry as its source describes it. The file is opened for
 //! appending only and each line is flushed to the disk before the call returns.
 //!
 //! `auth_counter` ([`CounterFile`]) holds, as decimal text, a reservation: a counter at or above
@@ -35,6 +38,30 @@ use std::{format, vec::Vec};
 /// The line each process start writes first.
 #[derive(Debug)]
 struct Boot;
+
+/// Who recorded an entry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    /// The process itself (its boot).
+    Process,
+    /// The safety core (its numbered events).
+    Core,
+    /// The kerf link: a command refused, with its sequence number and code.
+    Link,
+    /// The FRI client: a datagram that failed to decode or to send.
+    Fri,
+}
+
+impl Source {
+    fn name(self) -> &'static str {
+        match self {
+            Source::Process => "process",
+            Source::Core => "core",
+            Source::Link => "link",
+            Source::Fri => "fri",
+        }
+    }
+}
 
 /// The open log.
 #[derive(Debug)]
@@ -135,7 +162,7 @@ impl EventLog {
             file,
             boot: boots + 1,
         };
-        log.append(0, 0, &Boot)?;
+        log.append(Source::Process, None, 0, &Boot)?;
         Ok(log)
     }
 
@@ -144,19 +171,33 @@ impl EventLog {
         self.boot
     }
 
-    /// Appends one event and syncs it to the disk.
-    pub fn append(&mut self, number: u32, time_ms: u64, event: &impl Debug) -> io::Result<()> {
-        self.append_text(number, time_ms, &format!("{event:?}"))
+    /// Appends one entry from `source` (`number`: the core's event number) and syncs it.
+    pub fn append(
+        &mut self,
+        source: Source,
+        number: Option<u32>,
+        time_ms: u64,
+        event: &impl Debug,
+    ) -> io::Result<()> {
+        self.append_text(source, number, time_ms, &format!("{event:?}"))
     }
 
-    /// Appends one event described by `text` and syncs it to the disk.
-    pub fn append_text(&mut self, number: u32, time_ms: u64, text: &str) -> io::Result<()> {
+    /// Appends one entry described by `text` and syncs it to the disk.
+    pub fn append_text(
+        &mut self,
+        source: Source,
+        number: Option<u32>,
+        time_ms: u64,
+        text: &str,
+    ) -> io::Result<()> {
         let unix_ms = SystemTime::now()
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| d.as_millis());
+        let number = number.map_or("null".to_string(), |n| n.to_string());
         let line = format!(
-            "{{\"boot\": {}, \"number\": {number}, \"time_ms\": {time_ms}, \"unix_ms\": {unix_ms}, \"event\": {}}}\n",
+            "{{\"boot\": {}, \"source\": \"{}\", \"number\": {number}, \"time_ms\": {time_ms}, \"unix_ms\": {unix_ms}, \"event\": {}}}\n",
             self.boot,
+            source.name(),
             quoted(text)
         );
         self.file.write_all(line.as_bytes())?;
@@ -175,12 +216,14 @@ const QUEUE: usize = 4096;
 
 /// What the control loop hands the writer.
 struct Entry {
-    number: u32,
+    source: Source,
+    number: Option<u32>,
     time_ms: u64,
     text: String,
 }
 
-/// The event log written on its own thread: [`LogWriter::event`] queues without touching the disk (they wait only if 4,096 entries are already queued);
+/// The event log written on its own thread: [`LogWriter::event`] and [`LogWriter::note`] queue
+/// without touching the disk (they wait only if 4,096 entries are already queued);
 /// [`LogWriter::failure`] tells the first disk error; dropping the writer writes what is queued
 /// and joins the thread.
 pub struct LogWriter {
@@ -199,7 +242,7 @@ impl LogWriter {
             .name("event-log".into())
             .spawn(move || {
                 for e in entries {
-                    if let Err(e) = log.append_text(e.number, e.time_ms, &e.text) {
+                    if let Err(e) = log.append_text(e.source, e.number, e.time_ms, &e.text) {
                         if let Ok(mut f) = report.lock() {
                             f.get_or_insert(e.to_string());
                         }
@@ -214,18 +257,27 @@ impl LogWriter {
         })
     }
 
-    /// Queues one event.
-    pub fn event(&self, number: u32, time_ms: u64, event: &impl Debug) {
+    fn push(&self, source: Source, number: Option<u32>, time_ms: u64, text: String) {
         if let Some(q) = &self.queue {
-            let text = format!("{event:?}");
             // A send fails only when the thread has stopped on an error, which `failure` tells.
             q.send(Entry {
+                source,
                 number,
                 time_ms,
                 text,
             })
             .ok();
         }
+    }
+
+    /// Queues one of the core's events.
+    pub fn event(&self, number: u32, time_ms: u64, event: &impl Debug) {
+        self.push(Source::Core, Some(number), time_ms, format!("{event:?}"));
+    }
+
+    /// Queues an entry from another source than the core, described by `text`.
+    pub fn note(&self, source: Source, time_ms: u64, text: String) {
+        self.push(source, None, time_ms, text);
     }
 
     /// The first disk error, once one happened.
@@ -255,14 +307,25 @@ mod tests {
         {
             let mut log = EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(log.boot(), 1);
-            log.append(1, 5, &kerf_protocol::link::codes::FaultCode::EStop)
-                .unwrap_or_else(|e| panic!("{e}"));
+            log.append(
+                Source::Core,
+                Some(1),
+                5,
+                &kerf_protocol::link::codes::FaultCode::EStop,
+            )
+            .unwrap_or_else(|e| panic!("{e}"));
         }
         let log = EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(log.boot(), 2);
         let lines = EventLog::read_lines(&dir).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(lines.len(), 3, "{lines:?}");
         assert!(lines[1].contains("\"boot\": 1") && lines[1].contains("\"event\": \"EStop\""));
+        assert!(
+            lines[1].contains("\"source\": \"core\", \"number\": 1"),
+            "{}",
+            lines[1]
+        );
+        assert!(lines[0].contains("\"source\": \"process\", \"number\": null"));
         assert!(lines[2].contains("\"boot\": 2") && lines[2].contains("Boot"));
         std::fs::remove_dir_all(&dir).ok();
     }

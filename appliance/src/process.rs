@@ -19,13 +19,13 @@ use std::vec::Vec;
 
 use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
 use kerf_protocol::link::key_file::load_key_file;
-use kerf_protocol::link::message::Identity;
+use kerf_protocol::link::message::{ApplianceMessage, Identity};
 
 use crate::cart_io::CartLink;
 use crate::config::Config;
 use crate::core::machine::{Inputs, Machine};
 use crate::core::session::Session;
-use crate::event_log::{CounterFile, EventLog, LogWriter};
+use crate::event_log::{CounterFile, EventLog, LogWriter, Source};
 use crate::fri_client::FriClient;
 use crate::link::{Link, LinkEvent};
 
@@ -124,7 +124,7 @@ impl Appliance {
             let received = match self.fri.receive_latest(cycle) {
                 Ok(r) => r,
                 Err(e) => {
-                    self.log.event(0, now_ms(), &e);
+                    self.log.note(Source::Fri, now_ms(), format!("{e:?}"));
                     None
                 }
             };
@@ -167,6 +167,19 @@ impl Appliance {
                                     now_ms(),
                                 );
                                 for reply in replies {
+                                    // Every refusal is on record: forged, replayed, unsigned,
+                                    // out of state.
+                                    if let ApplianceMessage::Nack { seq, code, detail } = &reply {
+                                        self.log.note(
+                                            Source::Link,
+                                            now_ms(),
+                                            format!(
+                                                "Refused {{ link: {}, seq: {seq}, code: {}, detail: {detail} }}",
+                                                link.name(),
+                                                code.name()
+                                            ),
+                                        );
+                                    }
                                     seq = seq.wrapping_add(1);
                                     if let Ok(n) = encode_appliance(seq, &reply, &mut out) {
                                         link.send(&out[..n]).ok();
@@ -189,7 +202,7 @@ impl Appliance {
                 .as_ref()
                 .map(|r| self.fri.answer(r, outputs.joints))
             {
-                self.log.event(0, now_ms(), &e);
+                self.log.note(Source::Fri, now_ms(), format!("{e:?}"));
             }
             while let Some(e) = self.machine.pop_event() {
                 self.log.event(e.number, e.time_ms, &e.kind);

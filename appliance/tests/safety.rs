@@ -519,6 +519,32 @@ fn saf_plan_4_check_only_validates_and_reports_without_loading_or_arming() {
     assert!(!rig.out.spindle_enable);
 }
 
+/// Regression (the cut-fault tests): a start accepted while the controller's FRI application was
+/// still starting latched `RobotNotCommanding` at the first motion.
+#[test]
+fn saf_arm_2_arm_and_start_need_the_robot_commanding() {
+    let mut rig = Rig::loaded(&circle(5.0));
+    rig.inputs.robot.as_mut().unwrap().commanding = false;
+    rig.cycle();
+    assert_eq!(
+        rig.send(HostMessage::Arm { plan_id: 7 }).unwrap_err().code,
+        ErrorCode::RobotNotCommanding
+    );
+    assert_eq!(rig.state(), S::Loaded, "refused, nothing latched");
+    rig.inputs.robot.as_mut().unwrap().commanding = true;
+    rig.cycle();
+    rig.send(HostMessage::Arm { plan_id: 7 }).unwrap();
+    rig.inputs.robot.as_mut().unwrap().commanding = false;
+    rig.cycle();
+    assert_eq!(
+        rig.send(HostMessage::Start { plan_id: 7 })
+            .unwrap_err()
+            .code,
+        ErrorCode::RobotNotCommanding
+    );
+    assert!(!rig.out.spindle_enable);
+}
+
 #[test]
 fn saf_arm_1_arm_and_start_need_healthy_interlocks_and_the_loaded_plan() {
     let mut rig = Rig::loaded(&circle(5.0));
@@ -538,15 +564,6 @@ fn saf_arm_1_arm_and_start_need_healthy_interlocks_and_the_loaded_plan() {
     // The command itself is a sign of life: the heartbeat bit is fresh again, so it arms.
     assert!(refusal.is_ok(), "{refusal:?}");
     rig.send(HostMessage::Abort).unwrap();
-    // A controller not commanding yet (its FRI application still starting): arm refused.
-    let mut rig = Rig::loaded(&circle(5.0));
-    rig.inputs.robot.as_mut().unwrap().commanding = false;
-    rig.cycle();
-    assert_eq!(
-        rig.send(HostMessage::Arm { plan_id: 7 }).unwrap_err().code,
-        ErrorCode::RobotNotCommanding
-    );
-    assert_eq!(rig.state(), S::Loaded, "refused, nothing latched");
     let mut rig = Rig::loaded(&circle(5.0));
     rig.inputs.io.tool_present = false;
     rig.cycle();

@@ -205,6 +205,19 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
         }
         other => panic!("expected the status, got {other:?}"),
     }
+    // The refused replay is on record, with its code (the writer thread is a moment behind).
+    let t0 = Instant::now();
+    loop {
+        let lines = EventLog::read_lines(&log_dir).unwrap();
+        if lines
+            .iter()
+            .any(|l| l.contains("\"source\": \"link\"") && l.contains("code: AuthReplay"))
+        {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(3), "{lines:#?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     drop(second);
     // The log only grew, and holds both boots.
     let after = EventLog::read_lines(&log_dir).unwrap();

@@ -23,7 +23,8 @@ pub fn circle(radius_mm: f64) -> Vec<QuantizedPoint> {
 
 /// The rig.
 pub struct Rig {
-    pub machine: Machine,
+    /// Boxed: the toolpath store makes the machine too large for several on a test thread's stack.
+    pub machine: Box<Machine>,
     pub now_ms: u64,
     pub inputs: Inputs,
     pub out: Outputs,
@@ -44,7 +45,7 @@ impl Rig {
     pub fn new() -> Rig {
         let inputs = Inputs::healthy(0, READY);
         let mut rig = Rig {
-            machine: Machine::new(Limits::default()),
+            machine: Box::new(Machine::new(Limits::default())),
             now_ms: 0,
             inputs,
             out: Outputs {
