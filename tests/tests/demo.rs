@@ -1,5 +1,6 @@
-//! `kerf demo` end to end, as a newcomer runs it: host -> pseudo-terminal serial link ->
-//! `kerf-appliance` -> FRI over UDP -> `kerf-sim robot`, with `kerf-sim cart` for the I/O; the
+//! `kerf demo` end to end, as a newcomer runs it: host -> pseudo-terminal serial link (then the
+//! same over TCP) -> `kerf-appliance` -> FRI over UDP -> `kerf-sim robot`, with `kerf-sim cart`
+//! for the I/O; the
 //! robot's recorded trajectory swept through the implant by `kerf-sim cut` and measured by
 //! `kerf-sim gap` against the specimen's true defect edge (issue 7's bounds: mean gap at most
 //! 0.3 mm, max at most 0.8 mm on the default specimen with the default error models).
@@ -8,13 +9,13 @@ use std::process::Command;
 
 use kerf_tests::binary;
 
-#[test]
-fn the_demo_plans_sends_cuts_and_measures_the_default_specimen_within_the_gap_bounds() {
+/// Runs `kerf demo` over `link` and checks what it measured and recorded.
+fn demo_over(link: &str) {
     let dir = tempfile::tempdir().unwrap();
     // Build the siblings `kerf demo` runs.
     binary("kerf-sim");
     let out = Command::new(binary("kerf"))
-        .args(["demo", "--json", "--out"])
+        .args(["demo", "--json", "--link", link, "--out"])
         .arg(dir.path())
         .output()
         .unwrap();
@@ -22,7 +23,16 @@ fn the_demo_plans_sends_cuts_and_measures_the_default_specimen_within_the_gap_bo
     assert!(out.status.success(), "kerf demo failed: {stderr}");
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     println!("{summary:#}");
-    for step in ["[1/7]", "[4/7] send the plan over", "[7/7]"] {
+    let over = if link == "tcp" {
+        "tcp://"
+    } else {
+        "the serial line /dev/"
+    };
+    for step in [
+        "[1/7]",
+        &format!("[4/7] send the plan over {over}"),
+        "[7/7]",
+    ] {
         assert!(stderr.contains(step), "no step {step} shown: {stderr}");
     }
     let top = &summary["measured"]["top"];
@@ -46,4 +56,11 @@ fn the_demo_plans_sends_cuts_and_measures_the_default_specimen_within_the_gap_bo
     ] {
         assert!(dir.path().join(file).exists(), "{file}");
     }
+}
+
+#[test]
+fn the_demo_plans_sends_cuts_and_measures_the_default_specimen_within_the_gap_bounds() {
+    // One after the other: each runs the cell's four processes in real time.
+    demo_over("serial");
+    demo_over("tcp");
 }

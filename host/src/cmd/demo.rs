@@ -44,6 +44,72 @@ pub struct DemoArgs {
     /// Print the summary as JSON on standard output.
     #[arg(long)]
     json: bool,
+    /// The kerf link: a pseudo-terminal (the serial line discipline a cable has) or loopback TCP.
+    #[arg(long, value_enum, default_value_t = DemoLink::Serial)]
+    link: DemoLink,
+}
+
+/// How the demo's host reaches its appliance.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemoLink {
+    /// A pseudo-terminal pair: the appliance opens its slave side as a serial port.
+    Serial,
+    /// TCP on loopback.
+    Tcp,
+}
+
+/// The demo's kerf link, before the host opens its end.
+enum Line {
+    /// The pseudo-terminal pair and the slave side's path.
+    Pty(nix::pty::OpenptyResult, PathBuf),
+    /// The TCP address.
+    Tcp(String),
+}
+
+impl Line {
+    /// A pseudo-terminal pair in raw mode, or a free loopback TCP address.
+    fn open(kind: DemoLink) -> Result<Line, Failure> {
+        let term = |e: nix::Error| Failure::Input(format!("pseudo-terminal: {e}"));
+        match kind {
+            DemoLink::Serial => {
+                let pty = openpty(None, None).map_err(term)?;
+                let mut raw = tcgetattr(&pty.slave).map_err(term)?;
+                cfmakeraw(&mut raw);
+                tcsetattr(&pty.slave, SetArg::TCSANOW, &raw).map_err(term)?;
+                let path = nix::unistd::ttyname(&pty.slave).map_err(term)?;
+                Ok(Line::Pty(pty, path))
+            }
+            DemoLink::Tcp => Ok(Line::Tcp(format!("127.0.0.1:{}", free_port(false)?))),
+        }
+    }
+
+    /// The appliance configuration's lines for it.
+    fn config(&self) -> String {
+        match self {
+            Line::Pty(_, path) => format!("serial = \"{}\"\nbaud = 115200\n", path.display()),
+            Line::Tcp(address) => format!("tcp = \"{address}\"\n"),
+        }
+    }
+
+    /// What it is called.
+    fn name(&self) -> String {
+        match self {
+            Line::Pty(_, path) => format!("the serial line {}", path.display()),
+            Line::Tcp(address) => format!("tcp://{address}"),
+        }
+    }
+
+    /// The host's end.
+    fn connect(self, key: kerf_protocol::link::LinkKey) -> Result<Client, Failure> {
+        match self {
+            Line::Pty(pty, _) => {
+                let master = File::from(pty.master);
+                let reader = master.try_clone().map_err(io("pseudo-terminal"))?;
+                Ok(Client::over(Box::new(reader), Box::new(master), key))
+            }
+            Line::Tcp(address) => Client::tcp(&address, key).map_err(failed),
+        }
+    }
 }
 
 /// A child process killed when dropped.
@@ -329,19 +395,16 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         eprintln!("      {line}");
     }
 
-    steps.next("cell: cart I/O, appliance on a pseudo-terminal, robot controller over FRI");
+    let line = Line::open(args.link)?;
+    steps.next(&format!(
+        "cell: cart I/O, appliance on {}, robot controller over FRI",
+        line.name()
+    ));
     let key_path = w.join("link.key");
     std::fs::remove_file(&key_path).ok();
     kerf_host::link_key::generate_key_file(&key_path)
         .map_err(|e| Failure::Input(format!("link key: {e}")))?;
     let key = load_key_file(&key_path).map_err(|e| Failure::Input(e.to_string()))?;
-    let pty = openpty(None, None).map_err(|e| Failure::Input(format!("pseudo-terminal: {e}")))?;
-    let mut raw = tcgetattr(&pty.slave).map_err(|e| Failure::Input(format!("termios: {e}")))?;
-    cfmakeraw(&mut raw);
-    tcsetattr(&pty.slave, SetArg::TCSANOW, &raw)
-        .map_err(|e| Failure::Input(format!("termios: {e}")))?;
-    let serial = nix::unistd::ttyname(&pty.slave)
-        .map_err(|e| Failure::Input(format!("pseudo-terminal name: {e}")))?;
     let (fri, robot_port, cart_port) = (free_port(true)?, free_port(true)?, free_port(false)?);
     let log_dir = w.join("appliance-log");
     std::fs::remove_dir_all(&log_dir).ok();
@@ -349,11 +412,11 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     std::fs::write(
         &config,
         format!(
-            "[link]\nserial = \"{}\"\nbaud = 115200\nkey_file = \"link.key\"\n\
+            "[link]\n{}key_file = \"link.key\"\n\
              [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:{fri}\"\n\
              [cart]\naddress = \"127.0.0.1:{cart_port}\"\n[log]\ndir = \"appliance-log\"\n\
              [limits]\ncycle_ms = 10\nrobot_timeout_ms = 100\n",
-            serial.display()
+            line.config()
         ),
     )
     .map_err(io("appliance.toml"))?;
@@ -397,10 +460,8 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             .map_err(io("kerf-sim robot"))?,
     );
 
-    steps.next(&format!("send the plan over {}", serial.display()));
-    let master = File::from(pty.master);
-    let reader = master.try_clone().map_err(io("pseudo-terminal"))?;
-    let mut client = Client::over(Box::new(reader), Box::new(master), key);
+    steps.next(&format!("send the plan over {}", line.name()));
+    let mut client = line.connect(key)?;
     client.handshake(identity()).map_err(failed)?;
     reset_to_idle(&mut client, Duration::from_secs(20))?;
     let plan_id = send_plan(&mut client, &plan_dir, false, false)?;
@@ -471,6 +532,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     .map_err(|e| Failure::Input(format!("report.json: {e}")))?;
     let summary = serde_json::json!({
         "specimen": {"seed": args.seed, "shape": args.shape},
+        "link": match args.link { DemoLink::Serial => "serial", DemoLink::Tcp => "tcp" },
         "plan_id": plan_id,
         "points": last.progress.point_count,
         "seconds": steps.start.elapsed().as_secs_f64(),

@@ -55,6 +55,9 @@ pub struct RunArgs {
     /// Arm and start without asking (the operator confirmed otherwise).
     #[arg(long)]
     yes: bool,
+    /// Print the outcome as JSON when the cut ends.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Arguments of `kerf status`.
@@ -421,9 +424,24 @@ pub fn run_cut(args: RunArgs) -> Result<(), Failure> {
         eprint!("\r{:<100}", describe(s));
     })?;
     eprintln!();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "plan_id": plan_id,
+                "outcome": format!("{outcome:?}"),
+                "state": format!("{:?}", last.state),
+                "fault": last.active_fault.map(|f| f.name()),
+                "point_index": last.progress.point_index,
+                "point_count": last.progress.point_count,
+            })
+        );
+    }
     match outcome {
         Outcome::Done => {
-            println!("plan {plan_id} cut: {}", describe(&last));
+            if !args.json {
+                println!("plan {plan_id} cut: {}", describe(&last));
+            }
             Ok(())
         }
         Outcome::Aborted => Err(Failure::Refused(format!("aborted: {}", describe(&last)))),
