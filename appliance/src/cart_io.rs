@@ -117,8 +117,9 @@ impl CartIo {
 }
 
 /// How long a Modbus transaction may take before the exchange counts as failed.
-const CART_TIMEOUT: Duration = Duration::from_millis(20);
-/// How often a lost connection is tried again.
+const CART_TIMEOUT: Duration = Duration::from_millis(40);
+/// How long after a failed connection attempt the next one is made (a connection that dropped
+/// is tried again at once: waiting would age the inputs past the core's I/O timeout).
 const CART_RETRY: Duration = Duration::from_millis(200);
 
 /// The outputs to write and the inputs last read.
@@ -162,7 +163,11 @@ impl CartLink {
                                     i.1 = Some(io);
                                 }
                             }
-                            Err(_) => cart = None,
+                            Err(_) => {
+                                // Reconnect in this cycle's slot, not after the retry delay.
+                                cart = None;
+                                tried = None;
+                            }
                         }
                     }
                     tick += cycle;

@@ -103,8 +103,15 @@ fn the_host_link_lost_mid_cut_holds_retracted_and_resumes_to_the_end() {
     logged(&cell, "from: Cutting, to: Holding");
     logged(&cell, "from: Holding, to: Held");
     // Held: the spindle stopped, nothing latched; the operator resumes and the cut completes.
-    let s = cell.wait_for(Duration::from_secs(10), |s| s.spindle.actual_rpm == 0);
-    assert_eq!(s.spindle.commanded_rpm, 0);
+    let s = cell.wait_for(Duration::from_secs(10), |s| {
+        s.spindle.actual_rpm == 0 || s.active_fault.is_some()
+    });
+    assert_eq!(
+        (s.state, s.active_fault, s.spindle.commanded_rpm),
+        (ApplianceState::Held, None, 0),
+        "{s:?}\n{:#?}",
+        cell.events()
+    );
     cell.client
         .request("resume", &HostMessage::Resume)
         .unwrap_or_else(|e| panic!("{e}"));

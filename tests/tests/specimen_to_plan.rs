@@ -60,8 +60,9 @@ fn a_specimen_written_by_the_simulator_is_planned_by_kerf_from_its_files() {
         );
     }
     let plan_dir = dir.path().join("plan");
-    run(Command::new(binary("kerf"))
+    let planned = run(Command::new(binary("kerf"))
         .arg("plan")
+        .arg("--json")
         .arg("--ct")
         .arg(case.join("ct.ply"))
         .arg("--scan")
@@ -83,6 +84,9 @@ fn a_specimen_written_by_the_simulator_is_planned_by_kerf_from_its_files() {
     assert!(outer.len() > 100);
     let top = &report["gap_top"];
     println!("kerf plan on the simulator's files: predicted top gap {top}");
+    // `--json` prints the report itself.
+    let printed: serde_json::Value = serde_json::from_slice(&planned.stdout).unwrap();
+    assert_eq!(&printed["gap_top"], top);
     assert!(top["mean_mm"].as_f64().unwrap() < 0.1, "{top}");
     // The extracted contour (CT frame) against the simulator's true outer edge.
     let contour = kerf_host::mesh::io::load(

@@ -74,6 +74,9 @@ pub struct PlanArgs {
     /// Spindle speed, rpm.
     #[arg(long, default_value_t = 30_000)]
     spindle_rpm: u32,
+    /// Print the report (`report.json`'s content) on standard output instead of the summary.
+    #[arg(long)]
+    json: bool,
 }
 
 /// The calibration file.
@@ -246,6 +249,11 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     )?;
 
     let r = &p.report;
+    if args.json {
+        let text = serde_json::to_string(r).map_err(|e| Failure::Input(e.to_string()))?;
+        println!("{text}");
+        return Ok(());
+    }
     println!(
         "registration: rms {:.4} mm, overlap {:.1} %, uncertainty {:.4} mm",
         r.registration.icp.rms_mm,
