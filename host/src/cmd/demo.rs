@@ -26,8 +26,8 @@ use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
 use parry3d_f64::query::PointQuery;
 use parry3d_f64::shape::TriMesh as ParryMesh;
 
-use super::Failure;
 use super::link::{Outcome, bar, cut, describe, failed, identity, reset_to_idle, send_plan};
+use super::{Failure, read_csv_columns};
 
 /// Arguments of `kerf demo`.
 #[derive(clap::Args)]
@@ -205,27 +205,19 @@ fn wait_for_appliance(appliance: &mut Running, log: &Path) -> Result<(), Failure
 
 /// The per-point gaps `kerf-sim gap` wrote (`x_mm,y_mm,z_mm,gap_mm`).
 fn read_gaps(path: &Path) -> Result<Vec<(Point3<f64>, f64)>, Failure> {
-    let text = std::fs::read_to_string(path).map_err(io("the measured gaps"))?;
-    text.lines()
-        .skip(1)
-        .map(|line| {
-            let v: Vec<f64> = line
-                .split(',')
-                .filter_map(|x| x.trim().parse().ok())
-                .collect();
-            match v[..] {
-                [x, y, z, g] => Ok((Point3::new(x, y, z), g)),
-                _ => Err(Failure::Input(format!(
-                    "{}: bad line {line:?}",
-                    path.display()
-                ))),
-            }
-        })
-        .collect()
+    Ok(read_csv_columns(path, &["x_mm", "y_mm", "z_mm", "gap_mm"])?
+        .iter()
+        .map(|v| (Point3::new(v[0], v[1], v[2]), v[3]))
+        .collect())
 }
 
-/// `report.html` from the demo's files and `summary`.
-fn write_report(w: &Path, summary: &serde_json::Value, path: &Path) -> Result<(), Failure> {
+/// `report.html` from the demo's files, the plan's `report` and the `summary`.
+fn write_report(
+    w: &Path,
+    report: &serde_json::Value,
+    summary: &serde_json::Value,
+    path: &Path,
+) -> Result<(), Failure> {
     let options = LoadOptions {
         units: Units::Mm,
         require_faces: false,
@@ -269,10 +261,6 @@ fn write_report(w: &Path, summary: &serde_json::Value, path: &Path) -> Result<()
     );
     let mut table = Vec::new();
     let mut row = |name: &str, value: String| table.push((name.to_string(), value));
-    let report: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(w.join("plan/report.json")).map_err(io("report.json"))?,
-    )
-    .map_err(|e| Failure::Input(format!("report.json: {e}")))?;
     let icp = &report["registration"]["icp"];
     let mm = |v: &serde_json::Value| v.as_f64().map_or("-".into(), |x| format!("{x:.3} mm"));
     let pct = |v: &serde_json::Value| {
@@ -541,7 +529,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         "folder": w.display().to_string(),
     });
     let report_path = w.join("report.html");
-    write_report(&w, &summary, &report_path)?;
+    write_report(&w, &report, &summary, &report_path)?;
     let summary_path = w.join("summary.json");
     std::fs::write(
         &summary_path,

@@ -7,14 +7,14 @@
 //! standard deviation, RMS, under 1 mm and 2 mm. `--out` writes the contour with its per-point gap
 //! as a PLY scalar for MeshLab or ParaView.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use kerf_host::gap::predict;
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use nalgebra::Point3;
 
-use super::Failure;
+use super::{Failure, read_csv_columns};
 
 /// Arguments of `kerf evaluate`.
 #[derive(clap::Args)]
@@ -33,40 +33,6 @@ pub struct EvaluateArgs {
     json: bool,
 }
 
-/// The points of a CSV file with `x_mm`, `y_mm` and `z_mm` columns.
-fn read_csv_points(path: &Path) -> Result<Vec<Point3<f64>>, Failure> {
-    let at = |what: String| Failure::Input(format!("{}: {what}", path.display()));
-    let text = std::fs::read_to_string(path).map_err(|e| at(e.to_string()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .unwrap_or_default()
-        .split(',')
-        .map(str::trim)
-        .collect();
-    let column = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .ok_or_else(|| at(format!("no `{name}` column (x_mm, y_mm, z_mm needed)")))
-    };
-    let (x, y, z) = (column("x_mm")?, column("y_mm")?, column("z_mm")?);
-    lines
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, line)| {
-            let v: Vec<&str> = line.split(',').map(str::trim).collect();
-            let get = |k: usize| {
-                v.get(k)
-                    .and_then(|s| s.parse::<f64>().ok())
-                    .filter(|f| f.is_finite())
-                    .ok_or_else(|| at(format!("line {}: not a finite number in column {k}", i + 2)))
-            };
-            Ok(Point3::new(get(x)?, get(y)?, get(z)?))
-        })
-        .collect()
-}
-
 /// Runs the command.
 pub fn run(args: EvaluateArgs) -> Result<(), Failure> {
     let options = LoadOptions {
@@ -75,7 +41,10 @@ pub fn run(args: EvaluateArgs) -> Result<(), Failure> {
     };
     let contour = load(&args.contour, options).map_err(|e| Failure::Input(e.to_string()))?;
     let edge = if args.edge.extension().is_some_and(|e| e == "csv") {
-        read_csv_points(&args.edge)?
+        read_csv_columns(&args.edge, &["x_mm", "y_mm", "z_mm"])?
+            .iter()
+            .map(|v| Point3::new(v[0], v[1], v[2]))
+            .collect()
     } else {
         load(&args.edge, options)
             .map_err(|e| Failure::Input(e.to_string()))?

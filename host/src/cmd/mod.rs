@@ -7,6 +7,7 @@ pub mod link;
 pub mod plan;
 pub mod register;
 
+use std::path::Path;
 use std::process::ExitCode;
 
 /// How a command failed, and the exit code that says so.
@@ -38,4 +39,45 @@ impl Failure {
             }
         }
     }
+}
+
+/// The values of the named columns of a CSV file with a header row, one row per line, each
+/// finite; an error naming the file, the line and the column otherwise.
+pub fn read_csv_columns(path: &Path, names: &[&str]) -> Result<Vec<Vec<f64>>, Failure> {
+    let at = |what: String| Failure::Input(format!("{}: {what}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| at(e.to_string()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(str::trim)
+        .collect();
+    let columns = names
+        .iter()
+        .map(|name| {
+            header
+                .iter()
+                .position(|h| h == name)
+                .ok_or_else(|| at(format!("no `{name}` column ({} needed)", names.join(", "))))
+        })
+        .collect::<Result<Vec<usize>, Failure>>()?;
+    lines
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, line)| {
+            let v: Vec<&str> = line.split(',').map(str::trim).collect();
+            columns
+                .iter()
+                .map(|&k| {
+                    v.get(k)
+                        .and_then(|s| s.parse::<f64>().ok())
+                        .filter(|f| f.is_finite())
+                        .ok_or_else(|| {
+                            at(format!("line {}: not a finite number in column {k}", i + 2))
+                        })
+                })
+                .collect()
+        })
+        .collect()
 }
