@@ -11,6 +11,8 @@
 //! [fri]
 //! version = "2.7"               # or "1.15", as the controller's FRI
 //! bind = "127.0.0.1:30200"      # the port the controller sends to
+//! realtime_priority = 80        # memory locked, the FRI loop at SCHED_FIFO 80 (1-99); omitted: neither
+//! realtime_required = true      # refuse to start without it (the default); false: run, and log it
 //!
 //! [cart]
 //! address = "127.0.0.1:5020"    # the I/O coupler and spindle drive (Modbus TCP)
@@ -68,6 +70,17 @@ pub struct FriConfig {
     pub version: String,
     /// The address the controller sends to.
     pub bind: SocketAddr,
+    /// The FRI loop's real-time (SCHED_FIFO) priority, 1 to 99, with the process's memory locked
+    /// (`crate::realtime`); `None` leaves both to the OS's defaults.
+    pub realtime_priority: Option<u8>,
+    /// Whether the process refuses to start when the OS does not grant them (otherwise
+    /// it runs at normal priority and the event log says so).
+    #[serde(default = "default_realtime_required")]
+    pub realtime_required: bool,
+}
+
+fn default_realtime_required() -> bool {
+    true
 }
 
 /// The cart's I/O coupler.
@@ -158,6 +171,16 @@ impl Config {
             ));
         }
         config.fri_version()?;
+        if config
+            .fri
+            .realtime_priority
+            .is_some_and(|p| !(1..=99).contains(&p))
+        {
+            return Err(format!(
+                "configuration {}: [fri] realtime_priority must be 1 to 99 (SCHED_FIFO)",
+                path.display()
+            ));
+        }
         config.limits()?;
         Ok(config)
     }
@@ -269,6 +292,10 @@ mod tests {
                 "neither `tcp` nor `serial`",
             ),
             (GOOD.replace("\"1.15\"", "\"3\""), "\"1.15\" or \"2.7\""),
+            (
+                GOOD.replace("[cart]", "realtime_priority = 0\n[cart]"),
+                "realtime_priority must be 1 to 99",
+            ),
         ] {
             let (_, path) = write(&text);
             let e = Config::read(&path).expect_err("refused");

@@ -21,3 +21,5 @@ pub mod fri_client;
 pub mod link;
 #[cfg(feature = "std")]
 pub mod process;
+#[cfg(feature = "std")]
+pub mod realtime;

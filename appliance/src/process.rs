@@ -28,6 +28,7 @@ use crate::core::session::Session;
 use crate::event_log::{CounterFile, EventLog, LogWriter, Source};
 use crate::fri_client::FriClient;
 use crate::link::{Link, LinkEvent};
+use crate::realtime::enter_real_time;
 
 /// Everything the process opened at start, before the loop runs.
 pub struct Appliance {
@@ -114,6 +115,24 @@ impl Appliance {
         let mut outputs = self.machine.poll(now_ms(), &inputs);
         let cart = CartLink::spawn(self.config.cart.address, cycle, start, outputs)
             .map_err(|e| format!("cannot start the cart I/O thread: {e}"))?;
+        // After the cart thread started, so that only this loop runs at the real-time priority.
+        if let Some(priority) = self.config.fri.realtime_priority {
+            match enter_real_time(priority) {
+                Ok(()) => self.log.note(
+                    Source::Process,
+                    now_ms(),
+                    format!("the FRI loop runs at SCHED_FIFO priority {priority}, memory locked"),
+                ),
+                Err(e) if self.config.fri.realtime_required => return Err(e),
+                Err(e) => self.log.note(
+                    Source::Process,
+                    now_ms(),
+                    format!(
+                        "{e}; running without real-time guarantees (realtime_required = false)"
+                    ),
+                ),
+            }
+        }
         let mut readers: Vec<FrameReader> = self.links.iter().map(|_| FrameReader::new()).collect();
         let mut seq = 0u32;
         let mut out = [0u8; MAX_FRAME_LEN + 1];

@@ -146,6 +146,11 @@ enum Command {
         /// line before starts the fault it names then (silent, safety-stop, drives-off).
         #[arg(long)]
         until_stdin_closes: bool,
+        /// Lock the memory and run the controller's loop at this SCHED_FIFO priority (1-99), as
+        /// the real controller has a real-time computer of its own; without the privilege it
+        /// warns and runs anyway.
+        #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+        realtime_priority: Option<u8>,
         /// Seed of the random faults.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -219,6 +224,7 @@ fn main() -> ExitCode {
             drives_off_at_ms,
             mode_change_at_ms,
             until_stdin_closes,
+            realtime_priority,
             seed,
         } => (|| {
             let version = cli::robot::version(&fri)?;
@@ -244,6 +250,7 @@ fn main() -> ExitCode {
                 faults,
                 duration,
                 until_stdin_closes,
+                realtime_priority,
             )?;
             if let Some(path) = log {
                 cli::robot::write_log(&path, &rows)

@@ -106,17 +106,14 @@ fn the_controller_accepts_the_commands_of_kukas_client_sdk() {
             version,
             ..Default::default()
         });
-        let mut now = 0;
         let mut commands = 0;
         for (dir, bytes) in capture(name) {
             if dir == "client->ctrl" {
                 let m: CommandMessage = decode(version, &bytes).unwrap();
                 assert_eq!(m.header.message_identifier, COMMAND_MESSAGE_ID);
                 // The SDK's sine overlay stays inside every limit: no safety stop.
-                assert_eq!(c.command(&m, now), Ok(()), "{name}");
+                assert_eq!(c.command(&m), Ok(()), "{name}");
                 commands += 1;
-            } else {
-                now += 5;
             }
         }
         assert!(commands > 300 && c.safety() == SafetyState::NormalOperation);
@@ -128,7 +125,6 @@ fn answer(
     c: &mut Controller,
     m: &MonitoringMessage,
     seq: &mut u32,
-    now: u64,
     offset: [f64; 7],
 ) -> Result<(), Violation> {
     *seq += 1;
@@ -152,7 +148,7 @@ fn answer(
         }),
         end_of_message_data: None,
     };
-    c.command(&command, now + 1)
+    c.command(&command)
 }
 
 /// A controller that a good client brought to COMMANDING_ACTIVE over 100 periods (500 ms), and
@@ -162,7 +158,7 @@ fn commanding() -> (Controller, u32) {
     let mut seq = 0;
     for period in 0..100u64 {
         let m = c.monitoring(period * 5);
-        answer(&mut c, &m, &mut seq, period * 5, [0.0; 7]).unwrap();
+        answer(&mut c, &m, &mut seq, [0.0; 7]).unwrap();
     }
     assert_eq!(c.session(), SessionState::CommandingActive);
     (c, seq)
@@ -178,7 +174,7 @@ fn the_session_goes_from_monitoring_to_commanding_with_a_good_client() {
             m.connection_info.unwrap().session_state,
             m.connection_info.unwrap().quality,
         ));
-        answer(&mut c, &m, &mut seq, period * 5, [0.0; 7]).unwrap();
+        answer(&mut c, &m, &mut seq, [0.0; 7]).unwrap();
     }
     let first = |s: SessionState| seen.iter().position(|(x, _)| *x == s).unwrap();
     assert_eq!(
@@ -202,7 +198,7 @@ fn losing_replies_degrades_the_quality_and_ends_commanding() {
         let m = c.monitoring(period * 5);
         qualities.push(m.connection_info.unwrap().quality);
         if !period.is_multiple_of(2) {
-            answer(&mut c, &m, &mut seq, period * 5, [0.0; 7]).unwrap();
+            answer(&mut c, &m, &mut seq, [0.0; 7]).unwrap();
         }
     }
     assert_eq!(c.quality(), ConnectionQuality::Poor);
@@ -215,11 +211,14 @@ fn losing_replies_degrades_the_quality_and_ends_commanding() {
         SessionState::MonitoringWait,
         "commanding ended on the way down"
     );
-    // Late replies count as lost too.
+    // Late replies count as lost too: each answers its message only after the next went out.
     let mut c = Controller::new(ControllerParams::default());
+    let mut previous = None;
     for period in 0..60u64 {
         let m = c.monitoring(period * 5);
-        let _ = answer(&mut c, &m, &mut seq, period * 5 + 12, [0.0; 7]);
+        if let Some(p) = previous.replace(m) {
+            let _ = answer(&mut c, &p, &mut seq, [0.0; 7]);
+        }
     }
     assert_eq!(c.quality(), ConnectionQuality::Poor);
 }
@@ -232,7 +231,7 @@ fn a_command_beyond_the_velocity_limit_is_a_safety_stop_reported_in_the_next_mes
     // A1 at 98 deg/s may move 0.49 deg in 5 ms; command 1 deg.
     let mut jump = [0.0; 7];
     jump[0] = 1f64.to_radians();
-    let v = answer(&mut c, &m, &mut seq, 500, jump).unwrap_err();
+    let v = answer(&mut c, &m, &mut seq, jump).unwrap_err();
     assert!(
         matches!(v, Violation::VelocityLimit { joint: 0, .. }),
         "{v:?}"
@@ -251,7 +250,7 @@ fn a_command_beyond_the_velocity_limit_is_a_safety_stop_reported_in_the_next_mes
     let mut far = [0.0; 7];
     far[3] = -1.0; // A4 from -1.2 rad to -2.2 rad (-126 deg): beyond 120 deg
     assert_eq!(
-        answer(&mut c, &m, &mut seq, 500, far),
+        answer(&mut c, &m, &mut seq, far),
         Err(Violation::PositionLimit)
     );
 }
@@ -267,7 +266,7 @@ fn the_receive_multiplier_is_honoured() {
         let m = c.monitoring(period * 5);
         // Answer only every second message, as the client must.
         if m.header.sequence_counter.is_multiple_of(2) {
-            answer(&mut c, &m, &mut seq, period * 5, [0.0; 7]).unwrap();
+            answer(&mut c, &m, &mut seq, [0.0; 7]).unwrap();
         }
     }
     assert_eq!(c.quality(), ConnectionQuality::Excellent);

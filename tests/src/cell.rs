@@ -76,6 +76,7 @@ impl Cell {
             format!(
                 "[link]\ntcp = \"127.0.0.1:0\"\nkey_file = \"link.key\"\n\
                  [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:{fri}\"\n\
+                 realtime_priority = 80\nrealtime_required = false\n\
                  [cart]\naddress = \"127.0.0.1:{cart_port}\"\n[log]\ndir = \"log\"\n\
                  [limits]\ncycle_ms = 10\nrobot_timeout_ms = 100\n"
             ),
@@ -119,7 +120,7 @@ impl Cell {
                 .args(["robot", "--bind", &format!("127.0.0.1:{robot_port}")])
                 .args(["--client", &format!("127.0.0.1:{fri}"), "--fri", "2.7"])
                 .args(["--period-ms", "10", "--duration-s", "300"])
-                .arg("--until-stdin-closes"),
+                .args(["--realtime-priority", "70", "--until-stdin-closes"]),
         );
         let client = Cell::connect(&address);
         Cell {
@@ -167,10 +168,9 @@ impl Cell {
             if done(&s) {
                 return s;
             }
-            assert!(
-                t0.elapsed() < within,
-                "waited {within:?}; last status {s:?}"
-            );
+            if t0.elapsed() >= within {
+                self.fail(format!("waited {within:?}; last status {s:?}"));
+            }
             std::thread::sleep(Duration::from_millis(50));
         }
     }
@@ -191,16 +191,23 @@ impl Cell {
             if s.state == ApplianceState::Idle {
                 break;
             }
-            assert!(t0.elapsed() < Duration::from_secs(20), "never idle: {s:?}");
+            if t0.elapsed() >= Duration::from_secs(20) {
+                self.fail(format!("never idle: {s:?}"));
+            }
             std::thread::sleep(Duration::from_millis(100));
         }
         let points = kerf_sim::plans::circle(5.0, 0.0, None);
         let parameters = kerf_sim::plans::parameters(4.0);
-        let verdict = self
+        let verdict = match self
             .client
             .send_plan(1, &parameters, &points, false, &mut |_, _| {})
-            .unwrap_or_else(|e| panic!("{e}"));
-        assert!(verdict.rejection.is_none(), "{verdict:?}");
+        {
+            Ok(v) => v,
+            Err(e) => self.fail(e),
+        };
+        if verdict.rejection.is_some() {
+            self.fail(format!("{verdict:?}"));
+        }
         // Arm once the controller's FRI application commands.
         loop {
             match self.client.request("arm", &HostMessage::Arm { plan_id: 1 }) {
@@ -211,16 +218,26 @@ impl Cell {
                 }) if t0.elapsed() < Duration::from_secs(30) => {
                     std::thread::sleep(Duration::from_millis(100));
                 }
-                Err(e) => panic!("{e}"),
+                Err(e) => self.fail(e),
             }
         }
-        self.client
+        if let Err(e) = self
+            .client
             .request("start", &HostMessage::Start { plan_id: 1 })
-            .unwrap_or_else(|e| panic!("{e}"));
+        {
+            self.fail(e);
+        }
         self.wait_for(Duration::from_secs(60), |s| {
             s.state == ApplianceState::Cutting || s.active_fault.is_some()
         });
         1
+    }
+
+    /// Panics with `what` and the event log's last lines (what latched, and when).
+    pub fn fail(&self, what: impl std::fmt::Display) -> ! {
+        let events = self.events();
+        let tail = &events[events.len().saturating_sub(20)..];
+        panic!("{what}\nthe event log's last lines:\n{}", tail.join("\n"))
     }
 
     /// The event log's lines so far.

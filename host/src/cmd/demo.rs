@@ -402,6 +402,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         format!(
             "[link]\n{}key_file = \"link.key\"\n\
              [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:{fri}\"\n\
+             realtime_priority = 80\nrealtime_required = false\n\
              [cart]\naddress = \"127.0.0.1:{cart_port}\"\n[log]\ndir = \"appliance-log\"\n\
              [limits]\ncycle_ms = 10\nrobot_timeout_ms = 100\n",
             line.config()
@@ -438,6 +439,8 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
                 "10",
                 "--duration-s",
                 "600",
+                "--realtime-priority",
+                "70",
                 "--until-stdin-closes",
             ])
             .arg("--log")

@@ -64,8 +64,8 @@ pub fn write_log(path: &Path, log: &[LogRow]) -> std::io::Result<()> {
 }
 
 /// Serves until `duration` passes (or, with `until_stdin_closes`, standard input closes, each
-/// line read before starting the fault it names: `silent`, `safety-stop`, `drives-off`);
-/// returns the log.
+/// line read before starting the fault it names: `silent`, `safety-stop`, `drives-off`), at
+/// SCHED_FIFO `realtime_priority` if given and granted; returns the log.
 #[allow(clippy::too_many_arguments)]
 pub fn run(
     bind: SocketAddr,
@@ -76,6 +76,7 @@ pub fn run(
     faults: Faults,
     duration: Duration,
     until_stdin_closes: bool,
+    realtime_priority: Option<u8>,
 ) -> Result<Vec<LogRow>, String> {
     let stop = Arc::new(AtomicBool::new(false));
     let faults = Arc::new(Mutex::new(faults));
@@ -111,6 +112,32 @@ pub fn run(
         Translation3::new(0.0, 0.0, tool_length_mm),
         UnitQuaternion::identity(),
     );
+    if let Some(priority) = realtime_priority {
+        run_at_fifo_priority(priority);
+    }
     serve(params, &socket, client, &faults, tcp, &stop, Some(duration))
         .map_err(|e| format!("FRI socket: {e}"))
+}
+
+/// Locks the process's memory and puts the calling thread under SCHED_FIFO at `priority` (as
+/// the appliance does, `kerf_appliance::realtime`), or says on standard error why not.
+fn run_at_fifo_priority(priority: u8) {
+    use nix::sys::mman::{MlockAllFlags, mlockall};
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+    };
+    let granted = mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE)
+        .map_err(|e| format!("memory not locked: {e}"))
+        .and_then(|()| ThreadPriorityValue::try_from(priority))
+        .and_then(|value| {
+            thread_priority::set_thread_priority_and_policy(
+                thread_priority::thread_native_id(),
+                ThreadPriority::Crossplatform(value),
+                ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+            )
+            .map_err(|e| format!("SCHED_FIFO priority {priority} not granted: {e:?}"))
+        });
+    if let Err(e) = granted {
+        eprintln!("kerf-sim robot: {e}; running without real-time guarantees");
+    }
 }

@@ -5,8 +5,7 @@
 //! client answers every `receive_multiplier`-th one (`Controller::command`). From the replies the
 //! controller derives the connection quality over the last [`QUALITY_WINDOW`] expected replies (a
 //! reply counts when it reflects the message it answers and arrives before the next message goes
-//! out, and within two periods of it):
-//! all of them EXCELLENT, 90 % GOOD, 70 % FAIR, less POOR. The session moves as
+//! out): all of them EXCELLENT, 90 % GOOD, 70 % FAIR, less POOR. The session moves as
 //! `shared/specs/kuka-fri.md` says: MONITORING_WAIT while the quality is below GOOD,
 //! MONITORING_READY at GOOD or better, COMMANDING_WAIT when the robot application starts
 //! commanding ([`ControllerParams::ready_periods`] periods at GOOD), COMMANDING_ACTIVE once a
@@ -182,8 +181,8 @@ pub struct Controller {
     operation_mode: OperationMode,
     /// Whether each expected reply came in time, newest last.
     replies: VecDeque<bool>,
-    /// The monitoring message a reply is awaited for: its sequence number and time.
-    awaiting: Option<(u32, u64)>,
+    /// The sequence number of the monitoring message a reply is awaited for.
+    awaiting: Option<u32>,
     ready_periods: u32,
     now_ms: u64,
     violation: Option<Violation>,
@@ -338,7 +337,7 @@ impl Controller {
             .sequence
             .is_multiple_of(self.params.receive_multiplier.max(1))
         {
-            self.awaiting = Some((self.sequence, now_ms));
+            self.awaiting = Some(self.sequence);
         }
         let secs = now_ms / 1000;
         self.snapshot(TimeStamp {
@@ -371,19 +370,14 @@ impl Controller {
         }
     }
 
-    /// A command datagram's message, received at `now_ms`.
-    pub fn command(&mut self, message: &CommandMessage, now_ms: u64) -> Result<(), Violation> {
+    /// A command datagram's message, received before the next monitoring message goes out.
+    pub fn command(&mut self, message: &CommandMessage) -> Result<(), Violation> {
         if message.header.message_identifier != COMMAND_MESSAGE_ID {
             return Ok(());
         }
-        if let Some((seq, sent_ms)) = self.awaiting
-            && message.header.reflected_sequence_counter == seq
-        {
-            // Answered before the next message went out counts; a reply that took longer than
-            // two periods is late even so (the runner's own ticks may slip by a period).
-            let timely =
-                now_ms.saturating_sub(sent_ms) <= 2 * u64::from(self.params.send_period_ms);
-            self.record_reply(timely);
+        if self.awaiting == Some(message.header.reflected_sequence_counter) {
+            // Answered before the next message went out: in time.
+            self.record_reply(true);
             self.awaiting = None;
         }
         self.reflected = message.header.sequence_counter;

@@ -80,34 +80,34 @@ pub fn run(
     let mut log = Vec::new();
     let mut buf = [0u8; MAX_DATAGRAM_LEN];
     let mut next_tick = start;
+    socket.set_nonblocking(true)?;
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {
-        // Replies until the tick (the wait is the receive timeout: no separate sleep to
-        // overshoot on a loaded machine).
+        // Sleep to the tick (a timer of the OS's high resolution: a socket's receive timeout
+        // counts in scheduler ticks and may wake several milliseconds late or early), then take
+        // the replies queued since the last message. Any reply already there counts as in time,
+        // even when this thread itself woke late: the real controller's cycle does not slip.
+        if let Some(wait) = next_tick.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
         let faults = current();
-        while let Some(left) = next_tick.checked_duration_since(Instant::now()) {
-            socket.set_read_timeout(Some(left.max(Duration::from_micros(100))))?;
+        loop {
             match socket.recv_from(&mut buf) {
                 Ok((n, _)) => {
                     if rng.random_bool(faults.loss_from_client.clamp(0.0, 1.0)) {
                         continue;
                     }
                     if let Ok(command) = decode::<CommandMessage>(controller.version(), &buf[..n]) {
-                        let _ = controller.command(&command, start.elapsed().as_millis() as u64);
+                        let _ = controller.command(&command);
                     }
                 }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
-                    ) => {}
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
                 Err(e) => return Err(e),
             }
         }
-        // A late tick is not made up with a burst: the next one is then a period from now.
-        next_tick += period;
-        if next_tick <= Instant::now() {
-            next_tick = Instant::now() + period;
-        }
+        // The next message goes out a full period after this one (plus this thread's wake-up
+        // latency): a late wake is never made up with two messages back to back, which no client
+        // could answer in time. (An injected latency delays the message, not this schedule.)
+        next_tick = Instant::now() + period;
         let now_ms = start.elapsed().as_millis() as u64;
         if let Some((t, level)) = faults.safety_stop_at_ms
             && now_ms >= t
