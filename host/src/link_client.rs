@@ -1,6 +1,7 @@
 //! The host's end of the kerf link: the handshake, requests answered by an ack or a nack (sent
-//! again on a timeout), signed commands with a counter above the appliance's, streaming a plan
-//! and waiting for its verdict, and the appliance's status.
+//! again on a timeout, and at once when a frame either way arrived damaged), signed commands with
+//! a counter above the appliance's, streaming a plan in chunks that shrink on a noisy line and
+//! grow back on a clean one, waiting for its verdict, and the appliance's status.
 //!
 //! The link is any byte stream: TCP, a serial port, or a pseudo-terminal. A thread reads it and
 //! hands the bytes over a channel, so every wait here has a deadline and a dropped link is an
@@ -26,12 +27,20 @@ use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, SCHEMA_HASH};
 
 /// How long a request waits for its ack or nack before it is sent again.
 pub const REPLY_TIMEOUT: Duration = Duration::from_millis(500);
-/// How many times a request is sent before the link counts as lost.
+/// How many times a request goes unanswered before the link counts as lost.
 pub const ATTEMPTS: usize = 3;
+/// How many times a request may be resent because a frame arrived damaged (the line is alive,
+/// only noisy) before the line counts as too noisy to use.
+pub const DAMAGED_RESENDS: usize = 24;
 /// How long the verdict on a committed plan may take (validation runs a slice per cycle).
 pub const VERDICT_TIMEOUT: Duration = Duration::from_secs(10);
-/// Point data per chunk, bytes (a chunk frame stays well under the frame limit).
+/// Point data per chunk on a clean line, bytes (a chunk frame stays well under the frame limit).
 const CHUNK_DATA: usize = 512;
+/// The smallest chunk a noisy line shrinks them to, bytes: each damaged chunk halves the size of
+/// the next ones, each run of [`CLEAN_CHUNKS_TO_GROW`] clean chunks doubles it back.
+const CHUNK_DATA_MIN: usize = 32;
+/// Chunks acked at the first attempt before the chunk size doubles again.
+const CLEAN_CHUNKS_TO_GROW: usize = 8;
 
 /// Why a link operation failed.
 #[derive(Debug, Clone, PartialEq)]
@@ -42,6 +51,10 @@ pub enum LinkError {
     Lost(String),
     /// No answer after every attempt.
     Timeout(&'static str),
+    /// The line damaged a request or its answers every time it was resent.
+    Noisy(&'static str),
+    /// The plan was committed but its verdict did not come within [`VERDICT_TIMEOUT`].
+    NoVerdict,
     /// The appliance speaks another protocol version or schema.
     Mismatch(String),
     /// The appliance refused a request.
@@ -70,6 +83,15 @@ impl std::fmt::Display for LinkError {
                 "no answer to {what} after {ATTEMPTS} attempts of {} ms; is the appliance running?",
                 REPLY_TIMEOUT.as_millis()
             ),
+            LinkError::Noisy(what) => write!(
+                f,
+                "the line damaged {what} or its answer {DAMAGED_RESENDS} times in a row; check the cable, its shielding and the baud rate"
+            ),
+            LinkError::NoVerdict => write!(
+                f,
+                "the appliance acknowledged the plan but sent no verdict within {} s (lost on a noisy line, or the appliance stopped): send the plan again",
+                VERDICT_TIMEOUT.as_secs()
+            ),
             LinkError::Mismatch(e) => write!(f, "{e}"),
             LinkError::Refused { what, code, detail } => {
                 write!(f, "the appliance refused {what}: {code} (detail {detail})")
@@ -80,6 +102,13 @@ impl std::fmt::Display for LinkError {
 }
 
 impl std::error::Error for LinkError {}
+
+/// What [`Client::receive`] saw.
+enum Incoming {
+    Message(Box<ApplianceMessage>),
+    Damaged,
+    Nothing,
+}
 
 /// An open kerf link.
 pub struct Client {
@@ -95,8 +124,10 @@ pub struct Client {
     tcp: Option<TcpStream>,
     /// What the appliance said in the handshake.
     pub welcome: Option<Welcome>,
-    /// Requests sent again (after a timeout or a damaged-frame nack) since the link opened.
+    /// Requests sent again (after a timeout or a damaged frame either way) since the link opened.
     pub retransmissions: u32,
+    /// Frames from the appliance that arrived damaged (CRC, framing, decoding) and were dropped.
+    pub damaged_frames: u32,
 }
 
 impl Drop for Client {
@@ -140,6 +171,7 @@ impl Client {
             tcp: None,
             welcome: None,
             retransmissions: 0,
+            damaged_frames: 0,
         }
     }
 
@@ -203,65 +235,116 @@ impl Client {
         deadline: Instant,
     ) -> Result<Option<ApplianceMessage>, LinkError> {
         loop {
+            match self.receive(deadline)? {
+                Incoming::Message(m) => return Ok(Some(*m)),
+                Incoming::Damaged => {}
+                Incoming::Nothing => return Ok(None),
+            }
+        }
+    }
+
+    /// The next message, or word that a frame arrived damaged, waiting until `deadline`.
+    fn receive(&mut self, deadline: Instant) -> Result<Incoming, LinkError> {
+        loop {
             if let Some(m) = self.pending.pop_front() {
-                return Ok(Some(m));
+                return Ok(Incoming::Message(Box::new(m)));
             }
             let left = deadline.saturating_duration_since(Instant::now());
             let bytes = match self.incoming.recv_timeout(left) {
                 Ok(Ok(bytes)) => bytes,
                 Ok(Err(e)) => return Err(LinkError::Lost(e)),
-                Err(RecvTimeoutError::Timeout) => return Ok(None),
+                Err(RecvTimeoutError::Timeout) => return Ok(Incoming::Nothing),
                 Err(RecvTimeoutError::Disconnected) => {
                     return Err(LinkError::Lost("the reader stopped".into()));
                 }
             };
+            let mut damaged = false;
             for b in bytes {
-                // A frame that fails its CRC or does not decode is dropped: the request it
-                // answered times out and is sent again.
-                if let Some(Ok(body)) = self.reader.push(b)
-                    && let Ok(frame) = decode_body::<ApplianceFrame>(body)
+                // A frame that fails its CRC or does not decode is dropped and counted.
+                match self
+                    .reader
+                    .push(b)
+                    .map(|frame| frame.map(decode_body::<ApplianceFrame>))
                 {
-                    self.pending.push_back(frame.message);
+                    Some(Ok(Ok(frame))) => self.pending.push_back(frame.message),
+                    Some(_) => {
+                        self.damaged_frames += 1;
+                        damaged = true;
+                    }
+                    None => {}
                 }
+            }
+            if damaged && self.pending.is_empty() {
+                return Ok(Incoming::Damaged);
             }
         }
     }
 
     /// Sends `message` (signed when the protocol requires it) and waits for its ack; sends it
-    /// again on a timeout or when the appliance could not read it (a nack with sequence 0: a
-    /// damaged frame). Messages that arrive meanwhile and answer nothing (statuses, verdicts)
-    /// are kept for [`Client::next_message`].
+    /// again on a timeout, at once when the appliance could not read it (a nack with sequence
+    /// 0: a damaged frame) or when a frame from the appliance arrived damaged (it may have been
+    /// the answer). Messages that arrive meanwhile and answer nothing (statuses, verdicts) are
+    /// kept for [`Client::next_message`].
+    ///
+    /// A request sent again may have been carried out the first time: a chunk the appliance
+    /// already has is answered with the next index it expects, which [`Client::send_plan`]
+    /// takes as an ack; other commands are refused as out of state, which their callers check.
     pub fn request(&mut self, what: &'static str, message: &HostMessage) -> Result<(), LinkError> {
+        self.request_within(what, message, DAMAGED_RESENDS)
+    }
+
+    /// [`Client::request`], giving up with [`LinkError::Noisy`] after `damaged_resends` resends
+    /// for damage.
+    fn request_within(
+        &mut self,
+        what: &'static str,
+        message: &HostMessage,
+        damaged_resends: usize,
+    ) -> Result<(), LinkError> {
         let mut kept = VecDeque::new();
-        for attempt in 0..ATTEMPTS {
-            if attempt > 0 {
+        let (mut unanswered, mut damaged) = (0, 0);
+        let outcome = loop {
+            if unanswered >= ATTEMPTS {
+                break Err(LinkError::Timeout(what));
+            }
+            if damaged > damaged_resends {
+                break Err(LinkError::Noisy(what));
+            }
+            if unanswered + damaged > 0 {
                 self.retransmissions += 1;
             }
             let seq = self.write(message, message.requires_auth())?;
             let deadline = Instant::now() + REPLY_TIMEOUT;
-            while let Some(m) = self.next_message(deadline)? {
+            let answer = loop {
+                let m = match self.receive(deadline)? {
+                    Incoming::Nothing => break None,
+                    // It may have been the answer: send the request again now.
+                    Incoming::Damaged => break Some(Err(LinkError::Noisy(what))),
+                    Incoming::Message(m) => *m,
+                };
                 match m {
-                    ApplianceMessage::Ack { seq: s } if s == seq => {
-                        self.pending.extend(kept);
-                        return Ok(());
-                    }
-                    // Seq 0: the frame arrived damaged (CRC, framing); send it again.
-                    ApplianceMessage::Nack { seq: 0, .. } => break,
+                    ApplianceMessage::Ack { seq: s } if s == seq => break Some(Ok(())),
                     ApplianceMessage::Nack {
                         seq: s,
                         code,
                         detail,
-                    } if s == seq => {
-                        self.pending.extend(kept);
-                        return Err(LinkError::Refused { what, code, detail });
+                    } if s == seq => break Some(Err(LinkError::Refused { what, code, detail })),
+                    // Seq 0: the request arrived damaged (CRC, framing); send it again.
+                    ApplianceMessage::Nack { seq: 0, .. } => {
+                        break Some(Err(LinkError::Noisy(what)));
                     }
                     ApplianceMessage::Ack { .. } | ApplianceMessage::Nack { .. } => {}
                     other => kept.push_back(other),
                 }
+            };
+            match answer {
+                None => unanswered += 1,
+                Some(Err(LinkError::Noisy(_))) => damaged += 1,
+                Some(done) => break done,
             }
-        }
+        };
         self.pending.extend(kept);
-        Err(LinkError::Timeout(what))
+        outcome
     }
 
     /// The handshake: refuses an appliance with another protocol version or schema, and takes its
@@ -345,29 +428,66 @@ impl Client {
                 digest,
             }),
         )?;
-        let mut sent = 0;
-        for chunk in ChunkEncoder::new(plan_id, points, CHUNK_DATA) {
-            let count = usize::from(chunk.point_count);
-            let next = chunk.first_index + u32::from(chunk.point_count);
-            match self.request("a chunk of the plan", &HostMessage::Chunk(chunk)) {
+        let (mut size, mut clean) = (CHUNK_DATA, 0);
+        let mut chunks = ChunkEncoder::new(plan_id, points, size);
+        // A noisy line gets smaller chunks (fewer bits to lose per frame): a chunk damaged on
+        // the way is sent again in halves until it is the smallest size, which gets the whole
+        // budget of resends; a run of clean chunks doubles the size again.
+        while let Some(chunk) = chunks.next() {
+            let first = chunk.first_index as usize;
+            let next = first + usize::from(chunk.point_count);
+            let resends = if size > CHUNK_DATA_MIN {
+                0
+            } else {
+                DAMAGED_RESENDS
+            };
+            let resent = self.retransmissions;
+            match self.request_within("a chunk of the plan", &HostMessage::Chunk(chunk), resends) {
                 Ok(()) => {}
-                // Sent again after its ack was lost: the appliance already has it and expects
-                // the next one.
+                // A chunk sent again after its ack was lost, which the appliance has: it names
+                // the point it expects next (one this chunk, or a larger one before it, ended at).
                 Err(LinkError::Refused {
                     code: ErrorCode::ChunkOutOfOrder,
                     detail,
                     ..
-                }) if detail == next => {}
+                }) if (first + 1..=points.len()).contains(&(detail as usize)) => {
+                    chunks.continue_from(detail as usize, size);
+                    progress(detail as usize, points.len());
+                    continue;
+                }
+                Err(LinkError::Noisy(_)) if size > CHUNK_DATA_MIN => {
+                    self.retransmissions += 1;
+                    (size, clean) = ((size / 2).max(CHUNK_DATA_MIN), 0);
+                    chunks.continue_from(first, size);
+                    continue;
+                }
                 Err(e) => return Err(e),
             }
-            sent += count;
-            progress(sent, points.len());
+            if self.retransmissions == resent {
+                clean += 1;
+                if clean >= CLEAN_CHUNKS_TO_GROW && size < CHUNK_DATA {
+                    (size, clean) = ((size * 2).min(CHUNK_DATA), 0);
+                    chunks.continue_from(next, size);
+                }
+            }
+            progress(next, points.len());
         }
         let plan = PlanRef { plan_id, digest };
-        if check_only {
-            self.request("the check", &HostMessage::Check(plan))?;
+        let (what, message) = if check_only {
+            ("the check", HostMessage::Check(plan))
         } else {
-            self.request("the commit", &HostMessage::Commit(plan))?;
+            ("the commit", HostMessage::Commit(plan))
+        };
+        let resent = self.retransmissions;
+        match self.request(what, &message) {
+            Ok(()) => {}
+            // Sent again after its ack was lost: the first copy was taken (the appliance is
+            // validating it), and its verdict follows.
+            Err(LinkError::Refused {
+                code: ErrorCode::WrongState,
+                ..
+            }) if self.retransmissions > resent => {}
+            Err(e) => return Err(e),
         }
         let deadline = Instant::now() + VERDICT_TIMEOUT;
         let mut kept = VecDeque::new();
@@ -375,7 +495,7 @@ impl Client {
             match self.next_message(deadline)? {
                 Some(ApplianceMessage::Verdict(v)) if v.plan.plan_id == plan_id => break Ok(v),
                 Some(other) => kept.push_back(other),
-                None => break Err(LinkError::Timeout("the commit's verdict")),
+                None => break Err(LinkError::NoVerdict),
             }
         };
         self.pending.extend(kept);

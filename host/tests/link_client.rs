@@ -1,6 +1,6 @@
 //! The host's link client against the appliance's real session and core, in-process, over a
 //! byte pipe that damages the line: one frame corrupted on its way (the appliance nacks it with
-//! sequence 0 and the client sends it again) and one chunk's ack lost (the client sends the chunk
+//! sequence 0 and the client sends its points again, in a chunk half the size) and one chunk's ack lost (the client sends the chunk
 //! again after its timeout; the appliance, which has it, names the next index; the client goes
 //! on). The plan still arrives whole: the appliance's digest check passes and it loads it.
 

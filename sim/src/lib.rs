@@ -13,7 +13,8 @@
 //! - [`cut`]: what the swept cutter leaves of the implant at its top and bottom faces;
 //! - [`gap`]: the gap between the cut implant and the defect edge;
 //! - [`files`]: the PLY, JSON and CSV files the simulators write;
-//! - [`cart`]: the cart's I/O and spindle drive over Modbus TCP.
+//! - [`cart`]: the cart's I/O and spindle drive over Modbus TCP;
+//! - [`line`]: the host's link line and the damage it does (bit errors, drops, bursts, a cut).
 //! - [`volume`]: CT volumes (NRRD) and their surfaces on the native voxel grid.
 
 pub mod cart;
@@ -23,6 +24,7 @@ pub mod files;
 pub mod fixture;
 pub mod gap;
 pub mod initial_pose;
+pub mod line;
 pub mod phantom;
 pub mod plans;
 pub mod real_case;

@@ -1,7 +1,8 @@
-//! Support for cross-process tests: building and locating the workspace's binaries, and the
-//! simulated cell as processes ([`cell`]).
+//! Support for cross-process tests: building and locating the workspace's binaries, the
+//! simulated cell as processes ([`cell`]), and the link through a noisy line ([`noisy_link`]).
 
 pub mod cell;
+pub mod noisy_link;
 
 use std::path::PathBuf;
 use std::process::Command;

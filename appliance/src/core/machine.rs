@@ -245,6 +245,11 @@ impl Machine {
         self.loaded.as_ref()
     }
 
+    /// The points in the toolpath store (the loaded plan's, once one is loaded).
+    pub fn stored_points(&self) -> &[kerf_protocol::link::toolpath::QuantizedPoint] {
+        self.store.points()
+    }
+
     /// The limits.
     pub fn limits(&self) -> &Limits {
         &self.limits

@@ -269,6 +269,16 @@ impl<'a> ChunkEncoder<'a> {
     }
 }
 
+impl ChunkEncoder<'_> {
+    /// Goes on from point `first_index` (again, when a chunk from there has to be resent in
+    /// smaller pieces) with chunks of at most `max_data` bytes (clamped as in
+    /// [`ChunkEncoder::new`]).
+    pub fn continue_from(&mut self, first_index: usize, max_data: usize) {
+        self.next = first_index.min(self.points.len());
+        self.max_data = max_data.clamp(MAX_POINT_RECORD_LEN, CHUNK_DATA_MAX);
+    }
+}
+
 impl Iterator for ChunkEncoder<'_> {
     type Item = ToolpathChunk;
 

@@ -1,0 +1,157 @@
+//! The appliance's link session and core served in-process on one end of a byte stream, and the
+//! host's end joined to it through a noisy line in each direction (`kerf_sim::line`): the real
+//! server against the real client, with a transport's damage between them.
+
+use std::io::{Read, Write};
+use std::os::unix::net::UnixStream;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use kerf_appliance::core::kinematics::READY;
+use kerf_appliance::core::limits::Limits;
+use kerf_appliance::core::machine::{Inputs, Machine};
+use kerf_appliance::core::session::Session;
+use kerf_protocol::link::LinkKey;
+use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
+use kerf_protocol::link::message::Identity;
+use kerf_sim::line::{LineCounts, LineNoise, NoisyLine};
+
+/// The identity both ends give.
+pub fn identity() -> Identity {
+    Identity {
+        model: "kerf-test".try_into().unwrap_or_default(),
+        serial: "0".try_into().unwrap_or_default(),
+        version: "0".try_into().unwrap_or_default(),
+    }
+}
+
+/// The appliance's core and link session with healthy inputs, outliving its connections.
+pub struct Appliance {
+    shared: Arc<Mutex<(Machine, Session)>>,
+    start: Instant,
+}
+
+impl Appliance {
+    /// A core with the default limits and a session keyed with `key`.
+    pub fn new(key: LinkKey) -> Appliance {
+        let session = Session::new(key, 0, identity());
+        Appliance {
+            shared: Arc::new(Mutex::new((Machine::new(Limits::default()), session))),
+            start: Instant::now(),
+        }
+    }
+
+    /// Serves one connection on `stream` in a thread, polling the core every millisecond, until
+    /// the stream closes; the session is closed then, as the process does.
+    pub fn serve(&self, mut stream: UnixStream) -> JoinHandle<()> {
+        let (shared, start) = (Arc::clone(&self.shared), self.start);
+        std::thread::spawn(move || {
+            let mut reader: FrameReader = FrameReader::new();
+            let mut out = [0u8; MAX_FRAME_LEN + 1];
+            let mut buf = [0u8; 4096];
+            let mut seq = 0u32;
+            stream.set_read_timeout(Some(Duration::from_millis(1))).ok();
+            loop {
+                let read = stream.read(&mut buf);
+                let now = start.elapsed().as_millis() as u64;
+                let inputs = Inputs::healthy(now, READY);
+                let Ok(mut guard) = shared.lock() else { return };
+                let (machine, session) = &mut *guard;
+                machine.poll(now, &inputs);
+                let mut replies = Vec::new();
+                match read {
+                    Ok(0) => {
+                        session.close();
+                        return;
+                    }
+                    Ok(n) => {
+                        for &b in &buf[..n] {
+                            if let Some(frame) = reader.push(b) {
+                                replies.extend(session.receive(frame, machine, &inputs, now));
+                            }
+                        }
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                    Err(_) => {
+                        session.close();
+                        return;
+                    }
+                }
+                replies.extend(session.unsolicited(machine));
+                drop(guard);
+                for reply in replies {
+                    seq = seq.wrapping_add(1);
+                    if let Ok(n) = encode_appliance(seq, &reply, &mut out)
+                        && stream.write_all(&out[..n]).is_err()
+                    {
+                        return;
+                    }
+                }
+            }
+        })
+    }
+
+    /// The core and the session, locked.
+    pub fn lock(&self) -> MutexGuard<'_, (Machine, Session)> {
+        self.shared
+            .lock()
+            .unwrap_or_else(|_| panic!("a server thread panicked"))
+    }
+}
+
+/// The relays of one connection; [`Relays::join`] gives what each line did.
+pub struct Relays {
+    to_appliance: JoinHandle<LineCounts>,
+    to_host: JoinHandle<LineCounts>,
+}
+
+impl Relays {
+    /// Waits for both relays to end (the connection closed or the line was cut): the counts of
+    /// the line to the appliance and of the line to the host.
+    pub fn join(self) -> (LineCounts, LineCounts) {
+        let counts = |h: JoinHandle<LineCounts>| h.join().unwrap_or_default();
+        (counts(self.to_appliance), counts(self.to_host))
+    }
+}
+
+/// Copies `from` to `to` through `line` until either closes or the line is cut, then shuts both
+/// down (a cut line ends the connection in both directions).
+fn relay(mut from: UnixStream, mut to: UnixStream, mut line: NoisyLine) -> LineCounts {
+    let mut buf = [0u8; 4096];
+    let mut out = Vec::new();
+    loop {
+        let n = match from.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => n,
+        };
+        out.clear();
+        let open = line.carry(&buf[..n], &mut out);
+        if to.write_all(&out).is_err() || !open {
+            break;
+        }
+    }
+    from.shutdown(std::net::Shutdown::Both).ok();
+    to.shutdown(std::net::Shutdown::Both).ok();
+    line.counts()
+}
+
+/// A connection whose bytes cross `to_appliance` on the way to the appliance and `to_host` on
+/// the way back (damage drawn from `seed`): the host's end, the appliance's end, the relays.
+pub fn noisy_connection(
+    to_appliance: LineNoise,
+    to_host: LineNoise,
+    seed: u64,
+) -> std::io::Result<(UnixStream, UnixStream, Relays)> {
+    let (host_end, host_side) = UnixStream::pair()?;
+    let (appliance_side, appliance_end) = UnixStream::pair()?;
+    let (a, b) = (host_side.try_clone()?, appliance_side.try_clone()?);
+    let up = NoisyLine::new(to_appliance, seed);
+    let down = NoisyLine::new(to_host, seed.wrapping_add(1));
+    let relays = Relays {
+        to_appliance: std::thread::spawn(move || relay(host_side, appliance_side, up)),
+        to_host: std::thread::spawn(move || relay(b, a, down)),
+    };
+    Ok((host_end, appliance_end, relays))
+}

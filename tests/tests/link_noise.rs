@@ -1,0 +1,252 @@
+//! Plans of 2,000 points sent by the host's link client to the appliance's session and core
+//! through a line that damages the bytes both ways (`kerf_sim::line`): bit errors from 1e-5 to
+//! 1e-3 per bit, dropped and duplicated bytes, error bursts, and the line cut at a random byte of
+//! each plan's first connection (the host then connects again and sends the plan again).
+//!
+//! Per line it prints the plans transferred, the send attempts and retransmissions they took, the
+//! attempts that failed or were rejected, the median time per plan, and the number that must be
+//! zero: plans the appliance accepted whose stored toolpath differs from what the host sent.
+//!
+//! The normal run sends 3 plans per line; `KERF_LINK_NOISE_PLANS=N` sends N (the README's figures).
+
+use std::os::unix::net::UnixStream;
+use std::time::{Duration, Instant};
+
+use kerf_host::link_client::{Client, LinkError};
+use kerf_protocol::link::LinkKey;
+use kerf_protocol::link::message::{ApplianceState, HostMessage};
+use kerf_protocol::link::toolpath::QuantizedPoint;
+use kerf_sim::line::LineNoise;
+use kerf_tests::noisy_link::{Appliance, Relays, identity, noisy_connection};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const KEY_HEX: &str = "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef";
+/// Send attempts per plan before the host gives up on it.
+const ATTEMPTS_PER_PLAN: usize = 8;
+const POINTS: usize = 2_000;
+
+/// What one line did to the plans crossing it.
+#[derive(Debug, Default)]
+struct Figures {
+    plans: usize,
+    transferred: usize,
+    attempts: usize,
+    retransmissions: u32,
+    failed: usize,
+    rejected: usize,
+    /// Accepted, but the stored toolpath is not the one sent: must be zero.
+    accepted_wrong: usize,
+    /// Bits flipped, bytes dropped or duplicated, and bursts, both ways.
+    damaged: u64,
+    seconds: Vec<f64>,
+}
+
+impl Figures {
+    fn median_s(&mut self) -> f64 {
+        self.seconds.sort_by(f64::total_cmp);
+        self.seconds
+            .get(self.seconds.len() / 2)
+            .copied()
+            .unwrap_or(f64::NAN)
+    }
+}
+
+/// An open connection; dropping it closes the host's end (the relays and the server's thread
+/// then end too).
+struct Connection {
+    client: Client,
+    host_end: UnixStream,
+    relays: Option<Relays>,
+}
+
+impl Drop for Connection {
+    fn drop(&mut self) {
+        self.host_end.shutdown(std::net::Shutdown::Both).ok();
+    }
+}
+
+fn connect(appliance: &Appliance, noise: LineNoise, seed: u64) -> Option<Connection> {
+    let (host_end, appliance_end, relays) = noisy_connection(noise, noise, seed).ok()?;
+    appliance.serve(appliance_end);
+    let reader = host_end.try_clone().ok()?;
+    let writer = host_end.try_clone().ok()?;
+    let key = LinkKey::from_hex(KEY_HEX).ok()?;
+    let client = Client::over(Box::new(reader), Box::new(writer), key);
+    let mut connection = Connection {
+        client,
+        host_end,
+        relays: Some(relays),
+    };
+    connection.client.handshake(identity()).ok()?;
+    Some(connection)
+}
+
+/// Closes `connection` and adds what its lines did to `figures`.
+fn close(connection: Option<Connection>, figures: &mut Figures) {
+    let Some(mut c) = connection else { return };
+    let relays = c.relays.take();
+    drop(c);
+    if let Some((up, down)) = relays.map(Relays::join) {
+        for l in [up, down] {
+            figures.damaged += l.bits_flipped + l.dropped + l.duplicated + l.bursts;
+        }
+    }
+}
+
+/// Sends `plans` plans across `noise` (with `cut`, each plan's first connection is cut at a
+/// random byte) and counts what happened.
+fn run(noise: LineNoise, cut: bool, plans: usize, seed: u64) -> Figures {
+    let appliance = Appliance::new(LinkKey::from_hex(KEY_HEX).unwrap());
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut figures = Figures {
+        plans,
+        ..Default::default()
+    };
+    let mut connection: Option<Connection> = None;
+    let mut connections = 0u64;
+    for plan in 0..plans {
+        let plan_id = plan as u32 + 1;
+        let points = kerf_sim::plans::circle(20.0 + plan as f64 * 0.1, 0.1, Some(POINTS));
+        let parameters = kerf_sim::plans::parameters(4.0);
+        let t0 = Instant::now();
+        let mut first_connection = true;
+        for _ in 0..ATTEMPTS_PER_PLAN {
+            if connection.is_none() {
+                let mut line = noise;
+                if cut && first_connection {
+                    line.cut_after_bytes = Some(rng.random_range(0..10_000));
+                }
+                first_connection = false;
+                connections += 1;
+                connection = connect(&appliance, line, seed * 1000 + connections);
+            }
+            let Some(c) = connection.as_mut() else {
+                figures.failed += 1;
+                continue;
+            };
+            figures.attempts += 1;
+            let before = c.client.retransmissions;
+            // The core boots latched; a reset in any other state is refused and harmless.
+            let outcome = match c.client.request("the reset", &HostMessage::Reset) {
+                Ok(()) | Err(LinkError::Refused { .. }) => {
+                    c.client
+                        .send_plan(plan_id, &parameters, &points, false, &mut |_, _| {})
+                }
+                Err(e) => Err(e),
+            };
+            figures.retransmissions += c.client.retransmissions - before;
+            match outcome {
+                Ok(verdict) if verdict.rejection.is_none() => {
+                    if stored_plan(&appliance, plan_id) == Some(points.clone()) {
+                        figures.transferred += 1;
+                        figures.seconds.push(t0.elapsed().as_secs_f64());
+                    } else {
+                        figures.accepted_wrong += 1;
+                    }
+                    break;
+                }
+                Ok(_) => figures.rejected += 1,
+                Err(e) => {
+                    figures.failed += 1;
+                    eprintln!("attempt failed: {e}");
+                    if matches!(e, LinkError::Lost(_)) {
+                        close(connection.take(), &mut figures);
+                    }
+                }
+            }
+        }
+        // Whatever the last attempt left (receiving, validating) is abandoned before the next.
+        wait_until_settled(&appliance);
+    }
+    close(connection.take(), &mut figures);
+    figures
+}
+
+/// The loaded plan's points, if `plan_id` is loaded.
+fn stored_plan(appliance: &Appliance, plan_id: u32) -> Option<Vec<QuantizedPoint>> {
+    let guard = appliance.lock();
+    let machine = &guard.0;
+    (machine.state() == ApplianceState::Loaded
+        && machine.loaded().map(|(p, _)| p.plan_id) == Some(plan_id))
+    .then(|| machine.stored_points().to_vec())
+}
+
+/// Waits (at most 10 s) for a validation in progress to end.
+fn wait_until_settled(appliance: &Appliance) {
+    let t0 = Instant::now();
+    while appliance.lock().0.state() == ApplianceState::Validating
+        && t0.elapsed() < Duration::from_secs(10)
+    {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn lines() -> Vec<(&'static str, LineNoise, bool)> {
+    let bits = |bit_error_rate| LineNoise {
+        bit_error_rate,
+        ..Default::default()
+    };
+    vec![
+        ("clean", LineNoise::default(), false),
+        ("bit errors 1e-5", bits(1e-5), false),
+        ("bit errors 1e-4", bits(1e-4), false),
+        ("bit errors 1e-3", bits(1e-3), false),
+        (
+            "bytes dropped 1e-4",
+            LineNoise {
+                drop_rate: 1e-4,
+                ..Default::default()
+            },
+            false,
+        ),
+        (
+            "bytes duplicated 1e-4",
+            LineNoise {
+                duplicate_rate: 1e-4,
+                ..Default::default()
+            },
+            false,
+        ),
+        (
+            "bursts of 16 bytes 1e-4",
+            LineNoise {
+                burst_rate: 1e-4,
+                burst_len: 16,
+                ..Default::default()
+            },
+            false,
+        ),
+        ("cut mid-plan, reconnect", bits(1e-5), true),
+    ]
+}
+
+#[test]
+fn no_plan_accepted_through_a_noisy_line_differs_from_the_plan_sent() {
+    let plans = std::env::var("KERF_LINK_NOISE_PLANS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
+    println!(
+        "| line | plans | transferred | attempts | retransmissions | failed | rejected | accepted but different | damage events | median s per plan |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for (index, (name, noise, cut)) in lines().into_iter().enumerate() {
+        let mut f = run(noise, cut, plans, index as u64 + 1);
+        let median = f.median_s();
+        println!(
+            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |",
+            f.plans,
+            f.transferred,
+            f.attempts,
+            f.retransmissions,
+            f.failed,
+            f.rejected,
+            f.accepted_wrong,
+            f.damaged,
+            median
+        );
+        assert_eq!(f.accepted_wrong, 0, "{name}: a wrong plan was accepted");
+        assert_eq!(f.transferred, f.plans, "{name}: every plan arrives");
+    }
+}
