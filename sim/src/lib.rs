@@ -14,7 +14,7 @@
 //! - [`gap`]: the gap between the cut implant and the defect edge;
 //! - [`files`]: the PLY, JSON and CSV files the simulators write;
 //! - [`cart`]: the cart's I/O and spindle drive over Modbus TCP;
-//! - [`line`]: the host's link line and the damage it does (bit errors, drops, bursts, a cut).
+//! - [`line`](mod@line): the host's link line and the damage it does (bit errors, drops, bursts, a cut).
 //! - [`volume`]: CT volumes (NRRD) and their surfaces on the native voxel grid.
 
 pub mod cart;
