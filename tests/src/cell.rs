@@ -5,10 +5,12 @@
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::fs::PermissionsExt;
 use std::path::PathBuf;
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::{ChildStdin, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use kerf_host::link_client::{Client, LinkError};
+use kerf_host::loopback_cell::CellPorts;
+pub use kerf_host::loopback_cell::Running;
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::message::{ApplianceState, HostMessage, Identity, Status};
@@ -16,28 +18,7 @@ use kerf_protocol::link::message::{ApplianceState, HostMessage, Identity, Status
 use crate::binary;
 
 /// The link key every test cell uses.
-const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a";
-
-/// A child process killed when dropped, passing or not.
-pub struct Running(pub Child);
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        self.0.kill().ok();
-        self.0.wait().ok();
-    }
-}
-
-/// A free loopback port.
-pub fn free_port(udp: bool) -> u16 {
-    let port = if udp {
-        std::net::UdpSocket::bind("127.0.0.1:0").and_then(|s| s.local_addr())
-    } else {
-        std::net::TcpListener::bind("127.0.0.1:0").and_then(|s| s.local_addr())
-    };
-    port.map(|a| a.port())
-        .unwrap_or_else(|e| panic!("no free port: {e}"))
-}
+pub const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a";
 
 /// The running cell.
 pub struct Cell {
@@ -65,7 +46,7 @@ impl Cell {
     /// connects the host.
     pub fn start() -> Cell {
         let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
-        let (fri, robot_port, cart_port) = (free_port(true), free_port(true), free_port(false));
+        let ports = CellPorts::free().unwrap_or_else(|e| panic!("no free port: {e}"));
         let key = dir.path().join("link.key");
         std::fs::write(&key, format!("{KEY_HEX}\n")).unwrap_or_else(|e| panic!("{e}"));
         std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600))
@@ -73,13 +54,7 @@ impl Cell {
         let config = dir.path().join("appliance.toml");
         std::fs::write(
             &config,
-            format!(
-                "[link]\ntcp = \"127.0.0.1:0\"\nkey_file = \"link.key\"\n\
-                 [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:{fri}\"\n\
-                 realtime_priority = 80\nrealtime_required = false\n\
-                 [cart]\naddress = \"127.0.0.1:{cart_port}\"\n[log]\ndir = \"log\"\n\
-                 [limits]\ncycle_ms = 10\nrobot_timeout_ms = 100\n"
-            ),
+            ports.appliance_config("tcp = \"127.0.0.1:0\"\n", "log"),
         )
         .unwrap_or_else(|e| panic!("{e}"));
         let spawn = |command: &mut Command| {
@@ -93,8 +68,8 @@ impl Cell {
         };
         let cart = spawn(
             Command::new(binary("kerf-sim"))
-                .args(["cart", "--bind", &format!("127.0.0.1:{cart_port}")])
-                .args(["--duration-s", "300", "--faults-from-stdin"]),
+                .args(ports.cart_args(300))
+                .arg("--faults-from-stdin"),
         );
         let mut appliance = Running(
             Command::new(binary("kerf-appliance"))
@@ -115,13 +90,7 @@ impl Cell {
             .strip_prefix("kerf link on tcp://")
             .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
             .to_string();
-        let robot = spawn(
-            Command::new(binary("kerf-sim"))
-                .args(["robot", "--bind", &format!("127.0.0.1:{robot_port}")])
-                .args(["--client", &format!("127.0.0.1:{fri}"), "--fri", "2.7"])
-                .args(["--period-ms", "10", "--duration-s", "300"])
-                .args(["--realtime-priority", "70", "--until-stdin-closes"]),
-        );
+        let robot = spawn(Command::new(binary("kerf-sim")).args(ports.robot_args(300)));
         let client = Cell::connect(&address);
         Cell {
             dir,
@@ -175,9 +144,9 @@ impl Cell {
         }
     }
 
-    /// Resets until idle, loads a 5 mm circle at the fixture, arms and starts it, and waits until
-    /// the cutter is cutting; the plan's id.
-    pub fn start_cutting(&mut self) -> u32 {
+    /// Resets until idle and loads a 5 mm circle at the fixture as plan 1 (the appliance then is
+    /// `Loaded`).
+    pub fn load_circle(&mut self) {
         let t0 = Instant::now();
         loop {
             self.client
@@ -208,6 +177,13 @@ impl Cell {
         if verdict.rejection.is_some() {
             self.fail(format!("{verdict:?}"));
         }
+    }
+
+    /// Resets until idle, loads a 5 mm circle at the fixture, arms and starts it, and waits until
+    /// the cutter is cutting; the plan's id.
+    pub fn start_cutting(&mut self) -> u32 {
+        let t0 = Instant::now();
+        self.load_circle();
         // Arm once the controller's FRI application commands.
         loop {
             match self.client.request("arm", &HostMessage::Arm { plan_id: 1 }) {

@@ -1,8 +1,10 @@
 //! Support for cross-process tests: building and locating the workspace's binaries, the
-//! simulated cell as processes ([`cell`]), and the link through a noisy line ([`noisy_link`]).
+//! simulated cell as processes ([`cell`]), the link through a noisy line ([`noisy_link`]), and a
+//! connection that sends hand-made frames ([`raw_link`]).
 
 pub mod cell;
 pub mod noisy_link;
+pub mod raw_link;
 
 use std::path::PathBuf;
 use std::process::Command;

@@ -4,21 +4,19 @@
 //! serves the link on a serial port. (Cuts through the processes: `cut_faults.rs`, `demo.rs`.)
 
 use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use kerf_appliance::event_log::EventLog;
+use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::frame::{ApplianceFrame, FrameReader, decode_body, encode_host};
-use kerf_protocol::link::message::{
-    ApplianceMessage, ApplianceState, Hello, HostMessage, Identity,
-};
-use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, SCHEMA_HASH};
+use kerf_protocol::link::message::{ApplianceMessage, ApplianceState, HostMessage};
 use kerf_tests::binary;
 use kerf_tests::cell::Running;
+use kerf_tests::raw_link::{RawLink, hello};
 
 const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a";
 
@@ -61,77 +59,6 @@ fn start(config: &Path) -> (Running, String) {
     (Running(child), address)
 }
 
-/// The host's side of one connection.
-struct Host {
-    stream: TcpStream,
-    reader: FrameReader,
-    seq: u32,
-    pending: std::collections::VecDeque<ApplianceMessage>,
-}
-
-impl Host {
-    fn connect(address: &str) -> Host {
-        let stream = TcpStream::connect(address).unwrap();
-        stream
-            .set_read_timeout(Some(Duration::from_millis(200)))
-            .unwrap();
-        Host {
-            stream,
-            reader: FrameReader::new(),
-            seq: 0,
-            pending: Default::default(),
-        }
-    }
-
-    /// Encodes `message` (signed with `counter` when given).
-    fn frame(&mut self, message: &HostMessage, auth: Option<(&LinkKey, u64)>) -> Vec<u8> {
-        self.seq += 1;
-        let mut out = vec![0u8; 2048];
-        let n = encode_host(self.seq, message, auth, &mut out).unwrap();
-        out.truncate(n);
-        out
-    }
-
-    /// Sends raw frame bytes and returns the next reply.
-    fn exchange(&mut self, bytes: &[u8]) -> ApplianceMessage {
-        self.stream.write_all(bytes).unwrap();
-        self.next()
-    }
-
-    /// The next message from the appliance, waiting up to 3 s.
-    fn next(&mut self) -> ApplianceMessage {
-        let deadline = Instant::now() + Duration::from_secs(3);
-        let mut buf = [0u8; 512];
-        while self.pending.is_empty() {
-            assert!(Instant::now() < deadline, "no reply within 3 s");
-            let n = match self.stream.read(&mut buf) {
-                Ok(0) => panic!("the appliance closed the link"),
-                Ok(n) => n,
-                Err(_) => continue,
-            };
-            for &b in &buf[..n] {
-                if let Some(Ok(body)) = self.reader.push(b) {
-                    let frame: ApplianceFrame = decode_body(body).unwrap();
-                    self.pending.push_back(frame.message);
-                }
-            }
-        }
-        self.pending.pop_front().unwrap()
-    }
-}
-
-fn hello() -> HostMessage {
-    HostMessage::Hello(Hello {
-        protocol_version: PROTOCOL_VERSION,
-        schema_hash: SCHEMA_HASH,
-        host: Identity {
-            model: "kerf-test".try_into().unwrap(),
-            serial: "0".try_into().unwrap(),
-            version: "0".try_into().unwrap(),
-        },
-    })
-}
-
 #[test]
 fn saf_key_1_the_appliance_refuses_to_start_with_a_key_file_others_can_read() {
     let dir = tempfile::tempdir().unwrap();
@@ -154,7 +81,7 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
     let config = configure(dir.path(), 0o600);
     let key = LinkKey::from_hex(KEY_HEX).unwrap();
     let (mut first, address) = start(&config);
-    let mut host = Host::connect(&address);
+    let mut host = RawLink::connect(&address);
     let hello_frame = host.frame(&hello(), None);
     match host.exchange(&hello_frame) {
         ApplianceMessage::Welcome(w) => assert_eq!(w.last_auth_counter, 0),
@@ -181,7 +108,7 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
     let before = EventLog::read_lines(&log_dir).unwrap();
 
     let (second, address) = start(&config);
-    let mut host = Host::connect(&address);
+    let mut host = RawLink::connect(&address);
     let hello_frame = host.frame(&hello(), None);
     match host.exchange(&hello_frame) {
         ApplianceMessage::Welcome(w) => assert_eq!(
@@ -199,7 +126,7 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
     // Latched, as at every boot.
     let get = host.frame(&HostMessage::GetStatus, None);
     assert!(matches!(host.exchange(&get), ApplianceMessage::Ack { .. }));
-    match host.next() {
+    match host.next_answer() {
         ApplianceMessage::Status(s) => {
             assert_eq!(s.state, ApplianceState::Fault, "latched at boot")
         }

@@ -11,11 +11,12 @@
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
 use kerf_host::link_client::Client;
+use kerf_host::loopback_cell::{self, CellPorts, Running};
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan_file::PlanFile;
 use kerf_host::report::{ReportInputs, html};
@@ -112,16 +113,6 @@ impl Line {
     }
 }
 
-/// A child process killed when dropped.
-struct Running(Child);
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        self.0.kill().ok();
-        self.0.wait().ok();
-    }
-}
-
 /// The program `name` installed beside this one.
 fn sibling(name: &str) -> Result<PathBuf, Failure> {
     let me = std::env::current_exe().map_err(|e| Failure::Input(e.to_string()))?;
@@ -152,13 +143,7 @@ fn run(what: &str, command: &mut Command) -> Result<String, Failure> {
 
 /// A free loopback port (UDP or TCP).
 fn free_port(udp: bool) -> Result<u16, Failure> {
-    let port = if udp {
-        std::net::UdpSocket::bind("127.0.0.1:0").and_then(|s| s.local_addr())
-    } else {
-        std::net::TcpListener::bind("127.0.0.1:0").and_then(|s| s.local_addr())
-    };
-    port.map(|a| a.port())
-        .map_err(|e| Failure::Input(format!("no free loopback port: {e}")))
+    loopback_cell::free_port(udp).map_err(|e| Failure::Input(format!("no free loopback port: {e}")))
 }
 
 /// Prints a step's heading.
@@ -393,26 +378,19 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     kerf_host::link_key::generate_key_file(&key_path)
         .map_err(|e| Failure::Input(format!("link key: {e}")))?;
     let key = load_key_file(&key_path).map_err(|e| Failure::Input(e.to_string()))?;
-    let (fri, robot_port, cart_port) = (free_port(true)?, free_port(true)?, free_port(false)?);
+    let ports =
+        CellPorts::free().map_err(|e| Failure::Input(format!("no free loopback port: {e}")))?;
     let log_dir = w.join("appliance-log");
     std::fs::remove_dir_all(&log_dir).ok();
     let config = w.join("appliance.toml");
     std::fs::write(
         &config,
-        format!(
-            "[link]\n{}key_file = \"link.key\"\n\
-             [fri]\nversion = \"2.7\"\nbind = \"127.0.0.1:{fri}\"\n\
-             realtime_priority = 80\nrealtime_required = false\n\
-             [cart]\naddress = \"127.0.0.1:{cart_port}\"\n[log]\ndir = \"appliance-log\"\n\
-             [limits]\ncycle_ms = 10\nrobot_timeout_ms = 100\n",
-            line.config()
-        ),
+        ports.appliance_config(&line.config(), "appliance-log"),
     )
     .map_err(io("appliance.toml"))?;
     let _cart = Running(
         Command::new(&sim)
-            .args(["cart", "--bind", &format!("127.0.0.1:{cart_port}")])
-            .args(["--duration-s", "600"])
+            .args(ports.cart_args(600))
             .stdout(Stdio::null())
             .spawn()
             .map_err(io("kerf-sim cart"))?,
@@ -432,17 +410,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     let trajectory = w.join("robot.csv");
     let mut robot = Running(
         Command::new(&sim)
-            .args(["robot", "--bind", &format!("127.0.0.1:{robot_port}")])
-            .args(["--client", &format!("127.0.0.1:{fri}"), "--fri", "2.7"])
-            .args([
-                "--period-ms",
-                "10",
-                "--duration-s",
-                "600",
-                "--realtime-priority",
-                "70",
-                "--until-stdin-closes",
-            ])
+            .args(ports.robot_args(600))
             .arg("--log")
             .arg(&trajectory)
             .stdin(Stdio::piped())
