@@ -56,6 +56,20 @@ fn demo_over(link: &str) {
     ] {
         assert!(dir.path().join(file).exists(), "{file}");
     }
+    // The per-vertex scalars for MeshLab and ParaView: curvature, registration residual, gap.
+    for (file, scalar) in [
+        ("plan/scan_curvature.ply", "mean_curvature"),
+        ("scan_residual.ply", "residual_mm"),
+        ("gap_top.ply", "gap_mm"),
+        ("gap_bottom.ply", "gap_mm"),
+    ] {
+        let bytes = std::fs::read(dir.path().join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
+        let header = String::from_utf8_lossy(&bytes[..bytes.len().min(400)]).to_string();
+        assert!(
+            header.contains(&format!("property float {scalar}\n")),
+            "{file}: {header}"
+        );
+    }
 }
 
 #[test]

@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
 use kerf_host::link_client::Client;
 use kerf_host::loopback_cell::{self, CellPorts, Running};
+use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan_file::PlanFile;
 use kerf_host::report::{ReportInputs, html};
@@ -244,6 +245,24 @@ fn write_report(
         read_gaps(&w.join("cut/gap_top.csv"))?,
         read_gaps(&w.join("cut/gap_bottom.csv"))?,
     );
+    // The measured gaps as points with a scalar, for MeshLab and ParaView.
+    for (name, gaps) in [("gap_top.ply", &top), ("gap_bottom.ply", &bottom)] {
+        let points = TriMesh {
+            vertices: gaps.iter().map(|(p, _)| *p).collect(),
+            faces: Vec::new(),
+            normals: None,
+        };
+        let values: Vec<f64> = gaps.iter().map(|(_, g)| *g).collect();
+        write_ply(
+            &w.join(name),
+            &points,
+            &[VertexScalar {
+                name: "gap_mm",
+                values: &values,
+            }],
+        )
+        .map_err(|e| Failure::Input(e.to_string()))?;
+    }
     let mut table = Vec::new();
     let mut row = |name: &str, value: String| table.push((name.to_string(), value));
     let icp = &report["registration"]["icp"];
@@ -527,7 +546,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             );
         }
         println!(
-            "done in {:.0} s; everything is in {} (report.html, summary.json, scan_residual.ply, plan/, cut/, robot.csv, appliance-log/)",
+            "done in {:.0} s; everything is in {} (report.html, summary.json, scan_residual.ply, gap_top.ply, gap_bottom.ply, plan/, cut/, robot.csv, appliance-log/)",
             steps.start.elapsed().as_secs_f64(),
             w.display()
         );
