@@ -126,8 +126,6 @@ pub struct Client {
     pub welcome: Option<Welcome>,
     /// Requests sent again (after a timeout or a damaged frame either way) since the link opened.
     pub retransmissions: u32,
-    /// Frames from the appliance that arrived damaged (CRC, framing, decoding) and were dropped.
-    pub damaged_frames: u32,
 }
 
 impl Drop for Client {
@@ -171,7 +169,6 @@ impl Client {
             tcp: None,
             welcome: None,
             retransmissions: 0,
-            damaged_frames: 0,
         }
     }
 
@@ -260,17 +257,14 @@ impl Client {
             };
             let mut damaged = false;
             for b in bytes {
-                // A frame that fails its CRC or does not decode is dropped and counted.
+                // A frame that fails its CRC or does not decode is dropped, and said so.
                 match self
                     .reader
                     .push(b)
                     .map(|frame| frame.map(decode_body::<ApplianceFrame>))
                 {
                     Some(Ok(Ok(frame))) => self.pending.push_back(frame.message),
-                    Some(_) => {
-                        self.damaged_frames += 1;
-                        damaged = true;
-                    }
+                    Some(_) => damaged = true,
                     None => {}
                 }
             }
