@@ -6,7 +6,8 @@
 //! "time_ms": T, "unix_ms": U, "event": "..."}`, where `boot` counts the process starts recorded
 //! in the file (each start writes a `Boot` line first), `source` says who recorded it (`process`,
 //! `core`: the safety core's events, numbered; `link`: commands the link refused, with their
-//! sequence and code; `fri`: FRI datagrams that failed), `number` is the core's event number
+//! sequence and code; `fri`: FRI datagrams that failed, and the FRI loop's timing: a late answer,
+//! a long gap between monitoring messages, a change of the reported quality), `number` is the core's event number
 //! (`null` for the other sources), `time_ms` the time from the process's start, `unix_ms` the
 //! wall clock, and `event` the entry as its source describes it. The file is opened for
 //! appending only and each line is flushed to the disk before the call returns.
@@ -48,7 +49,7 @@ pub enum Source {
     Core,
     /// The kerf link: a command refused, with its sequence number and code.
     Link,
-    /// The FRI client: a datagram that failed to decode or to send.
+    /// The FRI client: a datagram that failed to decode or to send; the loop's timing.
     Fri,
 }
 

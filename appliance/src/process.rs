@@ -17,6 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use std::vec::Vec;
 
+use kerf_protocol::fri::{ConnectionQuality, MonitoringMessage};
 use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
 use kerf_protocol::link::key_file::load_key_file;
 use kerf_protocol::link::message::{ApplianceMessage, Identity};
@@ -138,6 +139,7 @@ impl Appliance {
         let mut out = [0u8; MAX_FRAME_LEN + 1];
         // The link the host last spoke on: where what the core says unasked goes.
         let mut active: Option<usize> = None;
+        let mut timing = CycleTiming::new(cycle);
         while !stop.load(Ordering::Relaxed) {
             // The robot sets the pace: wait up to a cycle for its monitoring message.
             let received = match self.fri.receive_latest(cycle) {
@@ -149,6 +151,9 @@ impl Appliance {
             };
             if let Some(r) = &received {
                 inputs.robot = FriClient::robot_inputs(&r.message, now_ms()).or(inputs.robot);
+                if let Some(note) = timing.received(&r.message) {
+                    self.log.note(Source::Fri, now_ms(), note);
+                }
             }
             // The cart: exchanged on its own thread; inputs that stop arriving age, and the
             // core's I/O timeout decides what that means.
@@ -223,6 +228,9 @@ impl Appliance {
             {
                 self.log.note(Source::Fri, now_ms(), format!("{e:?}"));
             }
+            if let Some(note) = received.as_ref().and_then(|_| timing.answered()) {
+                self.log.note(Source::Fri, now_ms(), note);
+            }
             while let Some(e) = self.machine.pop_event() {
                 self.log.event(e.number, e.time_ms, &e.kind);
             }
@@ -231,5 +239,54 @@ impl Appliance {
             }
         }
         Ok(())
+    }
+}
+
+/// What the FRI loop's timing tells an engineer: a gap between the controller's monitoring
+/// messages longer than three cycles, an answer later than half a cycle after its message, and
+/// each change of the connection quality the controller reports.
+struct CycleTiming {
+    cycle: Duration,
+    last_message: Option<Instant>,
+    quality: Option<ConnectionQuality>,
+}
+
+impl CycleTiming {
+    fn new(cycle: Duration) -> Self {
+        Self {
+            cycle,
+            last_message: None,
+            quality: None,
+        }
+    }
+
+    /// A monitoring message arrived now: a note on a long gap or a quality change.
+    fn received(&mut self, message: &MonitoringMessage) -> Option<String> {
+        let now = Instant::now();
+        let gap = self.last_message.replace(now).map(|t| now - t);
+        let quality = message.connection_info.map(|c| c.quality);
+        let changed = quality != self.quality;
+        let before = core::mem::replace(&mut self.quality, quality);
+        match (gap, changed) {
+            (Some(gap), _) if gap > 3 * self.cycle => Some(format!(
+                "no monitoring message for {} ms (quality {quality:?})",
+                gap.as_millis()
+            )),
+            (_, true) if before.is_some() => Some(format!(
+                "the controller reports quality {quality:?} (was {before:?})"
+            )),
+            _ => None,
+        }
+    }
+
+    /// The answer to the last message left now: a note if it took more than half a cycle.
+    fn answered(&self) -> Option<String> {
+        let took = self.last_message?.elapsed();
+        (took > self.cycle / 2).then(|| {
+            format!(
+                "answered {} µs after the monitoring message",
+                took.as_micros()
+            )
+        })
     }
 }

@@ -143,7 +143,8 @@ enum Command {
         #[arg(long)]
         mode_change_at_ms: Option<u64>,
         /// Stop (and write the log) when standard input closes, as well as at --duration-s; each
-        /// line before starts the fault it names then (silent, safety-stop, drives-off).
+        /// line before starts the fault it names then (silent, safety-stop, drives-off, loss P,
+        /// latency MS).
         #[arg(long)]
         until_stdin_closes: bool,
         /// Lock the memory and run the controller's loop at this SCHED_FIFO priority (1-99), as

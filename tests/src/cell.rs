@@ -71,11 +71,26 @@ impl Cell {
                 .args(ports.cart_args(300))
                 .arg("--faults-from-stdin"),
         );
+        let (appliance, address) = Cell::spawn_appliance(&config);
+        let robot = spawn(Command::new(binary("kerf-sim")).args(ports.robot_args(300)));
+        let client = Cell::connect(&address);
+        Cell {
+            dir,
+            address,
+            client,
+            cart,
+            robot,
+            appliance,
+        }
+    }
+
+    /// Starts `kerf-appliance run` on `config`; the process and its kerf link's TCP address.
+    fn spawn_appliance(config: &std::path::Path) -> (Running, String) {
         let mut appliance = Running(
             Command::new(binary("kerf-appliance"))
                 .arg("run")
                 .arg("--config")
-                .arg(&config)
+                .arg(config)
                 .stdout(Stdio::piped())
                 .stderr(Stdio::null())
                 .spawn()
@@ -90,16 +105,7 @@ impl Cell {
             .strip_prefix("kerf link on tcp://")
             .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
             .to_string();
-        let robot = spawn(Command::new(binary("kerf-sim")).args(ports.robot_args(300)));
-        let client = Cell::connect(&address);
-        Cell {
-            dir,
-            address,
-            client,
-            cart,
-            robot,
-            appliance,
-        }
+        (appliance, address)
     }
 
     /// A new host connection to the appliance at `address`, handshake done.
@@ -120,7 +126,7 @@ impl Cell {
         writeln!(stdin_of(&mut self.cart), "{name}").unwrap_or_else(|e| panic!("{e}"));
     }
 
-    /// Names a fault to the robot controller (`silent`, `safety-stop`, `drives-off`).
+    /// Names a fault to the robot controller (see `kerf-sim robot --until-stdin-closes`).
     pub fn robot_fault(&mut self, name: &str) {
         writeln!(stdin_of(&mut self.robot), "{name}").unwrap_or_else(|e| panic!("{e}"));
     }
@@ -179,15 +185,14 @@ impl Cell {
         }
     }
 
-    /// Resets until idle, loads a 5 mm circle at the fixture, arms and starts it, and waits until
-    /// the cutter is cutting; the plan's id.
-    pub fn start_cutting(&mut self) -> u32 {
+    /// Resets until idle, loads a 5 mm circle at the fixture as plan 1 and arms it once the
+    /// controller's FRI application commands (the appliance then is `Armed`).
+    pub fn arm(&mut self) {
         let t0 = Instant::now();
         self.load_circle();
-        // Arm once the controller's FRI application commands.
         loop {
             match self.client.request("arm", &HostMessage::Arm { plan_id: 1 }) {
-                Ok(()) => break,
+                Ok(()) => return,
                 Err(LinkError::Refused {
                     code: ErrorCode::RobotNotCommanding,
                     ..
@@ -197,6 +202,12 @@ impl Cell {
                 Err(e) => self.fail(e),
             }
         }
+    }
+
+    /// Arms the 5 mm circle (see [`Cell::arm`]), starts it, and waits until the cutter is
+    /// cutting; the plan's id.
+    pub fn start_cutting(&mut self) -> u32 {
+        self.arm();
         if let Err(e) = self
             .client
             .request("start", &HostMessage::Start { plan_id: 1 })
@@ -233,9 +244,23 @@ impl Cell {
         self.client = Cell::connect(&self.address);
     }
 
-    /// Kills the appliance process (a power loss).
+    /// Kills the appliance process (SIGKILL: a power loss).
     pub fn kill_appliance(&mut self) {
         self.appliance.0.kill().ok();
         self.appliance.0.wait().ok();
+    }
+
+    /// Starts the appliance again on the same configuration, event log and counter, and connects
+    /// the host to it.
+    pub fn restart_appliance(&mut self) {
+        let (appliance, address) = Cell::spawn_appliance(&self.dir.path().join("appliance.toml"));
+        self.appliance = appliance;
+        self.address = address;
+        self.client = Cell::connect(&self.address);
+    }
+
+    /// The appliance's process id (for its memory and open files in `/proc`).
+    pub fn appliance_pid(&self) -> u32 {
+        self.appliance.0.id()
     }
 }

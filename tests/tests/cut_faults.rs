@@ -1,128 +1,401 @@
-//! Faults during a real cut, through the processes: `kerf-appliance run` cutting a plan through
-//! `kerf-sim robot` (FRI over UDP) and `kerf-sim cart` (Modbus TCP), commanded by the host's link
-//! client over TCP. Each fault is injected while the state is `Cutting`; each test asserts the
-//! documented safe state (README, "signal lost"), the spindle command off where the fault
-//! latches, and the event log's record. The tests take turns: each runs four processes in real
-//! time on a 2-core machine.
+//! Every fault of the safety model during a real cut, through the processes: `kerf-appliance run`
+//! cutting a plan through `kerf-sim robot` (FRI over UDP, 10 ms cycle) and `kerf-sim cart` (Modbus
+//! TCP), commanded by the host's link client over TCP. Each row injects one fault into a
+//! simulator (or kills the appliance) in the state it names and measures the reaction: the state
+//! reached, the latched fault, the time from the injection to the core's event (its line in the
+//! event log, by the wall clock both sides share), the time until the host saw it, the spindle's
+//! command and whether the robot still moved. The test prints the table the README shows and
+//! fails on any row whose outcome differs from the documented one. A row that went wrong in a
+//! cell whose appliance logged a stall of its own FRI loop (this shared virtual machine
+//! sometimes deschedules it for tens of milliseconds, which the robot controller rightly counts
+//! as missed replies) runs again, and the stall is printed.
 
-use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use kerf_protocol::link::codes::FaultCode;
-use kerf_protocol::link::message::{ApplianceState, HostMessage};
+use kerf_protocol::link::message::{ApplianceState, HostMessage, Status};
 use kerf_tests::cell::Cell;
 
-/// One cell at a time.
-static TURN: Mutex<()> = Mutex::new(());
-
-/// Starts a cut, lets `inject` break something, and waits for `state`; the time it took.
-fn fault_during_the_cut(
-    inject: impl FnOnce(&mut Cell),
-    state: ApplianceState,
-    fault: Option<FaultCode>,
-) -> (Cell, Duration) {
-    let _turn = TURN.lock().unwrap_or_else(|e| e.into_inner());
-    let mut cell = Cell::start();
-    cell.start_cutting();
-    let t0 = Instant::now();
-    inject(&mut cell);
-    let s = cell.wait_for(Duration::from_secs(10), |s| s.state == state);
-    let reaction = t0.elapsed();
-    assert_eq!(s.active_fault, fault, "{s:?}");
-    if fault.is_some() {
-        assert_eq!(s.spindle.commanded_rpm, 0, "spindle still commanded: {s:?}");
-    }
-    println!("{state:?} {fault:?}: seen by the host {reaction:?} after the injection");
-    (cell, reaction)
+/// What the safety model documents for a fault (README, "signal lost").
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Outcome {
+    /// The fault latches in this state, spindle commanded off, motion stopped.
+    Latches(ApplianceState, FaultCode),
+    /// The cut holds: retracted, spindle stopped, nothing latched; a resume finishes it.
+    HoldsThenResumes,
+    /// Nothing to react to: the cut completes.
+    Completes,
 }
 
-/// The event log records `what` (its writer thread may be a moment behind the state).
-fn logged(cell: &Cell, what: &str) {
+/// Where the fault is injected.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum During {
+    /// While the cutter is cutting.
+    Cutting,
+    /// Armed, just before the start (the spindle then spins up against it).
+    Armed,
+}
+
+/// One row of the table.
+struct Row {
+    fault: &'static str,
+    during: During,
+    inject: fn(&mut Cell),
+    expect: Outcome,
+}
+
+fn rows() -> Vec<Row> {
+    let latches = Outcome::Latches;
+    let (fault, estop) = (ApplianceState::Fault, ApplianceState::EStop);
+    vec![
+        Row {
+            fault: "e-stop chain opens",
+            during: During::Cutting,
+            inject: |c| c.cart_fault("estop"),
+            expect: latches(estop, FaultCode::EStop),
+        },
+        Row {
+            fault: "guard opens",
+            during: During::Cutting,
+            inject: |c| c.cart_fault("guard"),
+            expect: latches(fault, FaultCode::GuardOpen),
+        },
+        Row {
+            fault: "fixture clamp released",
+            during: During::Cutting,
+            inject: |c| c.cart_fault("clamp"),
+            expect: latches(fault, FaultCode::ClampReleased),
+        },
+        Row {
+            fault: "tool missing",
+            during: During::Cutting,
+            inject: |c| c.cart_fault("tool"),
+            expect: latches(fault, FaultCode::ToolMissing),
+        },
+        Row {
+            fault: "spindle stalls (half speed)",
+            during: During::Cutting,
+            inject: |c| c.cart_fault("stall"),
+            expect: latches(fault, FaultCode::SpindleStall),
+        },
+        Row {
+            fault: "spindle drive faults",
+            during: During::Cutting,
+            inject: |c| c.cart_fault("drive-fault"),
+            expect: latches(fault, FaultCode::SpindleDriveFault),
+        },
+        Row {
+            fault: "spindle cannot reach speed",
+            during: During::Armed,
+            inject: |c| c.cart_fault("stall"),
+            expect: latches(fault, FaultCode::SpindleNotAtSpeed),
+        },
+        Row {
+            fault: "cart I/O coupler silent",
+            during: During::Cutting,
+            inject: |c| c.cart_fault("silent"),
+            expect: latches(fault, FaultCode::IoLinkLost),
+        },
+        Row {
+            fault: "robot packets lost, 1 % each way",
+            during: During::Cutting,
+            inject: |c| c.robot_fault("loss 0.01"),
+            expect: Outcome::Completes,
+        },
+        Row {
+            fault: "robot packets lost, 10 % each way",
+            during: During::Cutting,
+            inject: |c| c.robot_fault("loss 0.1"),
+            expect: latches(fault, FaultCode::RobotLinkLost),
+        },
+        Row {
+            fault: "robot packets lost, 50 % each way",
+            during: During::Cutting,
+            inject: |c| c.robot_fault("loss 0.5"),
+            expect: latches(fault, FaultCode::RobotLinkLost),
+        },
+        Row {
+            fault: "robot replies 15 ms late (cycle 10 ms)",
+            during: During::Cutting,
+            inject: |c| c.robot_fault("latency 15"),
+            expect: latches(fault, FaultCode::RobotLinkLost),
+        },
+        Row {
+            fault: "robot controller silent",
+            during: During::Cutting,
+            inject: |c| c.robot_fault("silent"),
+            expect: latches(fault, FaultCode::RobotLinkLost),
+        },
+        Row {
+            fault: "robot safety stop",
+            during: During::Cutting,
+            inject: |c| c.robot_fault("safety-stop"),
+            expect: latches(fault, FaultCode::RobotSafetyStop),
+        },
+        Row {
+            fault: "robot drives off",
+            during: During::Cutting,
+            inject: |c| c.robot_fault("drives-off"),
+            expect: latches(fault, FaultCode::RobotSafetyStop),
+        },
+        Row {
+            fault: "host link closed for 1.5 s",
+            during: During::Cutting,
+            inject: |c| c.reconnect_after(Duration::from_millis(1_500)),
+            expect: Outcome::HoldsThenResumes,
+        },
+        Row {
+            fault: "appliance killed (kill -9) and restarted",
+            during: During::Cutting,
+            inject: |c| {
+                c.kill_appliance();
+                c.restart_appliance();
+            },
+            expect: latches(fault, FaultCode::PowerOn),
+        },
+    ]
+}
+
+/// What a row measured.
+struct Measured {
+    state: ApplianceState,
+    fault: Option<FaultCode>,
+    /// Injection to the core's first event after it, from the event log's wall clock.
+    to_event: Option<Duration>,
+    /// Injection to the host seeing the final state.
+    seen_by_host: Duration,
+    spindle_commanded_rpm: u32,
+    /// How far the tool moved in the 0.5 s after the reaction, mm.
+    moved_after_mm: f64,
+    /// What went wrong, empty when the outcome is the documented one.
+    wrong: Vec<String>,
+    /// The appliance logged that its FRI loop itself stalled (`answered ... after the
+    /// monitoring message`): the machine, not the fault, decided the row.
+    stalled: Option<String>,
+}
+
+fn unix_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+/// The wall-clock time of the first core event at or after `since_unix_ms` whose text contains
+/// `what`.
+fn logged_at(cell: &Cell, what: &str, since_unix_ms: u64) -> Option<u64> {
+    cell.events().iter().find_map(|line| {
+        let v: serde_json::Value = serde_json::from_str(line).ok()?;
+        let at = v["unix_ms"].as_u64()?;
+        let text = v["event"].as_str()?;
+        (v["source"] == "core" && at >= since_unix_ms && text.contains(what)).then_some(at)
+    })
+}
+
+/// Waits up to 3 s for the event log to record `what` since `since_unix_ms`.
+fn wait_logged(cell: &Cell, what: &str, since_unix_ms: u64) -> Option<u64> {
     let t0 = Instant::now();
     loop {
-        let events = cell.events();
-        if events.iter().any(|l| l.contains(what)) {
-            return;
+        if let Some(at) = logged_at(cell, what, since_unix_ms) {
+            return Some(at);
         }
-        assert!(
-            t0.elapsed() < Duration::from_secs(3),
-            "no {what} in the event log: {events:#?}"
-        );
+        if t0.elapsed() > Duration::from_secs(3) {
+            return None;
+        }
         std::thread::sleep(Duration::from_millis(50));
     }
 }
 
-#[test]
-fn an_estop_mid_cut_latches_estop_with_the_spindle_off() {
-    let (cell, _) = fault_during_the_cut(
-        |c| c.cart_fault("estop"),
-        ApplianceState::EStop,
-        Some(FaultCode::EStop),
-    );
-    logged(&cell, "FaultRaised(EStop)");
-    logged(&cell, "from: Cutting, to: EStop");
+fn tcp_mm(s: &Status) -> [f64; 3] {
+    s.tcp.position_mm.map(f64::from)
 }
 
-#[test]
-fn the_guard_opened_mid_cut_latches_guard_open() {
-    let (cell, _) = fault_during_the_cut(
-        |c| c.cart_fault("guard"),
-        ApplianceState::Fault,
-        Some(FaultCode::GuardOpen),
-    );
-    logged(&cell, "FaultRaised(GuardOpen)");
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a.iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
 }
 
-#[test]
-fn a_spindle_stall_mid_cut_latches_spindle_stall() {
-    let (cell, _) = fault_during_the_cut(
-        |c| c.cart_fault("stall"),
-        ApplianceState::Fault,
-        Some(FaultCode::SpindleStall),
-    );
-    logged(&cell, "FaultRaised(SpindleStall)");
+/// Runs one row on a fresh cell.
+fn run(row: &Row) -> Measured {
+    let mut cell = Cell::start();
+    match row.during {
+        During::Cutting => {
+            cell.start_cutting();
+        }
+        During::Armed => cell.arm(),
+    }
+    let boots_before = cell.events().iter().filter(|l| l.contains("Boot")).count();
+    let lines_before = cell.events();
+    let injected_unix_ms = unix_ms();
+    let t0 = Instant::now();
+    (row.inject)(&mut cell);
+    if row.during == During::Armed {
+        cell.client
+            .request("start", &HostMessage::Start { plan_id: 1 })
+            .unwrap_or_else(|e| cell.fail(e));
+    }
+    let mut wrong = Vec::new();
+    let (s, what) = match row.expect {
+        Outcome::Latches(state, code) => (
+            cell.wait_for(Duration::from_secs(15), |s| {
+                s.active_fault.is_some() || s.state == ApplianceState::Done
+            }),
+            if state == ApplianceState::EStop {
+                format!("to: {state:?}")
+            } else {
+                format!("FaultRaised({code:?})")
+            },
+        ),
+        Outcome::HoldsThenResumes => (
+            cell.wait_for(Duration::from_secs(15), |s| {
+                s.state == ApplianceState::Held || s.active_fault.is_some()
+            }),
+            "to: Held".to_string(),
+        ),
+        Outcome::Completes => (
+            cell.wait_for(Duration::from_secs(90), |s| {
+                s.state == ApplianceState::Done || s.active_fault.is_some()
+            }),
+            "CutComplete".to_string(),
+        ),
+    };
+    let seen_by_host = t0.elapsed();
+    // After a restart the boot itself latches PowerOn; its event follows the new Boot line.
+    let to_event = wait_logged(&cell, &what, injected_unix_ms)
+        .map(|at| Duration::from_millis(at.saturating_sub(injected_unix_ms)));
+    if to_event.is_none() {
+        wrong.push(format!("no {what} in the event log"));
+    }
+    let before = tcp_mm(&s);
+    std::thread::sleep(Duration::from_millis(500));
+    let later = cell.wait_for(Duration::from_secs(1), |_| true);
+    let moved_after_mm = distance(before, tcp_mm(&later));
+    let (state, fault) = (s.state, s.active_fault);
+    match row.expect {
+        Outcome::Latches(expected_state, code) => {
+            if (state, fault) != (expected_state, Some(code)) {
+                wrong.push(format!(
+                    "expected {expected_state:?}({code:?}), got {state:?}({fault:?})"
+                ));
+            }
+            if s.spindle.commanded_rpm != 0 {
+                wrong.push("the spindle is still commanded".into());
+            }
+            if moved_after_mm > 0.01 {
+                wrong.push(format!("the tool moved {moved_after_mm:.3} mm after"));
+            }
+        }
+        Outcome::HoldsThenResumes => {
+            if (state, fault) != (ApplianceState::Held, None) {
+                wrong.push(format!("expected Held, got {state:?}({fault:?})"));
+            }
+            let stopped = cell.wait_for(Duration::from_secs(10), |s| {
+                s.spindle.actual_rpm == 0 || s.active_fault.is_some()
+            });
+            if stopped.active_fault.is_some() {
+                wrong.push(format!("latched while held: {stopped:?}"));
+            }
+            cell.client
+                .request("resume", &HostMessage::Resume)
+                .unwrap_or_else(|e| cell.fail(e));
+            let end = cell.wait_for(Duration::from_secs(90), |s| {
+                s.state == ApplianceState::Done || s.active_fault.is_some()
+            });
+            if end.state != ApplianceState::Done {
+                wrong.push(format!("resumed, it ended {end:?}"));
+            }
+        }
+        Outcome::Completes => {
+            if (state, fault) != (ApplianceState::Done, None) {
+                wrong.push(format!("expected Done, got {state:?}({fault:?})"));
+            }
+        }
+    }
+    if row.fault.contains("kill -9") {
+        // The log survives whole: every line before the kill, then a second boot.
+        let after = cell.events();
+        if !after.starts_with(&lines_before) {
+            wrong.push("the event log lost lines across the kill".into());
+        }
+        let boots = after.iter().filter(|l| l.contains("Boot")).count();
+        if boots != boots_before + 1 {
+            wrong.push(format!("{boots} boots logged, {boots_before} before"));
+        }
+    }
+    let stalled = cell
+        .events()
+        .into_iter()
+        .find(|l| l.contains("\"source\": \"fri\"") && l.contains("answered"));
+    if !wrong.is_empty() {
+        let events = cell.events();
+        wrong.push(format!(
+            "event log tail:\n{}",
+            events[events.len().saturating_sub(12)..].join("\n")
+        ));
+    }
+    Measured {
+        state,
+        fault,
+        to_event,
+        seen_by_host,
+        spindle_commanded_rpm: s.spindle.commanded_rpm,
+        moved_after_mm,
+        wrong,
+        stalled,
+    }
 }
 
-#[test]
-fn the_robot_going_silent_mid_cut_latches_robot_link_lost() {
-    let (cell, _) = fault_during_the_cut(
-        |c| c.robot_fault("silent"),
-        ApplianceState::Fault,
-        Some(FaultCode::RobotLinkLost),
-    );
-    logged(&cell, "FaultRaised(RobotLinkLost)");
-}
+/// Attempts per row: a row whose cell stalled (see [`Measured::stalled`]) and went wrong runs
+/// again, and the stall is printed.
+const ATTEMPTS: usize = 3;
 
+/// Requirement `SAF-FAULT-1`: every fault of the safety model, injected through the simulators
+/// into a running cell, ends in its documented state with the spindle commanded off and the
+/// robot still, and the event log records it.
 #[test]
-fn the_host_link_lost_mid_cut_holds_retracted_and_resumes_to_the_end() {
-    let (mut cell, _) = fault_during_the_cut(
-        |c| c.reconnect_after(Duration::from_millis(1_500)),
-        ApplianceState::Held,
-        None,
+fn saf_fault_1_every_fault_during_a_cut_reaches_its_documented_state() {
+    let only = std::env::var("KERF_FAULT_ROWS").ok();
+    let mut failures = Vec::new();
+    println!(
+        "| fault | injected | state reached | to the core's event | seen by the host | spindle commanded | tool moved after |"
     );
-    logged(&cell, "from: Cutting, to: Holding");
-    logged(&cell, "from: Holding, to: Held");
-    // Held: the spindle stopped, nothing latched; the operator resumes and the cut completes.
-    let s = cell.wait_for(Duration::from_secs(10), |s| {
-        s.spindle.actual_rpm == 0 || s.active_fault.is_some()
-    });
-    assert_eq!(
-        (s.state, s.active_fault, s.spindle.commanded_rpm),
-        (ApplianceState::Held, None, 0),
-        "{s:?}\n{:#?}",
-        cell.events()
-    );
-    cell.client
-        .request("resume", &HostMessage::Resume)
-        .unwrap_or_else(|e| panic!("{e}"));
-    let end = cell.wait_for(Duration::from_secs(90), |s| {
-        s.state == ApplianceState::Done || s.active_fault.is_some()
-    });
-    assert_eq!(
-        end.state,
-        ApplianceState::Done,
-        "{end:?}\n{:#?}",
-        cell.events()
-    );
-    logged(&cell, "to: Done");
+    println!("|---|---|---|---|---|---|---|");
+    for row in rows() {
+        if only.as_deref().is_some_and(|o| !row.fault.contains(o)) {
+            continue;
+        }
+        let mut m = run(&row);
+        for _ in 1..ATTEMPTS {
+            match &m.stalled {
+                Some(stall) if !m.wrong.is_empty() => {
+                    println!(
+                        "({}: the appliance's FRI loop stalled, run again: {stall})",
+                        row.fault
+                    );
+                    m = run(&row);
+                }
+                _ => break,
+            }
+        }
+        let state = match m.fault {
+            Some(f) => format!("`{:?}({f:?})`", m.state),
+            None => format!("`{:?}`", m.state),
+        };
+        println!(
+            "| {} | {:?} | {state} | {} | {} ms | {} rpm | {:.3} mm |",
+            row.fault,
+            row.during,
+            m.to_event
+                .map_or("-".to_string(), |d| format!("{} ms", d.as_millis())),
+            m.seen_by_host.as_millis(),
+            m.spindle_commanded_rpm,
+            m.moved_after_mm,
+        );
+        if !m.wrong.is_empty() {
+            failures.push(format!("{}: {}", row.fault, m.wrong.join("; ")));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n\n"));
 }

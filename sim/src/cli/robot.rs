@@ -63,8 +63,40 @@ pub fn write_log(path: &Path, log: &[LogRow]) -> std::io::Result<()> {
     out.flush()
 }
 
+/// What a line on standard input may name: a fault from then on.
+pub const STDIN_FAULTS: &str =
+    "silent, safety-stop, drives-off, loss P (each way, 0 to 1), latency MS";
+
+/// Starts the fault `line` names (see [`STDIN_FAULTS`]) at `now_ms`.
+pub fn trigger(faults: &mut Faults, line: &str, now_ms: u64) -> Result<(), String> {
+    let mut words = line.split_whitespace();
+    let (name, value) = (words.next().unwrap_or(""), words.next());
+    let number = |what: &str| {
+        value
+            .and_then(|v| v.parse::<f64>().ok())
+            .filter(|v| v.is_finite() && *v >= 0.0)
+            .ok_or_else(|| format!("{name} takes {what}, not {value:?}"))
+    };
+    match name {
+        "silent" => faults.silent_after_ms = Some(now_ms),
+        "safety-stop" => faults.safety_stop_at_ms = Some((now_ms, SafetyState::SafetyStopLevel1)),
+        "drives-off" => faults.drives_off_at_ms = Some(now_ms),
+        "loss" => {
+            let p = number("a probability")?;
+            if p > 1.0 {
+                return Err(format!("loss {p}: a probability is at most 1"));
+            }
+            faults.loss_to_client = p;
+            faults.loss_from_client = p;
+        }
+        "latency" => faults.latency_ms = number("milliseconds")? as u64,
+        other => return Err(format!("unknown fault {other:?}; {STDIN_FAULTS}")),
+    }
+    Ok(())
+}
+
 /// Serves until `duration` passes (or, with `until_stdin_closes`, standard input closes, each
-/// line read before starting the fault it names: `silent`, `safety-stop`, `drives-off`), at
+/// line read before starting the fault it names, see [`STDIN_FAULTS`]), at
 /// SCHED_FIFO `realtime_priority` if given and granted; returns the log.
 #[allow(clippy::too_many_arguments)]
 pub fn run(
@@ -86,17 +118,10 @@ pub fn run(
         std::thread::spawn(move || {
             for line in std::io::stdin().lock().lines().map_while(Result::ok) {
                 let now = start.elapsed().as_millis() as u64;
-                if let Ok(mut f) = faults.lock() {
-                    match line.trim() {
-                        "silent" => f.silent_after_ms = Some(now),
-                        "safety-stop" => {
-                            f.safety_stop_at_ms = Some((now, SafetyState::SafetyStopLevel1))
-                        }
-                        "drives-off" => f.drives_off_at_ms = Some(now),
-                        other => eprintln!(
-                            "kerf-sim robot: unknown fault {other:?}; silent, safety-stop or drives-off"
-                        ),
-                    }
+                if let Ok(mut f) = faults.lock()
+                    && let Err(e) = trigger(&mut f, &line, now)
+                {
+                    eprintln!("kerf-sim robot: {e}");
                 }
             }
             stop.store(true, Ordering::Relaxed);
@@ -139,5 +164,26 @@ fn run_at_fifo_priority(priority: u8) {
         });
     if let Err(e) = granted {
         eprintln!("kerf-sim robot: {e}; running without real-time guarantees");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stdin_faults_set_loss_each_way_and_latency_and_refuse_what_they_cannot_read() {
+        let mut f = Faults::default();
+        trigger(&mut f, "loss 0.1", 5).unwrap_or_else(|e| panic!("{e}"));
+        trigger(&mut f, " latency 15 ", 6).unwrap_or_else(|e| panic!("{e}"));
+        trigger(&mut f, "silent", 7).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            (f.loss_to_client, f.loss_from_client, f.latency_ms),
+            (0.1, 0.1, 15)
+        );
+        assert_eq!(f.silent_after_ms, Some(7));
+        for bad in ["loss", "loss 1.5", "loss -0.1", "latency x", "lost 0.1"] {
+            assert!(trigger(&mut f, bad, 8).is_err(), "{bad:?} was taken");
+        }
     }
 }
