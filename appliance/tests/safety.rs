@@ -163,7 +163,7 @@ fn saf_robot_2_robot_connection_quality_below_good_stops_and_latches() {
         |r| r.inputs.robot.as_mut().unwrap().quality_good = false,
         |r| r.inputs.robot.as_mut().unwrap().quality_good = true,
         S::Fault,
-        FaultCode::RobotLinkLost,
+        FaultCode::RobotQualityLow,
     );
 }
 

@@ -14,6 +14,7 @@ pub use kerf_host::loopback_cell::Running;
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::message::{ApplianceState, HostMessage, Identity, Status};
+use kerf_protocol::link::toolpath::QuantizedPoint;
 
 use crate::binary;
 
@@ -150,9 +151,9 @@ impl Cell {
         }
     }
 
-    /// Resets until idle and loads a 5 mm circle at the fixture as plan 1 (the appliance then is
-    /// `Loaded`).
-    pub fn load_circle(&mut self) {
+    /// Resets until idle (or done with a plan before) and loads `points` as plan `plan_id` (the
+    /// appliance then is `Loaded`).
+    pub fn load(&mut self, plan_id: u32, points: &[QuantizedPoint]) {
         let t0 = Instant::now();
         loop {
             self.client
@@ -163,7 +164,7 @@ impl Cell {
                 Err(e) => panic!("{e}"),
             }
             let s = self.client.status().unwrap_or_else(|e| panic!("{e}"));
-            if s.state == ApplianceState::Idle {
+            if matches!(s.state, ApplianceState::Idle | ApplianceState::Done) {
                 break;
             }
             if t0.elapsed() >= Duration::from_secs(20) {
@@ -171,27 +172,31 @@ impl Cell {
             }
             std::thread::sleep(Duration::from_millis(100));
         }
-        let points = kerf_sim::plans::circle(5.0, 0.0, None);
         let parameters = kerf_sim::plans::parameters(4.0);
-        let verdict = match self
-            .client
-            .send_plan(1, &parameters, &points, false, &mut |_, _| {})
-        {
-            Ok(v) => v,
-            Err(e) => self.fail(e),
-        };
+        let verdict =
+            match self
+                .client
+                .send_plan(plan_id, &parameters, points, false, &mut |_, _| {})
+            {
+                Ok(v) => v,
+                Err(e) => self.fail(e),
+            };
         if verdict.rejection.is_some() {
             self.fail(format!("{verdict:?}"));
         }
     }
 
-    /// Resets until idle, loads a 5 mm circle at the fixture as plan 1 and arms it once the
-    /// controller's FRI application commands (the appliance then is `Armed`).
-    pub fn arm(&mut self) {
+    /// Resets until idle and loads a 5 mm circle at the fixture as plan 1.
+    pub fn load_circle(&mut self) {
+        self.load(1, &kerf_sim::plans::circle(5.0, 0.0, None));
+    }
+
+    /// Arms the loaded plan `plan_id` once the controller's FRI application commands (the
+    /// appliance then is `Armed`).
+    pub fn arm_loaded(&mut self, plan_id: u32) {
         let t0 = Instant::now();
-        self.load_circle();
         loop {
-            match self.client.request("arm", &HostMessage::Arm { plan_id: 1 }) {
+            match self.client.request("arm", &HostMessage::Arm { plan_id }) {
                 Ok(()) => return,
                 Err(LinkError::Refused {
                     code: ErrorCode::RobotNotCommanding,
@@ -202,6 +207,12 @@ impl Cell {
                 Err(e) => self.fail(e),
             }
         }
+    }
+
+    /// Loads the 5 mm circle as plan 1 and arms it.
+    pub fn arm(&mut self) {
+        self.load_circle();
+        self.arm_loaded(1);
     }
 
     /// Arms the 5 mm circle (see [`Cell::arm`]), starts it, and waits until the cutter is

@@ -226,6 +226,57 @@ fn the_appliance_serves_the_link_on_a_serial_port() {
             }
         }
     };
+    // Configured with a serial link only, it listens on no TCP port at all.
+    let listening = tcp_listeners(appliance.0.id());
     drop(appliance);
     assert!(matches!(reply, ApplianceMessage::Welcome(_)), "{reply:?}");
+    assert!(listening.is_empty(), "listening on {listening:?}");
+}
+
+/// The TCP sockets process `pid` listens on, as `address:port` (from `/proc/<pid>/fd` and
+/// `/proc/net/tcp{,6}`: the socket inodes the process holds, in the LISTEN state).
+fn tcp_listeners(pid: u32) -> Vec<String> {
+    let inodes: Vec<String> = std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .unwrap()
+        .filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+        .filter_map(|target| {
+            let t = target.to_string_lossy().into_owned();
+            Some(t.strip_prefix("socket:[")?.strip_suffix(']')?.to_string())
+        })
+        .collect();
+    let hex_ipv4 = |hex: &str| {
+        let n = u32::from_str_radix(hex, 16).unwrap_or(0);
+        std::net::Ipv4Addr::from(n.swap_bytes()).to_string()
+    };
+    let mut out = Vec::new();
+    for table in ["tcp", "tcp6"] {
+        let text = std::fs::read_to_string(format!("/proc/{pid}/net/{table}")).unwrap_or_default();
+        for row in text.lines().skip(1) {
+            let f: Vec<&str> = row.split_whitespace().collect();
+            // sl local_address rem_address st tx:rx tr:when retrnsmt uid timeout inode
+            if f.len() > 9 && f[3] == "0A" && inodes.iter().any(|i| i == f[9]) {
+                let (addr, port) = f[1].split_once(':').unwrap_or((f[1], "0"));
+                let port = u16::from_str_radix(port, 16).unwrap_or(0);
+                let addr = if table == "tcp" {
+                    hex_ipv4(addr)
+                } else {
+                    format!("[{addr}]")
+                };
+                out.push(format!("{addr}:{port}"));
+            }
+        }
+    }
+    out
+}
+
+/// Requirement `SAF-BIND-1`: the kerf link's TCP server listens only on the address its
+/// configuration names (loopback here), and the process listens on nothing else.
+#[test]
+fn saf_bind_1_the_appliance_listens_only_where_its_configuration_says() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = configure(dir.path(), 0o600);
+    let (appliance, address) = start(&config);
+    let listening = tcp_listeners(appliance.0.id());
+    assert_eq!(listening, vec![address.clone()], "configured 127.0.0.1:0");
+    assert!(address.starts_with("127.0.0.1:"), "{address}");
 }

@@ -6,9 +6,9 @@
 //! event log, by the wall clock both sides share), the time until the host saw it, the spindle's
 //! command and whether the robot still moved. The test prints the table the README shows and
 //! fails on any row whose outcome differs from the documented one. A row that went wrong in a
-//! cell whose appliance logged a stall of its own FRI loop (this shared virtual machine
-//! sometimes deschedules it for tens of milliseconds, which the robot controller rightly counts
-//! as missed replies) runs again, and the stall is printed.
+//! cell whose appliance logged a stall of its FRI loop or of the controller's messages (this
+//! shared virtual machine sometimes runs neither real-time process for 60 to 70 ms, which the
+//! controller rightly counts as missed replies) runs again, and the stall is printed.
 
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -106,19 +106,19 @@ fn rows() -> Vec<Row> {
             fault: "robot packets lost, 10 % each way",
             during: During::Cutting,
             inject: |c| c.robot_fault("loss 0.1"),
-            expect: latches(fault, FaultCode::RobotLinkLost),
+            expect: latches(fault, FaultCode::RobotQualityLow),
         },
         Row {
             fault: "robot packets lost, 50 % each way",
             during: During::Cutting,
             inject: |c| c.robot_fault("loss 0.5"),
-            expect: latches(fault, FaultCode::RobotLinkLost),
+            expect: latches(fault, FaultCode::RobotQualityLow),
         },
         Row {
             fault: "robot replies 15 ms late (cycle 10 ms)",
             during: During::Cutting,
             inject: |c| c.robot_fault("latency 15"),
-            expect: latches(fault, FaultCode::RobotLinkLost),
+            expect: latches(fault, FaultCode::RobotQualityLow),
         },
         Row {
             fault: "robot controller silent",
@@ -169,8 +169,9 @@ struct Measured {
     moved_after_mm: f64,
     /// What went wrong, empty when the outcome is the documented one.
     wrong: Vec<String>,
-    /// The appliance logged that its FRI loop itself stalled (`answered ... after the
-    /// monitoring message`): the machine, not the fault, decided the row.
+    /// The appliance logged that its FRI loop stalled (`answered ... after the monitoring
+    /// message`) or that the controller did (`no monitoring message for ...`): the machine, not
+    /// the fault, decided the row.
     stalled: Option<String>,
 }
 
@@ -297,14 +298,16 @@ fn run(row: &Row) -> Measured {
             if stopped.active_fault.is_some() {
                 wrong.push(format!("latched while held: {stopped:?}"));
             }
-            cell.client
-                .request("resume", &HostMessage::Resume)
-                .unwrap_or_else(|e| cell.fail(e));
-            let end = cell.wait_for(Duration::from_secs(90), |s| {
-                s.state == ApplianceState::Done || s.active_fault.is_some()
-            });
-            if end.state != ApplianceState::Done {
-                wrong.push(format!("resumed, it ended {end:?}"));
+            match cell.client.request("resume", &HostMessage::Resume) {
+                Err(e) => wrong.push(format!("resume refused: {e}")),
+                Ok(()) => {
+                    let end = cell.wait_for(Duration::from_secs(90), |s| {
+                        s.state == ApplianceState::Done || s.active_fault.is_some()
+                    });
+                    if end.state != ApplianceState::Done {
+                        wrong.push(format!("resumed, it ended {end:?}"));
+                    }
+                }
             }
         }
         Outcome::Completes => {
@@ -324,10 +327,10 @@ fn run(row: &Row) -> Measured {
             wrong.push(format!("{boots} boots logged, {boots_before} before"));
         }
     }
-    let stalled = cell
-        .events()
-        .into_iter()
-        .find(|l| l.contains("\"source\": \"fri\"") && l.contains("answered"));
+    let stalled = cell.events().into_iter().find(|l| {
+        l.contains("\"source\": \"fri\"")
+            && (l.contains("answered") || l.contains("no monitoring message"))
+    });
     if !wrong.is_empty() {
         let events = cell.events();
         wrong.push(format!(

@@ -32,7 +32,7 @@ pub struct Policy {
 
 /// The interlock table, in priority order (the first lost signal decides the fault): a silent
 /// link comes before the signals it carries, whose state is then unknown.
-pub const POLICY: [Policy; 9] = [
+pub const POLICY: [Policy; 10] = [
     Policy {
         signal: Interlocks::IO_LINK,
         name: "cart I/O link",
@@ -65,13 +65,18 @@ pub const POLICY: [Policy; 9] = [
     },
     Policy {
         signal: Interlocks::ROBOT_LINK_OK,
-        name: "robot FRI link alive (quality GOOD or better)",
+        name: "robot FRI link alive (monitoring messages within the timeout)",
         reaction: Reaction::LatchStop(FaultCode::RobotLinkLost),
     },
     Policy {
         signal: Interlocks::ROBOT_SAFETY_OK,
         name: "robot safety state normal",
         reaction: Reaction::LatchStop(FaultCode::RobotSafetyStop),
+    },
+    Policy {
+        signal: Interlocks::ROBOT_QUALITY_OK,
+        name: "robot FRI connection quality GOOD or better",
+        reaction: Reaction::LatchStop(FaultCode::RobotQualityLow),
     },
     Policy {
         signal: Interlocks::HOST_HEARTBEAT,

@@ -340,8 +340,9 @@ impl Machine {
                 Interlocks::ROBOT_SAFETY_OK,
                 robot.is_some_and(|r| r.safety_ok),
             ),
+            (Interlocks::ROBOT_LINK_OK, robot.is_some()),
             (
-                Interlocks::ROBOT_LINK_OK,
+                Interlocks::ROBOT_QUALITY_OK,
                 robot.is_some_and(|r| r.quality_good),
             ),
             (

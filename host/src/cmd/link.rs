@@ -111,6 +111,7 @@ pub fn open_interlocks(bits: u16) -> String {
         (Interlocks::SPINDLE_DRIVE_OK, "spindle drive"),
         (Interlocks::ROBOT_SAFETY_OK, "robot safety"),
         (Interlocks::ROBOT_LINK_OK, "robot link"),
+        (Interlocks::ROBOT_QUALITY_OK, "robot link quality"),
         (Interlocks::HOST_HEARTBEAT, "host heartbeat"),
         (Interlocks::IO_LINK, "I/O link"),
     ];

@@ -282,14 +282,16 @@ impl Interlocks {
     pub const SPINDLE_DRIVE_OK: u16 = 1 << 4;
     /// Robot in normal operation, no safety stop.
     pub const ROBOT_SAFETY_OK: u16 = 1 << 5;
-    /// Robot FRI link alive with quality GOOD or better.
+    /// Robot FRI monitoring messages fresh (the last within the robot timeout).
     pub const ROBOT_LINK_OK: u16 = 1 << 6;
     /// Host heartbeat fresh.
     pub const HOST_HEARTBEAT: u16 = 1 << 7;
     /// Cart I/O link alive.
     pub const IO_LINK: u16 = 1 << 8;
+    /// Robot FRI connection quality, as the controller reports it, GOOD or better.
+    pub const ROBOT_QUALITY_OK: u16 = 1 << 9;
     /// All of the above.
-    pub const ALL: u16 = (1 << 9) - 1;
+    pub const ALL: u16 = (1 << 10) - 1;
 
     /// Whether every signal in `mask` is healthy.
     pub const fn healthy(self, mask: u16) -> bool {

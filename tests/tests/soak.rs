@@ -1,0 +1,177 @@
+//! The soak: consecutive plan -> send -> cut -> evaluate cycles through the processes, on one
+//! cell that stays up (`kerf-appliance run`, `kerf-sim robot`, `kerf-sim cart`, the host's link
+//! client over TCP). Each cycle plans a different toolpath (a circle about the fixture whose
+//! radius changes from cycle to cycle), sends it signed and chunked as a new plan id, arms,
+//! starts and cuts it to `Done`, and evaluates it: every point cut, and the plan's acceptance and
+//! completion in the event log. Per cycle it records the appliance's resident memory and open
+//! file descriptors (`/proc`), the time to send the plan, the median round trip of a status
+//! request and the time to cut. It asserts that memory and handles stay flat and the latencies
+//! do not grow, and prints the figures. `KERF_SOAK_CYCLES` sets the count (the README's figures:
+//! 100); the normal test run does 3.
+
+use std::time::{Duration, Instant};
+
+use kerf_protocol::link::message::{ApplianceState, HostMessage};
+use kerf_tests::cell::Cell;
+
+/// One cycle's figures.
+struct CycleFigures {
+    rss_kib: u64,
+    fds: usize,
+    send: Duration,
+    status_round_trip: Duration,
+    cut: Duration,
+}
+
+/// The appliance's resident memory, KiB.
+fn rss_kib(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or_else(|| panic!("no VmRSS for process {pid}"))
+}
+
+/// The appliance's open file descriptors.
+fn open_fds(pid: u32) -> usize {
+    std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .map(|d| d.count())
+        .unwrap_or_else(|e| panic!("/proc/{pid}/fd: {e}"))
+}
+
+fn median(mut values: Vec<Duration>) -> Duration {
+    values.sort();
+    values[values.len() / 2]
+}
+
+/// The median round trip of 20 status requests.
+fn status_round_trip(cell: &mut Cell) -> Duration {
+    median(
+        (0..20)
+            .map(|_| {
+                let t0 = Instant::now();
+                cell.client.status().unwrap_or_else(|e| cell.fail(e));
+                t0.elapsed()
+            })
+            .collect(),
+    )
+}
+
+/// Plans, sends, cuts and evaluates plan `plan_id`; its figures.
+fn cycle(cell: &mut Cell, plan_id: u32) -> CycleFigures {
+    // The plan: a different circle each cycle, 4 to 6 mm.
+    let radius = 4.0 + f64::from(plan_id % 5) * 0.5;
+    let points = kerf_sim::plans::circle(radius, 0.0, None);
+    let t0 = Instant::now();
+    cell.load(plan_id, &points);
+    let send = t0.elapsed();
+    cell.arm_loaded(plan_id);
+    let t1 = Instant::now();
+    cell.client
+        .request("start", &HostMessage::Start { plan_id })
+        .unwrap_or_else(|e| cell.fail(e));
+    let end = cell.wait_for(Duration::from_secs(120), |s| {
+        s.state == ApplianceState::Done || s.active_fault.is_some()
+    });
+    let cut = t1.elapsed();
+    // The evaluation: this plan done whole (the event log's `CutComplete` is checked at the end).
+    if end.state != ApplianceState::Done
+        || (end.progress.plan_id, end.progress.point_count) != (plan_id, points.len() as u32)
+    {
+        cell.fail(format!(
+            "plan {plan_id} ({} points) ended {end:?}",
+            points.len()
+        ));
+    }
+    let status_round_trip = status_round_trip(cell);
+    let pid = cell.appliance_pid();
+    CycleFigures {
+        rss_kib: rss_kib(pid),
+        fds: open_fds(pid),
+        send,
+        status_round_trip,
+        cut,
+    }
+}
+
+/// Every plan id the event log shows as accepted and as cut to the end.
+fn accounted_for(cell: &Cell, plan_id: u32) -> bool {
+    let events = cell.events();
+    let accepted = format!("PlanAccepted(PlanRef {{ plan_id: {plan_id},");
+    let complete = format!("CutComplete {{ plan_id: {plan_id} }}");
+    events.iter().any(|l| l.contains(&accepted)) && events.iter().any(|l| l.contains(&complete))
+}
+
+#[test]
+fn consecutive_cycles_keep_memory_handles_and_latency_flat_and_every_plan_on_record() {
+    let cycles: u32 = std::env::var("KERF_SOAK_CYCLES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3)
+        .max(2);
+    let mut cell = Cell::start();
+    let started = Instant::now();
+    let figures: Vec<CycleFigures> = (1..=cycles)
+        .map(|plan_id| {
+            let f = cycle(&mut cell, plan_id);
+            println!(
+                "cycle {plan_id}: RSS {} KiB, {} fds, send {} ms, status round trip {} µs, cut {:.1} s",
+                f.rss_kib,
+                f.fds,
+                f.send.as_millis(),
+                f.status_round_trip.as_micros(),
+                f.cut.as_secs_f64()
+            );
+            f
+        })
+        .collect();
+    let missing: Vec<u32> = (1..=cycles)
+        .filter(|&id| !accounted_for(&cell, id))
+        .collect();
+    assert!(
+        missing.is_empty(),
+        "plans missing from the event log: {missing:?}"
+    );
+    // Flat: after the first cycle (buffers reach their size) memory grows by at most 1 MiB in
+    // all, handles not at all, and the latencies of the last half stay within twice the first
+    // half's (and 20 ms: this machine's scheduling noise) of them.
+    let (first, last) = (&figures[0], &figures[figures.len() - 1]);
+    let growth = last.rss_kib.saturating_sub(first.rss_kib);
+    let half = figures.len() / 2;
+    let halves = |f: fn(&CycleFigures) -> Duration| {
+        (
+            median(figures[..half].iter().map(f).collect()),
+            median(figures[half..].iter().map(f).collect()),
+        )
+    };
+    let (send_early, send_late) = halves(|f| f.send);
+    let (rtt_early, rtt_late) = halves(|f| f.status_round_trip);
+    println!(
+        "soak: {cycles} cycles in {:.0} s; RSS {} -> {} KiB (+{growth}), fds {} -> {}; send median {} -> {} ms; status round trip median {} -> {} µs",
+        started.elapsed().as_secs_f64(),
+        first.rss_kib,
+        last.rss_kib,
+        first.fds,
+        last.fds,
+        send_early.as_millis(),
+        send_late.as_millis(),
+        rtt_early.as_micros(),
+        rtt_late.as_micros(),
+    );
+    assert!(growth <= 1024, "the appliance grew by {growth} KiB");
+    assert!(
+        figures.iter().all(|f| f.fds == first.fds),
+        "open files changed: {:?}",
+        figures.iter().map(|f| f.fds).collect::<Vec<_>>()
+    );
+    let slack = Duration::from_millis(20);
+    assert!(
+        send_late <= send_early * 2 + slack,
+        "sending slowed from {send_early:?} to {send_late:?}"
+    );
+    assert!(
+        rtt_late <= rtt_early * 2 + slack,
+        "the status round trip slowed from {rtt_early:?} to {rtt_late:?}"
+    );
+}
