@@ -43,9 +43,14 @@ fn stdin_of(child: &mut Running) -> &mut ChildStdin {
 }
 
 impl Cell {
-    /// Starts the cart, the appliance (10 ms FRI cycle, 100 ms robot timeout) and the robot, and
-    /// connects the host.
+    /// Starts the cart, the appliance (10 ms FRI cycle, 100 ms robot timeout) and the robot, the
+    /// simulators serving for 300 s, and connects the host.
     pub fn start() -> Cell {
+        Cell::start_for(300)
+    }
+
+    /// [`Cell::start`] with the simulators serving for `seconds`.
+    pub fn start_for(seconds: u32) -> Cell {
         let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
         let ports = CellPorts::free().unwrap_or_else(|e| panic!("no free port: {e}"));
         let key = dir.path().join("link.key");
@@ -69,11 +74,11 @@ impl Cell {
         };
         let cart = spawn(
             Command::new(binary("kerf-sim"))
-                .args(ports.cart_args(300))
+                .args(ports.cart_args(seconds))
                 .arg("--faults-from-stdin"),
         );
         let (appliance, address) = Cell::spawn_appliance(&config);
-        let robot = spawn(Command::new(binary("kerf-sim")).args(ports.robot_args(300)));
+        let robot = spawn(Command::new(binary("kerf-sim")).args(ports.robot_args(seconds)));
         let client = Cell::connect(&address);
         Cell {
             dir,
