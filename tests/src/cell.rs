@@ -253,6 +253,18 @@ impl Cell {
             .collect()
     }
 
+    /// The first stall of the machine the event log recorded after line `from`: the appliance's
+    /// FRI loop answering late (`answered ... after the monitoring message`) or the controller's
+    /// messages pausing (`no monitoring message for ...`). This virtual machine sometimes runs
+    /// neither real-time process for tens of milliseconds, which the controller rightly counts as
+    /// missed replies.
+    pub fn stall_since(&self, from: usize) -> Option<String> {
+        self.events().into_iter().skip(from).find(|l| {
+            l.contains("\"source\": \"fri\"")
+                && (l.contains("answered") || l.contains("no monitoring message"))
+        })
+    }
+
     /// Closes the host's link, waits `silent`, and connects again.
     pub fn reconnect_after(&mut self, silent: Duration) {
         self.client.close();

@@ -227,8 +227,8 @@ fn run(row: &Row) -> Measured {
         }
         During::Armed => cell.arm(),
     }
-    let boots_before = cell.events().iter().filter(|l| l.contains("Boot")).count();
     let lines_before = cell.events();
+    let boots_before = lines_before.iter().filter(|l| l.contains("Boot")).count();
     let injected_unix_ms = unix_ms();
     let t0 = Instant::now();
     (row.inject)(&mut cell);
@@ -327,10 +327,7 @@ fn run(row: &Row) -> Measured {
             wrong.push(format!("{boots} boots logged, {boots_before} before"));
         }
     }
-    let stalled = cell.events().into_iter().find(|l| {
-        l.contains("\"source\": \"fri\"")
-            && (l.contains("answered") || l.contains("no monitoring message"))
-    });
+    let stalled = cell.stall_since(0);
     if !wrong.is_empty() {
         let events = cell.events();
         wrong.push(format!(

@@ -7,7 +7,7 @@
 //! file descriptors (`/proc`), the time to send the plan, the median round trip of a status
 //! request and the time to cut. It asserts that memory and handles stay flat and the latencies
 //! do not grow, and prints the figures. A cycle that latched a fault while the event log shows
-//! a stall of the machine (see `cut_faults.rs`) is counted, on record as faulted, and the next
+//! a stall of the machine (`Cell::stall_since`) is counted, on record as faulted, and the next
 //! cycle resets; at most one in ten may (one in a short run). `KERF_SOAK_CYCLES` sets the count (the README's
 //! figures: 100); the normal test run does 3.
 
@@ -60,16 +60,6 @@ fn status_round_trip(cell: &mut Cell) -> Duration {
     )
 }
 
-/// A stall of the FRI loop or of the controller's messages that the event log recorded after
-/// line `from` (see `cut_faults.rs`: this virtual machine sometimes runs neither real-time
-/// process for tens of milliseconds).
-fn stall_since(cell: &Cell, from: usize) -> Option<String> {
-    cell.events().into_iter().skip(from).find(|l| {
-        l.contains("\"source\": \"fri\"")
-            && (l.contains("answered") || l.contains("no monitoring message"))
-    })
-}
-
 /// Plans, sends, cuts and evaluates plan `plan_id`; its figures, or `Err` with the stall when a
 /// logged stall latched a fault (any other end fails the test).
 fn cycle(cell: &mut Cell, plan_id: u32) -> Result<CycleFigures, String> {
@@ -93,7 +83,7 @@ fn cycle(cell: &mut Cell, plan_id: u32) -> Result<CycleFigures, String> {
     if end.state != ApplianceState::Done
         || (end.progress.plan_id, end.progress.point_count) != (plan_id, points.len() as u32)
     {
-        match (end.active_fault, stall_since(cell, log_from)) {
+        match (end.active_fault, cell.stall_since(log_from)) {
             (Some(fault), Some(stall)) => return Err(format!("{fault:?} after {stall}")),
             _ => cell.fail(format!(
                 "plan {plan_id} ({} points) ended {end:?}",
