@@ -1,6 +1,4 @@
-//! The event log on disk: append-only, one line per event, never truncated, surviving restarts;
-//! and the last accepted authentication counter, so that a replayed command stays refused after
-//! a restart.
+//! The event log on disk: append-only, one line per event, never truncated, surviving restarts.
 //!
 //! `events.log` holds one JSON object per line: `{"boot": B, "source": S, "number": N,
 //! "time_ms": T, "unix_ms": U, "event": "..."}`, where `boot` counts the process starts recorded
@@ -12,14 +10,6 @@
 //! wall clock, and `event` the entry as its source describes it. The file is opened for
 //! appending only and each line is flushed to the disk before the call returns.
 //!
-//! `auth_counter` ([`CounterFile`]) holds, as decimal text, a reservation: a counter at or above
-//! every counter the appliance has accepted. It is replaced atomically (written beside, synced,
-//! renamed) *before* a command whose counter exceeds it is handled, and then reserves
-//! [`COUNTER_RESERVE`] counters ahead, so the disk is written once per boot and once per that many
-//! signed commands, never for every command. After a restart every counter up to the
-//! reservation is refused: a command from before it cannot be replayed, and the host continues
-//! above the reservation, which the handshake tells it.
-//!
 //! The control loop never waits for the event log: [`LogWriter`] owns it on a thread of its own
 //! and takes events through a queue; a disk that fails is reported back to the loop, which stops.
 
@@ -28,7 +18,7 @@ extern crate std;
 use std::fmt::Debug;
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufRead, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::string::{String, ToString};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
@@ -69,62 +59,6 @@ impl Source {
 pub struct EventLog {
     file: File,
     boot: u64,
-}
-
-/// Counters reserved ahead of the one that made a reservation necessary.
-pub const COUNTER_RESERVE: u64 = 1024;
-
-/// The authentication counter's reservation on disk.
-#[derive(Debug)]
-pub struct CounterFile {
-    path: PathBuf,
-    saved: u64,
-}
-
-impl CounterFile {
-    /// Reads the reservation in `dir` (0 when there is none yet); refuses a file that is not a
-    /// counter rather than guess one.
-    pub fn open(dir: &Path) -> io::Result<CounterFile> {
-        std::fs::create_dir_all(dir)?;
-        let path = dir.join("auth_counter");
-        let saved = match std::fs::read_to_string(&path) {
-            Ok(text) => text.trim().parse().map_err(|_| {
-                io::Error::new(
-                    io::ErrorKind::InvalidData,
-                    format!(
-                        "{}: not a counter; the appliance will not guess one (restore it or reset the link key)",
-                        path.display()
-                    ),
-                )
-            })?,
-            Err(e) if e.kind() == io::ErrorKind::NotFound => 0,
-            Err(e) => return Err(e),
-        };
-        Ok(CounterFile { path, saved })
-    }
-
-    /// The reservation saved.
-    pub fn saved(&self) -> u64 {
-        self.saved
-    }
-
-    /// Makes sure `counter` is covered: when it exceeds the reservation, saves `counter` plus
-    /// [`COUNTER_RESERVE`] (atomically: beside, synced, renamed) before returning.
-    pub fn cover(&mut self, counter: u64) -> io::Result<()> {
-        if counter <= self.saved {
-            return Ok(());
-        }
-        let reserved = counter.saturating_add(COUNTER_RESERVE);
-        let beside = self.path.with_extension("new");
-        {
-            let mut f = File::create(&beside)?;
-            f.write_all(format!("{reserved}\n").as_bytes())?;
-            f.sync_all()?;
-        }
-        std::fs::rename(&beside, &self.path)?;
-        self.saved = reserved;
-        Ok(())
-    }
 }
 
 /// JSON string escaping for an event's text.
@@ -299,7 +233,6 @@ impl Drop for LogWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::string::ToString;
 
     #[test]
     fn the_log_survives_a_restart_and_keeps_every_line() {
@@ -328,31 +261,6 @@ mod tests {
         );
         assert!(lines[0].contains("\"source\": \"process\", \"number\": null"));
         assert!(lines[2].contains("\"boot\": 2") && lines[2].contains("Boot"));
-        std::fs::remove_dir_all(&dir).ok();
-    }
-
-    #[test]
-    fn the_counter_reservation_covers_every_counter_and_is_written_only_when_exceeded() {
-        let dir = std::env::temp_dir().join(format!("kerf-counter-{}", std::process::id()));
-        std::fs::remove_dir_all(&dir).ok();
-        {
-            let mut c = CounterFile::open(&dir).unwrap_or_else(|e| panic!("{e}"));
-            assert_eq!(c.saved(), 0);
-            c.cover(7).unwrap_or_else(|e| panic!("{e}"));
-            assert_eq!(c.saved(), 7 + COUNTER_RESERVE);
-            std::fs::remove_file(dir.join("auth_counter")).unwrap_or_else(|e| panic!("{e}"));
-            // Covered by the reservation: no write (the file stays gone).
-            c.cover(7 + COUNTER_RESERVE)
-                .unwrap_or_else(|e| panic!("{e}"));
-            assert!(!dir.join("auth_counter").exists());
-            c.cover(8 + COUNTER_RESERVE)
-                .unwrap_or_else(|e| panic!("{e}"));
-        }
-        let c = CounterFile::open(&dir).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(c.saved(), 8 + 2 * COUNTER_RESERVE);
-        std::fs::write(dir.join("auth_counter"), "seven").unwrap_or_else(|e| panic!("{e}"));
-        let e = CounterFile::open(&dir).expect_err("a corrupt counter");
-        assert!(e.to_string().contains("not a counter"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }
 

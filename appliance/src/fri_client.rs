@@ -48,6 +48,8 @@ pub struct Received {
     pub message: MonitoringMessage,
     /// Where it came from (the controller).
     pub from: SocketAddr,
+    /// Older messages that were queued behind it and skipped (the loop was late).
+    pub skipped: u32,
 }
 
 /// The client socket.
@@ -92,7 +94,11 @@ impl FriClient {
         match self.socket.recv_from(&mut buf) {
             Ok((n, from)) => {
                 let message = decode(self.version, &buf[..n]).map_err(FriClientError::Decode)?;
-                Ok(Some(Received { message, from }))
+                Ok(Some(Received {
+                    message,
+                    from,
+                    skipped: 0,
+                }))
             }
             Err(e)
                 if matches!(
@@ -119,7 +125,11 @@ impl FriClient {
         let mut buf = [0u8; MAX_DATAGRAM_LEN];
         while let Ok((n, from)) = self.socket.recv_from(&mut buf) {
             if let Ok(message) = decode(self.version, &buf[..n]) {
-                latest = Received { message, from };
+                latest = Received {
+                    message,
+                    from,
+                    skipped: latest.skipped + 1,
+                };
             }
         }
         self.socket

@@ -9,6 +9,8 @@
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 #[cfg(feature = "std")]
+pub mod auth_counter;
+#[cfg(feature = "std")]
 pub mod cart_io;
 #[cfg(feature = "std")]
 pub mod config;

@@ -1,8 +1,9 @@
 //! The `kerf-appliance run` process: the core driven at the FRI cycle by the robot's monitoring
 //! messages, with the cart's I/O exchanged each cycle, the kerf link's frames handed to the link
 //! session, the core's events appended to the on-disk log (by a writer thread: the loop never
-//! waits for the disk), and the authentication counter's reservation made durable before a
-//! command that exceeds it is handled. The cart's I/O is exchanged on its own thread too.
+//! waits for the disk), and each signed command's counter covered by the authentication
+//! counter's reservation on disk before it is handled (kept ahead by a thread of its own, see
+//! [`crate::auth_counter`]). The cart's I/O is exchanged on its own thread too.
 //!
 //! The core boots latched in `Fault(PowerOn)` with the spindle off; nothing here moves or spins
 //! anything that the core did not command. A restart (a crash, `kill -9`, a power loss) comes back
@@ -12,22 +13,24 @@
 extern crate std;
 
 use std::format;
+use std::os::raw::c_long;
 use std::string::{String, ToString};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use std::vec::Vec;
 
-use kerf_protocol::fri::{ConnectionQuality, MonitoringMessage};
+use kerf_protocol::fri::ConnectionQuality;
 use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
 use kerf_protocol::link::key_file::load_key_file;
-use kerf_protocol::link::message::{ApplianceMessage, Identity};
+use kerf_protocol::link::message::{ApplianceMessage, ApplianceState, Identity};
 
+use crate::auth_counter::{CounterFile, CounterKeeper};
 use crate::cart_io::CartLink;
 use crate::config::Config;
 use crate::core::machine::{Inputs, Machine};
 use crate::core::session::Session;
-use crate::event_log::{CounterFile, EventLog, LogWriter, Source};
-use crate::fri_client::FriClient;
+use crate::event_log::{EventLog, LogWriter, Source};
+use crate::fri_client::{FriClient, Received};
 use crate::link::{Link, LinkEvent};
 use crate::realtime::enter_real_time;
 
@@ -36,7 +39,7 @@ pub struct Appliance {
     machine: Machine,
     session: Session,
     log: LogWriter,
-    counter: CounterFile,
+    counter: CounterKeeper,
     fri: FriClient,
     links: Vec<Link>,
     tcp_address: Option<std::net::SocketAddr>,
@@ -63,8 +66,10 @@ impl Appliance {
                 .unwrap_or_default(),
             version: env!("CARGO_PKG_VERSION").try_into().unwrap_or_default(),
         };
-        let counter = CounterFile::open(&config.log.dir).map_err(|e| e.to_string())?;
-        let session = Session::new(key, counter.saved(), identity);
+        let counter = CounterFile::open(&config.log.dir)
+            .and_then(CounterKeeper::start)
+            .map_err(|e| format!("the authentication counter: {e}"))?;
+        let session = Session::new(key, counter.floor(), identity);
         let log = LogWriter::spawn(log)
             .map_err(|e| format!("cannot start the event log's writer: {e}"))?;
         let fri = FriClient::bind(config.fri.bind, config.fri_version()?)
@@ -140,6 +145,8 @@ impl Appliance {
         // The link the host last spoke on: where what the core says unasked goes.
         let mut active: Option<usize> = None;
         let mut timing = CycleTiming::new(cycle);
+        let mut pacer =
+            ValidationPacer::new(cycle, self.machine.limits().validation_points_per_cycle);
         while !stop.load(Ordering::Relaxed) {
             // The robot sets the pace: wait up to a cycle for its monitoring message.
             let received = match self.fri.receive_latest(cycle) {
@@ -151,7 +158,7 @@ impl Appliance {
             };
             if let Some(r) = &received {
                 inputs.robot = FriClient::robot_inputs(&r.message, now_ms()).or(inputs.robot);
-                if let Some(note) = timing.received(&r.message) {
+                if let Some(note) = timing.received(r) {
                     self.log.note(Source::Fri, now_ms(), note);
                 }
             }
@@ -160,6 +167,7 @@ impl Appliance {
             if let Some(io) = cart.exchange(&outputs) {
                 inputs.io = io;
             }
+            timing.reached(Stage::Cart);
             // The host's frames, answered on the link they came from.
             for (index, (link, reader)) in self.links.iter().zip(readers.iter_mut()).enumerate() {
                 while let Some(event) = link.try_recv() {
@@ -214,7 +222,12 @@ impl Appliance {
                     }
                 }
             }
+            timing.reached(Stage::Link);
+            let polled = Instant::now();
+            let validating = self.machine.state() == ApplianceState::Validating;
             outputs = self.machine.poll(now_ms(), &inputs);
+            self.machine
+                .set_validation_budget(pacer.next(validating, polled.elapsed()));
             if let Some(message) = self.session.unsolicited(&mut self.machine) {
                 seq = seq.wrapping_add(1);
                 let link = active.and_then(|i| self.links.get(i));
@@ -222,32 +235,102 @@ impl Appliance {
                     link.send(&out[..n]).ok();
                 }
             }
+            timing.reached(Stage::Poll);
             if let Some(Err(e)) = received
                 .as_ref()
                 .map(|r| self.fri.answer(r, outputs.joints))
             {
                 self.log.note(Source::Fri, now_ms(), format!("{e:?}"));
             }
-            if let Some(note) = received.as_ref().and_then(|_| timing.answered()) {
-                self.log.note(Source::Fri, now_ms(), note);
-            }
+            timing.reached(Stage::Answer);
             while let Some(e) = self.machine.pop_event() {
                 self.log.event(e.number, e.time_ms, &e.kind);
             }
+            timing.reached(Stage::Log);
+            if let Some(note) = received.as_ref().and_then(|_| timing.ended()) {
+                self.log.note(Source::Fri, now_ms(), note);
+            }
             if let Some(e) = self.log.failure() {
                 return Err(format!("the event log failed: {e}; stopping"));
+            }
+            if let Some(e) = self.counter.failure() {
+                return Err(format!(
+                    "cannot save the authentication counter: {e}; stopping"
+                ));
             }
         }
         Ok(())
     }
 }
 
+/// Sizes the validation's slice to the time it takes on this build and CPU: each validation
+/// starts with [`ValidationPacer::FIRST`] points per cycle, and each slice after is scaled so
+/// that a poll takes about a quarter of the cycle (at most doubling or halving per cycle, at most
+/// the configured `validation_points_per_cycle`). A debug build runs the inverse kinematics about
+/// a hundred times slower than a release build, for which the configured slice is sized: without
+/// this its first slice stalled the loop for 84 ms and the controller counted the missed replies.
+struct ValidationPacer {
+    target: Duration,
+    max: u32,
+    budget: u32,
+}
+
+impl ValidationPacer {
+    /// Points in a validation's first slice.
+    const FIRST: u32 = 8;
+
+    fn new(cycle: Duration, max: u32) -> Self {
+        Self {
+            target: cycle / 4,
+            max: max.max(1),
+            budget: Self::FIRST.min(max.max(1)),
+        }
+    }
+
+    /// The budget for the next poll, after a poll that took `took` (`validating`: a validation
+    /// slice ran in it).
+    fn next(&mut self, validating: bool, took: Duration) -> u32 {
+        self.budget = if validating {
+            let scale = self.target.as_secs_f64() / took.as_secs_f64().max(1e-6);
+            let scaled = f64::from(self.budget) * scale.clamp(0.5, 2.0);
+            (scaled as u32).clamp(1, self.max)
+        } else {
+            Self::FIRST.min(self.max)
+        };
+        self.budget
+    }
+}
+
+/// The steps of one cycle after its monitoring message arrived, in order.
+#[derive(Debug, Clone, Copy)]
+enum Stage {
+    /// The cart's image exchanged.
+    Cart,
+    /// The host's frames handled and answered.
+    Link,
+    /// The core polled and its unasked message sent.
+    Poll,
+    /// The controller answered.
+    Answer,
+    /// The core's events queued for the event log.
+    Log,
+}
+
+/// The stages' names, in [`Stage`]'s order.
+const STAGES: [&str; 5] = ["cart", "link", "poll", "answer", "log"];
+
 /// What the FRI loop's timing tells an engineer: a gap between the controller's monitoring
-/// messages longer than three cycles, an answer later than half a cycle after its message, and
-/// each change of the connection quality the controller reports.
+/// messages longer than three cycles (and whether the loop or the controller was late), a cycle
+/// that took more than half a cycle (with the time each of its stages took and the loop
+/// thread's context switches, so that what stalled is on record), and each change of the
+/// connection quality the controller reports.
 struct CycleTiming {
     cycle: Duration,
     last_message: Option<Instant>,
+    /// When each [`Stage`] of the current cycle ended.
+    reached: [Option<Instant>; 5],
+    /// The loop thread's voluntary and involuntary context switches when the message arrived.
+    switches: Option<(c_long, c_long)>,
     quality: Option<ConnectionQuality>,
 }
 
@@ -256,21 +339,31 @@ impl CycleTiming {
         Self {
             cycle,
             last_message: None,
+            reached: [None; 5],
+            switches: None,
             quality: None,
         }
     }
 
     /// A monitoring message arrived now: a note on a long gap or a quality change.
-    fn received(&mut self, message: &MonitoringMessage) -> Option<String> {
+    fn received(&mut self, received: &Received) -> Option<String> {
         let now = Instant::now();
         let gap = self.last_message.replace(now).map(|t| now - t);
-        let quality = message.connection_info.map(|c| c.quality);
+        self.reached = [None; 5];
+        let switches = context_switches();
+        let since = switched(self.switches, switches);
+        self.switches = switches;
+        let quality = received.message.connection_info.map(|c| c.quality);
         let changed = quality != self.quality;
         let before = core::mem::replace(&mut self.quality, quality);
         match (gap, changed) {
             (Some(gap), _) if gap > 3 * self.cycle => Some(format!(
-                "no monitoring message for {} ms (quality {quality:?})",
-                gap.as_millis()
+                "no monitoring message for {} ms ({}; quality {quality:?}{since})",
+                gap.as_millis(),
+                match received.skipped {
+                    0 => "none queued behind it: the controller sent late".into(),
+                    n => format!("{n} older ones queued behind it: the loop was late"),
+                }
             )),
             (_, true) if before.is_some() => Some(format!(
                 "the controller reports quality {quality:?} (was {before:?})"
@@ -279,14 +372,89 @@ impl CycleTiming {
         }
     }
 
-    /// The answer to the last message left now: a note if it took more than half a cycle.
-    fn answered(&self) -> Option<String> {
-        let took = self.last_message?.elapsed();
-        (took > self.cycle / 2).then(|| {
-            format!(
-                "answered {} µs after the monitoring message",
-                took.as_micros()
-            )
-        })
+    /// The cycle's `stage` ended now.
+    fn reached(&mut self, stage: Stage) {
+        self.reached[stage as usize] = Some(Instant::now());
+    }
+
+    /// The cycle ended: a note if its answer left, or the cycle ended, more than half a cycle
+    /// after its message, with the microseconds each stage took.
+    fn ended(&self) -> Option<String> {
+        let start = self.last_message?;
+        let answered = self.reached[Stage::Answer as usize]? - start;
+        let took = self.reached[Stage::Log as usize]? - start;
+        if took <= self.cycle / 2 {
+            return None;
+        }
+        let mut steps = String::new();
+        let mut from = start;
+        for (name, end) in STAGES.iter().zip(self.reached) {
+            let Some(end) = end else { continue };
+            let separator = if steps.is_empty() { "" } else { ", " };
+            steps.push_str(&format!("{separator}{name} {}", (end - from).as_micros()));
+            from = end;
+        }
+        let switches = switched(self.switches, context_switches());
+        Some(format!(
+            "answered {} µs after the monitoring message, cycle ended after {} µs ({steps} µs{switches})",
+            answered.as_micros(),
+            took.as_micros()
+        ))
+    }
+}
+
+/// The calling thread's voluntary and involuntary context switches so far.
+fn context_switches() -> Option<(c_long, c_long)> {
+    use nix::sys::resource::{UsageWho, getrusage};
+    let usage = getrusage(UsageWho::RUSAGE_THREAD).ok()?;
+    Some((
+        usage.voluntary_context_switches(),
+        usage.involuntary_context_switches(),
+    ))
+}
+
+/// The context switches between `before` and `after`, as a note's tail. Voluntary: the loop
+/// waited for something (a lock, the kernel); involuntary: another task took its CPU; neither:
+/// the time went where the guest cannot see it (a virtual machine's vCPU not run) or into the
+/// loop's own work.
+fn switched(before: Option<(c_long, c_long)>, after: Option<(c_long, c_long)>) -> String {
+    match (before, after) {
+        (Some((v0, i0)), Some((v1, i1))) => format!(
+            "; {} voluntary, {} involuntary context switches",
+            v1 - v0,
+            i1 - i0
+        ),
+        _ => String::new(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_validation_slice_shrinks_to_fit_the_cycle_on_a_slow_build_and_grows_on_a_fast_one() {
+        let cycle = Duration::from_millis(10);
+        let mut pacer = ValidationPacer::new(cycle, 256);
+        // A slow build: 8 points took 3 ms (a quarter cycle is 2.5 ms).
+        let slow = pacer.next(true, Duration::from_millis(3));
+        assert_eq!(slow, 6, "scaled to 2.5/3 of 8");
+        // Twenty times too slow: halved at most per cycle, never below one point.
+        let mut budget = slow;
+        for _ in 0..10 {
+            budget = pacer.next(true, Duration::from_millis(50));
+        }
+        assert_eq!(budget, 1);
+        // A fast build: doubling per cycle up to the configured slice.
+        let grown: Vec<u32> = (0..10)
+            .map(|_| pacer.next(true, Duration::from_micros(10)))
+            .collect();
+        assert_eq!(&grown[..4], &[2, 4, 8, 16]);
+        assert_eq!(grown[9], 256);
+        // The next validation starts small again.
+        assert_eq!(
+            pacer.next(false, Duration::from_micros(5)),
+            ValidationPacer::FIRST
+        );
     }
 }

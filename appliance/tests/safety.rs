@@ -340,6 +340,51 @@ fn saf_resume_1_resume_spins_up_before_moving_and_finishes_the_cut() {
 }
 
 #[test]
+fn saf_approach_1_a_tool_stopped_in_the_part_leaves_along_its_axis_before_moving_across() {
+    // A fault stops the tool in its kerf; the operator clears it, resets, loads and starts again.
+    let mut rig = Rig::cutting(&circle(5.0));
+    rig.run_ms(1_000);
+    rig.inputs.io.guard_closed = false;
+    rig.cycle();
+    assert_eq!(rig.machine.fault(), Some(FaultCode::GuardOpen));
+    rig.inputs.io.guard_closed = true;
+    assert!(
+        rig.run_until(|r| r.spindle_rpm < 1.0, 10_000),
+        "the spindle stops"
+    );
+    let stopped = rig.tcp();
+    rig.send(HostMessage::Reset).unwrap();
+    let verdict = rig.load(8, &circle(5.0), &parameters());
+    assert_eq!(verdict.rejection, None);
+    rig.send(HostMessage::Arm { plan_id: 8 }).unwrap();
+    rig.send(HostMessage::Start { plan_id: 8 }).unwrap();
+    let from = rig.commands.len();
+    assert!(rig.run_until(|r| r.state() == S::Cutting, 20_000));
+    // Every command until the tool has risen the approach distance along its own axis stays
+    // on that axis: it leaves through the kerf, never sideways through the part.
+    let arm = kerf_appliance::core::kinematics::Arm::new(rig.machine.limits().flange_to_tcp);
+    let clearance = rig.machine.limits().approach_mm;
+    let mut risen = false;
+    for q in &rig.commands[from..] {
+        let offset = arm.tcp(q).position - stopped.position;
+        let lift = offset.dot(&stopped.axis);
+        if lift >= clearance - 0.05 {
+            risen = true;
+            break;
+        }
+        let sideways = (offset - stopped.axis * lift).norm();
+        assert!(
+            sideways < 0.2,
+            "{sideways:.2} mm sideways at {lift:.2} mm up"
+        );
+    }
+    assert!(
+        risen,
+        "the approach rose {clearance} mm before it moved across"
+    );
+}
+
+#[test]
 fn saf_host_1_host_heartbeat_lost_mid_cut_holds_without_latching() {
     let mut rig = Rig::cutting(&circle(5.0));
     rig.run_ms(500);

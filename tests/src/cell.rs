@@ -253,6 +253,19 @@ impl Cell {
             .collect()
     }
 
+    /// Waits up to 3 s for `found` to find something in the event log, which the appliance writes
+    /// on a thread of its own (a line can reach the disk after the status that reported it).
+    pub fn await_log<T>(&self, found: impl Fn(&[String]) -> Option<T>) -> Option<T> {
+        let t0 = std::time::Instant::now();
+        loop {
+            let seen = found(&self.events());
+            if seen.is_some() || t0.elapsed() > Duration::from_secs(3) {
+                return seen;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
     /// The first stall of the machine the event log recorded after line `from`: the appliance's
     /// FRI loop answering late (`answered ... after the monitoring message`) or the controller's
     /// messages pausing (`no monitoring message for ...`). This virtual machine sometimes runs

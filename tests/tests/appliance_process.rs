@@ -113,8 +113,8 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
     match host.exchange(&hello_frame) {
         ApplianceMessage::Welcome(w) => assert_eq!(
             w.last_auth_counter,
-            1 + kerf_appliance::event_log::COUNTER_RESERVE,
-            "the reservation made for counter 1 before the reset was handled"
+            kerf_appliance::auth_counter::COUNTER_RESERVE,
+            "the reservation the first boot made before it handled any command"
         ),
         other => panic!("expected a welcome, got {other:?}"),
     }

@@ -181,29 +181,17 @@ fn unix_ms() -> u64 {
         .map_or(0, |d| d.as_millis() as u64)
 }
 
-/// The wall-clock time of the first core event at or after `since_unix_ms` whose text contains
-/// `what`.
-fn logged_at(cell: &Cell, what: &str, since_unix_ms: u64) -> Option<u64> {
-    cell.events().iter().find_map(|line| {
-        let v: serde_json::Value = serde_json::from_str(line).ok()?;
-        let at = v["unix_ms"].as_u64()?;
-        let text = v["event"].as_str()?;
-        (v["source"] == "core" && at >= since_unix_ms && text.contains(what)).then_some(at)
-    })
-}
-
-/// Waits up to 3 s for the event log to record `what` since `since_unix_ms`.
+/// Waits up to 3 s for the wall-clock time of the first core event at or after
+/// `since_unix_ms` whose text contains `what`.
 fn wait_logged(cell: &Cell, what: &str, since_unix_ms: u64) -> Option<u64> {
-    let t0 = Instant::now();
-    loop {
-        if let Some(at) = logged_at(cell, what, since_unix_ms) {
-            return Some(at);
-        }
-        if t0.elapsed() > Duration::from_secs(3) {
-            return None;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    cell.await_log(|events| {
+        events.iter().find_map(|line| {
+            let v: serde_json::Value = serde_json::from_str(line).ok()?;
+            let at = v["unix_ms"].as_u64()?;
+            let text = v["event"].as_str()?;
+            (v["source"] == "core" && at >= since_unix_ms && text.contains(what)).then_some(at)
+        })
+    })
 }
 
 fn tcp_mm(s: &Status) -> [f64; 3] {

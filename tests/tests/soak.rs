@@ -103,19 +103,19 @@ fn cycle(cell: &mut Cell, plan_id: u32) -> Result<CycleFigures, String> {
 }
 
 /// Whether the event log shows plan `plan_id` accepted and then cut to the end (`complete`), or
-/// accepted and then stopped by a latched fault.
+/// accepted and then stopped by a latched fault (waiting for the log's writer to catch up).
 fn accounted_for(cell: &Cell, plan_id: u32, complete: bool) -> bool {
-    let events = cell.events();
     let accepted = format!("PlanAccepted(PlanRef {{ plan_id: {plan_id},");
-    let Some(at) = events.iter().position(|l| l.contains(&accepted)) else {
-        return false;
-    };
     let end = if complete {
         format!("CutComplete {{ plan_id: {plan_id} }}")
     } else {
         "FaultRaised(".to_string()
     };
-    events[at..].iter().any(|l| l.contains(&end))
+    cell.await_log(|events| {
+        let at = events.iter().position(|l| l.contains(&accepted))?;
+        events[at..].iter().any(|l| l.contains(&end)).then_some(())
+    })
+    .is_some()
 }
 
 #[test]
@@ -190,6 +190,14 @@ fn consecutive_cycles_keep_memory_handles_and_latency_flat_and_every_plan_on_rec
         rtt_early.as_micros(),
         rtt_late.as_micros(),
     );
+    // What the FRI loop's timing recorded (late answers with the step that took the time).
+    for line in cell
+        .events()
+        .iter()
+        .filter(|l| l.contains("\"source\": \"fri\""))
+    {
+        println!("{line}");
+    }
     assert!(growth <= 1024, "the appliance grew by {growth} KiB");
     assert!(
         figures.iter().all(|f| f.fds == first.fds),

@@ -146,11 +146,12 @@ struct PendingVerdict {
 enum Motion {
     /// Standing still.
     None,
-    /// Straight moves to above the point along its axis (`line`), then down onto it (`next`);
-    /// then the cut from it.
+    /// Straight moves (`line`, then on to each of `next` in turn): up along the current tool
+    /// axis out of any kerf the tool stands in, across to above the point along its axis, down
+    /// onto it; then the cut from it.
     Approach {
         line: Line,
-        next: Option<Line>,
+        next: [Option<TcpState>; 2],
         from_index: usize,
     },
     /// Along the path.
@@ -171,6 +172,8 @@ pub struct Machine {
     store: Store,
     loaded: Option<(PlanRef, Summary)>,
     validating: Option<PendingVerdict>,
+    /// Points validated per cycle now (at most the limit's `validation_points_per_cycle`).
+    validation_budget: u32,
     verdict: Option<PlanVerdict>,
     spindle: Spindle,
     motion: Motion,
@@ -199,12 +202,13 @@ impl Machine {
                 limits.spindle_ramp_timeout_ms,
                 limits.spindown_timeout_ms,
             ),
-            limits,
             state: ApplianceState::Fault,
             fault: None,
             store: Store::new(),
             loaded: None,
             validating: None,
+            validation_budget: limits.validation_points_per_cycle,
+            limits,
             verdict: None,
             motion: Motion::None,
             hold_requested: false,
@@ -253,6 +257,13 @@ impl Machine {
     /// The limits.
     pub fn limits(&self) -> &Limits {
         &self.limits
+    }
+
+    /// Sets the points validated per cycle from the next poll on, between 1 and the limit's
+    /// `validation_points_per_cycle`: a process whose build or CPU is slower than the limit
+    /// assumes lowers it so that a slice fits its cycle.
+    pub fn set_validation_budget(&mut self, points: u32) {
+        self.validation_budget = points.clamp(1, self.limits.validation_points_per_cycle.max(1));
     }
 
     /// The verdict on the last committed or checked plan, once (the session sends it to the host).
@@ -505,9 +516,16 @@ impl Machine {
             position: first.position + first.axis * self.limits.approach_mm,
             axis: first.axis,
         };
+        // A tool that a fault stopped inside the part (then reset) leaves along its own axis,
+        // through the kerf it cut, before it moves across: never sideways through the part.
+        let from = self.current_tcp();
+        let clear = TcpState {
+            position: from.position + from.axis * self.limits.approach_mm,
+            axis: from.axis,
+        };
         self.motion = Motion::Approach {
-            line: Line::new(self.current_tcp(), above, Profile::REST),
-            next: Some(Line::new(above, first, Profile::REST)),
+            line: Line::new(from, clear, Profile::REST),
+            next: [Some(above), Some(first)],
             from_index: index,
         };
         self.enter(ApplianceState::Approach);
@@ -566,12 +584,12 @@ impl Machine {
                         next,
                         from_index,
                     },
-                    (true, Some(down)) => Motion::Approach {
-                        line: down,
-                        next: None,
+                    (true, [Some(to), later]) => Motion::Approach {
+                        line: Line::new(pose, to, Profile::REST),
+                        next: [later, None],
                         from_index,
                     },
-                    (true, None) => {
+                    (true, [None, _]) => {
                         self.enter(ApplianceState::Cutting);
                         Motion::Path(PathFollower::new(from_index))
                     }
@@ -791,7 +809,7 @@ impl Machine {
         let Some(mut pending) = self.validating.take() else {
             return;
         };
-        let budget = self.limits.validation_points_per_cycle as usize;
+        let budget = self.validation_budget as usize;
         match pending
             .validation
             .step(self.store.points(), &self.limits, &self.arm, budget)

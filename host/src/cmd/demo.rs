@@ -21,7 +21,9 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan_file::PlanFile;
 use kerf_host::report::{ReportInputs, html};
+use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::key_file::load_key_file;
+use kerf_protocol::link::message::Status;
 use nalgebra::{Point3, Vector3};
 use nix::pty::openpty;
 use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
@@ -442,11 +444,11 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     let mut client = line.connect(key)?;
     client.handshake(identity()).map_err(failed)?;
     reset_to_idle(&mut client, Duration::from_secs(20))?;
-    let plan_id = send_plan(&mut client, &plan_dir, false, false)?;
+    let mut plan_id = send_plan(&mut client, &plan_dir, false, false)?;
 
     steps.next("cut: arm, start, follow");
     let mut shown = Instant::now();
-    let (outcome, last) = cut(&mut client, plan_id, None, &mut |s| {
+    let mut show = |s: &Status| {
         if shown.elapsed() > Duration::from_millis(250) {
             shown = Instant::now();
             eprint!(
@@ -459,7 +461,36 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
                 s.spindle.actual_rpm
             );
         }
-    })?;
+    };
+    // A cut that the robot link stopped (its FRI cycle missed, which a virtual machine's
+    // scheduling does now and then) is on record, reset, sent again and cut once more from the
+    // start along the same path; any other stop ends the demo.
+    let mut interrupted = Vec::new();
+    let (outcome, last) = loop {
+        let (outcome, last) = cut(&mut client, plan_id, None, &mut show)?;
+        match last.active_fault {
+            Some(f @ (FaultCode::RobotQualityLow | FaultCode::RobotLinkLost))
+                if outcome == Outcome::Faulted && interrupted.is_empty() =>
+            {
+                eprintln!(
+                    "\n      the robot link stopped the cut safely ({}, at point {} of {}): the \
+                     FRI cycle was missed (events.log's `fri` notes say by how much); reset, \
+                     send again, cut again",
+                    f.name(),
+                    last.progress.point_index,
+                    last.progress.point_count
+                );
+                interrupted.push(serde_json::json!({
+                    "plan_id": plan_id,
+                    "fault": f.name(),
+                    "point_index": last.progress.point_index,
+                }));
+                reset_to_idle(&mut client, Duration::from_secs(20))?;
+                plan_id = send_plan(&mut client, &plan_dir, false, false)?;
+            }
+            _ => break (outcome, last),
+        }
+    };
     eprintln!();
     // The robot writes its log when its standard input closes.
     drop(robot.0.stdin.take());
@@ -513,6 +544,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         "link": match args.link { DemoLink::Serial => "serial", DemoLink::Tcp => "tcp" },
         "plan_id": plan_id,
         "points": last.progress.point_count,
+        "interrupted": interrupted,
         "seconds": steps.start.elapsed().as_secs_f64(),
         "predicted": {"top": report["gap_top"], "bottom": report["gap_bottom"]},
         "measured": gaps,
