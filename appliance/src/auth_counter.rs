@@ -31,6 +31,9 @@ use std::time::Duration;
 /// Counters reserved ahead of the one that made a reservation necessary.
 pub const COUNTER_RESERVE: u64 = 1024;
 
+/// The keeper thread's stack (it formats one number and writes one file).
+const STACK_BYTES: usize = 128 * 1024;
+
 /// The reservation's file.
 #[derive(Debug)]
 pub struct CounterFile {
@@ -115,6 +118,8 @@ impl CounterKeeper {
         let keeper = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("auth-counter".into())
+            // Its stack is locked in memory with the rest of the process: keep it small.
+            .stack_size(STACK_BYTES)
             .spawn(move || {
                 while !keeper.stop.load(Ordering::Acquire) {
                     let wanted = keeper.wanted.load(Ordering::Acquire);

@@ -177,10 +177,12 @@ impl Appliance {
                             self.session.close();
                         }
                         LinkEvent::Bytes(bytes) => {
+                            timing.link_bytes += bytes.len();
                             for byte in bytes {
                                 let Some(frame) = reader.push(byte) else {
                                     continue;
                                 };
+                                timing.link_frames += 1;
                                 active = Some(index);
                                 if let Some(c) = frame
                                     .ok()
@@ -214,7 +216,9 @@ impl Appliance {
                                     }
                                     seq = seq.wrapping_add(1);
                                     if let Ok(n) = encode_appliance(seq, &reply, &mut out) {
+                                        let sent = Instant::now();
                                         link.send(&out[..n]).ok();
+                                        timing.link_sending += sent.elapsed();
                                     }
                                 }
                             }
@@ -329,8 +333,13 @@ struct CycleTiming {
     last_message: Option<Instant>,
     /// When each [`Stage`] of the current cycle ended.
     reached: [Option<Instant>; 5],
-    /// The loop thread's voluntary and involuntary context switches when the message arrived.
-    switches: Option<(c_long, c_long)>,
+    /// The loop thread's usage when the message arrived.
+    usage: Option<ThreadUsage>,
+    /// Frames and bytes the link stage took in this cycle.
+    link_frames: usize,
+    link_bytes: usize,
+    /// Time the link stage spent writing replies.
+    link_sending: Duration,
     quality: Option<ConnectionQuality>,
 }
 
@@ -340,7 +349,10 @@ impl CycleTiming {
             cycle,
             last_message: None,
             reached: [None; 5],
-            switches: None,
+            usage: None,
+            link_frames: 0,
+            link_bytes: 0,
+            link_sending: Duration::ZERO,
             quality: None,
         }
     }
@@ -350,9 +362,11 @@ impl CycleTiming {
         let now = Instant::now();
         let gap = self.last_message.replace(now).map(|t| now - t);
         self.reached = [None; 5];
-        let switches = context_switches();
-        let since = switched(self.switches, switches);
-        self.switches = switches;
+        (self.link_frames, self.link_bytes) = (0, 0);
+        self.link_sending = Duration::ZERO;
+        let usage = thread_usage();
+        let since = usage_between(self.usage, usage);
+        self.usage = usage;
         let quality = received.message.connection_info.map(|c| c.quality);
         let changed = quality != self.quality;
         let before = core::mem::replace(&mut self.quality, quality);
@@ -394,35 +408,65 @@ impl CycleTiming {
             steps.push_str(&format!("{separator}{name} {}", (end - from).as_micros()));
             from = end;
         }
-        let switches = switched(self.switches, context_switches());
+        let switches = usage_between(self.usage, thread_usage());
         Some(format!(
-            "answered {} µs after the monitoring message, cycle ended after {} µs ({steps} µs{switches})",
+            "answered {} µs after the monitoring message, cycle ended after {} µs ({steps} µs; \
+             the link took {} frames, {} bytes, and {} µs to write replies{switches})",
             answered.as_micros(),
-            took.as_micros()
+            took.as_micros(),
+            self.link_frames,
+            self.link_bytes,
+            self.link_sending.as_micros()
         ))
     }
 }
 
-/// The calling thread's voluntary and involuntary context switches so far.
-fn context_switches() -> Option<(c_long, c_long)> {
-    use nix::sys::resource::{UsageWho, getrusage};
-    let usage = getrusage(UsageWho::RUSAGE_THREAD).ok()?;
-    Some((
-        usage.voluntary_context_switches(),
-        usage.involuntary_context_switches(),
-    ))
+/// What the loop thread has used so far, as the kernel counts it.
+#[derive(Debug, Clone, Copy)]
+struct ThreadUsage {
+    voluntary: c_long,
+    involuntary: c_long,
+    /// Time on the CPU (without time the hypervisor stole from a virtual CPU).
+    cpu: Duration,
+    /// Of it, time in the kernel.
+    system: Duration,
+    /// Page faults served without and with a disk read.
+    faults: (c_long, c_long),
 }
 
-/// The context switches between `before` and `after`, as a note's tail. Voluntary: the loop
-/// waited for something (a lock, the kernel); involuntary: another task took its CPU; neither:
-/// the time went where the guest cannot see it (a virtual machine's vCPU not run) or into the
-/// loop's own work.
-fn switched(before: Option<(c_long, c_long)>, after: Option<(c_long, c_long)>) -> String {
+/// The calling thread's usage so far.
+fn thread_usage() -> Option<ThreadUsage> {
+    use nix::sys::resource::{UsageWho, getrusage};
+    use nix::time::{ClockId, clock_gettime};
+    let usage = getrusage(UsageWho::RUSAGE_THREAD).ok()?;
+    let cpu = Duration::from(clock_gettime(ClockId::CLOCK_THREAD_CPUTIME_ID).ok()?);
+    let system = usage.system_time();
+    Some(ThreadUsage {
+        voluntary: usage.voluntary_context_switches(),
+        involuntary: usage.involuntary_context_switches(),
+        cpu,
+        system: Duration::new(
+            u64::try_from(system.tv_sec()).unwrap_or(0),
+            u32::try_from(system.tv_usec()).unwrap_or(0) * 1000,
+        ),
+        faults: (usage.minor_page_faults(), usage.major_page_faults()),
+    })
+}
+
+/// The loop thread's usage between `before` and `after`, as a note's tail. Time on the CPU close
+/// to the time that passed: the loop's own work; voluntary switches: the loop waited (a lock, the
+/// kernel); involuntary: another task took its CPU; none of these: the time went where the guest
+/// cannot see it (a virtual machine's vCPU not run).
+fn usage_between(before: Option<ThreadUsage>, after: Option<ThreadUsage>) -> String {
     match (before, after) {
-        (Some((v0, i0)), Some((v1, i1))) => format!(
-            "; {} voluntary, {} involuntary context switches",
-            v1 - v0,
-            i1 - i0
+        (Some(b), Some(a)) => format!(
+            "; {} µs on the CPU ({} µs in the kernel), {} minor and {} major page faults, {} voluntary, {} involuntary context switches",
+            a.cpu.saturating_sub(b.cpu).as_micros(),
+            a.system.saturating_sub(b.system).as_micros(),
+            a.faults.0 - b.faults.0,
+            a.faults.1 - b.faults.1,
+            a.voluntary - b.voluntary,
+            a.involuntary - b.involuntary
         ),
         _ => String::new(),
     }

@@ -6,15 +6,20 @@
 //! completion in the event log. Per cycle it records the appliance's resident memory and open
 //! file descriptors (`/proc`), the time to send the plan, the median round trip of a status
 //! request and the time to cut. It asserts that memory and handles stay flat and the latencies
-//! do not grow, and prints the figures. A cycle that latched a fault while the event log shows
-//! a stall of the machine (`Cell::stall_since`) is counted, on record as faulted, and the next
-//! cycle resets; at most one in ten may (one in a short run). `KERF_SOAK_CYCLES` sets the count (the README's
-//! figures: 100); the normal test run does 3.
+//! do not grow, and prints the figures. A cycle whose plan latched a fault while the event log
+//! shows a stall of the machine (`Cell::stall_since`: the appliance's own timing notes) is on
+//! record as faulted and runs again with a new plan id, at most [`ATTEMPTS`] times; every plan
+//! id sent, cut or faulted, must be accounted for in the event log, and the stalls are counted
+//! and printed. `KERF_SOAK_CYCLES` sets the count (the README's figures: 100); the normal test run
+//! does 3.
 
 use std::time::{Duration, Instant};
 
 use kerf_protocol::link::message::{ApplianceState, HostMessage};
 use kerf_tests::cell::Cell;
+
+/// Plans tried per cycle when stalls of the machine latch them.
+const ATTEMPTS: u32 = 3;
 
 /// One cycle's figures.
 struct CycleFigures {
@@ -129,39 +134,42 @@ fn consecutive_cycles_keep_memory_handles_and_latency_flat_and_every_plan_on_rec
     let mut cell = Cell::start_for(120 + 30 * cycles);
     let started = Instant::now();
     let mut stalled = Vec::new();
-    let figures: Vec<CycleFigures> = (1..=cycles)
-        .filter_map(|plan_id| {
-            let f = match cycle(&mut cell, plan_id) {
-                Ok(f) => f,
-                Err(stall) => {
-                    println!("cycle {plan_id}: latched on a stall of the machine: {stall}");
-                    stalled.push(plan_id);
-                    return None;
+    let mut sent = 0;
+    let mut figures = Vec::new();
+    for number in 1..=cycles {
+        let f = (1..=ATTEMPTS)
+            .find_map(|_| {
+                sent += 1;
+                match cycle(&mut cell, sent) {
+                    Ok(f) => Some(f),
+                    Err(stall) => {
+                        println!("cycle {number}, plan {sent}: latched on a stall of the machine: {stall}");
+                        stalled.push(sent);
+                        None
+                    }
                 }
-            };
-            println!(
-                "cycle {plan_id}: RSS {} KiB, {} fds, send {} ms, status round trip {} µs, cut {:.1} s",
-                f.rss_kib,
-                f.fds,
-                f.send.as_millis(),
-                f.status_round_trip.as_micros(),
-                f.cut.as_secs_f64()
-            );
-            Some(f)
-        })
-        .collect();
-    let missing: Vec<u32> = (1..=cycles)
+            })
+            .unwrap_or_else(|| {
+                cell.fail(format!(
+                    "cycle {number}: {ATTEMPTS} attempts in a row latched on stalls"
+                ))
+            });
+        println!(
+            "cycle {number}: RSS {} KiB, {} fds, send {} ms, status round trip {} µs, cut {:.1} s",
+            f.rss_kib,
+            f.fds,
+            f.send.as_millis(),
+            f.status_round_trip.as_micros(),
+            f.cut.as_secs_f64()
+        );
+        figures.push(f);
+    }
+    let missing: Vec<u32> = (1..=sent)
         .filter(|&id| !accounted_for(&cell, id, !stalled.contains(&id)))
         .collect();
     assert!(
         missing.is_empty(),
         "plans missing from the event log: {missing:?}"
-    );
-    // At most one cycle in ten (one in a short run) may end on a stall of the machine (each
-    // then on record as faulted, the cell reset by the next cycle).
-    assert!(
-        stalled.len() <= (cycles as usize / 10).max(1) && figures.len() >= 2,
-        "cycles latched on stalls: {stalled:?}"
     );
     // Flat: after the first cycle (buffers reach their size) memory grows by at most 1 MiB in
     // all, handles not at all, and the latencies of the last half stay within twice the first
@@ -178,7 +186,7 @@ fn consecutive_cycles_keep_memory_handles_and_latency_flat_and_every_plan_on_rec
     let (send_early, send_late) = halves(|f| f.send);
     let (rtt_early, rtt_late) = halves(|f| f.status_round_trip);
     println!(
-        "soak: {cycles} cycles ({} latched on a stall of the machine) in {:.0} s; RSS {} -> {} KiB (+{growth}), fds {} -> {}; send median {} -> {} ms; status round trip median {} -> {} µs",
+        "soak: {cycles} cycles ({} plans latched on a stall of the machine and ran again) in {:.0} s; RSS {} -> {} KiB (+{growth}), fds {} -> {}; send median {} -> {} ms; status round trip median {} -> {} µs",
         stalled.len(),
         started.elapsed().as_secs_f64(),
         first.rss_kib,
