@@ -16,7 +16,11 @@
 //!
 //! The spindle follows its set-point with a first-order lag (time constant 150 ms by default) up
 //! to the drive's capacity; a stall caps it at a fraction of the set-point; a drive fault stops
-//! it. A coupler that has gone silent answers nothing (the client times out).
+//! it. A coupler that has gone silent answers nothing (the client times out). Like a VFD set to
+//! stop on communication loss, the drive clears its run command when no request has reached the
+//! unit for [`Cart::comm_timeout_s`] (500 ms by default): a master that dies with the spindle
+//! running (a `kill -9`, a power loss of the appliance) leaves it coasting down, not spinning; the
+//! master must write the run coil again.
 
 use std::future;
 use std::net::SocketAddr;
@@ -77,7 +81,11 @@ pub struct Cart {
     pub online: bool,
     /// At-speed band, fraction of the set-point.
     pub tolerance: f64,
+    /// Requests may pause this long, s, before the drive drops its run command.
+    pub comm_timeout_s: f64,
     last: Option<Instant>,
+    /// When the unit last received a request.
+    heard: Option<Instant>,
 }
 
 impl Default for Cart {
@@ -92,17 +100,39 @@ impl Default for Cart {
             drive_fault: false,
             online: true,
             tolerance: 0.05,
+            comm_timeout_s: 0.5,
             last: None,
+            heard: None,
         }
     }
 }
 
 impl Cart {
-    /// Advances the spindle to `now`.
+    /// Advances the spindle to `now`; a run command whose master went silent for longer than
+    /// the communication timeout ends when the timeout expired.
     pub fn advance(&mut self, now: Instant) {
+        let tripped = self
+            .heard
+            .map(|t| t + std::time::Duration::from_secs_f64(self.comm_timeout_s.max(0.0)))
+            .filter(|&trip| self.run && trip < now);
+        if let Some(trip) = tripped {
+            self.follow(trip.max(self.last.unwrap_or(trip)));
+            self.run = false;
+        }
+        self.follow(now);
+    }
+
+    /// A request reached the unit at `now`.
+    pub fn heard(&mut self, now: Instant) {
+        self.advance(now);
+        self.heard = Some(now);
+    }
+
+    /// The spindle's first-order lag toward its target, up to `now`.
+    fn follow(&mut self, now: Instant) {
         let dt = self
             .last
-            .map_or(0.0, |t| now.duration_since(t).as_secs_f64());
+            .map_or(0.0, |t| now.saturating_duration_since(t).as_secs_f64());
         self.last = Some(now);
         let target = if self.run && !self.drive_fault {
             f64::from(self.setpoint_rpm) * self.capacity
@@ -149,7 +179,7 @@ impl CartService {
             .cart
             .lock()
             .map_err(|_| ExceptionCode::ServerDeviceFailure)?;
-        cart.advance(Instant::now());
+        cart.heard(Instant::now());
         if !cart.online {
             return Ok(None);
         }
@@ -215,4 +245,35 @@ pub async fn serve(listener: TcpListener, cart: Arc<Mutex<Cart>>) -> std::io::Re
         async move { accept_tcp_connection(stream, address, move |_| Ok(Some(service.clone()))) }
     };
     server.serve(&on_connected, |_| {}).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn a_running_drive_whose_master_goes_silent_stops_at_the_communication_timeout() {
+        let t0 = Instant::now();
+        let mut cart = Cart {
+            run: true,
+            setpoint_rpm: 10_000,
+            ..Cart::default()
+        };
+        // A master exchanging every 10 ms for 1 s: the spindle reaches its speed and runs.
+        for ms in (0..=1_000).step_by(10) {
+            cart.heard(t0 + Duration::from_millis(ms));
+        }
+        assert!(cart.run && cart.speed_rpm > 9_900.0, "{cart:?}");
+        // Silent for 400 ms: inside the timeout, still running.
+        cart.advance(t0 + Duration::from_millis(1_400));
+        assert!(cart.run);
+        // Silent for 2 s: the run command ended at 1.5 s and the spindle coasted down since.
+        cart.advance(t0 + Duration::from_millis(3_000));
+        assert!(!cart.run);
+        assert!(cart.speed_rpm < 1.0, "{}", cart.speed_rpm);
+        // A master that comes back must command the run again.
+        cart.heard(t0 + Duration::from_millis(3_010));
+        assert!(!cart.run);
+    }
 }

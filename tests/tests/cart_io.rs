@@ -1,6 +1,7 @@
 //! The appliance core with its Modbus TCP cart driver against the simulated cart (remote I/O and
 //! spindle VFD, `kerf_sim::cart`), in real time on loopback: the spindle ramps through the VFD
-//! before the motion starts, an e-stop on the cart stops everything, a silent coupler latches.
+//! before the motion starts, an e-stop on the cart stops everything, a silent coupler latches, and
+//! a drive whose master falls silent stops on its communication timeout.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -143,6 +144,37 @@ fn a_silent_io_coupler_latches_io_link_lost() {
 
 /// `kerf-sim cart` as a process: it serves the I/O on the address it is given and injects its
 /// faults at their times (here the e-stop and a drive fault at 3 s).
+#[test]
+fn a_drive_whose_master_falls_silent_stops_at_its_communication_timeout() {
+    let (cart, address) = cart();
+    let mut io = CartIo::connect(address, Duration::from_millis(200)).unwrap();
+    let spinning = kerf_appliance::core::machine::Outputs {
+        spindle_enable: true,
+        spindle_rpm: 10_000,
+        joints: None,
+        state: S::Cutting,
+    };
+    // A master exchanging every 10 ms: the spindle comes to speed.
+    let t0 = Instant::now();
+    let mut read = io.exchange(&spinning, 0).unwrap();
+    while t0.elapsed() < Duration::from_secs(1) {
+        std::thread::sleep(Duration::from_millis(10));
+        read = io.exchange(&spinning, 0).unwrap();
+    }
+    assert!(read.spindle_rpm > 9_500, "{read:?}");
+    // The master dies (a kill -9): nothing reaches the drive for 1.5 s.
+    std::thread::sleep(Duration::from_millis(1_500));
+    let mut c = cart.lock().unwrap();
+    c.advance(Instant::now());
+    let (timeout_ms, rpm) = (c.comm_timeout_s * 1000.0, c.speed_rpm);
+    println!("{} ms silent: run {}, {rpm:.0} rpm", 1_500, c.run);
+    assert!(
+        !c.run,
+        "the drive dropped its run command after {timeout_ms} ms without a request"
+    );
+    assert!(rpm < 100.0, "the spindle coasted down: {rpm:.0} rpm");
+}
+
 #[test]
 fn the_cart_command_serves_the_io_and_injects_its_faults_on_time() {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
