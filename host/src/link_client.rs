@@ -19,8 +19,8 @@ use kerf_protocol::link::frame::{
     ApplianceFrame, FrameReader, MAX_FRAME_LEN, decode_body, encode_host,
 };
 use kerf_protocol::link::message::{
-    ApplianceMessage, Hello, HostMessage, Identity, PlanHeader, PlanParameters, PlanRef,
-    PlanVerdict, Status, Welcome,
+    ApplianceMessage, ApplianceState, Hello, HostMessage, Identity, PlanHeader, PlanParameters,
+    PlanRef, PlanVerdict, Status, Welcome,
 };
 use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest, QuantizedPoint};
 use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, SCHEMA_HASH};
@@ -53,7 +53,8 @@ pub enum LinkError {
     Timeout(&'static str),
     /// The line damaged a request or its answers every time it was resent.
     Noisy(&'static str),
-    /// The plan was committed but its verdict did not come within [`VERDICT_TIMEOUT`].
+    /// The plan was committed but its verdict did not come within [`VERDICT_TIMEOUT`], and the
+    /// status does not show it loaded.
     NoVerdict,
     /// The appliance speaks another protocol version or schema.
     Mismatch(String),
@@ -89,7 +90,7 @@ impl std::fmt::Display for LinkError {
             ),
             LinkError::NoVerdict => write!(
                 f,
-                "the appliance acknowledged the plan but sent no verdict within {} s (lost on a noisy line, or the appliance stopped): send the plan again",
+                "the appliance acknowledged the plan but sent no verdict within {} s (lost on a noisy line, or the appliance stopped), and its status does not show the plan loaded: send the plan again",
                 VERDICT_TIMEOUT.as_secs()
             ),
             LinkError::Mismatch(e) => write!(f, "{e}"),
@@ -493,12 +494,40 @@ impl Client {
             }
         };
         self.pending.extend(kept);
-        let verdict = verdict?;
+        let verdict = match verdict {
+            Err(LinkError::NoVerdict) if !check_only => {
+                self.verdict_from_status(PlanRef { plan_id, digest }, point_count)?
+            }
+            other => other?,
+        };
         if verdict.plan.digest != digest {
             return Err(LinkError::Unexpected(
                 "the appliance's verdict names another digest than the plan sent".into(),
             ));
         }
         Ok(verdict)
+    }
+
+    /// The verdict on a commit whose `Verdict` message was lost, read from the status: the
+    /// appliance loads a plan only after its digest and its validation passed, and the host
+    /// gives each send its own plan id, so the plan loaded under `plan`'s id with its point count
+    /// passed. Anything else stays [`LinkError::NoVerdict`] (a rejection's reason is not in the
+    /// status).
+    fn verdict_from_status(
+        &mut self,
+        plan: PlanRef,
+        point_count: u32,
+    ) -> Result<PlanVerdict, LinkError> {
+        let s = self.status()?;
+        let loaded = s.state == ApplianceState::Loaded
+            && (s.progress.plan_id, s.progress.point_count) == (plan.plan_id, point_count);
+        if !loaded {
+            return Err(LinkError::NoVerdict);
+        }
+        Ok(PlanVerdict {
+            plan,
+            check_only: false,
+            rejection: None,
+        })
     }
 }

@@ -14,7 +14,7 @@ use kerf_appliance::core::machine::{Inputs, Machine};
 use kerf_appliance::core::session::Session;
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
-use kerf_protocol::link::message::Identity;
+use kerf_protocol::link::message::{ApplianceMessage, Identity};
 use kerf_sim::line::{LineCounts, LineNoise, NoisyLine};
 
 /// The identity both ends give.
@@ -44,7 +44,17 @@ impl Appliance {
 
     /// Serves one connection on `stream` in a thread, polling the core every millisecond, until
     /// the stream closes; the session is closed then, as the process does.
-    pub fn serve(&self, mut stream: UnixStream) -> JoinHandle<()> {
+    pub fn serve(&self, stream: UnixStream) -> JoinHandle<()> {
+        self.serve_losing(stream, |_| false)
+    }
+
+    /// [`Appliance::serve`], with every reply for which `lost` holds never sent (a message the
+    /// line lost whole).
+    pub fn serve_losing(
+        &self,
+        mut stream: UnixStream,
+        lost: impl Fn(&ApplianceMessage) -> bool + Send + 'static,
+    ) -> JoinHandle<()> {
         let (shared, start) = (Arc::clone(&self.shared), self.start);
         std::thread::spawn(move || {
             let mut reader: FrameReader = FrameReader::new();
@@ -81,7 +91,7 @@ impl Appliance {
                 }
                 replies.extend(session.unsolicited(machine));
                 drop(guard);
-                for reply in replies {
+                for reply in replies.into_iter().filter(|r| !lost(r)) {
                     seq = seq.wrapping_add(1);
                     if let Ok(n) = encode_appliance(seq, &reply, &mut out)
                         && stream.write_all(&out[..n]).is_err()
