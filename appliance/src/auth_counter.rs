@@ -206,6 +206,11 @@ mod tests {
         CounterFile::open(dir).map(|f| f.saved())
     }
 
+    fn started(dir: &Path) -> CounterKeeper {
+        CounterKeeper::start(CounterFile::open(dir).unwrap_or_else(|e| panic!("{e}")))
+            .unwrap_or_else(|e| panic!("{e}"))
+    }
+
     fn dir(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("kerf-{name}-{}", std::process::id()));
         std::fs::remove_dir_all(&dir).ok();
@@ -215,15 +220,11 @@ mod tests {
     #[test]
     fn a_start_reserves_ahead_of_the_last_boots_reservation_which_stays_the_floor() {
         let dir = dir("counter-start");
-        let keeper =
-            CounterKeeper::start(CounterFile::open(&dir).unwrap_or_else(|e| panic!("{e}")))
-                .unwrap_or_else(|e| panic!("{e}"));
+        let keeper = started(&dir);
         assert_eq!((keeper.floor(), keeper.durable()), (0, COUNTER_RESERVE));
         drop(keeper);
         assert_eq!(saved_in(&dir).ok(), Some(COUNTER_RESERVE));
-        let keeper =
-            CounterKeeper::start(CounterFile::open(&dir).unwrap_or_else(|e| panic!("{e}")))
-                .unwrap_or_else(|e| panic!("{e}"));
+        let keeper = started(&dir);
         assert_eq!(
             (keeper.floor(), keeper.durable()),
             (COUNTER_RESERVE, 2 * COUNTER_RESERVE)
@@ -238,9 +239,7 @@ mod tests {
     #[test]
     fn every_covered_counter_is_on_disk_and_the_reservation_moves_ahead_of_the_commands() {
         let dir = dir("counter-cover");
-        let keeper =
-            CounterKeeper::start(CounterFile::open(&dir).unwrap_or_else(|e| panic!("{e}")))
-                .unwrap_or_else(|e| panic!("{e}"));
+        let keeper = started(&dir);
         let mut seen = Vec::new();
         for counter in 1..=3 * COUNTER_RESERVE {
             keeper.cover(counter).unwrap_or_else(|e| panic!("{e}"));

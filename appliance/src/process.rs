@@ -147,6 +147,9 @@ impl Appliance {
         let mut timing = CycleTiming::new(cycle);
         let mut pacer =
             ValidationPacer::new(cycle, self.machine.limits().validation_points_per_cycle);
+        // A commit handled in the first cycle already gets a first slice's budget.
+        self.machine
+            .set_validation_budget(pacer.next(false, Duration::ZERO));
         while !stop.load(Ordering::Relaxed) {
             // The robot sets the pace: wait up to a cycle for its monitoring message.
             let received = match self.fri.receive_latest(cycle) {
@@ -364,20 +367,19 @@ impl CycleTiming {
         self.reached = [None; 5];
         (self.link_frames, self.link_bytes) = (0, 0);
         self.link_sending = Duration::ZERO;
-        let usage = thread_usage();
-        let since = usage_between(self.usage, usage);
-        self.usage = usage;
+        let before_usage = core::mem::replace(&mut self.usage, thread_usage());
         let quality = received.message.connection_info.map(|c| c.quality);
         let changed = quality != self.quality;
         let before = core::mem::replace(&mut self.quality, quality);
         match (gap, changed) {
             (Some(gap), _) if gap > 3 * self.cycle => Some(format!(
-                "no monitoring message for {} ms ({}; quality {quality:?}{since})",
+                "no monitoring message for {} ms ({}; quality {quality:?}{})",
                 gap.as_millis(),
                 match received.skipped {
                     0 => "none queued behind it: the controller sent late".into(),
                     n => format!("{n} older ones queued behind it: the loop was late"),
-                }
+                },
+                usage_between(before_usage, self.usage)
             )),
             (_, true) if before.is_some() => Some(format!(
                 "the controller reports quality {quality:?} (was {before:?})"
