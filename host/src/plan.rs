@@ -12,6 +12,8 @@
 use std::time::Instant;
 
 use nalgebra::{Point3, Vector3};
+use parry3d_f64::query::{Ray, RayCast};
+use parry3d_f64::shape::TriMesh as ParryMesh;
 use serde::Serialize;
 
 use kerf_protocol::link::toolpath::ToolpathPoint;
@@ -26,7 +28,7 @@ use crate::registration::{self, OuterTableRule, Registration, RegistrationError,
 use crate::spatial::PointIndex;
 use crate::stats::median;
 use crate::toolpath::path::{self, ContourFrame, PathError, PathParams};
-use crate::toolpath::projection::{NoTopSurface, TopSurface};
+use crate::toolpath::projection::{NoTopSurface, SurfacePoint, TopSurface};
 
 /// Why planning stopped, stage by stage.
 #[derive(Debug)]
@@ -89,7 +91,8 @@ pub struct PlanReport {
     pub path: PathParams,
     /// Predicted gap at the implant's top face.
     pub gap_top: Option<GapStats>,
-    /// Predicted gap at the implant's bottom face (against the scanned wall at that depth).
+    /// Predicted gap at the implant's bottom face, where each flank leaves it (against the scanned
+    /// wall followed down to that depth).
     pub gap_bottom: Option<GapStats>,
     /// Every transform the plan went through.
     pub transforms: Vec<TransformRecord>,
@@ -112,12 +115,17 @@ pub struct Plan {
     pub report: PlanReport,
 }
 
-/// The defect's edge `depth_mm` below the outer table: down each fitted wall profile from its
-/// edge point (the wall's straight line, measured along the table's normal), where the scan showed
-/// the wall near the edge; the scanned wall points at that depth where too few profiles were fitted.
-/// At the bone's full depth the scanned points crowd the rounded corner with the dura, so the
-/// profile's line is the better estimate of where the implant's bottom must end.
-fn defect_edge_at_depth(contour: &Contour, table: &IcpTarget, depth_mm: f64) -> Vec<Point3<f64>> {
+/// The defect's edge at the implant's bottom: down each fitted wall profile from its edge point
+/// (the wall's straight line) to `depth_at` that point below the outer table (measured along the
+/// table's normal), where the scan showed the wall near the edge; the scanned wall points at the
+/// median depth where too few profiles were fitted. At the bone's full depth the scanned points
+/// crowd the rounded corner with the dura, so the profile's line is the better estimate of where
+/// the implant's bottom must end.
+fn defect_edge_at_depth(
+    contour: &Contour,
+    table: &IcpTarget,
+    depth_at: impl Fn(&Point3<f64>) -> f64,
+) -> Vec<Point3<f64>> {
     let along_walls: Vec<Point3<f64>> = contour
         .points
         .iter()
@@ -126,14 +134,41 @@ fn defect_edge_at_depth(contour: &Contour, table: &IcpTarget, depth_mm: f64) -> 
             let rise = (*rise)?;
             let n = table.normal_at(q)?;
             let down = rise.dot(&n);
-            (down > 0.2).then(|| q - rise * (depth_mm / down))
+            (down > 0.2).then(|| q - rise * (depth_at(q) / down))
         })
         .collect();
     if along_walls.len() * 2 >= contour.points.len() {
         along_walls
     } else {
-        contour.wall_at_depth(depth_mm)
+        let mut depths: Vec<f64> = contour.points.iter().map(&depth_at).collect();
+        contour.wall_at_depth(median(&mut depths).unwrap_or(0.0))
     }
+}
+
+/// Where each station's cutter flank, followed down its tool axis, leaves the implant's bottom
+/// face, and how deep that is below the station along its surface normal. The flank stops at the
+/// cut's depth (`depth_mm` along the normal) where the implant is thicker or no bottom is hit.
+fn bottom_edge(
+    implant: &ParryMesh,
+    stations: &[SurfacePoint],
+    axes: &[Vector3<f64>],
+    depth_mm: f64,
+) -> Vec<(Point3<f64>, f64)> {
+    /// Start of the ray below the top face, mm, so that it does not hit the top itself.
+    const BELOW_TOP_MM: f64 = 0.05;
+    stations
+        .iter()
+        .zip(axes)
+        .map(|(s, axis)| {
+            let cos = axis.dot(&s.normal).max(0.2);
+            let deepest = depth_mm / cos;
+            let ray = Ray::new(s.point - BELOW_TOP_MM * axis, -axis);
+            let along = implant
+                .cast_local_ray(&ray, deepest, false)
+                .map_or(deepest, |toi| (toi + BELOW_TOP_MM).min(deepest));
+            (s.point - along * axis, along * cos)
+        })
+        .collect()
 }
 
 /// Inputs of [`plan`].
@@ -245,21 +280,30 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
     let t = Instant::now();
     let top_edge: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
     let (gaps_top, gap_top) = gap::predict(&contour.points, &top_edge);
-    let bottom_edge: Vec<Point3<f64>> = stations
+    let axes: Vec<Vector3<f64>> = cut
+        .points
         .iter()
-        .zip(
-            cut.points
-                .iter()
-                .skip_while(|p| p.flags.0 != kerf_protocol::link::toolpath::PointFlags::CUTTING),
-        )
-        .map(|(s, p)| {
-            let axis = Vector3::from(p.axis);
-            s.point - (path_params.depth_mm / axis.dot(&s.normal).max(0.2)) * axis
-        })
+        .skip_while(|p| p.flags.0 != kerf_protocol::link::toolpath::PointFlags::CUTTING)
+        .map(|p| Vector3::from(p.axis))
         .collect();
+    let implant_mesh = ParryMesh::new(
+        inputs.implant.vertices.clone(),
+        inputs.implant.faces.clone(),
+    )
+    .map_err(|e| PlanError::Implant(NoTopSurface(format!("implant mesh: {e}"))))?;
+    let bottom = bottom_edge(&implant_mesh, &stations, &axes, path_params.depth_mm);
+    let station_points: Vec<Point3<f64>> = bottom.iter().map(|(p, _)| *p).collect();
+    // Each contour point is followed down to the bottom's depth at the nearest station.
+    let stations_index = PointIndex::new(&top_edge).ok();
+    let depth_at = |q: &Point3<f64>| {
+        stations_index
+            .as_ref()
+            .and_then(|index| bottom.get(index.nearest(q).0 as usize))
+            .map_or(path_params.depth_mm, |(_, d)| *d)
+    };
     let (_, gap_bottom) = gap::predict(
-        &defect_edge_at_depth(&contour, &target, path_params.depth_mm),
-        &bottom_edge,
+        &defect_edge_at_depth(&contour, &target, depth_at),
+        &station_points,
     );
     times.gap_s = t.elapsed().as_secs_f64();
 

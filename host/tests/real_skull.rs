@@ -340,16 +340,17 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
             rim.len(),
             100.0 * within_half,
         );
-        // Measured on scans 1-3: see the README's contour table.
-        assert!(mean <= 0.08, "scan {seed}: mean {mean} mm");
+        // The targets (mean 0.15 mm, max 0.5 mm); measured on scans 1-3: see the README's
+        // contour table.
+        assert!(mean <= 0.07, "scan {seed}: mean {mean} mm");
         assert!(median <= 0.05, "scan {seed}: median {median} mm");
         assert!(
             within_half >= 0.99,
             "scan {seed}: only {within_half} within 0.5 mm"
         );
-        assert!(max <= 0.7, "scan {seed}: max {max} mm");
+        assert!(max <= 0.5, "scan {seed}: max {max} mm");
         assert!(
-            uncovered <= 0.8,
+            uncovered <= 0.5,
             "scan {seed}: a rim point is {uncovered} mm from the contour"
         );
     }

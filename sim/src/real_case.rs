@@ -16,7 +16,7 @@
 //! voxels meet (the shipped 1 mm defective-skull mesh overhangs the implant's corner by up to a
 //! millimetre at tight walls).
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
 use nalgebra::{Isometry3, Point3, Unit, Vector3};
@@ -284,7 +284,9 @@ impl RealCase {
 /// The true implant's rim on the side `side` points to (the outer table's for the outward
 /// direction, the inner's for its opposite): the boundary of its faces that lie on the complete
 /// skull (within 0.5 mm, normals within 45 degrees, facing `side`) beside the bone (start within
-/// 1 mm of it), ends put on the complete skull, then moved to the voxel corner ([`sharpen`]).
+/// 1 mm of it), chained in order, each point put on the complete skull and moved to the voxel
+/// corner ([`sharpen`]); where the blur rounds a corner of the outline, the corner
+/// ([`sharpen_corners`]).
 fn rim(
     implant: &Surface,
     complete: &Nearest,
@@ -311,40 +313,243 @@ fn rim(
         .filter(|&(_, &on)| on)
         .flat_map(|(f, _)| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
         .collect();
-    half_edges
+    let boundary: Vec<(u32, u32)> = half_edges
         .iter()
         .filter(|(a, b)| !half_edges.contains(&(*b, *a)))
         .filter(|(a, _)| bone.closest(&implant.vertices[*a as usize]).1 < 1.0)
-        .map(|&(a, b)| {
-            let (pa, pb) = (
-                complete.closest(&implant.vertices[a as usize]),
-                complete.closest(&implant.vertices[b as usize]),
-            );
-            let along = pb.0 - pa.0;
-            [
-                sharpen(&pa.0, &pa.2, &along, &implant.vertices, complete),
-                sharpen(&pb.0, &pb.2, &along, &implant.vertices, complete),
-            ]
-        })
-        .collect()
+        .copied()
+        .collect();
+    let mut segments = Vec::new();
+    for (chain, closed) in chains(&boundary) {
+        let chain_mm: f64 = chain
+            .windows(2)
+            .map(|w| (implant.vertices[w[1] as usize] - implant.vertices[w[0] as usize]).norm())
+            .sum();
+        if closed && chain_mm < SMALLEST_LOOP_MM {
+            continue;
+        }
+        let on: Vec<(Point3<f64>, Vector3<f64>)> = chain
+            .iter()
+            .map(|&v| {
+                let (p, _, n) = complete.closest(&implant.vertices[v as usize]);
+                (p, n)
+            })
+            .collect();
+        let (count, last) = (on.len(), on.len() - 1);
+        let sharp: Vec<Option<Point3<f64>>> = (0..count)
+            .map(|k| {
+                let (before, after) = if closed {
+                    (
+                        (k + count - TANGENT_REACH % count) % count,
+                        (k + TANGENT_REACH) % count,
+                    )
+                } else {
+                    (
+                        k.saturating_sub(TANGENT_REACH),
+                        (k + TANGENT_REACH).min(last),
+                    )
+                };
+                let (p, n) = &on[k];
+                sharpen(
+                    p,
+                    n,
+                    &(on[after].0 - on[before].0),
+                    &implant.vertices,
+                    complete,
+                )
+            })
+            .collect();
+        let points = sharpen_corners(&on, &sharp, closed, complete);
+        let ends = if closed {
+            points.len()
+        } else {
+            points.len() - 1
+        };
+        segments.extend((0..ends).map(|k| [points[k], points[(k + 1) % points.len()]]));
+    }
+    segments
+}
+
+/// Closed boundary runs shorter than this are holes in the faces on the surface (a face the
+/// blur tilts more than 45 degrees), not the rim, mm.
+const SMALLEST_LOOP_MM: f64 = 5.0;
+
+/// Vertices on each side of a rim point whose chord gives the rim's direction there: the rim of
+/// a surface net turns at every voxel step, so one edge's direction is off by up to 45 degrees.
+const TANGENT_REACH: usize = 3;
+
+/// The half-edges `edges` chained into vertex runs, each with whether it closes on itself, every
+/// edge in exactly one run: runs start where more edges leave a vertex than arrive (the ends of
+/// an open rim), then anywhere; at a pinch (two edges leaving) a run takes the first unused.
+fn chains(edges: &[(u32, u32)]) -> Vec<(Vec<u32>, bool)> {
+    let mut leaving: HashMap<u32, Vec<u32>> = HashMap::new();
+    let mut balance: HashMap<u32, i64> = HashMap::new();
+    for &(a, b) in edges {
+        leaving.entry(a).or_default().push(b);
+        *balance.entry(a).or_default() += 1;
+        *balance.entry(b).or_default() -= 1;
+    }
+    let mut starts: Vec<u32> = leaving.keys().copied().collect();
+    starts.sort_unstable_by_key(|v| (balance[v] <= 0, *v));
+    let mut runs = Vec::new();
+    for start in starts {
+        while let Some(first) = leaving.get_mut(&start).and_then(Vec::pop) {
+            let (mut run, mut here) = (vec![start, first], first);
+            while here != start {
+                let Some(w) = leaving.get_mut(&here).and_then(Vec::pop) else {
+                    break;
+                };
+                run.push(w);
+                here = w;
+            }
+            let closed = here == start;
+            if closed {
+                run.pop();
+            }
+            runs.push((run, closed));
+        }
+    }
+    runs
+}
+
+/// Length of rim on each side of a corner whose sharpened points give that side's line, mm.
+const CORNER_SIDE_MM: f64 = 2.0;
+
+/// Farthest a rounded point may lie from the corner that replaces it, mm: the blur rounds a
+/// corner over well under a millimetre, and the side fit fails within about one slab of it.
+const CORNER_REACH_MM: f64 = 2.0;
+
+/// The rim `on` (points on the surface, with normals) with each point where [`sharpen`] moved it
+/// (`sharp`), and each stretch the side fit failed on between two straight sides that meet at
+/// more than 30 degrees replaced by their corner: across a corner of the outline the side is
+/// two walls, which no profile across the rim fits, and the blur rounds the corner off (by about
+/// half a millimetre at a right angle). The corner is where the lines through the last
+/// `CORNER_SIDE_MM` of sharpened points on either side meet in the surface's tangent plane; a
+/// stretch keeps its points where a side is not straight (RMS over 0.1 mm), the sides are near
+/// parallel, or a point of the stretch lies more than `CORNER_REACH_MM` from the corner.
+fn sharpen_corners(
+    on: &[(Point3<f64>, Vector3<f64>)],
+    sharp: &[Option<Point3<f64>>],
+    closed: bool,
+    surface: &Nearest,
+) -> Vec<Point3<f64>> {
+    let count = on.len();
+    let point = |k: usize| sharp[k].unwrap_or(on[k].0);
+    let Some(first_fit) = (0..count).find(|&k| sharp[k].is_some()) else {
+        return (0..count).map(point).collect();
+    };
+    // Walk from a sharpened point (the start of a closed rim may fall inside a corner).
+    let origin = if closed { first_fit } else { 0 };
+    let order: Vec<usize> = (0..count).map(|k| (origin + k) % count).collect();
+    let mut out = Vec::with_capacity(count);
+    let mut k = 0;
+    while k < count {
+        let here = order[k];
+        if sharp[here].is_some() || k == 0 {
+            out.push(point(here));
+            k += 1;
+            continue;
+        }
+        let end = (k..count)
+            .find(|&j| sharp[order[j]].is_some())
+            .unwrap_or(count);
+        let stretch: Vec<usize> = order[k..end].to_vec();
+        let behind = side_line(on, sharp, &order[..k], true);
+        let ahead = if end < count {
+            side_line(on, sharp, &order[end..], false)
+        } else if closed {
+            side_line(on, sharp, &order[..k], false)
+        } else {
+            None
+        };
+        let normal = on[stretch[stretch.len() / 2]].1;
+        let corner = behind
+            .zip(ahead)
+            .and_then(|(b, a)| meet(&b, &a, &normal))
+            .map(|c| surface.closest(&c).0)
+            .filter(|c| {
+                stretch
+                    .iter()
+                    .all(|&j| (on[j].0 - c).norm() <= CORNER_REACH_MM)
+            });
+        match corner {
+            Some(c) => out.push(c),
+            None => out.extend(stretch.iter().map(|&j| point(j))),
+        }
+        k = end;
+    }
+    out
+}
+
+/// The line (a point and unit direction) through the sharpened points of `run` within
+/// `CORNER_SIDE_MM` of its end (`at_end`) or its start, or `None` if fewer than 3 or not straight.
+fn side_line(
+    on: &[(Point3<f64>, Vector3<f64>)],
+    sharp: &[Option<Point3<f64>>],
+    run: &[usize],
+    at_end: bool,
+) -> Option<(Point3<f64>, Vector3<f64>)> {
+    let ordered: Vec<usize> = if at_end {
+        run.iter().rev().copied().collect()
+    } else {
+        run.to_vec()
+    };
+    let anchor = on[*ordered.first()?].0;
+    let points: Vec<Point3<f64>> = ordered
+        .iter()
+        .take_while(|&&j| (on[j].0 - anchor).norm() <= CORNER_SIDE_MM)
+        .filter_map(|&j| sharp[j])
+        .collect();
+    if points.len() < 3 {
+        return None;
+    }
+    let mean =
+        Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / points.len() as f64);
+    let cov = points.iter().fold(nalgebra::Matrix3::zeros(), |acc, p| {
+        let d = p - mean;
+        acc + d * d.transpose()
+    }) / points.len() as f64;
+    let eig = cov.symmetric_eigen();
+    let along = eig.eigenvalues.imax();
+    let spread: f64 = (0..3)
+        .filter(|&i| i != along)
+        .map(|i| eig.eigenvalues[i].max(0.0))
+        .sum();
+    (spread.sqrt() <= 0.1).then(|| (mean, eig.eigenvectors.column(along).into_owned()))
+}
+
+/// Where the lines `a` and `b`, projected into the plane of normal `n`, meet; `None` if they lie
+/// within 30 degrees of parallel.
+fn meet(
+    a: &(Point3<f64>, Vector3<f64>),
+    b: &(Point3<f64>, Vector3<f64>),
+    n: &Vector3<f64>,
+) -> Option<Point3<f64>> {
+    let flat = |v: &Vector3<f64>| (v - v.dot(n) * n).try_normalize(1e-9);
+    let (da, db) = (flat(&a.1)?, flat(&b.1)?);
+    let sine = da.cross(&db).dot(n);
+    if sine.abs() < 30f64.to_radians().sin() {
+        return None;
+    }
+    // a.0 + s da = b.0 + u db in the plane: s = ((b.0 - a.0) x db) . n / (da x db) . n.
+    let s = (b.0 - a.0).cross(&db).dot(n) / sine;
+    Some(a.0 + s * da)
 }
 
 /// The rim point `e` (on a surface of normal `n`, the rim running along `along`) moved to where
 /// the implant's side, fitted across the rim (its vertices 1 to 3 mm beneath the surface, within
 /// 3 mm of `e` and 0.5 mm of the plane normal to the rim, as a straight line of offset against
-/// depth), meets the surface; it stays where the side is not straight across (RMS over 0.1 mm)
-/// or the move would exceed 1 mm. The profile across the rim stays straight where the side
-/// curves along it (a burr hole).
+/// depth), meets the surface; `None` where the side is not straight across (RMS over 0.1 mm) or
+/// the move would exceed 1 mm. The profile across the rim stays straight where the
+/// side curves along it (a burr hole).
 fn sharpen(
     e: &Point3<f64>,
     n: &Vector3<f64>,
     along: &Vector3<f64>,
     implant: &[Point3<f64>],
     surface: &Nearest,
-) -> Point3<f64> {
-    let Some(t) = (along - along.dot(n) * n).try_normalize(1e-9) else {
-        return *e;
-    };
+) -> Option<Point3<f64>> {
+    let t = (along - along.dot(n) * n).try_normalize(1e-9)?;
     let m = n.cross(&t);
     // (offset across the rim, height above the surface) of the side's vertices in the slab.
     let profile: Vec<(f64, f64)> = implant
@@ -354,7 +559,7 @@ fn sharpen(
         .map(|d| (d.dot(&m), d.dot(n)))
         .collect();
     if profile.len() < 6 {
-        return *e;
+        return None;
     }
     let k = profile.len() as f64;
     let (mu, mh) = profile
@@ -363,7 +568,7 @@ fn sharpen(
     let shh: f64 = profile.iter().map(|(_, h)| (h - mh).powi(2)).sum();
     let suh: f64 = profile.iter().map(|(u, h)| (u - mu) * (h - mh)).sum();
     if shh < 1e-9 {
-        return *e;
+        return None;
     }
     let slope = suh / shh;
     let rms = (profile
@@ -373,8 +578,92 @@ fn sharpen(
         / k)
         .sqrt();
     let at_surface = mu - slope * mh;
-    if rms > 0.1 || at_surface.abs() > 1.0 {
-        return *e;
+    (rms <= 0.1 && at_surface.abs() <= 1.0).then(|| surface.closest(&(e + at_surface * m)).0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each run's edges, as pairs.
+    fn edges_of(runs: &[(Vec<u32>, bool)]) -> Vec<(u32, u32)> {
+        let mut edges: Vec<(u32, u32)> = runs
+            .iter()
+            .flat_map(|(run, closed)| {
+                let ends = if *closed { run.len() } else { run.len() - 1 };
+                (0..ends).map(move |k| (run[k], run[(k + 1) % run.len()]))
+            })
+            .collect();
+        edges.sort_unstable();
+        edges
     }
-    surface.closest(&(e + at_surface * m)).0
+
+    #[test]
+    fn chains_put_every_edge_in_one_run_through_open_ends_and_pinches() {
+        let open = [(5, 6), (6, 7), (7, 8)];
+        assert_eq!(chains(&open), vec![(vec![5, 6, 7, 8], false)]);
+        let square = [(3, 0), (0, 1), (2, 3), (1, 2)];
+        let runs = chains(&square);
+        assert_eq!(runs.len(), 1);
+        assert!(runs[0].1, "a loop closes");
+        assert_eq!(edges_of(&runs), vec![(0, 1), (1, 2), (2, 3), (3, 0)]);
+        // A figure of eight pinched at vertex 0: two edges leave it.
+        let mut eight = vec![(0, 1), (1, 2), (2, 0), (0, 3), (3, 4), (4, 0)];
+        let runs = chains(&eight);
+        eight.sort_unstable();
+        assert_eq!(edges_of(&runs), eight);
+        assert!(runs.iter().all(|(_, closed)| *closed));
+    }
+
+    /// A flat surface 40 mm square at z = 0.
+    fn flat() -> Nearest {
+        let vertices = [(-20.0, -20.0), (20.0, -20.0), (20.0, 20.0), (-20.0, 20.0)]
+            .iter()
+            .map(|&(x, y)| Point3::new(x, y, 0.0))
+            .collect();
+        Nearest::new(&Surface {
+            vertices,
+            faces: vec![[0, 1, 2], [0, 2, 3]],
+        })
+        .expect("surface")
+    }
+
+    #[test]
+    fn a_right_angled_corner_the_blur_rounded_becomes_the_meeting_of_its_sides() {
+        // Along -x to a corner at the origin, then along -y; the rim rounds it with a 0.6 mm arc,
+        // where the side fit failed (None).
+        let radius = 0.6;
+        let mut on = Vec::new();
+        let mut sharp = Vec::new();
+        for k in 0..10 {
+            let p = Point3::new(4.0 - 0.35 * k as f64, radius, 0.0);
+            on.push((p - Vector3::new(0.0, 0.3, 0.0), Vector3::z()));
+            sharp.push(Some(Point3::new(p.x, 0.0, 0.0)));
+        }
+        for k in 1..6 {
+            let a = std::f64::consts::FRAC_PI_2 * k as f64 / 6.0;
+            let p = Point3::new(radius * (1.0 - a.sin()), radius * a.cos(), 0.0);
+            on.push((p, Vector3::z()));
+            sharp.push(None);
+        }
+        for k in 0..10 {
+            let p = Point3::new(radius, -0.35 * k as f64, 0.0);
+            on.push((p, Vector3::z()));
+            sharp.push(Some(Point3::new(0.0, p.y - 0.3, 0.0)));
+        }
+        let out = sharpen_corners(&on, &sharp, false, &flat());
+        assert_eq!(out.len(), 21, "the five rounded points become one");
+        assert!(out[10].coords.norm() < 1e-9, "corner at {:?}", out[10]);
+
+        // A straight rim with a gap in its fit keeps the gap's points.
+        let line: Vec<(Point3<f64>, Vector3<f64>)> = (0..20)
+            .map(|k| (Point3::new(0.3 * k as f64, 0.1, 0.0), Vector3::z()))
+            .collect();
+        let fitted: Vec<Option<Point3<f64>>> = (0..20)
+            .map(|k| (!(8..11).contains(&k)).then(|| Point3::new(0.3 * k as f64, 0.0, 0.0)))
+            .collect();
+        let out = sharpen_corners(&line, &fitted, true, &flat());
+        assert_eq!(out.len(), 20);
+        assert!(out.iter().any(|p| (p - line[9].0).norm() < 1e-9));
+    }
 }
