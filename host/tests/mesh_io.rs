@@ -200,6 +200,88 @@ fn bad_headers_are_refused() {
     }
 }
 
+/// Regression (found writing the mesh fuzz target): a header's element count went straight into
+/// `Vec::reserve`, so a 100-byte file announcing 10^15 vertices would abort the planner on a
+/// failed allocation, and an element with no properties and a huge count would loop for hours. The counts
+/// are now checked against the body's size before anything is read.
+#[test]
+fn a_ply_header_announcing_more_than_its_body_holds_is_refused_before_reading() {
+    let dir = tempfile::tempdir().unwrap();
+    let xyz = "property float x\nproperty float y\nproperty float z\n";
+    let mut huge = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex 1000000000000000\n{xyz}end_header\n"
+    )
+    .into_bytes();
+    huge.extend_from_slice(&[0; 12]);
+    match kind(&write(dir.path(), "huge.ply", &huge), SURFACE) {
+        MeshErrorKind::Truncated(what) => {
+            assert!(what.contains("1000000000000000 vertex"), "{what}")
+        }
+        other => panic!("{other:?}"),
+    }
+    // A count whose size overflows the address space.
+    let overflow = format!(
+        "ply\nformat ascii 1.0\nelement vertex {}\n{xyz}end_header\n0 0 0\n",
+        usize::MAX / 2
+    );
+    let k = kind(
+        &write(dir.path(), "overflow.ply", overflow.as_bytes()),
+        SURFACE,
+    );
+    assert!(matches!(k, MeshErrorKind::Truncated(_)), "{k:?}");
+    let empty = format!(
+        "ply\nformat ascii 1.0\nelement vertex 3\n{xyz}element junk 1000000000000\nend_header\n0 0 0\n1 0 0\n0 1 0\n"
+    );
+    let k = kind(&write(dir.path(), "junk.ply", empty.as_bytes()), SURFACE);
+    assert!(matches!(k, MeshErrorKind::BadHeader(_)), "{k:?}");
+}
+
+/// Regression (found writing the mesh fuzz target): an ASCII face index `1.5` or `nan` was cast to
+/// a vertex number (1, or 0 for NaN) and accepted.
+#[test]
+fn a_face_index_that_is_not_a_whole_number_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    for index in ["1.5", "nan"] {
+        let text = format!(
+            "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+             element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n10 0 0\n0 10 0\n3 0 {index} 2\n"
+        );
+        match kind(&write(dir.path(), "frac.ply", text.as_bytes()), SURFACE) {
+            MeshErrorKind::Parse(what) => assert!(what.contains("face 0"), "{index}: {what}"),
+            other => panic!("{index}: {other:?}"),
+        }
+    }
+}
+
+/// Regression (the mesh fuzz target, its first minute): an OBJ face with a texture index near
+/// `usize::MAX` panicked inside the OBJ crate Kerf used then (an overflow in its bounds check).
+/// Kerf's own reader takes the positions only, and names the line of a bad index.
+#[test]
+fn an_obj_face_with_a_huge_texture_index_loads_and_bad_vertex_indices_name_their_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = "v 0 0 0\nv 40 0 0\nv 0 40 0\nvt 0 0\nf 1/18446744073709551615 2/1 3/1\n";
+    let m = load(&write(dir.path(), "t.obj", obj.as_bytes()), SURFACE).unwrap();
+    assert_eq!(m.faces, vec![[0, 1, 2]]);
+    for (face, needle) in [("f 0 1 2", "index 0"), ("f 1 x 2", "`x`"), ("f 1 2", "")] {
+        let text = format!("v 0 0 0\nv 40 0 0\nv 0 40 0\n{face}\n");
+        match kind(&write(dir.path(), "bad.obj", text.as_bytes()), SURFACE) {
+            MeshErrorKind::Parse(what) => {
+                assert!(what.contains("line 4") && what.contains(needle), "{what}")
+            }
+            MeshErrorKind::BadFace { face: 0, count: 2 } => assert!(needle.is_empty()),
+            other => panic!("{face}: {other:?}"),
+        }
+    }
+    let behind = kind(
+        &write(dir.path(), "neg.obj", b"v 0 0 0\nf -1 -2 -3\n"),
+        SURFACE,
+    );
+    assert!(
+        matches!(behind, MeshErrorKind::IndexOutOfRange { index: -2, .. }),
+        "{behind:?}"
+    );
+}
+
 #[test]
 fn face_index_out_of_range_is_refused_with_the_face() {
     let dir = tempfile::tempdir().unwrap();

@@ -313,14 +313,25 @@ fn rim(
         .filter(|&(_, &on)| on)
         .flat_map(|(f, _)| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
         .collect();
-    let boundary: Vec<(u32, u32)> = half_edges
+    let mut boundary: Vec<(u32, u32)> = half_edges
         .iter()
         .filter(|(a, b)| !half_edges.contains(&(*b, *a)))
         .filter(|(a, _)| bone.closest(&implant.vertices[*a as usize]).1 < 1.0)
         .copied()
         .collect();
+    // The same rim on every run (a hash set's order is not).
+    boundary.sort_unstable();
     let mut segments = Vec::new();
-    for (chain, closed) in chains(&boundary) {
+    // At a pinch the rim keeps to the faces it follows (the leftmost turn seen from outside, the
+    // faces lying left of their boundary): a notch that touches the rim at one vertex is a loop
+    // of its own, not a detour of the rim.
+    let turn = |before: u32, here: u32, after: u32| {
+        let [a, b, c] = [before, here, after].map(|v| implant.vertices[v as usize]);
+        let n = complete.closest(&b).2;
+        let (din, dout) = (b - a, c - b);
+        din.cross(&dout).dot(&n).atan2(din.dot(&dout))
+    };
+    for (chain, closed) in chains(&boundary, turn) {
         let chain_mm: f64 = chain
             .windows(2)
             .map(|w| (implant.vertices[w[1] as usize] - implant.vertices[w[0] as usize]).norm())
@@ -380,8 +391,10 @@ const TANGENT_REACH: usize = 3;
 
 /// The half-edges `edges` chained into vertex runs, each with whether it closes on itself, every
 /// edge in exactly one run: runs start where more edges leave a vertex than arrive (the ends of
-/// an open rim), then anywhere; at a pinch (two edges leaving) a run takes the first unused.
-fn chains(edges: &[(u32, u32)]) -> Vec<(Vec<u32>, bool)> {
+/// an open rim), then anywhere. At a pinch (two edges leave a vertex) a run takes the edge that
+/// `turn(before, here, after)` ranks highest, and a loop that comes back to a vertex of its run
+/// becomes a run of its own.
+fn chains(edges: &[(u32, u32)], turn: impl Fn(u32, u32, u32) -> f64) -> Vec<(Vec<u32>, bool)> {
     let mut leaving: HashMap<u32, Vec<u32>> = HashMap::new();
     let mut balance: HashMap<u32, i64> = HashMap::new();
     for &(a, b) in edges {
@@ -391,20 +404,41 @@ fn chains(edges: &[(u32, u32)]) -> Vec<(Vec<u32>, bool)> {
     }
     let mut starts: Vec<u32> = leaving.keys().copied().collect();
     starts.sort_unstable_by_key(|v| (balance[v] <= 0, *v));
+    let mut take = |before: Option<u32>, here: u32| {
+        let out = leaving.get_mut(&here)?;
+        let pick = (0..out.len()).max_by(|&i, &j| {
+            let rank = |k: usize| before.map_or(0.0, |b| turn(b, here, out[k]));
+            rank(i).total_cmp(&rank(j))
+        })?;
+        Some(out.swap_remove(pick))
+    };
     let mut runs = Vec::new();
     for start in starts {
-        while let Some(first) = leaving.get_mut(&start).and_then(Vec::pop) {
-            let (mut run, mut here) = (vec![start, first], first);
-            while here != start {
-                let Some(w) = leaving.get_mut(&here).and_then(Vec::pop) else {
-                    break;
-                };
+        while let Some(first) = take(None, start) {
+            let mut run = vec![start];
+            let mut index = HashMap::from([(start, 0usize)]);
+            let (mut next, mut closed) = (Some(first), false);
+            let mut before;
+            while let Some(w) = next {
+                match index.get(&w).copied() {
+                    Some(0) => {
+                        closed = true;
+                        break;
+                    }
+                    Some(k) => {
+                        // The run came back to w: run[k..] is a loop of its own.
+                        let inner = run.split_off(k);
+                        inner.iter().for_each(|v| {
+                            index.remove(v);
+                        });
+                        runs.push((inner, true));
+                        before = run[k - 1];
+                    }
+                    None => before = run[run.len() - 1],
+                }
+                index.insert(w, run.len());
                 run.push(w);
-                here = w;
-            }
-            let closed = here == start;
-            if closed {
-                run.pop();
+                next = take(Some(before), w);
             }
             runs.push((run, closed));
         }
@@ -600,19 +634,30 @@ mod tests {
 
     #[test]
     fn chains_put_every_edge_in_one_run_through_open_ends_and_pinches() {
+        let any = |_: u32, _: u32, _: u32| 0.0;
         let open = [(5, 6), (6, 7), (7, 8)];
-        assert_eq!(chains(&open), vec![(vec![5, 6, 7, 8], false)]);
+        assert_eq!(chains(&open, any), vec![(vec![5, 6, 7, 8], false)]);
         let square = [(3, 0), (0, 1), (2, 3), (1, 2)];
-        let runs = chains(&square);
+        let runs = chains(&square, any);
         assert_eq!(runs.len(), 1);
         assert!(runs[0].1, "a loop closes");
         assert_eq!(edges_of(&runs), vec![(0, 1), (1, 2), (2, 3), (3, 0)]);
         // A figure of eight pinched at vertex 0: two edges leave it.
         let mut eight = vec![(0, 1), (1, 2), (2, 0), (0, 3), (3, 4), (4, 0)];
-        let runs = chains(&eight);
+        let runs = chains(&eight, any);
         eight.sort_unstable();
         assert_eq!(edges_of(&runs), eight);
         assert!(runs.iter().all(|(_, closed)| *closed));
+    }
+
+    #[test]
+    fn a_run_that_comes_back_to_a_pinch_leaves_the_loop_it_made_as_a_run_of_its_own() {
+        // Pinched at 5, the run starts at 1: 1 -> 2 -> 5, then (preferring the larger vertex)
+        // 5 -> 3 -> 4 -> 5 back to the pinch, then 5 -> 1.
+        let edges = [(5, 1), (1, 2), (2, 5), (5, 3), (3, 4), (4, 5)];
+        let mut runs = chains(&edges, |_, _, after| f64::from(after));
+        runs.sort();
+        assert_eq!(runs, vec![(vec![1, 2, 5], true), (vec![5, 3, 4], true)]);
     }
 
     /// A flat surface 40 mm square at z = 0.

@@ -1,6 +1,6 @@
 //! The simulated cell as separate processes on loopback, for tests that run a real cut: `kerf-sim
 //! cart` and `kerf-sim robot` (both taking faults on their standard input), `kerf-appliance run`
-//! with its kerf link on TCP, and the host's link client.
+//! with its kerf link on TCP or on a serial cable (a pseudo-terminal), and the host's link client.
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::fs::PermissionsExt;
@@ -13,10 +13,12 @@ use kerf_host::loopback_cell::CellPorts;
 pub use kerf_host::loopback_cell::Running;
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
-use kerf_protocol::link::message::{ApplianceState, HostMessage, Identity, Status};
+use kerf_protocol::link::message::{ApplianceState, HostMessage, Status};
 use kerf_protocol::link::toolpath::QuantizedPoint;
 
 use crate::binary;
+use crate::noisy_link::{SerialCable, identity};
+use kerf_sim::line::LineNoise;
 
 /// The link key every test cell uses.
 pub const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a";
@@ -25,8 +27,10 @@ pub const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5
 pub struct Cell {
     /// Where the configuration, key and event log live.
     pub dir: tempfile::TempDir,
-    /// The kerf link's TCP address.
+    /// The kerf link's TCP address, or the serial cable's path.
     pub address: String,
+    /// The serial cable, when the link is on one.
+    pub serial: Option<SerialCable>,
     /// The host's client, handshake done.
     pub client: Client,
     cart: Running,
@@ -51,6 +55,18 @@ impl Cell {
 
     /// [`Cell::start`] with the simulators serving for `seconds`.
     pub fn start_for(seconds: u32) -> Cell {
+        Cell::start_with(seconds, None)
+    }
+
+    /// [`Cell::start`] with the kerf link on a serial cable (a pseudo-terminal at 115200 baud)
+    /// instead of TCP.
+    pub fn start_on_serial() -> Cell {
+        let cable = SerialCable::open().unwrap_or_else(|e| panic!("pseudo-terminal: {e}"));
+        Cell::start_with(300, Some(cable))
+    }
+
+    /// The cell with the simulators serving for `seconds`, the link on `serial` or else on TCP.
+    fn start_with(seconds: u32, serial: Option<SerialCable>) -> Cell {
         let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
         let ports = CellPorts::free().unwrap_or_else(|e| panic!("no free port: {e}"));
         let key = dir.path().join("link.key");
@@ -58,11 +74,13 @@ impl Cell {
         std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600))
             .unwrap_or_else(|e| panic!("{e}"));
         let config = dir.path().join("appliance.toml");
-        std::fs::write(
-            &config,
-            ports.appliance_config("tcp = \"127.0.0.1:0\"\n", "log"),
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+        let link = serial
+            .as_ref()
+            .map_or("tcp = \"127.0.0.1:0\"\n".to_string(), |c| {
+                format!("serial = \"{}\"\nbaud = 115200\n", c.path.display())
+            });
+        std::fs::write(&config, ports.appliance_config(&link, "log"))
+            .unwrap_or_else(|e| panic!("{e}"));
         let spawn = |command: &mut Command| {
             Running(
                 command
@@ -77,12 +95,13 @@ impl Cell {
                 .args(ports.cart_args(seconds))
                 .arg("--faults-from-stdin"),
         );
-        let (appliance, address) = Cell::spawn_appliance(&config);
+        let (appliance, address) = Cell::spawn_appliance(&config, serial.as_ref());
         let robot = spawn(Command::new(binary("kerf-sim")).args(ports.robot_args(seconds)));
-        let client = Cell::connect(&address);
+        let client = Cell::connect_over(&address, serial.as_ref());
         Cell {
             dir,
             address,
+            serial,
             client,
             cart,
             robot,
@@ -90,22 +109,52 @@ impl Cell {
         }
     }
 
-    /// Starts `kerf-appliance run` on `config`; the process and its kerf link's TCP address.
-    fn spawn_appliance(config: &std::path::Path) -> (Running, String) {
+    /// Starts `kerf-appliance run` on `config`; the process and its kerf link's TCP address (or
+    /// the serial cable's path, once the appliance says it serves the link there).
+    fn spawn_appliance(
+        config: &std::path::Path,
+        serial: Option<&SerialCable>,
+    ) -> (Running, String) {
         let mut appliance = Running(
             Command::new(binary("kerf-appliance"))
                 .arg("run")
                 .arg("--config")
                 .arg(config)
                 .stdout(Stdio::piped())
-                .stderr(Stdio::null())
+                .stderr(if serial.is_some() {
+                    Stdio::piped()
+                } else {
+                    Stdio::null()
+                })
                 .spawn()
                 .unwrap_or_else(|e| panic!("kerf-appliance: {e}")),
         );
-        let mut line = String::new();
-        if let Some(out) = appliance.0.stdout.take() {
+        let first_line = |out: &mut dyn std::io::Read| {
+            let mut line = String::new();
             BufReader::new(out).read_line(&mut line).ok();
+            line
+        };
+        if let Some(cable) = serial {
+            let mut err = appliance
+                .0
+                .stderr
+                .take()
+                .unwrap_or_else(|| panic!("no stderr"));
+            let line = first_line(&mut err);
+            assert!(
+                line.contains("serving the kerf link on"),
+                "unexpected first line {line:?}"
+            );
+            // Whatever else it says is read and dropped, so that it never blocks on a full pipe.
+            std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
+            return (appliance, cable.path.display().to_string());
         }
+        let line = appliance
+            .0
+            .stdout
+            .take()
+            .map(|mut out| first_line(&mut out))
+            .unwrap_or_default();
         let address = line
             .trim()
             .strip_prefix("kerf link on tcp://")
@@ -114,16 +163,34 @@ impl Cell {
         (appliance, address)
     }
 
+    /// A new host connection to the appliance at `address` (TCP), or over `serial` when given,
+    /// handshake done.
+    fn connect_over(address: &str, serial: Option<&SerialCable>) -> Client {
+        match serial {
+            Some(cable) => {
+                let clean = LineNoise::default();
+                let (host_end, _) = cable
+                    .connect(clean, clean, 0)
+                    .unwrap_or_else(|e| panic!("serial cable: {e}"));
+                let reader = host_end.try_clone().unwrap_or_else(|e| panic!("{e}"));
+                let key = LinkKey::from_hex(KEY_HEX).unwrap_or_else(|e| panic!("{e:?}"));
+                let mut client = Client::over(Box::new(reader), Box::new(host_end), key);
+                client
+                    .handshake(identity())
+                    .unwrap_or_else(|e| panic!("{e}"));
+                client
+            }
+            None => Cell::connect(address),
+        }
+    }
+
     /// A new host connection to the appliance at `address`, handshake done.
     pub fn connect(address: &str) -> Client {
         let key = LinkKey::from_hex(KEY_HEX).unwrap_or_else(|e| panic!("{e:?}"));
         let mut client = Client::tcp(address, key).unwrap_or_else(|e| panic!("{e}"));
-        let host = Identity {
-            model: "kerf-test".try_into().unwrap_or_default(),
-            serial: "0".try_into().unwrap_or_default(),
-            version: "0".try_into().unwrap_or_default(),
-        };
-        client.handshake(host).unwrap_or_else(|e| panic!("{e}"));
+        client
+            .handshake(identity())
+            .unwrap_or_else(|e| panic!("{e}"));
         client
     }
 
@@ -159,6 +226,24 @@ impl Cell {
     /// Resets until idle (or done with a plan before) and loads `points` as plan `plan_id` (the
     /// appliance then is `Loaded`).
     pub fn load(&mut self, plan_id: u32, points: &[QuantizedPoint]) {
+        self.reset_until_idle();
+        let parameters = kerf_sim::plans::parameters(4.0);
+        let verdict =
+            match self
+                .client
+                .send_plan(plan_id, &parameters, points, false, &mut |_, _| {})
+            {
+                Ok(v) => v,
+                Err(e) => self.fail(e),
+            };
+        if verdict.rejection.is_some() {
+            self.fail(format!("{verdict:?}"));
+        }
+    }
+
+    /// Sends heartbeats and resets until the appliance is idle (or done with a plan before): the
+    /// simulators connected, every cause cleared (at most 20 s).
+    pub fn reset_until_idle(&mut self) {
         let t0 = Instant::now();
         loop {
             self.client
@@ -176,18 +261,6 @@ impl Cell {
                 self.fail(format!("never idle: {s:?}"));
             }
             std::thread::sleep(Duration::from_millis(100));
-        }
-        let parameters = kerf_sim::plans::parameters(4.0);
-        let verdict =
-            match self
-                .client
-                .send_plan(plan_id, &parameters, points, false, &mut |_, _| {})
-            {
-                Ok(v) => v,
-                Err(e) => self.fail(e),
-            };
-        if verdict.rejection.is_some() {
-            self.fail(format!("{verdict:?}"));
         }
     }
 
@@ -282,7 +355,7 @@ impl Cell {
     pub fn reconnect_after(&mut self, silent: Duration) {
         self.client.close();
         std::thread::sleep(silent);
-        self.client = Cell::connect(&self.address);
+        self.client = Cell::connect_over(&self.address, self.serial.as_ref());
     }
 
     /// Kills the appliance process (SIGKILL: a power loss).
@@ -294,10 +367,11 @@ impl Cell {
     /// Starts the appliance again on the same configuration, event log and counter, and connects
     /// the host to it.
     pub fn restart_appliance(&mut self) {
-        let (appliance, address) = Cell::spawn_appliance(&self.dir.path().join("appliance.toml"));
+        let config = self.dir.path().join("appliance.toml");
+        let (appliance, address) = Cell::spawn_appliance(&config, self.serial.as_ref());
         self.appliance = appliance;
         self.address = address;
-        self.client = Cell::connect(&self.address);
+        self.client = Cell::connect_over(&self.address, self.serial.as_ref());
     }
 
     /// The appliance's process id (for its memory and open files in `/proc`).

@@ -165,3 +165,69 @@ pub fn noisy_connection(
     };
     Ok((host_end, appliance_end, relays))
 }
+
+/// The host's side of a serial cable: a pseudo-terminal whose slave side the appliance opens by
+/// path. Connections take the cable one after another; the appliance's bytes go to the newest
+/// (what it sends while no connection holds the cable, or to one that was cut, is lost, as on a
+/// cable that is unplugged).
+pub struct SerialCable {
+    master: std::fs::File,
+    /// The slave's path, for the appliance's configuration.
+    pub path: std::path::PathBuf,
+    current: Arc<Mutex<Option<UnixStream>>>,
+    // Held open so that the pseudo-terminal outlives the appliance's restarts.
+    _slave: std::os::fd::OwnedFd,
+}
+
+impl SerialCable {
+    /// A pseudo-terminal pair in raw mode, its master read by a thread that lasts as long as the
+    /// test process.
+    pub fn open() -> std::io::Result<SerialCable> {
+        use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
+        let io = std::io::Error::from;
+        let pty = nix::pty::openpty(None, None).map_err(io)?;
+        let mut raw = tcgetattr(&pty.slave).map_err(io)?;
+        cfmakeraw(&mut raw);
+        tcsetattr(&pty.slave, SetArg::TCSANOW, &raw).map_err(io)?;
+        let path = nix::unistd::ttyname(&pty.slave).map_err(io)?;
+        let master = std::fs::File::from(pty.master);
+        let current: Arc<Mutex<Option<UnixStream>>> = Arc::new(Mutex::new(None));
+        let (mut from, to) = (master.try_clone()?, Arc::clone(&current));
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = from.read(&mut buf) {
+                if n == 0 {
+                    return;
+                }
+                let mut holder = to.lock().unwrap_or_else(|e| e.into_inner());
+                if holder
+                    .as_mut()
+                    .is_some_and(|s| s.write_all(&buf[..n]).is_err())
+                {
+                    *holder = None;
+                }
+            }
+        });
+        Ok(SerialCable {
+            master,
+            path,
+            current,
+            _slave: pty.slave,
+        })
+    }
+
+    /// A connection over the cable whose bytes cross `to_appliance` and `to_host` (damage drawn
+    /// from `seed`): the host's end and the relays. It replaces the connection before.
+    pub fn connect(
+        &self,
+        to_appliance: LineNoise,
+        to_host: LineNoise,
+        seed: u64,
+    ) -> std::io::Result<(UnixStream, Relays)> {
+        let (host_end, mut appliance_end, relays) = noisy_connection(to_appliance, to_host, seed)?;
+        *self.current.lock().unwrap_or_else(|e| e.into_inner()) = Some(appliance_end.try_clone()?);
+        let mut master = self.master.try_clone()?;
+        std::thread::spawn(move || std::io::copy(&mut appliance_end, &mut master));
+        Ok((host_end, relays))
+    }
+}

@@ -7,6 +7,12 @@
 //! attempts that failed or were rejected, the median time per plan, and the number that must be
 //! zero: plans the appliance accepted whose stored toolpath differs from what the host sent.
 //!
+//! Two endpoints: the appliance's session and core in this process (every line), and the
+//! appliance process with its link on a serial cable (a pseudo-terminal; the clean line, bit
+//! errors 1e-4, bursts and the cut in the normal run, every line with `KERF_LINK_NOISE_PLANS`). On
+//! the cable a cut is an unplugged cable: the appliance sees no disconnection, the host connects
+//! again and says hello again.
+//!
 //! The normal run sends 3 plans per line; `KERF_LINK_NOISE_PLANS=N` sends N (the README's figures).
 
 use std::os::unix::net::UnixStream;
@@ -15,13 +21,14 @@ use std::time::{Duration, Instant};
 use kerf_host::link_client::{Client, LinkError};
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::message::{ApplianceState, HostMessage};
+use kerf_protocol::link::toolpath::PlanDigest;
 use kerf_protocol::link::toolpath::QuantizedPoint;
 use kerf_sim::line::LineNoise;
+use kerf_tests::cell::{Cell, KEY_HEX};
 use kerf_tests::noisy_link::{Appliance, Relays, identity, noisy_connection};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const KEY_HEX: &str = "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef";
 /// Send attempts per plan before the host gives up on it.
 const ATTEMPTS_PER_PLAN: usize = 8;
 const POINTS: usize = 2_000;
@@ -66,9 +73,8 @@ impl Drop for Connection {
     }
 }
 
-fn connect(appliance: &Appliance, noise: LineNoise, seed: u64) -> Option<Connection> {
-    let (host_end, appliance_end, relays) = noisy_connection(noise, noise, seed).ok()?;
-    appliance.serve(appliance_end);
+/// The host's client on `host_end`, handshake done.
+fn open(host_end: UnixStream, relays: Relays) -> Option<Connection> {
     let reader = host_end.try_clone().ok()?;
     let writer = host_end.try_clone().ok()?;
     let key = LinkKey::from_hex(KEY_HEX).ok()?;
@@ -80,6 +86,75 @@ fn connect(appliance: &Appliance, noise: LineNoise, seed: u64) -> Option<Connect
     };
     connection.client.handshake(identity()).ok()?;
     Some(connection)
+}
+
+/// Where the plans go.
+trait Endpoint {
+    /// A connection across `noise` both ways (damage drawn from `seed`), handshake done.
+    fn connect(&self, noise: LineNoise, seed: u64) -> Option<Connection>;
+    /// Whether the appliance accepted plan `plan_id` holding exactly `points`.
+    fn holds(&self, plan_id: u32, points: &[QuantizedPoint]) -> bool;
+    /// Waits (at most 10 s) for a validation in progress to end.
+    fn settle(&self, connection: Option<&mut Connection>);
+}
+
+/// The appliance's session and core in this process: the stored toolpath is compared point for
+/// point.
+impl Endpoint for Appliance {
+    fn connect(&self, noise: LineNoise, seed: u64) -> Option<Connection> {
+        let (host_end, appliance_end, relays) = noisy_connection(noise, noise, seed).ok()?;
+        self.serve(appliance_end);
+        open(host_end, relays)
+    }
+
+    fn holds(&self, plan_id: u32, points: &[QuantizedPoint]) -> bool {
+        let guard = self.lock();
+        let machine = &guard.0;
+        machine.state() == ApplianceState::Loaded
+            && machine.loaded().map(|(p, _)| p.plan_id) == Some(plan_id)
+            && machine.stored_points() == points
+    }
+
+    fn settle(&self, _: Option<&mut Connection>) {
+        let t0 = Instant::now();
+        while self.lock().0.state() == ApplianceState::Validating
+            && t0.elapsed() < Duration::from_secs(10)
+        {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+/// The appliance process on a serial cable: the plan it logged as accepted must carry the
+/// digest of the points sent (the appliance accepts a plan only if its stored points hash to the
+/// committed digest; the in-process endpoint checks that step point for point).
+impl Endpoint for Cell {
+    fn connect(&self, noise: LineNoise, seed: u64) -> Option<Connection> {
+        let cable = self.serial.as_ref()?;
+        let (host_end, relays) = cable.connect(noise, noise, seed).ok()?;
+        open(host_end, relays)
+    }
+
+    fn holds(&self, plan_id: u32, points: &[QuantizedPoint]) -> bool {
+        let parameters = kerf_sim::plans::parameters(4.0);
+        let digest = PlanDigest::of_plan(plan_id, &parameters, points);
+        let accepted =
+            format!("PlanAccepted(PlanRef {{ plan_id: {plan_id}, digest: {digest:?} }})");
+        self.await_log(|events| events.iter().any(|l| l.contains(&accepted)).then_some(()))
+            .is_some()
+    }
+
+    fn settle(&self, connection: Option<&mut Connection>) {
+        let Some(c) = connection else { return };
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(10) {
+            match c.client.status() {
+                Ok(s) if s.state != ApplianceState::Validating => return,
+                Err(LinkError::Lost(_)) => return,
+                _ => std::thread::sleep(Duration::from_millis(20)),
+            }
+        }
+    }
 }
 
 /// Closes `connection` and adds what its lines did to `figures`.
@@ -96,8 +171,7 @@ fn close(connection: Option<Connection>, figures: &mut Figures) {
 
 /// Sends `plans` plans across `noise` (with `cut`, each plan's first connection is cut at a
 /// random byte) and counts what happened.
-fn run(noise: LineNoise, cut: bool, plans: usize, seed: u64) -> Figures {
-    let appliance = Appliance::new(LinkKey::from_hex(KEY_HEX).unwrap());
+fn run(endpoint: &dyn Endpoint, noise: LineNoise, cut: bool, plans: usize, seed: u64) -> Figures {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut figures = Figures {
         plans,
@@ -106,7 +180,8 @@ fn run(noise: LineNoise, cut: bool, plans: usize, seed: u64) -> Figures {
     let mut connection: Option<Connection> = None;
     let mut connections = 0u64;
     for plan in 0..plans {
-        let plan_id = plan as u32 + 1;
+        // Unique across the lines: one appliance process may take them all.
+        let plan_id = seed as u32 * 1000 + plan as u32 + 1;
         let points = kerf_sim::plans::circle(20.0 + plan as f64 * 0.1, 0.1, Some(POINTS));
         let parameters = kerf_sim::plans::parameters(4.0);
         let t0 = Instant::now();
@@ -119,7 +194,7 @@ fn run(noise: LineNoise, cut: bool, plans: usize, seed: u64) -> Figures {
                 }
                 first_connection = false;
                 connections += 1;
-                connection = connect(&appliance, line, seed * 1000 + connections);
+                connection = endpoint.connect(line, seed * 1000 + connections);
             }
             let Some(c) = connection.as_mut() else {
                 figures.failed += 1;
@@ -138,7 +213,7 @@ fn run(noise: LineNoise, cut: bool, plans: usize, seed: u64) -> Figures {
             figures.retransmissions += c.client.retransmissions - before;
             match outcome {
                 Ok(verdict) if verdict.rejection.is_none() => {
-                    if stored_plan(&appliance, plan_id) == Some(points.clone()) {
+                    if endpoint.holds(plan_id, &points) {
                         figures.transferred += 1;
                         figures.seconds.push(t0.elapsed().as_secs_f64());
                     } else {
@@ -157,29 +232,10 @@ fn run(noise: LineNoise, cut: bool, plans: usize, seed: u64) -> Figures {
             }
         }
         // Whatever the last attempt left (receiving, validating) is abandoned before the next.
-        wait_until_settled(&appliance);
+        endpoint.settle(connection.as_mut());
     }
     close(connection.take(), &mut figures);
     figures
-}
-
-/// The loaded plan's points, if `plan_id` is loaded.
-fn stored_plan(appliance: &Appliance, plan_id: u32) -> Option<Vec<QuantizedPoint>> {
-    let guard = appliance.lock();
-    let machine = &guard.0;
-    (machine.state() == ApplianceState::Loaded
-        && machine.loaded().map(|(p, _)| p.plan_id) == Some(plan_id))
-    .then(|| machine.stored_points().to_vec())
-}
-
-/// Waits (at most 10 s) for a validation in progress to end.
-fn wait_until_settled(appliance: &Appliance) {
-    let t0 = Instant::now();
-    while appliance.lock().0.state() == ApplianceState::Validating
-        && t0.elapsed() < Duration::from_secs(10)
-    {
-        std::thread::sleep(Duration::from_millis(5));
-    }
 }
 
 fn lines() -> Vec<(&'static str, LineNoise, bool)> {
@@ -221,18 +277,30 @@ fn lines() -> Vec<(&'static str, LineNoise, bool)> {
     ]
 }
 
-#[test]
-fn no_plan_accepted_through_a_noisy_line_differs_from_the_plan_sent() {
-    let plans = std::env::var("KERF_LINK_NOISE_PLANS")
+/// Plans per line: 3, or `KERF_LINK_NOISE_PLANS`.
+fn plans_per_line() -> (usize, bool) {
+    match std::env::var("KERF_LINK_NOISE_PLANS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(3);
+    {
+        Some(plans) => (plans, true),
+        None => (3, false),
+    }
+}
+
+/// Runs each of `lines` with `plans` plans through `run_line` (see [`run`]), prints the table,
+/// and asserts that every plan arrived and none was accepted different.
+fn measure(
+    lines: Vec<(&'static str, LineNoise, bool)>,
+    plans: usize,
+    run_line: &mut dyn FnMut(LineNoise, bool, usize, u64) -> Figures,
+) {
     println!(
         "| line | plans | transferred | attempts | retransmissions | failed | rejected | accepted but different | damage events | median s per plan |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|");
-    for (index, (name, noise, cut)) in lines().into_iter().enumerate() {
-        let mut f = run(noise, cut, plans, index as u64 + 1);
+    for (index, (name, noise, cut)) in lines.into_iter().enumerate() {
+        let mut f = run_line(noise, cut, plans, index as u64 + 1);
         let median = f.median_s();
         println!(
             "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |",
@@ -249,4 +317,37 @@ fn no_plan_accepted_through_a_noisy_line_differs_from_the_plan_sent() {
         assert_eq!(f.accepted_wrong, 0, "{name}: a wrong plan was accepted");
         assert_eq!(f.transferred, f.plans, "{name}: every plan arrives");
     }
+}
+
+#[test]
+fn no_plan_accepted_through_a_noisy_line_differs_from_the_plan_sent() {
+    let (plans, _) = plans_per_line();
+    measure(lines(), plans, &mut |noise, cut, plans, seed| {
+        let appliance = Appliance::new(LinkKey::from_hex(KEY_HEX).unwrap());
+        run(&appliance, noise, cut, plans, seed)
+    });
+}
+
+#[test]
+fn no_plan_accepted_by_the_appliance_process_through_a_noisy_serial_cable_differs_from_the_plan_sent()
+ {
+    let (plans, all_lines) = plans_per_line();
+    let lines: Vec<_> = lines()
+        .into_iter()
+        .filter(|(name, ..)| {
+            all_lines
+                || [
+                    "clean",
+                    "bit errors 1e-4",
+                    "bursts of 16 bytes 1e-4",
+                    "cut mid-plan, reconnect",
+                ]
+                .contains(name)
+        })
+        .collect();
+    let mut cell = Cell::start_on_serial();
+    cell.reset_until_idle();
+    measure(lines, plans, &mut |noise, cut, plans, seed| {
+        run(&cell, noise, cut, plans, seed)
+    });
 }

@@ -81,7 +81,7 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
     // the contour with no clearance), worst 0.92 mm at the two burr-hole necks, where the bone's
     // cusp is sharper than the 1 mm cutter can follow (its fillet stays on the implant). Bottom:
     // 3.5 mm mean with the fixed 20 degrees (the walls lean up to 55 degrees, many of them
-    // undercut), 0.41 mm with the wall bevel, too large by up to 4.3 mm where an undercut wall
+    // undercut), 0.42 mm with the wall bevel, too large by up to 4.3 mm where an undercut wall
     // widens the hole toward the dura: an implant that fills it could not be put in from above.
     // The planner predicts the bottom from the scanned wall's profile (1 to 3 mm deep) followed
     // down to where each flank leaves the implant: 3.62 mm and 0.63 mm.

@@ -1,5 +1,6 @@
 //! Loading and saving meshes: STL (ASCII and binary, via `stl_io`), PLY (ASCII and binary little-
-//! and big-endian, any scalar types, extra properties skipped; Kerf's own reader) and OBJ (via `tobj`);
+//! and big-endian, any scalar types, extra properties skipped; Kerf's own reader) and OBJ (positions
+//! and faces; Kerf's own reader);
 //! writing binary PLY (with optional per-vertex scalars) and binary STL.
 //!
 //! Every loaded model is checked before it is returned: finite coordinates, face indices in range,
@@ -13,7 +14,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::Point3;
 
 use super::TriMesh;
-use super::ply;
+use super::{obj, ply};
 
 /// Length unit of a model file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -95,7 +96,7 @@ pub enum MeshErrorKind {
         /// Its largest extent in file units.
         extent: f64,
     },
-    /// The STL or OBJ reader refused the file.
+    /// The STL reader refused the file.
     Format(String),
 }
 
@@ -167,28 +168,52 @@ fn error(path: &Path, kind: MeshErrorKind) -> MeshError {
 /// Smallest plausible largest-extent of a model in millimetres.
 const MIN_EXTENT_MM: f64 = 1.0;
 
+/// A model file's format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// PLY, ASCII or binary.
+    Ply,
+    /// STL, ASCII or binary.
+    Stl,
+    /// Wavefront OBJ.
+    Obj,
+}
+
+impl Format {
+    /// The format that a path's extension (any case) names, if Kerf reads it.
+    pub fn of(path: &Path) -> Option<Format> {
+        match path.extension()?.to_str()?.to_ascii_lowercase().as_str() {
+            "ply" => Some(Format::Ply),
+            "stl" => Some(Format::Stl),
+            "obj" => Some(Format::Obj),
+            _ => None,
+        }
+    }
+}
+
 /// Loads a model, converts it to millimetres and checks it (see the module documentation).
 pub fn load(path: &Path, options: LoadOptions) -> Result<TriMesh, MeshError> {
-    let extension = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
     let bytes = std::fs::read(path).map_err(|e| error(path, MeshErrorKind::Io(e)))?;
-    let mut mesh = match extension.as_deref() {
-        Some("ply") => ply::read(&bytes),
-        Some("stl") => read_stl(&bytes),
-        Some("obj") => read_obj(&bytes),
-        _ => Err(MeshErrorKind::UnknownFormat),
+    let format = Format::of(path).ok_or_else(|| error(path, MeshErrorKind::UnknownFormat))?;
+    parse(&bytes, format, options).map_err(|kind| error(path, kind))
+}
+
+/// Reads a model from a file's bytes in `format`, converts it to millimetres and checks it, as
+/// [`load`] does (the fuzz target `host/fuzz/fuzz_targets/mesh_file.rs` drives it).
+pub fn parse(bytes: &[u8], format: Format, options: LoadOptions) -> Result<TriMesh, MeshErrorKind> {
+    let mut mesh = match format {
+        Format::Ply => ply::read(bytes),
+        Format::Stl => read_stl(bytes),
+        Format::Obj => obj::read(bytes),
+    }?;
+    // Scaled before the check, so that a coordinate the scale overflows is refused too.
+    for v in &mut mesh.vertices {
+        v.coords *= options.units.to_mm();
     }
-    .map_err(|kind| error(path, kind))?;
-    check(&mesh, options.require_faces).map_err(|kind| error(path, kind))?;
+    check(&mesh, options.require_faces)?;
     let extent = mesh.bounds().map_or(0.0, |b| b.extent().max());
-    if options.units == Units::M {
-        for v in &mut mesh.vertices {
-            v.coords *= options.units.to_mm();
-        }
-    } else if extent < MIN_EXTENT_MM {
-        return Err(error(path, MeshErrorKind::LooksLikeMetres { extent }));
+    if options.units == Units::Mm && extent < MIN_EXTENT_MM {
+        return Err(MeshErrorKind::LooksLikeMetres { extent });
     }
     Ok(mesh)
 }
@@ -238,36 +263,6 @@ fn read_stl(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
         .map(|t| t.vertices.map(|i| i as u32))
         .collect();
     Ok(TriMesh::new(vertices, faces))
-}
-
-fn read_obj(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
-    let mut reader = std::io::BufReader::new(bytes);
-    let options = tobj::LoadOptions {
-        triangulate: true,
-        single_index: false,
-        ignore_points: true,
-        ignore_lines: true,
-    };
-    let (models, _) = tobj::load_obj_buf(&mut reader, &options, |_| {
-        Err(tobj::LoadError::OpenFileFailed)
-    })
-    .map_err(|e| MeshErrorKind::Format(format!("not a valid OBJ file: {e}")))?;
-    let mut mesh = TriMesh::default();
-    for model in models {
-        let base = mesh.vertices.len() as u32;
-        let m = model.mesh;
-        mesh.vertices.extend(
-            m.positions
-                .chunks_exact(3)
-                .map(|p| Point3::new(p[0], p[1], p[2])),
-        );
-        mesh.faces.extend(
-            m.indices
-                .chunks_exact(3)
-                .map(|f| [base + f[0], base + f[1], base + f[2]]),
-        );
-    }
-    Ok(mesh)
 }
 
 /// A named per-vertex scalar written as a PLY `float` property (e.g. curvature, residual, gap).

@@ -8,6 +8,7 @@
 pub mod adjacency;
 pub mod hygiene;
 pub mod io;
+mod obj;
 mod ply;
 pub mod point_normals;
 

@@ -198,10 +198,54 @@ impl ValueSource for Ascii<'_> {
     }
 }
 
+/// Checks that the body can hold what the header announces, before anything is read or
+/// reserved: each element's count times its smallest size on disk (its scalars, and each list's
+/// count; an ASCII value takes at least a digit and a separator). A header that announces more
+/// (a damaged count, or a file cut short) is refused here, so a count never drives an allocation
+/// or a loop beyond the file's own size. An element with no properties has no size and is refused.
+fn check_sizes(
+    elements: &[Element],
+    encoding: Encoding,
+    body_len: usize,
+) -> Result<(), MeshErrorKind> {
+    let value_bytes = |ty: Scalar| match encoding {
+        Encoding::Ascii => 2,
+        Encoding::BinaryLittle | Encoding::BinaryBig => ty.size(),
+    };
+    let mut needed: usize = 0;
+    for element in elements {
+        if element.properties.is_empty() && element.count > 0 {
+            return Err(bad(format!("element {} has no properties", element.name)));
+        }
+        let size: usize = element
+            .properties
+            .iter()
+            .map(|p| match p {
+                Property::Scalar { ty, .. } => value_bytes(*ty),
+                Property::List { count, .. } => value_bytes(*count),
+            })
+            .sum();
+        needed = element
+            .count
+            .checked_mul(size)
+            .and_then(|n| n.checked_add(needed))
+            .filter(|&n| n <= body_len + 1)
+            .ok_or_else(|| {
+                MeshErrorKind::Truncated(format!(
+                    "the header announces {} {} elements of at least {size} bytes each, \
+                     but the body has {body_len} bytes",
+                    element.count, element.name
+                ))
+            })?;
+    }
+    Ok(())
+}
+
 /// Reads a PLY file.
 pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
     let (encoding, elements, body) = header(bytes)?;
     let data = &bytes[body..];
+    check_sizes(&elements, encoding, data.len())?;
     match encoding {
         Encoding::Ascii => {
             let text = std::str::from_utf8(data)
@@ -323,7 +367,13 @@ fn read_faces(
                     }
                     polygon.clear();
                     for _ in 0..n as usize {
-                        polygon.push(src.next(*item, &what)? as i64);
+                        let index = src.next(*item, &what)?;
+                        if index.fract() != 0.0 || !index.is_finite() {
+                            return Err(MeshErrorKind::Parse(format!(
+                                "face {f} has the vertex index {index}, which is not a whole number"
+                            )));
+                        }
+                        polygon.push(index as i64);
                     }
                     if k != list {
                         continue;
