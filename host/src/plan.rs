@@ -41,6 +41,8 @@ pub enum PlanError {
     Curve(CurveError),
     /// No top surface on the implant.
     Implant(NoTopSurface),
+    /// The implant's triangles could not be indexed for ray casting (the bottom face's gap).
+    ImplantMesh(String),
     /// No toolpath.
     Path(PathError),
 }
@@ -52,6 +54,11 @@ impl std::fmt::Display for PlanError {
             PlanError::Contour(e) => write!(f, "defect contour: {e}"),
             PlanError::Curve(e) => write!(f, "contour curve: {e}"),
             PlanError::Implant(e) => write!(f, "implant: {e}"),
+            PlanError::ImplantMesh(e) => write!(
+                f,
+                "implant: its triangles cannot be indexed to find its bottom face ({e}); \
+                 repair the model (duplicate or degenerate faces)"
+            ),
             PlanError::Path(e) => write!(f, "toolpath: {e}"),
         }
     }
@@ -147,7 +154,9 @@ fn defect_edge_at_depth(
 
 /// Where each station's cutter flank, followed down its tool axis, leaves the implant's bottom
 /// face, and how deep that is below the station along its surface normal. The flank stops at the
-/// cut's depth (`depth_mm` along the normal) where the implant is thicker or no bottom is hit.
+/// cut's depth (`depth_mm` along the normal; along the axis at most five times that) where the
+/// implant is thicker or no bottom is hit. A station lies on the top face and its axis points out
+/// of it, so the ray starts inside the implant and its first hit is where it leaves.
 fn bottom_edge(
     implant: &ParryMesh,
     stations: &[SurfacePoint],
@@ -166,7 +175,8 @@ fn bottom_edge(
             let along = implant
                 .cast_local_ray(&ray, deepest, false)
                 .map_or(deepest, |toi| (toi + BELOW_TOP_MM).min(deepest));
-            (s.point - along * axis, along * cos)
+            let bottom = s.point - along * axis;
+            (bottom, (s.point - bottom).dot(&s.normal))
         })
         .collect()
 }
@@ -290,7 +300,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
         inputs.implant.vertices.clone(),
         inputs.implant.faces.clone(),
     )
-    .map_err(|e| PlanError::Implant(NoTopSurface(format!("implant mesh: {e}"))))?;
+    .map_err(|e| PlanError::ImplantMesh(e.to_string()))?;
     let bottom = bottom_edge(&implant_mesh, &stations, &axes, path_params.depth_mm);
     let station_points: Vec<Point3<f64>> = bottom.iter().map(|(p, _)| *p).collect();
     // Each contour point is followed down to the bottom's depth at the nearest station.

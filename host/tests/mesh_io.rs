@@ -262,24 +262,21 @@ fn an_obj_face_with_a_huge_texture_index_loads_and_bad_vertex_indices_name_their
     let obj = "v 0 0 0\nv 40 0 0\nv 0 40 0\nvt 0 0\nf 1/18446744073709551615 2/1 3/1\n";
     let m = load(&write(dir.path(), "t.obj", obj.as_bytes()), SURFACE).unwrap();
     assert_eq!(m.faces, vec![[0, 1, 2]]);
-    for (face, needle) in [("f 0 1 2", "index 0"), ("f 1 x 2", "`x`"), ("f 1 2", "")] {
+    for (face, needle) in [
+        ("f 0 1 2", "index 0 "),
+        ("f 1 x 2", "`x`"),
+        ("f 1 2", "has 2 vertices"),
+        ("f -1 -2 -4", "index -4 "),
+        ("f 1 2 4", "index 4 "),
+    ] {
         let text = format!("v 0 0 0\nv 40 0 0\nv 0 40 0\n{face}\n");
         match kind(&write(dir.path(), "bad.obj", text.as_bytes()), SURFACE) {
             MeshErrorKind::Parse(what) => {
                 assert!(what.contains("line 4") && what.contains(needle), "{what}")
             }
-            MeshErrorKind::BadFace { face: 0, count: 2 } => assert!(needle.is_empty()),
             other => panic!("{face}: {other:?}"),
         }
     }
-    let behind = kind(
-        &write(dir.path(), "neg.obj", b"v 0 0 0\nf -1 -2 -3\n"),
-        SURFACE,
-    );
-    assert!(
-        matches!(behind, MeshErrorKind::IndexOutOfRange { index: -2, .. }),
-        "{behind:?}"
-    );
 }
 
 #[test]

@@ -9,8 +9,9 @@
 //! - **Oversized implant**: the complete skull's voxels within `implant_margin_mm` of the true
 //!   implant's, meshed the same way: the bone's two tables inside a dilated outline.
 //! - **Truth**: the true implant's rims on the outer and inner tables (the boundaries of its faces
-//!   that lie on the complete skull's surface), each end moved to the voxel corner that the blur
-//!   and meshing round: where the implant's side, fitted across the rim, meets the surface.
+//!   that lie on the complete skull's surface), chained in order, each point moved to the voxel
+//!   corner that the blur and meshing round: where the implant's side, fitted across the rim,
+//!   meets the surface, and at a corner of the outline, where its two straight sides meet.
 //!
 //! All surfaces come from the masks meshed alike, so the bone and the implant meet where their
 //! voxels meet (the shipped 1 mm defective-skull mesh overhangs the implant's corner by up to a
@@ -332,9 +333,11 @@ fn rim(
         din.cross(&dout).dot(&n).atan2(din.dot(&dout))
     };
     for (chain, closed) in chains(&boundary, turn) {
-        let chain_mm: f64 = chain
-            .windows(2)
-            .map(|w| (implant.vertices[w[1] as usize] - implant.vertices[w[0] as usize]).norm())
+        let chain_mm: f64 = (0..chain.len() - usize::from(!closed))
+            .map(|k| {
+                let (a, b) = (chain[k], chain[(k + 1) % chain.len()]);
+                (implant.vertices[b as usize] - implant.vertices[a as usize]).norm()
+            })
             .sum();
         if closed && chain_mm < SMALLEST_LOOP_MM {
             continue;
@@ -472,14 +475,21 @@ fn sharpen_corners(
     let Some(first_fit) = (0..count).find(|&k| sharp[k].is_some()) else {
         return (0..count).map(point).collect();
     };
-    // Walk from a sharpened point (the start of a closed rim may fall inside a corner).
-    let origin = if closed { first_fit } else { 0 };
+    // A closed rim is walked from the end of a stretch, so that no stretch and no side it needs
+    // is split by the walk's start.
+    let origin = if closed {
+        (0..count)
+            .find(|&k| sharp[k].is_some() && sharp[(k + count - 1) % count].is_none())
+            .unwrap_or(first_fit)
+    } else {
+        0
+    };
     let order: Vec<usize> = (0..count).map(|k| (origin + k) % count).collect();
     let mut out = Vec::with_capacity(count);
     let mut k = 0;
     while k < count {
         let here = order[k];
-        if sharp[here].is_some() || k == 0 {
+        if sharp[here].is_some() {
             out.push(point(here));
             k += 1;
             continue;
@@ -699,6 +709,19 @@ mod tests {
         let out = sharpen_corners(&on, &sharp, false, &flat());
         assert_eq!(out.len(), 21, "the five rounded points become one");
         assert!(out[10].coords.norm() < 1e-9, "corner at {:?}", out[10]);
+
+        // The same corner on a closed rim whose first point is the last of the first side: the
+        // walk starts after the rounded stretch, so both sides are whole.
+        let mut turned: Vec<usize> = (9..25).collect();
+        turned.extend(0..9);
+        let (on_turned, sharp_turned): (Vec<_>, Vec<_>) =
+            turned.iter().map(|&k| (on[k], sharp[k])).unzip();
+        let out = sharpen_corners(&on_turned, &sharp_turned, true, &flat());
+        assert_eq!(out.len(), 21);
+        assert!(
+            out.iter().any(|p| p.coords.norm() < 1e-9),
+            "no corner in {out:?}"
+        );
 
         // A straight rim with a gap in its fit keeps the gap's points.
         let line: Vec<(Point3<f64>, Vector3<f64>)> = (0..20)

@@ -17,7 +17,7 @@ use kerf_protocol::link::message::{ApplianceState, HostMessage, Status};
 use kerf_protocol::link::toolpath::QuantizedPoint;
 
 use crate::binary;
-use crate::noisy_link::{SerialCable, identity};
+use crate::noisy_link::{SerialCable, client_on, identity};
 use kerf_sim::line::LineNoise;
 
 /// The link key every test cell uses.
@@ -58,11 +58,11 @@ impl Cell {
         Cell::start_with(seconds, None)
     }
 
-    /// [`Cell::start`] with the kerf link on a serial cable (a pseudo-terminal at 115200 baud)
+    /// [`Cell::start_for`] with the kerf link on a serial cable (a pseudo-terminal at 115200 baud)
     /// instead of TCP.
-    pub fn start_on_serial() -> Cell {
+    pub fn start_on_serial(seconds: u32) -> Cell {
         let cable = SerialCable::open().unwrap_or_else(|e| panic!("pseudo-terminal: {e}"));
-        Cell::start_with(300, Some(cable))
+        Cell::start_with(seconds, Some(cable))
     }
 
     /// The cell with the simulators serving for `seconds`, the link on `serial` or else on TCP.
@@ -172,13 +172,8 @@ impl Cell {
                 let (host_end, _) = cable
                     .connect(clean, clean, 0)
                     .unwrap_or_else(|e| panic!("serial cable: {e}"));
-                let reader = host_end.try_clone().unwrap_or_else(|e| panic!("{e}"));
                 let key = LinkKey::from_hex(KEY_HEX).unwrap_or_else(|e| panic!("{e:?}"));
-                let mut client = Client::over(Box::new(reader), Box::new(host_end), key);
-                client
-                    .handshake(identity())
-                    .unwrap_or_else(|e| panic!("{e}"));
-                client
+                client_on(&host_end, key).unwrap_or_else(|e| panic!("{e}"))
             }
             None => Cell::connect(address),
         }
@@ -351,9 +346,12 @@ impl Cell {
         })
     }
 
-    /// Closes the host's link, waits `silent`, and connects again.
+    /// Closes the host's link (or unplugs the serial cable), waits `silent`, and connects again.
     pub fn reconnect_after(&mut self, silent: Duration) {
         self.client.close();
+        if let Some(cable) = &self.serial {
+            cable.disconnect();
+        }
         std::thread::sleep(silent);
         self.client = Cell::connect_over(&self.address, self.serial.as_ref());
     }

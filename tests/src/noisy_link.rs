@@ -12,6 +12,7 @@ use kerf_appliance::core::kinematics::READY;
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::{Inputs, Machine};
 use kerf_appliance::core::session::Session;
+use kerf_host::link_client::Client;
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
 use kerf_protocol::link::message::{ApplianceMessage, Identity};
@@ -24,6 +25,15 @@ pub fn identity() -> Identity {
         serial: "0".try_into().unwrap_or_default(),
         version: "0".try_into().unwrap_or_default(),
     }
+}
+
+/// The host's link client on `host_end` with `key`, handshake done.
+pub fn client_on(host_end: &UnixStream, key: LinkKey) -> Result<Client, String> {
+    let reader = host_end.try_clone().map_err(|e| e.to_string())?;
+    let writer = host_end.try_clone().map_err(|e| e.to_string())?;
+    let mut client = Client::over(Box::new(reader), Box::new(writer), key);
+    client.handshake(identity()).map_err(|e| e.to_string())?;
+    Ok(client)
 }
 
 /// The appliance's core and link session with healthy inputs, outliving its connections.
@@ -183,9 +193,14 @@ impl SerialCable {
     /// A pseudo-terminal pair in raw mode, its master read by a thread that lasts as long as the
     /// test process.
     pub fn open() -> std::io::Result<SerialCable> {
+        use nix::fcntl::{FcntlArg, FdFlag};
         use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
         let io = std::io::Error::from;
         let pty = nix::pty::openpty(None, None).map_err(io)?;
+        // Not inherited by the processes the tests start (they would hold the cable open).
+        for fd in [&pty.master, &pty.slave] {
+            nix::fcntl::fcntl(fd, FcntlArg::F_SETFD(FdFlag::FD_CLOEXEC)).map_err(io)?;
+        }
         let mut raw = tcgetattr(&pty.slave).map_err(io)?;
         cfmakeraw(&mut raw);
         tcsetattr(&pty.slave, SetArg::TCSANOW, &raw).map_err(io)?;
@@ -217,7 +232,7 @@ impl SerialCable {
     }
 
     /// A connection over the cable whose bytes cross `to_appliance` and `to_host` (damage drawn
-    /// from `seed`): the host's end and the relays. It replaces the connection before.
+    /// from `seed`): the host's end and the relays. The connection before is closed.
     pub fn connect(
         &self,
         to_appliance: LineNoise,
@@ -225,9 +240,47 @@ impl SerialCable {
         seed: u64,
     ) -> std::io::Result<(UnixStream, Relays)> {
         let (host_end, mut appliance_end, relays) = noisy_connection(to_appliance, to_host, seed)?;
-        *self.current.lock().unwrap_or_else(|e| e.into_inner()) = Some(appliance_end.try_clone()?);
+        self.hold(Some(appliance_end.try_clone()?));
         let mut master = self.master.try_clone()?;
         std::thread::spawn(move || std::io::copy(&mut appliance_end, &mut master));
         Ok((host_end, relays))
     }
+
+    /// Unplugs the cable: the current connection closes, and what the appliance sends is lost
+    /// until the next [`SerialCable::connect`].
+    pub fn disconnect(&self) {
+        self.hold(None);
+    }
+
+    /// Makes `stream` the cable's connection, closing the one before (its relays and its copy
+    /// into the cable end with it).
+    fn hold(&self, stream: Option<UnixStream>) {
+        let mut current = self.current.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(old) = std::mem::replace(&mut *current, stream) {
+            old.shutdown(std::net::Shutdown::Both).ok();
+        }
+    }
+}
+
+/// A connection to the appliance's kerf link on TCP at `address` whose bytes cross
+/// `to_appliance` and `to_host` (damage drawn from `seed`): the host's end and the relays. A cut
+/// line closes the TCP connection, as a dropped network link ends a session.
+pub fn noisy_tcp(
+    address: &str,
+    to_appliance: LineNoise,
+    to_host: LineNoise,
+    seed: u64,
+) -> std::io::Result<(UnixStream, Relays)> {
+    let (host_end, mut appliance_end, relays) = noisy_connection(to_appliance, to_host, seed)?;
+    let mut tcp = std::net::TcpStream::connect(address)?;
+    let (mut from_host, mut to_tcp) = (appliance_end.try_clone()?, tcp.try_clone()?);
+    std::thread::spawn(move || {
+        std::io::copy(&mut from_host, &mut to_tcp).ok();
+        to_tcp.shutdown(std::net::Shutdown::Both).ok();
+    });
+    std::thread::spawn(move || {
+        std::io::copy(&mut tcp, &mut appliance_end).ok();
+        appliance_end.shutdown(std::net::Shutdown::Both).ok();
+    });
+    Ok((host_end, relays))
 }

@@ -7,11 +7,12 @@
 //! attempts that failed or were rejected, the median time per plan, and the number that must be
 //! zero: plans the appliance accepted whose stored toolpath differs from what the host sent.
 //!
-//! Two endpoints: the appliance's session and core in this process (every line), and the
-//! appliance process with its link on a serial cable (a pseudo-terminal; the clean line, bit
-//! errors 1e-4, bursts and the cut in the normal run, every line with `KERF_LINK_NOISE_PLANS`). On
-//! the cable a cut is an unplugged cable: the appliance sees no disconnection, the host connects
-//! again and says hello again.
+//! Three endpoints: the appliance's session and core in this process (every line), and the
+//! appliance process with its link on a serial cable (a pseudo-terminal) or on TCP (the clean
+//! line, bit errors 1e-4, bursts and the cut in the normal run, every line with
+//! `KERF_LINK_NOISE_PLANS`). On the cable a cut is an unplugged cable: the appliance sees no
+//! disconnection, the host connects again and says hello again. On TCP a cut closes the
+//! connection, and the host connects again.
 //!
 //! The normal run sends 3 plans per line; `KERF_LINK_NOISE_PLANS=N` sends N (the README's figures).
 
@@ -25,7 +26,7 @@ use kerf_protocol::link::toolpath::PlanDigest;
 use kerf_protocol::link::toolpath::QuantizedPoint;
 use kerf_sim::line::LineNoise;
 use kerf_tests::cell::{Cell, KEY_HEX};
-use kerf_tests::noisy_link::{Appliance, Relays, identity, noisy_connection};
+use kerf_tests::noisy_link::{Appliance, Relays, client_on, noisy_connection, noisy_tcp};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -75,17 +76,14 @@ impl Drop for Connection {
 
 /// The host's client on `host_end`, handshake done.
 fn open(host_end: UnixStream, relays: Relays) -> Option<Connection> {
-    let reader = host_end.try_clone().ok()?;
-    let writer = host_end.try_clone().ok()?;
     let key = LinkKey::from_hex(KEY_HEX).ok()?;
-    let client = Client::over(Box::new(reader), Box::new(writer), key);
-    let mut connection = Connection {
+    // A failed handshake drops `host_end` here, which closes it.
+    let client = client_on(&host_end, key).ok()?;
+    Some(Connection {
         client,
         host_end,
         relays: Some(relays),
-    };
-    connection.client.handshake(identity()).ok()?;
-    Some(connection)
+    })
 }
 
 /// Where the plans go.
@@ -125,23 +123,28 @@ impl Endpoint for Appliance {
     }
 }
 
-/// The appliance process on a serial cable: the plan it logged as accepted must carry the
-/// digest of the points sent (the appliance accepts a plan only if its stored points hash to the
-/// committed digest; the in-process endpoint checks that step point for point).
+/// The appliance process on a serial cable or on TCP: the plan it logged as accepted must carry
+/// the digest of the points sent (the appliance accepts a plan only if its stored points hash to
+/// the committed digest; the in-process endpoint checks that step point for point).
 impl Endpoint for Cell {
     fn connect(&self, noise: LineNoise, seed: u64) -> Option<Connection> {
-        let cable = self.serial.as_ref()?;
-        let (host_end, relays) = cable.connect(noise, noise, seed).ok()?;
+        let (host_end, relays) = match &self.serial {
+            Some(cable) => cable.connect(noise, noise, seed).ok()?,
+            None => noisy_tcp(&self.address, noise, noise, seed).ok()?,
+        };
         open(host_end, relays)
     }
 
     fn holds(&self, plan_id: u32, points: &[QuantizedPoint]) -> bool {
         let parameters = kerf_sim::plans::parameters(4.0);
         let digest = PlanDigest::of_plan(plan_id, &parameters, points);
-        let accepted =
-            format!("PlanAccepted(PlanRef {{ plan_id: {plan_id}, digest: {digest:?} }})");
-        self.await_log(|events| events.iter().any(|l| l.contains(&accepted)).then_some(()))
-            .is_some()
+        let accepted = format!("PlanAccepted(PlanRef {{ plan_id: {plan_id},");
+        let entry = self
+            .await_log(|events| events.iter().find(|l| l.contains(&accepted)).cloned())
+            .unwrap_or_else(|| {
+                panic!("plan {plan_id}: accepted, but its PlanAccepted is not in the event log")
+            });
+        entry.contains(&format!("digest: {digest:?} }})"))
     }
 
     fn settle(&self, connection: Option<&mut Connection>) {
@@ -328,26 +331,41 @@ fn no_plan_accepted_through_a_noisy_line_differs_from_the_plan_sent() {
     });
 }
 
+/// The lines the process endpoints take: all with `KERF_LINK_NOISE_PLANS`, else the clean line,
+/// bit errors 1e-4, bursts and the cut.
+fn process_lines(all: bool) -> Vec<(&'static str, LineNoise, bool)> {
+    let short = [
+        "clean",
+        "bit errors 1e-4",
+        "bursts of 16 bytes 1e-4",
+        "cut mid-plan, reconnect",
+    ];
+    lines()
+        .into_iter()
+        .filter(|(name, ..)| all || short.contains(name))
+        .collect()
+}
+
 #[test]
 fn no_plan_accepted_by_the_appliance_process_through_a_noisy_serial_cable_differs_from_the_plan_sent()
  {
-    let (plans, all_lines) = plans_per_line();
-    let lines: Vec<_> = lines()
-        .into_iter()
-        .filter(|(name, ..)| {
-            all_lines
-                || [
-                    "clean",
-                    "bit errors 1e-4",
-                    "bursts of 16 bytes 1e-4",
-                    "cut mid-plan, reconnect",
-                ]
-                .contains(name)
-        })
-        .collect();
-    let mut cell = Cell::start_on_serial();
+    let (plans, all) = plans_per_line();
+    let mut cell = Cell::start_on_serial(3600);
     cell.reset_until_idle();
-    measure(lines, plans, &mut |noise, cut, plans, seed| {
+    measure(process_lines(all), plans, &mut |noise, cut, plans, seed| {
+        run(&cell, noise, cut, plans, seed)
+    });
+}
+
+#[test]
+fn no_plan_accepted_by_the_appliance_process_through_a_noisy_tcp_connection_differs_from_the_plan_sent()
+ {
+    let (plans, all) = plans_per_line();
+    let mut cell = Cell::start_for(3600);
+    cell.reset_until_idle();
+    // The appliance serves one TCP host at a time: the noisy connections follow the cell's own.
+    cell.client.close();
+    measure(process_lines(all), plans, &mut |noise, cut, plans, seed| {
         run(&cell, noise, cut, plans, seed)
     });
 }

@@ -1,6 +1,6 @@
-//! OBJ reader (Kerf's own: it takes positions and faces only, and says on which line a file is
-//! wrong; a general OBJ crate panicked on a texture index near `usize::MAX`, found by the mesh
-//! fuzz target).
+//! OBJ reader (Kerf's own: it takes positions and faces only, and every error names its line; a
+//! general OBJ crate panicked on a texture index near `usize::MAX`, found by the mesh fuzz
+//! target).
 //!
 //! Reads `v x y z` (a fourth coordinate or vertex colours after the three are ignored) and
 //! `f` with indices written `i`, `i/t`, `i//n` or `i/t/n`: positive indices count from 1,
@@ -41,18 +41,13 @@ pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
             Some("f") => {
                 polygon.clear();
                 for word in words {
-                    polygon.push(vertex_index(
-                        word,
-                        mesh.vertices.len(),
-                        mesh.faces.len(),
-                        line,
-                    )?);
+                    polygon.push(vertex_index(word, mesh.vertices.len(), line)?);
                 }
                 if polygon.len() < 3 {
-                    return Err(MeshErrorKind::BadFace {
-                        face: mesh.faces.len(),
-                        count: polygon.len(),
-                    });
+                    return Err(MeshErrorKind::Parse(format!(
+                        "line {line}: a face has {} vertices; a face needs at least 3",
+                        polygon.len()
+                    )));
                 }
                 for k in 1..polygon.len() - 1 {
                     mesh.faces.push([polygon[0], polygon[k], polygon[k + 1]]);
@@ -64,24 +59,26 @@ pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
     Ok(mesh)
 }
 
-/// The vertex (from 0) that the face word `word` on `line` names, `count` vertices read so far.
-fn vertex_index(word: &str, count: usize, face: usize, line: usize) -> Result<u32, MeshErrorKind> {
+/// The vertex (from 0) that the face word `word` on `line` names, `count` vertices read so far
+/// (a face may only name a vertex before it).
+fn vertex_index(word: &str, count: usize, line: usize) -> Result<u32, MeshErrorKind> {
     let position = word.split('/').next().unwrap_or_default();
     let index: i64 = position.parse().map_err(|_| {
         MeshErrorKind::Parse(format!("line {line}: `{word}` is not a vertex index"))
     })?;
-    let resolved = match index {
-        0 => {
-            return Err(MeshErrorKind::Parse(format!(
-                "line {line}: vertex index 0 (OBJ counts from 1)"
-            )));
-        }
-        i if i > 0 => i - 1,
-        i => i64::try_from(count).unwrap_or(i64::MAX).saturating_add(i),
+    let count_i = i64::try_from(count).unwrap_or(i64::MAX);
+    let resolved = if index > 0 {
+        index - 1
+    } else {
+        count_i.saturating_add(index)
     };
-    u32::try_from(resolved).map_err(|_| MeshErrorKind::IndexOutOfRange {
-        face,
-        index,
-        vertex_count: count,
+    if index == 0 || resolved < 0 || resolved >= count_i {
+        return Err(MeshErrorKind::Parse(format!(
+            "line {line}: vertex index {index} names no vertex ({count} read so far; OBJ counts \
+             from 1, and back from -1)"
+        )));
+    }
+    u32::try_from(resolved).map_err(|_| {
+        MeshErrorKind::Parse(format!("line {line}: vertex index {index} is too large"))
     })
 }

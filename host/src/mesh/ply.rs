@@ -202,7 +202,8 @@ impl ValueSource for Ascii<'_> {
 /// reserved: each element's count times its smallest size on disk (its scalars, and each list's
 /// count; an ASCII value takes at least a digit and a separator). A header that announces more
 /// (a damaged count, or a file cut short) is refused here, so a count never drives an allocation
-/// or a loop beyond the file's own size. An element with no properties has no size and is refused.
+/// or a loop beyond the file's own size. An element with no properties and a count has no size
+/// and is refused.
 fn check_sizes(
     elements: &[Element],
     encoding: Encoding,
@@ -368,7 +369,7 @@ fn read_faces(
                     polygon.clear();
                     for _ in 0..n as usize {
                         let index = src.next(*item, &what)?;
-                        if index.fract() != 0.0 || !index.is_finite() {
+                        if k == list && (index.fract() != 0.0 || !index.is_finite()) {
                             return Err(MeshErrorKind::Parse(format!(
                                 "face {f} has the vertex index {index}, which is not a whole number"
                             )));
