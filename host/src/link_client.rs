@@ -144,19 +144,25 @@ impl Client {
         key: LinkKey,
     ) -> Client {
         let (tx, incoming) = channel();
+        // Reads until the stream ends or fails, which it reports once and stops: a closed stream
+        // reads as empty at once, forever.
         std::thread::spawn(move || {
             let mut buf = [0u8; 1024];
             loop {
-                let sent = match reader.read(&mut buf) {
-                    Ok(0) => tx.send(Err("closed by the appliance".to_string())),
-                    Ok(n) => tx.send(Ok(buf[..n].to_vec())),
+                let end = match reader.read(&mut buf) {
+                    Ok(0) => "closed by the appliance".to_string(),
+                    Ok(n) => {
+                        if tx.send(Ok(buf[..n].to_vec())).is_err() {
+                            return;
+                        }
+                        continue;
+                    }
                     Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                     Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
-                    Err(e) => tx.send(Err(e.to_string())),
+                    Err(e) => e.to_string(),
                 };
-                if sent.is_err() {
-                    return;
-                }
+                tx.send(Err(end)).ok();
+                return;
             }
         });
         Client {

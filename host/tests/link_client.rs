@@ -165,3 +165,33 @@ fn an_unanswered_link_is_a_timeout_and_a_closed_one_is_lost() {
         "{refused}"
     );
 }
+
+/// A stream that has ended: every read returns nothing at once, and counts itself.
+struct Ended(Arc<std::sync::atomic::AtomicUsize>);
+
+impl Read for Ended {
+    fn read(&mut self, _: &mut [u8]) -> std::io::Result<usize> {
+        self.0.fetch_add(1, Ordering::Relaxed);
+        Ok(0)
+    }
+}
+
+/// Regression (the link-noise test through the appliance process on TCP, killed by the kernel at
+/// 24 GB): when the appliance closed the connection, the client's reader thread reported the end
+/// and read again, got the end again at once, and queued an error per read for as long as the
+/// client lived. It now reports the end once and stops.
+#[test]
+fn the_reader_stops_at_the_end_of_the_stream_instead_of_queueing_an_error_per_read() {
+    let reads = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let (host_end, _appliance_end) = UnixStream::pair().unwrap();
+    let key = LinkKey::from_hex(KEY_HEX).unwrap();
+    let mut client = Client::over(Box::new(Ended(Arc::clone(&reads))), Box::new(host_end), key);
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(
+        reads.load(Ordering::Relaxed),
+        1,
+        "the reader read past the end"
+    );
+    let e = client.status().unwrap_err();
+    assert!(matches!(e, LinkError::Lost(_)), "{e:?}");
+}

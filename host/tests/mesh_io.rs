@@ -241,6 +241,12 @@ fn a_ply_header_announcing_more_than_its_body_holds_is_refused_before_reading() 
 #[test]
 fn a_face_index_that_is_not_a_whole_number_is_refused() {
     let dir = tempfile::tempdir().unwrap();
+    // Another list of the face may hold fractions (MeshLab's texture coordinates).
+    let uv = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+        element face 1\nproperty list uchar int vertex_indices\nproperty list uchar float texcoord\nend_header\n\
+        0 0 0\n10 0 0\n0 10 0\n3 0 1 2 6 0.5 0.5 1 0 0 1\n";
+    let m = load(&write(dir.path(), "uv.ply", uv.as_bytes()), SURFACE).unwrap();
+    assert_eq!(m.faces, vec![[0, 1, 2]]);
     for index in ["1.5", "nan"] {
         let text = format!(
             "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
