@@ -3,7 +3,9 @@
 //! falls short of the edge (a gap) and negative where it reaches beyond it (too large to fit), the
 //! side read in the edge's best-fit plane (point in polygon).
 
-use nalgebra::{Matrix3, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
+
+use crate::principal_axes::principal_axes;
 use serde::Serialize;
 
 /// Summary of the gap along the edge.
@@ -37,19 +39,8 @@ fn distance_to_segment(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64
 
 /// A plane basis (u, v) of the best fit through `points`.
 fn plane(points: &[Point3<f64>]) -> (Point3<f64>, Vector3<f64>, Vector3<f64>) {
-    let c = points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / points.len().max(1) as f64;
-    let cov = points.iter().fold(Matrix3::zeros(), |acc, p| {
-        let d = p.coords - c;
-        acc + d * d.transpose()
-    });
-    let eig = cov.symmetric_eigen();
-    let mut order = [0usize, 1, 2];
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    (
-        Point3::from(c),
-        eig.eigenvectors.column(order[0]).into_owned(),
-        eig.eigenvectors.column(order[1]).into_owned(),
-    )
+    let (centre, _, [u, v, _]) = principal_axes(points);
+    (centre, u, v)
 }
 
 /// Whether `p` lies inside the closed polygon `poly`, both in the plane (origin, u, v).

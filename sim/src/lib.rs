@@ -27,6 +27,7 @@ pub mod initial_pose;
 pub mod line;
 pub mod phantom;
 pub mod plans;
+mod principal_axes;
 pub mod real_case;
 pub mod robot;
 pub mod scanner;

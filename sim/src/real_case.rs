@@ -26,6 +26,7 @@ use parry3d_f64::shape::TriMesh as ParryMesh;
 
 use crate::files::read_ply;
 use crate::initial_pose::perturb;
+use crate::principal_axes::principal_axes;
 use crate::scanner::{Scan, ScannerParams, Surface, scan};
 use crate::volume::Volume;
 
@@ -547,19 +548,9 @@ fn side_line(
     if points.len() < 3 {
         return None;
     }
-    let mean =
-        Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / points.len() as f64);
-    let cov = points.iter().fold(nalgebra::Matrix3::zeros(), |acc, p| {
-        let d = p - mean;
-        acc + d * d.transpose()
-    }) / points.len() as f64;
-    let eig = cov.symmetric_eigen();
-    let along = eig.eigenvalues.imax();
-    let spread: f64 = (0..3)
-        .filter(|&i| i != along)
-        .map(|i| eig.eigenvalues[i].max(0.0))
-        .sum();
-    (spread.sqrt() <= 0.1).then(|| (mean, eig.eigenvectors.column(along).into_owned()))
+    let (mean, spread, [along, ..]) = principal_axes(&points);
+    let across = spread[1].max(0.0) + spread[2].max(0.0);
+    (across.sqrt() <= 0.1).then_some((mean, along))
 }
 
 /// Where the lines `a` and `b`, projected into the plane of normal `n`, meet; `None` if they lie

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use kerf_host::link_client::{Client, LinkError};
 use kerf_protocol::link::LinkKey;
-use kerf_protocol::link::message::{ApplianceState, HostMessage};
+use kerf_protocol::link::message::{ApplianceState, HostMessage, PlanParameters};
 use kerf_protocol::link::toolpath::PlanDigest;
 use kerf_protocol::link::toolpath::QuantizedPoint;
 use kerf_sim::line::LineNoise;
@@ -90,8 +90,9 @@ fn open(host_end: UnixStream, relays: Relays) -> Option<Connection> {
 trait Endpoint {
     /// A connection across `noise` both ways (damage drawn from `seed`), handshake done.
     fn connect(&self, noise: LineNoise, seed: u64) -> Option<Connection>;
-    /// Whether the appliance accepted plan `plan_id` holding exactly `points`.
-    fn holds(&self, plan_id: u32, points: &[QuantizedPoint]) -> bool;
+    /// Whether the appliance accepted plan `plan_id` holding exactly `points` (sent with
+    /// `parameters`).
+    fn holds(&self, plan_id: u32, parameters: &PlanParameters, points: &[QuantizedPoint]) -> bool;
     /// Waits (at most 10 s) for a validation in progress to end.
     fn settle(&self, connection: Option<&mut Connection>);
 }
@@ -105,7 +106,7 @@ impl Endpoint for Appliance {
         open(host_end, relays)
     }
 
-    fn holds(&self, plan_id: u32, points: &[QuantizedPoint]) -> bool {
+    fn holds(&self, plan_id: u32, _: &PlanParameters, points: &[QuantizedPoint]) -> bool {
         let guard = self.lock();
         let machine = &guard.0;
         machine.state() == ApplianceState::Loaded
@@ -135,9 +136,8 @@ impl Endpoint for Cell {
         open(host_end, relays)
     }
 
-    fn holds(&self, plan_id: u32, points: &[QuantizedPoint]) -> bool {
-        let parameters = kerf_sim::plans::parameters(4.0);
-        let digest = PlanDigest::of_plan(plan_id, &parameters, points);
+    fn holds(&self, plan_id: u32, parameters: &PlanParameters, points: &[QuantizedPoint]) -> bool {
+        let digest = PlanDigest::of_plan(plan_id, parameters, points);
         let accepted = format!("PlanAccepted(PlanRef {{ plan_id: {plan_id},");
         let entry = self
             .await_log(|events| events.iter().find(|l| l.contains(&accepted)).cloned())
@@ -216,7 +216,7 @@ fn run(endpoint: &dyn Endpoint, noise: LineNoise, cut: bool, plans: usize, seed:
             figures.retransmissions += c.client.retransmissions - before;
             match outcome {
                 Ok(verdict) if verdict.rejection.is_none() => {
-                    if endpoint.holds(plan_id, &points) {
+                    if endpoint.holds(plan_id, &parameters, &points) {
                         figures.transferred += 1;
                         figures.seconds.push(t0.elapsed().as_secs_f64());
                     } else {
@@ -346,26 +346,25 @@ fn process_lines(all: bool) -> Vec<(&'static str, LineNoise, bool)> {
         .collect()
 }
 
-#[test]
-fn no_plan_accepted_by_the_appliance_process_through_a_noisy_serial_cable_differs_from_the_plan_sent()
- {
+/// Runs the process lines through `cell`'s appliance process, once the cell is idle. The
+/// appliance serves one TCP host at a time, so the cell's own client hangs up first.
+fn measure_through(mut cell: Cell) {
     let (plans, all) = plans_per_line();
-    let mut cell = Cell::start_on_serial(3600);
     cell.reset_until_idle();
+    cell.client.close();
     measure(process_lines(all), plans, &mut |noise, cut, plans, seed| {
         run(&cell, noise, cut, plans, seed)
     });
 }
 
 #[test]
+fn no_plan_accepted_by_the_appliance_process_through_a_noisy_serial_cable_differs_from_the_plan_sent()
+ {
+    measure_through(Cell::start_on_serial(3600));
+}
+
+#[test]
 fn no_plan_accepted_by_the_appliance_process_through_a_noisy_tcp_connection_differs_from_the_plan_sent()
  {
-    let (plans, all) = plans_per_line();
-    let mut cell = Cell::start_for(3600);
-    cell.reset_until_idle();
-    // The appliance serves one TCP host at a time: the noisy connections follow the cell's own.
-    cell.client.close();
-    measure(process_lines(all), plans, &mut |noise, cut, plans, seed| {
-        run(&cell, noise, cut, plans, seed)
-    });
+    measure_through(Cell::start_for(3600));
 }
