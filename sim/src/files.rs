@@ -194,6 +194,94 @@ pub fn read_trajectory(path: &Path) -> io::Result<Vec<CutterPose>> {
         .collect()
 }
 
+/// The coordinate frame a plan's points are in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlanFrame {
+    /// The robot base (a plan made with the implant's fiducial touches).
+    Base,
+    /// The implant's own (CT) frame.
+    Implant,
+}
+
+/// A plan file (`kerf plan`'s `plan.json`) as the cut simulator reads it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedCut {
+    /// The frame of [`PlannedCut::poses`].
+    pub frame: PlanFrame,
+    /// The plan's cutter radius, mm.
+    pub cutter_radius_mm: f64,
+    /// Every point of the plan in order, its axis from the tip toward the spindle as the plan has it.
+    pub poses: Vec<CutterPose>,
+}
+
+/// Reads a plan file (`{"format": "kerf-plan-1", "frame", "units": "mm", "parameters":
+/// {"cutter_radius_mm", ...}, "points": [[x, y, z, ax, ay, az, flags], ...]}`), or the
+/// `plan.json` in a directory.
+pub fn read_plan(path: &Path) -> io::Result<PlannedCut> {
+    let file = if path.is_dir() {
+        path.join("plan.json")
+    } else {
+        path.to_path_buf()
+    };
+    let bad = |why: String| {
+        io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("{}: {why}", file.display()),
+        )
+    };
+    let value: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&file)?).map_err(|e| bad(e.to_string()))?;
+    if value["format"] != "kerf-plan-1" {
+        return Err(bad(format!(
+            "format {}, not a kerf-plan-1 plan file",
+            value["format"]
+        )));
+    }
+    if value["units"] != "mm" {
+        return Err(bad(format!("units {}; plans are in mm", value["units"])));
+    }
+    let frame = match value["frame"].as_str() {
+        Some("Base") => PlanFrame::Base,
+        Some("Implant") => PlanFrame::Implant,
+        _ => {
+            return Err(bad(format!(
+                "frame {}, not Base or Implant",
+                value["frame"]
+            )));
+        }
+    };
+    let cutter_radius_mm = value["parameters"]["cutter_radius_mm"]
+        .as_f64()
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .ok_or_else(|| bad("no positive `parameters.cutter_radius_mm`".into()))?;
+    let points: Vec<[f64; 7]> = serde_json::from_value(value["points"].clone())
+        .map_err(|_| bad("`points` is not a list of [x, y, z, ax, ay, az, flags]".into()))?;
+    if points.is_empty() {
+        return Err(bad("no points".into()));
+    }
+    let poses = points
+        .iter()
+        .enumerate()
+        .map(|(i, q)| {
+            let axis = Vector3::new(q[3], q[4], q[5]);
+            if !q.iter().all(|c| c.is_finite()) || (axis.norm() - 1.0).abs() > 1e-3 {
+                return Err(bad(format!(
+                    "point {i}: not finite, or its axis is not a unit vector"
+                )));
+            }
+            Ok(CutterPose {
+                tip: Point3::new(q[0], q[1], q[2]),
+                axis: axis.normalize(),
+            })
+        })
+        .collect::<io::Result<Vec<_>>>()?;
+    Ok(PlannedCut {
+        frame,
+        cutter_radius_mm,
+        poses,
+    })
+}
+
 /// Writes points as CSV (`x_mm,y_mm,z_mm`, one per line).
 pub fn write_points_csv(path: &Path, points: &[Point3<f64>]) -> io::Result<()> {
     let mut out = io::BufWriter::new(std::fs::File::create(path)?);

@@ -21,6 +21,8 @@ pub struct GapSummary {
     pub std_mm: f64,
     /// RMS of the gap, mm.
     pub rms_mm: f64,
+    /// Fraction of points with |gap| under 0.5 mm.
+    pub under_half_mm: f64,
     /// Fraction of points with |gap| under 1 mm.
     pub under_1mm: f64,
     /// Fraction under 2 mm.
@@ -100,6 +102,7 @@ pub fn summarize(gaps: &[f64]) -> Option<GapSummary> {
         mean_mm: mean,
         std_mm: var.sqrt(),
         rms_mm: (gaps.iter().map(|g| g * g).sum::<f64>() / n).sqrt(),
+        under_half_mm: abs.iter().filter(|&&a| a < 0.5).count() as f64 / n,
         under_1mm: abs.iter().filter(|&&a| a < 1.0).count() as f64 / n,
         under_2mm: abs.iter().filter(|&&a| a < 2.0).count() as f64 / n,
         too_large: gaps.iter().filter(|&&g| g < 0.0).count() as f64 / n,

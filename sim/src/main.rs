@@ -34,8 +34,8 @@ enum Command {
         /// Defect outline: irregular, round, oval, peanut, hooked, near-rim.
         #[arg(long, default_value = "irregular")]
         shape: String,
-        /// Make the case from the SkullFix files in this directory instead (the NRRD masks and
-        /// the complete skull's 1 mm mesh).
+        /// Make the case from the SkullFix files in this directory instead (the case's three NRRD
+        /// masks: complete skull, defective skull, implant).
         #[arg(long)]
         skullfix: Option<PathBuf>,
         /// The SkullFix case number.
@@ -45,25 +45,63 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Sweep the cutter along a recorded trajectory (the robot's CSV log) through the implant and
-    /// write the resized implant's edges at its top and bottom faces.
+    /// Sweep the cutter along a recorded trajectory (the robot's CSV log) or a plan through the
+    /// implant and write the resized implant's edges at its top and bottom faces.
     Cut {
         /// The implant mesh (PLY), implant frame.
         #[arg(long)]
         implant: PathBuf,
         /// The robot's log (`kerf-sim robot --log`): TCP position and z axis per period, base frame.
+        #[arg(
+            long,
+            required_unless_present = "plan",
+            conflicts_with = "plan",
+            requires = "cutter_radius"
+        )]
+        trajectory: Option<PathBuf>,
+        /// A plan as `kerf plan` wrote it (`plan.json` or its directory): every point, in the
+        /// plan's frame, with its cutter radius.
         #[arg(long)]
-        trajectory: PathBuf,
-        /// Cutter radius, mm.
-        #[arg(long)]
-        cutter_radius: f64,
+        plan: Option<PathBuf>,
+        /// Cutter radius, mm (with --trajectory).
+        #[arg(long, conflicts_with = "plan")]
+        cutter_radius: Option<f64>,
         /// The implant's pose in the robot base (JSON: a row-major 4x4 `implant_to_base`);
-        /// identity when absent.
+        /// identity when absent (a plan in the base frame needs it).
         #[arg(long)]
         implant_pose: Option<PathBuf>,
         /// Output directory (top_edge.csv, bottom_edge.csv, cut.json).
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Run the whole chain over real SkullFix cases and print one table (study.md, study.json):
+    /// each case made from its masks, scanned with each seed, planned by `kerf plan` with each
+    /// bevel rule, cut and measured against its true rims.
+    Study {
+        /// The SkullFix directory (skullfix_NNN_{complete_skull,defective_skull,implant}.nrrd).
+        #[arg(long)]
+        skullfix: PathBuf,
+        /// `all` (every case in the directory) or case numbers, comma-separated.
+        #[arg(long, default_value = "all")]
+        cases: String,
+        /// Scan seeds: a range (1-3) or a list (1,2,5).
+        #[arg(long, default_value = "1-3")]
+        seeds: String,
+        /// Bevel rules to plan with.
+        #[arg(long, value_enum, value_delimiter = ',', default_values_t = [cli::study::Bevel::Fixed, cli::study::Bevel::Wall])]
+        bevel: Vec<cli::study::Bevel>,
+        /// Cases made and measured at once.
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+        /// The `kerf` program (default: beside this one).
+        #[arg(long)]
+        kerf: Option<PathBuf>,
+        /// Output directory (specimens, plans, study.md, study.json).
+        #[arg(long)]
+        out: PathBuf,
+        /// More arguments for every `kerf plan`, after `--`.
+        #[arg(last = true)]
+        plan_args: Vec<String>,
     },
     /// Serve the cart's I/O and spindle drive on Modbus TCP (register map: `kerf_sim::cart`).
     Cart {
@@ -193,17 +231,48 @@ fn main() -> ExitCode {
         Command::Cut {
             implant,
             trajectory,
+            plan,
             cutter_radius,
             implant_pose,
             out,
-        } => cli::cut::run(
-            &implant,
-            &trajectory,
-            cutter_radius,
-            implant_pose.as_deref(),
-            &out,
-        )
+        } => match (&trajectory, &plan, cutter_radius) {
+            (Some(t), None, Some(r)) => Ok(cli::cut::Source::Trajectory(t, r)),
+            (None, Some(p), None) => Ok(cli::cut::Source::Plan(p)),
+            _ => Err("give --trajectory with --cutter-radius, or --plan".to_string()),
+        }
+        .and_then(|source| cli::cut::run(&implant, &source, implant_pose.as_deref(), &out))
         .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
+        Command::Study {
+            skullfix,
+            cases,
+            seeds,
+            bevel,
+            jobs,
+            kerf,
+            out,
+            plan_args,
+        } => (|| {
+            let kerf = match kerf {
+                Some(k) => k,
+                None => std::env::current_exe()
+                    .map_err(|e| format!("where is kerf-sim: {e}"))?
+                    .with_file_name("kerf"),
+            };
+            let args = cli::study::StudyArgs {
+                cases: cli::study::cases(&skullfix, &cases)?,
+                seeds: cli::study::seeds(&seeds)?,
+                skullfix,
+                bevels: bevel,
+                jobs,
+                out,
+                kerf,
+                plan_args,
+            };
+            let command: Vec<String> = std::env::args().collect();
+            let text = cli::study::run(&args, &command.join(" "))?;
+            println!("{text}");
+            Ok(())
+        })(),
         Command::Gap { truth, cut, json } => cli::gap::run(&truth, &cut, json),
         Command::Cart {
             bind,

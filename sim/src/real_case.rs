@@ -2,7 +2,8 @@
 //! the opened skull, an oversized implant, and the true defect edges, all from one case's voxel
 //! masks.
 //!
-//! - **CT**: the complete skull as shipped (the 1 mm mesh a hospital's segmentation gives).
+//! - **CT**: the complete skull's mask meshed on a 1 mm grid, as a hospital's
+//!   segmentation gives it.
 //! - **Opened skull**: the defective skull's mask meshed on its native grid
 //!   ([`crate::volume`]), cropped about the defect; the dura is the true implant's bottom, turned
 //!   to face up. The scanner ([`crate::scanner`]) scans both.
@@ -24,7 +25,6 @@ use nalgebra::{Isometry3, Point3, Unit, Vector3};
 use parry3d_f64::query::PointQueryWithLocation;
 use parry3d_f64::shape::TriMesh as ParryMesh;
 
-use crate::files::read_ply;
 use crate::initial_pose::perturb;
 use crate::principal_axes::principal_axes;
 use crate::scanner::{Scan, ScannerParams, Surface, scan};
@@ -143,6 +143,21 @@ fn volume(dir: &Path, name: &str) -> Result<Volume, String> {
     Volume::read_nrrd(&dir.join(name)).map_err(|e| format!("{}: {e}", dir.join(name).display()))
 }
 
+/// The CT model a hospital's segmentation gives: the complete skull's mask (its largest
+/// component) blurred by `blur_mm`, resampled to 1 mm and meshed at level one half, closed where
+/// the bone meets the scan's field of view.
+fn ct_model(complete: &Volume, blur_mm: f64) -> Surface {
+    complete
+        .map(|v| f32::from(v > 0.0))
+        .largest_component()
+        .blurred(blur_mm)
+        .resampled(CT_SPACING_MM)
+        .isosurface(0.5)
+}
+
+/// The CT model's grid spacing, mm (the SkullFix meshes' 1 mm).
+const CT_SPACING_MM: f64 = 1.0;
+
 /// The mask's surface: blurred by `blur_mm`, at level one half.
 fn mesh(mask: &Volume, blur_mm: f64) -> Surface {
     mask.blurred(blur_mm).isosurface(0.5)
@@ -150,8 +165,7 @@ fn mesh(mask: &Volume, blur_mm: f64) -> Surface {
 
 impl RealCase {
     /// The case `case` (e.g. `"000"`) of the SkullFix files in `dir`:
-    /// `skullfix_{case}_{complete_skull,defective_skull,implant}.nrrd` and
-    /// `skullfix_{case}_complete_skull_1mm.ply`.
+    /// `skullfix_{case}_{complete_skull,defective_skull,implant}.nrrd`.
     pub fn skullfix(dir: &Path, case: &str, params: &RealCaseParams) -> Result<RealCase, String> {
         let implant_volume = volume(dir, &format!("skullfix_{case}_implant.nrrd"))?;
         let defective_volume = volume(dir, &format!("skullfix_{case}_defective_skull.nrrd"))?;
@@ -163,8 +177,7 @@ impl RealCase {
                 "SkullFix case {case}: the three volumes are on different grids"
             ));
         }
-        let ct_path = dir.join(format!("skullfix_{case}_complete_skull_1mm.ply"));
-        let ct = read_ply(&ct_path).map_err(|e| format!("{}: {e}", ct_path.display()))?;
+        let ct = ct_model(&complete_volume, params.blur_mm);
 
         let samples: Vec<Point3<f64>> = (0..implant_volume.values.len())
             .filter(|&i| implant_volume.values[i] > 0.0)

@@ -444,6 +444,65 @@ impl Volume {
         out
     }
 
+    /// The volume on a grid of `spacing_mm` along the same axes, values interpolated trilinearly,
+    /// with one ring of zero samples around the data so that its surface closes where the data
+    /// touch the volume's edge (as the SkullFix meshes were made: resampled to 1 mm, padded).
+    pub fn resampled(&self, spacing_mm: f64) -> Volume {
+        let steps: [f64; 3] = std::array::from_fn(|a| self.directions.column(a).norm());
+        let sizes: [usize; 3] = std::array::from_fn(|a| {
+            let extent = (self.sizes[a].max(1) - 1) as f64 * steps[a];
+            (extent / spacing_mm).floor() as usize + 3
+        });
+        // Samples 1 ..= sizes - 2 cover the data; the first and last are the ring.
+        let directions = Matrix3::from_fn(|r, c| self.directions[(r, c)] * spacing_mm / steps[c]);
+        let origin = self.origin - directions * Vector3::repeat(1.0);
+        let value = |c: [f64; 3]| -> f32 {
+            let lo: [isize; 3] = std::array::from_fn(|a| c[a].floor() as isize);
+            let mut sum = 0.0f64;
+            for corner in 0..8 {
+                let mut weight = 1.0;
+                let mut at = [0usize; 3];
+                for a in 0..3 {
+                    let up = (corner >> a) & 1 == 1;
+                    let i = lo[a] + isize::from(up);
+                    if i < 0 || i >= self.sizes[a] as isize {
+                        weight = 0.0;
+                        break;
+                    }
+                    let t = c[a] - lo[a] as f64;
+                    weight *= if up { t } else { 1.0 - t };
+                    at[a] = i as usize;
+                }
+                if weight > 0.0 {
+                    sum += weight * f64::from(self.at(at[0], at[1], at[2]));
+                }
+            }
+            sum as f32
+        };
+        let mut values = Vec::with_capacity(sizes.iter().product());
+        for k in 0..sizes[2] {
+            for j in 0..sizes[1] {
+                for i in 0..sizes[0] {
+                    let n = [i, j, k];
+                    let ring = (0..3).any(|a| n[a] == 0 || n[a] + 1 == sizes[a]);
+                    values.push(if ring {
+                        0.0
+                    } else {
+                        value(std::array::from_fn(|a| {
+                            (n[a] as f64 - 1.0) * spacing_mm / steps[a]
+                        }))
+                    });
+                }
+            }
+        }
+        Volume {
+            sizes,
+            origin,
+            directions,
+            values,
+        }
+    }
+
     /// The surface where the field crosses `level` (a naive surface net), its faces pointing from
     /// values above the level toward values below, in mm.
     pub fn isosurface(&self, level: f32) -> Surface {
@@ -523,7 +582,8 @@ impl Volume {
                         let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
                         let mut next = here;
                         next[axis] += 1;
-                        if next[axis] >= self.sizes[axis] || here[u] == 0 || here[v] == 0 {
+                        let inner = |a: usize| here[a] > 0 && here[a] + 1 < self.sizes[a];
+                        if next[axis] >= self.sizes[axis] || !inner(u) || !inner(v) {
                             continue;
                         }
                         let from = inside(i, j, k);
@@ -686,5 +746,61 @@ mod tests {
             }
         }
         assert!(edges.values().all(|&k| k == 2), "the surface is not closed");
+    }
+
+    #[test]
+    fn resampling_keeps_positions_and_closes_a_mask_that_touches_the_edge() {
+        // A tilted grid with a field linear in position: trilinear interpolation reproduces it
+        // exactly inside, wherever the new samples fall.
+        let tilt = nalgebra::Rotation3::from_euler_angles(0.16, 0.0, 0.0);
+        let mut v = grid(24, |i, j, k| (i + 2 * j + 3 * k) as f32);
+        v.directions = tilt.matrix() * Matrix3::from_diagonal(&Vector3::new(0.45, 0.45, 0.63));
+        let field = |p: &Point3<f64>| {
+            let s = v.sample_coordinates(p);
+            s.x + 2.0 * s.y + 3.0 * s.z
+        };
+        let r = v.resampled(1.0);
+        assert!((r.directions.column(2).norm() - 1.0).abs() < 1e-12);
+        assert!(
+            (r.directions.column(2).normalize() - v.directions.column(2).normalize()).norm()
+                < 1e-12
+        );
+        let [nx, ny, nz] = r.sizes;
+        for k in 1..nz - 2 {
+            for j in 1..ny - 2 {
+                for i in 1..nx - 2 {
+                    let p = r.position(&Vector3::new(i as f64, j as f64, k as f64));
+                    let s = v.sample_coordinates(&p);
+                    if s.iter().all(|c| *c >= 0.0 && *c <= 23.0) {
+                        assert!((f64::from(r.at(i, j, k)) - field(&p)).abs() < 1e-3);
+                    }
+                }
+            }
+        }
+        // A mask filling the whole volume meshes to a closed surface once resampled.
+        let full = grid(12, |_, _, _| 1.0);
+        let s = full.resampled(0.7).isosurface(0.5);
+        let mut edges = std::collections::HashMap::new();
+        for f in &s.faces {
+            for e in 0..3 {
+                *edges
+                    .entry((f[e].min(f[(e + 1) % 3]), f[e].max(f[(e + 1) % 3])))
+                    .or_insert(0) += 1;
+            }
+        }
+        assert!(
+            !edges.is_empty() && edges.values().all(|&k| k == 2),
+            "not closed"
+        );
+    }
+
+    #[test]
+    fn a_surface_that_reaches_the_volume_edge_is_meshed_open_there_without_a_panic() {
+        // The level crosses axis 0 on every row, the last rows along axes 1 and 2 included
+        // (SkullFix 096's defect reaches its volume's edge).
+        let half = grid(6, |i, _, _| f32::from(i < 3));
+        let s = half.isosurface(0.5);
+        assert!(!s.faces.is_empty());
+        assert!(s.vertices.iter().all(|p| (p.x - 2.5).abs() < 0.5));
     }
 }

@@ -1,12 +1,17 @@
-//! `kerf-sim cut`: a recorded trajectory swept through the implant.
+//! `kerf-sim cut`: a recorded trajectory, or a plan as planned, swept through the implant.
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 use serde::Serialize;
 
 use kerf_sim::cut::{CutterPose, Face, edge};
-use kerf_sim::files::{read_ply, read_trajectory, write_json, write_points_csv};
+use kerf_sim::files::{
+    PlanFrame, read_plan, read_ply, read_trajectory, write_json, write_points_csv,
+};
+use kerf_sim::scanner::Surface;
 
 /// One face of the cut.
 #[derive(Serialize)]
@@ -58,40 +63,74 @@ fn read_pose(path: &Path) -> Result<Isometry3<f64>, String> {
     ))
 }
 
-/// Sweeps the cutter of `radius_mm` along the trajectory in `trajectory` (base frame) through
-/// `implant` (posed in the base by the file `pose`, identity if none); writes the edges and
-/// `cut.json` into `out`.
-pub fn run(
-    implant: &Path,
-    trajectory: &Path,
-    radius_mm: f64,
+/// Where the cutter's positions come from.
+pub enum Source<'a> {
+    /// A robot log (base frame) and the cutter's radius, mm.
+    Trajectory(&'a Path, f64),
+    /// A plan file as `kerf plan` wrote it (its frame, axes and cutter radius).
+    Plan(&'a Path),
+}
+
+/// The cutter positions of `source` in the implant frame (the implant posed in the base by the
+/// file `pose`), and the cutter's radius.
+pub fn positions(
+    source: &Source<'_>,
     pose: Option<&Path>,
-    out: &Path,
-) -> Result<Vec<PathBuf>, String> {
+) -> Result<(Vec<CutterPose>, f64), String> {
+    let (in_frame, radius_mm, in_base) = match source {
+        Source::Trajectory(path, radius_mm) => {
+            let poses = read_trajectory(path).map_err(|e| e.to_string())?;
+            if poses.is_empty() {
+                return Err(format!("{}: no cutter positions", path.display()));
+            }
+            (poses, *radius_mm, true)
+        }
+        Source::Plan(path) => {
+            let plan = read_plan(path).map_err(|e| e.to_string())?;
+            let in_base = plan.frame == PlanFrame::Base;
+            match (in_base, pose) {
+                (true, None) => {
+                    return Err(format!(
+                        "{}: the plan is in the robot base frame; give --implant-pose (the specimen's implant_pose.json)",
+                        path.display()
+                    ));
+                }
+                (false, Some(_)) => {
+                    return Err(format!(
+                        "{}: the plan is in the implant frame; --implant-pose does not apply",
+                        path.display()
+                    ));
+                }
+                _ => {}
+            }
+            (plan.poses, plan.cutter_radius_mm, in_base)
+        }
+    };
     if !(radius_mm.is_finite() && radius_mm > 0.0) {
         return Err(format!(
             "--cutter-radius {radius_mm}: a positive radius in mm"
         ));
     }
-    let mesh = read_ply(implant).map_err(|e| e.to_string())?;
-    if mesh.faces.is_empty() {
-        return Err(format!("{}: the implant has no faces", implant.display()));
-    }
-    let in_base = read_trajectory(trajectory).map_err(|e| e.to_string())?;
-    if in_base.is_empty() {
-        return Err(format!("{}: no cutter positions", trajectory.display()));
-    }
-    let to_implant = match pose {
+    let to_implant = match pose.filter(|_| in_base) {
         Some(p) => read_pose(p)?.inverse(),
         None => Isometry3::identity(),
     };
-    let poses: Vec<CutterPose> = in_base
+    let poses = in_frame
         .iter()
         .map(|p| CutterPose {
             tip: to_implant * p.tip,
             axis: to_implant * p.axis,
         })
         .collect();
+    Ok((poses, radius_mm))
+}
+
+/// The kept part's edges after a sweep: on the top face, on the bottom face, and the top side.
+pub type CutEdges = (Vec<Point3<f64>>, Vec<Point3<f64>>, Vector3<f64>);
+
+/// The kept part's edges on the implant's top and bottom faces after the cutter of `radius_mm`
+/// swept along `poses` (implant frame), and the top side (the mean tool axis).
+pub fn sweep(implant: &Surface, poses: &[CutterPose], radius_mm: f64) -> Result<CutEdges, String> {
     let top_side = poses
         .iter()
         .map(|p| p.axis)
@@ -99,10 +138,27 @@ pub fn run(
         .try_normalize(1e-9)
         .ok_or("the tool axes cancel out: no top side")?;
     let face = |side: Vector3<f64>| {
-        Face::of(&mesh.vertices, &mesh.faces, &side).map_err(|e| e.to_string())
+        Face::of(&implant.vertices, &implant.faces, &side).map_err(|e| e.to_string())
     };
-    let top = edge(&face(top_side)?, &poses, radius_mm);
-    let bottom = edge(&face(-top_side)?, &poses, radius_mm);
+    let top = edge(&face(top_side)?, poses, radius_mm);
+    let bottom = edge(&face(-top_side)?, poses, radius_mm);
+    Ok((top, bottom, top_side))
+}
+
+/// Sweeps the cutter along `source`'s positions through `implant` (posed in the base by the file
+/// `pose`, identity if none); writes the edges and `cut.json` into `out`.
+pub fn run(
+    implant: &Path,
+    source: &Source<'_>,
+    pose: Option<&Path>,
+    out: &Path,
+) -> Result<Vec<PathBuf>, String> {
+    let (poses, radius_mm) = positions(source, pose)?;
+    let mesh = read_ply(implant).map_err(|e| e.to_string())?;
+    if mesh.faces.is_empty() {
+        return Err(format!("{}: the implant has no faces", implant.display()));
+    }
+    let (top, bottom, top_side) = sweep(&mesh, &poses, radius_mm)?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut written = Vec::new();
     for (name, points) in [("top_edge.csv", &top), ("bottom_edge.csv", &bottom)] {

@@ -5,3 +5,4 @@ pub mod cut;
 pub mod gap;
 pub mod robot;
 pub mod specimen;
+pub mod study;

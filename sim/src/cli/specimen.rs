@@ -142,6 +142,7 @@ pub fn run(seed: u64, shape: DefectShape, out: &Path) -> Result<Vec<PathBuf>, St
             },
             on_ct: &on_ct,
         },
+        Some(out),
         out,
     )
 }
@@ -157,6 +158,19 @@ pub fn run_skullfix(dir: &Path, name: &str, seed: u64, out: &Path) -> Result<Vec
             ..Default::default()
         },
     )?;
+    write_skullfix(&case, name, seed, Some(out), out)
+}
+
+/// Writes the real case `case` (SkullFix `name`, scanned with `seed`): its meshes into `models`
+/// (none: already written, the study shares one case's meshes between its scans), its scan,
+/// truth, landmarks and fixture files into `scan_dir`.
+pub fn write_skullfix(
+    case: &RealCase,
+    name: &str,
+    seed: u64,
+    models: Option<&Path>,
+    scan_dir: &Path,
+) -> Result<Vec<PathBuf>, String> {
     let ct_mesh = ParryMesh::new(case.ct.vertices.clone(), case.ct.faces.clone())
         .map_err(|e| format!("the CT mesh: {e}"))?;
     let up = case.outward.into_inner();
@@ -189,22 +203,28 @@ pub fn run_skullfix(dir: &Path, name: &str, seed: u64, out: &Path) -> Result<Vec
             },
             on_ct: &on_ct,
         },
-        out,
+        models,
+        scan_dir,
     )
 }
 
-/// Writes `case`'s meshes, truth and landmarks into `out`.
-fn write(case: &Case<'_>, out: &Path) -> Result<Vec<PathBuf>, String> {
-    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
-    let meshes: [(&str, MeshRef); 4] = [
-        ("ct.ply", case.ct),
-        ("defective.ply", case.defective),
-        ("implant.ply", case.implant),
-        ("scan.ply", case.scan),
-    ];
+/// Writes `case`'s CT, opened-skull and implant meshes into `models` (unless none), and its scan,
+/// truth, landmarks and fixture files into `out`.
+fn write(case: &Case<'_>, models: Option<&Path>, out: &Path) -> Result<Vec<PathBuf>, String> {
     let mut written = Vec::new();
-    for (name, (vertices, faces)) in meshes {
-        let path = out.join(name);
+    for dir in models.iter().copied().chain([out]) {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    let mut meshes: Vec<(&Path, &str, MeshRef)> = vec![(out, "scan.ply", case.scan)];
+    if let Some(models) = models {
+        meshes.extend([
+            (models, "ct.ply", case.ct),
+            (models, "defective.ply", case.defective),
+            (models, "implant.ply", case.implant),
+        ]);
+    }
+    for (dir, name, (vertices, faces)) in meshes {
+        let path = dir.join(name);
         write_ply(&path, vertices, faces).map_err(failed(&path))?;
         written.push(path);
     }

@@ -1,0 +1,483 @@
+//! `kerf-sim study`: the whole chain over a set of real cases, as a user runs it, in one table.
+//!
+//! For each SkullFix case the simulator makes the case from its masks ([`RealCase`]), and for each
+//! scan seed writes the specimen files; `kerf plan` (the program under test, run as a separate
+//! process) plans the cut with each bevel rule; the cut simulator sweeps the plan's cutter through
+//! the oversized implant, and the gap simulator measures the cut edges against the true rims. The
+//! planner's own code is never linked here: the study sees only what a user sees, its files and
+//! its exit status.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use nalgebra::{Matrix4, Point3};
+use serde::Serialize;
+
+use kerf_sim::files::{read_ply, write_json};
+use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
+use kerf_sim::real_case::{RealCase, RealCaseParams};
+
+use crate::cli::cut::{Source, positions, sweep};
+use crate::cli::specimen::write_skullfix;
+
+/// The planner's bevel rule for a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Bevel {
+    /// The fixed bevel (`kerf plan` without `--follow-wall`).
+    Fixed,
+    /// The wall-following bevel (`kerf plan --follow-wall`).
+    Wall,
+}
+
+/// What the study runs.
+pub struct StudyArgs {
+    /// The SkullFix directory.
+    pub skullfix: PathBuf,
+    /// Case numbers (`000`, ...).
+    pub cases: Vec<String>,
+    /// Scan seeds.
+    pub seeds: Vec<u64>,
+    /// Bevel rules.
+    pub bevels: Vec<Bevel>,
+    /// Cases made and measured at once.
+    pub jobs: usize,
+    /// Where the specimens, plans, `study.md` and `study.json` go.
+    pub out: PathBuf,
+    /// The `kerf` program.
+    pub kerf: PathBuf,
+    /// More arguments for every `kerf plan`.
+    pub plan_args: Vec<String>,
+}
+
+/// A predicted gap as the plan's report gives it.
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Predicted {
+    mean_mm: f64,
+    max_mm: f64,
+}
+
+/// One case, seed and bevel.
+#[derive(Debug, Clone, Serialize)]
+struct Run {
+    case: String,
+    seed: u64,
+    bevel: Bevel,
+    /// `kerf plan` wrote a plan.
+    planned: bool,
+    /// Its message when it did not.
+    reason: Option<String>,
+    /// Wall time of `kerf plan`, s.
+    plan_s: f64,
+    /// Registration error at the true outer rim (the estimated pose against the truth), mm.
+    registration_mean_mm: Option<f64>,
+    /// Its largest value, mm.
+    registration_max_mm: Option<f64>,
+    /// Mean distance of the contour's points to the true outer rim, mm.
+    contour_mean_mm: Option<f64>,
+    /// The largest of: a contour point's distance to the true rim, a rim point's to the contour.
+    contour_max_mm: Option<f64>,
+    /// Reliefs the plan reports.
+    reliefs: Option<usize>,
+    predicted_top: Option<Predicted>,
+    predicted_bottom: Option<Predicted>,
+    /// The simulated cut's gap at the outer rim.
+    top: Option<GapSummary>,
+    /// The simulated cut's gap at the inner rim.
+    bottom: Option<GapSummary>,
+}
+
+/// The case numbers in `dir` that have all three masks, or those `list` names (`all` or
+/// comma-separated).
+pub fn cases(dir: &Path, list: &str) -> Result<Vec<String>, String> {
+    if list != "all" {
+        return Ok(list.split(',').map(|c| c.trim().to_string()).collect());
+    }
+    let entries = std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let mut found: Vec<String> = entries
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter_map(|n| {
+            n.strip_prefix("skullfix_")?
+                .strip_suffix("_implant.nrrd")
+                .map(str::to_string)
+        })
+        .filter(|c| {
+            ["complete_skull", "defective_skull"]
+                .iter()
+                .all(|m| dir.join(format!("skullfix_{c}_{m}.nrrd")).is_file())
+        })
+        .collect();
+    found.sort();
+    if found.is_empty() {
+        return Err(format!(
+            "{}: no SkullFix case (skullfix_NNN_{{complete_skull,defective_skull,implant}}.nrrd)",
+            dir.display()
+        ));
+    }
+    Ok(found)
+}
+
+/// Seeds from `1-3` or `1,2,5`.
+pub fn seeds(text: &str) -> Result<Vec<u64>, String> {
+    let bad = || format!("--seeds {text:?}: a range such as 1-3 or a list such as 1,2,5");
+    let seeds: Vec<u64> = match text.split_once('-') {
+        Some((a, b)) => {
+            let (a, b): (u64, u64) = (
+                a.trim().parse().map_err(|_| bad())?,
+                b.trim().parse().map_err(|_| bad())?,
+            );
+            (a..=b).collect()
+        }
+        None => text
+            .split(',')
+            .map(|s| s.trim().parse().map_err(|_| bad()))
+            .collect::<Result<_, _>>()?,
+    };
+    if seeds.is_empty() {
+        return Err(bad());
+    }
+    Ok(seeds)
+}
+
+/// Distance from `p` to the segment `ab`.
+fn to_segment(p: &Point3<f64>, [a, b]: &[Point3<f64>; 2]) -> f64 {
+    let ab = b - a;
+    let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
+    (p - (a + ab * t)).norm()
+}
+
+/// Distance from `p` to the nearest of `segments`.
+fn to_segments(p: &Point3<f64>, segments: &[[Point3<f64>; 2]]) -> f64 {
+    segments
+        .iter()
+        .map(|s| to_segment(p, s))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// The contour's mean distance to the rim and the largest distance either way.
+fn contour_error(contour: &[Point3<f64>], rim: &[[Point3<f64>; 2]]) -> (f64, f64) {
+    let forward: Vec<f64> = contour.iter().map(|p| to_segments(p, rim)).collect();
+    let closed: Vec<[Point3<f64>; 2]> = (0..contour.len())
+        .map(|i| [contour[i], contour[(i + 1) % contour.len()]])
+        .collect();
+    let back = rim
+        .iter()
+        .map(|[a, _]| to_segments(a, &closed))
+        .fold(0.0, f64::max);
+    let mean = forward.iter().sum::<f64>() / forward.len().max(1) as f64;
+    (mean, forward.iter().copied().fold(back, f64::max))
+}
+
+/// The 4x4 matrix of the report's transform `from` -> `to`.
+fn transform(report: &serde_json::Value, from: &str, to: &str) -> Option<Matrix4<f64>> {
+    let t = report["transforms"]
+        .as_array()?
+        .iter()
+        .find(|t| t["from"] == from && t["to"] == to)?;
+    let rows: [[f64; 4]; 4] = serde_json::from_value(t["matrix"].clone()).ok()?;
+    Some(Matrix4::from_fn(|r, c| rows[r][c]))
+}
+
+/// The report's predicted gap on `face` (`gap_top`, `gap_bottom`).
+fn predicted(report: &serde_json::Value, face: &str) -> Option<Predicted> {
+    Some(Predicted {
+        mean_mm: report[face]["mean_mm"].as_f64()?,
+        max_mm: report[face]["max_mm"].as_f64()?,
+    })
+}
+
+/// Plans, cuts and measures one scan of `case` with `bevel`; `dir` holds the scan's files,
+/// `models` the case's meshes.
+fn run_one(
+    args: &StudyArgs,
+    case: &RealCase,
+    name: &str,
+    seed: u64,
+    bevel: Bevel,
+    models: &Path,
+    dir: &Path,
+) -> Result<Run, String> {
+    let plan_dir = dir.join(match bevel {
+        Bevel::Fixed => "fixed",
+        Bevel::Wall => "wall",
+    });
+    let mut command = Command::new(&args.kerf);
+    command
+        .arg("plan")
+        .arg("--ct")
+        .arg(models.join("ct.ply"))
+        .arg("--scan")
+        .arg(dir.join("scan.ply"))
+        .arg("--implant")
+        .arg(models.join("implant.ply"))
+        .arg("--landmarks")
+        .arg(dir.join("landmarks.json"))
+        .arg("--calibration")
+        .arg(dir.join("touches.json"))
+        .arg("--out")
+        .arg(&plan_dir)
+        .args(&args.plan_args);
+    if bevel == Bevel::Wall {
+        command.arg("--follow-wall");
+    }
+    let started = Instant::now();
+    let output = command
+        .output()
+        .map_err(|e| format!("{}: {e}", args.kerf.display()))?;
+    let plan_s = started.elapsed().as_secs_f64();
+    let mut run = Run {
+        case: name.to_string(),
+        seed,
+        bevel,
+        planned: output.status.success(),
+        reason: None,
+        plan_s,
+        registration_mean_mm: None,
+        registration_max_mm: None,
+        contour_mean_mm: None,
+        contour_max_mm: None,
+        reliefs: None,
+        predicted_top: None,
+        predicted_bottom: None,
+        top: None,
+        bottom: None,
+    };
+    if !run.planned {
+        let text = String::from_utf8_lossy(&output.stderr);
+        run.reason = Some(
+            text.lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .unwrap_or("no message")
+                .trim()
+                .to_string(),
+        );
+        if output.status.code() != Some(3) {
+            return Err(format!(
+                "case {name} seed {seed}: kerf plan failed ({}): {}",
+                output.status,
+                run.reason.unwrap_or_default()
+            ));
+        }
+    }
+    let rim_points: Vec<Point3<f64>> = case.outer_edge.iter().map(|[a, _]| *a).collect();
+    let report_path = plan_dir.join("report.json");
+    if let Ok(text) = std::fs::read_to_string(&report_path) {
+        let report: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| format!("{}: {e}", report_path.display()))?;
+        if let Some(estimate) = transform(&report, "Scan", "Ct") {
+            let ct_to_scan = case.scan.ct_to_scan.to_homogeneous();
+            let errors: Vec<f64> = rim_points
+                .iter()
+                .map(|p| (estimate * ct_to_scan).transform_point(p) - p)
+                .map(|d| d.norm())
+                .collect();
+            run.registration_mean_mm = Some(errors.iter().sum::<f64>() / errors.len() as f64);
+            run.registration_max_mm = Some(errors.iter().copied().fold(0.0, f64::max));
+        }
+        run.reliefs = report["reliefs"].as_array().map(Vec::len);
+        run.predicted_top = predicted(&report, "gap_top");
+        run.predicted_bottom = predicted(&report, "gap_bottom");
+    }
+    if let Ok(contour) = read_ply(&plan_dir.join("contour.ply")) {
+        let (mean, max) = contour_error(&contour.vertices, &case.outer_edge);
+        run.contour_mean_mm = Some(mean);
+        run.contour_max_mm = Some(max);
+    }
+    if run.planned {
+        let (poses, radius_mm) = positions(
+            &Source::Plan(&plan_dir),
+            Some(&dir.join("implant_pose.json")),
+        )?;
+        let (top, bottom, _) = sweep(&case.implant, &poses, radius_mm)?;
+        let inner_points: Vec<Point3<f64>> = case.inner_edge.iter().map(|[a, _]| *a).collect();
+        run.top = summarize(&signed_gaps(&rim_points, &top));
+        run.bottom = summarize(&signed_gaps(&inner_points, &bottom));
+    }
+    Ok(run)
+}
+
+/// Every scan and bevel of case `name`.
+fn run_case(args: &StudyArgs, name: &str, report: &dyn Fn(&Run)) -> Result<Vec<Run>, String> {
+    let first = args.seeds[0];
+    let made = RealCase::skullfix(
+        &args.skullfix,
+        name,
+        &RealCaseParams {
+            seed: first,
+            ..Default::default()
+        },
+    )?;
+    let models = args.out.join(name);
+    let mut runs = Vec::new();
+    for &seed in &args.seeds {
+        let mut case = made.clone();
+        if seed != first {
+            (case.scan, case.start) = made.rescan(seed)?;
+        }
+        let dir = models.join(format!("seed{seed}"));
+        write_skullfix(&case, name, seed, (seed == first).then_some(&*models), &dir)?;
+        for &bevel in &args.bevels {
+            let run = run_one(args, &case, name, seed, bevel, &models, &dir)?;
+            report(&run);
+            runs.push(run);
+        }
+    }
+    Ok(runs)
+}
+
+/// A figure to two or three decimals, or a dash.
+fn mm(value: Option<f64>) -> String {
+    value.map_or("–".into(), |v| format!("{v:.3}"))
+}
+
+/// A share as a percentage, or a dash.
+fn share(value: Option<f64>) -> String {
+    value.map_or("–".into(), |v| format!("{:.0} %", 100.0 * v))
+}
+
+/// The median of `values` (none when empty).
+fn median(values: &mut [f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    values.sort_by(f64::total_cmp);
+    Some(values[values.len() / 2])
+}
+
+/// The study's table in Markdown, and a summary per bevel rule.
+fn markdown(runs: &[Run], command: &str) -> String {
+    let mut out = format!(
+        "# Kerf study\n\n`{command}`\n\nGaps in mm against the true rims; top = outer table, bottom = inner table. \
+         Too large = share of the rim where the cut implant reaches beyond the defect.\n\n\
+         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | top predicted | top mean | top max | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    );
+    for r in runs {
+        let plan = if r.planned {
+            "planned".to_string()
+        } else {
+            format!("refused: {}", r.reason.as_deref().unwrap_or(""))
+        };
+        out += &format!(
+            "| {} | {} | {:?} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
+            r.case,
+            r.seed,
+            r.bevel,
+            plan.replace('|', "/"),
+            r.reliefs.map_or("–".into(), |n| n.to_string()),
+            mm(r.registration_mean_mm),
+            mm(r.registration_max_mm),
+            mm(r.contour_mean_mm),
+            mm(r.contour_max_mm),
+            mm(r.predicted_top.map(|p| p.mean_mm)),
+            mm(r.top.map(|g| g.mean_mm)),
+            mm(r.top.map(|g| g.max_mm)),
+            share(r.top.map(|g| g.under_half_mm)),
+            share(r.top.map(|g| g.under_1mm)),
+            share(r.top.map(|g| g.too_large)),
+            mm(r.predicted_bottom.map(|p| p.mean_mm)),
+            mm(r.bottom.map(|g| g.mean_mm)),
+            mm(r.bottom.map(|g| g.max_mm)),
+            share(r.bottom.map(|g| g.too_large)),
+            r.plan_s
+        );
+    }
+    out += "\n| bevel | planned | contour mean (worst) | contour max (worst) | top mean (worst) | top max (worst) | bottom mean (worst) | plan s (median) |\n|---|---|---|---|---|---|---|---|\n";
+    for bevel in [Bevel::Fixed, Bevel::Wall] {
+        let of: Vec<&Run> = runs.iter().filter(|r| r.bevel == bevel).collect();
+        if of.is_empty() {
+            continue;
+        }
+        let worst = |f: &dyn Fn(&Run) -> Option<f64>| {
+            of.iter()
+                .filter_map(|r| f(r))
+                .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+        };
+        let mut times: Vec<f64> = of.iter().map(|r| r.plan_s).collect();
+        out += &format!(
+            "| {bevel:?} | {} of {} | {} | {} | {} | {} | {} | {} |\n",
+            of.iter().filter(|r| r.planned).count(),
+            of.len(),
+            mm(worst(&|r| r.contour_mean_mm)),
+            mm(worst(&|r| r.contour_max_mm)),
+            mm(worst(&|r| r.top.map(|g| g.mean_mm))),
+            mm(worst(&|r| r.top.map(|g| g.max_mm))),
+            mm(worst(&|r| r.bottom.map(|g| g.mean_mm))),
+            mm(median(&mut times)),
+        );
+    }
+    out
+}
+
+/// Runs the study and writes `study.md` and `study.json` into `args.out`; returns the Markdown.
+pub fn run(args: &StudyArgs, command: &str) -> Result<String, String> {
+    if !args.kerf.is_file() {
+        return Err(format!(
+            "{}: no kerf program there; build it (cargo build --release) or give --kerf",
+            args.kerf.display()
+        ));
+    }
+    std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    let total = args.cases.len() * args.seeds.len() * args.bevels.len();
+    let done = AtomicUsize::new(0);
+    let progress = Mutex::new(());
+    let report = |r: &Run| {
+        let n = done.fetch_add(1, Ordering::SeqCst) + 1;
+        let _line = progress.lock();
+        let filled = 30 * n / total.max(1);
+        let outcome = if r.planned {
+            format!(
+                "planned, top mean {} max {}",
+                mm(r.top.map(|g| g.mean_mm)),
+                mm(r.top.map(|g| g.max_mm))
+            )
+        } else {
+            "refused".to_string()
+        };
+        eprintln!(
+            "[{}{}] {n}/{total} case {} seed {} {:?}: {outcome} ({:.1} s)",
+            "#".repeat(filled),
+            " ".repeat(30 - filled),
+            r.case,
+            r.seed,
+            r.bevel,
+            r.plan_s
+        );
+        let _ = std::io::stderr().flush();
+    };
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Result<Vec<Run>, String>>> = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..args.jobs.clamp(1, args.cases.len().max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(name) = args.cases.get(i) else { break };
+                    let outcome =
+                        run_case(args, name, &report).map_err(|e| format!("case {name}: {e}"));
+                    if let Ok(mut all) = results.lock() {
+                        all.push(outcome);
+                    }
+                }
+            });
+        }
+    });
+    let mut runs = Vec::new();
+    for outcome in results.into_inner().map_err(|_| "a study thread failed")? {
+        runs.extend(outcome?);
+    }
+    runs.sort_by(|a, b| {
+        (a.case.as_str(), a.seed, a.bevel as u8).cmp(&(b.case.as_str(), b.seed, b.bevel as u8))
+    });
+    let text = markdown(&runs, command);
+    let md = args.out.join("study.md");
+    std::fs::write(&md, &text).map_err(|e| format!("{}: {e}", md.display()))?;
+    let json = args.out.join("study.json");
+    write_json(&json, &runs).map_err(|e| format!("{}: {e}", json.display()))?;
+    Ok(text)
+}
