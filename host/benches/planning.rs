@@ -7,7 +7,7 @@
 
 use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
-use kerf_host::plan::{PlanInputs, plan};
+use kerf_host::plan::{CutDepth, PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::specimen::Specimen;
@@ -35,6 +35,7 @@ fn main() {
         implant: &implant,
         initial,
         implant_to_base: Rigid::<Implant, Base>::identity(),
+        depth: CutDepth::ThroughImplant,
     };
     let path_params = PathParams {
         bevel: if follow_wall {

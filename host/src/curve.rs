@@ -48,7 +48,7 @@ pub struct ClosedCurve {
 }
 
 /// Why no curve was fitted.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CurveError {
     /// Fewer than 12 points.
     TooFewPoints {
@@ -57,6 +57,13 @@ pub enum CurveError {
     },
     /// A coordinate is NaN or infinite.
     NonFinite,
+    /// The fitted curve swings far off the contour between its points (much longer than it).
+    Unstable {
+        /// The curve's length, mm.
+        curve_mm: f64,
+        /// The contour's (closed polyline's) length, mm.
+        contour_mm: f64,
+    },
 }
 
 impl std::fmt::Display for CurveError {
@@ -69,11 +76,22 @@ impl std::fmt::Display for CurveError {
                 )
             }
             CurveError::NonFinite => f.write_str("a contour point is NaN or infinite"),
+            CurveError::Unstable {
+                curve_mm,
+                contour_mm,
+            } => write!(
+                f,
+                "the fitted curve does not follow the contour ({curve_mm:.0} mm long against the contour's {contour_mm:.0} mm): the contour is irregular or has a long gap (see contour.ply)"
+            ),
         }
     }
 }
 
 impl std::error::Error for CurveError {}
+
+/// Longest a fitted curve may be against its contour: the fit smooths the contour's scatter, so
+/// it is shorter unless it swings off between the points.
+const MAX_LENGTH_RATIO: f64 = 1.5;
 
 /// `[1, cos t, sin t, ..., cos Kt, sin Kt]`.
 fn basis(t: f64, order: usize) -> Vec<f64> {
@@ -243,6 +261,16 @@ impl ClosedCurve {
             .collect();
         curve.rms_mm = (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
         curve.max_mm = errors.iter().copied().fold(0.0, f64::max);
+        let contour_mm: f64 = (0..points.len())
+            .map(|i| (points[(i + 1) % points.len()] - points[i]).norm())
+            .sum();
+        let curve_mm = curve.length_mm();
+        if curve_mm.is_nan() || curve_mm > MAX_LENGTH_RATIO * contour_mm {
+            return Err(CurveError::Unstable {
+                curve_mm,
+                contour_mm,
+            });
+        }
         Ok(curve)
     }
 

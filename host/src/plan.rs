@@ -27,7 +27,7 @@ use crate::registration::icp::{IcpParams, IcpTarget};
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
 use crate::spatial::PointIndex;
 use crate::stats::median;
-use crate::toolpath::path::{self, ContourFrame, PathError, PathParams};
+use crate::toolpath::path::{self, ContourFrame, PathError, PathParams, Relief};
 use crate::toolpath::projection::{NoTopSurface, SurfacePoint, TopSurface};
 
 /// Why planning stopped, stage by stage.
@@ -45,6 +45,8 @@ pub enum PlanError {
     ImplantMesh(String),
     /// No toolpath.
     Path(PathError),
+    /// No bottom face below the contour on the implant, so no depth to cut through.
+    NoBottom,
 }
 
 impl std::fmt::Display for PlanError {
@@ -60,11 +62,42 @@ impl std::fmt::Display for PlanError {
                  repair the model (duplicate or degenerate faces)"
             ),
             PlanError::Path(e) => write!(f, "toolpath: {e}"),
+            PlanError::NoBottom => write!(
+                f,
+                "implant: no bottom face found within {THICKNESS_REACH_MM} mm below the contour, so the depth to cut through is unknown; check that the implant model is closed and lies under the defect, or give --depth"
+            ),
         }
     }
 }
 
 impl std::error::Error for PlanError {}
+
+/// A refused plan: why, and the defect contour when it was found (CT frame), so that the place
+/// the message names can be looked at.
+#[derive(Debug)]
+pub struct Refusal {
+    /// Why.
+    pub error: PlanError,
+    /// The contour, once extracted.
+    pub contour: Option<Vec<Point3<f64>>>,
+}
+
+impl From<PlanError> for Refusal {
+    fn from(error: PlanError) -> Self {
+        Refusal {
+            error,
+            contour: None,
+        }
+    }
+}
+
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.error.fmt(f)
+    }
+}
+
+impl std::error::Error for Refusal {}
 
 /// Seconds per planning stage.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -96,11 +129,16 @@ pub struct PlanReport {
     pub contour_outliers: usize,
     /// Toolpath parameters.
     pub path: PathParams,
+    /// Where the cut goes past the outline so that the implant goes in (inner corners and slots
+    /// tighter than the cutter), implant frame.
+    pub reliefs: Vec<Relief>,
     /// Predicted gap at the implant's top face.
     pub gap_top: Option<GapStats>,
     /// Predicted gap at the implant's bottom face, where each flank leaves it (against the scanned
-    /// wall followed down to that depth).
+    /// wall followed down to that depth); none when the cut does not go through everywhere.
     pub gap_bottom: Option<GapStats>,
+    /// The cut's depth, and whether it goes through.
+    pub depth: DepthReport,
     /// Every transform the plan went through.
     pub transforms: Vec<TransformRecord>,
     /// Seconds per stage.
@@ -153,16 +191,15 @@ fn defect_edge_at_depth(
 }
 
 /// Where each station's cutter flank, followed down its tool axis, leaves the implant's bottom
-/// face, and how deep that is below the station along its surface normal. The flank stops at the
-/// cut's depth (`depth_mm` along the normal; along the axis at most five times that) where the
-/// implant is thicker or no bottom is hit. A station lies on the top face and its axis points out
-/// of it, so the ray starts inside the implant and its first hit is where it leaves.
+/// face, and how deep that is below the station along its surface normal; none where no bottom is
+/// found within `reach_mm` along the normal. A station lies on the top face and its axis points
+/// out of it, so the ray starts inside the implant and its first hit is where it leaves.
 fn bottom_edge(
     implant: &ParryMesh,
     stations: &[SurfacePoint],
     axes: &[Vector3<f64>],
-    depth_mm: f64,
-) -> Vec<(Point3<f64>, f64)> {
+    reach_mm: f64,
+) -> Vec<Option<(Point3<f64>, f64)>> {
     /// Start of the ray below the top face, mm, so that it does not hit the top itself.
     const BELOW_TOP_MM: f64 = 0.05;
     stations
@@ -170,16 +207,41 @@ fn bottom_edge(
         .zip(axes)
         .map(|(s, axis)| {
             let cos = axis.dot(&s.normal).max(0.2);
-            let deepest = depth_mm / cos;
             let ray = Ray::new(s.point - BELOW_TOP_MM * axis, -axis);
-            let along = implant
-                .cast_local_ray(&ray, deepest, false)
-                .map_or(deepest, |toi| (toi + BELOW_TOP_MM).min(deepest));
+            let along = implant.cast_local_ray(&ray, reach_mm / cos, false)? + BELOW_TOP_MM;
             let bottom = s.point - along * axis;
-            (bottom, (s.point - bottom).dot(&s.normal))
+            Some((bottom, (s.point - bottom).dot(&s.normal)))
         })
         .collect()
 }
+
+/// How deep the cut goes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum CutDepth {
+    /// Through the implant: its own thickness along the contour (the deepest station's), measured
+    /// down each station's flank; the through-cut allowance is added on the last pass.
+    ThroughImplant,
+    /// This depth below the top, mm (the through-cut allowance added on the last pass).
+    Given(f64),
+}
+
+/// The depth the plan cuts to, and whether that goes through the implant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DepthReport {
+    /// What was asked.
+    pub rule: CutDepth,
+    /// The depth cut, mm below the top along its normal (before the through-cut allowance).
+    pub depth_mm: f64,
+    /// The implant's thickness along the contour, thinnest and thickest, mm (none where no
+    /// bottom was found below a station).
+    pub thickness_mm: Option<[f64; 2]>,
+    /// Stations where the cut, allowance included, does not reach the implant's bottom face (or
+    /// no bottom was found): there the bottom face is not cut through and no gap is predicted.
+    pub stations_not_through: usize,
+}
+
+/// Farthest below a station the implant's bottom is looked for, mm.
+const THICKNESS_REACH_MM: f64 = 40.0;
 
 /// Inputs of [`plan`].
 pub struct PlanInputs<'a> {
@@ -193,10 +255,12 @@ pub struct PlanInputs<'a> {
     pub initial: Rigid<Scan, Ct>,
     /// Implant -> robot base (from fiducial localization); identity when uncalibrated.
     pub implant_to_base: Rigid<Implant, Base>,
+    /// How deep to cut (the path parameters' depth is replaced by the depth this resolves to).
+    pub depth: CutDepth,
 }
 
 /// Runs the pipeline.
-pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, PlanError> {
+pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, Refusal> {
     let mut times = PlanTimes::default();
     let mut stage_times = StageTimes::default();
     let target =
@@ -227,9 +291,13 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
     let contour = contour::extract(&scan_in_ct, &target, &ContourParams::default())
         .map_err(PlanError::Contour)?;
     times.contour_s = t.elapsed().as_secs_f64();
+    let refused = |error: PlanError| Refusal {
+        error,
+        contour: Some(contour.points.clone()),
+    };
 
     let t = Instant::now();
-    let first = ClosedCurve::fit(&contour.points).map_err(PlanError::Curve)?;
+    let first = ClosedCurve::fit(&contour.points).map_err(|e| refused(PlanError::Curve(e)))?;
     let first_line: Vec<Point3<f64>> = first.sample(0.25).into_iter().map(|(_, p)| p).collect();
     let r: Vec<f64> = contour
         .points
@@ -245,7 +313,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
         .map(|(p, _)| *p)
         .collect();
     let outliers = contour.points.len() - kept.len();
-    let curve = ClosedCurve::fit(&kept).map_err(PlanError::Curve)?;
+    let curve = ClosedCurve::fit(&kept).map_err(|e| refused(PlanError::Curve(e)))?;
     times.curve_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -262,7 +330,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
     } else {
         normal
     };
-    let top = TopSurface::new(inputs.implant, &up).map_err(PlanError::Implant)?;
+    let top = TopSurface::new(inputs.implant, &up).map_err(|e| refused(PlanError::Implant(e)))?;
     let stations: Vec<_> = curve
         .sample(path_params.spacing_mm)
         .iter()
@@ -283,38 +351,65 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
             .collect(),
         Err(_) => Vec::new(),
     };
-    let cut =
-        path::generate(&stations, &frame, path_params, &wall_axes).map_err(PlanError::Path)?;
+    let implant_mesh = ParryMesh::new(
+        inputs.implant.vertices.clone(),
+        inputs.implant.faces.clone(),
+    )
+    .map_err(|e| refused(PlanError::ImplantMesh(e.to_string())))?;
+    // The tool axes do not depend on the depth: a first path gives them, and the implant's
+    // thickness down each flank.
+    let mut params = *path_params;
+    let axes = path::generate(&stations, &frame, &params, &wall_axes)
+        .map_err(|e| refused(PlanError::Path(e)))?
+        .axes;
+    let bottom = bottom_edge(&implant_mesh, &stations, &axes, THICKNESS_REACH_MM);
+    let thickness = bottom.iter().flatten().map(|(_, d)| *d).fold(None, |m, d| {
+        let [lo, hi] = m.unwrap_or([d, d]);
+        Some([lo.min(d), hi.max(d)])
+    });
+    params.depth_mm = match (inputs.depth, thickness) {
+        (CutDepth::Given(mm), _) => mm,
+        (CutDepth::ThroughImplant, Some([_, thickest])) => thickest,
+        (CutDepth::ThroughImplant, None) => return Err(refused(PlanError::NoBottom)),
+    };
+    let cut = path::generate(&stations, &frame, &params, &wall_axes)
+        .map_err(|e| refused(PlanError::Path(e)))?;
     times.toolpath_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
     let top_edge: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
     let (gaps_top, gap_top) = gap::predict(&contour.points, &top_edge);
-    let axes: Vec<Vector3<f64>> = cut
-        .points
+    let reached = params.depth_mm + params.through_mm;
+    let through: Vec<(Point3<f64>, f64)> = bottom
         .iter()
-        .skip_while(|p| p.flags.0 != kerf_protocol::link::toolpath::PointFlags::CUTTING)
-        .map(|p| Vector3::from(p.axis))
+        .flatten()
+        .copied()
+        .filter(|(_, d)| *d <= reached)
         .collect();
-    let implant_mesh = ParryMesh::new(
-        inputs.implant.vertices.clone(),
-        inputs.implant.faces.clone(),
-    )
-    .map_err(|e| PlanError::ImplantMesh(e.to_string()))?;
-    let bottom = bottom_edge(&implant_mesh, &stations, &axes, path_params.depth_mm);
-    let station_points: Vec<Point3<f64>> = bottom.iter().map(|(p, _)| *p).collect();
-    // Each contour point is followed down to the bottom's depth at the nearest station.
-    let stations_index = PointIndex::new(&top_edge).ok();
-    let depth_at = |q: &Point3<f64>| {
-        stations_index
-            .as_ref()
-            .and_then(|index| bottom.get(index.nearest(q).0 as usize))
-            .map_or(path_params.depth_mm, |(_, d)| *d)
+    let depth = DepthReport {
+        rule: inputs.depth,
+        depth_mm: params.depth_mm,
+        thickness_mm: thickness,
+        stations_not_through: stations.len() - through.len(),
     };
-    let (_, gap_bottom) = gap::predict(
-        &defect_edge_at_depth(&contour, &target, depth_at),
-        &station_points,
-    );
+    let gap_bottom = if depth.stations_not_through == 0 {
+        let station_points: Vec<Point3<f64>> = through.iter().map(|(p, _)| *p).collect();
+        // Each contour point is followed down to the bottom's depth at the nearest station.
+        let stations_index = PointIndex::new(&top_edge).ok();
+        let depth_at = |q: &Point3<f64>| {
+            stations_index
+                .as_ref()
+                .and_then(|index| through.get(index.nearest(q).0 as usize))
+                .map_or(params.depth_mm, |(_, d)| *d)
+        };
+        gap::predict(
+            &defect_edge_at_depth(&contour, &target, depth_at),
+            &station_points,
+        )
+        .1
+    } else {
+        None
+    };
     times.gap_s = t.elapsed().as_secs_f64();
 
     let to_base = |p: &ToolpathPoint| ToolpathPoint {
@@ -342,9 +437,11 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, P
         contour_outliers: outliers,
         contour,
         curve,
-        path: *path_params,
+        path: params,
+        reliefs: cut.reliefs.clone(),
         gap_top,
         gap_bottom,
+        depth,
         times,
     };
     Ok(Plan {

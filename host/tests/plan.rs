@@ -4,7 +4,7 @@
 use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
 use kerf_host::gap::distance_to_closed_polyline;
 use kerf_host::mesh::TriMesh;
-use kerf_host::plan::{Plan, PlanInputs, plan};
+use kerf_host::plan::{CutDepth, Plan, PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_protocol::link::toolpath::PointFlags;
 use kerf_sim::phantom::{DefectShape, Phantom};
@@ -35,6 +35,7 @@ fn phantom_plan(bevel: BevelRule) -> (Plan, Phantom, Rigid<Implant, Base>) {
         implant: &implant,
         initial,
         implant_to_base,
+        depth: CutDepth::Given(path_params.depth_mm),
     };
     let p = plan(&inputs, &path_params).unwrap_or_else(|e| panic!("{e}"));
     (p, case.defective, implant_to_base)

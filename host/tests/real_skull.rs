@@ -267,10 +267,9 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/skulls");
     let case = RealCase::skullfix(&dir, "000", &RealCaseParams::default())
         .unwrap_or_else(|e| panic!("{e}"));
-    let ct = keep_largest_components(
-        &TriMesh::new(case.ct.vertices.clone(), case.ct.faces.clone()),
-        1,
-    );
+    // The CT as shipped (the 1 mm mesh made from the same mask); `kerf-sim study` measures the
+    // contour on the simulator's own mesh of the mask, for every case.
+    let ct = skull("skullfix_000_complete_skull_1mm.ply");
     let mask = select_outer_table(&ct, OuterTableRule::Visibility, &mut StageTimes::default())
         .unwrap_or_else(|e| panic!("{e}"));
     let outer = IcpTarget::new(ct.select_vertices(&mask).0).expect("outer table");

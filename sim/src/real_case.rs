@@ -237,6 +237,23 @@ impl RealCase {
                 "SkullFix case {case}: the implant's rims were not found on the complete skull"
             ));
         }
+        let junction = voxel_rim(&implant_volume, &defective_volume);
+        for (name, edge) in [("outer", &outer_edge), ("inner", &inner_edge)] {
+            let (worst, at) = farthest_from(edge, &junction);
+            if worst > RIM_AGREEMENT_MM {
+                return Err(format!(
+                    "SkullFix case {case}: the {name} rim's point ({:.1}, {:.1}, {:.1}) lies {} from every voxel where implant, bone and background meet: the true rim is wrong there",
+                    at.x,
+                    at.y,
+                    at.z,
+                    if worst.is_finite() {
+                        format!("{worst:.2} mm")
+                    } else {
+                        "over 4 mm".to_string()
+                    }
+                ));
+            }
+        }
 
         // The opened skull with the dura, the implant's bottom turned up (off the wall).
         let mut seen = defective.clone();
@@ -296,6 +313,78 @@ impl RealCase {
     }
 }
 
+/// Farthest a true rim point may lie from the voxel definition of the rim, mm: a check against
+/// gross errors (a fragment of rim at a pit or on the other table lies millimetres off), above
+/// the blur, the sharpening to the voxel corner and the voxels' own half-diagonal.
+const RIM_AGREEMENT_MM: f64 = 1.5;
+
+/// The rim by a second, simple definition: the centres of the implant voxels that touch (share a
+/// face, an edge or a corner with) a voxel of the defective skull and one of the background
+/// (neither mask).
+fn voxel_rim(implant: &Volume, defective: &Volume) -> Vec<Point3<f64>> {
+    let [nx, ny, nz] = implant.sizes;
+    let at = |v: &Volume, i: usize, j: usize, k: usize| v.at(i, j, k) > 0.0;
+    let mut out = Vec::new();
+    for k in 1..nz.saturating_sub(1) {
+        for j in 1..ny.saturating_sub(1) {
+            for i in 1..nx.saturating_sub(1) {
+                if !at(implant, i, j, k) {
+                    continue;
+                }
+                let (mut bone, mut background) = (false, false);
+                for c in k - 1..=k + 1 {
+                    for b in j - 1..=j + 1 {
+                        for a in i - 1..=i + 1 {
+                            let in_bone = at(defective, a, b, c);
+                            bone |= in_bone;
+                            background |= !in_bone && !at(implant, a, b, c);
+                        }
+                    }
+                }
+                if bone && background {
+                    out.push(implant.position(&Vector3::new(i as f64, j as f64, k as f64)));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The point of `edge` farthest from every point of `reference`, and that distance (infinite
+/// when `reference` is empty).
+fn farthest_from(edge: &[[Point3<f64>; 2]], reference: &[Point3<f64>]) -> (f64, Point3<f64>) {
+    let cell = 4.0;
+    let key = |p: &Point3<f64>| (p.coords / cell).map(|c| c.floor() as i64);
+    let mut grid: HashMap<(i64, i64, i64), Vec<Point3<f64>>> = HashMap::new();
+    for p in reference {
+        let k = key(p);
+        grid.entry((k.x, k.y, k.z)).or_default().push(*p);
+    }
+    edge.iter()
+        .map(|[a, _]| {
+            let k = key(a);
+            let mut nearest = f64::INFINITY;
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        for q in grid
+                            .get(&(k.x + dx, k.y + dy, k.z + dz))
+                            .into_iter()
+                            .flatten()
+                        {
+                            nearest = nearest.min((a - q).norm());
+                        }
+                    }
+                }
+            }
+            (nearest, *a)
+        })
+        .fold(
+            (0.0, Point3::origin()),
+            |w, c| if c.0 > w.0 { c } else { w },
+        )
+}
+
 /// The true implant's rim on the side `side` points to (the outer table's for the outward
 /// direction, the inner's for its opposite): the boundary of its faces that lie on the complete
 /// skull (within 0.5 mm, normals within 45 degrees, facing `side`) beside the bone (start within
@@ -346,14 +435,23 @@ fn rim(
         let (din, dout) = (b - a, c - b);
         din.cross(&dout).dot(&n).atan2(din.dot(&dout))
     };
-    for (chain, closed) in chains(&boundary, turn) {
-        let chain_mm: f64 = (0..chain.len() - usize::from(!closed))
+    let runs = chains(&boundary, turn);
+    let length = |chain: &[u32], closed: bool| -> f64 {
+        (0..chain.len() - usize::from(!closed))
             .map(|k| {
                 let (a, b) = (chain[k], chain[(k + 1) % chain.len()]);
                 (implant.vertices[b as usize] - implant.vertices[a as usize]).norm()
             })
-            .sum();
-        if closed && chain_mm < SMALLEST_LOOP_MM {
+            .sum()
+    };
+    let longest = runs
+        .iter()
+        .map(|(c, closed)| length(c, *closed))
+        .fold(0.0, f64::max);
+    for (chain, closed) in runs {
+        // A loop much shorter than the rim is a hole in the faces on the surface (a pit beside
+        // the rim, a face the blur tilts), not the rim.
+        if closed && length(&chain, closed) < HOLE_SHARE * longest {
             continue;
         }
         let on: Vec<(Point3<f64>, Vector3<f64>)> = chain
@@ -398,9 +496,9 @@ fn rim(
     segments
 }
 
-/// Closed boundary runs shorter than this are holes in the faces on the surface (a face the
-/// blur tilts more than 45 degrees), not the rim, mm.
-const SMALLEST_LOOP_MM: f64 = 5.0;
+/// Closed boundary runs shorter than this share of the longest run are holes in the faces on the
+/// surface (a pit beside the rim, a face the blur tilts more than 45 degrees), not the rim.
+const HOLE_SHARE: f64 = 0.25;
 
 /// Vertices on each side of a rim point whose chord gives the rim's direction there: the rim of
 /// a surface net turns at every voxel step, so one edge's direction is off by up to 45 degrees.

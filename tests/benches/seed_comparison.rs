@@ -13,7 +13,7 @@
 use kerf_host::calibration::fiducials::{FiducialTouch, localize};
 use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
-use kerf_host::plan::{PlanInputs, plan};
+use kerf_host::plan::{CutDepth, PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_protocol::link::toolpath::PointFlags;
 use kerf_sim::cut::CutterPose;
@@ -88,6 +88,7 @@ fn main() {
             implant: &implant,
             initial: Rigid::<Scan, Ct>::from_isometry(case.start),
             implant_to_base: estimated,
+            depth: CutDepth::Given(params.depth_mm),
         };
         let p = match plan(&inputs, &params) {
             Ok(p) => p,

@@ -7,6 +7,10 @@
 //! - `contour.ply`, `toolpath.ply` (points with the tool axis as `nx ny nz` and the `flags`),
 //!   `scan_curvature.ply` (the registered scan with its mean curvature per vertex): for MeshLab and
 //!   ParaView.
+//!
+//! A refused plan writes `report.json` with the reason and, once the contour was found,
+//! `contour.ply` (the point the reason names is its index there); no `plan.json` (a stale one is
+//! removed).
 
 use std::path::{Path, PathBuf};
 
@@ -15,7 +19,7 @@ use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
 use kerf_host::frames::{Base, Implant, Rigid};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
-use kerf_host::plan::{PlanInputs, plan};
+use kerf_host::plan::{CutDepth, PlanInputs, plan};
 use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters};
 use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
@@ -23,6 +27,15 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
 use super::Failure;
+
+/// What `report.json` says of a refused plan.
+#[derive(Serialize)]
+struct RefusedReport {
+    /// The refusal's message.
+    refused: String,
+    /// Points of `contour.ply`, when the contour was found.
+    contour_points: Option<usize>,
+}
 
 /// Arguments of `kerf plan`.
 #[derive(clap::Args)]
@@ -62,9 +75,10 @@ pub struct PlanArgs {
     /// Cutter radius, mm.
     #[arg(long, default_value_t = 1.0)]
     cutter_radius: f64,
-    /// Cut depth (the implant's thickness), mm.
-    #[arg(long, default_value_t = 3.0)]
-    depth: f64,
+    /// Cut depth below the implant's top, mm; by default the implant's own thickness along the
+    /// contour, so the cut goes through (the through-cut allowance is added on the last pass).
+    #[arg(long)]
+    depth: Option<f64>,
     /// Depth passes.
     #[arg(long, default_value_t = 2)]
     passes: usize,
@@ -143,7 +157,6 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             BevelRule::Fixed
         },
         cutter_radius_mm: args.cutter_radius,
-        depth_mm: args.depth,
         passes: args.passes,
         ..Default::default()
     };
@@ -153,18 +166,43 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         implant: &implant,
         initial,
         implant_to_base,
+        depth: args.depth.map_or(CutDepth::ThroughImplant, CutDepth::Given),
     };
-    let p = plan(&inputs, &params).map_err(|e| Failure::Refused(e.to_string()))?;
-
     std::fs::create_dir_all(&args.out)
         .map_err(|e| Failure::Input(format!("{}: {e}", args.out.display())))?;
+    let ply = |name: &str, mesh: &TriMesh, scalars: &[VertexScalar<'_>]| {
+        write_ply(&args.out.join(name), mesh, scalars).map_err(|e| Failure::Input(e.to_string()))
+    };
+    let p = match plan(&inputs, &params) {
+        Ok(p) => p,
+        Err(refusal) => {
+            // What was found is written for review; no plan file is.
+            let _ = std::fs::remove_file(args.out.join("plan.json"));
+            write_json(
+                &args.out.join("report.json"),
+                &RefusedReport {
+                    refused: refusal.to_string(),
+                    contour_points: refusal.contour.as_ref().map(Vec::len),
+                },
+            )?;
+            if let Some(contour) = &refusal.contour {
+                ply(
+                    "contour.ply",
+                    &TriMesh::new(contour.clone(), Vec::new()),
+                    &[],
+                )?;
+            }
+            return Err(Failure::Refused(refusal.to_string()));
+        }
+    };
+
     let file = PlanFile {
         format: FORMAT.into(),
         frame: frame.into(),
         units: "mm".into(),
         parameters: PlanFileParameters {
             cutter_radius_mm: args.cutter_radius,
-            cut_depth_mm: args.depth,
+            cut_depth_mm: p.report.depth.depth_mm,
             passes: args.passes,
             bevel_deg: args.bevel,
             bevel_follows_wall: args.follow_wall,
@@ -190,9 +228,6 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     };
     write_json(&args.out.join("plan.json"), &file)?;
     write_json(&args.out.join("report.json"), &p.report)?;
-    let ply = |name: &str, mesh: &TriMesh, scalars: &[VertexScalar<'_>]| {
-        write_ply(&args.out.join(name), mesh, scalars).map_err(|e| Failure::Input(e.to_string()))
-    };
     let gaps: Vec<f64> = p.gaps_top.clone();
     ply(
         "contour.ply",
@@ -280,8 +315,43 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
                 100.0 * g.under_1mm,
                 100.0 * g.under_2mm
             ),
+            None if face == "bottom" && r.depth.stations_not_through > 0 => println!(
+                "predicted gap at the bottom: none, the cut does not go through the implant at {} of {} stations",
+                r.depth.stations_not_through,
+                p.stations.len()
+            ),
             None => println!("predicted gap at the {face}: no scanned edge at that depth"),
         }
+    }
+    let thickness = r
+        .depth
+        .thickness_mm
+        .map_or("no bottom found".to_string(), |[lo, hi]| {
+            format!("{lo:.2} to {hi:.2} mm")
+        });
+    match r.depth.rule {
+        CutDepth::ThroughImplant => println!(
+            "depth: {:.2} mm, through the implant (its thickness along the contour: {thickness}), plus {:.2} mm on the last pass",
+            r.depth.depth_mm, r.path.through_mm
+        ),
+        CutDepth::Given(_) => println!(
+            "depth: {:.2} mm as given, plus {:.2} mm on the last pass (the implant's thickness along the contour: {thickness})",
+            r.depth.depth_mm, r.path.through_mm
+        ),
+    }
+    if r.depth.stations_not_through > 0 {
+        eprintln!(
+            "warning: the cut does not go through the implant at {} of {} stations: the implant will not come free there",
+            r.depth.stations_not_through,
+            p.stations.len()
+        );
+    }
+    for relief in &r.reliefs {
+        let [x, y, z] = relief.point;
+        println!(
+            "relief at stations {}-{} ({:.1} mm of the outline, deepest at ({x:.2}, {y:.2}, {z:.2}) mm in the implant frame): the cut goes {:.2} mm past the outline so that the implant goes in",
+            relief.first, relief.last, relief.length_mm, relief.depth_mm
+        );
     }
     println!(
         "toolpath: {} points in the {frame} frame; wrote {}",

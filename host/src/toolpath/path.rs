@@ -19,9 +19,15 @@
 //!
 //! Each pass starts in the waste `lead_in_mm` outward from the first point (stepping down there from
 //! the previous pass's depth), moves in to it, runs once around (closing on the first point), and
-//! leaves outward by `lead_in_mm`. No step is longer than the spacing. The cutter-centre path
-//! of every pass is checked for self-intersection in the contour plane: a concavity tighter than the
-//! cutter radius folds the offset path over itself, and the plan is refused rather than gouged.
+//! leaves outward by `lead_in_mm`. No step is longer than twice the spacing.
+//!
+//! **Reliefs.** The cutter cannot make an inner corner of the outline sharper than its radius: at
+//! a concavity tighter than that (or a slot narrower than the cutter) the offset path folds over
+//! itself. The path keeps the fold: the cutter still reaches every contour point, and cuts past the
+//! outline on the far side of the corner, as CNC "dog-bone" reliefs do, so that the implant still
+//! goes in (a fillet left there would be implant too large for its corner). Each relief is
+//! reported ([`Relief`]): where it is and how far the cut goes past the outline there. Only an
+//! outline that crosses itself is refused.
 
 use nalgebra::{Point3, Vector3};
 use serde::Serialize;
@@ -84,10 +90,9 @@ pub enum PathError {
     TooFewPoints,
     /// A parameter is out of range (non-positive spacing, radius, depth or passes; bevel beyond 60°).
     BadParameter(&'static str),
-    /// The offset cutter path crosses itself near this contour point: a concavity is tighter than
-    /// the cutter.
-    SelfIntersection {
-        /// Index of the contour point.
+    /// The outline itself crosses itself near this contour point: there is no inside to keep.
+    OutlineCrossesItself {
+        /// Index of the contour point (the lowest of the crossing pair's).
         point: usize,
     },
 }
@@ -97,10 +102,10 @@ impl std::fmt::Display for PathError {
         match self {
             PathError::TooFewPoints => f.write_str("the contour has fewer than three points"),
             PathError::BadParameter(what) => write!(f, "toolpath parameter out of range: {what}"),
-            PathError::SelfIntersection { point } => write!(
+            PathError::OutlineCrossesItself { point } => write!(
                 f,
-                "the cutter path crosses itself near contour point {point}: the outline has a concavity \
-                 tighter than the cutter radius; use a smaller cutter"
+                "the defect outline crosses itself near contour point {point} (contour.ply): the \
+                 scan's rim is ambiguous there; rescan the defect's edge"
             ),
         }
     }
@@ -108,13 +113,37 @@ impl std::fmt::Display for PathError {
 
 impl std::error::Error for PathError {}
 
+/// A stretch of the outline where the cutter cuts past it (an inner corner or a slot tighter than
+/// the cutter): the implant is relieved there so that it goes in, and leaves a gap.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Relief {
+    /// First contour station of the stretch (path order).
+    pub first: usize,
+    /// Last contour station of the stretch.
+    pub last: usize,
+    /// The station cut deepest, and its point on the implant's top (implant frame, mm).
+    pub deepest: usize,
+    /// That station's point, implant frame, mm.
+    pub point: [f64; 3],
+    /// How far the cut goes past the outline there, mm (the gap the relief leaves at most).
+    pub depth_mm: f64,
+    /// Length of the stretch along the outline, mm.
+    pub length_mm: f64,
+    /// The stations' points, implant frame, mm.
+    pub points: Vec<[f64; 3]>,
+}
+
 /// A planned path: the points, and the cutter-centre lines at the top surface for the gap model.
 #[derive(Debug, Clone)]
 pub struct CutPath {
     /// Every point in order, implant frame.
     pub points: Vec<ToolpathPoint>,
-    /// Number of cutting points per pass (the closed loop, first point repeated at the end).
-    pub loop_points: usize,
+    /// Number of contour stations per pass.
+    pub stations: usize,
+    /// The tool axis at each station, implant frame.
+    pub axes: Vec<Vector3<f64>>,
+    /// The reliefs, in path order.
+    pub reliefs: Vec<Relief>,
 }
 
 /// The contour's frame: centre and plane normal (pointing out of the implant's top).
@@ -228,7 +257,8 @@ pub fn generate(
             }
         })
         .collect();
-    check_self_intersection(&stations, r, &n_o)?;
+    check_outline(&stations, &n_o)?;
+    let reliefs = reliefs(&stations, r, params.spacing_mm);
 
     let pass_depth = |pass: usize| {
         let d = params.depth_mm * pass as f64 / params.passes as f64;
@@ -275,12 +305,23 @@ pub fn generate(
             let flags = PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
             points.push(lead(k, depth, flags));
         }
-        for station in stations.iter().chain(std::iter::once(first)) {
-            points.push(ToolpathPoint {
-                position_mm: tip(station, depth).coords.into(),
-                axis: station.axis.into(),
-                flags: PointFlags(PointFlags::CUTTING),
-            });
+        let mut last = tip(first, depth);
+        points.push(cutting(first, last));
+        for station in stations.iter().skip(1).chain(std::iter::once(first)) {
+            let next = tip(station, depth);
+            // Within a relief's fold consecutive tips can lie farther apart than the spacing, or
+            // almost on each other where the fold turns back.
+            let step = (next - last).norm();
+            if step < MIN_STEP_MM {
+                continue;
+            }
+            let pieces = (step / (2.0 * params.spacing_mm)).ceil().max(1.0) as usize;
+            for k in 1..pieces {
+                let between = last + (next - last) * (k as f64 / pieces as f64);
+                points.push(cutting(station, between));
+            }
+            points.push(cutting(station, next));
+            last = next;
         }
         for s in 1..=lead_steps {
             points.push(lead(
@@ -292,8 +333,90 @@ pub fn generate(
     }
     Ok(CutPath {
         points,
-        loop_points: n + 1,
+        stations: n,
+        axes: stations.iter().map(|s| s.axis).collect(),
+        reliefs,
     })
+}
+
+/// A cutting point at `tip` with `station`'s axis.
+fn cutting(station: &Station, tip: Point3<f64>) -> ToolpathPoint {
+    ToolpathPoint {
+        position_mm: tip.coords.into(),
+        axis: station.axis.into(),
+        flags: PointFlags(PointFlags::CUTTING),
+    }
+}
+
+/// Consecutive cutting points closer than this are merged, mm (well above the appliance's
+/// shortest segment).
+const MIN_STEP_MM: f64 = 0.01;
+
+/// A station whose point the cutter passes closer than its radius by more than this, mm, is in a
+/// relief (the discrete stations alone leave about spacing^2 / 8r).
+const RELIEF_MIN_MM: f64 = 0.02;
+
+/// The reliefs of the loop: the runs of stations whose point lies inside the cutter's reach by
+/// more than [`RELIEF_MIN_MM`], measured to every cutter axis line near it (the cutter removes
+/// what lies within its radius of its axis).
+fn reliefs(stations: &[Station], r: f64, spacing_mm: f64) -> Vec<Relief> {
+    let n = stations.len();
+    let axes: Vec<(Point3<f64>, Vector3<f64>)> = stations
+        .iter()
+        .map(|s| (s.point + r * s.offset, s.axis))
+        .collect();
+    let depth: Vec<f64> = stations
+        .iter()
+        .map(|s| {
+            let nearest = axes
+                .iter()
+                .filter(|(c, _)| (c - s.point).norm_squared() < 9.0 * r * r)
+                .map(|(c, a)| {
+                    let d = s.point - c;
+                    (d - d.dot(a) * a).norm()
+                })
+                .fold(f64::INFINITY, f64::min);
+            (r - nearest).max(0.0)
+        })
+        .collect();
+    let inside = |i: usize| depth[i % n] > RELIEF_MIN_MM;
+    // Start the scan at a station outside every relief, so that none wraps around the start.
+    let Some(start) = (0..n).find(|&i| !inside(i)) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    let mut k = 0;
+    while k < n {
+        let i = start + k;
+        if !inside(i) {
+            k += 1;
+            continue;
+        }
+        let run: Vec<usize> = (i..start + n)
+            .take_while(|&j| inside(j))
+            .map(|j| j % n)
+            .collect();
+        k += run.len();
+        let deepest = run
+            .iter()
+            .copied()
+            .max_by(|a, b| depth[*a].total_cmp(&depth[*b]))
+            .unwrap_or(i % n);
+        out.push(Relief {
+            first: run[0],
+            last: run[run.len() - 1],
+            deepest,
+            point: stations[deepest].point.coords.into(),
+            depth_mm: depth[deepest],
+            length_mm: run.len() as f64 * spacing_mm,
+            points: run
+                .iter()
+                .map(|&j| stations[j].point.coords.into())
+                .collect(),
+        });
+    }
+    out.sort_by_key(|r| r.first);
+    out
 }
 
 fn check(p: &PathParams) -> Result<(), PathError> {
@@ -328,12 +451,9 @@ fn check(p: &PathParams) -> Result<(), PathError> {
     Ok(())
 }
 
-/// The cutter-centre polygon at the top surface, projected on the contour plane, must be simple.
-fn check_self_intersection(
-    stations: &[Station],
-    r: f64,
-    n_o: &Vector3<f64>,
-) -> Result<(), PathError> {
+/// The outline projected on the contour plane must be simple (no two of its segments cross); the
+/// lowest crossing station is named, the same on every run.
+fn check_outline(stations: &[Station], n_o: &Vector3<f64>) -> Result<(), PathError> {
     let helper = if n_o.x.abs() < 0.9 {
         Vector3::x()
     } else {
@@ -343,10 +463,7 @@ fn check_self_intersection(
     let v = n_o.cross(&u);
     let flat: Vec<[f64; 2]> = stations
         .iter()
-        .map(|s| {
-            let q = s.point.coords + r * s.offset;
-            [q.dot(&u), q.dot(&v)]
-        })
+        .map(|s| [s.point.coords.dot(&u), s.point.coords.dot(&v)])
         .collect();
     let n = flat.len();
     let cross = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| {
@@ -358,8 +475,8 @@ fn check_self_intersection(
         .sum::<f64>()
         / n as f64;
     let cell = (4.0 * mean).max(1e-6);
-    let mut grid: std::collections::HashMap<(i64, i64), Vec<usize>> =
-        std::collections::HashMap::new();
+    let mut grid: std::collections::BTreeMap<(i64, i64), Vec<usize>> =
+        std::collections::BTreeMap::new();
     for i in 0..n {
         let (a, b) = (flat[i], flat[(i + 1) % n]);
         for x in ((a[0].min(b[0]) / cell).floor() as i64)..=((a[0].max(b[0]) / cell).floor() as i64)
@@ -371,6 +488,7 @@ fn check_self_intersection(
             }
         }
     }
+    let mut lowest: Option<usize> = None;
     for segments in grid.values() {
         for (k, &i) in segments.iter().enumerate() {
             for &j in &segments[k + 1..] {
@@ -382,12 +500,15 @@ fn check_self_intersection(
                 let crosses =
                     cross(a, b, c) * cross(a, b, d) < 0.0 && cross(c, d, a) * cross(c, d, b) < 0.0;
                 if crosses {
-                    return Err(PathError::SelfIntersection { point: i.min(j) });
+                    lowest = Some(lowest.map_or(i.min(j), |l| l.min(i.min(j))));
                 }
             }
         }
     }
-    Ok(())
+    match lowest {
+        Some(point) => Err(PathError::OutlineCrossesItself { point }),
+        None => Ok(()),
+    }
 }
 
 #[cfg(test)]
@@ -483,7 +604,7 @@ mod tests {
             .iter()
             .filter(|p| p.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
             .collect();
-        assert_eq!(cutting.len(), params.passes * path.loop_points);
+        assert_eq!(cutting.len(), params.passes * (path.stations + 1));
         for (k, p) in cutting.iter().enumerate() {
             let axis = Vector3::from(p.axis);
             assert!((axis.norm() - 1.0).abs() < 1e-12);
@@ -493,7 +614,7 @@ mod tests {
             let tip = Point3::from(p.position_mm);
             assert!(axis.dot(&Vector3::new(tip.x, tip.y, 0.0).normalize()) > 0.0);
             // The cutter axis line passes at exactly the cutter radius from the contour point.
-            let contour_point = contour[k % path.loop_points % contour.len()].point;
+            let contour_point = contour[k % (path.stations + 1) % contour.len()].point;
             let d = contour_point - tip;
             let dist = (d - d.dot(&axis) * axis).norm();
             assert!(
@@ -601,26 +722,102 @@ mod tests {
         }
     }
 
+    /// A circle of radius 30 mm with a notch 3 mm deep and about 1.2 mm wide at `angle`: its
+    /// bottom is far tighter than the 1 mm cutter.
+    fn notched(angle: f64) -> Vec<SurfacePoint> {
+        (0..942)
+            .map(|i| {
+                let t = TAU * i as f64 / 942.0;
+                let from = (t - angle + TAU / 2.0).rem_euclid(TAU) - TAU / 2.0;
+                let rad = 30.0 - 3.0 * (-(from * 30.0 / 0.6).powi(2)).exp();
+                SurfacePoint {
+                    point: Point3::new(rad * t.cos(), rad * t.sin(), 0.0),
+                    normal: Vector3::z(),
+                }
+            })
+            .collect()
+    }
+
+    /// Regression (SkullFix cases refused with "the cutter path crosses itself ... use a smaller
+    /// cutter", naming a different point on each run): an inner corner tighter than the cutter is
+    /// relieved, not refused. The cutter still reaches every contour point (nothing of the implant
+    /// is left too large), cuts past the outline only at the notch, and the relief is reported
+    /// there, the same on every run.
     #[test]
-    fn a_notch_tighter_than_the_cutter_is_refused() {
-        // A circle with a 1 mm-wide inward slot: the 1 mm-radius cutter's offset path folds over itself.
-        let mut pts = Vec::new();
-        for i in 0..900 {
-            let t = TAU * i as f64 / 900.0;
-            let slot = if t.abs() < 0.02 || (TAU - t).abs() < 0.02 {
-                8.0
-            } else {
-                0.0
-            };
-            pts.push(SurfacePoint {
-                point: Point3::new((30.0 - slot) * t.cos(), (30.0 - slot) * t.sin(), 0.0),
-                normal: Vector3::z(),
-            });
+    fn a_notch_tighter_than_the_cutter_is_relieved_and_reported() {
+        let params = PathParams {
+            bevel_deg: 0.0,
+            ..Default::default()
+        };
+        let contour = notched(1.0);
+        let path = generate(&contour, &frame(), &params, &[]).expect("relieved, not refused");
+        assert_eq!(path.reliefs.len(), 1, "{:?}", path.reliefs);
+        let relief = &path.reliefs[0];
+        let bottom = Point3::new(27.0 * 1f64.cos(), 27.0 * 1f64.sin(), 0.0);
+        assert!(
+            (Point3::from(relief.point) - bottom).norm() < 2.5,
+            "relief at {:?}",
+            relief.point
+        );
+        assert!(
+            relief.depth_mm > 0.3 && relief.depth_mm <= params.cutter_radius_mm,
+            "{relief:?}"
+        );
+        // The first pass's cutter axes (vertical here): how close each contour point comes to one.
+        let axes: Vec<Point3<f64>> = path
+            .points
+            .iter()
+            .take_while(|p| !p.flags.contains(PointFlags::LEAD_OUT))
+            .filter(|p| p.flags.0 == PointFlags::CUTTING)
+            .map(|p| Point3::new(p.position_mm[0], p.position_mm[1], 0.0))
+            .collect();
+        for s in &contour {
+            let nearest = axes
+                .iter()
+                .map(|a| (a - s.point).norm())
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                nearest <= params.cutter_radius_mm + 0.01,
+                "the cutter misses the contour at {:?} by {} mm",
+                s.point,
+                nearest - params.cutter_radius_mm
+            );
+            if (s.point - bottom).norm() > 4.0 {
+                assert!(
+                    nearest >= params.cutter_radius_mm - RELIEF_MIN_MM,
+                    "cut past the outline away from the notch, at {:?}",
+                    s.point
+                );
+            }
         }
-        assert!(matches!(
-            generate(&pts, &frame(), &PathParams::default(), &[]),
-            Err(PathError::SelfIntersection { .. })
-        ));
+        for w in path.points.windows(2) {
+            let d = (Point3::from(w[1].position_mm) - Point3::from(w[0].position_mm)).norm();
+            assert!(
+                d >= MIN_STEP_MM && d <= 2.0 * params.spacing_mm + 1e-9,
+                "a step of {d} mm"
+            );
+        }
+        let again = generate(&contour, &frame(), &params, &[]).expect("relieved");
+        assert_eq!(again.reliefs, path.reliefs);
+    }
+
+    #[test]
+    fn an_outline_that_crosses_itself_is_refused_and_names_its_lowest_crossing() {
+        // A figure eight: no inside to keep.
+        let eight: Vec<SurfacePoint> = (0..600)
+            .map(|i| {
+                let t = TAU * (i as f64 + 0.5) / 600.0;
+                SurfacePoint {
+                    point: Point3::new(20.0 * t.sin(), 10.0 * (2.0 * t).sin(), 0.0),
+                    normal: Vector3::z(),
+                }
+            })
+            .collect();
+        let refused = generate(&eight, &frame(), &PathParams::default(), &[]);
+        assert_eq!(
+            refused.unwrap_err(),
+            PathError::OutlineCrossesItself { point: 299 },
+        );
     }
 
     #[test]

@@ -87,8 +87,20 @@ struct Run {
     predicted_bottom: Option<Predicted>,
     /// The simulated cut's gap at the outer rim.
     top: Option<GapSummary>,
+    /// Its largest value farther than the cutter's diameter from every relief, mm.
+    top_max_away_mm: Option<f64>,
     /// The simulated cut's gap at the inner rim.
     bottom: Option<GapSummary>,
+}
+
+/// What `study.json` holds.
+#[derive(Serialize)]
+struct Study {
+    format: &'static str,
+    /// Every case, seed and bevel measured.
+    runs: Vec<Run>,
+    /// The cases that could not be made or measured, and why.
+    failures: Vec<String>,
 }
 
 /// The case numbers in `dir` that have all three masks, or those `list` names (`all` or
@@ -244,6 +256,7 @@ fn run_one(
         predicted_top: None,
         predicted_bottom: None,
         top: None,
+        top_max_away_mm: None,
         bottom: None,
     };
     if !run.planned {
@@ -266,6 +279,7 @@ fn run_one(
     }
     let rim_points: Vec<Point3<f64>> = case.outer_edge.iter().map(|[a, _]| *a).collect();
     let report_path = plan_dir.join("report.json");
+    let mut relieved: Vec<Point3<f64>> = Vec::new();
     if let Ok(text) = std::fs::read_to_string(&report_path) {
         let report: serde_json::Value =
             serde_json::from_str(&text).map_err(|e| format!("{}: {e}", report_path.display()))?;
@@ -280,6 +294,14 @@ fn run_one(
             run.registration_max_mm = Some(errors.iter().copied().fold(0.0, f64::max));
         }
         run.reliefs = report["reliefs"].as_array().map(Vec::len);
+        relieved = report["reliefs"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|r| serde_json::from_value::<Vec<[f64; 3]>>(r["points"].clone()).ok())
+            .flatten()
+            .map(Point3::from)
+            .collect();
         run.predicted_top = predicted(&report, "gap_top");
         run.predicted_bottom = predicted(&report, "gap_bottom");
     }
@@ -295,7 +317,17 @@ fn run_one(
         )?;
         let (top, bottom, _) = sweep(&case.implant, &poses, radius_mm)?;
         let inner_points: Vec<Point3<f64>> = case.inner_edge.iter().map(|[a, _]| *a).collect();
-        run.top = summarize(&signed_gaps(&rim_points, &top));
+        let gaps = signed_gaps(&rim_points, &top);
+        run.top = summarize(&gaps);
+        let reach = 2.0 * radius_mm;
+        run.top_max_away_mm = (!gaps.is_empty()).then(|| {
+            rim_points
+                .iter()
+                .zip(&gaps)
+                .filter(|(p, _)| relieved.iter().all(|q| (*p - q).norm() > reach))
+                .map(|(_, g)| g.abs())
+                .fold(0.0, f64::max)
+        });
         run.bottom = summarize(&signed_gaps(&inner_points, &bottom));
     }
     Ok(run)
@@ -354,8 +386,8 @@ fn markdown(runs: &[Run], command: &str) -> String {
     let mut out = format!(
         "# Kerf study\n\n`{command}`\n\nGaps in mm against the true rims; top = outer table, bottom = inner table. \
          Too large = share of the rim where the cut implant reaches beyond the defect.\n\n\
-         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | top predicted | top mean | top max | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | top predicted | top mean | top max | top max away from reliefs | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in runs {
         let plan = if r.planned {
@@ -364,7 +396,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             format!("refused: {}", r.reason.as_deref().unwrap_or(""))
         };
         out += &format!(
-            "| {} | {} | {:?} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
+            "| {} | {} | {:?} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
             r.case,
             r.seed,
             r.bevel,
@@ -377,6 +409,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             mm(r.predicted_top.map(|p| p.mean_mm)),
             mm(r.top.map(|g| g.mean_mm)),
             mm(r.top.map(|g| g.max_mm)),
+            mm(r.top_max_away_mm),
             share(r.top.map(|g| g.under_half_mm)),
             share(r.top.map(|g| g.under_1mm)),
             share(r.top.map(|g| g.too_large)),
@@ -387,7 +420,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             r.plan_s
         );
     }
-    out += "\n| bevel | planned | contour mean (worst) | contour max (worst) | top mean (worst) | top max (worst) | bottom mean (worst) | plan s (median) |\n|---|---|---|---|---|---|---|---|\n";
+    out += "\n| bevel | planned | contour mean (worst) | contour max (worst) | top mean (worst) | top max away from reliefs (worst) | bottom mean (worst) | plan s (median) |\n|---|---|---|---|---|---|---|---|\n";
     for bevel in [Bevel::Fixed, Bevel::Wall] {
         let of: Vec<&Run> = runs.iter().filter(|r| r.bevel == bevel).collect();
         if of.is_empty() {
@@ -406,7 +439,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             mm(worst(&|r| r.contour_mean_mm)),
             mm(worst(&|r| r.contour_max_mm)),
             mm(worst(&|r| r.top.map(|g| g.mean_mm))),
-            mm(worst(&|r| r.top.map(|g| g.max_mm))),
+            mm(worst(&|r| r.top_max_away_mm)),
             mm(worst(&|r| r.bottom.map(|g| g.mean_mm))),
             mm(median(&mut times)),
         );
@@ -414,7 +447,8 @@ fn markdown(runs: &[Run], command: &str) -> String {
     out
 }
 
-/// Runs the study and writes `study.md` and `study.json` into `args.out`; returns the Markdown.
+/// Runs the study and writes `study.md` and `study.json` into `args.out`; returns the Markdown. A
+/// case that cannot be made or measured is listed with its reason, and the others go on.
 pub fn run(args: &StudyArgs, command: &str) -> Result<String, String> {
     if !args.kerf.is_file() {
         return Err(format!(
@@ -468,16 +502,33 @@ pub fn run(args: &StudyArgs, command: &str) -> Result<String, String> {
         }
     });
     let mut runs = Vec::new();
+    let mut failures = Vec::new();
     for outcome in results.into_inner().map_err(|_| "a study thread failed")? {
-        runs.extend(outcome?);
+        match outcome {
+            Ok(case_runs) => runs.extend(case_runs),
+            Err(e) => failures.push(e),
+        }
     }
+    failures.sort();
     runs.sort_by(|a, b| {
         (a.case.as_str(), a.seed, a.bevel as u8).cmp(&(b.case.as_str(), b.seed, b.bevel as u8))
     });
-    let text = markdown(&runs, command);
+    let mut text = markdown(&runs, command);
+    if !failures.is_empty() {
+        text += "\n## Not measured\n\n";
+        failures.iter().for_each(|f| text += &format!("- {f}\n"));
+    }
     let md = args.out.join("study.md");
     std::fs::write(&md, &text).map_err(|e| format!("{}: {e}", md.display()))?;
     let json = args.out.join("study.json");
-    write_json(&json, &runs).map_err(|e| format!("{}: {e}", json.display()))?;
+    write_json(
+        &json,
+        &Study {
+            format: "kerf-study-1",
+            runs,
+            failures,
+        },
+    )
+    .map_err(|e| format!("{}: {e}", json.display()))?;
     Ok(text)
 }

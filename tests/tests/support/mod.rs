@@ -2,7 +2,7 @@
 
 use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
-use kerf_host::plan::{Plan, PlanInputs, plan};
+use kerf_host::plan::{CutDepth, Plan, PlanInputs, plan};
 use kerf_host::toolpath::path::PathParams;
 use kerf_sim::cut::CutterPose;
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -23,6 +23,7 @@ pub fn planned_cut(
         implant,
         initial: Rigid::<Scan, Ct>::from_isometry(start),
         implant_to_base: Rigid::identity(),
+        depth: CutDepth::Given(params.depth_mm),
     };
     let p = plan(&inputs, params).unwrap_or_else(|e| panic!("{e}"));
     let poses = p

@@ -1,0 +1,81 @@
+//! The real-anatomy study through the programs a user runs: `kerf-sim study` makes two SkullFix
+//! cases from their masks, has `kerf plan` plan each (wall-following bevel, the default depth:
+//! through the implant), cuts the plans in the cut simulator and measures them against the true
+//! rims. The full development set's figures are in the README (the same command over every case
+//! and three seeds); this test holds two cases to the targets that they meet.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use kerf_tests::binary;
+
+#[test]
+fn the_study_plans_cuts_and_measures_two_real_skulls_through_the_programs() {
+    let skulls = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/skulls");
+    let out = tempfile::tempdir().expect("temporary directory");
+    let output = Command::new(binary("kerf-sim"))
+        .args(["study", "--skullfix"])
+        .arg(&skulls)
+        .args(["--cases", "000,003", "--seeds", "1", "--bevel", "wall"])
+        .arg("--kerf")
+        .arg(binary("kerf"))
+        .arg("--out")
+        .arg(out.path())
+        .output()
+        .expect("kerf-sim runs");
+    let table = String::from_utf8_lossy(&output.stdout);
+    println!("{table}");
+    assert!(
+        output.status.success(),
+        "the study failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let text = std::fs::read_to_string(out.path().join("study.json")).expect("study.json");
+    let study: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+    assert_eq!(
+        study["failures"],
+        serde_json::json!([]),
+        "cases not measured"
+    );
+    let runs = study["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 2, "one run per case");
+    for run in runs {
+        let case = run["case"].as_str().unwrap_or("?");
+        let figure = |path: &[&str]| {
+            let mut v = run;
+            for key in path {
+                v = &v[*key];
+            }
+            v.as_f64()
+                .unwrap_or_else(|| panic!("case {case}: no {path:?} in {run}"))
+        };
+        assert_eq!(
+            run["planned"], true,
+            "case {case} refused: {}",
+            run["reason"]
+        );
+        assert!(
+            figure(&["contour_mean_mm"]) <= 0.15,
+            "case {case}: contour mean {}",
+            figure(&["contour_mean_mm"])
+        );
+        assert!(
+            figure(&["top", "mean_mm"]) <= 0.2,
+            "case {case}: top gap mean {}",
+            figure(&["top", "mean_mm"])
+        );
+        assert!(
+            figure(&["bottom", "mean_mm"]) <= 0.6,
+            "case {case}: the cut does not go through, or the bottom gap mean is {}",
+            figure(&["bottom", "mean_mm"])
+        );
+        // The registration error at the rim against the true pose.
+        assert!(figure(&["registration_max_mm"]) < 0.1, "case {case}");
+        // The plan's report and contour are there for review.
+        let plan = out.path().join(case).join("seed1").join("wall");
+        for file in ["plan.json", "report.json", "contour.ply"] {
+            assert!(plan.join(file).is_file(), "case {case}: no {file}");
+        }
+    }
+    assert!(table.contains("| 000 | 1 | Wall | planned |"), "{table}");
+}
