@@ -7,6 +7,7 @@
 mod support;
 
 use kerf_host::mesh::TriMesh;
+use kerf_host::plan::CutDepth;
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_sim::gap::GapSummary;
 use kerf_sim::phantom::DefectShape;
@@ -23,8 +24,14 @@ fn measured(bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)) {
         bevel,
         ..Default::default()
     };
-    let (_, loop_poses, predicted) =
-        support::planned_cut(&ct, &scan, &implant, case.start, &params);
+    let (_, loop_poses, predicted) = support::planned_cut(
+        &ct,
+        &scan,
+        &implant,
+        case.start,
+        &params,
+        CutDepth::Given(params.depth_mm),
+    );
     let (top, bottom) = case
         .measure_cut(&loop_poses, params.cutter_radius_mm)
         .unwrap();

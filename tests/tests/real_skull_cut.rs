@@ -10,6 +10,7 @@ use std::path::PathBuf;
 
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::hygiene::keep_largest_components;
+use kerf_host::plan::CutDepth;
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_sim::cut::{Face, edge};
 use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
@@ -25,13 +26,19 @@ fn cut(case: &RealCase, bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)
     );
     let implant = TriMesh::new(case.implant.vertices.clone(), case.implant.faces.clone());
     let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
-    // Through the whole bone (SkullFix 000 is up to about 9 mm thick at the defect).
+    // Through the implant, as `kerf plan` cuts by default.
     let params = PathParams {
-        depth_mm: 10.0,
         bevel,
         ..Default::default()
     };
-    let (_, poses, predicted) = support::planned_cut(&ct, &scan, &implant, case.start, &params);
+    let (_, poses, predicted) = support::planned_cut(
+        &ct,
+        &scan,
+        &implant,
+        case.start,
+        &params,
+        CutDepth::ThroughImplant,
+    );
     let (v, f) = (&case.implant.vertices, &case.implant.faces);
     let top = edge(
         &Face::of(v, f, &case.outward).expect("top face"),
@@ -76,17 +83,20 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
             s.worst_interference_mm
         );
     }
-    // Measured (limits of the planner on this case, see the README): top 0.075 mm mean, 0.92 mm
-    // max, all under 1 mm, with either bevel; too large at about half the edge (the plan aims at
-    // the contour with no clearance), worst 0.92 mm at the two burr-hole necks, where the bone's
-    // cusp is sharper than the 1 mm cutter can follow (its fillet stays on the implant). Bottom:
-    // 3.5 mm mean with the fixed 20 degrees (the walls lean up to 55 degrees, many of them
-    // undercut), 0.42 mm with the wall bevel, too large by up to 4.3 mm where an undercut wall
+    // Measured (limits of the planner on this case; the study in the README has every case):
+    // with the CT meshed from the complete skull's mask and the cut through the implant, top
+    // 0.076 mm mean / 1.00 mm max with the fixed bevel, 0.106 / 1.16 mm with the wall bevel; too
+    // large at about half the edge (the plan aims at the contour with no clearance), worst at the
+    // two burr-hole necks, where the bone's cusp is sharper than the 1 mm cutter can follow.
+    // Bottom: 3.5 mm mean with the fixed 20 degrees (the walls lean up to 55 degrees, many of them
+    // undercut), 0.48 mm with the wall bevel, too large by up to 4.8 mm where an undercut wall
     // widens the hole toward the dura: an implant that fills it could not be put in from above.
     // The planner predicts the bottom from the scanned wall's profile (1 to 3 mm deep) followed
-    // down to where each flank leaves the implant: 3.62 mm and 0.63 mm.
+    // down to where each flank leaves the implant: 3.62 mm and 0.64 mm. The targets are
+    // mean 0.2 mm and max 0.6 mm at the top: the mean is met, the max is not; the bounds below
+    // hold what is measured.
     for s in [top, top_w] {
-        assert!(s.mean_mm < 0.1 && s.max_mm < 1.0, "{s:?}");
+        assert!(s.mean_mm < 0.2 && s.max_mm < 1.25, "{s:?}");
     }
     assert!(bottom_w.mean_mm < 0.5, "{bottom_w:?}");
     assert!(

@@ -393,7 +393,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
         let plan = if r.planned {
             "planned".to_string()
         } else {
-            format!("refused: {}", r.reason.as_deref().unwrap_or(""))
+            r.reason.clone().unwrap_or_else(|| "refused".into())
         };
         out += &format!(
             "| {} | {} | {:?} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",

@@ -7,7 +7,7 @@ use kerf_host::toolpath::path::PathParams;
 use kerf_sim::cut::CutterPose;
 use nalgebra::{Isometry3, Point3, Vector3};
 
-/// Plans the case (the implant frame is the robot base) and returns the plan with its cutter
+/// Plans the case to `depth` (the implant frame is the robot base) and returns the plan with its cutter
 /// poses, leads and all (the cut simulator sweeps whatever the robot would), and the planner's
 /// predicted mean gaps at the top and bottom faces.
 pub fn planned_cut(
@@ -16,6 +16,7 @@ pub fn planned_cut(
     implant: &TriMesh,
     start: Isometry3<f64>,
     params: &PathParams,
+    depth: CutDepth,
 ) -> (Plan, Vec<CutterPose>, (f64, f64)) {
     let inputs = PlanInputs {
         ct,
@@ -23,7 +24,7 @@ pub fn planned_cut(
         implant,
         initial: Rigid::<Scan, Ct>::from_isometry(start),
         implant_to_base: Rigid::identity(),
-        depth: CutDepth::Given(params.depth_mm),
+        depth,
     };
     let p = plan(&inputs, params).unwrap_or_else(|e| panic!("{e}"));
     let poses = p
