@@ -225,7 +225,7 @@ pub fn extract(
     // inner rim where an unseen dura begins), never near the surface: there the defect runs out
     // of the scan. Holes and shadows inside the scan are other loops.
     let mut rim = vec![false; scan.vertices.len()];
-    let scan_loops = boundary_loops(&scan.faces);
+    let scan_loops = boundary_loops(&scan.vertices, &scan.faces);
     if let Some(outer_rim) = scan_loops
         .iter()
         .max_by(|a, b| loop_length(&scan.vertices, a).total_cmp(&loop_length(&scan.vertices, b)))
@@ -261,7 +261,7 @@ pub fn extract(
             })
             .sum::<f64>()
     };
-    let mut loops = boundary_loops(&intact_faces);
+    let mut loops = boundary_loops(&scan.vertices, &intact_faces);
     loops.sort_by(|a, b| beside_length(b).total_cmp(&beside_length(a)));
     if loops.len() > 1 && beside_length(&loops[1]) > 0.3 * beside_length(&loops[0]) {
         return Err(ContourError::TwoLoops {

@@ -155,6 +155,9 @@ fn ct_model(complete: &Volume, blur_mm: f64) -> Surface {
         .isosurface(0.5)
 }
 
+/// How far beyond the rim's farthest point the scan reaches, mm.
+const SCAN_BEYOND_RIM_MM: f64 = 35.0;
+
 /// The CT model's grid spacing, mm (the SkullFix meshes' 1 mm).
 const CT_SPACING_MM: f64 = 1.0;
 
@@ -237,8 +240,11 @@ impl RealCase {
                 "SkullFix case {case}: the implant's rims were not found on the complete skull"
             ));
         }
-        let junction = voxel_rim(&implant_volume, &defective_volume);
-        for (name, edge) in [("outer", &outer_edge), ("inner", &inner_edge)] {
+        for (name, edge, side) in [
+            ("outer", &outer_edge, outward.into_inner()),
+            ("inner", &inner_edge, -outward.into_inner()),
+        ] {
+            let junction = voxel_rim(&implant_volume, &defective_volume, &side);
             let (worst, at) = farthest_from(edge, &junction);
             if worst > RIM_AGREEMENT_MM {
                 return Err(format!(
@@ -290,6 +296,14 @@ impl RealCase {
 
     /// Another scan of the same opened skull with `seed`, and its start pose.
     pub fn rescan(&self, seed: u64) -> Result<(Scan, Isometry3<f64>), String> {
+        // The surgeon scans the whole defect and the bone around it: the patch reaches well past
+        // the farthest point of the rim (a large defect's rim lies beyond a fixed patch), and the
+        // scanner's dropouts fall outside the rim.
+        let reach = self
+            .outer_edge
+            .iter()
+            .map(|[a, _]| (a - self.centre).norm())
+            .fold(0.0, f64::max);
         let scan = scan(
             &self.scene,
             &Surface::default(),
@@ -297,8 +311,8 @@ impl RealCase {
             &self.outward,
             &ScannerParams {
                 seed,
-                patch_radius_mm: 75.0,
-                hole_clearance_mm: 60.0,
+                patch_radius_mm: (reach + SCAN_BEYOND_RIM_MM).max(75.0),
+                hole_clearance_mm: (reach + 15.0).max(60.0),
                 ..Default::default()
             },
         )
@@ -318,10 +332,10 @@ impl RealCase {
 /// the blur, the sharpening to the voxel corner and the voxels' own half-diagonal.
 const RIM_AGREEMENT_MM: f64 = 1.5;
 
-/// The rim by a second, simple definition: the centres of the implant voxels that touch (share a
-/// face, an edge or a corner with) a voxel of the defective skull and one of the background
-/// (neither mask).
-fn voxel_rim(implant: &Volume, defective: &Volume) -> Vec<Point3<f64>> {
+/// The rim on the side `side` points to, by a second, simple definition: the centres of the
+/// implant voxels that touch (share a face, an edge or a corner with) a voxel of the defective
+/// skull and one of the background (neither mask) on that side of them.
+fn voxel_rim(implant: &Volume, defective: &Volume, side: &Vector3<f64>) -> Vec<Point3<f64>> {
     let [nx, ny, nz] = implant.sizes;
     let at = |v: &Volume, i: usize, j: usize, k: usize| v.at(i, j, k) > 0.0;
     let mut out = Vec::new();
@@ -337,7 +351,15 @@ fn voxel_rim(implant: &Volume, defective: &Volume) -> Vec<Point3<f64>> {
                         for a in i - 1..=i + 1 {
                             let in_bone = at(defective, a, b, c);
                             bone |= in_bone;
-                            background |= !in_bone && !at(implant, a, b, c);
+                            let toward = implant.directions
+                                * Vector3::new(
+                                    a as f64 - i as f64,
+                                    b as f64 - j as f64,
+                                    c as f64 - k as f64,
+                                );
+                            background |= !in_bone
+                                && !at(implant, a, b, c)
+                                && toward.normalize().dot(side) > 0.5;
                         }
                     }
                 }
@@ -449,9 +471,10 @@ fn rim(
         .map(|(c, closed)| length(c, *closed))
         .fold(0.0, f64::max);
     for (chain, closed) in runs {
-        // A loop much shorter than the rim is a hole in the faces on the surface (a pit beside
-        // the rim, a face the blur tilts), not the rim.
-        if closed && length(&chain, closed) < HOLE_SHARE * longest {
+        // A run much shorter than the rim is not the rim: a loop is a hole in the faces on the
+        // surface (a pit beside the rim, a face the blur tilts), an open run a stretch of the
+        // faces' boundary that strays down the wall toward the other table.
+        if length(&chain, closed) < HOLE_SHARE * longest {
             continue;
         }
         let on: Vec<(Point3<f64>, Vector3<f64>)> = chain
@@ -496,8 +519,8 @@ fn rim(
     segments
 }
 
-/// Closed boundary runs shorter than this share of the longest run are holes in the faces on the
-/// surface (a pit beside the rim, a face the blur tilts more than 45 degrees), not the rim.
+/// Boundary runs shorter than this share of the longest run are not the rim: holes in the faces
+/// on the surface (a pit, a face the blur tilts more than 45 degrees) or strays down the wall.
 const HOLE_SHARE: f64 = 0.25;
 
 /// Vertices on each side of a rim point whose chord gives the rim's direction there: the rim of

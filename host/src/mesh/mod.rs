@@ -191,11 +191,13 @@ impl TriMesh {
     }
 }
 
-/// The boundary loops of a consistently wound face set: the directed edges that no face uses the
-/// other way, walked into closed circuits. Where a loop touches itself at a vertex (two faces
-/// meeting only there) the walk goes on through it, so a pinched loop stays one loop. Each
-/// starts at its lowest vertex index (deterministic).
-pub fn boundary_loops(faces: &[[u32; 3]]) -> Vec<Vec<u32>> {
+/// The boundary loops of a face set: the directed edges that no face uses the other way, walked
+/// into closed circuits. Where a loop touches itself at a vertex (two faces meeting only there)
+/// the walk goes on through it, so a pinched loop stays one loop. Each starts at its lowest vertex
+/// index (deterministic). Where a few faces are wound against their neighbours (a scanner's mesh
+/// can have them) a walk stops short of its start; such runs are joined end to start, nearest
+/// first, where the next run starts within [`JOIN_MM`] of where one ends.
+pub fn boundary_loops(vertices: &[Point3<f64>], faces: &[[u32; 3]]) -> Vec<Vec<u32>> {
     let half_edges: HashSet<(u32, u32)> = faces
         .iter()
         .flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
@@ -213,6 +215,7 @@ pub fn boundary_loops(faces: &[[u32; 3]]) -> Vec<Vec<u32>> {
     let mut starts: Vec<u32> = outgoing.keys().copied().collect();
     starts.sort_unstable();
     let mut loops = Vec::new();
+    let mut open = Vec::new();
     for start in starts {
         let mut chain = Vec::new();
         let mut v = start;
@@ -220,12 +223,48 @@ pub fn boundary_loops(faces: &[[u32; 3]]) -> Vec<Vec<u32>> {
             chain.push(v);
             v = w;
         }
-        if !chain.is_empty() {
-            loops.push(chain);
+        if chain.is_empty() {
+            continue;
         }
+        if v == start {
+            loops.push(chain);
+        } else {
+            chain.push(v);
+            open.push(chain);
+        }
+    }
+    let at = |v: u32| {
+        vertices
+            .get(v as usize)
+            .copied()
+            .unwrap_or_else(Point3::origin)
+    };
+    open.reverse();
+    while let Some(mut chain) = open.pop() {
+        loop {
+            let end = at(chain[chain.len() - 1]);
+            let own = (at(chain[0]) - end).norm();
+            let next = open
+                .iter()
+                .enumerate()
+                .map(|(k, c)| (k, (at(c[0]) - end).norm()))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            match next {
+                Some((k, d)) if d < own && d <= JOIN_MM => {
+                    let more = open.remove(k);
+                    let skip = usize::from(more.first() == chain.last());
+                    chain.extend(&more[skip..]);
+                }
+                _ => break,
+            }
+        }
+        loops.push(chain);
     }
     loops
 }
+
+/// Farthest apart the end of one boundary run and the start of the next may be to be joined, mm.
+pub const JOIN_MM: f64 = 2.0;
 
 /// Length of a closed loop of vertex indices, mm.
 pub fn loop_length(vertices: &[Point3<f64>], l: &[u32]) -> f64 {
