@@ -89,6 +89,10 @@ impl std::fmt::Display for CurveError {
 
 impl std::error::Error for CurveError {}
 
+/// Highest order tried: a real defect's rim (300 to 400 mm, corners of a millimetre or two)
+/// needs harmonics down to a few millimetres' wavelength.
+const MAX_ORDER: usize = 100;
+
 /// Longest a fitted curve may be against its contour: the fit smooths the contour's scatter, so
 /// it is shorter unless it swings off between the points.
 const MAX_LENGTH_RATIO: f64 = 1.5;
@@ -129,7 +133,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// is `bᵀb - xᵀAᵀb` at the least-squares optimum.
 fn fit_by_gcv(ts: &[f64], values: &[Vec<f64>]) -> Option<(usize, Vec<Vec<f64>>)> {
     let n = ts.len();
-    let max_order = (n / 6).clamp(1, 40);
+    let max_order = (n / 6).clamp(1, MAX_ORDER);
     let width = 2 * max_order + 1;
     let a = DMatrix::from_row_iterator(n, width, ts.iter().flat_map(|&t| basis(t, max_order)));
     let gram = a.transpose() * &a;
@@ -146,12 +150,20 @@ fn fit_by_gcv(ts: &[f64], values: &[Vec<f64>]) -> Option<(usize, Vec<Vec<f64>>)>
             if dof <= 0.0 {
                 return None;
             }
-            let svd = gram.view((0, 0), (p, p)).into_owned().svd(true, true);
+            let block = gram.view((0, 0), (p, p)).into_owned();
+            // Cholesky where the block is well conditioned (evenly sampled contours), the
+            // pseudo-inverse by SVD where it is not.
+            let cholesky = block.clone().cholesky();
+            let svd = cholesky.is_none().then(|| block.svd(true, true));
             let mut rss = 0.0;
             let mut coefficients = Vec::with_capacity(values.len());
             for (m, bb) in moments.iter().zip(&norms) {
                 let m = m.rows(0, p).into_owned();
-                let x = svd.solve(&m, 1e-12).ok()?;
+                let x = match (&cholesky, &svd) {
+                    (Some(c), _) => c.solve(&m),
+                    (None, Some(svd)) => svd.solve(&m, 1e-12).ok()?,
+                    (None, None) => return None,
+                };
                 rss += (bb - x.dot(&m)).max(0.0);
                 coefficients.push(x.as_slice().to_vec());
             }

@@ -12,9 +12,10 @@ mod obj;
 mod ply;
 pub mod point_normals;
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 
 use nalgebra::{Point3, Vector3};
+use rayon::slice::ParallelSliceMut;
 
 /// A triangle mesh (or, with no faces, a point set) in millimetres.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -198,16 +199,21 @@ impl TriMesh {
 /// can have them) a walk stops short of its start; such runs are joined end to start, nearest
 /// first, where the next run starts within [`JOIN_MM`] of where one ends.
 pub fn boundary_loops(vertices: &[Point3<f64>], faces: &[[u32; 3]]) -> Vec<Vec<u32>> {
-    let half_edges: HashSet<(u32, u32)> = faces
+    // The directed edges as sorted keys (a scan has millions: a sort and binary searches are
+    // several times faster than a hash set).
+    let key = |a: u32, b: u32| (u64::from(a) << 32) | u64::from(b);
+    let mut half_edges: Vec<u64> = faces
         .iter()
-        .flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
+        .flat_map(|f| (0..3).map(move |k| key(f[k], f[(k + 1) % 3])))
         .collect();
+    half_edges.par_sort_unstable();
+    half_edges.dedup();
     let mut outgoing: HashMap<u32, Vec<u32>> = HashMap::new();
-    for &(a, b) in half_edges
-        .iter()
-        .filter(|(a, b)| !half_edges.contains(&(*b, *a)))
-    {
-        outgoing.entry(a).or_default().push(b);
+    for &e in &half_edges {
+        let (a, b) = ((e >> 32) as u32, e as u32);
+        if half_edges.binary_search(&key(b, a)).is_err() {
+            outgoing.entry(a).or_default().push(b);
+        }
     }
     outgoing
         .values_mut()
