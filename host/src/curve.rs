@@ -101,21 +101,29 @@ const MAX_LENGTH_RATIO: f64 = 1.5;
 fn basis(t: f64, order: usize) -> Vec<f64> {
     let mut row = Vec::with_capacity(2 * order + 1);
     row.push(1.0);
-    for k in 1..=order {
-        let (s, c) = (k as f64 * t).sin_cos();
+    for (c, s) in harmonics(t, order) {
         row.push(c);
         row.push(s);
     }
     row
 }
 
+/// `(cos kt, sin kt)` for `k = 1..=order`, by the angle-addition recurrence from one `sin_cos`
+/// (the error grows by about one rounding per step: under 1e-13 at order 100).
+fn harmonics(t: f64, order: usize) -> impl Iterator<Item = (f64, f64)> {
+    let (s1, c1) = t.sin_cos();
+    std::iter::successors(Some((c1, s1)), move |&(c, s)| {
+        Some((c * c1 - s * s1, s * c1 + c * s1))
+    })
+    .take(order)
+}
+
 /// Derivative of the basis with respect to `t`.
 fn basis_derivative(t: f64, order: usize) -> Vec<f64> {
     let mut row = Vec::with_capacity(2 * order + 1);
     row.push(0.0);
-    for k in 1..=order {
-        let kf = k as f64;
-        let (s, c) = (kf * t).sin_cos();
+    for (k, (c, s)) in harmonics(t, order).enumerate() {
+        let kf = (k + 1) as f64;
         row.push(-kf * s);
         row.push(kf * c);
     }
@@ -129,7 +137,8 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// Picks the order by GCV and returns it with its coefficients (one series per column of
 /// `values`). The basis is nested (order `k` is the first `2k + 1` columns of order `K`), so the
 /// Gram matrix `AᵀA` and the moments `Aᵀb` are formed once at the largest order; each order
-/// solves its leading block (pseudo-inverse by SVD, robust to uneven sampling), and its residual
+/// solves its leading block (Cholesky, or the pseudo-inverse by SVD where uneven sampling makes
+/// it ill-conditioned), and its residual
 /// is `bᵀb - xᵀAᵀb` at the least-squares optimum.
 fn fit_by_gcv(ts: &[f64], values: &[Vec<f64>]) -> Option<(usize, Vec<Vec<f64>>)> {
     let n = ts.len();
@@ -375,6 +384,20 @@ impl ClosedCurve {
 mod tests {
     use super::*;
     use std::f64::consts::{PI, TAU};
+
+    #[test]
+    fn the_harmonics_recurrence_matches_sin_and_cos_to_order_100() {
+        for step in 0..200 {
+            let t = -PI + TAU * step as f64 / 200.0 + 0.01;
+            for (k, (c, s)) in harmonics(t, 100).enumerate() {
+                let (s0, c0) = ((k + 1) as f64 * t).sin_cos();
+                assert!(
+                    (c - c0).abs() < 1e-12 && (s - s0).abs() < 1e-12,
+                    "k {k}, t {t}"
+                );
+            }
+        }
+    }
 
     /// A tilted, lobed outline with a bump in height, `n` points, deterministic noise.
     fn lobed(n: usize, noise: f64) -> Vec<Point3<f64>> {

@@ -365,17 +365,33 @@ fn reliefs(stations: &[Station], r: f64, spacing_mm: f64) -> Vec<Relief> {
         .iter()
         .map(|s| (s.point + r * s.offset, s.axis))
         .collect();
+    // The axes bucketed on a grid of three radii: only those within that of a point can reach it.
+    let cell = 3.0 * r;
+    let key = |p: &Point3<f64>| (p.coords / cell).map(|c| c.floor() as i64);
+    let mut grid: std::collections::HashMap<(i64, i64, i64), Vec<usize>> =
+        std::collections::HashMap::new();
+    for (k, (c, _)) in axes.iter().enumerate() {
+        let g = key(c);
+        grid.entry((g.x, g.y, g.z)).or_default().push(k);
+    }
     let depth: Vec<f64> = stations
         .iter()
         .map(|s| {
-            let nearest = axes
-                .iter()
-                .filter(|(c, _)| (c - s.point).norm_squared() < 9.0 * r * r)
-                .map(|(c, a)| {
-                    let d = s.point - c;
-                    (d - d.dot(a) * a).norm()
-                })
-                .fold(f64::INFINITY, f64::min);
+            let g = key(&s.point);
+            let mut nearest = f64::INFINITY;
+            for (dx, dy, dz) in (0..27).map(|n| (n % 3 - 1, (n / 3) % 3 - 1, n / 9 - 1)) {
+                for &k in grid
+                    .get(&(g.x + dx, g.y + dy, g.z + dz))
+                    .into_iter()
+                    .flatten()
+                {
+                    let (c, a) = &axes[k];
+                    if (c - s.point).norm_squared() < cell * cell {
+                        let d = s.point - c;
+                        nearest = nearest.min((d - d.dot(a) * a).norm());
+                    }
+                }
+            }
             (r - nearest).max(0.0)
         })
         .collect();
