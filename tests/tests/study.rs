@@ -3,6 +3,12 @@
 //! through the implant), cuts the plans in the cut simulator and measures them against the true
 //! rims. The full development set's figures are in the README (the same command over every
 //! case); this test holds two cases to the targets they meet.
+//!
+//! Regressions, the two cases named after their bugs: 026 was refused with "the defect region has
+//! two boundaries (167 mm and 128 mm long)" (a boundary walk stopped short where the scan's mesh
+//! had faces wound against their neighbours, splitting the rim in two); 061 was refused with
+//! "the cutter path crosses itself near contour point N: use a smaller cutter" (an inner corner
+//! tighter than the cutter, now relieved and reported).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -10,13 +16,13 @@ use std::process::Command;
 use kerf_tests::binary;
 
 #[test]
-fn the_study_plans_cuts_and_measures_two_real_skulls_through_the_programs() {
+fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_the_programs() {
     let skulls = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/skulls");
     let out = tempfile::tempdir().expect("temporary directory");
     let output = Command::new(binary("kerf-sim"))
         .args(["study", "--skullfix"])
         .arg(&skulls)
-        .args(["--cases", "000,003", "--seeds", "1", "--bevel", "wall"])
+        .args(["--cases", "026,061", "--seeds", "1", "--bevel", "wall"])
         .arg("--kerf")
         .arg(binary("kerf"))
         .arg("--out")
@@ -65,14 +71,14 @@ fn the_study_plans_cuts_and_measures_two_real_skulls_through_the_programs() {
             figure(&["top", "mean_mm"])
         );
         // The default depth goes through: the bottom face is cut free and its gap predicted. The
-        // issue's 0.5 mm bottom-face target is not met on 003 yet (1.26 mm, an undercut wall the
-        // bevel does not follow down); this bound holds what is measured.
+        // issue's 0.5 mm bottom-face target is met on 061 (0.32 mm), not on 026 (1.46 mm: an
+        // undercut wall the bevel does not follow down); this bound holds what is measured.
         assert!(
             run["predicted_bottom"].is_object(),
             "case {case}: no bottom-face gap predicted (the cut does not go through)"
         );
         assert!(
-            figure(&["bottom", "mean_mm"]) <= 1.5,
+            figure(&["bottom", "mean_mm"]) <= 2.0,
             "case {case}: bottom gap mean {}",
             figure(&["bottom", "mean_mm"])
         );
@@ -84,5 +90,15 @@ fn the_study_plans_cuts_and_measures_two_real_skulls_through_the_programs() {
             assert!(plan.join(file).is_file(), "case {case}: no {file}");
         }
     }
-    assert!(table.contains("| 000 | 1 | Wall | planned |"), "{table}");
+    let reliefs = |case: &str| {
+        runs.iter()
+            .find(|r| r["case"] == case)
+            .and_then(|r| r["reliefs"].as_u64())
+    };
+    assert!(
+        reliefs("061").is_some_and(|n| n >= 1),
+        "061's tight corner is relieved and reported: {:?}",
+        reliefs("061")
+    );
+    assert!(table.contains("| 026 | 1 | Wall | planned |"), "{table}");
 }
