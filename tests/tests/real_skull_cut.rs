@@ -85,18 +85,18 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
     }
     // Measured (limits of the planner on this case; the study in the README has every case):
     // with the CT meshed from the complete skull's mask and the cut through the implant, top
-    // 0.076 mm mean / 1.00 mm max with the fixed bevel, 0.106 / 1.16 mm with the wall bevel; too
-    // large at about half the edge (the plan aims at the contour with no clearance), worst at the
-    // two burr-hole necks, where the bone's cusp is sharper than the 1 mm cutter can follow.
-    // Bottom: 3.5 mm mean with the fixed 20 degrees (the walls lean up to 55 degrees, many of them
-    // undercut), 0.48 mm with the wall bevel, too large by up to 4.8 mm where an undercut wall
-    // widens the hole toward the dura: an implant that fills it could not be put in from above.
-    // The planner predicts the bottom from the scanned wall's profile (1 to 3 mm deep) followed
-    // down to where each flank leaves the implant: 3.62 mm and 0.64 mm. The targets are
-    // mean 0.2 mm and max 0.6 mm at the top: the mean is met, the max is not; the bounds below
-    // hold what is measured.
+    // 0.056 mm mean / 0.64 mm max with the fixed bevel, 0.085 / 0.83 mm with the wall bevel; too
+    // large along 36 to 48 % of the edge (the plan aims at the contour with no clearance), worst
+    // at the two burr-hole necks, where the bone's cusp is sharper than the 1 mm cutter can
+    // follow. Bottom: 3.5 mm mean with the fixed 20 degrees (the walls lean up to 55 degrees, many
+    // of them undercut), 0.42 mm with the wall bevel, too large by up to 3.4 mm where an undercut
+    // wall widens the hole toward the dura: an implant that fills it could not be put in from
+    // above. The planner predicts the bottom from the scanned wall's profile (1 to 3 mm deep)
+    // followed down to where each flank leaves the implant: 3.60 mm and 0.60 mm. The issue's
+    // targets are mean 0.2 mm and max 0.6 mm at the top: the mean is met, the max not quite; the
+    // bounds below hold what is measured.
     for s in [top, top_w] {
-        assert!(s.mean_mm < 0.2 && s.max_mm < 1.25, "{s:?}");
+        assert!(s.mean_mm < 0.15 && s.max_mm < 1.0, "{s:?}");
     }
     assert!(bottom_w.mean_mm < 0.5, "{bottom_w:?}");
     assert!(
