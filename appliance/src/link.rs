@@ -181,6 +181,20 @@ fn peer_closed(stream: &TcpStream) -> bool {
     )
 }
 
+/// Connections the kernel holds for the acceptor, at most (the system caps it at `somaxconn`).
+const ACCEPT_BACKLOG: i32 = 1024;
+
+/// A listening socket on `address` with [`ACCEPT_BACKLOG`]: the standard library listens with
+/// 128, and a flood of held connections beyond that waits unanswered in the kernel (their
+/// handshakes dropped and retried over seconds) instead of being refused with `LinkBusy` at once.
+/// Listening again on a listening socket sets its backlog (Linux).
+fn listen(address: SocketAddr) -> io::Result<TcpListener> {
+    use nix::sys::socket::{Backlog, listen};
+    let listener = TcpListener::bind(address)?;
+    listen(&listener, Backlog::new(ACCEPT_BACKLOG)?)?;
+    Ok(listener)
+}
+
 /// A peer name, cut to fit.
 fn peer_name(name: &str) -> Peer {
     let mut peer = Peer::new();
@@ -230,7 +244,7 @@ impl Link {
 
     /// Listens on `address` (the configured one; loopback unless configured otherwise).
     pub fn tcp(address: SocketAddr) -> io::Result<(Link, SocketAddr)> {
-        let listener = TcpListener::bind(address)?;
+        let listener = listen(address)?;
         let bound = listener.local_addr()?;
         let (link, tx, outgoing, slot) = Link::new(std::format!("tcp://{bound}"));
         link.spawn_writer(&slot, outgoing)?;
