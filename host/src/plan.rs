@@ -228,10 +228,8 @@ pub enum CutDepth {
 /// The depth the plan cuts to, and whether that goes through the implant.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct DepthReport {
-    /// What was asked.
+    /// What was asked; the depth it resolved to is the path parameters' `depth_mm`.
     pub rule: CutDepth,
-    /// The depth cut, mm below the top along its normal (before the through-cut allowance).
-    pub depth_mm: f64,
     /// The implant's thickness along the contour, thinnest and thickest, mm (none where no
     /// bottom was found below a station).
     pub thickness_mm: Option<[f64; 2]>,
@@ -356,12 +354,11 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         inputs.implant.faces.clone(),
     )
     .map_err(|e| refused(PlanError::ImplantMesh(e.to_string())))?;
-    // The tool axes do not depend on the depth: a first path gives them, and the implant's
-    // thickness down each flank.
+    // The tool axes do not depend on the depth: they give the implant's thickness down each
+    // flank, and so the depth that cuts through.
     let mut params = *path_params;
-    let axes = path::generate(&stations, &frame, &params, &wall_axes)
-        .map_err(|e| refused(PlanError::Path(e)))?
-        .axes;
+    let axes = path::tool_axes(&stations, &frame, &params, &wall_axes)
+        .map_err(|e| refused(PlanError::Path(e)))?;
     let bottom = bottom_edge(&implant_mesh, &stations, &axes, THICKNESS_REACH_MM);
     let thickness = bottom.iter().flatten().map(|(_, d)| *d).fold(None, |m, d| {
         let [lo, hi] = m.unwrap_or([d, d]);
@@ -388,7 +385,6 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         .collect();
     let depth = DepthReport {
         rule: inputs.depth,
-        depth_mm: params.depth_mm,
         thickness_mm: thickness,
         stations_not_through: stations.len() - through.len(),
     };

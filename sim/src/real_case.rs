@@ -28,7 +28,7 @@ use parry3d_f64::shape::TriMesh as ParryMesh;
 use crate::initial_pose::perturb;
 use crate::principal_axes::principal_axes;
 use crate::scanner::{Scan, ScannerParams, Surface, scan};
-use crate::volume::Volume;
+use crate::volume::{Connectivity, Volume};
 
 /// How a real case is made.
 #[derive(Debug, Clone, PartialEq)]
@@ -336,40 +336,23 @@ const RIM_AGREEMENT_MM: f64 = 1.5;
 /// implant voxels that touch (share a face, an edge or a corner with) a voxel of the defective
 /// skull and one of the background (neither mask) on that side of them.
 fn voxel_rim(implant: &Volume, defective: &Volume, side: &Vector3<f64>) -> Vec<Point3<f64>> {
-    let [nx, ny, nz] = implant.sizes;
-    let at = |v: &Volume, i: usize, j: usize, k: usize| v.at(i, j, k) > 0.0;
-    let mut out = Vec::new();
-    for k in 1..nz.saturating_sub(1) {
-        for j in 1..ny.saturating_sub(1) {
-            for i in 1..nx.saturating_sub(1) {
-                if !at(implant, i, j, k) {
-                    continue;
-                }
-                let (mut bone, mut background) = (false, false);
-                for c in k - 1..=k + 1 {
-                    for b in j - 1..=j + 1 {
-                        for a in i - 1..=i + 1 {
-                            let in_bone = at(defective, a, b, c);
-                            bone |= in_bone;
-                            let toward = implant.directions
-                                * Vector3::new(
-                                    a as f64 - i as f64,
-                                    b as f64 - j as f64,
-                                    c as f64 - k as f64,
-                                );
-                            background |= !in_bone
-                                && !at(implant, a, b, c)
-                                && toward.normalize().dot(side) > 0.5;
-                        }
-                    }
-                }
-                if bone && background {
-                    out.push(implant.position(&Vector3::new(i as f64, j as f64, k as f64)));
-                }
+    let inside = |v: &Volume, w: usize| v.values[w] > 0.0;
+    (0..implant.values.len())
+        .filter(|&v| inside(implant, v))
+        .filter(|&v| {
+            let here = implant.position_of(v);
+            let (mut bone, mut background) = (false, false);
+            for w in implant.neighbours(v, Connectivity::Full) {
+                let in_bone = inside(defective, w);
+                bone |= in_bone;
+                background |= !in_bone
+                    && !inside(implant, w)
+                    && (implant.position_of(w) - here).normalize().dot(side) > 0.5;
             }
-        }
-    }
-    out
+            bone && background
+        })
+        .map(|v| implant.position_of(v))
+        .collect()
 }
 
 /// The point of `edge` farthest from every point of `reference`, and that distance (infinite

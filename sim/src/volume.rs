@@ -19,7 +19,7 @@ use crate::scanner::Surface;
 
 /// Which neighbours of a sample count.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Connectivity {
+pub(crate) enum Connectivity {
     /// The six that share a face.
     Faces,
     /// All 26 that share a face, an edge or a corner.
@@ -280,7 +280,11 @@ impl Volume {
     }
 
     /// Indices of the samples that share a face, an edge or a corner with sample `index`.
-    fn neighbours(&self, index: usize, reach: Connectivity) -> impl Iterator<Item = usize> + '_ {
+    pub(crate) fn neighbours(
+        &self,
+        index: usize,
+        reach: Connectivity,
+    ) -> impl Iterator<Item = usize> + '_ {
         let here = self.sample_of(index);
         OFFSETS
             .iter()

@@ -202,7 +202,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         units: "mm".into(),
         parameters: PlanFileParameters {
             cutter_radius_mm: args.cutter_radius,
-            cut_depth_mm: p.report.depth.depth_mm,
+            cut_depth_mm: p.report.path.depth_mm,
             passes: args.passes,
             bevel_deg: args.bevel,
             bevel_follows_wall: args.follow_wall,
@@ -332,11 +332,11 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     match r.depth.rule {
         CutDepth::ThroughImplant => println!(
             "depth: {:.2} mm, through the implant (its thickness along the contour: {thickness}), plus {:.2} mm on the last pass",
-            r.depth.depth_mm, r.path.through_mm
+            r.path.depth_mm, r.path.through_mm
         ),
         CutDepth::Given(_) => println!(
             "depth: {:.2} mm as given, plus {:.2} mm on the last pass (the implant's thickness along the contour: {thickness})",
-            r.depth.depth_mm, r.path.through_mm
+            r.path.depth_mm, r.path.through_mm
         ),
     }
     if r.depth.stations_not_through > 0 {

@@ -140,8 +140,6 @@ pub struct CutPath {
     pub points: Vec<ToolpathPoint>,
     /// Number of contour stations per pass.
     pub stations: usize,
-    /// The tool axis at each station, implant frame.
-    pub axes: Vec<Vector3<f64>>,
     /// The reliefs, in path order.
     pub reliefs: Vec<Relief>,
 }
@@ -174,51 +172,31 @@ const MAX_BEVEL_DEG: f64 = 60.0;
 /// Length of path over which followed wall axes are averaged, mm.
 const WALL_AXIS_SMOOTHING_MM: f64 = 2.0;
 
-/// Generates the path for a closed contour given as points on the top surface, in order, spaced
-/// roughly `params.spacing_mm` apart. `wall_axes` gives, per contour point, the scanned wall's
-/// direction up across the edge where it is known (used by [`BevelRule::FollowWall`]; may be
-/// empty otherwise).
-pub fn generate(
+/// The tool axis at each contour station (unit, tip to spindle): the fixed bevel, or the scanned
+/// wall where [`BevelRule::FollowWall`] has it, averaged along the path. The axes do not depend
+/// on the cut's depth.
+pub fn tool_axes(
     contour: &[SurfacePoint],
     frame: &ContourFrame,
     params: &PathParams,
     wall_axes: &[Option<Vector3<f64>>],
-) -> Result<CutPath, PathError> {
+) -> Result<Vec<Vector3<f64>>, PathError> {
     let n = contour.len();
     if n < 3 {
         return Err(PathError::TooFewPoints);
     }
     check(params)?;
     let beta = params.bevel_deg.to_radians();
-    let r = params.cutter_radius_mm;
     let n_o = frame.normal.normalize();
     // The seed's bevel leans along the direction out of the centre.
     let radial = |i: usize| {
         let r = contour[i].point - frame.centre;
         (r - r.dot(&n_o) * n_o).normalize()
     };
-    // The waste side is the loop's in-plane outward normal, from its tangent and its winding
-    // about the plane's normal: the direction out of the centre points into the part along the
-    // inner side of a hook (an outline that is not star-shaped), which put the cutter there.
-    let winding: f64 = (0..n)
-        .map(|i| {
-            let (a, b) = (
-                contour[i].point - frame.centre,
-                contour[(i + 1) % n].point - frame.centre,
-            );
-            a.cross(&b).dot(&n_o)
-        })
-        .sum::<f64>()
-        .signum();
-    let outward = |i: usize| {
-        let tangent = contour[(i + 1) % n].point - contour[(i + n - 1) % n].point;
-        let normal = winding * tangent.cross(&n_o);
-        (normal - normal.dot(&n_o) * n_o).normalize()
-    };
     let fixed: Vec<Vector3<f64>> = (0..n)
         .map(|i| (beta.cos() * n_o + beta.sin() * radial(i)).normalize())
         .collect();
-    let axes = match params.bevel {
+    Ok(match params.bevel {
         BevelRule::Fixed => fixed,
         BevelRule::FollowWall => {
             let steep = MAX_BEVEL_DEG.to_radians().cos();
@@ -238,6 +216,40 @@ pub fn generate(
                 })
                 .collect()
         }
+    })
+}
+
+/// Generates the path for a closed contour given as points on the top surface, in order, spaced
+/// roughly `params.spacing_mm` apart. `wall_axes` gives, per contour point, the scanned wall's
+/// direction up across the edge where it is known (used by [`BevelRule::FollowWall`]; may be
+/// empty otherwise).
+pub fn generate(
+    contour: &[SurfacePoint],
+    frame: &ContourFrame,
+    params: &PathParams,
+    wall_axes: &[Option<Vector3<f64>>],
+) -> Result<CutPath, PathError> {
+    let axes = tool_axes(contour, frame, params, wall_axes)?;
+    let n = contour.len();
+    let r = params.cutter_radius_mm;
+    let n_o = frame.normal.normalize();
+    // The waste side is the loop's in-plane outward normal, from its tangent and its winding
+    // about the plane's normal: the direction out of the centre points into the part along the
+    // inner side of a hook (an outline that is not star-shaped), which put the cutter there.
+    let winding: f64 = (0..n)
+        .map(|i| {
+            let (a, b) = (
+                contour[i].point - frame.centre,
+                contour[(i + 1) % n].point - frame.centre,
+            );
+            a.cross(&b).dot(&n_o)
+        })
+        .sum::<f64>()
+        .signum();
+    let outward = |i: usize| {
+        let tangent = contour[(i + 1) % n].point - contour[(i + n - 1) % n].point;
+        let normal = winding * tangent.cross(&n_o);
+        (normal - normal.dot(&n_o) * n_o).normalize()
     };
     let stations: Vec<Station> = (0..n)
         .map(|i| {
@@ -334,7 +346,6 @@ pub fn generate(
     Ok(CutPath {
         points,
         stations: n,
-        axes: stations.iter().map(|s| s.axis).collect(),
         reliefs,
     })
 }

@@ -18,7 +18,7 @@ use nalgebra::{Matrix4, Point3};
 use serde::Serialize;
 
 use kerf_sim::files::{read_ply, write_json};
-use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
+use kerf_sim::gap::{GapSummary, distance_to_segment, signed_gaps, summarize};
 use kerf_sim::real_case::{RealCase, RealCaseParams};
 
 use crate::cli::cut::{Source, positions, sweep};
@@ -155,18 +155,11 @@ pub fn seeds(text: &str) -> Result<Vec<u64>, String> {
     Ok(seeds)
 }
 
-/// Distance from `p` to the segment `ab`.
-fn to_segment(p: &Point3<f64>, [a, b]: &[Point3<f64>; 2]) -> f64 {
-    let ab = b - a;
-    let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
-    (p - (a + ab * t)).norm()
-}
-
 /// Distance from `p` to the nearest of `segments`.
 fn to_segments(p: &Point3<f64>, segments: &[[Point3<f64>; 2]]) -> f64 {
     segments
         .iter()
-        .map(|s| to_segment(p, s))
+        .map(|[a, b]| distance_to_segment(p, a, b))
         .fold(f64::INFINITY, f64::min)
 }
 
@@ -362,7 +355,7 @@ fn run_case(args: &StudyArgs, name: &str, report: &dyn Fn(&Run)) -> Result<Vec<R
     Ok(runs)
 }
 
-/// A figure to two or three decimals, or a dash.
+/// A figure to three decimals, or a dash.
 fn mm(value: Option<f64>) -> String {
     value.map_or("–".into(), |v| format!("{v:.3}"))
 }
