@@ -5,9 +5,9 @@
 //! bevel via `KERF_BENCH_FOLLOW_WALL=1`). The phantom is the default skull at 1 mm edges (about
 //! 130k CT faces), a 0.5 mm defect scan (about 60k points) and a 3 mm implant slab.
 
-use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
+use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
-use kerf_host::plan::{CutDepth, PlanInputs, plan};
+use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::specimen::Specimen;
@@ -29,14 +29,7 @@ fn main() {
     let implant = TriMesh::new(case.implant.0.clone(), case.implant.1.clone());
     let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
     let initial = Rigid::<Scan, Ct>::from_isometry(case.start);
-    let inputs = PlanInputs {
-        ct: &ct,
-        scan: &scan,
-        implant: &implant,
-        initial,
-        implant_to_base: Rigid::<Implant, Base>::identity(),
-        depth: CutDepth::ThroughImplant,
-    };
+    let inputs = PlanInputs::new(&ct, &scan, &implant, initial);
     let path_params = PathParams {
         bevel: if follow_wall {
             BevelRule::FollowWall

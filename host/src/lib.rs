@@ -2,6 +2,7 @@
 //!
 //! Modules are grouped by domain; the `kerf` binary is a thin command-line layer over them.
 //! - [`frames`]: coordinate frames and frame-typed rigid transforms;
+//! - [`budget`]: the error expected across the edge, and the clearance it needs;
 //! - [`mesh`]: triangle meshes, their files and their hygiene;
 //! - [`calibration`]: tool-tip pivot calibration, sphere fitting, implant localization;
 //! - [`contour`]: the defect's outer edge from the registered scan and the intact CT;
@@ -19,6 +20,7 @@
 //! - [`report`]: `report.html`, the figures of a plan and its cut.
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+pub mod budget;
 pub mod calibration;
 pub mod contour;
 pub mod curvature;

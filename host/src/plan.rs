@@ -18,6 +18,10 @@ use serde::Serialize;
 
 use kerf_protocol::link::toolpath::ToolpathPoint;
 
+use crate::budget::{
+    BudgetInputs, BudgetTooLarge, CellErrors, ClearanceRule, ErrorBudget, Localization,
+    error_budget,
+};
 use crate::contour::{self, Contour, ContourError, ContourParams};
 use crate::curve::{ClosedCurve, CurveError};
 use crate::frames::{Base, Ct, Implant, Rigid, Scan, TransformRecord};
@@ -27,7 +31,7 @@ use crate::registration::icp::{IcpParams, IcpTarget};
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
 use crate::spatial::PointIndex;
 use crate::stats::median;
-use crate::toolpath::path::{self, ContourFrame, PathError, PathParams, Relief};
+use crate::toolpath::path::{self, ContourFrame, InsertionLimit, PathError, PathParams, Relief};
 use crate::toolpath::projection::{NoTopSurface, SurfacePoint, TopSurface};
 
 /// Why planning stopped, stage by stage.
@@ -47,6 +51,8 @@ pub enum PlanError {
     Path(PathError),
     /// No bottom face below the contour on the implant, so no depth to cut through.
     NoBottom,
+    /// The error budget is too large to promise a fit.
+    Budget(BudgetTooLarge),
 }
 
 impl std::fmt::Display for PlanError {
@@ -62,6 +68,7 @@ impl std::fmt::Display for PlanError {
                  repair the model (duplicate or degenerate faces)"
             ),
             PlanError::Path(e) => write!(f, "toolpath: {e}"),
+            PlanError::Budget(e) => write!(f, "error budget: {e}"),
             PlanError::NoBottom => write!(
                 f,
                 "implant: no bottom face found within {THICKNESS_REACH_MM} mm below the contour, so the depth to cut through is unknown; check that the implant model is closed and lies under the defect, or give --depth"
@@ -139,6 +146,10 @@ pub struct PlanReport {
     pub gap_bottom: Option<GapStats>,
     /// The cut's depth, and whether it goes through.
     pub depth: DepthReport,
+    /// The error expected across the edge and the clearance it led to.
+    pub budget: ErrorBudget,
+    /// The direction the implant goes in along, and where it limited the bevel.
+    pub insertion: InsertionReport,
     /// Every transform the plan went through.
     pub transforms: Vec<TransformRecord>,
     /// Seconds per stage.
@@ -238,6 +249,53 @@ pub struct DepthReport {
     pub stations_not_through: usize,
 }
 
+/// Where the insertion direction came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum InsertionRule {
+    /// The mean of the scanned walls' directions: the axis the defect was cut along.
+    Walls,
+    /// The contour plane's normal (too few walls were fitted, or they disagree with it by more
+    /// than [`MAX_INSERTION_TILT_DEG`]).
+    ContourNormal,
+}
+
+/// The insertion direction and what it did to the bevel.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InsertionReport {
+    /// Unit direction out of the head, implant frame: the implant goes in along its opposite.
+    pub direction: [f64; 3],
+    /// Where it came from.
+    pub rule: InsertionRule,
+    /// Its angle from the contour plane's normal, degrees.
+    pub tilt_deg: f64,
+    /// Stretches where the bevel was made steeper so that the implant goes in.
+    pub limits: Vec<InsertionLimit>,
+}
+
+/// Largest angle between the walls' mean direction and the contour's normal taken as the
+/// insertion direction, degrees.
+const MAX_INSERTION_TILT_DEG: f64 = 45.0;
+
+/// The insertion direction: the mean of the scanned walls' directions where at least half the
+/// contour has one (a defect sawn along an axis has its walls along it, whatever their lean on
+/// the skull), the contour's normal `up` otherwise.
+fn insertion_direction(
+    wall_axes: &[Option<Vector3<f64>>],
+    up: &Vector3<f64>,
+) -> (Vector3<f64>, InsertionRule) {
+    let known: Vec<Vector3<f64>> = wall_axes.iter().flatten().map(|a| a.normalize()).collect();
+    let mean = known.iter().sum::<Vector3<f64>>().try_normalize(1e-9);
+    match mean {
+        Some(d)
+            if 2 * known.len() >= wall_axes.len()
+                && d.angle(up) <= MAX_INSERTION_TILT_DEG.to_radians() =>
+        {
+            (d, InsertionRule::Walls)
+        }
+        _ => (*up, InsertionRule::ContourNormal),
+    }
+}
+
 /// Farthest below a station the implant's bottom is looked for, mm.
 const THICKNESS_REACH_MM: f64 = 40.0;
 
@@ -255,6 +313,43 @@ pub struct PlanInputs<'a> {
     pub implant_to_base: Rigid<Implant, Base>,
     /// How deep to cut (the path parameters' depth is replaced by the depth this resolves to).
     pub depth: CutDepth,
+    /// The implant's localization (its fiducials and the fit's error); none for a plan left in
+    /// the implant frame.
+    pub localization: Option<Localization>,
+    /// The cell's error figures.
+    pub cell: CellErrors,
+    /// How the clearance is chosen.
+    pub clearance: ClearanceRule,
+    /// The largest clearance the budget may ask for, mm.
+    pub max_clearance_mm: f64,
+}
+
+/// The largest clearance the automatic rule may choose, mm: beyond it the implant sits loose.
+pub const MAX_CLEARANCE_MM: f64 = 0.5;
+
+impl<'a> PlanInputs<'a> {
+    /// The inputs for these models with the defaults: no localization (the implant frame),
+    /// through the implant, the default cell, the automatic clearance up to
+    /// [`MAX_CLEARANCE_MM`].
+    pub fn new(
+        ct: &'a TriMesh,
+        scan: &'a TriMesh,
+        implant: &'a TriMesh,
+        initial: Rigid<Scan, Ct>,
+    ) -> Self {
+        Self {
+            ct,
+            scan,
+            implant,
+            initial,
+            implant_to_base: Rigid::identity(),
+            depth: CutDepth::ThroughImplant,
+            localization: None,
+            cell: CellErrors::default(),
+            clearance: ClearanceRule::Auto,
+            max_clearance_mm: MAX_CLEARANCE_MM,
+        }
+    }
 }
 
 /// Runs the pipeline.
@@ -296,7 +391,11 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
 
     let t = Instant::now();
     let first = ClosedCurve::fit(&contour.points).map_err(|e| refused(PlanError::Curve(e)))?;
-    let first_line: Vec<Point3<f64>> = first.sample(0.25).into_iter().map(|(_, p)| p).collect();
+    // A curve as a polyline 0.25 mm apart, to measure distances to it.
+    let dense = |c: &ClosedCurve| -> Vec<Point3<f64>> {
+        c.sample(0.25).into_iter().map(|(_, p)| p).collect()
+    };
+    let first_line = dense(&first);
     let r: Vec<f64> = contour
         .points
         .iter()
@@ -329,18 +428,35 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         normal
     };
     let top = TopSurface::new(inputs.implant, &up).map_err(|e| refused(PlanError::Implant(e)))?;
-    let stations: Vec<_> = curve
+    let on_contour: Vec<SurfacePoint> = curve
         .sample(path_params.spacing_mm)
         .iter()
         .map(|(_, p)| top.project(p))
         .collect();
+    let centre = Point3::from(curve.centre);
+    let contour_points: Vec<Point3<f64>> = on_contour.iter().map(|s| s.point).collect();
+    let budget = error_budget(
+        &BudgetInputs {
+            contour: &contour.points,
+            curve: &dense(&curve),
+            stations: &contour_points,
+            registration_sigma_mm: registration.uncertainty_mm,
+            localization: inputs.localization.as_ref(),
+            cell: inputs.cell,
+        },
+        inputs.clearance,
+        inputs.max_clearance_mm,
+    )
+    .map_err(|e| refused(PlanError::Budget(e)))?;
+    // The planned outline: the contour moved inward by the clearance, back onto the top.
+    let stations: Vec<SurfacePoint> = path::outward_normals(&contour_points, &centre, &up)
+        .iter()
+        .zip(&contour_points)
+        .map(|(w, p)| top.project(&(p - budget.clearance_mm * w)))
+        .collect();
     times.projection_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let frame = ContourFrame {
-        centre: Point3::from(curve.centre),
-        normal: up,
-    };
     // Each station takes the wall axis of the nearest contour point (the implant frame is the CT's).
     let wall_axes: Vec<Option<Vector3<f64>>> = match PointIndex::new(&contour.points) {
         Ok(index) => stations
@@ -348,6 +464,12 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
             .map(|s| contour.wall_axes[index.nearest(&s.point).0 as usize])
             .collect(),
         Err(_) => Vec::new(),
+    };
+    let (insertion, insertion_rule) = insertion_direction(&contour.wall_axes, &up);
+    let frame = ContourFrame {
+        centre,
+        normal: up,
+        insertion,
     };
     let implant_mesh = ParryMesh::new(
         inputs.implant.vertices.clone(),
@@ -358,7 +480,8 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     // flank, and so the depth that cuts through.
     let mut params = *path_params;
     let axes = path::tool_axes(&stations, &frame, &params, &wall_axes)
-        .map_err(|e| refused(PlanError::Path(e)))?;
+        .map_err(|e| refused(PlanError::Path(e)))?
+        .axes;
     let bottom = bottom_edge(&implant_mesh, &stations, &axes, THICKNESS_REACH_MM);
     let thickness = bottom.iter().flatten().map(|(_, d)| *d).fold(None, |m, d| {
         let [lo, hi] = m.unwrap_or([d, d]);
@@ -438,6 +561,13 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         gap_top,
         gap_bottom,
         depth,
+        budget,
+        insertion: InsertionReport {
+            direction: insertion.into(),
+            rule: insertion_rule,
+            tilt_deg: insertion.angle(&up).to_degrees(),
+            limits: cut.insertion_limits.clone(),
+        },
         times,
     };
     Ok(Plan {

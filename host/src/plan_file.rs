@@ -34,6 +34,13 @@ pub struct PlanFileParameters {
     pub spindle_rpm: u32,
     /// Point spacing, mm.
     pub spacing_mm: f64,
+    /// Clearance left between the cut and the defect's edge, mm.
+    #[serde(default)]
+    pub clearance_mm: f64,
+    /// The direction the implant goes in along (unit, pointing out of the head; the implant moves
+    /// along its opposite), in the plan's frame.
+    #[serde(default)]
+    pub insertion_direction: Option<[f64; 3]>,
 }
 
 /// The plan file.

@@ -114,7 +114,26 @@ fn plan_writes_the_plan_report_and_ply_files() {
     assert!(points.len() > 1000);
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
-    assert!(report["gap_top"]["mean_mm"].as_f64().unwrap() < 0.2);
+    // The cut leaves the budget's clearance inside the contour, and the plan states it with the
+    // insertion direction.
+    let clearance = report["budget"]["clearance_mm"].as_f64().unwrap();
+    let top = report["gap_top"]["mean_mm"].as_f64().unwrap();
+    assert!(clearance > 0.1 && clearance < 0.5, "{clearance}");
+    assert!(
+        (top - clearance).abs() < 0.1,
+        "top {top}, clearance {clearance}"
+    );
+    assert_eq!(plan["parameters"]["clearance_mm"].as_f64(), Some(clearance));
+    let d: Vec<f64> =
+        serde_json::from_value(plan["parameters"]["insertion_direction"].clone()).unwrap();
+    assert!(
+        (d.iter().map(|c| c * c).sum::<f64>() - 1.0).abs() < 1e-9,
+        "{d:?}"
+    );
+    assert!(
+        text.contains("error budget") && text.contains("clearance"),
+        "{text}"
+    );
     assert_eq!(report["transforms"].as_array().unwrap().len(), 4);
     let points_only = LoadOptions {
         units: Units::Mm,

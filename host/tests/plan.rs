@@ -1,6 +1,7 @@
 //! The whole planning pipeline on a phantom: intact CT, scan of the open defect, oversized implant,
 //! landmark-quality start, known implant pose in the robot base.
 
+use kerf_host::budget::ClearanceRule;
 use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
 use kerf_host::gap::distance_to_closed_polyline;
 use kerf_host::mesh::TriMesh;
@@ -29,13 +30,12 @@ fn phantom_plan(bevel: BevelRule) -> (Plan, Phantom, Rigid<Implant, Base>) {
         bevel,
         ..Default::default()
     };
+    // Aimed at the contour itself (no clearance): the pipeline's geometry against the truth.
     let inputs = PlanInputs {
-        ct: &ct,
-        scan: &scan,
-        implant: &implant,
-        initial,
         implant_to_base,
         depth: CutDepth::Given(path_params.depth_mm),
+        clearance: ClearanceRule::Given(0.0),
+        ..PlanInputs::new(&ct, &scan, &implant, initial)
     };
     let p = plan(&inputs, &path_params).unwrap_or_else(|e| panic!("{e}"));
     (p, case.defective, implant_to_base)

@@ -99,6 +99,15 @@ impl Face {
             .map(|t| ray.point_at(t))
     }
 
+    /// How far `p` lies above the face along its side (negative below it), measured from the
+    /// face's point under `p`; none where no face lies under it.
+    pub fn height(&self, p: &Point3<f64>) -> Option<f64> {
+        /// Farthest from the face a point is measured, mm.
+        const REACH_MM: f64 = 200.0;
+        self.under(p, REACH_MM)
+            .map(|q| (p - q).dot(&self.side.into_inner()))
+    }
+
     /// Where the line through `pose` along its axis crosses the face, coming from the face's side.
     fn crossing(&self, pose: &CutterPose, reach_mm: f64) -> Option<Point3<f64>> {
         let down = if pose.axis.dot(&self.side) > 0.0 {

@@ -212,6 +212,8 @@ pub struct PlannedCut {
     pub cutter_radius_mm: f64,
     /// Every point of the plan in order, its axis from the tip toward the spindle as the plan has it.
     pub poses: Vec<CutterPose>,
+    /// The direction the implant goes in along (unit, out of the head), when the plan states it.
+    pub insertion: Option<Vector3<f64>>,
 }
 
 /// Reads a plan file (`{"format": "kerf-plan-1", "frame", "units": "mm", "parameters":
@@ -275,10 +277,26 @@ pub fn read_plan(path: &Path) -> io::Result<PlannedCut> {
             })
         })
         .collect::<io::Result<Vec<_>>>()?;
+    let insertion = match &value["parameters"]["insertion_direction"] {
+        serde_json::Value::Null => None,
+        given => {
+            let d: [f64; 3] = serde_json::from_value(given.clone())
+                .map_err(|_| bad("`parameters.insertion_direction` is not [x, y, z]".into()))?;
+            Some(
+                Vector3::from(d)
+                    .try_normalize(1e-9)
+                    .filter(|v| v.iter().all(|c| c.is_finite()))
+                    .ok_or_else(|| {
+                        bad("`parameters.insertion_direction` is not a direction".into())
+                    })?,
+            )
+        }
+    };
     Ok(PlannedCut {
         frame,
         cutter_radius_mm,
         poses,
+        insertion,
     })
 }
 

@@ -12,6 +12,7 @@
 //! - [`plans`]: reference toolpaths for the cell, in the base frame;
 //! - [`cut`]: what the swept cutter leaves of the implant at its top and bottom faces;
 //! - [`gap`]: the gap between the cut implant and the defect edge;
+//! - [`seat`]: the cut implant pressed into the defective skull along the insertion direction;
 //! - [`files`]: the PLY, JSON and CSV files the simulators write;
 //! - [`cart`]: the cart's I/O and spindle drive over Modbus TCP;
 //! - [`line`](mod@line): the host's link line and the damage it does (bit errors, drops, bursts, a cut).
@@ -31,5 +32,6 @@ mod principal_axes;
 pub mod real_case;
 pub mod robot;
 pub mod scanner;
+pub mod seat;
 pub mod specimen;
 pub mod volume;

@@ -10,6 +10,41 @@ use std::time::Duration;
 use clap::{Parser, Subcommand};
 use kerf_sim::robot::udp::Faults;
 
+/// Where the cutter went: a robot log or a plan, and the implant's pose in the base.
+#[derive(clap::Args)]
+struct CutterSource {
+    /// The robot's log (`kerf-sim robot --log`): TCP position and z axis per period, base frame.
+    #[arg(
+        long,
+        required_unless_present = "plan",
+        conflicts_with = "plan",
+        requires = "cutter_radius"
+    )]
+    trajectory: Option<PathBuf>,
+    /// A plan as `kerf plan` wrote it (`plan.json` or its directory): every point, in the
+    /// plan's frame, with its cutter radius.
+    #[arg(long)]
+    plan: Option<PathBuf>,
+    /// Cutter radius, mm (with --trajectory).
+    #[arg(long, conflicts_with = "plan")]
+    cutter_radius: Option<f64>,
+    /// The implant's pose in the robot base (JSON: a row-major 4x4 `implant_to_base`);
+    /// identity when absent (a plan in the base frame needs it).
+    #[arg(long)]
+    implant_pose: Option<PathBuf>,
+}
+
+impl CutterSource {
+    /// The source the arguments name.
+    fn source(&self) -> Result<cli::cut::Source<'_>, String> {
+        match (&self.trajectory, &self.plan, self.cutter_radius) {
+            (Some(t), None, Some(r)) => Ok(cli::cut::Source::Trajectory(t, r)),
+            (None, Some(p), None) => Ok(cli::cut::Source::Plan(p)),
+            _ => Err("give --trajectory with --cutter-radius, or --plan".to_string()),
+        }
+    }
+}
+
 /// Kerf simulators.
 #[derive(Parser)]
 #[command(name = "kerf-sim", version, about)]
@@ -51,26 +86,31 @@ enum Command {
         /// The implant mesh (PLY), implant frame.
         #[arg(long)]
         implant: PathBuf,
-        /// The robot's log (`kerf-sim robot --log`): TCP position and z axis per period, base frame.
-        #[arg(
-            long,
-            required_unless_present = "plan",
-            conflicts_with = "plan",
-            requires = "cutter_radius"
-        )]
-        trajectory: Option<PathBuf>,
-        /// A plan as `kerf plan` wrote it (`plan.json` or its directory): every point, in the
-        /// plan's frame, with its cutter radius.
-        #[arg(long)]
-        plan: Option<PathBuf>,
-        /// Cutter radius, mm (with --trajectory).
-        #[arg(long, conflicts_with = "plan")]
-        cutter_radius: Option<f64>,
-        /// The implant's pose in the robot base (JSON: a row-major 4x4 `implant_to_base`);
-        /// identity when absent (a plan in the base frame needs it).
-        #[arg(long)]
-        implant_pose: Option<PathBuf>,
+        #[command(flatten)]
+        source: CutterSource,
         /// Output directory (top_edge.csv, bottom_edge.csv, cut.json).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Press the cut implant into the defective skull along the insertion direction: whether it
+    /// seats, how high it jams, the deepest interference, and the gaps once seated (seat.json).
+    Seat {
+        /// The implant mesh (PLY), implant frame.
+        #[arg(long)]
+        implant: PathBuf,
+        /// The defective skull (the specimen's defective.ply), CT (= implant) frame.
+        #[arg(long)]
+        skull: PathBuf,
+        #[command(flatten)]
+        source: CutterSource,
+        /// Insertion direction out of the head, implant frame, `x,y,z`; by default the plan's,
+        /// else the truth's outward direction.
+        #[arg(long, value_delimiter = ',')]
+        direction: Option<Vec<f64>>,
+        /// The specimen's truth.json (its edges give the gaps once seated).
+        #[arg(long)]
+        truth: Option<PathBuf>,
+        /// Output directory (seat.json).
         #[arg(long)]
         out: PathBuf,
     },
@@ -230,18 +270,36 @@ fn main() -> ExitCode {
         .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
         Command::Cut {
             implant,
-            trajectory,
-            plan,
-            cutter_radius,
-            implant_pose,
+            source,
             out,
-        } => match (&trajectory, &plan, cutter_radius) {
-            (Some(t), None, Some(r)) => Ok(cli::cut::Source::Trajectory(t, r)),
-            (None, Some(p), None) => Ok(cli::cut::Source::Plan(p)),
-            _ => Err("give --trajectory with --cutter-radius, or --plan".to_string()),
-        }
-        .and_then(|source| cli::cut::run(&implant, &source, implant_pose.as_deref(), &out))
-        .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
+        } => source
+            .source()
+            .and_then(|s| cli::cut::run(&implant, &s, source.implant_pose.as_deref(), &out))
+            .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
+        Command::Seat {
+            implant,
+            skull,
+            source,
+            direction,
+            truth,
+            out,
+        } => source.source().and_then(|s| {
+            let direction = match direction.as_deref() {
+                None => None,
+                Some(&[x, y, z]) => Some(nalgebra::Vector3::new(x, y, z)),
+                Some(_) => return Err("--direction: three numbers, x,y,z".to_string()),
+            };
+            cli::seat::run(&cli::seat::SeatArgs {
+                implant: &implant,
+                skull: &skull,
+                source: s,
+                pose: source.implant_pose.as_deref(),
+                direction,
+                truth: truth.as_deref(),
+                out: &out,
+            })
+            .map(|_| ())
+        }),
         Command::Study {
             skullfix,
             cases,

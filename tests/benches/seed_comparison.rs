@@ -10,6 +10,7 @@
 //! simulator measures the top edge against the true defect edge. The errors are
 //! `kerf_sim::error_model::ErrorModel`'s defaults; `KERF_ERRORS=file.json` overrides them.
 
+use kerf_host::budget::Localization;
 use kerf_host::calibration::fiducials::{FiducialTouch, localize};
 use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
@@ -74,21 +75,26 @@ fn main() {
                 }
             })
             .collect();
-        let estimated = localize(&touches, 0.5)
-            .unwrap_or_else(|e| panic!("{e}"))
-            .transform;
+        let fit = localize(&touches, 0.5).unwrap_or_else(|e| panic!("{e}"));
+        let estimated = fit.transform;
         let params = PathParams {
             depth_mm: case.defective.params.thickness_mm,
             bevel: BevelRule::FollowWall,
             ..Default::default()
         };
         let inputs = PlanInputs {
-            ct: &ct,
-            scan: &scan,
-            implant: &implant,
-            initial: Rigid::<Scan, Ct>::from_isometry(case.start),
             implant_to_base: estimated,
             depth: CutDepth::Given(params.depth_mm),
+            localization: Some(Localization {
+                fiducials: touches.iter().map(|t| Point3::from(t.implant)).collect(),
+                fre_rms_mm: fit.fre_rms_mm,
+            }),
+            ..PlanInputs::new(
+                &ct,
+                &scan,
+                &implant,
+                Rigid::<Scan, Ct>::from_isometry(case.start),
+            )
         };
         let p = match plan(&inputs, &params) {
             Ok(p) => p,

@@ -3,7 +3,7 @@
 //! its fiducial registration error. Each fiducial is a divot (or a sphere seated in the tool's ball
 //! tip), so the touched tool-tip position is the fiducial centre.
 
-use nalgebra::Point3;
+use nalgebra::{Matrix3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::frames::{Base, Implant};
@@ -69,6 +69,44 @@ pub fn localize(
     Ok(fit)
 }
 
+/// The expected target registration error at `target` (3D RMS, mm) of a paired-point fit on
+/// `fiducials` (implant frame) whose touches each err by `fle_rms_mm` (3D RMS): Fitzpatrick,
+/// West and Maurer (1998), `TRE^2 = FLE^2 / N (1 + 1/3 sum_k d_k^2 / f_k^2)`, with `d_k` the
+/// target's distance from the configuration's principal axis `k` and `f_k` the fiducials' RMS
+/// distance from it. A target far from the fiducials' centroid, or off a thin configuration's
+/// plane, is located worse than the fiducials themselves.
+pub fn target_error_mm(fiducials: &[Point3<f64>], fle_rms_mm: f64, target: &Point3<f64>) -> f64 {
+    let n = fiducials.len() as f64;
+    if fiducials.is_empty() {
+        return f64::INFINITY;
+    }
+    let centroid = fiducials.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
+    let covariance = fiducials
+        .iter()
+        .map(|p| (p.coords - centroid) * (p.coords - centroid).transpose())
+        .sum::<Matrix3<f64>>();
+    let axes = covariance.symmetric_eigen().eigenvectors;
+    let off_axis = |p: &Vector3<f64>, axis: &Vector3<f64>| (p - axis * p.dot(axis)).norm_squared();
+    let sum: f64 = (0..3)
+        .map(|k| {
+            let axis = axes.column(k).into_owned();
+            let f2 = fiducials
+                .iter()
+                .map(|p| off_axis(&(p.coords - centroid), &axis))
+                .sum::<f64>()
+                / n;
+            off_axis(&(target.coords - centroid), &axis) / f2.max(1e-12)
+        })
+        .sum();
+    fle_rms_mm * ((1.0 + sum / 3.0) / n).sqrt()
+}
+
+/// The touch error (3D RMS, mm) that a fit's fiducial registration error implies: the expected
+/// `FRE^2` is `(1 - 2/N) FLE^2` (Fitzpatrick et al. 1998); none with three touches or fewer.
+pub fn touch_error_from_fre(fre_rms_mm: f64, touches: usize) -> Option<f64> {
+    (touches > 3).then(|| fre_rms_mm / (1.0 - 2.0 / touches as f64).sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,6 +157,47 @@ mod tests {
         let (deg, mm) = fit.transform.difference(&truth);
         assert!(deg < 0.1 && mm < 0.1, "{deg} deg {mm} mm");
         assert!(fit.fre_rms_mm > 0.0 && fit.fre_rms_mm < 0.1);
+    }
+
+    /// The formula's prediction holds against the fits' actual errors over many noisy touch
+    /// sets: at the centroid and 60 mm out, within 10 % over 2,000 trials.
+    #[test]
+    fn the_target_error_matches_the_fits_actual_error() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let (touches, truth) = touches(false);
+        let centres: Vec<Point3<f64>> = touches.iter().map(|t| Point3::from(t.implant)).collect();
+        let sigma = 0.1;
+        let noise = Normal::new(0.0, sigma).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let centroid = Point3::from(
+            centres.iter().map(|p| p.coords).sum::<Vector3<f64>>() / centres.len() as f64,
+        );
+        for target in [centroid, centroid + Vector3::new(60.0, 0.0, 10.0)] {
+            let mut sum = 0.0;
+            let trials = 2000;
+            for _ in 0..trials {
+                let noisy: Vec<FiducialTouch> = touches
+                    .iter()
+                    .map(|t| {
+                        let exact = truth.apply(&Point3::from(t.implant));
+                        let e = Vector3::from_fn(|_, _| noise.sample(&mut rng));
+                        FiducialTouch {
+                            base: (exact + e).coords.into(),
+                            ..t.clone()
+                        }
+                    })
+                    .collect();
+                let fit = localize(&noisy, 1.0).unwrap();
+                sum += (fit.transform.apply(&target) - truth.apply(&target)).norm_squared();
+            }
+            let actual = (sum / trials as f64).sqrt();
+            let predicted = target_error_mm(&centres, sigma * 3f64.sqrt(), &target);
+            assert!(
+                (predicted / actual - 1.0).abs() < 0.1,
+                "predicted {predicted:.4} mm, actual {actual:.4} mm"
+            );
+        }
     }
 
     #[test]

@@ -342,7 +342,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     let w = w.canonicalize().map_err(io("the demo folder"))?;
     let mut steps = Steps {
         start: Instant::now(),
-        count: 7,
+        count: 8,
         done: 0,
     };
 
@@ -545,6 +545,42 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         &std::fs::read_to_string(plan_dir.join("report.json")).map_err(io("report.json"))?,
     )
     .map_err(|e| Failure::Input(format!("report.json: {e}")))?;
+
+    steps.next("press the cut implant into the defective skull along the insertion direction");
+    let direction: Vec<String> = report["insertion"]["direction"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|c| c.as_f64().map(|c| format!("{c:.9}")))
+        .collect();
+    let seat_dir = w.join("seat");
+    let pressed = run(
+        "kerf-sim seat",
+        Command::new(&sim)
+            .arg("seat")
+            .arg("--implant")
+            .arg(case.join("implant.ply"))
+            .arg("--skull")
+            .arg(case.join("defective.ply"))
+            .arg("--trajectory")
+            .arg(&trajectory)
+            .args(["--cutter-radius", "1.0"])
+            .arg("--implant-pose")
+            .arg(case.join("implant_pose.json"))
+            .arg("--direction")
+            .arg(direction.join(","))
+            .arg("--truth")
+            .arg(case.join("truth.json"))
+            .arg("--out")
+            .arg(&seat_dir),
+    )?;
+    for line in pressed.lines() {
+        eprintln!("      {line}");
+    }
+    let seat: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(seat_dir.join("seat.json")).map_err(io("seat.json"))?,
+    )
+    .map_err(|e| Failure::Input(format!("seat.json: {e}")))?;
     let summary = serde_json::json!({
         "specimen": {"seed": args.seed, "shape": args.shape},
         "link": match args.link { DemoLink::Serial => "serial", DemoLink::Tcp => "tcp" },
@@ -554,6 +590,8 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         "seconds": steps.start.elapsed().as_secs_f64(),
         "predicted": {"top": report["gap_top"], "bottom": report["gap_bottom"]},
         "measured": gaps,
+        "clearance_mm": report["budget"]["clearance_mm"],
+        "seat": seat["seat"]["result"],
         "folder": w.display().to_string(),
     });
     let report_path = w.join("report.html");
@@ -583,8 +621,21 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
                 f(&report[key], "mean_mm"),
             );
         }
+        let s = &seat["seat"]["result"];
+        if s["seats"].as_bool() == Some(true) {
+            println!(
+                "the cut implant seats (clearance {:.3} mm)",
+                f(&report["budget"], "clearance_mm")
+            );
+        } else {
+            println!(
+                "the cut implant does NOT seat: it jams {:.2} mm above its seat, {:.3} mm deep in bone at the seat",
+                f(s, "jam_height_mm"),
+                f(s, "deepest_interference_mm")
+            );
+        }
         println!(
-            "done in {:.0} s; everything is in {} (report.html, summary.json, scan_residual.ply, gap_top.ply, gap_bottom.ply, plan/, cut/, robot.csv, appliance-log/)",
+            "done in {:.0} s; everything is in {} (report.html, summary.json, scan_residual.ply, gap_top.ply, gap_bottom.ply, plan/, cut/, seat/, robot.csv, appliance-log/)",
             steps.start.elapsed().as_secs_f64(),
             w.display()
         );

@@ -14,16 +14,17 @@
 
 use std::path::{Path, PathBuf};
 
+use kerf_host::budget::{CellErrors, ClearanceRule, Localization};
 use kerf_host::calibration::fiducials::{FiducialTouch, localize};
 use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
 use kerf_host::frames::{Base, Implant, Rigid};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
-use kerf_host::plan::{CutDepth, PlanInputs, plan};
+use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, PlanInputs, plan};
 use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters};
 use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::Failure;
@@ -88,9 +89,39 @@ pub struct PlanArgs {
     /// Spindle speed, rpm.
     #[arg(long, default_value_t = 30_000)]
     spindle_rpm: u32,
+    /// Clearance between the cut and the defect's edge, mm, or `auto`: three sigmas of the
+    /// error budget at the 99th-percentile station (see the report's `budget`).
+    #[arg(long, default_value = "auto", value_parser = parse_clearance)]
+    clearance: ClearanceRule,
+    /// Largest clearance `auto` may choose, mm; a budget that needs more is refused.
+    #[arg(long, default_value_t = MAX_CLEARANCE_MM)]
+    max_clearance: f64,
+    /// The cell's fiducial touch error, one sigma per axis, mm.
+    #[arg(long, default_value_t = CellErrors::default().touch_sigma_mm)]
+    touch_sigma: f64,
+    /// The TCP calibration's residual, three sigma, mm (`kerf calibrate` reports it).
+    #[arg(long, default_value_t = CellErrors::default().tcp_3sigma_mm)]
+    tcp_residual: f64,
+    /// The robot's repeatability, three sigma, mm (its data sheet; the LBR iiwa 7 R800's 0.1).
+    #[arg(long, default_value_t = CellErrors::default().robot_3sigma_mm)]
+    robot_repeatability: f64,
     /// Print the report (`report.json`'s content) on standard output instead of the summary.
     #[arg(long)]
     json: bool,
+}
+
+/// Insertion limits and reliefs printed, the largest first (the report has them all).
+const SHOWN: usize = 3;
+
+/// `auto` or a clearance in mm, zero or more.
+fn parse_clearance(text: &str) -> Result<ClearanceRule, String> {
+    if text == "auto" {
+        return Ok(ClearanceRule::Auto);
+    }
+    match text.parse::<f64>() {
+        Ok(mm) if mm.is_finite() && (0.0..=2.0).contains(&mm) => Ok(ClearanceRule::Given(mm)),
+        _ => Err(format!("{text:?}: `auto` or a clearance in mm from 0 to 2")),
+    }
 }
 
 /// The calibration file.
@@ -130,7 +161,9 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     let initial = fit_rigid(&scan_points, &ct_points)
         .map_err(|e| Failure::Input(format!("{}: {e}", args.landmarks.display())))?
         .transform;
-    let (implant_to_base, frame): (Rigid<Implant, Base>, &str) = match &args.calibration {
+    let (implant_to_base, frame, localization): (Rigid<Implant, Base>, &str, _) = match &args
+        .calibration
+    {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?;
@@ -139,13 +172,21 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             })?;
             let fit = localize(&file.fiducials, 0.5)
                 .map_err(|e| Failure::Refused(format!("{}: {e}", path.display())))?;
-            (fit.transform, "Base")
+            let localization = Localization {
+                fiducials: file
+                    .fiducials
+                    .iter()
+                    .map(|t| Point3::from(t.implant))
+                    .collect(),
+                fre_rms_mm: fit.fre_rms_mm,
+            };
+            (fit.transform, "Base", Some(localization))
         }
         None => {
             eprintln!(
                 "warning: no --calibration: the plan stays in the implant frame and the appliance will refuse it"
             );
-            (Rigid::identity(), "Implant")
+            (Rigid::identity(), "Implant", None)
         }
     };
     let params = PathParams {
@@ -160,13 +201,30 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         passes: args.passes,
         ..Default::default()
     };
+    let cell = CellErrors {
+        touch_sigma_mm: args.touch_sigma,
+        tcp_3sigma_mm: args.tcp_residual,
+        robot_3sigma_mm: args.robot_repeatability,
+    };
+    let figures = [
+        args.max_clearance,
+        cell.touch_sigma_mm,
+        cell.tcp_3sigma_mm,
+        cell.robot_3sigma_mm,
+    ];
+    if figures.iter().any(|v| !v.is_finite() || *v < 0.0) {
+        return Err(Failure::Input(
+            "--max-clearance, --touch-sigma, --tcp-residual and --robot-repeatability are mm, zero or more".into(),
+        ));
+    }
     let inputs = PlanInputs {
-        ct: &ct,
-        scan: &scan,
-        implant: &implant,
-        initial,
         implant_to_base,
         depth: args.depth.map_or(CutDepth::ThroughImplant, CutDepth::Given),
+        localization,
+        cell,
+        clearance: args.clearance,
+        max_clearance_mm: args.max_clearance,
+        ..PlanInputs::new(&ct, &scan, &implant, initial)
     };
     std::fs::create_dir_all(&args.out)
         .map_err(|e| Failure::Input(format!("{}: {e}", args.out.display())))?;
@@ -209,6 +267,12 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             feed_mm_s: args.feed,
             spindle_rpm: args.spindle_rpm,
             spacing_mm: args.spacing,
+            clearance_mm: p.report.budget.clearance_mm,
+            insertion_direction: Some(
+                implant_to_base
+                    .apply_vector(&Vector3::from(p.report.insertion.direction))
+                    .into(),
+            ),
         },
         points: p
             .points
@@ -290,10 +354,11 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         return Ok(());
     }
     println!(
-        "registration: rms {:.4} mm, overlap {:.1} %, uncertainty {:.4} mm",
+        "registration: rms {:.4} mm, overlap {:.1} %, uncertainty {:.4} mm (residuals correlated over {:.0} points)",
         r.registration.icp.rms_mm,
         100.0 * r.registration.icp.overlap,
-        r.registration.icp.uncertainty_mm
+        r.registration.uncertainty_mm,
+        r.registration.residual_correlation
     );
     println!(
         "contour: {} points, {:.1} mm long, threshold {:.3} mm; curve order {} ({:?}), rms {:.4} mm",
@@ -346,10 +411,61 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             p.stations.len()
         );
     }
-    for relief in &r.reliefs {
+    let b = &r.budget;
+    let terms: Vec<String> = b
+        .terms
+        .iter()
+        .map(|t| format!("{} {:.3}", t.name, t.median_mm))
+        .collect();
+    println!(
+        "error budget (one sigma across the edge, median station, mm): {}; together {:.3}, {:.3} at the worst station",
+        terms.join(", "),
+        b.total.median_mm,
+        b.total.max_mm
+    );
+    match b.rule {
+        ClearanceRule::Auto => println!(
+            "clearance: {:.3} mm (auto: three sigmas at the 99th-percentile station)",
+            b.clearance_mm
+        ),
+        ClearanceRule::Given(_) => println!(
+            "clearance: {:.3} mm as given (the budget asks for {:.3} mm; {} stations have three sigmas beyond it)",
+            b.clearance_mm, b.needed_mm, b.stations_over
+        ),
+    }
+    let i = &r.insertion;
+    println!(
+        "insertion: along ({:.3}, {:.3}, {:.3}) in the implant frame ({:?}, {:.1} degrees from the contour's normal)",
+        i.direction[0], i.direction[1], i.direction[2], i.rule, i.tilt_deg
+    );
+    let mut limits: Vec<_> = i.limits.iter().collect();
+    limits.sort_by(|a, b| b.turned_deg.total_cmp(&a.turned_deg));
+    if !limits.is_empty() {
+        println!(
+            "insertion limits the bevel on {} stretches, {:.1} mm of the outline in all (report.json's insertion.limits); the largest:",
+            limits.len(),
+            limits.iter().map(|l| l.length_mm).sum::<f64>()
+        );
+    }
+    for limit in limits.iter().take(SHOWN) {
+        let [x, y, z] = limit.point;
+        println!(
+            "  stations {}-{} ({:.1} mm, most at ({x:.2}, {y:.2}, {z:.2}) mm, turned {:.1} degrees): the wall is undercut there; the implant leaves a gap below its top",
+            limit.first, limit.last, limit.length_mm, limit.turned_deg
+        );
+    }
+    let mut reliefs: Vec<_> = r.reliefs.iter().collect();
+    reliefs.sort_by(|a, b| b.depth_mm.total_cmp(&a.depth_mm));
+    if !reliefs.is_empty() {
+        println!(
+            "{} reliefs (report.json's reliefs); the deepest:",
+            reliefs.len()
+        );
+    }
+    for relief in reliefs.iter().take(SHOWN) {
         let [x, y, z] = relief.point;
         println!(
-            "relief at stations {}-{} ({:.1} mm of the outline, deepest at ({x:.2}, {y:.2}, {z:.2}) mm in the implant frame): the cut goes {:.2} mm past the outline so that the implant goes in",
+            "  stations {}-{} ({:.1} mm of the outline, deepest at ({x:.2}, {y:.2}, {z:.2}) mm in the implant frame): the cut goes {:.2} mm past the outline so that the implant goes in",
             relief.first, relief.last, relief.length_mm, relief.depth_mm
         );
     }
@@ -359,4 +475,18 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         args.out.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_clearance_is_auto_or_millimetres_from_0_to_2() {
+        assert_eq!(parse_clearance("auto"), Ok(ClearanceRule::Auto));
+        assert_eq!(parse_clearance("0.25"), Ok(ClearanceRule::Given(0.25)));
+        for bad in ["-0.1", "3", "NaN", "wide"] {
+            assert!(parse_clearance(bad).is_err(), "{bad}");
+        }
+    }
 }

@@ -11,8 +11,10 @@ pub mod landmarks;
 pub mod outer_table;
 pub mod two_scan;
 
+use std::collections::HashMap;
 use std::time::Instant;
 
+use nalgebra::Point3;
 use serde::Serialize;
 
 use crate::frames::{Ct, Rigid, Scan};
@@ -69,6 +71,14 @@ pub struct Registration {
     pub ct_vertices: usize,
     /// Scan points used.
     pub scan_points: usize,
+    /// How many scan points' residuals move together (1 when independent): the CT mesh's
+    /// faceting and the scan's own smoothing make neighbouring residuals alike, so the pose is
+    /// pinned down by fewer independent measurements than there are points (see
+    /// [`residual_correlation`]).
+    pub residual_correlation: f64,
+    /// The pose's one-sigma uncertainty at the patch radius with that correlation counted: the
+    /// ICP's own figure (independent residuals) times the root of `residual_correlation`, mm.
+    pub uncertainty_mm: f64,
     /// Per-stage timings.
     pub times: StageTimes,
 }
@@ -168,11 +178,59 @@ pub fn register_to_target(
     let icp = icp::register(&scan.vertices, &scan_normals, target, initial, params)
         .map_err(RegistrationError::Icp)?;
     times.icp_s = t.elapsed().as_secs_f64();
+    let in_ct: Vec<Point3<f64>> = scan
+        .vertices
+        .iter()
+        .step_by(CORRELATION_STRIDE)
+        .map(|p| icp.transform.apply(p))
+        .collect();
+    let gate_mm = 6.0 * icp.residual_scale_mm;
+    let residual_correlation = residual_correlation(target, &in_ct, gate_mm, CORRELATION_STRIDE);
     Ok(Registration {
+        uncertainty_mm: icp.uncertainty_mm * residual_correlation.sqrt(),
+        residual_correlation,
         icp,
         outer_table_vertices: target.len(),
         ct_vertices: 0,
         scan_points: scan.vertices.len(),
         times,
     })
+}
+
+/// Side of the cubes over which residuals are summed to measure their correlation, mm: a few CT
+/// voxels, the scale of the mesh's faceting.
+const CORRELATION_CELL_MM: f64 = 5.0;
+
+/// Every how many scan points the correlation is measured on.
+const CORRELATION_STRIDE: usize = 4;
+
+/// How many of the scan's points move together in their residuals to the `target`: the
+/// residuals `r` of `points` (registered, every `stride`-th scan point, those within `gate_mm`)
+/// summed per cube of [`CORRELATION_CELL_MM`], `m = sum_c (sum r)^2 / sum r^2`, which is 1 for
+/// independent residuals and the points per cube when a cube's residuals are all alike; scaled
+/// from the subsample to every point as `1 + stride (m - 1)`. At least 1.
+pub fn residual_correlation(
+    target: &IcpTarget,
+    points: &[Point3<f64>],
+    gate_mm: f64,
+    stride: usize,
+) -> f64 {
+    let mut cells: HashMap<[i64; 3], f64> = HashMap::new();
+    let mut squares = 0.0;
+    for p in points {
+        let Some((r, _)) = target.signed_distance(p) else {
+            continue;
+        };
+        if r.abs() > gate_mm {
+            continue;
+        }
+        let key = [p.x, p.y, p.z].map(|c| (c / CORRELATION_CELL_MM).floor() as i64);
+        *cells.entry(key).or_default() += r;
+        squares += r * r;
+    }
+    if squares <= 0.0 {
+        return 1.0;
+    }
+    let m = cells.values().map(|s| s * s).sum::<f64>() / squares;
+    (1.0 + stride as f64 * (m - 1.0)).max(1.0)
 }

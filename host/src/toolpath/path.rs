@@ -142,15 +142,102 @@ pub struct CutPath {
     pub stations: usize,
     /// The reliefs, in path order.
     pub reliefs: Vec<Relief>,
+    /// Where the insertion direction limited the bevel, in path order.
+    pub insertion_limits: Vec<InsertionLimit>,
 }
 
-/// The contour's frame: centre and plane normal (pointing out of the implant's top).
+/// The contour's frame: centre, plane normal (pointing out of the implant's top) and the
+/// direction the implant goes in along.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ContourFrame {
     /// Centre, mm.
     pub centre: Point3<f64>,
     /// Unit normal of the contour plane, pointing away from the implant.
     pub normal: Vector3<f64>,
+    /// Unit insertion direction, pointing away from the head (the implant goes in along its
+    /// opposite): no tool axis leans into the implant relative to it.
+    pub insertion: Vector3<f64>,
+}
+
+/// A stretch of the outline where the bevel was made steeper than the rule asked so that the
+/// implant goes in along the insertion direction (the wall is undercut relative to it): the
+/// implant leaves a gap below the top there rather than jamming.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InsertionLimit {
+    /// First station of the stretch (path order).
+    pub first: usize,
+    /// Last station of the stretch.
+    pub last: usize,
+    /// The station whose axis turned most, and its point on the implant's top (implant frame).
+    pub point: [f64; 3],
+    /// How far that axis turned, degrees.
+    pub turned_deg: f64,
+    /// Length of the stretch along the outline, mm.
+    pub length_mm: f64,
+}
+
+/// The tool axes of a loop, and how far each was turned to let the implant in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ToolAxes {
+    /// Unit tool axis per station, tip to spindle.
+    pub axes: Vec<Vector3<f64>>,
+    /// How far the insertion limit turned each station's axis, degrees (0 where it did not).
+    pub turned_deg: Vec<f64>,
+}
+
+/// Smallest turn reported as an insertion limit, degrees.
+const INSERTION_TURN_MIN_DEG: f64 = 0.5;
+
+/// Unit in-plane normals of the closed outline `points` pointing out of the loop (from its
+/// tangent and its winding about `plane_normal` around `centre`): the direction out of the centre
+/// points into the part along the inner side of a hook (an outline that is not star-shaped).
+pub fn outward_normals(
+    points: &[Point3<f64>],
+    centre: &Point3<f64>,
+    plane_normal: &Vector3<f64>,
+) -> Vec<Vector3<f64>> {
+    let n = points.len();
+    let winding: f64 = (0..n)
+        .map(|i| {
+            let (a, b) = (points[i] - centre, points[(i + 1) % n] - centre);
+            a.cross(&b).dot(plane_normal)
+        })
+        .sum::<f64>()
+        .signum();
+    (0..n)
+        .map(|i| {
+            let tangent = points[(i + 1) % n] - points[(i + n - 1) % n];
+            let normal = winding * tangent.cross(plane_normal);
+            (normal - normal.dot(plane_normal) * plane_normal)
+                .try_normalize(1e-12)
+                .unwrap_or_else(Vector3::zeros)
+        })
+        .collect()
+}
+
+/// The runs of consecutive stations of a loop of `n` for which `flagged` holds, in loop order
+/// from a station outside every run (so that none wraps around the start).
+fn runs(n: usize, flagged: impl Fn(usize) -> bool) -> Vec<Vec<usize>> {
+    let Some(start) = (0..n).find(|&i| !flagged(i)) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    let mut k = 0;
+    while k < n {
+        let i = start + k;
+        if !flagged(i % n) {
+            k += 1;
+            continue;
+        }
+        let run: Vec<usize> = (i..start + n)
+            .map(|j| j % n)
+            .take_while(|&j| flagged(j))
+            .collect();
+        k += run.len();
+        out.push(run);
+    }
+    out.sort_by_key(|r| r[0]);
+    out
 }
 
 /// One contour point prepared for cutting.
@@ -173,14 +260,16 @@ const MAX_BEVEL_DEG: f64 = 60.0;
 const WALL_AXIS_SMOOTHING_MM: f64 = 2.0;
 
 /// The tool axis at each contour station (unit, tip to spindle): the fixed bevel, or the scanned
-/// wall where [`BevelRule::FollowWall`] has it, averaged along the path. The axes do not depend
-/// on the cut's depth.
+/// wall where [`BevelRule::FollowWall`] has it, averaged along the path; then, where that axis
+/// leans into the implant relative to the insertion direction (going up along it, the implant's
+/// side would move inward: an undercut the implant could not pass), turned about the outline's
+/// tangent until it leans no more. The axes do not depend on the cut's depth.
 pub fn tool_axes(
     contour: &[SurfacePoint],
     frame: &ContourFrame,
     params: &PathParams,
     wall_axes: &[Option<Vector3<f64>>],
-) -> Result<Vec<Vector3<f64>>, PathError> {
+) -> Result<ToolAxes, PathError> {
     let n = contour.len();
     if n < 3 {
         return Err(PathError::TooFewPoints);
@@ -196,7 +285,7 @@ pub fn tool_axes(
     let fixed: Vec<Vector3<f64>> = (0..n)
         .map(|i| (beta.cos() * n_o + beta.sin() * radial(i)).normalize())
         .collect();
-    Ok(match params.bevel {
+    let ruled = match params.bevel {
         BevelRule::Fixed => fixed,
         BevelRule::FollowWall => {
             let steep = MAX_BEVEL_DEG.to_radians().cos();
@@ -216,7 +305,23 @@ pub fn tool_axes(
                 })
                 .collect()
         }
-    })
+    };
+    let d = frame.insertion.normalize();
+    let points: Vec<Point3<f64>> = contour.iter().map(|s| s.point).collect();
+    let out_of_loop = outward_normals(&points, &frame.centre, &d);
+    let (axes, turned_deg) = ruled
+        .iter()
+        .zip(&out_of_loop)
+        .map(|(a, w)| {
+            let lean = a.dot(w);
+            if lean >= 0.0 {
+                return (*a, 0.0);
+            }
+            let upright = (a - lean * w).try_normalize(1e-9).unwrap_or(d);
+            (upright, a.angle(&upright).to_degrees())
+        })
+        .unzip();
+    Ok(ToolAxes { axes, turned_deg })
 }
 
 /// Generates the path for a closed contour given as points on the top surface, in order, spaced
@@ -229,34 +334,19 @@ pub fn generate(
     params: &PathParams,
     wall_axes: &[Option<Vector3<f64>>],
 ) -> Result<CutPath, PathError> {
-    let axes = tool_axes(contour, frame, params, wall_axes)?;
+    let tool = tool_axes(contour, frame, params, wall_axes)?;
     let n = contour.len();
     let r = params.cutter_radius_mm;
     let n_o = frame.normal.normalize();
-    // The waste side is the loop's in-plane outward normal, from its tangent and its winding
-    // about the plane's normal: the direction out of the centre points into the part along the
-    // inner side of a hook (an outline that is not star-shaped), which put the cutter there.
-    let winding: f64 = (0..n)
-        .map(|i| {
-            let (a, b) = (
-                contour[i].point - frame.centre,
-                contour[(i + 1) % n].point - frame.centre,
-            );
-            a.cross(&b).dot(&n_o)
-        })
-        .sum::<f64>()
-        .signum();
-    let outward = |i: usize| {
-        let tangent = contour[(i + 1) % n].point - contour[(i + n - 1) % n].point;
-        let normal = winding * tangent.cross(&n_o);
-        (normal - normal.dot(&n_o) * n_o).normalize()
-    };
+    // The waste side is the loop's in-plane outward normal.
+    let points: Vec<Point3<f64>> = contour.iter().map(|s| s.point).collect();
+    let outward = outward_normals(&points, &frame.centre, &n_o);
     let stations: Vec<Station> = (0..n)
         .map(|i| {
             let p = contour[i].point;
             let tangent = (contour[(i + 1) % n].point - contour[(i + n - 1) % n].point).normalize();
-            let t = outward(i);
-            let axis = axes[i];
+            let t = outward[i];
+            let axis = tool.axes[i];
             let mut w = tangent.cross(&axis).normalize();
             if w.dot(&t) < 0.0 {
                 w = -w;
@@ -343,10 +433,28 @@ pub fn generate(
             ));
         }
     }
+    let insertion_limits = runs(n, |i| tool.turned_deg[i] > INSERTION_TURN_MIN_DEG)
+        .into_iter()
+        .map(|run| {
+            let most = run
+                .iter()
+                .copied()
+                .max_by(|a, b| tool.turned_deg[*a].total_cmp(&tool.turned_deg[*b]))
+                .unwrap_or(run[0]);
+            InsertionLimit {
+                first: run[0],
+                last: run[run.len() - 1],
+                point: stations[most].point.coords.into(),
+                turned_deg: tool.turned_deg[most],
+                length_mm: run.len() as f64 * params.spacing_mm,
+            }
+        })
+        .collect();
     Ok(CutPath {
         points,
         stations: n,
         reliefs,
+        insertion_limits,
     })
 }
 
@@ -406,29 +514,13 @@ fn reliefs(stations: &[Station], r: f64, spacing_mm: f64) -> Vec<Relief> {
             (r - nearest).max(0.0)
         })
         .collect();
-    let inside = |i: usize| depth[i % n] > RELIEF_MIN_MM;
-    // Start the scan at a station outside every relief, so that none wraps around the start.
-    let Some(start) = (0..n).find(|&i| !inside(i)) else {
-        return Vec::new();
-    };
     let mut out = Vec::new();
-    let mut k = 0;
-    while k < n {
-        let i = start + k;
-        if !inside(i) {
-            k += 1;
-            continue;
-        }
-        let run: Vec<usize> = (i..start + n)
-            .take_while(|&j| inside(j))
-            .map(|j| j % n)
-            .collect();
-        k += run.len();
+    for run in runs(n, |i| depth[i] > RELIEF_MIN_MM) {
         let deepest = run
             .iter()
             .copied()
             .max_by(|a, b| depth[*a].total_cmp(&depth[*b]))
-            .unwrap_or(i % n);
+            .unwrap_or(run[0]);
         out.push(Relief {
             first: run[0],
             last: run[run.len() - 1],
@@ -442,7 +534,6 @@ fn reliefs(stations: &[Station], r: f64, spacing_mm: f64) -> Vec<Relief> {
                 .collect(),
         });
     }
-    out.sort_by_key(|r| r.first);
     out
 }
 
@@ -560,6 +651,7 @@ mod tests {
         ContourFrame {
             centre: Point3::origin(),
             normal: Vector3::z(),
+            insertion: Vector3::z(),
         }
     }
 
@@ -599,6 +691,7 @@ mod tests {
         let c_frame = ContourFrame {
             centre: Point3::from(centroid),
             normal: Vector3::z(),
+            insertion: Vector3::z(),
         };
         let params = PathParams {
             bevel_deg: 0.0,
@@ -826,6 +919,55 @@ mod tests {
         }
         let again = generate(&contour, &frame(), &params, &[]).expect("relieved");
         assert_eq!(again.reliefs, path.reliefs);
+    }
+
+    /// A wall that leans over the defect (undercut, on the half x > 0 of a circle) would give an
+    /// implant wider at the bottom than at the top: it could not go in. Its axes are turned
+    /// upright along the insertion direction and the stretch is reported; the other half keeps
+    /// the wall's own outward bevel, and no axis leans into the part.
+    #[test]
+    fn an_undercut_wall_is_cut_upright_along_the_insertion_direction_and_reported() {
+        let contour = circle(25.0, 785);
+        let walls: Vec<Option<Vector3<f64>>> = contour
+            .iter()
+            .map(|s| {
+                let radial = s.point.coords.normalize();
+                let lean = if s.point.x > 0.0 { -0.3 } else { 0.3 };
+                Some((Vector3::z() + lean * radial).normalize())
+            })
+            .collect();
+        let params = PathParams {
+            bevel: BevelRule::FollowWall,
+            ..Default::default()
+        };
+        let tool = tool_axes(&contour, &frame(), &params, &walls).unwrap();
+        for (s, (a, turned)) in contour.iter().zip(tool.axes.iter().zip(&tool.turned_deg)) {
+            let radial = s.point.coords.normalize();
+            assert!(
+                a.dot(&radial) > -1e-9,
+                "leans into the part at {:?}",
+                s.point
+            );
+            if s.point.x > 2.0 {
+                assert!(a.dot(&radial).abs() < 1e-9 && *turned > 16.0, "{a:?}");
+            }
+            if s.point.x < -2.0 {
+                assert!((a.dot(&radial) - 0.3 / 1.09f64.sqrt()).abs() < 1e-3);
+                assert_eq!(*turned, 0.0);
+            }
+        }
+        let path = generate(&contour, &frame(), &params, &walls).unwrap();
+        assert_eq!(
+            path.insertion_limits.len(),
+            1,
+            "{:?}",
+            path.insertion_limits
+        );
+        let limit = &path.insertion_limits[0];
+        assert!(
+            limit.point[0] > 0.0 && (limit.length_mm - 78.5).abs() < 6.0,
+            "{limit:?}"
+        );
     }
 
     #[test]

@@ -71,19 +71,26 @@ pub enum Source<'a> {
     Plan(&'a Path),
 }
 
+/// A source's cutter positions in the implant frame.
+pub struct Positions {
+    /// The positions, in order.
+    pub poses: Vec<CutterPose>,
+    /// The cutter's radius, mm.
+    pub radius_mm: f64,
+    /// The plan's insertion direction, implant frame (none for a robot log, or a plan without it).
+    pub insertion: Option<Vector3<f64>>,
+}
+
 /// The cutter positions of `source` in the implant frame (the implant posed in the base by the
-/// file `pose`), and the cutter's radius.
-pub fn positions(
-    source: &Source<'_>,
-    pose: Option<&Path>,
-) -> Result<(Vec<CutterPose>, f64), String> {
-    let (in_frame, radius_mm, in_base) = match source {
+/// file `pose`), the cutter's radius, and the plan's insertion direction.
+pub fn positions(source: &Source<'_>, pose: Option<&Path>) -> Result<Positions, String> {
+    let (in_frame, radius_mm, in_base, insertion) = match source {
         Source::Trajectory(path, radius_mm) => {
             let poses = read_trajectory(path).map_err(|e| e.to_string())?;
             if poses.is_empty() {
                 return Err(format!("{}: no cutter positions", path.display()));
             }
-            (poses, *radius_mm, true)
+            (poses, *radius_mm, true, None)
         }
         Source::Plan(path) => {
             let plan = read_plan(path).map_err(|e| e.to_string())?;
@@ -103,7 +110,7 @@ pub fn positions(
                 }
                 _ => {}
             }
-            (plan.poses, plan.cutter_radius_mm, in_base)
+            (plan.poses, plan.cutter_radius_mm, in_base, plan.insertion)
         }
     };
     if !(radius_mm.is_finite() && radius_mm > 0.0) {
@@ -122,7 +129,11 @@ pub fn positions(
             axis: to_implant * p.axis,
         })
         .collect();
-    Ok((poses, radius_mm))
+    Ok(Positions {
+        poses,
+        radius_mm,
+        insertion: insertion.map(|d| to_implant * d),
+    })
 }
 
 /// The kept part's edges after a sweep: on the top face, on the bottom face, and the top side.
@@ -153,7 +164,9 @@ pub fn run(
     pose: Option<&Path>,
     out: &Path,
 ) -> Result<Vec<PathBuf>, String> {
-    let (poses, radius_mm) = positions(source, pose)?;
+    let Positions {
+        poses, radius_mm, ..
+    } = positions(source, pose)?;
     let mesh = read_ply(implant).map_err(|e| e.to_string())?;
     if mesh.faces.is_empty() {
         return Err(format!("{}: the implant has no faces", implant.display()));

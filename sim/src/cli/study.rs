@@ -21,7 +21,9 @@ use kerf_sim::files::{read_ply, write_json};
 use kerf_sim::gap::{GapSummary, distance_to_segment, signed_gaps, summarize};
 use kerf_sim::real_case::{RealCase, RealCaseParams};
 
-use crate::cli::cut::{Source, positions, sweep};
+use kerf_sim::seat::{SeatResult, press};
+
+use crate::cli::cut::{Positions, Source, positions, sweep};
 use crate::cli::specimen::write_skullfix;
 
 /// The planner's bevel rule for a run.
@@ -91,6 +93,10 @@ struct Run {
     top_max_away_mm: Option<f64>,
     /// The simulated cut's gap at the inner rim.
     bottom: Option<GapSummary>,
+    /// The clearance the plan chose, mm.
+    clearance_mm: Option<f64>,
+    /// The cut implant pressed into the defective skull along the plan's insertion direction.
+    seat: Option<SeatResult>,
 }
 
 /// What `study.json` holds.
@@ -251,6 +257,8 @@ fn run_one(
         top: None,
         top_max_away_mm: None,
         bottom: None,
+        clearance_mm: None,
+        seat: None,
     };
     if !run.planned {
         let text = String::from_utf8_lossy(&output.stderr);
@@ -295,6 +303,7 @@ fn run_one(
             .flatten()
             .map(Point3::from)
             .collect();
+        run.clearance_mm = report["budget"]["clearance_mm"].as_f64();
         run.predicted_top = predicted(&report, "gap_top");
         run.predicted_bottom = predicted(&report, "gap_bottom");
     }
@@ -304,11 +313,29 @@ fn run_one(
         run.contour_max_mm = Some(max);
     }
     if run.planned {
-        let (poses, radius_mm) = positions(
+        let Positions {
+            poses,
+            radius_mm,
+            insertion,
+        } = positions(
             &Source::Plan(&plan_dir),
             Some(&dir.join("implant_pose.json")),
         )?;
-        let (top, bottom, _) = sweep(&case.implant, &poses, radius_mm)?;
+        let (top, bottom, top_side) = sweep(&case.implant, &poses, radius_mm)?;
+        let direction = insertion.unwrap_or(case.outward.into_inner());
+        run.seat = Some(
+            press(
+                &case.implant,
+                &case.defective,
+                &poses,
+                radius_mm,
+                &top_side,
+                &direction,
+            )
+            .map_err(|e| e.to_string())?
+            .0
+            .result,
+        );
         let inner_points: Vec<Point3<f64>> = case.inner_edge.iter().map(|[a, _]| *a).collect();
         let gaps = signed_gaps(&rim_points, &top);
         run.top = summarize(&gaps);
@@ -374,13 +401,23 @@ fn median(values: &mut [f64]) -> Option<f64> {
     Some(values[values.len() / 2])
 }
 
+/// A seat in the table: `seats`, or where it jams.
+fn seated(seat: Option<SeatResult>) -> String {
+    match seat {
+        None => "–".into(),
+        Some(s) if s.seats => "seats".into(),
+        Some(s) => format!("jams {:.2} mm up", s.jam_height_mm),
+    }
+}
+
 /// The study's table in Markdown, and a summary per bevel rule.
 fn markdown(runs: &[Run], command: &str) -> String {
     let mut out = format!(
         "# Kerf study\n\n`{command}`\n\nGaps in mm against the true rims; top = outer table, bottom = inner table. \
          Too large = share of the rim where the cut implant reaches beyond the defect.\n\n\
-         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | top predicted | top mean | top max | top max away from reliefs | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+         Seat = the cut implant pressed in along the plan's insertion direction: `seats`, or the height at which it jams.\n\n\
+         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | clearance | seat | interference | top predicted | top mean | top max | top max away from reliefs | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in runs {
         let plan = if r.planned {
@@ -389,7 +426,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             r.reason.clone().unwrap_or_else(|| "refused".into())
         };
         out += &format!(
-            "| {} | {} | {:?} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
+            "| {} | {} | {:?} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
             r.case,
             r.seed,
             r.bevel,
@@ -399,6 +436,9 @@ fn markdown(runs: &[Run], command: &str) -> String {
             mm(r.registration_max_mm),
             mm(r.contour_mean_mm),
             mm(r.contour_max_mm),
+            mm(r.clearance_mm),
+            seated(r.seat),
+            mm(r.seat.map(|s| s.deepest_interference_mm)),
             mm(r.predicted_top.map(|p| p.mean_mm)),
             mm(r.top.map(|g| g.mean_mm)),
             mm(r.top.map(|g| g.max_mm)),
@@ -413,7 +453,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             r.plan_s
         );
     }
-    out += "\n| bevel | planned | contour mean (worst) | contour max (worst) | top mean (worst) | top max away from reliefs (worst) | bottom mean (worst) | plan s (median) |\n|---|---|---|---|---|---|---|---|\n";
+    out += "\n| bevel | planned | seated | contour mean (worst) | contour max (worst) | top mean (worst) | top max away from reliefs (worst) | bottom mean (worst) | plan s (median) |\n|---|---|---|---|---|---|---|---|---|\n";
     for bevel in [Bevel::Fixed, Bevel::Wall] {
         let of: Vec<&Run> = runs.iter().filter(|r| r.bevel == bevel).collect();
         if of.is_empty() {
@@ -426,8 +466,12 @@ fn markdown(runs: &[Run], command: &str) -> String {
         };
         let mut times: Vec<f64> = of.iter().map(|r| r.plan_s).collect();
         out += &format!(
-            "| {bevel:?} | {} of {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {bevel:?} | {} of {} | {} of {} | {} | {} | {} | {} | {} | {} |\n",
             of.iter().filter(|r| r.planned).count(),
+            of.len(),
+            of.iter()
+                .filter(|r| r.seat.is_some_and(|s| s.seats))
+                .count(),
             of.len(),
             mm(worst(&|r| r.contour_mean_mm)),
             mm(worst(&|r| r.contour_max_mm)),
@@ -459,7 +503,8 @@ pub fn run(args: &StudyArgs, command: &str) -> Result<String, String> {
         let filled = 30 * n / total.max(1);
         let outcome = if r.planned {
             format!(
-                "planned, top mean {} max {}",
+                "planned, {}, top mean {} max {}",
+                seated(r.seat),
                 mm(r.top.map(|g| g.mean_mm)),
                 mm(r.top.map(|g| g.max_mm))
             )

@@ -1,5 +1,6 @@
 //! Shared by the geometry tests: a planned cut as the cut simulator takes it.
 
+use kerf_host::budget::ClearanceRule;
 use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
 use kerf_host::plan::{CutDepth, Plan, PlanInputs, plan};
@@ -18,13 +19,11 @@ pub fn planned_cut(
     params: &PathParams,
     depth: CutDepth,
 ) -> (Plan, Vec<CutterPose>, (f64, f64)) {
+    // Aimed at the contour itself (no clearance): the geometry against the truth.
     let inputs = PlanInputs {
-        ct,
-        scan,
-        implant,
-        initial: Rigid::<Scan, Ct>::from_isometry(start),
-        implant_to_base: Rigid::identity(),
         depth,
+        clearance: ClearanceRule::Given(0.0),
+        ..PlanInputs::new(ct, scan, implant, Rigid::<Scan, Ct>::from_isometry(start))
     };
     let p = plan(&inputs, params).unwrap_or_else(|e| panic!("{e}"));
     let poses = p
