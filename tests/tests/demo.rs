@@ -3,7 +3,8 @@
 //! for the I/O; the
 //! robot's recorded trajectory swept through the implant by `kerf-sim cut` and measured by
 //! `kerf-sim gap` against the specimen's true defect edge (issue 7's bounds: mean gap at most
-//! 0.3 mm, max at most 0.8 mm on the default specimen with the default error models).
+//! 0.3 mm, max at most 0.8 mm on the default specimen with the default error models), and
+//! pressed into the defective skull by `kerf-sim seat` (issue 18: it seats).
 
 use std::process::Command;
 
@@ -29,9 +30,9 @@ fn demo_over(link: &str) {
         "the serial line /dev/"
     };
     for step in [
-        "[1/7]",
-        &format!("[4/7] send the plan over {over}"),
-        "[7/7]",
+        "[1/8]",
+        &format!("[4/8] send the plan over {over}"),
+        "[8/8] press the cut implant",
     ] {
         assert!(stderr.contains(step), "no step {step} shown: {stderr}");
     }
@@ -40,6 +41,11 @@ fn demo_over(link: &str) {
     let max = top["max_mm"].as_f64().unwrap();
     assert!(mean <= 0.3, "mean gap {mean} mm");
     assert!(max <= 0.8, "max gap {max} mm");
+    // Issue 18: the cut implant seats, none of its edge too large by more than 0.02 mm.
+    let seat = &summary["seat"];
+    assert_eq!(seat["seats"], true, "the cut implant does not seat: {seat}");
+    assert!(seat["deepest_interference_mm"].as_f64().unwrap() <= 0.02, "{seat}");
+    assert!(top["worst_interference_mm"].as_f64().unwrap() >= -0.02, "{top}");
     // The appliance's event log tells the cut.
     let log = std::fs::read_to_string(dir.path().join("appliance-log/events.log")).unwrap();
     for expected in ["PlanAccepted", "to: Cutting", "CutComplete", "to: Done"] {
@@ -53,6 +59,8 @@ fn demo_over(link: &str) {
         "robot.csv",
         "plan/plan.json",
         "cut/gap.json",
+        "seat/seat.json",
+        "seat/side.csv",
     ] {
         assert!(dir.path().join(file).exists(), "{file}");
     }

@@ -73,6 +73,8 @@ fn a_specimen_written_by_the_simulator_is_planned_by_kerf_from_its_files() {
         .arg(case.join("landmarks.json"))
         .arg("--depth")
         .arg("6")
+        // Aimed at the contour itself: the files' round trip against the truth's edge.
+        .args(["--clearance", "0"])
         .arg("--out")
         .arg(&plan_dir));
     let truth: serde_json::Value =

@@ -65,11 +65,16 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
             "case {case}: contour mean {}",
             figure(&["contour_mean_mm"])
         );
+        // The cut leaves the plan's clearance: the gap's mean is that and the remaining error.
+        let clearance = figure(&["clearance_mm"]);
         assert!(
-            figure(&["top", "mean_mm"]) <= 0.2,
-            "case {case}: top gap mean {}",
+            clearance > 0.1 && figure(&["top", "mean_mm"]) <= clearance + 0.2,
+            "case {case}: top gap mean {}, clearance {clearance}",
             figure(&["top", "mean_mm"])
         );
+        // The seat is simulated along the plan's insertion direction (whether it seats on these
+        // real cases is the README's study table).
+        assert!(run["seat"]["seats"].is_boolean(), "case {case}: {run}");
         // The default depth goes through: the bottom face is cut free and its gap predicted. The
         // issue's 0.5 mm bottom-face target is met on 061 (0.32 mm), not on 026 (1.46 mm: an
         // undercut wall the bevel does not follow down); this bound holds what is measured.
