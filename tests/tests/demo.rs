@@ -44,8 +44,14 @@ fn demo_over(link: &str) {
     // Issue 18: the cut implant seats, none of its edge too large by more than 0.02 mm.
     let seat = &summary["seat"];
     assert_eq!(seat["seats"], true, "the cut implant does not seat: {seat}");
-    assert!(seat["deepest_interference_mm"].as_f64().unwrap() <= 0.02, "{seat}");
-    assert!(top["worst_interference_mm"].as_f64().unwrap() >= -0.02, "{top}");
+    assert!(
+        seat["deepest_interference_mm"].as_f64().unwrap() <= 0.02,
+        "{seat}"
+    );
+    assert!(
+        top["worst_interference_mm"].as_f64().unwrap() >= -0.02,
+        "{top}"
+    );
     // The appliance's event log tells the cut.
     let log = std::fs::read_to_string(dir.path().join("appliance-log/events.log")).unwrap();
     for expected in ["PlanAccepted", "to: Cutting", "CutComplete", "to: Done"] {
