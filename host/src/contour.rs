@@ -80,6 +80,10 @@ pub struct Contour {
     /// the outer table's) with their depth below the CT's outer table, mm.
     #[serde(skip)]
     pub wall: Vec<(Point3<f64>, f64)>,
+    /// Every scan vertex deeper than the threshold below the CT's outer table (the wall, seen at
+    /// any slope, and the floor), mm, with its unit normal (out of the bone).
+    #[serde(skip)]
+    pub deep: Vec<(Point3<f64>, Vector3<f64>)>,
     /// Per edge point, the scanned wall's direction up across the edge (unit, out of the bone
     /// toward the scanner) where the wall was fitted there.
     #[serde(skip)]
@@ -308,6 +312,10 @@ pub fn extract(
         sharpen(&on_table, &region_depths, ct_outer, params)
             .into_iter()
             .unzip();
+    let deep = (0..scan.vertices.len())
+        .filter(|&i| below[i])
+        .map(|i| (scan.vertices[i], normals[i]))
+        .collect();
     let points = median_filter(&sharp, params.median_window_mm, ct_outer);
     let length_mm = (0..points.len())
         .map(|i| (points[(i + 1) % points.len()] - points[i]).norm())
@@ -319,6 +327,7 @@ pub fn extract(
         region_vertices: best.0,
         length_mm,
         wall,
+        deep,
         wall_axes,
     })
 }

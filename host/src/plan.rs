@@ -31,8 +31,11 @@ use crate::registration::icp::{IcpParams, IcpTarget};
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
 use crate::spatial::PointIndex;
 use crate::stats::median;
-use crate::toolpath::path::{self, ContourFrame, InsertionLimit, PathError, PathParams, Relief};
+use crate::toolpath::path::{
+    self, ContourFrame, InsertionLimit, PathError, PathParams, Relief, Walls,
+};
 use crate::toolpath::projection::{NoTopSurface, SurfacePoint, TopSurface};
+use crate::toolpath::wall_clearance;
 
 /// Why planning stopped, stage by stage.
 #[derive(Debug)]
@@ -255,7 +258,7 @@ pub enum InsertionRule {
     /// The mean of the scanned walls' directions: the axis the defect was cut along.
     Walls,
     /// The contour plane's normal (too few walls were fitted, or they disagree with it by more
-    /// than [`MAX_INSERTION_TILT_DEG`]).
+    /// than `MAX_INSERTION_TILT_DEG` (45°)).
     ContourNormal,
 }
 
@@ -471,6 +474,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         normal: up,
         insertion,
     };
+    let station_points: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
     let implant_mesh = ParryMesh::new(
         inputs.implant.vertices.clone(),
         inputs.implant.faces.clone(),
@@ -479,7 +483,38 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     // The tool axes do not depend on the depth: they give the implant's thickness down each
     // flank, and so the depth that cuts through.
     let mut params = *path_params;
-    let axes = path::tool_axes(&stations, &frame, &params, &wall_axes)
+    let ruled = Walls {
+        axes: &wall_axes,
+        least_lean: &[],
+    };
+    let first_axes = path::tool_axes(&stations, &frame, &params, &ruled)
+        .map_err(|e| refused(PlanError::Path(e)))?
+        .axes;
+    // Each flank leans out as far as the scanned wall below it asks, down to the implant's
+    // bottom (measured along the rule's axes).
+    let reach: Vec<Option<f64>> =
+        bottom_edge(&implant_mesh, &stations, &first_axes, THICKNESS_REACH_MM)
+            .iter()
+            .map(|b| b.map(|(_, depth)| depth))
+            .collect();
+    let deep: Vec<Point3<f64>> = contour.deep.iter().map(|(p, _)| *p).collect();
+    let least_lean = match PointIndex::new(&deep) {
+        Ok(index) => wall_clearance::least_lean(
+            &station_points,
+            &path::outward_normals(&station_points, &centre, &insertion),
+            &insertion,
+            &reach,
+            &contour.deep,
+            &index,
+            budget.clearance_mm,
+        ),
+        Err(_) => Vec::new(),
+    };
+    let walls = Walls {
+        axes: &wall_axes,
+        least_lean: &least_lean,
+    };
+    let axes = path::tool_axes(&stations, &frame, &params, &walls)
         .map_err(|e| refused(PlanError::Path(e)))?
         .axes;
     let bottom = bottom_edge(&implant_mesh, &stations, &axes, THICKNESS_REACH_MM);
@@ -492,12 +527,12 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         (CutDepth::ThroughImplant, Some([_, thickest])) => thickest,
         (CutDepth::ThroughImplant, None) => return Err(refused(PlanError::NoBottom)),
     };
-    let cut = path::generate(&stations, &frame, &params, &wall_axes)
+    let cut = path::generate(&stations, &frame, &params, &walls)
         .map_err(|e| refused(PlanError::Path(e)))?;
     times.toolpath_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let top_edge: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
+    let top_edge = station_points;
     let (gaps_top, gap_top) = gap::predict(&contour.points, &top_edge);
     let reached = params.depth_mm + params.through_mm;
     let through: Vec<(Point3<f64>, f64)> = bottom

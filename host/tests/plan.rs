@@ -55,13 +55,14 @@ fn a_phantom_plan_has_the_predicted_gaps_and_lands_in_the_base_frame() {
     assert!(top.mean_mm < 0.1 && top.max_mm < 0.4, "{top:?}");
     // At the bottom the uniform 20 degree bevel leans in by 6 x tan 20 = 2.2 mm, and so does the
     // phantom's wall, which follows the skull's normal (about 21 degrees from the contour plane's
-    // normal at this rim): the prediction is the small difference, not the 2.2 mm.
-    // (The cut simulator measures 0.21 mm mean here, `tests/tests/cut_gap.rs`.)
+    // normal at this rim): the prediction is the small difference, not the 2.2 mm, and the flank
+    // leaning out where a band of the scanned wall below asks (0.34 mm mean, 1.11 mm max here:
+    // the contour's own error, divided by the shallowest band's depth, reads as a lean too).
     assert!(
         bottom.points > 50,
         "the scanned wall at the implant's bottom was found"
     );
-    assert!(bottom.mean_mm < 0.35 && bottom.max_mm < 1.0, "{bottom:?}");
+    assert!(bottom.mean_mm < 0.4 && bottom.max_mm < 1.2, "{bottom:?}");
 
     // Every transform is recorded, and the points are in the base frame.
     assert_eq!(r.transforms.len(), 4);
@@ -160,12 +161,18 @@ fn the_wall_following_bevel_lies_along_the_true_wall_and_meets_the_bottom_edge()
         mean(&fixed_bottom),
         median_and_max(fixed_bottom.clone()).1,
     );
+    // Measured: median 3.1, worst 8.4 degrees; the flank leans out where a band of the scanned
+    // wall below asks it to, which on this straight wall is the contour's own error read as a
+    // lean (the price of a flank that clears a wall curving in below, as real ones do).
     assert!(
-        angle_median < 3.0 && angle_max < 8.0,
+        angle_median < 3.5 && angle_max < 9.0,
         "median {angle_median} worst {angle_max}"
     );
+    // Both rules lean the flank out where the scanned wall below asks (so the fixed bevel meets
+    // the bottom better than its 20 degrees alone would); the wall's own bevel still does best
+    // (measured 0.34 mm mean, 0.82 mm max, against 0.37 mm mean).
     assert!(
-        mean(&bottom) < 0.5 * mean(&fixed_bottom) && bottom_max < 0.5,
+        mean(&bottom) < 0.4 && bottom_max < 0.9 && mean(&bottom) < mean(&fixed_bottom),
         "bottom edge mean {} max {bottom_max} against the fixed bevel's {}",
         mean(&bottom),
         mean(&fixed_bottom)

@@ -3,7 +3,10 @@
 //!
 //! The fixture holds the implant with its top (the defect's outward direction) facing the base's
 //! +z, the defect centre at [`FIXTURE_MM`], and four fiducial spheres 50 mm from the defect centre
-//! in the plane across the outward direction. Each touch carries the error model's touch error.
+//! in the plane across the outward direction. Each fiducial is touched [`TOUCHES_EACH`] times,
+//! each touch with its own draw of the error model's touch error: repeating the touches is what
+//! shrinks the localization's share of the error budget most (`tests/benches/seed_comparison.rs`
+//! measures it against touching once and against eight fiducials).
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
@@ -14,6 +17,9 @@ use crate::plans::FIXTURE_MM;
 
 /// Fiducials' distance from the defect centre, mm.
 const FIDUCIAL_RADIUS_MM: f64 = 50.0;
+
+/// Touches of each fiducial.
+pub const TOUCHES_EACH: usize = 3;
 
 /// One fiducial: its centre in the implant frame and where the tool touched it in the base.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -48,7 +54,8 @@ pub fn across(a: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
 
 impl Fixture {
     /// The implant whose defect is centred at `defect_centre` facing `outward` (implant frame),
-    /// held on the fixture; its four fiducials touched with `errors`' touch error drawn from `rng`.
+    /// held on the fixture; each of its four fiducials touched [`TOUCHES_EACH`] times with
+    /// `errors`' touch error drawn from `rng`.
     pub fn hold(
         defect_centre: &Point3<f64>,
         outward: &Vector3<f64>,
@@ -65,6 +72,7 @@ impl Fixture {
             Translation3::from(at.coords - rotation * defect_centre.coords) * rotation;
         let (u, v) = across(&up);
         let touches = (0..4)
+            .flat_map(|k| std::iter::repeat_n(k, TOUCHES_EACH))
             .map(|k| {
                 let phi = std::f64::consts::FRAC_PI_2 * f64::from(k) + 0.4;
                 let centre = defect_centre + FIDUCIAL_RADIUS_MM * (phi.cos() * u + phi.sin() * v);
@@ -104,7 +112,7 @@ mod tests {
         let at = f.implant_to_base * centre;
         assert!((at - Point3::from(FIXTURE_MM)).norm() < 1e-9, "{at}");
         assert!((f.implant_to_base * outward - Vector3::z()).norm() < 1e-12);
-        assert_eq!(f.touches.len(), 4);
+        assert_eq!(f.touches.len(), 4 * TOUCHES_EACH);
         for t in &f.touches {
             let base = f.implant_to_base * Point3::from(t.implant);
             assert!((base - Point3::from(t.base)).norm() < 1e-9);

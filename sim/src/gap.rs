@@ -46,8 +46,8 @@ fn plane(points: &[Point3<f64>]) -> (Point3<f64>, Vector3<f64>, Vector3<f64>) {
     (centre, u, v)
 }
 
-/// Whether `p` lies inside the closed polygon `poly`, both in the plane (origin, u, v).
-fn inside(
+/// Whether `p` lies inside the closed polygon `poly`, both seen in the plane (origin, u, v).
+pub(crate) fn inside(
     p: &Point3<f64>,
     poly: &[Point3<f64>],
     origin: &Point3<f64>,

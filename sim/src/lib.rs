@@ -12,6 +12,7 @@
 //! - [`plans`]: reference toolpaths for the cell, in the base frame;
 //! - [`cut`]: what the swept cutter leaves of the implant at its top and bottom faces;
 //! - [`gap`]: the gap between the cut implant and the defect edge;
+//! - [`stray_cut`]: cutter positions that reach into the kept implant away from the planned path;
 //! - [`seat`]: the cut implant pressed into the defective skull along the insertion direction;
 //! - [`files`]: the PLY, JSON and CSV files the simulators write;
 //! - [`cart`]: the cart's I/O and spindle drive over Modbus TCP;
@@ -34,4 +35,7 @@ pub mod robot;
 pub mod scanner;
 pub mod seat;
 pub mod specimen;
+pub mod stray_cut;
+#[cfg(test)]
+mod test_shapes;
 pub mod volume;

@@ -88,6 +88,10 @@ enum Command {
         implant: PathBuf,
         #[command(flatten)]
         source: CutterSource,
+        /// The plan the trajectory followed: report every position whose cutter reaches into the
+        /// kept implant away from the planned path (cut.json's `stray`).
+        #[arg(long, requires = "trajectory")]
+        planned: Option<PathBuf>,
         /// Output directory (top_edge.csv, bottom_edge.csv, cut.json).
         #[arg(long)]
         out: PathBuf,
@@ -271,10 +275,19 @@ fn main() -> ExitCode {
         Command::Cut {
             implant,
             source,
+            planned,
             out,
         } => source
             .source()
-            .and_then(|s| cli::cut::run(&implant, &s, source.implant_pose.as_deref(), &out))
+            .and_then(|s| {
+                cli::cut::run(
+                    &implant,
+                    &s,
+                    source.implant_pose.as_deref(),
+                    planned.as_deref(),
+                    &out,
+                )
+            })
             .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
         Command::Seat {
             implant,

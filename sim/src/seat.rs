@@ -251,33 +251,11 @@ pub fn press(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_shapes::closed_box;
 
     /// A closed box `half` mm to each side in x and y, from `z0` to `z1`.
     fn slab_box(half: f64, z0: f64, z1: f64) -> (Vec<Point3<f64>>, Vec<[u32; 3]>) {
-        let v: Vec<Point3<f64>> = (0..8)
-            .map(|i| {
-                Point3::new(
-                    if i & 1 == 0 { -half } else { half },
-                    if i & 2 == 0 { -half } else { half },
-                    if i & 4 == 0 { z0 } else { z1 },
-                )
-            })
-            .collect();
-        let f = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        (v, f)
+        closed_box([-half, -half, z0], [half, half, z1])
     }
 
     /// Adds to `v`, `f` a plate from `z0` to `z1` around a square hole of half-width `hole`

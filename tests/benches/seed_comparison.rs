@@ -3,11 +3,14 @@
 //! tracking and 3-D scanning results (six specimens each).
 //!
 //! Run: `cargo bench -p kerf-tests --bench seed_comparison`. Each specimen (one of the six defect
-//! shapes) is planned by the host from a 0.05 mm-noise scan; the implant is localized from four
-//! fiducial touches with 0.1 mm touch error (`kerf_host::calibration::fiducials::localize`); the
+//! shapes) is planned by the host from a 0.05 mm-noise scan, with the clearance its error budget
+//! asks for; the implant is localized from fiducial touches with 0.1 mm touch error
+//! (`kerf_host::calibration::fiducials::localize`: four fiducials touched once, the cell's own,
+//! then each touched three times, then eight fiducials, to measure what each buys); the
 //! tool tip carries a constant 0.1 mm TCP calibration error; the robot reaches each point with
 //! ±0.1 mm repeatability (3 sigma, Gaussian); the cut simulator sweeps the cutter and the gap
-//! simulator measures the top edge against the true defect edge. The errors are
+//! simulator measures the top edge against the true defect edge; the seat simulator presses the
+//! cut implant in along the plan's insertion direction. The errors are
 //! `kerf_sim::error_model::ErrorModel`'s defaults; `KERF_ERRORS=file.json` overrides them.
 
 use kerf_host::budget::Localization;
@@ -20,6 +23,8 @@ use kerf_protocol::link::toolpath::PointFlags;
 use kerf_sim::cut::CutterPose;
 use kerf_sim::error_model::ErrorModel;
 use kerf_sim::phantom::DefectShape;
+use kerf_sim::scanner::Surface;
+use kerf_sim::seat::press;
 use kerf_sim::specimen::Specimen;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::SeedableRng;
@@ -32,6 +37,31 @@ const SEED: [[f64; 6]; 3] = [
     [0.92, 0.71, 1.40, 1.14, 0.80, 1.13],
 ];
 
+/// How the implant is localized on its fixture.
+#[derive(Debug, Clone, Copy)]
+struct Localizing {
+    /// Fiducials on the fixture, evenly around the defect 50 mm from its centre.
+    fiducials: usize,
+    /// Touches of each (each with its own touch error).
+    touches_each: usize,
+}
+
+/// The localization options measured, the cell's own first.
+const LOCALIZING: [Localizing; 3] = [
+    Localizing {
+        fiducials: 4,
+        touches_each: 1,
+    },
+    Localizing {
+        fiducials: 4,
+        touches_each: 3,
+    },
+    Localizing {
+        fiducials: 8,
+        touches_each: 1,
+    },
+];
+
 fn main() {
     let errors = match std::env::var_os("KERF_ERRORS") {
         Some(path) => {
@@ -40,19 +70,32 @@ fn main() {
         None => ErrorModel::default(),
     };
     println!("error models: {errors:?}");
+    for localizing in LOCALIZING {
+        println!(
+            "\n{} fiducials, each touched {} time(s):\n",
+            localizing.fiducials, localizing.touches_each
+        );
+        compare(&errors, localizing);
+    }
+}
+
+/// Plans, cuts, measures and seats the six specimens with the implant localized by `localizing`;
+/// prints a table.
+fn compare(errors: &ErrorModel, localizing: Localizing) {
     println!(
-        "| specimen | shape | manual | optical | seed's 3-D scan | Kerf mean | Kerf max | Kerf bottom mean | Kerf too large | deepest interference (mm) |"
+        "| specimen | shape | manual | optical | seed's 3-D scan | Kerf mean | Kerf max | Kerf bottom mean | clearance | seats | too large | deepest interference (mm) |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut kerf_means = Vec::new();
+    let mut seated = 0;
     for (k, shape) in DefectShape::ALL.iter().enumerate() {
         let seed = 11 + k as u64;
-        let case = Specimen::with_errors(seed, *shape, 1.0, 0.5, &errors);
+        let case = Specimen::with_errors(seed, *shape, 1.0, 0.5, errors);
         let ct = TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone());
         let implant = TriMesh::new(case.implant.0.clone(), case.implant.1.clone());
         let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        // The implant on its fixture in the base frame, and its localization from four touches.
+        // The implant on its fixture in the base frame, and its localization from the touches.
         let truth: Rigid<Implant, Base> = Rigid::from_parts(
             Rotation3::from_euler_angles(0.05 * k as f64, -0.1, 0.3),
             Vector3::new(550.0, 20.0 * k as f64 - 50.0, 150.0),
@@ -63,9 +106,10 @@ fn main() {
             let u = a.cross(&Vector3::z()).normalize();
             (u, a.cross(&u))
         };
-        let touches: Vec<FiducialTouch> = (0..4)
+        let touches: Vec<FiducialTouch> = (0..localizing.fiducials)
+            .flat_map(|i| (0..localizing.touches_each).map(move |_| i))
             .map(|i| {
-                let phi = std::f64::consts::FRAC_PI_2 * i as f64 + 0.4;
+                let phi = std::f64::consts::TAU * i as f64 / localizing.fiducials as f64 + 0.4;
                 let centre = c + 50.0 * (phi.cos() * u + phi.sin() * v);
                 let touched = truth.apply(&centre) + errors.touch(&mut rng);
                 FiducialTouch {
@@ -101,7 +145,7 @@ fn main() {
             Err(e) => {
                 // A refusal is the system's answer for this specimen: nothing is cut.
                 println!(
-                    "| {} | {} | {:.2} | {:.2} | {:.2} | refused: {e} | | | | |",
+                    "| {} | {} | {:.2} | {:.2} | {:.2} | refused: {e} | | | | | | |",
                     k + 1,
                     shape.name(),
                     SEED[0][k],
@@ -130,9 +174,30 @@ fn main() {
             .collect();
         let (t, b) = case.measure_cut(&poses, params.cutter_radius_mm).unwrap();
         let (t, b) = (t.expect("top"), b.expect("bottom"));
+        let (v, f) = &case.implant;
+        let implant_surface = Surface {
+            vertices: v.clone(),
+            faces: f.clone(),
+        };
+        let skull = Surface {
+            vertices: case.defective.vertices.clone(),
+            faces: case.defective.faces.clone(),
+        };
+        let top_side = case.defective.defect_centre.coords.normalize();
+        let (seat, _) = press(
+            &implant_surface,
+            &skull,
+            &poses,
+            params.cutter_radius_mm,
+            &top_side,
+            &Vector3::from(p.report.insertion.direction),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let seat = seat.result;
+        seated += usize::from(seat.seats);
         kerf_means.push(t.mean_mm);
         println!(
-            "| {} | {} | {:.2} | {:.2} | {:.2} | **{:.2}** | {:.2} | {:.2} | {:.0} % | {:.3} |",
+            "| {} | {} | {:.2} | {:.2} | {:.2} | **{:.2}** | {:.2} | {:.2} | {:.2} | {} | {:.0} % | {:.3} |",
             k + 1,
             shape.name(),
             SEED[0][k],
@@ -141,17 +206,24 @@ fn main() {
             t.mean_mm,
             t.max_mm,
             b.mean_mm,
+            p.report.budget.clearance_mm,
+            if seat.seats {
+                "seats".to_string()
+            } else {
+                format!("jams {:.2} mm up", seat.jam_height_mm)
+            },
             100.0 * t.too_large,
-            t.worst_interference_mm
+            seat.deepest_interference_mm
         );
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     println!(
-        "| all (Kerf: the {} cut) | | {:.2} | {:.2} | {:.2} | **{:.2}** | | | | |",
+        "| all (Kerf: the {} cut) | | {:.2} | {:.2} | {:.2} | **{:.2}** | | | | {seated} of {} | | |",
         kerf_means.len(),
         mean(&SEED[0]),
         mean(&SEED[1]),
         mean(&SEED[2]),
-        mean(&kerf_means)
+        mean(&kerf_means),
+        kerf_means.len()
     );
 }

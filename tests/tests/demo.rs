@@ -41,6 +41,11 @@ fn demo_over(link: &str) {
     let max = top["max_mm"].as_f64().unwrap();
     assert!(mean <= 0.3, "mean gap {mean} mm");
     assert!(max <= 0.8, "max gap {max} mm");
+    // Issue 18: no move that is not on the planned path (approach, retract) cuts into the kept
+    // implant.
+    let stray = &summary["stray_cuts"];
+    assert!(stray["checked"].as_u64().unwrap() > 1000, "{stray}");
+    assert_eq!(stray["stray"], 0, "stray cuts: {stray}");
     // Issue 18: the cut implant seats, none of its edge too large by more than 0.02 mm.
     let seat = &summary["seat"];
     assert_eq!(seat["seats"], true, "the cut implant does not seat: {seat}");

@@ -526,9 +526,15 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             .args(["--cutter-radius", "1.0"])
             .arg("--implant-pose")
             .arg(case.join("implant_pose.json"))
+            .arg("--planned")
+            .arg(&plan_dir)
             .arg("--out")
             .arg(&cut_dir),
     )?;
+    let cut_summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(cut_dir.join("cut.json")).map_err(io("cut.json"))?,
+    )
+    .map_err(|e| Failure::Input(format!("cut.json: {e}")))?;
 
     steps.next("measure the gap against the true defect edge");
     let gaps = run(
@@ -592,6 +598,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         "measured": gaps,
         "clearance_mm": report["budget"]["clearance_mm"],
         "seat": seat["seat"]["result"],
+        "stray_cuts": cut_summary["stray"],
         "folder": w.display().to_string(),
     });
     let report_path = w.join("report.html");
@@ -620,6 +627,14 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
                 100.0 * f(g, "too_large"),
                 f(&report[key], "mean_mm"),
             );
+        }
+        let stray = summary["stray_cuts"]["stray"].as_u64().unwrap_or(0);
+        if stray > 0 {
+            println!(
+                "{stray} cutter positions reached into the kept implant away from the planned path (cut/cut.json's stray)"
+            );
+        } else {
+            println!("no cutter position reached into the kept implant away from the planned path");
         }
         let s = &seat["seat"]["result"];
         if s["seats"].as_bool() == Some(true) {

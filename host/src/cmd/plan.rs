@@ -23,7 +23,7 @@ use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, PlanInputs, plan};
 use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters};
 use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
-use kerf_host::toolpath::path::{BevelRule, PathParams};
+use kerf_host::toolpath::path::{BevelRule, LimitCause, PathParams};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -442,7 +442,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     limits.sort_by(|a, b| b.turned_deg.total_cmp(&a.turned_deg));
     if !limits.is_empty() {
         println!(
-            "insertion limits the bevel on {} stretches, {:.1} mm of the outline in all (report.json's insertion.limits); the largest:",
+            "the insertion direction turned the tool axis on {} stretches, {:.1} mm of the outline in all (report.json's insertion.limits); the largest:",
             limits.len(),
             limits.iter().map(|l| l.length_mm).sum::<f64>()
         );
@@ -450,8 +450,17 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     for limit in limits.iter().take(SHOWN) {
         let [x, y, z] = limit.point;
         println!(
-            "  stations {}-{} ({:.1} mm, most at ({x:.2}, {y:.2}, {z:.2}) mm, turned {:.1} degrees): the wall is undercut there; the implant leaves a gap below its top",
-            limit.first, limit.last, limit.length_mm, limit.turned_deg
+            "  stations {}-{} ({:.1} mm, most at ({x:.2}, {y:.2}, {z:.2}) mm, turned {:.1} degrees): {}",
+            limit.first,
+            limit.last,
+            limit.length_mm,
+            limit.turned_deg,
+            match limit.cause {
+                LimitCause::Undercut =>
+                    "the wall is undercut; the implant leaves a gap below its top",
+                LimitCause::WallBelow =>
+                    "the wall below narrows the hole; the flank leans out to clear it",
+            }
         );
     }
     let mut reliefs: Vec<_> = r.reliefs.iter().collect();

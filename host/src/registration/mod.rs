@@ -206,7 +206,7 @@ const CORRELATION_STRIDE: usize = 4;
 
 /// How many of the scan's points move together in their residuals to the `target`: the
 /// residuals `r` of `points` (registered, every `stride`-th scan point, those within `gate_mm`)
-/// summed per cube of [`CORRELATION_CELL_MM`], `m = sum_c (sum r)^2 / sum r^2`, which is 1 for
+/// summed per cube of `CORRELATION_CELL_MM` (5 mm), `m = sum_c (sum r)^2 / sum r^2`, which is 1 for
 /// independent residuals and the points per cube when a cube's residuals are all alike; scaled
 /// from the subsample to every point as `1 + stride (m - 1)`. At least 1.
 pub fn residual_correlation(

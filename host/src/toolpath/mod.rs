@@ -2,7 +2,9 @@
 //!
 //! - [`projection`]: closest points on the implant's top surface (exact, on the triangles);
 //! - [`path`]: bevelled, cutter-compensated passes with lead-in and lead-out, checked for
-//!   self-intersection.
+//!   self-intersection;
+//! - [`wall_clearance`]: how far each flank must lean out to clear the scanned wall below it.
 
 pub mod path;
 pub mod projection;
+pub mod wall_clearance;

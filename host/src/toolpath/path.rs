@@ -159,11 +159,25 @@ pub struct ContourFrame {
     pub insertion: Vector3<f64>,
 }
 
-/// A stretch of the outline where the bevel was made steeper than the rule asked so that the
-/// implant goes in along the insertion direction (the wall is undercut relative to it): the
-/// implant leaves a gap below the top there rather than jamming.
+/// Why a station's tool axis was turned from what its bevel rule asked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum LimitCause {
+    /// The axis leaned into the part relative to the insertion direction (an undercut wall): the
+    /// implant could not pass; it now stands along the insertion direction and leaves a gap below
+    /// its top.
+    Undercut,
+    /// The flank, a straight line down from the top edge, would have run into the scanned wall
+    /// below (a wall that narrows the hole toward the dura): the axis leans out until the flank
+    /// clears it down to the implant's bottom.
+    WallBelow,
+}
+
+/// A stretch of the outline where the tool axis was turned from its bevel rule so that the
+/// implant goes in along the insertion direction.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct InsertionLimit {
+    /// Why.
+    pub cause: LimitCause,
     /// First station of the stretch (path order).
     pub first: usize,
     /// Last station of the stretch.
@@ -183,6 +197,20 @@ pub struct ToolAxes {
     pub axes: Vec<Vector3<f64>>,
     /// How far the insertion limit turned each station's axis, degrees (0 where it did not).
     pub turned_deg: Vec<f64>,
+    /// Why, where it did.
+    pub causes: Vec<Option<LimitCause>>,
+}
+
+/// What the scan showed of the defect's wall at each station.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Walls<'a> {
+    /// The wall's direction up across the edge where it was fitted (used by
+    /// [`BevelRule::FollowWall`]; may be empty).
+    pub axes: &'a [Option<Vector3<f64>>],
+    /// The least outward lean of the flank (the tangent of its angle from the insertion
+    /// direction, toward the waste) that keeps it clear of the scanned wall down to the
+    /// implant's bottom (may be empty: none).
+    pub least_lean: &'a [f64],
 }
 
 /// Smallest turn reported as an insertion limit, degrees.
@@ -268,7 +296,7 @@ pub fn tool_axes(
     contour: &[SurfacePoint],
     frame: &ContourFrame,
     params: &PathParams,
-    wall_axes: &[Option<Vector3<f64>>],
+    walls: &Walls<'_>,
 ) -> Result<ToolAxes, PathError> {
     let n = contour.len();
     if n < 3 {
@@ -290,7 +318,7 @@ pub fn tool_axes(
         BevelRule::FollowWall => {
             let steep = MAX_BEVEL_DEG.to_radians().cos();
             let raw: Vec<Vector3<f64>> = (0..n)
-                .map(|i| match wall_axes.get(i).copied().flatten() {
+                .map(|i| match walls.axes.get(i).copied().flatten() {
                     Some(a) if a.normalize().dot(&n_o) >= steep => a.normalize(),
                     _ => fixed[i],
                 })
@@ -309,32 +337,47 @@ pub fn tool_axes(
     let d = frame.insertion.normalize();
     let points: Vec<Point3<f64>> = contour.iter().map(|s| s.point).collect();
     let out_of_loop = outward_normals(&points, &frame.centre, &d);
+    let mut causes = Vec::with_capacity(n);
     let (axes, turned_deg) = ruled
         .iter()
         .zip(&out_of_loop)
-        .map(|(a, w)| {
-            let lean = a.dot(w);
-            if lean >= 0.0 {
+        .enumerate()
+        .map(|(i, (a, w))| {
+            let least = walls.least_lean.get(i).copied().unwrap_or(0.0).max(0.0);
+            let up = a.dot(&d).max(1e-6);
+            let lean = a.dot(w) / up;
+            if lean >= least {
+                causes.push(None);
                 return (*a, 0.0);
             }
-            let upright = (a - lean * w).try_normalize(1e-9).unwrap_or(d);
-            (upright, a.angle(&upright).to_degrees())
+            causes.push(Some(if least > 0.0 && a.dot(w) >= 0.0 {
+                LimitCause::WallBelow
+            } else {
+                LimitCause::Undercut
+            }));
+            let turned = (a + (least - lean) * up * w)
+                .try_normalize(1e-9)
+                .unwrap_or(d);
+            (turned, a.angle(&turned).to_degrees())
         })
         .unzip();
-    Ok(ToolAxes { axes, turned_deg })
+    Ok(ToolAxes {
+        axes,
+        turned_deg,
+        causes,
+    })
 }
 
 /// Generates the path for a closed contour given as points on the top surface, in order, spaced
-/// roughly `params.spacing_mm` apart. `wall_axes` gives, per contour point, the scanned wall's
-/// direction up across the edge where it is known (used by [`BevelRule::FollowWall`]; may be
-/// empty otherwise).
+/// roughly `params.spacing_mm` apart, with what the scan showed of the wall at each (see
+/// [`Walls`]).
 pub fn generate(
     contour: &[SurfacePoint],
     frame: &ContourFrame,
     params: &PathParams,
-    wall_axes: &[Option<Vector3<f64>>],
+    walls: &Walls<'_>,
 ) -> Result<CutPath, PathError> {
-    let tool = tool_axes(contour, frame, params, wall_axes)?;
+    let tool = tool_axes(contour, frame, params, walls)?;
     let n = contour.len();
     let r = params.cutter_radius_mm;
     let n_o = frame.normal.normalize();
@@ -433,15 +476,24 @@ pub fn generate(
             ));
         }
     }
-    let insertion_limits = runs(n, |i| tool.turned_deg[i] > INSERTION_TURN_MIN_DEG)
+    let (turned, causes) = (&tool.turned_deg, &tool.causes);
+    let limited = |cause: LimitCause| {
+        runs(n, move |i| {
+            turned[i] > INSERTION_TURN_MIN_DEG && causes[i] == Some(cause)
+        })
         .into_iter()
-        .map(|run| {
+        .map(move |run| (cause, run))
+    };
+    let mut insertion_limits: Vec<InsertionLimit> = limited(LimitCause::Undercut)
+        .chain(limited(LimitCause::WallBelow))
+        .map(|(cause, run)| {
             let most = run
                 .iter()
                 .copied()
                 .max_by(|a, b| tool.turned_deg[*a].total_cmp(&tool.turned_deg[*b]))
                 .unwrap_or(run[0]);
             InsertionLimit {
+                cause,
                 first: run[0],
                 last: run[run.len() - 1],
                 point: stations[most].point.coords.into(),
@@ -450,6 +502,7 @@ pub fn generate(
             }
         })
         .collect();
+    insertion_limits.sort_by_key(|l| l.first);
     Ok(CutPath {
         points,
         stations: n,
@@ -697,7 +750,7 @@ mod tests {
             bevel_deg: 0.0,
             ..Default::default()
         };
-        let path = generate(&outline, &c_frame, &params, &[]).expect("a valid path");
+        let path = generate(&outline, &c_frame, &params, &Walls::default()).expect("a valid path");
         let polygon: Vec<Point3<f64>> = outline.iter().map(|s| s.point).collect();
         let cutting: Vec<&ToolpathPoint> = path
             .points
@@ -718,7 +771,7 @@ mod tests {
     fn every_cutting_point_has_the_bevel_and_the_cutter_flank_on_the_contour() {
         let contour = circle(30.0, 942); // 0.2 mm spacing
         let params = PathParams::default();
-        let path = generate(&contour, &frame(), &params, &[]).unwrap();
+        let path = generate(&contour, &frame(), &params, &Walls::default()).unwrap();
         let cutting: Vec<&ToolpathPoint> = path
             .points
             .iter()
@@ -750,7 +803,7 @@ mod tests {
             passes: 3,
             ..Default::default()
         };
-        let path = generate(&circle(25.0, 785), &frame(), &params, &[]).unwrap();
+        let path = generate(&circle(25.0, 785), &frame(), &params, &Walls::default()).unwrap();
         let starts: Vec<&ToolpathPoint> = path
             .points
             .iter()
@@ -786,7 +839,7 @@ mod tests {
             passes: 3,
             ..PathParams::default()
         };
-        let path = generate(&circle(15.0, 300), &frame(), &params, &[]).unwrap();
+        let path = generate(&circle(15.0, 300), &frame(), &params, &Walls::default()).unwrap();
         for (i, w) in path.points.windows(2).enumerate() {
             let d = (Point3::from(w[1].position_mm) - Point3::from(w[0].position_mm)).norm();
             assert!(d > 1e-3, "points {i} and {} are {d} mm apart", i + 1);
@@ -795,7 +848,13 @@ mod tests {
 
     #[test]
     fn leads_start_and_end_in_the_waste() {
-        let path = generate(&circle(30.0, 942), &frame(), &PathParams::default(), &[]).unwrap();
+        let path = generate(
+            &circle(30.0, 942),
+            &frame(),
+            &PathParams::default(),
+            &Walls::default(),
+        )
+        .unwrap();
         let radius =
             |p: &ToolpathPoint| (p.position_mm[0].powi(2) + p.position_mm[1].powi(2)).sqrt();
         // Each lead point lies outward of the loop's first cutting point at the same depth.
@@ -870,7 +929,8 @@ mod tests {
             ..Default::default()
         };
         let contour = notched(1.0);
-        let path = generate(&contour, &frame(), &params, &[]).expect("relieved, not refused");
+        let path = generate(&contour, &frame(), &params, &Walls::default())
+            .expect("relieved, not refused");
         assert_eq!(path.reliefs.len(), 1, "{:?}", path.reliefs);
         let relief = &path.reliefs[0];
         let bottom = Point3::new(27.0 * 1f64.cos(), 27.0 * 1f64.sin(), 0.0);
@@ -917,7 +977,7 @@ mod tests {
                 "a step of {d} mm"
             );
         }
-        let again = generate(&contour, &frame(), &params, &[]).expect("relieved");
+        let again = generate(&contour, &frame(), &params, &Walls::default()).expect("relieved");
         assert_eq!(again.reliefs, path.reliefs);
     }
 
@@ -939,6 +999,10 @@ mod tests {
         let params = PathParams {
             bevel: BevelRule::FollowWall,
             ..Default::default()
+        };
+        let walls = Walls {
+            axes: &walls,
+            least_lean: &[],
         };
         let tool = tool_axes(&contour, &frame(), &params, &walls).unwrap();
         for (s, (a, turned)) in contour.iter().zip(tool.axes.iter().zip(&tool.turned_deg)) {
@@ -970,6 +1034,42 @@ mod tests {
         );
     }
 
+    /// Where the wall below asks the flank to lean out (here by 0.2 on the half y > 0 of a
+    /// circle cut upright), the axis leans out by exactly that, the stretch is reported as the
+    /// wall's, and the other half keeps its axis.
+    #[test]
+    fn a_flank_leans_out_as_far_as_the_wall_below_asks_and_is_reported() {
+        let contour = circle(25.0, 785);
+        let lean: Vec<f64> = contour
+            .iter()
+            .map(|s| if s.point.y > 0.0 { 0.2 } else { 0.0 })
+            .collect();
+        let params = PathParams {
+            bevel_deg: 0.0,
+            ..Default::default()
+        };
+        let walls = Walls {
+            axes: &[],
+            least_lean: &lean,
+        };
+        let tool = tool_axes(&contour, &frame(), &params, &walls).unwrap();
+        for (s, a) in contour.iter().zip(&tool.axes) {
+            let out = a.dot(&s.point.coords.normalize()) / a.z;
+            let expected = if s.point.y > 0.0 { 0.2 } else { 0.0 };
+            assert!((out - expected).abs() < 1e-9, "lean {out} at {:?}", s.point);
+        }
+        let path = generate(&contour, &frame(), &params, &walls).unwrap();
+        assert_eq!(
+            path.insertion_limits.len(),
+            1,
+            "{:?}",
+            path.insertion_limits
+        );
+        let limit = &path.insertion_limits[0];
+        assert_eq!(limit.cause, LimitCause::WallBelow);
+        assert!((limit.turned_deg - 0.2f64.atan().to_degrees()).abs() < 1e-6);
+    }
+
     #[test]
     fn an_outline_that_crosses_itself_is_refused_and_names_its_lowest_crossing() {
         // A figure eight: no inside to keep.
@@ -982,7 +1082,7 @@ mod tests {
                 }
             })
             .collect();
-        let refused = generate(&eight, &frame(), &PathParams::default(), &[]);
+        let refused = generate(&eight, &frame(), &PathParams::default(), &Walls::default());
         assert_eq!(
             refused.unwrap_err(),
             PathError::OutlineCrossesItself { point: 299 },
@@ -1016,14 +1116,14 @@ mod tests {
         ] {
             assert!(
                 matches!(
-                    generate(&c, &frame(), &p, &[]),
+                    generate(&c, &frame(), &p, &Walls::default()),
                     Err(PathError::BadParameter(_))
                 ),
                 "{p:?}"
             );
         }
         assert_eq!(
-            generate(&c[..2], &frame(), &PathParams::default(), &[]).unwrap_err(),
+            generate(&c[..2], &frame(), &PathParams::default(), &Walls::default()).unwrap_err(),
             PathError::TooFewPoints
         );
     }

@@ -12,6 +12,8 @@ use kerf_sim::files::{
     PlanFrame, read_plan, read_ply, read_trajectory, write_json, write_points_csv,
 };
 use kerf_sim::scanner::Surface;
+use kerf_sim::stray_cut::{StrayCuts, stray_cuts};
+use parry3d_f64::shape::TriMesh as ParryMesh;
 
 /// One face of the cut.
 #[derive(Serialize)]
@@ -34,6 +36,9 @@ struct CutSummary {
     top_side: [f64; 3],
     top: FaceCut,
     bottom: FaceCut,
+    /// Positions that reach into the kept implant away from the planned path (with a plan to
+    /// compare with).
+    stray: Option<StrayCuts>,
 }
 
 /// The rigid transform in a JSON file's `implant_to_base` (row-major 4x4).
@@ -156,12 +161,19 @@ pub fn sweep(implant: &Surface, poses: &[CutterPose], radius_mm: f64) -> Result<
     Ok((top, bottom, top_side))
 }
 
+/// How far a robot's tip may be from the planned path and still be on it, mm: the TCP
+/// calibration and the robot's repeatability (0.1 mm each at three sigma) with room to spare.
+const ON_PATH_MM: f64 = 0.5;
+
 /// Sweeps the cutter along `source`'s positions through `implant` (posed in the base by the file
-/// `pose`, identity if none); writes the edges and `cut.json` into `out`.
+/// `pose`, identity if none); with `planned` (the plan the trajectory followed), also finds the
+/// positions that reach into the kept implant away from the planned path; writes the edges and
+/// `cut.json` into `out`.
 pub fn run(
     implant: &Path,
     source: &Source<'_>,
     pose: Option<&Path>,
+    planned: Option<&Path>,
     out: &Path,
 ) -> Result<Vec<PathBuf>, String> {
     let Positions {
@@ -172,6 +184,31 @@ pub fn run(
         return Err(format!("{}: the implant has no faces", implant.display()));
     }
     let (top, bottom, top_side) = sweep(&mesh, &poses, radius_mm)?;
+    let stray = match planned {
+        Some(plan) => {
+            let plan = positions(&Source::Plan(plan), pose)?;
+            let solid = ParryMesh::new(mesh.vertices.clone(), mesh.faces.clone())
+                .map_err(|e| format!("{}: {e}", implant.display()))?;
+            let found = stray_cuts(
+                &solid,
+                &top,
+                &top_side,
+                &poses,
+                &plan.poses,
+                radius_mm,
+                ON_PATH_MM,
+            );
+            if let Some(first) = found.first {
+                let [x, y, z] = first.point;
+                eprintln!(
+                    "warning: {} cutter positions reach into the kept implant away from the planned path; the first, position {}, at ({x:.2}, {y:.2}, {z:.2}) mm in the implant frame, {:.2} mm off the path",
+                    found.stray, first.index, first.from_path_mm
+                );
+            }
+            Some(found)
+        }
+        None => None,
+    };
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut written = Vec::new();
     for (name, points) in [("top_edge.csv", &top), ("bottom_edge.csv", &bottom)] {
@@ -193,6 +230,7 @@ pub fn run(
             closed: !bottom.is_empty(),
             points: bottom.len(),
         },
+        stray,
     };
     let path = out.join("cut.json");
     write_json(&path, &summary).map_err(|e| format!("{}: {e}", path.display()))?;
