@@ -14,7 +14,8 @@
 //!
 //! They are independent, so they add in quadrature. The clearance at a station is three of its
 //! sigmas; `auto` takes the clearance that 99 % of the stations need, for the whole outline, so
-//! that the gap is even; a budget that needs more than the largest clearance allowed is refused.
+//! that the gap is even, and refuses a budget that needs more than the largest clearance allowed;
+//! a given clearance is taken as it is, with the stations it leaves uncovered counted.
 
 use nalgebra::Point3;
 use serde::Serialize;
@@ -136,8 +137,8 @@ impl std::fmt::Display for BudgetTooLarge {
         write!(
             f,
             "the error budget needs a clearance of {:.2} mm, more than the {:.2} mm allowed: the \
-             implant would sit loose. Its largest term is the {} (sigma {:.3} mm at the median \
-             station): {}",
+             implant would sit loose. Its largest term is the {} (sigma {:.3} mm, its median over \
+             the stations): {}",
             self.needed_mm,
             self.limit_mm,
             self.largest.name,

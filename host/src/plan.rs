@@ -271,8 +271,11 @@ pub struct InsertionReport {
     pub rule: InsertionRule,
     /// Its angle from the contour plane's normal, degrees.
     pub tilt_deg: f64,
-    /// Stretches where the bevel was made steeper so that the implant goes in.
+    /// Stretches where the tool axis was turned so that the implant goes in.
     pub limits: Vec<InsertionLimit>,
+    /// Stations whose flank the scanned wall below the wall fit asked to lean out (where the
+    /// scan saw no wall below, nothing was asked).
+    pub stations_leaning_for_wall: usize,
 }
 
 /// Largest angle between the walls' mean direction and the contour's normal taken as the
@@ -451,11 +454,17 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         inputs.max_clearance_mm,
     )
     .map_err(|e| refused(PlanError::Budget(e)))?;
-    // The planned outline: the contour moved inward by the clearance, back onto the top.
+    // The planned outline: the contour moved inward by the clearance along the top (the budget's
+    // errors are across the edge in the surface), back onto it.
     let stations: Vec<SurfacePoint> = path::outward_normals(&contour_points, &centre, &up)
         .iter()
-        .zip(&contour_points)
-        .map(|(w, p)| top.project(&(p - budget.clearance_mm * w)))
+        .zip(&on_contour)
+        .map(|(w, s)| {
+            let along_top = (w - w.dot(&s.normal) * s.normal)
+                .try_normalize(1e-9)
+                .unwrap_or(*w);
+            top.project(&(s.point - budget.clearance_mm * along_top))
+        })
         .collect();
     times.projection_s = t.elapsed().as_secs_f64();
 
@@ -490,12 +499,14 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     let first_axes = path::tool_axes(&stations, &frame, &params, &ruled)
         .map_err(|e| refused(PlanError::Path(e)))?
         .axes;
-    // Each flank leans out as far as the scanned wall below it asks, down to the implant's
-    // bottom (measured along the rule's axes).
+    // Each flank leans out as far as the scanned wall below it asks, down to where the rule's
+    // flank leaves the implant's bottom, measured along the insertion direction (the depth the
+    // wall's bands are measured in).
     let reach: Vec<Option<f64>> =
         bottom_edge(&implant_mesh, &stations, &first_axes, THICKNESS_REACH_MM)
             .iter()
-            .map(|b| b.map(|(_, depth)| depth))
+            .zip(&station_points)
+            .map(|(b, p)| b.map(|(bottom, _)| (p - bottom).dot(&insertion)))
             .collect();
     let deep: Vec<Point3<f64>> = contour.deep.iter().map(|(p, _)| *p).collect();
     let least_lean = match PointIndex::new(&deep) {
@@ -510,6 +521,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         ),
         Err(_) => Vec::new(),
     };
+    let leaning = least_lean.iter().filter(|l| **l > 0.0).count();
     let walls = Walls {
         axes: &wall_axes,
         least_lean: &least_lean,
@@ -602,6 +614,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
             rule: insertion_rule,
             tilt_deg: insertion.angle(&up).to_degrees(),
             limits: cut.insertion_limits.clone(),
+            stations_leaning_for_wall: leaning,
         },
         times,
     };

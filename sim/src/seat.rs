@@ -82,6 +82,11 @@ pub fn cut_side(
     d: &Vector3<f64>,
     layer_mm: f64,
 ) -> Result<(Vec<Point3<f64>>, usize), SeatError> {
+    if !(layer_mm.is_finite() && layer_mm > 0.0 && d.iter().all(|c| c.is_finite())) {
+        return Err(SeatError(
+            "the layer spacing must be a positive length and the direction finite".into(),
+        ));
+    }
     let face = |v: &[Point3<f64>], side: Vector3<f64>| {
         Face::of(v, faces, &side).map_err(|e| SeatError(e.to_string()))
     };
@@ -131,6 +136,26 @@ pub fn cut_side(
     Ok((side, layers))
 }
 
+/// Where the ray from `p` along the unit `dir` crosses `mesh`'s surface, up to `reach_mm`, in
+/// order (an odd count from a closed mesh, followed out, means `p` is inside it).
+pub(crate) fn crossings(
+    mesh: &ParryMesh,
+    p: &Point3<f64>,
+    dir: &Vector3<f64>,
+    reach_mm: f64,
+) -> Vec<f64> {
+    /// Step past a crossing before looking for the next, mm.
+    const PAST_MM: f64 = 1e-6;
+    let mut hits = Vec::new();
+    let mut from = 0.0;
+    while let Some(t) = mesh.cast_local_ray(&Ray::new(p + from * dir, *dir), reach_mm - from, false)
+    {
+        hits.push(from + t);
+        from += t + PAST_MM;
+    }
+    hits
+}
+
 /// Lowers the implant's `side` points along `-d` into `skull` (the defective skull, closed,
 /// implant frame) from `params.reach_mm` above the seat; also returns how deep each side point
 /// lies in bone at the seat, mm (0 outside).
@@ -148,21 +173,20 @@ pub fn lower(
     let (mut deepest, mut interfering) = (0.0f64, 0usize);
     let mut depths = Vec::with_capacity(side.len());
     for p in side {
-        // Every crossing of the skull's surface on the way up from the seat.
-        let mut hits = Vec::new();
-        let mut from = 0.0;
-        while let Some(t) =
-            skull.cast_local_ray(&Ray::new(p + from * d, *d), params.reach_mm - from, false)
-        {
-            hits.push(from + t);
-            from += t + 1e-6;
-        }
-        let starts_inside = hits.len() % 2 == 1;
-        let mut bounds = Vec::with_capacity(hits.len() + 1);
+        // Every crossing of the skull's surface on the way up from the seat; whether the seat
+        // is in bone, from the crossings all the way out.
+        let all = crossings(skull, p, d, f64::INFINITY);
+        let starts_inside = all.len() % 2 == 1;
+        let hits = all.into_iter().filter(|t| *t <= params.reach_mm);
+        let mut bounds = Vec::with_capacity(3);
         if starts_inside {
             bounds.push(0.0);
         }
         bounds.extend(hits);
+        if bounds.len() % 2 == 1 {
+            // Still in bone where the path stops being followed.
+            bounds.push(params.reach_mm);
+        }
         let at_seat = if starts_inside {
             depth_in_bone(p).norm()
         } else {
@@ -224,6 +248,7 @@ pub fn press(
 ) -> Result<SeatWithSide, SeatError> {
     let d = direction
         .try_normalize(1e-9)
+        .filter(|d| d.iter().all(|c| c.is_finite()))
         .ok_or_else(|| SeatError("the insertion direction is not a direction".into()))?;
     let params = SeatParams::default();
     let (side, layers) = cut_side(

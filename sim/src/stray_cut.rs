@@ -13,12 +13,13 @@
 use std::collections::HashMap;
 
 use nalgebra::{Point3, Vector3};
-use parry3d_f64::query::{Ray, RayCast};
 use parry3d_f64::shape::TriMesh as ParryMesh;
 use serde::Serialize;
 
 use crate::cut::CutterPose;
+use crate::fixture::across;
 use crate::gap::{distance_to_segment, inside as inside_polygon};
+use crate::seat::crossings;
 
 /// Length of the cutter above its tip that is checked, mm.
 const CUTTER_LENGTH_MM: f64 = 10.0;
@@ -56,13 +57,8 @@ pub struct StrayCuts {
 
 /// Whether `p` lies inside the closed `mesh` (crossings of a ray, counted).
 fn inside(mesh: &ParryMesh, p: &Point3<f64>) -> bool {
-    let dir = Vector3::new(0.267, 0.534, 0.802);
-    let (mut from, mut crossings) = (0.0, 0usize);
-    while let Some(t) = mesh.cast_local_ray(&Ray::new(p + from * dir, dir), 1e4, false) {
-        crossings += 1;
-        from += t + 1e-7;
-    }
-    crossings % 2 == 1
+    let dir = Vector3::new(0.267, 0.534, 0.802).normalize();
+    crossings(mesh, p, &dir, f64::INFINITY).len() % 2 == 1
 }
 
 /// The trajectory's stray cuts: `implant` is the implant's closed mesh, `outline` the cut's top
@@ -95,14 +91,7 @@ pub fn stray_cuts(
         }
         best
     };
-    let side = side.normalize();
-    let helper = if side.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let u = side.cross(&helper).normalize();
-    let v = side.cross(&u);
+    let (u, v) = across(&side.normalize());
     let origin = Point3::origin();
     let within_outline = |q: &Point3<f64>| inside_polygon(q, outline, &origin, &u, &v);
     let mut found = StrayCuts {
@@ -116,15 +105,7 @@ pub fn stray_cuts(
             continue;
         }
         let a = pose.axis.normalize();
-        let helper = if a.x.abs() < 0.9 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        };
-        let (e1, e2) = {
-            let e1 = a.cross(&helper).normalize();
-            (e1, a.cross(&e1))
-        };
+        let (e1, e2) = across(&a);
         let steps = (CUTTER_LENGTH_MM / ALONG_MM) as usize;
         let reaching = (0..=steps).find_map(|s| {
             let centre = pose.tip + a * (s as f64 * ALONG_MM);

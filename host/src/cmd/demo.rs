@@ -628,7 +628,9 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
                 f(&report[key], "mean_mm"),
             );
         }
-        let stray = summary["stray_cuts"]["stray"].as_u64().unwrap_or(0);
+        let stray = summary["stray_cuts"]["stray"].as_u64().ok_or_else(|| {
+            Failure::Input("cut/cut.json has no stray-cut count: the cut simulator did not check the trajectory against the plan".into())
+        })?;
         if stray > 0 {
             println!(
                 "{stray} cutter positions reached into the kept implant away from the planned path (cut/cut.json's stray)"

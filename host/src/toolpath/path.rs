@@ -167,8 +167,9 @@ pub enum LimitCause {
     /// its top.
     Undercut,
     /// The flank, a straight line down from the top edge, would have run into the scanned wall
-    /// below (a wall that narrows the hole toward the dura): the axis leans out until the flank
-    /// clears it down to the implant's bottom.
+    /// below (a wall that narrows the hole toward the dura), or leaned into the part where the
+    /// wall below asks for a lean: the axis leans out until the flank clears the wall down to the
+    /// implant's bottom.
     WallBelow,
 }
 
@@ -344,18 +345,19 @@ pub fn tool_axes(
         .enumerate()
         .map(|(i, (a, w))| {
             let least = walls.least_lean.get(i).copied().unwrap_or(0.0).max(0.0);
-            let up = a.dot(&d).max(1e-6);
-            let lean = a.dot(w) / up;
-            if lean >= least {
+            let (up, out) = (a.dot(&d), a.dot(w));
+            if up > 1e-6 && out >= least * up {
                 causes.push(None);
                 return (*a, 0.0);
             }
-            causes.push(Some(if least > 0.0 && a.dot(w) >= 0.0 {
+            causes.push(Some(if least > 0.0 {
                 LimitCause::WallBelow
             } else {
                 LimitCause::Undercut
             }));
-            let turned = (a + (least - lean) * up * w)
+            // The part along the outline kept; up the insertion direction, and out by `least`.
+            let along = a - up * d - out * w;
+            let turned = (along + up.max(1e-3) * (d + least * w))
                 .try_normalize(1e-9)
                 .unwrap_or(d);
             (turned, a.angle(&turned).to_degrees())

@@ -7,8 +7,8 @@
 //! waste) lies `h lean` inward of `P` at a depth `h` below it. A scanned wall point `q` at depth
 //! `h = (P - q) . d` and outward offset `o = (q - P) . w` is cleared by the plan's clearance `c`
 //! when `o + h lean >= c`, that is `lean >= (c - o) / h` (the top point is already `c` inside
-//! the contour, so a flank along a straight wall needs only the wall's own lean). A wall fitted near the top tells the bevel there; on thick bone the wall
-//! below can narrow the hole (a wall that curves in toward the dura), and a flank along the
+//! the contour, so a flank along a straight wall needs only the wall's own lean). A wall fitted
+//! near the top tells the bevel there; on thick bone the wall below can narrow the hole (a wall that curves in toward the dura), and a flank along the
 //! top's fit then runs into it: the implant, wider there than the hole, jams.
 //!
 //! Beside the station the outline itself curves away from its tangent; wall points there are
@@ -16,8 +16,9 @@
 //! under a curved outline asks for nothing. The scan is noisy, so the wall's offset is the
 //! median of its points in each 0.5 mm band of depth (three points at least), and the lean a
 //! station needs is the largest over its bands from 1 mm down (the lip above is rounded); the
-//! result is the largest over a window of a millimetre each way along the path, then ramped (at most `RAMP_PER_MM` per millimetre along
-//! the path) so that the axis turns smoothly.
+//! result is the largest over five stations each way (a millimetre at the default 0.2 mm
+//! spacing), then ramped (at most `RAMP_PER_MM` per millimetre along the path) so that the axis
+//! turns smoothly.
 
 use nalgebra::{Point3, Vector3};
 

@@ -323,19 +323,18 @@ fn run_one(
         )?;
         let (top, bottom, top_side) = sweep(&case.implant, &poses, radius_mm)?;
         let direction = insertion.unwrap_or(case.outward.into_inner());
-        run.seat = Some(
-            press(
-                &case.implant,
-                &case.defective,
-                &poses,
-                radius_mm,
-                &top_side,
-                &direction,
-            )
-            .map_err(|e| e.to_string())?
-            .0
-            .result,
-        );
+        // A seat that cannot be simulated is this run's finding, not the study's end.
+        match press(
+            &case.implant,
+            &case.defective,
+            &poses,
+            radius_mm,
+            &top_side,
+            &direction,
+        ) {
+            Ok((seated, _)) => run.seat = Some(seated.result),
+            Err(e) => run.reason = Some(e.to_string()),
+        }
         let inner_points: Vec<Point3<f64>> = case.inner_edge.iter().map(|[a, _]| *a).collect();
         let gaps = signed_gaps(&rim_points, &top);
         run.top = summarize(&gaps);
