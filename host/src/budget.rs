@@ -222,22 +222,22 @@ pub fn error_budget(
     let at = ((COVERED_SHARE * n as f64).ceil() as usize).clamp(1, n.max(1)) - 1;
     let needed_mm = 3.0 * sorted.get(at).copied().unwrap_or(0.0);
     let terms: Vec<BudgetTerm> = columns.iter().map(|(k, v)| summary(k, v)).collect();
-    let clearance_mm = match rule {
-        ClearanceRule::Auto if needed_mm > max_clearance_mm => {
-            let largest = terms
-                .iter()
-                .copied()
-                .max_by(|a, b| a.median_mm.total_cmp(&b.median_mm))
-                .unwrap_or_else(|| summary("contour", &[]));
-            return Err(BudgetTooLarge {
-                needed_mm,
-                limit_mm: max_clearance_mm,
-                largest,
-            });
-        }
-        ClearanceRule::Auto => needed_mm,
-        ClearanceRule::Given(mm) => mm,
-    };
+    let clearance_mm =
+        match rule {
+            ClearanceRule::Auto if needed_mm > max_clearance_mm => {
+                // Five terms: there is always a largest.
+                let largest = terms.iter().copied().fold(terms[0], |m, t| {
+                    if t.median_mm > m.median_mm { t } else { m }
+                });
+                return Err(BudgetTooLarge {
+                    needed_mm,
+                    limit_mm: max_clearance_mm,
+                    largest,
+                });
+            }
+            ClearanceRule::Auto => needed_mm,
+            ClearanceRule::Given(mm) => mm,
+        };
     Ok(ErrorBudget {
         total: summary("total", &station_sigma_mm),
         stations_over: station_sigma_mm

@@ -75,8 +75,8 @@ fn the_simulated_cut_of_a_planned_phantom_fits_its_defect() {
     assert!(top.mean_mm < 0.1 && top.max_mm < 0.5, "{top:?}");
     assert!(top_w.mean_mm < 0.1 && top_w.max_mm < 0.5, "{top_w:?}");
     // The flank leans out where a band of the scanned wall below asks (measured 0.35 mm mean,
-    // 0.79 mm max; without it 0.08 / 0.25 mm, but real walls that curve in below jam): on this
-    // straight wall the contour's own error, over the shallowest band's depth, reads as a lean.
+    // 0.79 mm max): on this straight wall the contour's own error, over the shallowest band's
+    // depth, reads as a lean.
     assert!(
         bottom_w.mean_mm < 0.4 && bottom_w.max_mm < 0.9,
         "{bottom_w:?}"

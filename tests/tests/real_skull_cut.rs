@@ -90,8 +90,8 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
     // to clear the wall below); too large along 35 % of the edge (no clearance), worst at the
     // two burr-hole necks, where the bone's cusp is sharper than the 1 mm cutter can follow.
     // Bottom: 1.8 mm mean with the fixed 20 degrees (the walls lean up to 55 degrees), 0.97 mm
-    // with the wall bevel; too large along 13 to 14 % (34 % before the flank leaned out where
-    // the scanned wall below asks; undercut walls are cut upright along the insertion direction).
+    // with the wall bevel; too large along 13 to 14 %, where the wall below was not scanned
+    // (undercut walls are cut upright along the insertion direction).
     // The planner predicts the bottom from the scanned wall's profile followed down to where each
     // flank leaves the implant: 1.54 mm and 0.79 mm. The bounds below hold what is measured.
     for s in [top, top_w] {

@@ -171,8 +171,6 @@ mod tests {
                 })
             })
             .collect();
-        let at: Vec<Point3<f64>> = wall.iter().map(|(p, _)| *p).collect();
-        let index = PointIndex::new(&at).unwrap();
         let count = 628;
         let points: Vec<Point3<f64>> = (0..count)
             .map(|i| {
@@ -181,32 +179,33 @@ mod tests {
             })
             .collect();
         let outward: Vec<Vector3<f64>> = points.iter().map(|p| p.coords.normalize()).collect();
-        let lean = least_lean(
-            &points,
-            &outward,
-            &Vector3::z(),
-            &vec![Some(6.0); count],
-            &wall,
-            &index,
-            0.0,
-        );
-        for l in &lean {
+        // The lean at `stations` over `wall`, down to `bottom`, keeping `clearance`.
+        let lean = |stations: &[Point3<f64>],
+                    wall: &[(Point3<f64>, Vector3<f64>)],
+                    bottom: f64,
+                    clearance: f64| {
+            let at: Vec<Point3<f64>> = wall.iter().map(|(p, _)| *p).collect();
+            let index = PointIndex::new(&at).unwrap();
+            let depths = vec![Some(bottom); stations.len()];
+            least_lean(
+                stations,
+                &outward,
+                &Vector3::z(),
+                &depths,
+                wall,
+                &index,
+                clearance,
+            )
+        };
+        for l in &lean(&points, &wall, 6.0, 0.0) {
             assert!((l - 5.5 / 36.0).abs() < 0.01, "lean {l}");
         }
         // Down to 3 mm only (a thinner implant): the deepest band is 2 to 2.5 mm, 2.25 / 36.
-        let lean = least_lean(
-            &points,
-            &outward,
-            &Vector3::z(),
-            &vec![Some(3.0); count],
-            &wall,
-            &index,
-            0.0,
-        );
+        let thin = lean(&points, &wall, 3.0, 0.0);
         assert!(
-            lean.iter().all(|l| (l - 2.25 / 36.0).abs() < 0.01),
+            thin.iter().all(|l| (l - 2.25 / 36.0).abs() < 0.01),
             "{:?}",
-            &lean[..3]
+            &thin[..3]
         );
         // A straight wall asks for nothing.
         let straight: Vec<(Point3<f64>, Vector3<f64>)> = wall
@@ -216,35 +215,21 @@ mod tests {
                 (Point3::new(r.x, r.y, q.z), *n)
             })
             .collect();
-        let at: Vec<Point3<f64>> = straight.iter().map(|(p, _)| *p).collect();
-        let index = PointIndex::new(&at).unwrap();
-        let lean = least_lean(
-            &points,
-            &outward,
-            &Vector3::z(),
-            &vec![Some(6.0); count],
-            &straight,
-            &index,
-            0.0,
+        let upright = lean(&points, &straight, 6.0, 0.0);
+        assert!(
+            upright.iter().all(|l| l.abs() < 2e-3),
+            "{:?}",
+            &upright[..3]
         );
-        assert!(lean.iter().all(|l| l.abs() < 2e-3), "{:?}", &lean[..3]);
         // Stations 0.3 mm inside the straight wall keep that clearance with no lean; asked for
         // 0.4 mm they lean out to find it at the shallowest band (1 to 1.5 mm down).
         let inset: Vec<Point3<f64>> = points.iter().map(|p| p * (19.7 / 20.0)).collect();
         for (clearance, expected) in [(0.3, 0.0), (0.4, 0.1 / 1.25)] {
-            let lean = least_lean(
-                &inset,
-                &outward,
-                &Vector3::z(),
-                &vec![Some(6.0); count],
-                &straight,
-                &index,
-                clearance,
-            );
+            let kept = lean(&inset, &straight, 6.0, clearance);
             assert!(
-                lean.iter().all(|l| (l - expected).abs() < 5e-3),
+                kept.iter().all(|l| (l - expected).abs() < 5e-3),
                 "clearance {clearance}: {:?}",
-                &lean[..3]
+                &kept[..3]
             );
         }
     }
