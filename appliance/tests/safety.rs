@@ -12,7 +12,7 @@ use kerf_protocol::link::codes::{ErrorCode, FaultCode};
 use kerf_protocol::link::message::{
     ApplianceState as S, EventKind, HostMessage, Interlocks, PlanRef,
 };
-use kerf_protocol::link::toolpath::{PlanDigest, ToolpathPoint};
+use kerf_protocol::link::toolpath::{PlanDigest, PointFlags, ToolpathPoint};
 use support::{Rig, circle, parameters};
 
 fn events(rig: &mut Rig) -> Vec<EventKind> {
@@ -390,6 +390,137 @@ fn saf_approach_1_a_tool_stopped_in_the_part_leaves_along_its_axis_before_moving
     );
 }
 
+/// A domed implant 15 mm high over a 40 mm cut circle (the sphere through the circle and the
+/// dome's top, the fixture's z at the circle): whether `p` lies in the part the cut keeps (inside
+/// the sphere, above the circle's plane, more than the cutter's radius inside the circle).
+fn in_kept_dome(p: &nalgebra::Point3<f64>) -> bool {
+    let [cx, cy, cz] = kerf_sim::plans::FIXTURE_MM;
+    let (rim, rise) = (40.0, 15.0);
+    let radius = (rim * rim + rise * rise) / (2.0 * rise);
+    let centre = nalgebra::Point3::new(cx, cy, cz + rise - radius);
+    let across = ((p.x - cx).powi(2) + (p.y - cy).powi(2)).sqrt();
+    (p - centre).norm() < radius && p.z > cz && across < rim - 1.0
+}
+
+#[test]
+fn saf_transfer_1_no_move_between_two_places_passes_through_a_domed_implant() {
+    // The cut starts at one side of the dome; a fault stops it on the far side, in the part;
+    // after the reset the same plan starts again at the first side. A straight chord 10 mm above
+    // both ends would cross the dome's top 5 mm inside it.
+    let points = circle(40.0);
+    let mut rig = Rig::cutting(&points);
+    let arm = kerf_appliance::core::kinematics::Arm::new(rig.machine.limits().flange_to_tcp);
+    let far = nalgebra::Point3::from(points[points.len() / 2].dequantize().position_mm);
+    assert!(
+        rig.run_until(|r| (r.tcp().position - far).norm() < 1.0, 120_000),
+        "the cut reaches the far side"
+    );
+    rig.inputs.io.guard_closed = false;
+    rig.cycle();
+    assert_eq!(rig.machine.fault(), Some(FaultCode::GuardOpen));
+    rig.inputs.io.guard_closed = true;
+    assert!(rig.run_until(|r| r.spindle_rpm < 1.0, 10_000));
+    rig.send(HostMessage::Reset).unwrap();
+    assert_eq!(rig.load(8, &points, &parameters()).rejection, None);
+    rig.send(HostMessage::Arm { plan_id: 8 }).unwrap();
+    rig.send(HostMessage::Start { plan_id: 8 }).unwrap();
+    let restart = rig.commands.len();
+    assert!(rig.run_until(|r| r.state() == S::Cutting, 30_000));
+    let plane = kerf_sim::plans::FIXTURE_MM[2] + kerf_sim::plans::SAFE_HEIGHT_MM;
+    let highest = rig.commands[restart..]
+        .iter()
+        .map(|q| arm.tcp(q).position.z)
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!(
+        (highest - plane).abs() < 0.05,
+        "the transfer crossed at the safe plane ({highest:.2} mm, plane {plane} mm)"
+    );
+    // The first approach (from the ready pose) and the one after the reset: every commanded
+    // position, the cutter's tip and its axis 10 mm up, outside the part the cut keeps.
+    for (k, q) in rig.commands.iter().enumerate() {
+        let tcp = arm.tcp(q);
+        for up in 0..=10 {
+            let p = tcp.position + tcp.axis * f64::from(up);
+            assert!(
+                !in_kept_dome(&p),
+                "command {k}: the cutter at {p:?} is in the part"
+            );
+        }
+    }
+}
+
+#[test]
+fn saf_transfer_2_a_plan_in_two_stretches_crosses_between_them_over_the_safe_plane() {
+    // A quarter of the 40 mm circle, then the opposite quarter after a transfer: 56 mm apart,
+    // the dome between them.
+    let turn = circle(40.0);
+    let quarter = turn.len() / 4;
+    let mut points: Vec<_> = turn[..quarter].to_vec();
+    let mut second = turn[2 * quarter..3 * quarter].to_vec();
+    second[0].flags = PointFlags(second[0].flags.0 | PointFlags::TRANSFER);
+    points.extend(&second);
+    let mut rig = Rig::cutting(&points);
+    let from = rig.commands.len();
+    assert!(rig.run_until(|r| r.state() == S::Done, 120_000));
+    assert!(events(&mut rig).contains(&EventKind::CutComplete { plan_id: 7 }));
+    let arm = kerf_appliance::core::kinematics::Arm::new(rig.machine.limits().flange_to_tcp);
+    let tips: Vec<_> = rig.commands[from..].iter().map(|q| arm.tcp(q)).collect();
+    // Both stretches cut: every planned point within 5 µm of the commanded motion (straight
+    // between two commands).
+    let to_segment =
+        |p: &nalgebra::Point3<f64>, a: &nalgebra::Point3<f64>, b: &nalgebra::Point3<f64>| {
+            let ab = b - a;
+            let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
+            (p - (a + ab * t)).norm()
+        };
+    for (i, p) in points.iter().enumerate() {
+        let p = nalgebra::Point3::from(p.dequantize().position_mm);
+        let nearest = tips
+            .windows(2)
+            .map(|w| to_segment(&p, &w[0].position, &w[1].position))
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            nearest < 0.005,
+            "point {i}: the cutter passed {nearest:.4} mm away"
+        );
+    }
+    // Between them the tool rose to the safe plane, and nothing of it entered the dome.
+    let plane = kerf_sim::plans::FIXTURE_MM[2] + kerf_sim::plans::SAFE_HEIGHT_MM;
+    let highest = tips
+        .iter()
+        .map(|t| t.position.z)
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!((highest - plane).abs() < 0.05, "crossed at {highest:.2} mm");
+    for (k, t) in tips.iter().enumerate() {
+        for up in 0..=10 {
+            let p = t.position + t.axis * f64::from(up);
+            assert!(
+                !in_kept_dome(&p),
+                "command {k}: the cutter at {p:?} is in the part"
+            );
+        }
+    }
+    // A transfer is no lead-out.
+    let mut bad = points.clone();
+    bad[quarter].flags = PointFlags(PointFlags::TRANSFER | PointFlags::LEAD_OUT);
+    let limits = *rig.machine.limits();
+    let r =
+        kerf_appliance::core::validate::validate(&parameters(), &bad, &limits, &arm).unwrap_err();
+    assert_eq!(
+        (r.code, r.point_index),
+        (ErrorCode::BadFlags, Some(quarter as u32))
+    );
+    // Without the flag the jump is a segment far too long.
+    let mut joined = points.clone();
+    joined[quarter].flags = PointFlags(PointFlags::CUTTING);
+    let r = kerf_appliance::core::validate::validate(&parameters(), &joined, &limits, &arm)
+        .unwrap_err();
+    assert_eq!(
+        (r.code, r.point_index),
+        (ErrorCode::SegmentTooLong, Some(quarter as u32))
+    );
+}
+
 #[test]
 fn saf_host_1_host_heartbeat_lost_mid_cut_holds_without_latching() {
     let mut rig = Rig::cutting(&circle(5.0));
@@ -519,12 +650,16 @@ fn saf_plan_3_an_unreachable_or_too_fast_path_is_rejected_with_its_index() {
     let mut p = far[10].dequantize();
     p.position_mm = [560.0, 0.0, 1500.0];
     far[10] = p.quantize().unwrap();
-    let mut limits = kerf_appliance::core::limits::Limits::default();
-    limits.envelope_max_mm[2] = 2000.0;
-    limits.max_segment_mm = 5000.0;
+    let limits = kerf_appliance::core::limits::Limits {
+        envelope_min_mm: [-3000.0; 3],
+        envelope_max_mm: [3000.0; 3],
+        max_segment_mm: 5000.0,
+        ..Default::default()
+    };
+    let mut high = parameters();
+    high.safe_plane.height_mm = 2000.0;
     let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
-    let r =
-        kerf_appliance::core::validate::validate(&parameters(), &far, &limits, &arm).unwrap_err();
+    let r = kerf_appliance::core::validate::validate(&high, &far, &limits, &arm).unwrap_err();
     assert_eq!((r.code, r.point_index), (ErrorCode::Unreachable, Some(10)));
     // A sharp turn of the tool axis between neighbours: joint speed beyond its share at 4 mm/s.
     let mut twist = circle(5.0);
@@ -540,6 +675,59 @@ fn saf_plan_3_an_unreachable_or_too_fast_path_is_rejected_with_its_index() {
         (r.code, r.point_index),
         (ErrorCode::JointVelocity, Some(20))
     );
+}
+
+#[test]
+fn saf_plan_6_a_plan_without_a_clear_safe_plane_is_rejected_with_its_index() {
+    let limits = kerf_appliance::core::limits::Limits::default();
+    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let validate = |parameters: &kerf_protocol::link::message::PlanParameters,
+                    points: &[kerf_protocol::link::toolpath::QuantizedPoint]| {
+        kerf_appliance::core::validate::validate(parameters, points, &limits, &arm)
+            .err()
+            .map(|r| (r.code, r.point_index))
+    };
+    let points = circle(5.0);
+    assert_eq!(validate(&parameters(), &points), None);
+    for normal in [[0.0, 0.0, 0.0], [0.0, 0.0, 2.0], [f32::NAN, 0.0, 1.0]] {
+        let mut p = parameters();
+        p.safe_plane.normal = normal;
+        assert_eq!(
+            validate(&p, &points),
+            Some((ErrorCode::SafePlaneInvalid, None))
+        );
+    }
+    let mut p = parameters();
+    p.safe_plane.height_mm = f32::INFINITY;
+    assert_eq!(
+        validate(&p, &points),
+        Some((ErrorCode::SafePlaneInvalid, None))
+    );
+    // The plane below the path's points.
+    let mut low = parameters();
+    low.safe_plane.height_mm = (kerf_sim::plans::FIXTURE_MM[2] - 1.0) as f32;
+    assert_eq!(
+        validate(&low, &points),
+        Some((ErrorCode::SafePlaneNotClear, Some(0)))
+    );
+    // The plane so high that the point above the path on it lies outside the envelope.
+    let mut high = parameters();
+    high.safe_plane.height_mm = (limits.envelope_max_mm[2] + 1.0) as f32;
+    assert_eq!(
+        validate(&high, &points),
+        Some((ErrorCode::SafePlaneNotClear, Some(0)))
+    );
+    // A plane tilted so far that one point's axis does not rise toward it.
+    let mut tilted = parameters();
+    let lean = 80f32.to_radians();
+    tilted.safe_plane.normal = [lean.sin(), 0.0, lean.cos()];
+    tilted.safe_plane.height_mm = 660.0;
+    let (code, index) = validate(&tilted, &points).expect("rejected");
+    assert_eq!(code, ErrorCode::SafePlaneNotClear);
+    let i = index.expect("with the point's index") as usize;
+    let axis = nalgebra::Vector3::from(points[i].dequantize().axis);
+    let normal = nalgebra::Vector3::from(tilted.safe_plane.normal.map(f64::from));
+    assert!(axis.dot(&normal) < kerf_appliance::core::validate::MIN_AXIS_RISE);
 }
 
 #[test]

@@ -27,14 +27,16 @@ use crate::curve::{ClosedCurve, CurveError};
 use crate::frames::{Base, Ct, Implant, Rigid, Scan, TransformRecord};
 use crate::gap::{self, GapStats};
 use crate::mesh::TriMesh;
+use crate::plan_file::SafePlaneFile;
 use crate::registration::icp::{IcpParams, IcpTarget};
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
 use crate::spatial::PointIndex;
 use crate::stats::median;
 use crate::toolpath::path::{
-    self, ContourFrame, InsertionLimit, PathError, PathParams, Relief, Walls,
+    self, ContourFrame, Cover, InsertionLimit, PathError, PathParams, Relief, Walls,
 };
 use crate::toolpath::projection::{NoTopSurface, SurfacePoint, TopSurface};
+use crate::toolpath::recut::{self, RecutError, RecutReport};
 use crate::toolpath::wall_clearance;
 
 /// Why planning stopped, stage by stage.
@@ -56,6 +58,15 @@ pub enum PlanError {
     NoBottom,
     /// The error budget is too large to promise a fit.
     Budget(BudgetTooLarge),
+    /// The measured edge of a cut could not be compared with the plan.
+    Recut(RecutError),
+    /// The measured edge is nowhere larger than the plan by more than the threshold.
+    NothingToRecut {
+        /// The largest excess over the plan, mm.
+        worst_mm: f64,
+        /// The threshold, mm.
+        threshold_mm: f64,
+    },
 }
 
 impl std::fmt::Display for PlanError {
@@ -72,6 +83,15 @@ impl std::fmt::Display for PlanError {
             ),
             PlanError::Path(e) => write!(f, "toolpath: {e}"),
             PlanError::Budget(e) => write!(f, "error budget: {e}"),
+            PlanError::Recut(e) => write!(f, "recut: {e}"),
+            PlanError::NothingToRecut {
+                worst_mm,
+                threshold_mm,
+            } => write!(
+                f,
+                "recut: nothing to recut, the cut edge is nowhere larger than the plan by more \
+                 than {threshold_mm:.2} mm (at most {worst_mm:.2} mm); press the implant in"
+            ),
             PlanError::NoBottom => write!(
                 f,
                 "implant: no bottom face found within {THICKNESS_REACH_MM} mm below the contour, so the depth to cut through is unknown; check that the implant model is closed and lies under the defect, or give --depth"
@@ -153,6 +173,8 @@ pub struct PlanReport {
     pub budget: ErrorBudget,
     /// The direction the implant goes in along, and where it limited the bevel.
     pub insertion: InsertionReport,
+    /// For a recut: what the measured edge of the first cut showed, and where the recut goes.
+    pub recut: Option<RecutReport>,
     /// Every transform the plan went through.
     pub transforms: Vec<TransformRecord>,
     /// Seconds per stage.
@@ -170,6 +192,8 @@ pub struct Plan {
     pub stations: Vec<Point3<f64>>,
     /// Per-contour-point predicted top gap, mm.
     pub gaps_top: Vec<f64>,
+    /// The safe plane, robot base frame.
+    pub safe_plane: SafePlaneFile,
     /// The report.
     pub report: PlanReport,
 }
@@ -302,6 +326,32 @@ fn insertion_direction(
     }
 }
 
+/// How far the safe plane lies above the highest point of the implant and the path, mm.
+pub const SAFE_MARGIN_MM: f64 = 10.0;
+
+/// The safe plane, robot base frame: its normal the insertion direction (out of the head), its
+/// height [`SAFE_MARGIN_MM`] above the highest of the implant's vertices and the path's points
+/// (`points`, base frame).
+fn safe_plane(
+    implant: &TriMesh,
+    implant_to_base: &Rigid<Implant, Base>,
+    insertion: &Vector3<f64>,
+    points: &[ToolpathPoint],
+) -> SafePlaneFile {
+    let normal = implant_to_base.apply_vector(insertion).normalize();
+    let highest = implant
+        .vertices
+        .iter()
+        .map(|v| implant_to_base.apply(v))
+        .chain(points.iter().map(|p| Point3::from(p.position_mm)))
+        .map(|p| normal.dot(&p.coords))
+        .fold(f64::NEG_INFINITY, f64::max);
+    SafePlaneFile {
+        normal: normal.into(),
+        height_mm: highest + SAFE_MARGIN_MM,
+    }
+}
+
 /// Farthest below a station the implant's bottom is looked for, mm.
 const THICKNESS_REACH_MM: f64 = 40.0;
 
@@ -328,6 +378,9 @@ pub struct PlanInputs<'a> {
     pub clearance: ClearanceRule,
     /// The largest clearance the budget may ask for, mm.
     pub max_clearance_mm: f64,
+    /// The measured top edge of a first cut of this plan, implant frame: plan the recut of the
+    /// stretches still too large instead of the cut (see [`crate::toolpath::recut`]).
+    pub recut: Option<&'a [Point3<f64>]>,
 }
 
 /// The largest clearance the automatic rule may choose, mm: beyond it the implant sits loose.
@@ -354,6 +407,7 @@ impl<'a> PlanInputs<'a> {
             cell: CellErrors::default(),
             clearance: ClearanceRule::Auto,
             max_clearance_mm: MAX_CLEARANCE_MM,
+            recut: None,
         }
     }
 }
@@ -539,8 +593,44 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         (CutDepth::ThroughImplant, Some([_, thickest])) => thickest,
         (CutDepth::ThroughImplant, None) => return Err(refused(PlanError::NoBottom)),
     };
-    let cut = path::generate(&stations, &frame, &params, &walls)
+    let cut = path::generate(&stations, &frame, &params, &walls, &Cover::Loop)
         .map_err(|e| refused(PlanError::Path(e)))?;
+    // A recut: the stretches the measured edge shows still too large, each in one pass, aimed
+    // through the inverse of the cell's systematic error so that the same cell lands it on plan.
+    let (cut_points, recut) = match inputs.recut {
+        None => (cut.points.clone(), None),
+        Some(measured) => {
+            let r = recut::recut(
+                &station_points,
+                &path::outward_normals(&station_points, &centre, &up),
+                measured,
+                budget.clearance_mm,
+                params.spacing_mm,
+            )
+            .map_err(|e| refused(PlanError::Recut(e)))?;
+            if r.report.stretches.is_empty() {
+                return Err(refused(PlanError::NothingToRecut {
+                    worst_mm: r.report.worst_mm,
+                    threshold_mm: r.report.threshold_mm,
+                }));
+            }
+            params.passes = 1;
+            let cover = Cover::Stretches(r.report.stretches.clone());
+            let pass = path::generate(&stations, &frame, &params, &walls, &cover)
+                .map_err(|e| refused(PlanError::Path(e)))?;
+            let aim = r.error.inverse();
+            let points = pass
+                .points
+                .iter()
+                .map(|p| ToolpathPoint {
+                    position_mm: aim.apply(&Point3::from(p.position_mm)).coords.into(),
+                    axis: aim.apply_vector(&Vector3::from(p.axis)).into(),
+                    flags: p.flags,
+                })
+                .collect();
+            (points, Some(r.report))
+        }
+    };
     times.toolpath_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -590,7 +680,8 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
             .into(),
         flags: p.flags,
     };
-    let points = cut.points.iter().map(to_base).collect();
+    let points: Vec<ToolpathPoint> = cut_points.iter().map(to_base).collect();
+    let safe_plane = safe_plane(inputs.implant, &inputs.implant_to_base, &insertion, &points);
     let ct_is_implant: Rigid<Ct, Implant> = Rigid::identity();
     let report = PlanReport {
         transforms: vec![
@@ -616,6 +707,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
             limits: cut.insertion_limits.clone(),
             stations_leaning_for_wall: leaning,
         },
+        recut,
         times,
     };
     Ok(Plan {
@@ -623,6 +715,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         contour: report.contour.points.clone(),
         stations: top_edge,
         gaps_top,
+        safe_plane,
         report,
     })
 }

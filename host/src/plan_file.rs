@@ -1,6 +1,6 @@
 //! The plan file `kerf plan` writes and `kerf send` streams (`plan.json`).
 //!
-//! `{"format": "kerf-plan-1", "frame": "Base" | "Implant", "units": "mm", "parameters": {...},
+//! `{"format": "kerf-plan-2", "frame": "Base" | "Implant", "units": "mm", "parameters": {...},
 //! "points": [[x, y, z, ax, ay, az, flags], ...]}`: positions in mm, the tool axis as a unit vector
 //! from the cutter tip toward the spindle, and the point flags of
 //! [`kerf_protocol::link::toolpath::PointFlags`]. A plan in the `Implant` frame (no calibration
@@ -8,12 +8,12 @@
 
 use std::path::Path;
 
-use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters};
+use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters, SafePlane};
 use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint, ToolpathPoint};
 use serde::{Deserialize, Serialize};
 
 /// The format tag this build reads and writes.
-pub const FORMAT: &str = "kerf-plan-1";
+pub const FORMAT: &str = "kerf-plan-2";
 
 /// The plan's cutting parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -41,6 +41,17 @@ pub struct PlanFileParameters {
     /// along its opposite), in the plan's frame.
     #[serde(default)]
     pub insertion_direction: Option<[f64; 3]>,
+    /// The plane every move that is not cutting keeps at or above, in the plan's frame.
+    pub safe_plane: SafePlaneFile,
+}
+
+/// A plan's safe plane: `normal . x = height_mm`, the implant below it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SafePlaneFile {
+    /// Unit normal, away from the implant.
+    pub normal: [f64; 3],
+    /// Height along the normal, mm.
+    pub height_mm: f64,
 }
 
 /// The plan file.
@@ -103,6 +114,10 @@ impl PlanFile {
             bevel_deg: p.bevel_deg as f32,
             feed_mm_s: p.feed_mm_s as f32,
             spindle_rpm: p.spindle_rpm,
+            safe_plane: SafePlane {
+                normal: p.safe_plane.normal.map(|v| v as f32),
+                height_mm: p.safe_plane.height_mm as f32,
+            },
         };
         let points = self
             .points

@@ -108,7 +108,7 @@ fn plan_writes_the_plan_report_and_ply_files() {
 
     let plan: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
-    assert_eq!(plan["format"], "kerf-plan-1");
+    assert_eq!(plan["format"], "kerf-plan-2");
     assert_eq!(plan["frame"], "Base");
     let points = plan["points"].as_array().unwrap();
     assert!(points.len() > 1000);
@@ -129,6 +129,24 @@ fn plan_writes_the_plan_report_and_ply_files() {
     assert!(
         (d.iter().map(|c| c * c).sum::<f64>() - 1.0).abs() < 1e-9,
         "{d:?}"
+    );
+    // Every transfer crosses at or above the safe plane: along the insertion direction, the
+    // margin above the highest of the implant and the path.
+    let plane = &plan["parameters"]["safe_plane"];
+    let normal: Vec<f64> = serde_json::from_value(plane["normal"].clone()).unwrap();
+    assert_eq!(normal, d);
+    let highest = points
+        .iter()
+        .map(|p| {
+            (0..3)
+                .map(|k| p[k].as_f64().unwrap() * normal[k])
+                .sum::<f64>()
+        })
+        .fold(f64::NEG_INFINITY, f64::max);
+    let height = plane["height_mm"].as_f64().unwrap();
+    assert!(
+        height >= highest + kerf_host::plan::SAFE_MARGIN_MM - 1e-9,
+        "plane {height} mm, highest point {highest} mm"
     );
     assert!(
         text.contains("error budget") && text.contains("clearance"),

@@ -376,7 +376,7 @@ fn vector_cases() -> Vec<Case> {
 }
 
 fn vectors_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/vectors/kerf_link_v1.jsonl")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/vectors/kerf_link_v2.jsonl")
 }
 
 fn encode_case(seq: u32, counter: Option<u64>, m: &Msg) -> Vec<u8> {
@@ -413,7 +413,7 @@ fn golden_vectors_match_the_files() {
     if std::env::var_os("KERF_BLESS").is_some() {
         std::fs::write(vectors_path(), expected.join("\n") + "\n").unwrap();
     }
-    let file = std::fs::read_to_string(vectors_path()).expect("tests/vectors/kerf_link_v1.jsonl");
+    let file = std::fs::read_to_string(vectors_path()).expect("tests/vectors/kerf_link_v2.jsonl");
     let lines: Vec<&str> = file.lines().collect();
     assert_eq!(lines.len(), expected.len(), "vector count");
     for (line, want) in lines.iter().zip(&expected) {

@@ -206,17 +206,53 @@ pub enum PlanFrame {
 /// A plan file (`kerf plan`'s `plan.json`) as the cut simulator reads it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlannedCut {
-    /// The frame of [`PlannedCut::poses`].
+    /// The frame of [`PlannedCut::stretches`].
     pub frame: PlanFrame,
     /// The plan's cutter radius, mm.
     pub cutter_radius_mm: f64,
-    /// Every point of the plan in order, its axis from the tip toward the spindle as the plan has it.
-    pub poses: Vec<CutterPose>,
+    /// The plan's points in order, in stretches (a point flagged `TRANSFER` starts the next),
+    /// each axis from the tip toward the spindle as the plan has it.
+    pub stretches: Vec<Vec<CutterPose>>,
+    /// The safe plane: unit normal and height, mm (`normal . x = height`).
+    pub safe_plane: (Vector3<f64>, f64),
     /// The direction the implant goes in along (unit, out of the head), when the plan states it.
     pub insertion: Option<Vector3<f64>>,
 }
 
-/// Reads a plan file (`{"format": "kerf-plan-1", "frame", "units": "mm", "parameters":
+/// The point flag that starts a new stretch (kerf-link's `PointFlags::TRANSFER`).
+const TRANSFER_FLAG: u8 = 1 << 4;
+
+/// The cutter's way from `from` to `to` over the plane `(normal, height)`: up `from`'s axis to
+/// the plane, then to the point above `to` on its axis (the moves in between are straight).
+pub fn over_plane(
+    from: &CutterPose,
+    to: &CutterPose,
+    (normal, height): (Vector3<f64>, f64),
+) -> [CutterPose; 2] {
+    let up = |p: &CutterPose| CutterPose {
+        tip: p.tip + p.axis * ((height - normal.dot(&p.tip.coords)) / normal.dot(&p.axis)).max(0.0),
+        axis: p.axis,
+    };
+    [up(from), up(to)]
+}
+
+/// The cutter's positions as the appliance moves through stretches in order (each with the safe
+/// plane of its plan): joined by the transfers over the destination's plane.
+pub fn join_over_planes<'a>(
+    stretches: impl IntoIterator<Item = (&'a [CutterPose], (Vector3<f64>, f64))>,
+) -> Vec<CutterPose> {
+    let mut motion: Vec<CutterPose> = Vec::new();
+    for (stretch, plane) in stretches {
+        if let (Some(from), Some(to)) = (motion.last(), stretch.first()) {
+            let hop = over_plane(from, to, plane);
+            motion.extend(hop);
+        }
+        motion.extend_from_slice(stretch);
+    }
+    motion
+}
+
+/// Reads a plan file (`{"format": "kerf-plan-2", "frame", "units": "mm", "parameters":
 /// {"cutter_radius_mm", ...}, "points": [[x, y, z, ax, ay, az, flags], ...]}`), or the
 /// `plan.json` in a directory.
 pub fn read_plan(path: &Path) -> io::Result<PlannedCut> {
@@ -233,9 +269,9 @@ pub fn read_plan(path: &Path) -> io::Result<PlannedCut> {
     };
     let value: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&file)?).map_err(|e| bad(e.to_string()))?;
-    if value["format"] != "kerf-plan-1" {
+    if value["format"] != "kerf-plan-2" {
         return Err(bad(format!(
-            "format {}, not a kerf-plan-1 plan file",
+            "format {}, not a kerf-plan-2 plan file",
             value["format"]
         )));
     }
@@ -261,22 +297,33 @@ pub fn read_plan(path: &Path) -> io::Result<PlannedCut> {
     if points.is_empty() {
         return Err(bad("no points".into()));
     }
-    let poses = points
-        .iter()
-        .enumerate()
-        .map(|(i, q)| {
-            let axis = Vector3::new(q[3], q[4], q[5]);
-            if !q.iter().all(|c| c.is_finite()) || (axis.norm() - 1.0).abs() > 1e-3 {
-                return Err(bad(format!(
-                    "point {i}: not finite, or its axis is not a unit vector"
-                )));
-            }
-            Ok(CutterPose {
-                tip: Point3::new(q[0], q[1], q[2]),
-                axis: axis.normalize(),
-            })
-        })
-        .collect::<io::Result<Vec<_>>>()?;
+    let mut stretches: Vec<Vec<CutterPose>> = Vec::new();
+    for (i, q) in points.iter().enumerate() {
+        let axis = Vector3::new(q[3], q[4], q[5]);
+        if !q.iter().all(|c| c.is_finite()) || (axis.norm() - 1.0).abs() > 1e-3 {
+            return Err(bad(format!(
+                "point {i}: not finite, or its axis is not a unit vector"
+            )));
+        }
+        let pose = CutterPose {
+            tip: Point3::new(q[0], q[1], q[2]),
+            axis: axis.normalize(),
+        };
+        let transfer = (q[6] as u64) & u64::from(TRANSFER_FLAG) != 0;
+        match stretches.last_mut() {
+            Some(stretch) if !transfer => stretch.push(pose),
+            _ => stretches.push(vec![pose]),
+        }
+    }
+    let plane = &value["parameters"]["safe_plane"];
+    let safe_plane = serde_json::from_value::<[f64; 3]>(plane["normal"].clone())
+        .ok()
+        .and_then(|n| Vector3::from(n).try_normalize(1e-9))
+        .zip(plane["height_mm"].as_f64())
+        .filter(|(n, h)| n.iter().all(|c| c.is_finite()) && h.is_finite())
+        .ok_or_else(|| {
+            bad("no `parameters.safe_plane` with a `normal` and a `height_mm`".into())
+        })?;
     let insertion = match &value["parameters"]["insertion_direction"] {
         serde_json::Value::Null => None,
         given => {
@@ -295,7 +342,8 @@ pub fn read_plan(path: &Path) -> io::Result<PlannedCut> {
     Ok(PlannedCut {
         frame,
         cutter_radius_mm,
-        poses,
+        stretches,
+        safe_plane,
         insertion,
     })
 }

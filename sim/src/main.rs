@@ -22,9 +22,10 @@ struct CutterSource {
     )]
     trajectory: Option<PathBuf>,
     /// A plan as `kerf plan` wrote it (`plan.json` or its directory): every point, in the
-    /// plan's frame, with its cutter radius.
+    /// plan's frame, with its cutter radius. Given more than once, the plans are cut one after
+    /// the other (a cut and its recut).
     #[arg(long)]
-    plan: Option<PathBuf>,
+    plan: Vec<PathBuf>,
     /// Cutter radius, mm (with --trajectory).
     #[arg(long, conflicts_with = "plan")]
     cutter_radius: Option<f64>,
@@ -37,9 +38,9 @@ struct CutterSource {
 impl CutterSource {
     /// The source the arguments name.
     fn source(&self) -> Result<cli::cut::Source<'_>, String> {
-        match (&self.trajectory, &self.plan, self.cutter_radius) {
-            (Some(t), None, Some(r)) => Ok(cli::cut::Source::Trajectory(t, r)),
-            (None, Some(p), None) => Ok(cli::cut::Source::Plan(p)),
+        match (&self.trajectory, self.plan.as_slice(), self.cutter_radius) {
+            (Some(t), [], Some(r)) => Ok(cli::cut::Source::Trajectory(t, r)),
+            (None, [_, ..], None) => Ok(cli::cut::Source::Plans(&self.plan)),
             _ => Err("give --trajectory with --cutter-radius, or --plan".to_string()),
         }
     }
@@ -88,10 +89,11 @@ enum Command {
         implant: PathBuf,
         #[command(flatten)]
         source: CutterSource,
-        /// The plan the trajectory followed: report every position whose cutter reaches into the
-        /// kept implant away from the planned path (cut.json's `stray`).
+        /// The plan the trajectory followed (more than once: the plans it followed in order):
+        /// report every position whose cutter reaches into the kept implant away from the
+        /// planned path (cut.json's `stray`).
         #[arg(long, requires = "trajectory")]
-        planned: Option<PathBuf>,
+        planned: Vec<PathBuf>,
         /// Output directory (top_edge.csv, bottom_edge.csv, cut.json).
         #[arg(long)]
         out: PathBuf,
@@ -280,13 +282,7 @@ fn main() -> ExitCode {
         } => source
             .source()
             .and_then(|s| {
-                cli::cut::run(
-                    &implant,
-                    &s,
-                    source.implant_pose.as_deref(),
-                    planned.as_deref(),
-                    &out,
-                )
+                cli::cut::run(&implant, &s, source.implant_pose.as_deref(), &planned, &out)
             })
             .map(|files| files.iter().for_each(|f| println!("wrote {}", f.display()))),
         Command::Seat {

@@ -2,13 +2,17 @@
 //! the appliance's tests, benches and the FRI loop cut. The reference cutter is 1 mm in radius at
 //! 30,000 rpm.
 
-use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters};
+use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters, SafePlane};
 use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint, ToolpathPoint};
 use nalgebra::{Point3, Vector3};
 
 /// Where the implant fixture holds the implant in the reference cell, Base frame, mm: far enough
 /// from the base that tool axes tilted toward it keep the elbow (joint 4) clear of its limit.
 pub const FIXTURE_MM: [f64; 3] = [620.0, 0.0, 150.0];
+
+/// Height of the reference cell's safe plane above the fixture, mm: the reference implant's top
+/// lies less than 15 mm above it.
+pub const SAFE_HEIGHT_MM: f64 = 20.0;
 
 /// The reference cut's parameters at `feed_mm_s`.
 pub fn parameters(feed_mm_s: f32) -> PlanParameters {
@@ -21,6 +25,10 @@ pub fn parameters(feed_mm_s: f32) -> PlanParameters {
         bevel_deg: 20.0,
         feed_mm_s,
         spindle_rpm: 30_000,
+        safe_plane: SafePlane {
+            normal: [0.0, 0.0, 1.0],
+            height_mm: (FIXTURE_MM[2] + SAFE_HEIGHT_MM) as f32,
+        },
     }
 }
 

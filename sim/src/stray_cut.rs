@@ -62,23 +62,37 @@ fn inside(mesh: &ParryMesh, p: &Point3<f64>) -> bool {
 }
 
 /// The trajectory's stray cuts: `implant` is the implant's closed mesh, `outline` the cut's top
-/// edge and `side` the top side (implant frame), `planned` the plan's positions in order.
+/// edge and `side` the top side (implant frame), `planned` the plan's positions in order, in
+/// stretches (no segment joins two stretches: the transfer between them is not planned path).
 pub fn stray_cuts(
     implant: &ParryMesh,
     outline: &[Point3<f64>],
     side: &Vector3<f64>,
     trajectory: &[CutterPose],
-    planned: &[CutterPose],
+    planned: &[Vec<CutterPose>],
     radius_mm: f64,
     tolerance_mm: f64,
 ) -> StrayCuts {
     let key = |p: &Point3<f64>| [p.x, p.y, p.z].map(|c| (c / CELL_MM).floor() as i64);
     let mut cells: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
-    for (i, w) in planned.windows(2).enumerate() {
-        cells
-            .entry(key(&w[0].tip.lerp(&w[1].tip, 0.5)))
-            .or_default()
-            .push(i);
+    // Each segment goes into every cell it passes through (sampled at half a cell), so that a
+    // long planned step is found from anywhere along it.
+    let segments: Vec<[&CutterPose; 2]> = planned
+        .iter()
+        .flat_map(|stretch| stretch.windows(2).map(|w| [&w[0], &w[1]]))
+        .collect();
+    for (i, w) in segments.iter().enumerate() {
+        let samples = ((w[1].tip - w[0].tip).norm() / (0.5 * CELL_MM))
+            .ceil()
+            .max(1.0) as usize;
+        for k in 0..=samples {
+            let cell = cells
+                .entry(key(&w[0].tip.lerp(&w[1].tip, k as f64 / samples as f64)))
+                .or_default();
+            if cell.last() != Some(&i) {
+                cell.push(i);
+            }
+        }
     }
     let from_path = |p: &Point3<f64>| {
         let [x, y, z] = key(p);
@@ -86,7 +100,8 @@ pub fn stray_cuts(
         for n in 0..27 {
             let cell = [x + n % 3 - 1, y + (n / 3) % 3 - 1, z + n / 9 - 1];
             for &i in cells.get(&cell).into_iter().flatten() {
-                best = best.min(distance_to_segment(p, &planned[i].tip, &planned[i + 1].tip));
+                let [a, b] = segments[i];
+                best = best.min(distance_to_segment(p, &a.tip, &b.tip));
             }
         }
         best
@@ -165,7 +180,7 @@ mod tests {
                 &outline,
                 &Vector3::z(),
                 trajectory,
-                &planned,
+                std::slice::from_ref(&planned),
                 1.0,
                 0.5,
             )
@@ -187,5 +202,90 @@ mod tests {
         assert!(caught.stray > 80, "{caught:?}");
         let first = caught.first.unwrap();
         assert!((first.point[0] - 23.0).abs() < 1.01, "{first:?}");
+    }
+
+    /// A plan in two stretches on opposite sides of the part: a trajectory that goes straight
+    /// from one to the other through the part is caught (the join is no planned path), one that
+    /// goes over the top is not.
+    #[test]
+    fn the_join_between_two_stretches_is_not_planned_path() {
+        let implant = slab();
+        let outline: Vec<Point3<f64>> = circle(24.0, 6.0, 400).iter().map(|p| p.tip).collect();
+        let ring = circle(25.0, -0.5, 800);
+        let planned = vec![ring[..200].to_vec(), ring[400..600].to_vec()];
+        let across = |z: f64| -> Vec<CutterPose> {
+            let (a, b) = (ring[199].tip, ring[400].tip);
+            (0..=100)
+                .map(|k| CutterPose {
+                    tip: Point3::new(
+                        a.x + (b.x - a.x) * k as f64 / 100.0,
+                        a.y + (b.y - a.y) * k as f64 / 100.0,
+                        z,
+                    ),
+                    axis: Vector3::z(),
+                })
+                .collect()
+        };
+        let check = |hop: Vec<CutterPose>| {
+            let trajectory: Vec<CutterPose> =
+                [planned[0].clone(), hop, planned[1].clone()].concat();
+            stray_cuts(
+                &implant,
+                &outline,
+                &Vector3::z(),
+                &trajectory,
+                &planned,
+                1.0,
+                0.5,
+            )
+        };
+        assert!(check(across(3.0)).stray > 50);
+        assert_eq!(check(across(20.0)).stray, 0);
+    }
+
+    /// Regression: planned segments were indexed at their midpoints only, so a position on a
+    /// planned step longer than about 3 mm, far from its middle, counted as off the path (and
+    /// stray where the planned cutter itself reaches into the kept part).
+    #[test]
+    fn a_long_planned_step_is_on_the_path_along_its_whole_length() {
+        let implant = slab();
+        let square = |half: f64| {
+            [
+                [1.0, 1.0],
+                [-1.0, 1.0],
+                [-1.0, -1.0],
+                [1.0, -1.0],
+                [1.0, 1.0],
+            ]
+            .map(|[x, y]| Point3::new(half * x, half * y, 3.0))
+        };
+        let outline = square(20.0)[..4].to_vec();
+        let planned: Vec<CutterPose> = square(21.0)
+            .iter()
+            .map(|&tip| CutterPose {
+                tip,
+                axis: Vector3::z(),
+            })
+            .collect();
+        let followed: Vec<CutterPose> = planned
+            .windows(2)
+            .flat_map(|w| {
+                (0..84).map(move |k| CutterPose {
+                    tip: w[0].tip.lerp(&w[1].tip, k as f64 / 84.0),
+                    axis: Vector3::z(),
+                })
+            })
+            .collect();
+        // A 1.2 mm cutter along the plan reaches 0.2 mm into the kept part: what the plan asked.
+        let found = stray_cuts(
+            &implant,
+            &outline,
+            &Vector3::z(),
+            &followed,
+            &[planned],
+            1.2,
+            0.5,
+        );
+        assert_eq!((found.checked, found.stray), (336, 0), "{found:?}");
     }
 }

@@ -20,7 +20,9 @@
 //! interlocks and robot commanding) `-> SpindleRamp` (start) `-> Approach -> Cutting -> Retract ->
 //! Done`. A hold (operator, or the host's heartbeat lost) decelerates on the path, retracts along
 //! the tool axis, then stops the spindle (`Holding -> Held`); a resume spins up, waits for speed and
-//! re-approaches the point where the cut stopped (`Resuming -> Approach -> Cutting`). Abort retracts
+//! re-approaches the point where the cut stopped (`Resuming -> Approach -> Cutting`). Every approach
+//! goes over the plan's safe plane; so does the move to a point flagged `TRANSFER`, the start of
+//! the next stretch (`Cutting -> Approach -> Cutting`, the spindle kept at speed). Abort retracts
 //! and unloads. Any latched fault freezes the motion command and disables the spindle in the cycle
 //! it is seen (`Fault`, or `EStop` for the e-stop chain).
 
@@ -31,6 +33,7 @@ use kerf_protocol::link::message::{
     ApplianceState, Event, EventKind, HostMessage, Interlocks, PlanRef, PlanVerdict, Progress,
     Rejection, SpindleStatus, Status, TcpPose,
 };
+use kerf_protocol::link::toolpath::PointFlags;
 use nalgebra::Vector3;
 
 use super::interlocks::{first_fault, signal_of};
@@ -40,7 +43,7 @@ use super::motion::{Line, PathFollower, Profile};
 use super::robot_pace::{Arrival, RobotPace, step_ms};
 use super::spindle::{Spindle, SpindleEvent};
 use super::store::Store;
-use super::validate::{Summary, Validation, target};
+use super::validate::{self, Summary, Validation, target};
 
 /// Events kept until the process drains them.
 pub const EVENT_QUEUE: usize = 64;
@@ -208,8 +211,8 @@ enum Motion {
         next: [Option<TcpState>; 2],
         from_index: usize,
     },
-    /// Along the path.
-    Path(PathFollower),
+    /// Along the path, up to `end` (exclusive): the next transfer's point, or the plan's end.
+    Path { follower: PathFollower, end: usize },
     /// Straight up along the tool axis; `then` is the state once the spindle has stopped.
     Retract { line: Line, then: ApplianceState },
     /// Waiting for the spindle to stop before entering `then`.
@@ -675,21 +678,49 @@ impl Machine {
             .map_or(self.limits.feed_mm_s[0], |p| f64::from(p.feed_mm_s))
     }
 
+    /// The end (exclusive) of the stretch from `index`: the next point after it that starts a
+    /// transfer, or the plan's end.
+    fn stretch_end(&self, index: usize) -> usize {
+        let points = self.store.points();
+        points
+            .iter()
+            .enumerate()
+            .skip(index + 1)
+            .find(|(_, p)| p.flags.contains(PointFlags::TRANSFER))
+            .map_or(points.len(), |(i, _)| i)
+    }
+
+    /// Starts the approach to point `index` (where a resume then starts too).
     fn approach_to(&mut self, index: usize) {
-        let Some(point) = self.store.points().get(index) else {
+        // Validation refused a plan without a safe plane, and every point whose axis does not rise
+        // toward it: should either be missing, the machine stops rather than move.
+        let plane = self.store.parameters().and_then(validate::safe_plane);
+        let (Some(point), Some(plane)) = (self.store.points().get(index), plane) else {
+            self.latch(FaultCode::InternalLimit);
             return;
         };
+        self.resume_index = index;
         let first = target(point);
-        let above = TcpState {
-            position: first.position + first.axis * self.limits.approach_mm,
-            axis: first.axis,
-        };
-        // A tool that a fault stopped inside the part (then reset) leaves along its own axis,
-        // through the kerf it cut, before it moves across: never sideways through the part.
         let from = self.current_tcp();
+        // The tool leaves along its own axis (a tool that a fault stopped inside the part, then
+        // reset, comes out through the kerf it cut) up to the safe plane, crosses at or above it
+        // and comes down along the next point's axis: a straight chord between two points over a
+        // domed implant would pass through it. A tool whose axis does not rise (a start pose
+        // away from the part) goes straight up the plane's normal.
+        let up = if plane.0.dot(&from.axis) >= validate::MIN_AXIS_RISE {
+            from.axis
+        } else {
+            plane.0
+        };
+        let (n, h) = plane;
+        let rise = ((h - n.dot(&from.position.coords)) / n.dot(&up)).max(self.limits.approach_mm);
         let clear = TcpState {
-            position: from.position + from.axis * self.limits.approach_mm,
+            position: from.position + up * rise,
             axis: from.axis,
+        };
+        let Some(above) = validate::above_on_plane(&first, plane, self.limits.approach_mm) else {
+            self.latch(FaultCode::InternalLimit);
+            return;
         };
         self.motion = Motion::Approach {
             line: Line::new(from, clear, Profile::REST),
@@ -759,20 +790,27 @@ impl Machine {
                     },
                     (true, [None, _]) => {
                         self.enter(ApplianceState::Cutting);
-                        Motion::Path(PathFollower::new(from_index))
+                        Motion::Path {
+                            follower: PathFollower::new(from_index),
+                            end: self.stretch_end(from_index),
+                        }
                     }
                 };
             }
-            Motion::Path(mut follower) => {
+            Motion::Path { mut follower, end } => {
                 let stopping = self.state == ApplianceState::Holding;
                 let feed = self.plan_feed();
-                let step = follower.step(self.store.points(), dt, feed, accel, stopping);
+                let stretch = self.store.points().get(..end).unwrap_or(&[]);
+                let step = follower.step(stretch, dt, feed, accel, stopping);
                 if !self.command(&step.pose, dt) {
                     return;
                 }
                 self.progress_index = step.index;
-                self.motion = Motion::Path(follower);
-                if step.done {
+                self.motion = Motion::Path { follower, end };
+                if step.done && end < self.store.points().len() {
+                    // The stretch ends; the next begins after a transfer over the safe plane.
+                    self.approach_to(end);
+                } else if step.done {
                     if let Some((plan, _)) = self.loaded {
                         self.emit(EventKind::CutComplete {
                             plan_id: plan.plan_id,

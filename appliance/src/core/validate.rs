@@ -1,12 +1,14 @@
 //! Whole-plan validation before anything moves (grbl's rule): every check runs over every point,
 //! and the first failure rejects the plan as a whole with its numbered reason and the index of
 //! the offending point. Checks, in order: frame and units; finite parameters; the mounted
-//! cutter; depth and passes; feed; spindle speed; then per point: finite, defined flags, inside
-//! the envelope, segment length, tool-axis tilt, reachable by the arm with the tool axis, every
-//! joint inside its limits with the margin, and every joint's speed at the planned feed inside its
-//! share of the velocity limit. The inverse kinematics runs along the whole path, each point
-//! starting from the previous solution, as the motion will. [`Validation`] does the same in
-//! slices of a bounded number of points, one slice per control cycle.
+//! cutter; depth and passes; feed; spindle speed; the safe plane; then per point: defined flags,
+//! finite, inside the envelope, tool-axis tilt, below the safe plane with its axis rising toward
+//! it and the point above it on the plane inside the envelope, segment length, reachable by the
+//! arm with the tool axis, every joint inside its limits with the margin, and every joint's speed
+//! at the planned feed inside its share of the velocity limit. The inverse kinematics runs along
+//! the whole path, each point starting from the previous solution, as the motion will.
+//! [`Validation`] does the same in slices of a bounded number of points, one slice per control
+//! cycle.
 
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters, Rejection};
@@ -71,7 +73,40 @@ pub fn check_parameters(p: &PlanParameters, limits: &Limits) -> Result<(), Rejec
     if p.spindle_rpm < limits.spindle_rpm[0] || p.spindle_rpm > limits.spindle_rpm[1] {
         return Err(reject(ErrorCode::SpindleSpeedOutOfRange, None));
     }
+    if safe_plane(p).is_none() {
+        return Err(reject(ErrorCode::SafePlaneInvalid, None));
+    }
     Ok(())
+}
+
+/// Smallest rise of a tool axis toward the safe plane's normal (the cosine of 75°): an axis
+/// flatter than this would travel too far to reach the plane.
+pub const MIN_AXIS_RISE: f64 = 0.25;
+
+/// The plan's safe plane as a unit normal and a height, mm; `None` unless the normal is unit
+/// within 0.1 % and the height finite.
+pub fn safe_plane(p: &PlanParameters) -> Option<(Vector3<f64>, f64)> {
+    let n = Vector3::from(p.safe_plane.normal.map(f64::from));
+    let h = f64::from(p.safe_plane.height_mm);
+    (n.iter().all(|v| v.is_finite()) && (n.norm() - 1.0).abs() <= 1e-3 && h.is_finite())
+        .then(|| (n.normalize(), h))
+}
+
+/// The point on the safe plane `(normal, height)` above `t` along its tool axis, at least
+/// `min_mm` up the axis; `None` when the axis does not rise toward the plane by
+/// [`MIN_AXIS_RISE`].
+pub fn above_on_plane(t: &TcpState, plane: (Vector3<f64>, f64), min_mm: f64) -> Option<TcpState> {
+    let (n, h) = plane;
+    let rise = n.dot(&t.axis);
+    (rise >= MIN_AXIS_RISE).then(|| TcpState {
+        position: t.position + t.axis * ((h - n.dot(&t.position.coords)) / rise).max(min_mm),
+        axis: t.axis,
+    })
+}
+
+/// Whether `p` lies inside the work envelope.
+fn within(p: &Point3<f64>, limits: &Limits) -> bool {
+    (0..3).all(|k| (limits.envelope_min_mm[k]..=limits.envelope_max_mm[k]).contains(&p[k]))
 }
 
 /// A stored point as position and unit tool axis.
@@ -106,6 +141,8 @@ pub struct Validation {
     next: usize,
     feed: f64,
     cos_tilt: f64,
+    plane_normal: Vector3<f64>,
+    plane_height: f64,
     previous: Option<(TcpState, Joints)>,
     summary: Summary,
 }
@@ -121,7 +158,11 @@ impl Validation {
         if points.is_empty() {
             return Err(reject(ErrorCode::EmptyPlan, None));
         }
+        let (plane_normal, plane_height) =
+            safe_plane(parameters).ok_or(reject(ErrorCode::SafePlaneInvalid, None))?;
         Ok(Self {
+            plane_normal,
+            plane_height,
             next: 0,
             feed: f64::from(parameters.feed_mm_s),
             cos_tilt: libm::cos(limits.max_tilt_deg.to_radians()),
@@ -172,9 +213,10 @@ impl Validation {
         limits: &Limits,
         arm: &Arm,
     ) -> Result<(), Rejection> {
-        let flags = point.flags.0;
-        if flags & !PointFlags::DEFINED != 0
-            || (flags & PointFlags::LEAD_IN != 0 && flags & PointFlags::LEAD_OUT != 0)
+        let flags = point.flags;
+        if flags.0 & !PointFlags::DEFINED != 0
+            || flags.contains(PointFlags::LEAD_IN | PointFlags::LEAD_OUT)
+            || flags.contains(PointFlags::TRANSFER | PointFlags::LEAD_OUT)
         {
             return Err(reject(ErrorCode::BadFlags, Some(i)));
         }
@@ -187,16 +229,23 @@ impl Validation {
         {
             return Err(reject(ErrorCode::NonFinite, Some(i)));
         }
-        let inside = (0..3).all(|k| {
-            (limits.envelope_min_mm[k]..=limits.envelope_max_mm[k]).contains(&t.position[k])
-        });
-        if !inside {
+        if !within(&t.position, limits) {
             return Err(reject(ErrorCode::OutsideEnvelope, Some(i)));
         }
         if t.axis.z < self.cos_tilt * t.axis.norm() {
             return Err(reject(ErrorCode::TiltExceeded, Some(i)));
         }
-        let segment = self.previous.map(|(p, _)| (t.position - p.position).norm());
+        let plane = (self.plane_normal, self.plane_height);
+        let below = self.plane_normal.dot(&t.position.coords) < self.plane_height;
+        let transfer = above_on_plane(&t, plane, 0.0).filter(|a| within(&a.position, limits));
+        if !below || transfer.is_none() {
+            return Err(reject(ErrorCode::SafePlaneNotClear, Some(i)));
+        }
+        // A transfer is no segment: the motion goes over the safe plane.
+        let segment = self
+            .previous
+            .filter(|_| !flags.contains(PointFlags::TRANSFER))
+            .map(|(p, _)| (t.position - p.position).norm());
         if let Some(s) = segment {
             if s > limits.max_segment_mm {
                 return Err(reject(ErrorCode::SegmentTooLong, Some(i)));
@@ -205,16 +254,17 @@ impl Validation {
                 return Err(reject(ErrorCode::SegmentTooShort, Some(i)));
             }
         }
+        // Along a segment the solution starts from the previous point's; the first point and a
+        // transfer's end, farther from any start, get more iterations.
         let tolerance = IkTolerance::default();
-        let (seed, tol) = match &self.previous {
-            Some((_, q)) => (*q, tolerance),
-            None => (
-                READY,
-                IkTolerance {
-                    max_iterations: 400,
-                    ..tolerance
-                },
-            ),
+        let far = IkTolerance {
+            max_iterations: 400,
+            ..tolerance
+        };
+        let (seed, tol) = match (&self.previous, segment) {
+            (Some((_, q)), Some(_)) => (*q, tolerance),
+            (Some((_, q)), None) => (*q, far),
+            (None, _) => (READY, far),
         };
         let q = arm
             .inverse(&t, &seed, &READY, &tol)
@@ -240,7 +290,7 @@ impl Validation {
                 }
             }
             summary.length_mm += s;
-        } else {
+        } else if self.previous.is_none() {
             summary.first_joints = q;
         }
         self.previous = Some((t, q));

@@ -9,12 +9,10 @@
 
 use std::path::PathBuf;
 
+use super::{Failure, read_edge};
 use kerf_host::gap::predict;
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
-use nalgebra::Point3;
-
-use super::{Failure, read_csv_columns};
 
 /// Arguments of `kerf evaluate`.
 #[derive(clap::Args)]
@@ -40,23 +38,7 @@ pub fn run(args: EvaluateArgs) -> Result<(), Failure> {
         require_faces: false,
     };
     let contour = load(&args.contour, options).map_err(|e| Failure::Input(e.to_string()))?;
-    let edge = if args.edge.extension().is_some_and(|e| e == "csv") {
-        read_csv_columns(&args.edge, &["x_mm", "y_mm", "z_mm"])?
-            .iter()
-            .map(|v| Point3::new(v[0], v[1], v[2]))
-            .collect()
-    } else {
-        load(&args.edge, options)
-            .map_err(|e| Failure::Input(e.to_string()))?
-            .vertices
-    };
-    if edge.len() < 3 {
-        return Err(Failure::Input(format!(
-            "{}: {} edge points; a closed edge needs at least three",
-            args.edge.display(),
-            edge.len()
-        )));
-    }
+    let edge = read_edge(&args.edge)?;
     let (gaps, stats) = predict(&contour.vertices, &edge);
     let stats = stats
         .ok_or_else(|| Failure::Input(format!("{}: no contour points", args.contour.display())))?;

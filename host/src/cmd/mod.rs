@@ -81,3 +81,30 @@ pub fn read_csv_columns(path: &Path, names: &[&str]) -> Result<Vec<Vec<f64>>, Fa
         })
         .collect()
 }
+
+/// A measured edge of a cut implant, in order along it: CSV with `x_mm,y_mm,z_mm` columns, or a
+/// PLY of points; at least three.
+pub fn read_edge(path: &Path) -> Result<Vec<nalgebra::Point3<f64>>, Failure> {
+    let edge: Vec<nalgebra::Point3<f64>> = if path.extension().is_some_and(|e| e == "csv") {
+        read_csv_columns(path, &["x_mm", "y_mm", "z_mm"])?
+            .iter()
+            .map(|v| nalgebra::Point3::new(v[0], v[1], v[2]))
+            .collect()
+    } else {
+        let options = kerf_host::mesh::io::LoadOptions {
+            units: kerf_host::mesh::io::Units::Mm,
+            require_faces: false,
+        };
+        kerf_host::mesh::io::load(path, options)
+            .map_err(|e| Failure::Input(e.to_string()))?
+            .vertices
+    };
+    if edge.len() < 3 {
+        return Err(Failure::Input(format!(
+            "{}: {} edge points; a closed edge needs at least three",
+            path.display(),
+            edge.len()
+        )));
+    }
+    Ok(edge)
+}

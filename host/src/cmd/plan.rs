@@ -27,7 +27,7 @@ use kerf_host::toolpath::path::{BevelRule, LimitCause, PathParams};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::Failure;
+use super::{Failure, read_edge};
 
 /// What `report.json` says of a refused plan.
 #[derive(Serialize)]
@@ -105,6 +105,11 @@ pub struct PlanArgs {
     /// The robot's repeatability, three sigma, mm (its data sheet; the LBR iiwa 7 R800's 0.1).
     #[arg(long, default_value_t = CellErrors::default().robot_3sigma_mm)]
     robot_repeatability: f64,
+    /// The measured top edge of a first cut of this plan (implant frame: CSV `x_mm,y_mm,z_mm`
+    /// such as `kerf-sim cut`'s `top_edge.csv`, or a PLY of points): plan the recut of the
+    /// stretches still too large instead of the cut, aimed through the cell's error the edge shows.
+    #[arg(long)]
+    recut: Option<PathBuf>,
     /// Print the report (`report.json`'s content) on standard output instead of the summary.
     #[arg(long)]
     json: bool,
@@ -217,7 +222,9 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             "--max-clearance, --touch-sigma, --tcp-residual and --robot-repeatability are mm, zero or more".into(),
         ));
     }
+    let measured = args.recut.as_deref().map(read_edge).transpose()?;
     let inputs = PlanInputs {
+        recut: measured.as_deref(),
         implant_to_base,
         depth: args.depth.map_or(CutDepth::ThroughImplant, CutDepth::Given),
         localization,
@@ -261,7 +268,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         parameters: PlanFileParameters {
             cutter_radius_mm: args.cutter_radius,
             cut_depth_mm: p.report.path.depth_mm,
-            passes: args.passes,
+            passes: p.report.path.passes,
             bevel_deg: args.bevel,
             bevel_follows_wall: args.follow_wall,
             feed_mm_s: args.feed,
@@ -273,6 +280,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
                     .apply_vector(&Vector3::from(p.report.insertion.direction))
                     .into(),
             ),
+            safe_plane: p.safe_plane,
         },
         points: p
             .points
@@ -476,6 +484,19 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         println!(
             "  stations {}-{} ({:.1} mm of the outline, deepest at ({x:.2}, {y:.2}, {z:.2}) mm in the implant frame): the cut goes {:.2} mm past the outline so that the implant goes in",
             relief.first, relief.last, relief.length_mm, relief.depth_mm
+        );
+    }
+    if let Some(recut) = &r.recut {
+        println!(
+            "recut: the first cut lies {:.3} mm and {:.3} degrees off the plan (aimed through its inverse); {} stations too large by more than {:.2} mm, at most {:.2} mm; {} stretches, {:.1} of {:.1} mm of the outline",
+            recut.offset_mm,
+            recut.rotation_deg,
+            recut.stations_too_large,
+            recut.threshold_mm,
+            recut.worst_mm,
+            recut.stretches.len(),
+            recut.recut_mm,
+            recut.outline_mm
         );
     }
     println!(

@@ -7,4 +7,5 @@
 
 pub mod path;
 pub mod projection;
+pub mod recut;
 pub mod wall_clearance;

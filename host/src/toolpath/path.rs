@@ -19,7 +19,9 @@
 //!
 //! Each pass starts in the waste `lead_in_mm` outward from the first point (stepping down there from
 //! the previous pass's depth), moves in to it, runs once around (closing on the first point), and
-//! leaves outward by `lead_in_mm`. No step is longer than twice the spacing.
+//! leaves outward by `lead_in_mm`. No step is longer than twice the spacing. A recut
+//! ([`Cover::Stretches`]) cuts stretches of the outline only, each in one pass at the full depth
+//! between its own lead-in and lead-out, the next one's first point flagged `TRANSFER`.
 //!
 //! **Reliefs.** The cutter cannot make an inner corner of the outline sharper than its radius: at
 //! a concavity tighter than that (or a slot narrower than the cutter) the offset path folds over
@@ -370,14 +372,44 @@ pub fn tool_axes(
     })
 }
 
+/// What of the outline a path cuts.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Cover {
+    /// All of it, once around in each depth pass, the waste still in place.
+    Loop,
+    /// These stretches only (a recut after the waste is gone): each one pass at the full depth,
+    /// between a lead-in and a lead-out, the next after a transfer.
+    Stretches(Vec<Stretch>),
+}
+
+/// A stretch of the outline: stations `first` to `last` in path order, counted on around the
+/// outline past its last station (`last` may exceed it: station `k` is `k mod n`; the whole
+/// outline, closed, is `0..=n`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Stretch {
+    /// First station.
+    pub first: usize,
+    /// Last station, not before the first.
+    pub last: usize,
+}
+
+impl Stretch {
+    /// Its stations in order, on an outline of `n`.
+    pub fn stations(&self, n: usize) -> impl Iterator<Item = usize> + use<> {
+        let n = n.max(1);
+        (self.first..=self.last.max(self.first)).map(move |k| k % n)
+    }
+}
+
 /// Generates the path for a closed contour given as points on the top surface, in order, spaced
 /// roughly `params.spacing_mm` apart, with what the scan showed of the wall at each (see
-/// [`Walls`]).
+/// [`Walls`]), over what `cover` says.
 pub fn generate(
     contour: &[SurfacePoint],
     frame: &ContourFrame,
     params: &PathParams,
     walls: &Walls<'_>,
+    cover: &Cover,
 ) -> Result<CutPath, PathError> {
     let tool = tool_axes(contour, frame, params, walls)?;
     let n = contour.len();
@@ -420,41 +452,29 @@ pub fn generate(
         let along = (depth + r * s.normal.dot(&s.offset)) / s.axis.dot(&s.normal).max(0.2);
         Point3::from(s.point.coords + r * s.offset - along * s.axis)
     };
-    let first = &stations[0];
-    // A point of the lead, `k` lead lengths outward from the first station, in the waste.
-    let lead = |k: f64, depth: f64, flags: u8| ToolpathPoint {
-        position_mm: (tip(first, depth).coords + k * params.lead_in_mm * first.offset).into(),
-        axis: first.axis.into(),
+    // A point of the lead at station `s`, `k` lead lengths outward from it, in the waste.
+    let lead = |s: &Station, k: f64, depth: f64, flags: u8| ToolpathPoint {
+        position_mm: (tip(s, depth).coords + k * params.lead_in_mm * s.offset).into(),
+        axis: s.axis.into(),
         flags: PointFlags(flags),
     };
     let steps = |length: f64| (length / params.spacing_mm).ceil().max(1.0) as usize;
     let lead_steps = steps(params.lead_in_mm);
-    let mut points = Vec::new();
-    for pass in 1..=params.passes {
-        let depth = pass_depth(pass);
-        // Step down in the waste from the previous pass's depth (none before the first pass).
-        let previous = pass_depth(pass - 1);
-        let down = if pass == 1 {
-            0
-        } else {
-            steps(depth - previous)
+    // The lead-in at the first of `order`'s stations (its first point flagged `start` too), the
+    // cut along them at `depth`, and the lead-out at the last.
+    let stretch = |points: &mut Vec<ToolpathPoint>, order: &[usize], depth: f64, start: u8| {
+        let (Some(&first), Some(&end)) = (order.first(), order.last()) else {
+            return;
         };
-        // The pass's first point carries PASS_START. The step-down leaves the previous pass's
-        // last point (already there) and ends on the lead-in's first (pushed next): neither twice.
-        let mut start = PointFlags::PASS_START;
-        for s in 1..down {
-            let d = previous + (depth - previous) * s as f64 / down as f64;
-            let flags = PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
-            points.push(lead(1.0, d, flags));
-        }
+        let mut start = start;
         for s in 0..lead_steps {
             let k = 1.0 - s as f64 / lead_steps as f64;
             let flags = PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
-            points.push(lead(k, depth, flags));
+            points.push(lead(&stations[first], k, depth, flags));
         }
-        let mut last = tip(first, depth);
-        points.push(cutting(first, last));
-        for station in stations.iter().skip(1).chain(std::iter::once(first)) {
+        let mut last = tip(&stations[first], depth);
+        points.push(cutting(&stations[first], last));
+        for station in order[1..].iter().map(|&i| &stations[i]) {
             let next = tip(station, depth);
             // Within a relief's fold consecutive tips can lie farther apart than the spacing, or
             // almost on each other where the fold turns back.
@@ -471,11 +491,51 @@ pub fn generate(
             last = next;
         }
         for s in 1..=lead_steps {
-            points.push(lead(
-                s as f64 / lead_steps as f64,
-                depth,
-                PointFlags::LEAD_OUT | PointFlags::CUTTING,
-            ));
+            let k = s as f64 / lead_steps as f64;
+            let flags = PointFlags::LEAD_OUT | PointFlags::CUTTING;
+            points.push(lead(&stations[end], k, depth, flags));
+        }
+    };
+    let mut points = Vec::new();
+    match cover {
+        Cover::Loop => {
+            let order: Vec<usize> = (0..n).chain(std::iter::once(0)).collect();
+            for pass in 1..=params.passes {
+                let depth = pass_depth(pass);
+                // Step down in the waste from the previous pass's depth (none before the first
+                // pass). The pass's first point carries PASS_START. The step-down leaves the
+                // previous pass's last point (already there) and ends on the lead-in's first
+                // (pushed next): neither twice.
+                let previous = pass_depth(pass - 1);
+                let down = if pass == 1 {
+                    0
+                } else {
+                    steps(depth - previous)
+                };
+                let mut start = PointFlags::PASS_START;
+                for s in 1..down {
+                    let d = previous + (depth - previous) * s as f64 / down as f64;
+                    let flags =
+                        PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
+                    points.push(lead(&stations[0], 1.0, d, flags));
+                }
+                stretch(&mut points, &order, depth, start);
+            }
+        }
+        Cover::Stretches(stretches) => {
+            // One pass each, at the full depth: the waste beside them is gone, and what is left
+            // to cut is a sliver. Each after the first starts with a transfer.
+            let depth = pass_depth(params.passes);
+            for (k, s) in stretches.iter().enumerate() {
+                let order: Vec<usize> = s.stations(n).collect();
+                let transfer = if k == 0 { 0 } else { PointFlags::TRANSFER };
+                stretch(
+                    &mut points,
+                    &order,
+                    depth,
+                    PointFlags::PASS_START | transfer,
+                );
+            }
         }
     }
     let (turned, causes) = (&tool.turned_deg, &tool.causes);
@@ -752,7 +812,8 @@ mod tests {
             bevel_deg: 0.0,
             ..Default::default()
         };
-        let path = generate(&outline, &c_frame, &params, &Walls::default()).expect("a valid path");
+        let path = generate(&outline, &c_frame, &params, &Walls::default(), &Cover::Loop)
+            .expect("a valid path");
         let polygon: Vec<Point3<f64>> = outline.iter().map(|s| s.point).collect();
         let cutting: Vec<&ToolpathPoint> = path
             .points
@@ -773,7 +834,7 @@ mod tests {
     fn every_cutting_point_has_the_bevel_and_the_cutter_flank_on_the_contour() {
         let contour = circle(30.0, 942); // 0.2 mm spacing
         let params = PathParams::default();
-        let path = generate(&contour, &frame(), &params, &Walls::default()).unwrap();
+        let path = generate(&contour, &frame(), &params, &Walls::default(), &Cover::Loop).unwrap();
         let cutting: Vec<&ToolpathPoint> = path
             .points
             .iter()
@@ -805,7 +866,14 @@ mod tests {
             passes: 3,
             ..Default::default()
         };
-        let path = generate(&circle(25.0, 785), &frame(), &params, &Walls::default()).unwrap();
+        let path = generate(
+            &circle(25.0, 785),
+            &frame(),
+            &params,
+            &Walls::default(),
+            &Cover::Loop,
+        )
+        .unwrap();
         let starts: Vec<&ToolpathPoint> = path
             .points
             .iter()
@@ -833,6 +901,71 @@ mod tests {
         assert!((depths[2] - 3.5).abs() < 1e-9, "{depths:?}");
     }
 
+    #[test]
+    fn a_recut_cuts_its_stretches_only_each_at_full_depth_the_next_after_a_transfer() {
+        let params = PathParams {
+            passes: 1,
+            ..PathParams::default()
+        };
+        let contour = circle(25.0, 785);
+        // A stretch across the start of the loop (775..=795, wrapping) and one opposite it.
+        let stretches = vec![
+            Stretch {
+                first: 380,
+                last: 400,
+            },
+            Stretch {
+                first: 775,
+                last: 795,
+            },
+        ];
+        let path = generate(
+            &contour,
+            &frame(),
+            &params,
+            &Walls::default(),
+            &Cover::Stretches(stretches),
+        )
+        .unwrap();
+        let flagged = |mask: u8| -> Vec<usize> {
+            (0..path.points.len())
+                .filter(|&i| path.points[i].flags.contains(mask))
+                .collect()
+        };
+        assert_eq!(flagged(PointFlags::PASS_START).len(), 2);
+        let transfers = flagged(PointFlags::TRANSFER);
+        assert_eq!(transfers.len(), 1);
+        // Each stretch leads in from the waste at the full depth (3.5 mm with the through-cut) and
+        // cuts its stations only: the cutting points lie within their angles.
+        let angle = |p: &ToolpathPoint| p.position_mm[1].atan2(p.position_mm[0]).to_degrees();
+        for (range, (from, to)) in [
+            (0..transfers[0], (380.0, 400.0)),
+            (transfers[0]..path.points.len(), (775.0, 795.0)),
+        ] {
+            let per_station = 360.0 / 785.0;
+            for p in &path.points[range] {
+                if p.flags.0 == PointFlags::CUTTING {
+                    assert!((p.position_mm[2] + 3.5).abs() < 1e-9, "{p:?}");
+                    let a = (angle(p) - from * per_station).rem_euclid(360.0);
+                    assert!(
+                        a <= (to - from) * per_station + 0.5,
+                        "{:.2} degrees past the stretch's start",
+                        a
+                    );
+                }
+            }
+        }
+        // The second stretch leads in from 4 mm out in the waste, and the last leads out as far.
+        let radius = |p: &ToolpathPoint| p.position_mm[0].hypot(p.position_mm[1]);
+        let on_outline = |p: &&ToolpathPoint| p.flags.0 == PointFlags::CUTTING;
+        let lead_in = &path.points[transfers[0]];
+        let entered = path.points[transfers[0]..].iter().find(on_outline);
+        let left = path.points.iter().rev().find(on_outline);
+        let lead_out = &path.points[path.points.len() - 1];
+        assert!(radius(lead_in) > radius(entered.unwrap()) + 3.5);
+        assert!(radius(lead_out) > radius(left.unwrap()) + 3.5);
+    }
+
     /// Regression: the step-down between passes began on the previous pass's last point, so two
     /// consecutive points coincided and the appliance refused the plan (SegmentTooShort).
     #[test]
@@ -841,7 +974,14 @@ mod tests {
             passes: 3,
             ..PathParams::default()
         };
-        let path = generate(&circle(15.0, 300), &frame(), &params, &Walls::default()).unwrap();
+        let path = generate(
+            &circle(15.0, 300),
+            &frame(),
+            &params,
+            &Walls::default(),
+            &Cover::Loop,
+        )
+        .unwrap();
         for (i, w) in path.points.windows(2).enumerate() {
             let d = (Point3::from(w[1].position_mm) - Point3::from(w[0].position_mm)).norm();
             assert!(d > 1e-3, "points {i} and {} are {d} mm apart", i + 1);
@@ -855,6 +995,7 @@ mod tests {
             &frame(),
             &PathParams::default(),
             &Walls::default(),
+            &Cover::Loop,
         )
         .unwrap();
         let radius =
@@ -931,7 +1072,7 @@ mod tests {
             ..Default::default()
         };
         let contour = notched(1.0);
-        let path = generate(&contour, &frame(), &params, &Walls::default())
+        let path = generate(&contour, &frame(), &params, &Walls::default(), &Cover::Loop)
             .expect("relieved, not refused");
         assert_eq!(path.reliefs.len(), 1, "{:?}", path.reliefs);
         let relief = &path.reliefs[0];
@@ -979,7 +1120,8 @@ mod tests {
                 "a step of {d} mm"
             );
         }
-        let again = generate(&contour, &frame(), &params, &Walls::default()).expect("relieved");
+        let again = generate(&contour, &frame(), &params, &Walls::default(), &Cover::Loop)
+            .expect("relieved");
         assert_eq!(again.reliefs, path.reliefs);
     }
 
@@ -1022,7 +1164,7 @@ mod tests {
                 assert_eq!(*turned, 0.0);
             }
         }
-        let path = generate(&contour, &frame(), &params, &walls).unwrap();
+        let path = generate(&contour, &frame(), &params, &walls, &Cover::Loop).unwrap();
         assert_eq!(
             path.insertion_limits.len(),
             1,
@@ -1060,7 +1202,7 @@ mod tests {
             let expected = if s.point.y > 0.0 { 0.2 } else { 0.0 };
             assert!((out - expected).abs() < 1e-9, "lean {out} at {:?}", s.point);
         }
-        let path = generate(&contour, &frame(), &params, &walls).unwrap();
+        let path = generate(&contour, &frame(), &params, &walls, &Cover::Loop).unwrap();
         assert_eq!(
             path.insertion_limits.len(),
             1,
@@ -1084,7 +1226,13 @@ mod tests {
                 }
             })
             .collect();
-        let refused = generate(&eight, &frame(), &PathParams::default(), &Walls::default());
+        let refused = generate(
+            &eight,
+            &frame(),
+            &PathParams::default(),
+            &Walls::default(),
+            &Cover::Loop,
+        );
         assert_eq!(
             refused.unwrap_err(),
             PathError::OutlineCrossesItself { point: 299 },
@@ -1118,14 +1266,21 @@ mod tests {
         ] {
             assert!(
                 matches!(
-                    generate(&c, &frame(), &p, &Walls::default()),
+                    generate(&c, &frame(), &p, &Walls::default(), &Cover::Loop),
                     Err(PathError::BadParameter(_))
                 ),
                 "{p:?}"
             );
         }
         assert_eq!(
-            generate(&c[..2], &frame(), &PathParams::default(), &Walls::default()).unwrap_err(),
+            generate(
+                &c[..2],
+                &frame(),
+                &PathParams::default(),
+                &Walls::default(),
+                &Cover::Loop
+            )
+            .unwrap_err(),
             PathError::TooFewPoints
         );
     }

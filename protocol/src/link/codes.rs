@@ -116,6 +116,8 @@ numbered_codes!(
         JointLimit = 62, "Reaching the point needs a joint beyond its limit and margin (detail: point index).";
         JointVelocity = 63, "At the planned feed a joint would exceed its velocity limit (detail: point index).";
         BadFlags = 64, "Point flags undefined or inconsistent (detail: point index).";
+        SafePlaneInvalid = 65, "The plan's safe plane has no unit normal or no finite height.";
+        SafePlaneNotClear = 66, "A point is not below the safe plane, its tool axis does not rise toward it, or the point above it on the plane is outside the envelope (detail: point index).";
         WrongState = 80, "Command not allowed in the appliance's current state.";
         InterlockOpen = 81, "An interlock is not healthy; close it before arming or starting.";
         NoPlanLoaded = 82, "No validated plan is loaded.";

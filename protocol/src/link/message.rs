@@ -133,6 +133,19 @@ pub struct PlanParameters {
     pub feed_mm_s: f32,
     /// Spindle speed, rpm.
     pub spindle_rpm: u32,
+    /// The plane every transfer between two places keeps at or above.
+    pub safe_plane: SafePlane,
+}
+
+/// The safe plane of a plan, Base frame: the implant and its fixture lie below it. A move that is
+/// not cutting leaves along the tool axis up to the plane, crosses at or above it, and comes down
+/// along the next tool axis: never a straight chord through a domed implant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Schema, MaxSize)]
+pub struct SafePlane {
+    /// Unit normal pointing away from the implant (up).
+    pub normal: [f32; 3],
+    /// The plane is `normal . x = height_mm`, mm.
+    pub height_mm: f32,
 }
 
 /// Host -> appliance: announces a plan; chunks follow.

@@ -33,7 +33,7 @@ pub use message::*;
 use postcard_schema::key::Key;
 
 /// Version of the kerf-link protocol; peers with different versions refuse each other.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Hash of the message set: the postcard schemas of both frame types, the buffer bounds and the
 /// error and fault tables. Any change to what goes on the wire changes it.

@@ -44,8 +44,13 @@ impl PointFlags {
     pub const LEAD_OUT: u8 = 1 << 2;
     /// First point of a depth pass.
     pub const PASS_START: u8 = 1 << 3;
+    /// First point of a new stretch: the tool gets there by a transfer over the plan's safe
+    /// plane (up the previous point's axis, across, down this point's axis), not along a
+    /// segment from the previous point.
+    pub const TRANSFER: u8 = 1 << 4;
     /// Every defined flag.
-    pub const DEFINED: u8 = Self::CUTTING | Self::LEAD_IN | Self::LEAD_OUT | Self::PASS_START;
+    pub const DEFINED: u8 =
+        Self::CUTTING | Self::LEAD_IN | Self::LEAD_OUT | Self::PASS_START | Self::TRANSFER;
 
     /// Whether all bits of `mask` are set.
     pub const fn contains(self, mask: u8) -> bool {

@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 use kerf_protocol::link::toolpath::{PointFlags, ToolpathPoint};
-use kerf_protocol::link::{CoordinateFrame, LengthUnit, PlanParameters};
+use kerf_protocol::link::{CoordinateFrame, LengthUnit, PlanParameters, SafePlane};
 
 /// A closed contour of `n` points spaced `spacing_mm` apart on a sphere of radius 90 mm (a skull's
 /// curvature), lobed like a real defect outline, with the tool axis tilted `bevel_deg` from the
@@ -93,5 +93,9 @@ pub fn sample_parameters() -> PlanParameters {
         bevel_deg: 20.0,
         feed_mm_s: 4.0,
         spindle_rpm: 30_000,
+        safe_plane: SafePlane {
+            normal: [0.0, 0.0, 1.0],
+            height_mm: 180.0,
+        },
     }
 }

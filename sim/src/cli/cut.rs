@@ -9,7 +9,8 @@ use serde::Serialize;
 
 use kerf_sim::cut::{CutterPose, Face, edge};
 use kerf_sim::files::{
-    PlanFrame, read_plan, read_ply, read_trajectory, write_json, write_points_csv,
+    PlanFrame, PlannedCut, join_over_planes, read_plan, read_ply, read_trajectory, write_json,
+    write_points_csv,
 };
 use kerf_sim::scanner::Surface;
 use kerf_sim::stray_cut::{StrayCuts, stray_cuts};
@@ -72,14 +73,17 @@ fn read_pose(path: &Path) -> Result<Isometry3<f64>, String> {
 pub enum Source<'a> {
     /// A robot log (base frame) and the cutter's radius, mm.
     Trajectory(&'a Path, f64),
-    /// A plan file as `kerf plan` wrote it (its frame, axes and cutter radius).
-    Plan(&'a Path),
+    /// Plan files as `kerf plan` wrote them, cut one after the other (a cut and its recut): their
+    /// frame, axes and cutter radius, the stretches joined over the safe planes.
+    Plans(&'a [PathBuf]),
 }
 
 /// A source's cutter positions in the implant frame.
 pub struct Positions {
     /// The positions, in order.
     pub poses: Vec<CutterPose>,
+    /// The planned stretches (a plan's source; none for a robot log).
+    pub stretches: Vec<Vec<CutterPose>>,
     /// The cutter's radius, mm.
     pub radius_mm: f64,
     /// The plan's insertion direction, implant frame (none for a robot log, or a plan without it).
@@ -89,33 +93,56 @@ pub struct Positions {
 /// The cutter positions of `source` in the implant frame (the implant posed in the base by the
 /// file `pose`), the cutter's radius, and the plan's insertion direction.
 pub fn positions(source: &Source<'_>, pose: Option<&Path>) -> Result<Positions, String> {
-    let (in_frame, radius_mm, in_base, insertion) = match source {
+    let (in_frame, stretches, radius_mm, in_base, insertion) = match source {
         Source::Trajectory(path, radius_mm) => {
             let poses = read_trajectory(path).map_err(|e| e.to_string())?;
             if poses.is_empty() {
                 return Err(format!("{}: no cutter positions", path.display()));
             }
-            (poses, *radius_mm, true, None)
+            (poses, Vec::new(), *radius_mm, true, None)
         }
-        Source::Plan(path) => {
-            let plan = read_plan(path).map_err(|e| e.to_string())?;
-            let in_base = plan.frame == PlanFrame::Base;
-            match (in_base, pose) {
-                (true, None) => {
+        Source::Plans(paths) => {
+            let mut plans = Vec::new();
+            for path in paths.iter() {
+                let plan = read_plan(path).map_err(|e| e.to_string())?;
+                let in_base = plan.frame == PlanFrame::Base;
+                let why = match (in_base, pose) {
+                    (true, None) => Some(
+                        "the plan is in the robot base frame; give --implant-pose (the specimen's implant_pose.json)",
+                    ),
+                    (false, Some(_)) => {
+                        Some("the plan is in the implant frame; --implant-pose does not apply")
+                    }
+                    _ => None,
+                };
+                if let Some(why) = why {
+                    return Err(format!("{}: {why}", path.display()));
+                }
+                let radius = plans.first().map(|p: &PlannedCut| p.cutter_radius_mm);
+                if let Some(first) = radius.filter(|r| *r != plan.cutter_radius_mm) {
                     return Err(format!(
-                        "{}: the plan is in the robot base frame; give --implant-pose (the specimen's implant_pose.json)",
-                        path.display()
+                        "{}: cutter radius {} mm, the first plan's {first} mm: plans cut one after the other share the cutter",
+                        path.display(),
+                        plan.cutter_radius_mm,
                     ));
                 }
-                (false, Some(_)) => {
-                    return Err(format!(
-                        "{}: the plan is in the implant frame; --implant-pose does not apply",
-                        path.display()
-                    ));
-                }
-                _ => {}
+                plans.push(plan);
             }
-            (plan.poses, plan.cutter_radius_mm, in_base, plan.insertion)
+            let Some(first) = plans.first() else {
+                return Err("no plan given".into());
+            };
+            let (radius_mm, in_base, insertion) = (
+                first.cutter_radius_mm,
+                first.frame == PlanFrame::Base,
+                first.insertion,
+            );
+            let motion = join_over_planes(
+                plans
+                    .iter()
+                    .flat_map(|p| p.stretches.iter().map(|s| (s.as_slice(), p.safe_plane))),
+            );
+            let stretches = plans.into_iter().flat_map(|p| p.stretches).collect();
+            (motion, stretches, radius_mm, in_base, insertion)
         }
     };
     if !(radius_mm.is_finite() && radius_mm > 0.0) {
@@ -127,15 +154,18 @@ pub fn positions(source: &Source<'_>, pose: Option<&Path>) -> Result<Positions, 
         Some(p) => read_pose(p)?.inverse(),
         None => Isometry3::identity(),
     };
-    let poses = in_frame
-        .iter()
-        .map(|p| CutterPose {
-            tip: to_implant * p.tip,
-            axis: to_implant * p.axis,
-        })
-        .collect();
+    let to_implant_frame = |poses: &[CutterPose]| -> Vec<CutterPose> {
+        poses
+            .iter()
+            .map(|p| CutterPose {
+                tip: to_implant * p.tip,
+                axis: to_implant * p.axis,
+            })
+            .collect()
+    };
     Ok(Positions {
-        poses,
+        poses: to_implant_frame(&in_frame),
+        stretches: stretches.iter().map(|s| to_implant_frame(s)).collect(),
         radius_mm,
         insertion: insertion.map(|d| to_implant * d),
     })
@@ -173,7 +203,7 @@ pub fn run(
     implant: &Path,
     source: &Source<'_>,
     pose: Option<&Path>,
-    planned: Option<&Path>,
+    planned: &[PathBuf],
     out: &Path,
 ) -> Result<Vec<PathBuf>, String> {
     let Positions {
@@ -185,8 +215,9 @@ pub fn run(
     }
     let (top, bottom, top_side) = sweep(&mesh, &poses, radius_mm)?;
     let stray = match planned {
-        Some(plan) => {
-            let plan = positions(&Source::Plan(plan), pose)?;
+        [] => None,
+        plans => {
+            let plan = positions(&Source::Plans(plans), pose)?;
             let solid = ParryMesh::new(mesh.vertices.clone(), mesh.faces.clone())
                 .map_err(|e| format!("{}: {e}", implant.display()))?;
             let found = stray_cuts(
@@ -194,7 +225,7 @@ pub fn run(
                 &top,
                 &top_side,
                 &poses,
-                &plan.poses,
+                &plan.stretches,
                 radius_mm,
                 ON_PATH_MM,
             );
@@ -207,7 +238,6 @@ pub fn run(
             }
             Some(found)
         }
-        None => None,
     };
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut written = Vec::new();

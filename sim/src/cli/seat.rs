@@ -58,6 +58,7 @@ pub fn run(args: &SeatArgs<'_>) -> Result<Vec<PathBuf>, String> {
         poses,
         radius_mm,
         insertion,
+        ..
     } = positions(&args.source, args.pose)?;
     let implant = read_ply(args.implant).map_err(|e| e.to_string())?;
     let skull = read_ply(args.skull).map_err(|e| e.to_string())?;

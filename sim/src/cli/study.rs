@@ -317,8 +317,9 @@ fn run_one(
             poses,
             radius_mm,
             insertion,
+            ..
         } = positions(
-            &Source::Plan(&plan_dir),
+            &Source::Plans(std::slice::from_ref(&plan_dir)),
             Some(&dir.join("implant_pose.json")),
         )?;
         let (top, bottom, top_side) = sweep(&case.implant, &poses, radius_mm)?;
