@@ -35,6 +35,9 @@ enum Command {
     Run(cmd::link::RunArgs),
     /// One look at the appliance.
     Status(cmd::link::StatusArgs),
+    /// Clear the appliance's latched fault (signed, after confirmation; refused while its cause
+    /// is present).
+    Reset(cmd::link::ResetArgs),
     /// Plan and cut a phantom end to end with the simulated cell (no arguments needed).
     Demo(cmd::demo::DemoArgs),
     /// Print the kerf-link protocol this build speaks (version and schema hash).
@@ -63,6 +66,7 @@ fn main() -> ExitCode {
         Command::Send(args) => cmd::link::run_send(args),
         Command::Run(args) => cmd::link::run_cut(args),
         Command::Status(args) => cmd::link::run_status(args),
+        Command::Reset(args) => cmd::link::run_reset(args),
         Command::Demo(args) => cmd::demo::run_demo(args),
         Command::Protocol => {
             println!("{}", kerf_protocol::link::ProtocolInfo);

@@ -60,6 +60,16 @@ pub struct RunArgs {
     json: bool,
 }
 
+/// Arguments of `kerf reset`.
+#[derive(clap::Args)]
+pub struct ResetArgs {
+    #[command(flatten)]
+    link: LinkArgs,
+    /// Reset without asking (the operator confirmed otherwise).
+    #[arg(long)]
+    yes: bool,
+}
+
 /// Arguments of `kerf status`.
 #[derive(clap::Args)]
 pub struct StatusArgs {
@@ -232,6 +242,51 @@ pub fn send_plan(
 pub fn run_send(args: SendArgs) -> Result<(), Failure> {
     let mut client = connect(&args.link)?;
     send_plan(&mut client, &args.plan, args.check, args.json).map(|_| ())
+}
+
+/// Runs `kerf reset`: shows the latched fault and the open interlocks, asks the operator to
+/// confirm, and sends one signed reset; the appliance refuses it (`CauseNotCleared`) while the
+/// cause is present, and that refusal is this command's (exit 3) with what is still open.
+pub fn run_reset(args: ResetArgs) -> Result<(), Failure> {
+    let mut client = connect(&args.link)?;
+    let s = client.status().map_err(failed)?;
+    if !matches!(s.state, ApplianceState::Fault | ApplianceState::EStop) {
+        println!("nothing to reset: {}", describe(&s));
+        return Ok(());
+    }
+    let fault = s
+        .active_fault
+        .map_or("none named".into(), |f| f.to_string());
+    eprintln!(
+        "latched: {fault}; interlocks {}",
+        open_interlocks(s.interlocks.0)
+    );
+    if !args.yes {
+        eprint!("Type `reset` and Enter to clear the latch (nothing moves or starts): ");
+        std::io::stderr().flush().ok();
+        let mut answer = String::new();
+        std::io::stdin().lock().read_line(&mut answer).ok();
+        if answer.trim() != "reset" {
+            return Err(Failure::Refused("not confirmed; nothing reset".into()));
+        }
+    }
+    match client.request("the reset", &HostMessage::Reset) {
+        Ok(()) => {}
+        Err(LinkError::Refused {
+            code: ErrorCode::CauseNotCleared,
+            ..
+        }) => {
+            let now = client.status().map_err(failed)?;
+            return Err(Failure::Refused(format!(
+                "the appliance refused the reset: the cause is still present (interlocks {}); clear it, then reset again",
+                open_interlocks(now.interlocks.0)
+            )));
+        }
+        Err(e) => return Err(failed(e)),
+    }
+    let after = client.status().map_err(failed)?;
+    println!("reset: {}", describe(&after));
+    Ok(())
 }
 
 /// Runs `kerf status`.
