@@ -26,7 +26,9 @@
 //! envelope_min_mm = [300.0, -400.0, -100.0]
 //! envelope_max_mm = [900.0, 400.0, 600.0]
 //! cutter_radius_mm = 1.0
-//! tool_length_mm = 150.0
+//! tool_id = 1                   # the mounted tool, as plans name it
+//! tool_tip_mm = [0.0, 0.0, 150.0] # its tip in the flange frame (kerf calibrate tcp); or tool_length_mm
+//! tool_tip_tolerance_mm = 0.5   # a plan's tool tip may lie this far from it
 //! ```
 //!
 //! Relative paths are read from the configuration file's directory. Unknown keys are errors (a
@@ -125,8 +127,15 @@ pub struct LimitsConfig {
     pub spindle_rpm: Option<[u32; 2]>,
     /// The mounted cutter's radius, mm.
     pub cutter_radius_mm: Option<f64>,
-    /// Flange to cutter tip along the flange's z axis, mm.
+    /// Flange to cutter tip along the flange's z axis, mm (a tool on the flange's axis).
     pub tool_length_mm: Option<f64>,
+    /// The cutter tip in the flange frame, mm (the pivot calibration's, `kerf calibrate tcp`);
+    /// instead of `tool_length_mm`.
+    pub tool_tip_mm: Option<[f64; 3]>,
+    /// The mounted tool's identifier, as plans name it.
+    pub tool_id: Option<u32>,
+    /// How far a plan's tool tip may lie from the configured one, mm.
+    pub tool_tip_tolerance_mm: Option<f64>,
     /// The loop's nominal cycle, ms (the motion's step is the controller's).
     pub cycle_ms: Option<u32>,
     /// Accepted range of the controller's `sendPeriod x receiveMultiplier`, ms.
@@ -240,13 +249,26 @@ impl Config {
             host_heartbeat_timeout_ms,
             io_timeout_ms,
             robot_timeout_ms,
-            validation_points_per_cycle
+            validation_points_per_cycle,
+            tool_id,
+            tool_tip_tolerance_mm
         );
-        if let Some(v) = o.tool_length_mm {
-            l.flange_to_tcp =
-                Isometry3::from_parts(Translation3::new(0.0, 0.0, v), l.flange_to_tcp.rotation);
-        }
         let bad = |what: &str| Err(format!("[limits] {what}"));
+        let tip = match (o.tool_length_mm, o.tool_tip_mm) {
+            (Some(_), Some(_)) => return bad("give tool_length_mm or tool_tip_mm, not both"),
+            (Some(z), None) => Some([0.0, 0.0, z]),
+            (None, tip) => tip,
+        };
+        if let Some([x, y, z]) = tip {
+            if ![x, y, z].iter().all(|v| v.is_finite()) || z <= 0.0 {
+                return bad("the tool tip must be finite, beyond the flange (z > 0)");
+            }
+            l.flange_to_tcp =
+                Isometry3::from_parts(Translation3::new(x, y, z), l.flange_to_tcp.rotation);
+        }
+        if !(l.tool_tip_tolerance_mm > 0.0 && l.tool_tip_tolerance_mm <= 2.0) {
+            return bad("tool_tip_tolerance_mm must be above 0 and at most 2 mm");
+        }
         if (0..3).any(|k| {
             l.envelope_min_mm[k].partial_cmp(&l.envelope_max_mm[k])
                 != Some(core::cmp::Ordering::Less)

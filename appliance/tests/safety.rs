@@ -731,6 +731,44 @@ fn saf_plan_6_a_plan_without_a_clear_safe_plane_is_rejected_with_its_index() {
 }
 
 #[test]
+fn saf_plan_7_a_plan_for_another_tool_is_rejected() {
+    let limits = kerf_appliance::core::limits::Limits::default();
+    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let points = circle(5.0);
+    let verdict = |tool: kerf_protocol::link::message::ToolSpec| {
+        let p = kerf_protocol::link::message::PlanParameters {
+            tool,
+            ..parameters()
+        };
+        kerf_appliance::core::validate::validate(&p, &points, &limits, &arm)
+            .err()
+            .map(|r| (r.code, r.point_index))
+    };
+    let mounted = limits.tool();
+    assert_eq!(verdict(mounted), None);
+    // The pivot calibration's scatter is within the tolerance; a tool 1 mm longer is not.
+    let [x, y, z] = mounted.tip_mm;
+    for (tip, accepted) in [
+        ([x + 0.2, y - 0.2, z + 0.3], true),
+        ([x, y, z + 1.0], false),
+        ([x + 0.6, y, z], false),
+        ([f32::NAN, y, z], false),
+    ] {
+        let tool = kerf_protocol::link::message::ToolSpec {
+            tip_mm: tip,
+            ..mounted
+        };
+        let expected = (!accepted).then_some((ErrorCode::ToolMismatch, None));
+        assert_eq!(verdict(tool), expected, "{tip:?}");
+    }
+    let other = kerf_protocol::link::message::ToolSpec {
+        id: mounted.id + 1,
+        ..mounted
+    };
+    assert_eq!(verdict(other), Some((ErrorCode::ToolMismatch, None)));
+}
+
+#[test]
 fn saf_plan_4_check_only_validates_and_reports_without_loading_or_arming() {
     let points = circle(5.0);
     let mut rig = Rig::idle();

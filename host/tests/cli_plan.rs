@@ -77,9 +77,16 @@ fn plan_writes_the_plan_report_and_ply_files() {
     )
     .unwrap();
 
+    // The tool as `kerf calibrate tcp --json` writes it.
+    std::fs::write(
+        root.join("tool.json"),
+        r#"{"tip_in_flange": [0.12, -0.08, 151.4], "rms_mm": 0.05}"#,
+    )
+    .unwrap();
     let out = root.join("plan");
     let o = Command::new(env!("CARGO_BIN_EXE_kerf"))
         .arg("plan")
+        .args(["--tool", "tool.json", "--tool-id", "3"])
         .args([
             "--ct",
             "ct.ply",
@@ -109,6 +116,11 @@ fn plan_writes_the_plan_report_and_ply_files() {
     let plan: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
     assert_eq!(plan["format"], "kerf-plan-2");
+    // The plan names the tool it was made for.
+    assert_eq!(
+        plan["parameters"]["tool"],
+        serde_json::json!({"id": 3, "tip_mm": [0.12, -0.08, 151.4]})
+    );
     assert_eq!(plan["frame"], "Base");
     let points = plan["points"].as_array().unwrap();
     assert!(points.len() > 1000);

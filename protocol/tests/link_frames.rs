@@ -141,7 +141,7 @@ fn identity(model: &str, serial: &str, version: &str) -> Identity {
 #[derive(Debug, Clone)]
 enum Msg {
     Host(Box<HostMessage>),
-    Appliance(ApplianceMessage),
+    Appliance(Box<ApplianceMessage>),
 }
 
 /// One golden vector: name, frame sequence number, authentication counter, message.
@@ -154,6 +154,10 @@ struct Case {
 
 fn host(m: HostMessage) -> Msg {
     Msg::Host(Box::new(m))
+}
+
+fn appliance(m: ApplianceMessage) -> Msg {
+    Msg::Appliance(Box::new(m))
 }
 
 fn case(name: &'static str, seq: u32, counter: Option<u64>, message: Msg) -> Case {
@@ -266,7 +270,7 @@ fn vector_cases() -> Vec<Case> {
             "welcome",
             1,
             None,
-            Msg::Appliance(ApplianceMessage::Welcome(Welcome {
+            appliance(ApplianceMessage::Welcome(Welcome {
                 protocol_version: PROTOCOL_VERSION,
                 schema_hash: SCHEMA_HASH,
                 device: identity("kerf-appliance", "CART-0001", "0.1.0"),
@@ -283,21 +287,21 @@ fn vector_cases() -> Vec<Case> {
                     max_depth_mm: 10.0,
                     cutter_radius_mm: 1.5,
                     max_segment_mm: 2.0,
+                    tool: ToolSpec {
+                        id: 7,
+                        tip_mm: [0.25, -0.5, 162.5],
+                    },
+                    tool_tip_tolerance_mm: 0.5,
                 },
                 last_auth_counter: 1_700_000_000_000_000,
             })),
         ),
-        case(
-            "ack",
-            2,
-            None,
-            Msg::Appliance(ApplianceMessage::Ack { seq: 3 }),
-        ),
+        case("ack", 2, None, appliance(ApplianceMessage::Ack { seq: 3 })),
         case(
             "nack_chunk_out_of_order",
             3,
             None,
-            Msg::Appliance(ApplianceMessage::Nack {
+            appliance(ApplianceMessage::Nack {
                 seq: 4,
                 code: ErrorCode::ChunkOutOfOrder,
                 detail: 120,
@@ -307,13 +311,13 @@ fn vector_cases() -> Vec<Case> {
             "status",
             4,
             None,
-            Msg::Appliance(ApplianceMessage::Status(status.clone())),
+            appliance(ApplianceMessage::Status(status.clone())),
         ),
         case(
             "status_faulted",
             5,
             None,
-            Msg::Appliance(ApplianceMessage::Status(Status {
+            appliance(ApplianceMessage::Status(Status {
                 state: ApplianceState::EStop,
                 interlocks: Interlocks(Interlocks::ALL & !Interlocks::ESTOP_CHAIN),
                 active_fault: Some(FaultCode::EStop),
@@ -324,7 +328,7 @@ fn vector_cases() -> Vec<Case> {
             "event_state",
             6,
             None,
-            Msg::Appliance(ApplianceMessage::Event(Event {
+            appliance(ApplianceMessage::Event(Event {
                 number: 9,
                 time_ms: 5_000,
                 kind: EventKind::StateChanged {
@@ -337,7 +341,7 @@ fn vector_cases() -> Vec<Case> {
             "event_rejected",
             7,
             None,
-            Msg::Appliance(ApplianceMessage::Event(Event {
+            appliance(ApplianceMessage::Event(Event {
                 number: 10,
                 time_ms: 5_001,
                 kind: EventKind::PlanRejected {
@@ -353,7 +357,7 @@ fn vector_cases() -> Vec<Case> {
             "verdict_accepted",
             8,
             None,
-            Msg::Appliance(ApplianceMessage::Verdict(PlanVerdict {
+            appliance(ApplianceMessage::Verdict(PlanVerdict {
                 plan,
                 check_only: false,
                 rejection: None,
@@ -363,7 +367,7 @@ fn vector_cases() -> Vec<Case> {
             "verdict_rejected",
             9,
             None,
-            Msg::Appliance(ApplianceMessage::Verdict(PlanVerdict {
+            appliance(ApplianceMessage::Verdict(PlanVerdict {
                 plan,
                 check_only: true,
                 rejection: Some(Rejection {

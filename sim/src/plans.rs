@@ -2,7 +2,9 @@
 //! the appliance's tests, benches and the FRI loop cut. The reference cutter is 1 mm in radius at
 //! 30,000 rpm.
 
-use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters, SafePlane};
+use kerf_protocol::link::message::{
+    CoordinateFrame, LengthUnit, PlanParameters, SafePlane, ToolSpec,
+};
 use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint, ToolpathPoint};
 use nalgebra::{Point3, Vector3};
 
@@ -13,6 +15,13 @@ pub const FIXTURE_MM: [f64; 3] = [620.0, 0.0, 150.0];
 /// Height of the reference cell's safe plane above the fixture, mm: the reference implant's top
 /// lies less than 15 mm above it.
 pub const SAFE_HEIGHT_MM: f64 = 20.0;
+
+/// The reference cell's tool: identifier 1, its tip 150 mm along the flange's axis (the
+/// appliance's default limits).
+pub const REFERENCE_TOOL: ToolSpec = ToolSpec {
+    id: 1,
+    tip_mm: [0.0, 0.0, 150.0],
+};
 
 /// The reference cut's parameters at `feed_mm_s`.
 pub fn parameters(feed_mm_s: f32) -> PlanParameters {
@@ -29,6 +38,7 @@ pub fn parameters(feed_mm_s: f32) -> PlanParameters {
             normal: [0.0, 0.0, 1.0],
             height_mm: (FIXTURE_MM[2] + SAFE_HEIGHT_MM) as f32,
         },
+        tool: REFERENCE_TOOL,
     }
 }
 

@@ -2,6 +2,7 @@
 //! simulator use [`Limits::default`], which describes the reference cell: an LBR iiwa 7 R800 on the
 //! cart, the implant fixture about 0.55 m in front of its base, a 3 mm burr on a 30,000 rpm spindle.
 
+use kerf_protocol::link::message::ToolSpec;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
 /// Everything the core checks against.
@@ -68,6 +69,11 @@ pub struct Limits {
     /// Flange -> TCP: the cutter tip in the flange frame, its z axis along the cutter (from the
     /// spindle toward the tip).
     pub flange_to_tcp: Isometry3<f64>,
+    /// The mounted tool's identifier: a plan names the tool it was made for.
+    pub tool_id: u32,
+    /// How far a plan's tool tip may lie from `flange_to_tcp`'s, mm: the pivot calibration's
+    /// repeatability with room to spare, well below a tool of another length.
+    pub tool_tip_tolerance_mm: f64,
 }
 
 impl Default for Limits {
@@ -104,6 +110,19 @@ impl Default for Limits {
                 Translation3::new(0.0, 0.0, 150.0),
                 UnitQuaternion::identity(),
             ),
+            tool_id: 1,
+            tool_tip_tolerance_mm: 0.5,
+        }
+    }
+}
+
+impl Limits {
+    /// The mounted tool as a plan names it.
+    pub fn tool(&self) -> ToolSpec {
+        let t = self.flange_to_tcp.translation.vector;
+        ToolSpec {
+            id: self.tool_id,
+            tip_mm: [t.x as f32, t.y as f32, t.z as f32],
         }
     }
 }

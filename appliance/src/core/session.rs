@@ -55,6 +55,8 @@ pub fn capabilities(limits: &Limits) -> Capabilities {
         max_depth_mm: limits.max_depth_mm as f32,
         cutter_radius_mm: limits.cutter_radius_mm as f32,
         max_segment_mm: limits.max_segment_mm as f32,
+        tool: limits.tool(),
+        tool_tip_tolerance_mm: limits.tool_tip_tolerance_mm as f32,
     }
 }
 

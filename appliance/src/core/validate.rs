@@ -1,12 +1,13 @@
 //! Whole-plan validation before anything moves (grbl's rule): every check runs over every point,
 //! and the first failure rejects the plan as a whole with its numbered reason and the index of
 //! the offending point. Checks, in order: frame and units; finite parameters; the mounted
-//! cutter; depth and passes; feed; spindle speed; the safe plane; then per point: defined flags,
-//! finite, inside the envelope, tool-axis tilt, below the safe plane with its axis rising toward
-//! it and the point above it on the plane inside the envelope, segment length, reachable by the
-//! arm with the tool axis, every joint inside its limits with the margin, and every joint's speed
-//! at the planned feed inside its share of the velocity limit. The inverse kinematics runs along
-//! the whole path, each point starting from the previous solution, as the motion will.
+//! cutter; depth and passes; feed; spindle speed; the safe plane; the tool (its identifier and
+//! tip); then per point: defined flags, finite, inside the envelope, tool-axis tilt, below the
+//! safe plane with its axis rising toward it and the point above it on the plane inside the
+//! envelope, segment length, reachable by the arm with the tool axis, every joint inside its
+//! limits with the margin, and every joint's speed at the planned feed inside its share of the
+//! velocity limit. The inverse kinematics runs along the whole path, each point starting from the
+//! previous solution, as the motion will.
 //! [`Validation`] does the same in slices of a bounded number of points, one slice per control
 //! cycle.
 
@@ -75,6 +76,17 @@ pub fn check_parameters(p: &PlanParameters, limits: &Limits) -> Result<(), Rejec
     }
     if safe_plane(p).is_none() {
         return Err(reject(ErrorCode::SafePlaneInvalid, None));
+    }
+    let mounted = limits.tool();
+    let off = (0..3)
+        .map(|k| f64::from(p.tool.tip_mm[k]) - f64::from(mounted.tip_mm[k]))
+        .map(|d| d * d)
+        .sum::<f64>();
+    // NaN compares false: a non-finite tip is a mismatch too.
+    let tolerance = limits.tool_tip_tolerance_mm;
+    let within = off <= tolerance * tolerance;
+    if p.tool.id != mounted.id || !within {
+        return Err(reject(ErrorCode::ToolMismatch, None));
     }
     Ok(())
 }

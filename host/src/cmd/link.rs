@@ -6,7 +6,7 @@ use std::sync::mpsc::{Receiver, TryRecvError, channel};
 use std::time::{Duration, Instant};
 
 use kerf_host::link_client::{Client, LinkError};
-use kerf_host::plan_file::PlanFile;
+use kerf_host::plan_file::{PlanFile, check_fits};
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::key_file::load_key_file;
@@ -180,6 +180,9 @@ pub fn send_plan(
 ) -> Result<u32, Failure> {
     let plan = PlanFile::read(path).map_err(Failure::Input)?;
     let (parameters, points) = plan.to_wire().map_err(Failure::Input)?;
+    if let Some(welcome) = &client.welcome {
+        check_fits(&parameters, points.len(), &welcome.capabilities).map_err(Failure::Refused)?;
+    }
     let plan_id = (std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(1, |d| d.as_secs()) as u32)

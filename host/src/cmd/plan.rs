@@ -21,7 +21,7 @@ use kerf_host::frames::{Base, Implant, Rigid};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, PlanInputs, plan};
-use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters};
+use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
 use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
 use kerf_host::toolpath::path::{BevelRule, LimitCause, PathParams};
 use nalgebra::{Point3, Vector3};
@@ -105,6 +105,14 @@ pub struct PlanArgs {
     /// The robot's repeatability, three sigma, mm (its data sheet; the LBR iiwa 7 R800's 0.1).
     #[arg(long, default_value_t = CellErrors::default().robot_3sigma_mm)]
     robot_repeatability: f64,
+    /// The tool's pivot calibration (`kerf calibrate tcp --json`'s output: `tip_in_flange`); the
+    /// plan names this tool and the appliance refuses it for another. Without it, the reference
+    /// cell's tool (tip 150 mm along the flange's axis).
+    #[arg(long)]
+    tool: Option<PathBuf>,
+    /// The tool's identifier, as the appliance's configuration names the mounted tool.
+    #[arg(long, default_value_t = ToolFile::REFERENCE.id)]
+    tool_id: u32,
     /// The measured top edge of a first cut of this plan (implant frame: CSV `x_mm,y_mm,z_mm`
     /// such as `kerf-sim cut`'s `top_edge.csv`, or a PLY of points): plan the recut of the
     /// stretches still too large instead of the cut, aimed through the cell's error the edge shows.
@@ -117,6 +125,22 @@ pub struct PlanArgs {
 
 /// Insertion limits and reliefs printed, the largest first (the report has them all).
 const SHOWN: usize = 3;
+
+/// The tool tip in the flange frame from a pivot calibration file (`tip_in_flange`, mm).
+fn read_tool_tip(path: &Path) -> Result<[f64; 3], Failure> {
+    let at = |why: String| Failure::Input(format!("{}: {why}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| at(e.to_string()))?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| at(e.to_string()))?;
+    let tip: [f64; 3] = serde_json::from_value(value["tip_in_flange"].clone()).map_err(|_| {
+        at("no `tip_in_flange` [x, y, z]: give `kerf calibrate tcp --json`'s output".into())
+    })?;
+    if !tip.iter().all(|v| v.is_finite()) || tip[2] <= 0.0 {
+        return Err(at(format!(
+            "tip_in_flange {tip:?} is not a tool tip beyond the flange (finite, z > 0 mm)"
+        )));
+    }
+    Ok(tip)
+}
 
 /// `auto` or a clearance in mm, zero or more.
 fn parse_clearance(text: &str) -> Result<ClearanceRule, String> {
@@ -223,6 +247,23 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         ));
     }
     let measured = args.recut.as_deref().map(read_edge).transpose()?;
+    let tool = match &args.tool {
+        Some(path) => ToolFile {
+            id: args.tool_id,
+            tip_mm: read_tool_tip(path)?,
+        },
+        None => {
+            if args.calibration.is_some() {
+                eprintln!(
+                    "warning: no --tool: the plan names the reference tool (tip 0, 0, 150 mm in the flange frame); the appliance refuses it for another"
+                );
+            }
+            ToolFile {
+                id: args.tool_id,
+                ..ToolFile::REFERENCE
+            }
+        }
+    };
     let inputs = PlanInputs {
         recut: measured.as_deref(),
         implant_to_base,
@@ -281,6 +322,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
                     .into(),
             ),
             safe_plane: p.safe_plane,
+            tool,
         },
         points: p
             .points

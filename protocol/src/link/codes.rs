@@ -118,6 +118,7 @@ numbered_codes!(
         BadFlags = 64, "Point flags undefined or inconsistent (detail: point index).";
         SafePlaneInvalid = 65, "The plan's safe plane has no unit normal or no finite height.";
         SafePlaneNotClear = 66, "A point is not below the safe plane, its tool axis does not rise toward it, or the point above it on the plane is outside the envelope (detail: point index).";
+        ToolMismatch = 67, "The plan was made for another tool: its identifier differs from the mounted tool's, or its tool tip lies beyond the tolerance from the configured one. Plan again with this cell's tool calibration, or mount and configure the plan's tool.";
         WrongState = 80, "Command not allowed in the appliance's current state.";
         InterlockOpen = 81, "An interlock is not healthy; close it before arming or starting.";
         NoPlanLoaded = 82, "No validated plan is loaded.";

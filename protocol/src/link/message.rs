@@ -97,6 +97,10 @@ pub struct Capabilities {
     pub cutter_radius_mm: f32,
     /// Maximum distance between consecutive points in mm.
     pub max_segment_mm: f32,
+    /// The mounted tool.
+    pub tool: ToolSpec,
+    /// How far a plan's tool tip may lie from the mounted tool's, mm.
+    pub tool_tip_tolerance_mm: f32,
 }
 
 /// Appliance -> host: answers [`Hello`].
@@ -135,6 +139,18 @@ pub struct PlanParameters {
     pub spindle_rpm: u32,
     /// The plane every transfer between two places keeps at or above.
     pub safe_plane: SafePlane,
+    /// The tool the plan was made for.
+    pub tool: ToolSpec,
+}
+
+/// A tool: its identifier and its tip in the flange frame. The plan names the tool it was made
+/// for (the pivot calibration's tip); the appliance refuses a plan for another than its own.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Schema, MaxSize)]
+pub struct ToolSpec {
+    /// The tool's identifier (its holder's or serial number, as the cell configures it).
+    pub id: u32,
+    /// The cutter tip in the flange frame, mm.
+    pub tip_mm: [f32; 3],
 }
 
 /// The safe plane of a plan, Base frame: the implant and its fixture lie below it. A move that is

@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 use kerf_protocol::link::toolpath::{PointFlags, ToolpathPoint};
-use kerf_protocol::link::{CoordinateFrame, LengthUnit, PlanParameters, SafePlane};
+use kerf_protocol::link::{CoordinateFrame, LengthUnit, PlanParameters, SafePlane, ToolSpec};
 
 /// A closed contour of `n` points spaced `spacing_mm` apart on a sphere of radius 90 mm (a skull's
 /// curvature), lobed like a real defect outline, with the tool axis tilted `bevel_deg` from the
@@ -96,6 +96,10 @@ pub fn sample_parameters() -> PlanParameters {
         safe_plane: SafePlane {
             normal: [0.0, 0.0, 1.0],
             height_mm: 180.0,
+        },
+        tool: ToolSpec {
+            id: 1,
+            tip_mm: [0.0, 0.0, 150.0],
         },
     }
 }
