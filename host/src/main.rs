@@ -10,7 +10,7 @@ use cmd::Failure;
 
 /// Kerf resizes an oversized cranial implant to fit the skull defect: scan, plan, cut.
 #[derive(Parser)]
-#[command(name = "kerf", version, about)]
+#[command(name = "kerf", version = concat!(env!("CARGO_PKG_VERSION"), " (build ", env!("KERF_BUILD"), ")"), about)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -138,6 +138,56 @@ fn register_writes_the_transform_and_prints_the_figures() {
     assert!(v["registration"]["times"]["icp_s"].as_f64().is_some());
 }
 
+/// Another tool's transform: a plain row-major 4x4 array, the truth itself; and one that is not
+/// rigid, refused with the reason.
+#[test]
+fn a_plain_4x4_array_from_another_tool_is_an_initial_pose() {
+    let f = files(1.0);
+    let m = f.truth.matrix();
+    let rows: Vec<Vec<f64>> = (0..4)
+        .map(|i| (0..4).map(|j| m[(i, j)]).collect())
+        .collect();
+    let plain = f.root.join("plain.json");
+    std::fs::write(&plain, serde_json::to_string(&rows).unwrap()).unwrap();
+    let start = |init: &std::path::Path| {
+        kerf(&[
+            "register".as_ref(),
+            "--ct".as_ref(),
+            f.ct.as_os_str(),
+            "--scan".as_ref(),
+            f.scan.as_os_str(),
+            "--init".as_ref(),
+            init.as_os_str(),
+            "--json".as_ref(),
+        ])
+    };
+    let o = start(&plain);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["registration"]["icp"]["rms_mm"].as_f64().unwrap() < 0.1);
+    let mut scaled = rows.clone();
+    scaled[0][0] *= 2.0;
+    std::fs::write(&plain, serde_json::to_string(&scaled).unwrap()).unwrap();
+    let o = start(&plain);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("plain.json") && err.contains("not a rigid transform"),
+        "{err}"
+    );
+}
+
+#[test]
+fn kerf_version_names_the_build() {
+    let o = kerf(&["--version".as_ref()]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success()
+            && text.starts_with(&format!("kerf {} (build ", env!("CARGO_PKG_VERSION"))),
+        "{text}"
+    );
+}
+
 #[test]
 fn a_scan_in_metres_is_refused_with_the_hint_and_accepted_with_the_unit() {
     let f = files(0.001);

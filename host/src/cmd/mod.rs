@@ -108,3 +108,37 @@ pub fn read_edge(path: &Path) -> Result<Vec<nalgebra::Point3<f64>>, Failure> {
     }
     Ok(edge)
 }
+
+/// An initial scan -> CT transform, mm: a transform file (`kerf register --out`: `{"from": "Scan",
+/// "to": "Ct", "matrix": [[4 x 4]]}`) or a plain row-major 4x4 JSON array, as other tools write
+/// one.
+pub fn read_scan_to_ct(
+    path: &Path,
+) -> Result<kerf_host::frames::Rigid<kerf_host::frames::Scan, kerf_host::frames::Ct>, Failure> {
+    let bad = |m: String| Failure::Input(format!("{}: {m}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let expected = "expected {\"from\": \"Scan\", \"to\": \"Ct\", \"matrix\": [[4 x 4]]} or a row-major 4x4 array";
+    let matrix = if value.is_array() {
+        value
+    } else {
+        let (from, to) = (value["from"].as_str(), value["to"].as_str());
+        if (from, to) != (Some("Scan"), Some("Ct")) {
+            return Err(bad(format!(
+                "maps {} -> {}, but Scan -> Ct is needed ({expected})",
+                from.unwrap_or("?"),
+                to.unwrap_or("?")
+            )));
+        }
+        value["matrix"].clone()
+    };
+    let rows: [[f64; 4]; 4] = serde_json::from_value(matrix)
+        .map_err(|e| bad(format!("not a 4x4 matrix ({e}); {expected}")))?;
+    let m = nalgebra::Matrix4::from_fn(|i, j| rows[i][j]);
+    kerf_host::frames::Rigid::from_matrix(&m).ok_or_else(|| {
+        bad(
+            "the matrix is not a rigid transform (rotation, translation in mm, last row 0 0 0 1)"
+                .into(),
+        )
+    })
+}

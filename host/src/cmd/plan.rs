@@ -27,7 +27,7 @@ use kerf_host::toolpath::path::{BevelRule, LimitCause, PathParams};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{Failure, read_edge};
+use super::{Failure, read_edge, read_scan_to_ct};
 
 /// What `report.json` says of a refused plan.
 #[derive(Serialize)]
@@ -51,8 +51,12 @@ pub struct PlanArgs {
     #[arg(long)]
     implant: PathBuf,
     /// Landmark pairs for the initial pose (see `kerf register --help`).
+    #[arg(long, required_unless_present = "init", conflicts_with = "init")]
+    landmarks: Option<PathBuf>,
+    /// Initial scan -> CT transform instead of landmarks: `kerf register --out`'s file, or a plain
+    /// row-major 4x4 JSON array (mm) from another tool.
     #[arg(long)]
-    landmarks: PathBuf,
+    init: Option<PathBuf>,
     /// Implant localization: JSON `{"fiducials": [{"name", "implant": [x, y, z], "base": [x, y, z]}]}`;
     /// without it the plan stays in the implant frame and cannot be cut.
     #[arg(long)]
@@ -175,21 +179,27 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     let ct = load(&args.ct, surface).map_err(input)?;
     let scan = load(&args.scan, surface).map_err(input)?;
     let implant = load(&args.implant, surface).map_err(input)?;
-    let landmarks = read_landmarks(&args.landmarks).map_err(Failure::Input)?;
-    let scale = args.units.to_mm();
-    let scan_points: Vec<Point3<f64>> = landmarks
-        .pairs
-        .iter()
-        .map(|p| Point3::from(p.scan) * scale)
-        .collect();
-    let ct_points: Vec<Point3<f64>> = landmarks
-        .pairs
-        .iter()
-        .map(|p| Point3::from(p.ct) * scale)
-        .collect();
-    let initial = fit_rigid(&scan_points, &ct_points)
-        .map_err(|e| Failure::Input(format!("{}: {e}", args.landmarks.display())))?
-        .transform;
+    let initial = match (&args.landmarks, &args.init) {
+        (Some(path), _) => {
+            let landmarks = read_landmarks(path).map_err(Failure::Input)?;
+            let scale = args.units.to_mm();
+            let scan_points: Vec<Point3<f64>> = landmarks
+                .pairs
+                .iter()
+                .map(|p| Point3::from(p.scan) * scale)
+                .collect();
+            let ct_points: Vec<Point3<f64>> = landmarks
+                .pairs
+                .iter()
+                .map(|p| Point3::from(p.ct) * scale)
+                .collect();
+            fit_rigid(&scan_points, &ct_points)
+                .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?
+                .transform
+        }
+        (None, Some(path)) => read_scan_to_ct(path)?,
+        (None, None) => return Err(Failure::Input("give --landmarks or --init".into())),
+    };
     let (implant_to_base, frame, localization): (Rigid<Implant, Base>, &str, _) = match &args
         .calibration
     {

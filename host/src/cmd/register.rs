@@ -3,15 +3,15 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use kerf_host::frames::{Ct, Rigid, Scan, TransformRecord};
+use kerf_host::frames::{Ct, Scan, TransformRecord};
 use kerf_host::mesh::io::{LoadOptions, Units, load};
 use kerf_host::registration::icp::IcpParams;
 use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
 use kerf_host::registration::{OuterTableRule, register};
-use nalgebra::{Matrix4, Point3};
+use nalgebra::Point3;
 use serde::Serialize;
 
-use super::Failure;
+use super::{Failure, read_scan_to_ct};
 
 /// Arguments of `kerf register`.
 #[derive(clap::Args)]
@@ -26,7 +26,8 @@ pub struct RegisterArgs {
     /// each point in the unit of its model.
     #[arg(long, required_unless_present = "init", conflicts_with = "init")]
     landmarks: Option<PathBuf>,
-    /// Initial scan -> CT transform instead of landmarks (a transform file written by `--out`).
+    /// Initial scan -> CT transform instead of landmarks: a transform file written by `--out`, or a
+    /// plain row-major 4x4 JSON array (mm) from another tool.
     #[arg(long)]
     init: Option<PathBuf>,
     /// Where to write the scan -> CT transform (JSON).
@@ -59,21 +60,6 @@ struct Report {
     load_s: f64,
     landmarks_s: f64,
     registration: kerf_host::registration::Registration,
-}
-
-fn read_transform(path: &Path) -> Result<Rigid<Scan, Ct>, Failure> {
-    let bad = |m: String| Failure::Input(format!("{}: {m}", path.display()));
-    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
-    let record: TransformRecord = serde_json::from_str(&text)
-        .map_err(|e| bad(format!("not a transform file ({e}); expected {{\"from\": \"Scan\", \"to\": \"Ct\", \"matrix\": [[4 x 4]]}}")))?;
-    if record.from != "Scan" || record.to != "Ct" {
-        return Err(bad(format!(
-            "maps {} -> {}, but Scan -> Ct is needed",
-            record.from, record.to
-        )));
-    }
-    let m = Matrix4::from_fn(|i, j| record.matrix[i][j]);
-    Rigid::from_matrix(&m).ok_or_else(|| bad("the matrix is not a rigid transform".into()))
 }
 
 /// Runs the command.
@@ -117,7 +103,7 @@ pub fn run(args: RegisterArgs) -> Result<(), Failure> {
                 .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?;
             (fit.transform, Some((fit.fre_rms_mm, fit.fre_max_mm)))
         }
-        (None, Some(path)) => (read_transform(path)?, None),
+        (None, Some(path)) => (read_scan_to_ct(path)?, None),
         (None, None) => return Err(Failure::Input("give --landmarks or --init".into())),
     };
     let landmarks_s = t.elapsed().as_secs_f64();
