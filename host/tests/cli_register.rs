@@ -101,6 +101,20 @@ fn read_record(path: &Path) -> Rigid<Scan, Ct> {
     Rigid::from_matrix(&Matrix4::from_fn(|i, j| r.matrix[i][j])).unwrap()
 }
 
+/// `kerf register --json` of the files' scan, starting from the transform in `init`.
+fn register_from(f: &Files, init: &std::path::Path) -> std::process::Output {
+    kerf(&[
+        "register".as_ref(),
+        "--ct".as_ref(),
+        f.ct.as_os_str(),
+        "--scan".as_ref(),
+        f.scan.as_os_str(),
+        "--init".as_ref(),
+        init.as_os_str(),
+        "--json".as_ref(),
+    ])
+}
+
 #[test]
 fn register_writes_the_transform_and_prints_the_figures() {
     let f = files(1.0);
@@ -121,16 +135,7 @@ fn register_writes_the_transform_and_prints_the_figures() {
     assert!(deg < 0.1 && mm < 0.2, "{deg} deg {mm} mm");
 
     // Starting again from the written transform gives the same answer; --json is machine-readable.
-    let o = kerf(&[
-        "register".as_ref(),
-        "--ct".as_ref(),
-        f.ct.as_os_str(),
-        "--scan".as_ref(),
-        f.scan.as_os_str(),
-        "--init".as_ref(),
-        out.as_os_str(),
-        "--json".as_ref(),
-    ]);
+    let o = register_from(&f, &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(v["registration"]["icp"]["rms_mm"].as_f64().unwrap() < 0.1);
@@ -149,26 +154,14 @@ fn a_plain_4x4_array_from_another_tool_is_an_initial_pose() {
         .collect();
     let plain = f.root.join("plain.json");
     std::fs::write(&plain, serde_json::to_string(&rows).unwrap()).unwrap();
-    let start = |init: &std::path::Path| {
-        kerf(&[
-            "register".as_ref(),
-            "--ct".as_ref(),
-            f.ct.as_os_str(),
-            "--scan".as_ref(),
-            f.scan.as_os_str(),
-            "--init".as_ref(),
-            init.as_os_str(),
-            "--json".as_ref(),
-        ])
-    };
-    let o = start(&plain);
+    let o = register_from(&f, &plain);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(v["registration"]["icp"]["rms_mm"].as_f64().unwrap() < 0.1);
     let mut scaled = rows.clone();
     scaled[0][0] *= 2.0;
     std::fs::write(&plain, serde_json::to_string(&scaled).unwrap()).unwrap();
-    let o = start(&plain);
+    let o = register_from(&f, &plain);
     assert_eq!(o.status.code(), Some(1));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
