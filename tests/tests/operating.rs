@@ -1,0 +1,333 @@
+//! `docs/operating.md`, run: its commands in its order, as processes against the simulated cell
+//! (`kerf-sim cart` and `kerf-sim robot`), each command's exit code and output checked. A
+//! specimen stands in for the patient's files, the implant on its fixture and its fiducial
+//! touches; pivot poses about a known tool tip stand in for the calibration's.
+
+use std::io::Write;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use kerf_host::loopback_cell::{CellPorts, Running, free_port};
+use kerf_tests::binary;
+use nalgebra::{Matrix4, Point3, Rotation3, Vector3};
+
+/// The simulated cell's tool tip in the flange frame, mm (the appliance's reference tool).
+const TIP_MM: [f64; 3] = [0.0, 0.0, 150.0];
+
+/// What a command printed, both streams.
+fn said(out: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// Runs `cmd` with `input` on its standard input; its output.
+fn run_with(cmd: &mut Command, input: &str) -> Output {
+    let mut child: Child = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    if let Some(mut stdin) = child.stdin.take() {
+        stdin.write_all(input.as_bytes()).unwrap();
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// Runs `cmd`, which must succeed; what it printed.
+fn ok(cmd: &mut Command) -> String {
+    let out = run_with(cmd, "");
+    assert!(out.status.success(), "{cmd:?}: {}", said(&out));
+    said(&out)
+}
+
+/// Twelve flange -> base poses tilting the tool about two axes with its tip in one divot.
+fn pivot_poses() -> serde_json::Value {
+    let divot = Point3::new(600.0, 20.0, 180.0);
+    let poses: Vec<[[f64; 4]; 4]> = (0..12)
+        .map(|k| {
+            let a = std::f64::consts::TAU * k as f64 / 12.0;
+            let tilt = 0.35 * Vector3::new(a.cos(), a.sin(), 0.0);
+            let r = Rotation3::new(tilt) * Rotation3::from_axis_angle(&Vector3::x_axis(), 3.1);
+            let origin = divot - r * Vector3::from(TIP_MM);
+            let m = Matrix4::new(
+                r[(0, 0)],
+                r[(0, 1)],
+                r[(0, 2)],
+                origin.x,
+                r[(1, 0)],
+                r[(1, 1)],
+                r[(1, 2)],
+                origin.y,
+                r[(2, 0)],
+                r[(2, 1)],
+                r[(2, 2)],
+                origin.z,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+            );
+            std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
+        })
+        .collect();
+    serde_json::json!({ "poses": poses })
+}
+
+/// Waits until the appliance's standard error says it serves the link (at most 10 s).
+fn wait_until_serving(appliance: &mut Running, log: &Path) {
+    let t0 = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if text.contains("serving the kerf link on") {
+            return;
+        }
+        let exited = appliance.0.try_wait().ok().flatten();
+        assert!(
+            exited.is_none() && t0.elapsed() < Duration::from_secs(10),
+            "the appliance did not start: {text}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn the_cell_is_operated_with_the_documented_commands_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = dir.path();
+    let case = w.join("case");
+    ok(Command::new(binary("kerf-sim"))
+        .args(["specimen", "--seed", "1", "--out"])
+        .arg(&case));
+    let kerf = |args: &[&std::ffi::OsStr]| {
+        let mut cmd = Command::new(binary("kerf"));
+        cmd.args(args).current_dir(w);
+        cmd
+    };
+
+    // 1. The link key.
+    ok(&mut kerf(&[
+        "keygen".as_ref(),
+        "--out".as_ref(),
+        "link.key".as_ref(),
+    ]));
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(w.join("link.key"))
+        .unwrap()
+        .permissions()
+        .mode();
+    assert_eq!(mode & 0o077, 0, "the key is the owner's alone: {mode:o}");
+
+    // 2. The tool's pivot calibration.
+    std::fs::write(w.join("pivot.json"), pivot_poses().to_string()).unwrap();
+    let out = run_with(
+        &mut kerf(&[
+            "calibrate".as_ref(),
+            "tcp".as_ref(),
+            "--poses".as_ref(),
+            "pivot.json".as_ref(),
+            "--json".as_ref(),
+        ]),
+        "",
+    );
+    assert!(out.status.success(), "{}", said(&out));
+    std::fs::write(w.join("tool.json"), &out.stdout).unwrap();
+    let calibration: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let tip: [f64; 3] = serde_json::from_value(calibration["tip_in_flange"].clone()).unwrap();
+    for k in 0..3 {
+        assert!((tip[k] - TIP_MM[k]).abs() < 0.01, "{tip:?}");
+    }
+
+    // 3. The appliance's configuration, with the calibrated tool, checked.
+    let ports = CellPorts::free().unwrap();
+    let link_port = free_port(false).unwrap();
+    let address = format!("127.0.0.1:{link_port}");
+    let config = format!(
+        "{}tool_id = 1\ntool_tip_mm = [{}, {}, {}]\n",
+        ports.appliance_config(&format!("tcp = \"{address}\"\n"), "log"),
+        tip[0],
+        tip[1],
+        tip[2]
+    );
+    std::fs::write(w.join("appliance.toml"), config).unwrap();
+    let checked = ok(Command::new(binary("kerf-appliance"))
+        .args(["check-config", "--config"])
+        .arg(w.join("appliance.toml")));
+    assert!(checked.contains("tool_id: 1"), "{checked}");
+
+    // 4. Start: the cart, the appliance, the robot controller; the appliance boots latched.
+    let _cart = Running(
+        Command::new(binary("kerf-sim"))
+            .args(ports.cart_args(300))
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let appliance_log = w.join("appliance.log");
+    let mut appliance = Running(
+        Command::new(binary("kerf-appliance"))
+            .args(["run", "--config"])
+            .arg(w.join("appliance.toml"))
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&appliance_log).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    wait_until_serving(&mut appliance, &appliance_log);
+    let trajectory = w.join("robot.csv");
+    let mut robot = Running(
+        Command::new(binary("kerf-sim"))
+            .args(ports.robot_args(300))
+            .arg("--log")
+            .arg(&trajectory)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let link: Vec<&std::ffi::OsStr> = vec![
+        "--tcp".as_ref(),
+        address.as_ref(),
+        "--key".as_ref(),
+        "link.key".as_ref(),
+    ];
+    let with_link = |args: &[&str]| {
+        let mut all: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_ref()).collect();
+        all.extend(&link);
+        kerf(&all)
+    };
+    let status = ok(&mut with_link(&["status"]));
+    assert!(
+        status.contains("Fault") && status.contains("PowerOn"),
+        "{status}"
+    );
+
+    // 5. Reset, confirmed; refused while the simulators are still connecting.
+    let t0 = Instant::now();
+    loop {
+        let out = run_with(&mut with_link(&["reset"]), "reset\n");
+        if out.status.success() {
+            assert!(said(&out).contains("reset: Idle"), "{}", said(&out));
+            break;
+        }
+        assert!(
+            said(&out).contains("cause is still present") && t0.elapsed() < Duration::from_secs(20),
+            "{}",
+            said(&out)
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+
+    // 6. Localize the implant from its fiducial touches.
+    let localized = ok(&mut kerf(&[
+        "localize".as_ref(),
+        "--touches".as_ref(),
+        case.join("touches.json").as_os_str(),
+        "--out".as_ref(),
+        "implant_to_base.json".as_ref(),
+    ]));
+    assert!(
+        localized.contains("fiducial registration error"),
+        "{localized}"
+    );
+
+    // 7. Plan, for this tool (one pass at the top feed keeps the simulated cut short).
+    let files = |name: &str| case.join(name).into_os_string();
+    let planned = ok(&mut kerf(&[
+        "plan".as_ref(),
+        "--ct".as_ref(),
+        &files("ct.ply"),
+        "--scan".as_ref(),
+        &files("scan.ply"),
+        "--implant".as_ref(),
+        &files("implant.ply"),
+        "--landmarks".as_ref(),
+        &files("landmarks.json"),
+        "--calibration".as_ref(),
+        &files("touches.json"),
+        "--tool".as_ref(),
+        "tool.json".as_ref(),
+        "--tool-id".as_ref(),
+        "1".as_ref(),
+        "--passes".as_ref(),
+        "1".as_ref(),
+        "--feed".as_ref(),
+        "10".as_ref(),
+        "--out".as_ref(),
+        "plan".as_ref(),
+    ]));
+    assert!(planned.contains("Base frame"), "{planned}");
+
+    // 8. Send: checked against the appliance's limits, validated as a whole, loaded.
+    let sent = ok(&mut with_link(&["send", "--plan", "plan"]));
+    assert!(sent.contains("accepted and loaded"), "{sent}");
+
+    // 9. Run to the end. A robot link that a missed FRI cycle stopped (a virtual machine's
+    // scheduling does that now and then) is recovered as the page says, once: the controller's
+    // FRI motion started again, reset, send, run.
+    let mut cut = run_with(&mut with_link(&["run", "--yes"]), "");
+    let robot_stopped = |out: &Output| {
+        ["RobotQualityLow", "RobotLinkLost"]
+            .iter()
+            .any(|f| said(out).contains(f))
+    };
+    if !cut.status.success() && robot_stopped(&cut) {
+        if let Some(stdin) = robot.0.stdin.as_mut() {
+            writeln!(stdin, "start").unwrap();
+        }
+        let t0 = Instant::now();
+        while !run_with(&mut with_link(&["reset", "--yes"]), "")
+            .status
+            .success()
+        {
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "no reset after the robot fault"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        ok(&mut with_link(&["send", "--plan", "plan"]));
+        cut = run_with(&mut with_link(&["run", "--yes"]), "");
+    }
+    assert!(cut.status.success(), "{}", said(&cut));
+    assert!(said(&cut).contains("cut:"), "{}", said(&cut));
+    let done = ok(&mut with_link(&["status"]));
+    assert!(done.contains("Done"), "{done}");
+
+    // 10. Evaluate the cut: the robot writes its log when its standard input closes.
+    drop(robot.0.stdin.take());
+    let t0 = Instant::now();
+    while robot.0.try_wait().ok().flatten().is_none() && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    ok(Command::new(binary("kerf-sim"))
+        .arg("cut")
+        .arg("--implant")
+        .arg(case.join("implant.ply"))
+        .arg("--trajectory")
+        .arg(&trajectory)
+        .args(["--cutter-radius", "1.0"])
+        .arg("--implant-pose")
+        .arg(case.join("implant_pose.json"))
+        .arg("--out")
+        .arg(w.join("cut")));
+    let evaluated = run_with(
+        &mut kerf(&[
+            "evaluate".as_ref(),
+            "--contour".as_ref(),
+            "plan/contour.ply".as_ref(),
+            "--edge".as_ref(),
+            "cut/top_edge.csv".as_ref(),
+            "--json".as_ref(),
+        ]),
+        "",
+    );
+    assert!(evaluated.status.success(), "{}", said(&evaluated));
+    let figures: serde_json::Value = serde_json::from_slice(&evaluated.stdout).unwrap();
+    let mean = figures["mean_mm"].as_f64().unwrap();
+    assert!(mean > 0.1 && mean < 0.4, "{figures}");
+}
