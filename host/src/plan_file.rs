@@ -176,11 +176,7 @@ pub fn check_fits(
     capabilities: &Capabilities,
 ) -> Result<(), String> {
     let (plan, mounted) = (&parameters.tool, &capabilities.tool);
-    let off = (0..3)
-        .map(|k| f64::from(plan.tip_mm[k]) - f64::from(mounted.tip_mm[k]))
-        .map(|d| d * d)
-        .sum::<f64>()
-        .sqrt();
+    let off = plan.tip_offset_sq(mounted).sqrt();
     let mut misfits = Vec::new();
     if plan.id != mounted.id {
         misfits.push(format!(

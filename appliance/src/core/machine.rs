@@ -707,12 +707,12 @@ impl Machine {
         // and comes down along the next point's axis: a straight chord between two points over a
         // domed implant would pass through it. A tool whose axis does not rise (a start pose
         // away from the part) goes straight up the plane's normal.
-        let up = if plane.0.dot(&from.axis) >= validate::MIN_AXIS_RISE {
+        let (n, h) = plane;
+        let up = if n.dot(&from.axis) >= validate::MIN_AXIS_RISE {
             from.axis
         } else {
-            plane.0
+            n
         };
-        let (n, h) = plane;
         let rise = ((h - n.dot(&from.position.coords)) / n.dot(&up)).max(self.limits.approach_mm);
         let clear = TcpState {
             position: from.position + up * rise,

@@ -78,13 +78,9 @@ pub fn check_parameters(p: &PlanParameters, limits: &Limits) -> Result<(), Rejec
         return Err(reject(ErrorCode::SafePlaneInvalid, None));
     }
     let mounted = limits.tool();
-    let off = (0..3)
-        .map(|k| f64::from(p.tool.tip_mm[k]) - f64::from(mounted.tip_mm[k]))
-        .map(|d| d * d)
-        .sum::<f64>();
     // NaN compares false: a non-finite tip is a mismatch too.
     let tolerance = limits.tool_tip_tolerance_mm;
-    let within = off <= tolerance * tolerance;
+    let within = p.tool.tip_offset_sq(&mounted) <= tolerance * tolerance;
     if p.tool.id != mounted.id || !within {
         return Err(reject(ErrorCode::ToolMismatch, None));
     }
@@ -153,8 +149,8 @@ pub struct Validation {
     next: usize,
     feed: f64,
     cos_tilt: f64,
-    plane_normal: Vector3<f64>,
-    plane_height: f64,
+    /// The safe plane: unit normal and height, mm.
+    plane: (Vector3<f64>, f64),
     previous: Option<(TcpState, Joints)>,
     summary: Summary,
 }
@@ -170,11 +166,9 @@ impl Validation {
         if points.is_empty() {
             return Err(reject(ErrorCode::EmptyPlan, None));
         }
-        let (plane_normal, plane_height) =
-            safe_plane(parameters).ok_or(reject(ErrorCode::SafePlaneInvalid, None))?;
+        let plane = safe_plane(parameters).ok_or(reject(ErrorCode::SafePlaneInvalid, None))?;
         Ok(Self {
-            plane_normal,
-            plane_height,
+            plane,
             next: 0,
             feed: f64::from(parameters.feed_mm_s),
             cos_tilt: libm::cos(limits.max_tilt_deg.to_radians()),
@@ -247,9 +241,9 @@ impl Validation {
         if t.axis.z < self.cos_tilt * t.axis.norm() {
             return Err(reject(ErrorCode::TiltExceeded, Some(i)));
         }
-        let plane = (self.plane_normal, self.plane_height);
-        let below = self.plane_normal.dot(&t.position.coords) < self.plane_height;
-        let transfer = above_on_plane(&t, plane, 0.0).filter(|a| within(&a.position, limits));
+        let (normal, height) = self.plane;
+        let below = normal.dot(&t.position.coords) < height;
+        let transfer = above_on_plane(&t, self.plane, 0.0).filter(|a| within(&a.position, limits));
         if !below || transfer.is_none() {
             return Err(reject(ErrorCode::SafePlaneNotClear, Some(i)));
         }

@@ -109,6 +109,45 @@ pub fn read_edge(path: &Path) -> Result<Vec<nalgebra::Point3<f64>>, Failure> {
     Ok(edge)
 }
 
+/// An initial scan -> CT pose, and the landmark fit's registration error (rms, max, mm) when
+/// it came from landmarks.
+pub type InitialPose = (
+    kerf_host::frames::Rigid<kerf_host::frames::Scan, kerf_host::frames::Ct>,
+    Option<(f64, f64)>,
+);
+
+/// The initial scan -> CT pose: fitted to the landmark pairs in `landmarks` (each point scaled
+/// to mm by its model's unit, `scan_mm` and `ct_mm`), with the fit's registration error (rms,
+/// max, mm); or read from `init` ([`read_scan_to_ct`]).
+pub fn initial_pose(
+    landmarks: Option<&Path>,
+    init: Option<&Path>,
+    scan_mm: f64,
+    ct_mm: f64,
+) -> Result<InitialPose, Failure> {
+    match (landmarks, init) {
+        (Some(path), _) => {
+            let file =
+                kerf_host::registration::landmarks::read_landmarks(path).map_err(Failure::Input)?;
+            let scan: Vec<nalgebra::Point3<f64>> = file
+                .pairs
+                .iter()
+                .map(|p| nalgebra::Point3::from(p.scan) * scan_mm)
+                .collect();
+            let ct: Vec<nalgebra::Point3<f64>> = file
+                .pairs
+                .iter()
+                .map(|p| nalgebra::Point3::from(p.ct) * ct_mm)
+                .collect();
+            let fit = kerf_host::registration::landmarks::fit_rigid(&scan, &ct)
+                .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?;
+            Ok((fit.transform, Some((fit.fre_rms_mm, fit.fre_max_mm))))
+        }
+        (None, Some(path)) => Ok((read_scan_to_ct(path)?, None)),
+        (None, None) => Err(Failure::Input("give --landmarks or --init".into())),
+    }
+}
+
 /// An initial scan -> CT transform, mm: a transform file (`kerf register --out`: `{"from": "Scan",
 /// "to": "Ct", "matrix": [[4 x 4]]}`) or a plain row-major 4x4 JSON array, as other tools write
 /// one.

@@ -22,12 +22,11 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, PlanInputs, plan};
 use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
-use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
 use kerf_host::toolpath::path::{BevelRule, LimitCause, PathParams};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{Failure, read_edge, read_scan_to_ct};
+use super::{Failure, initial_pose, read_edge};
 
 /// What `report.json` says of a refused plan.
 #[derive(Serialize)]
@@ -179,27 +178,13 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     let ct = load(&args.ct, surface).map_err(input)?;
     let scan = load(&args.scan, surface).map_err(input)?;
     let implant = load(&args.implant, surface).map_err(input)?;
-    let initial = match (&args.landmarks, &args.init) {
-        (Some(path), _) => {
-            let landmarks = read_landmarks(path).map_err(Failure::Input)?;
-            let scale = args.units.to_mm();
-            let scan_points: Vec<Point3<f64>> = landmarks
-                .pairs
-                .iter()
-                .map(|p| Point3::from(p.scan) * scale)
-                .collect();
-            let ct_points: Vec<Point3<f64>> = landmarks
-                .pairs
-                .iter()
-                .map(|p| Point3::from(p.ct) * scale)
-                .collect();
-            fit_rigid(&scan_points, &ct_points)
-                .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?
-                .transform
-        }
-        (None, Some(path)) => read_scan_to_ct(path)?,
-        (None, None) => return Err(Failure::Input("give --landmarks or --init".into())),
-    };
+    let scale = args.units.to_mm();
+    let (initial, _) = initial_pose(
+        args.landmarks.as_deref(),
+        args.init.as_deref(),
+        scale,
+        scale,
+    )?;
     let (implant_to_base, frame, localization): (Rigid<Implant, Base>, &str, _) = match &args
         .calibration
     {

@@ -3,15 +3,13 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use kerf_host::frames::{Ct, Scan, TransformRecord};
+use kerf_host::frames::TransformRecord;
 use kerf_host::mesh::io::{LoadOptions, Units, load};
 use kerf_host::registration::icp::IcpParams;
-use kerf_host::registration::landmarks::{fit_rigid, read_landmarks};
 use kerf_host::registration::{OuterTableRule, register};
-use nalgebra::Point3;
 use serde::Serialize;
 
-use super::{Failure, read_scan_to_ct};
+use super::{Failure, initial_pose};
 
 /// Arguments of `kerf register`.
 #[derive(clap::Args)]
@@ -85,27 +83,12 @@ pub fn run(args: RegisterArgs) -> Result<(), Failure> {
     let load_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let (initial, fre) = match (&args.landmarks, &args.init) {
-        (Some(path), _) => {
-            let file = read_landmarks(path).map_err(Failure::Input)?;
-            // Landmarks are in the units of their models.
-            let scan_points: Vec<Point3<f64>> = file
-                .pairs
-                .iter()
-                .map(|p| Point3::from(p.scan) * args.scan_units.to_mm())
-                .collect();
-            let ct_points: Vec<Point3<f64>> = file
-                .pairs
-                .iter()
-                .map(|p| Point3::from(p.ct) * args.ct_units.to_mm())
-                .collect();
-            let fit = fit_rigid::<Scan, Ct>(&scan_points, &ct_points)
-                .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?;
-            (fit.transform, Some((fit.fre_rms_mm, fit.fre_max_mm)))
-        }
-        (None, Some(path)) => (read_scan_to_ct(path)?, None),
-        (None, None) => return Err(Failure::Input("give --landmarks or --init".into())),
-    };
+    let (initial, fre) = initial_pose(
+        args.landmarks.as_deref(),
+        args.init.as_deref(),
+        args.scan_units.to_mm(),
+        args.ct_units.to_mm(),
+    )?;
     let landmarks_s = t.elapsed().as_secs_f64();
 
     let params = IcpParams {

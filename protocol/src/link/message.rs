@@ -153,6 +153,17 @@ pub struct ToolSpec {
     pub tip_mm: [f32; 3],
 }
 
+impl ToolSpec {
+    /// The squared distance between this tool's tip and `other`'s, mm² (NaN when a coordinate
+    /// is not finite, so that no tolerance accepts it).
+    pub fn tip_offset_sq(&self, other: &ToolSpec) -> f64 {
+        (0..3)
+            .map(|k| f64::from(self.tip_mm[k]) - f64::from(other.tip_mm[k]))
+            .map(|d| d * d)
+            .sum()
+    }
+}
+
 /// The safe plane of a plan, Base frame: the implant and its fixture lie below it. A move that is
 /// not cutting leaves along the tool axis up to the plane, crosses at or above it, and comes down
 /// along the next tool axis: never a straight chord through a domed implant.
