@@ -5,45 +5,16 @@
 
 use std::io::Write;
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use kerf_host::loopback_cell::{CellPorts, Running, free_port};
 use kerf_tests::binary;
+use kerf_tests::process::{run_with, said, succeed};
 use nalgebra::{Matrix4, Point3, Rotation3, Vector3};
 
 /// The simulated cell's tool tip in the flange frame, mm (the appliance's reference tool).
 const TIP_MM: [f64; 3] = [0.0, 0.0, 150.0];
-
-/// What a command printed, both streams.
-fn said(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
-
-/// Runs `cmd` with `input` on its standard input; its output.
-fn run_with(cmd: &mut Command, input: &str) -> Output {
-    let mut child: Child = cmd
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
-    if let Some(mut stdin) = child.stdin.take() {
-        stdin.write_all(input.as_bytes()).unwrap();
-    }
-    child.wait_with_output().unwrap()
-}
-
-/// Runs `cmd`, which must succeed; what it printed.
-fn ok(cmd: &mut Command) -> String {
-    let out = run_with(cmd, "");
-    assert!(out.status.success(), "{cmd:?}: {}", said(&out));
-    said(&out)
-}
 
 /// Twelve flange -> base poses tilting the tool about two axes with its tip in one divot.
 fn pivot_poses() -> serde_json::Value {
@@ -100,9 +71,11 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     let dir = tempfile::tempdir().unwrap();
     let w = dir.path();
     let case = w.join("case");
-    ok(Command::new(binary("kerf-sim"))
-        .args(["specimen", "--seed", "1", "--out"])
-        .arg(&case));
+    succeed(
+        Command::new(binary("kerf-sim"))
+            .args(["specimen", "--seed", "1", "--out"])
+            .arg(&case),
+    );
     let kerf = |args: &[&std::ffi::OsStr]| {
         let mut cmd = Command::new(binary("kerf"));
         cmd.args(args).current_dir(w);
@@ -110,7 +83,7 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     };
 
     // 1. The link key.
-    ok(&mut kerf(&[
+    succeed(&mut kerf(&[
         "keygen".as_ref(),
         "--out".as_ref(),
         "link.key".as_ref(),
@@ -154,9 +127,11 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
         tip[2]
     );
     std::fs::write(w.join("appliance.toml"), config).unwrap();
-    let checked = ok(Command::new(binary("kerf-appliance"))
-        .args(["check-config", "--config"])
-        .arg(w.join("appliance.toml")));
+    let checked = succeed(
+        Command::new(binary("kerf-appliance"))
+            .args(["check-config", "--config"])
+            .arg(w.join("appliance.toml")),
+    );
     assert!(checked.contains("tool_id: 1"), "{checked}");
 
     // 4. Start: the cart, the appliance, the robot controller; the appliance boots latched.
@@ -200,7 +175,7 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
         all.extend(&link);
         kerf(&all)
     };
-    let status = ok(&mut with_link(&["status"]));
+    let status = succeed(&mut with_link(&["status"]));
     assert!(
         status.contains("Fault") && status.contains("PowerOn"),
         "{status}"
@@ -223,7 +198,7 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     }
 
     // 6. Localize the implant from its fiducial touches.
-    let localized = ok(&mut kerf(&[
+    let localized = succeed(&mut kerf(&[
         "localize".as_ref(),
         "--touches".as_ref(),
         case.join("touches.json").as_os_str(),
@@ -237,7 +212,7 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
 
     // 7. Plan, for this tool (one pass at the top feed keeps the simulated cut short).
     let files = |name: &str| case.join(name).into_os_string();
-    let planned = ok(&mut kerf(&[
+    let planned = succeed(&mut kerf(&[
         "plan".as_ref(),
         "--ct".as_ref(),
         &files("ct.ply"),
@@ -263,7 +238,7 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     assert!(planned.contains("Base frame"), "{planned}");
 
     // 8. Send: checked against the appliance's limits, validated as a whole, loaded.
-    let sent = ok(&mut with_link(&["send", "--plan", "plan"]));
+    let sent = succeed(&mut with_link(&["send", "--plan", "plan"]));
     assert!(sent.contains("accepted and loaded"), "{sent}");
 
     // 9. Run to the end. A robot link that a missed FRI cycle stopped (a virtual machine's
@@ -290,12 +265,12 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
             );
             std::thread::sleep(Duration::from_millis(200));
         }
-        ok(&mut with_link(&["send", "--plan", "plan"]));
+        succeed(&mut with_link(&["send", "--plan", "plan"]));
         cut = run_with(&mut with_link(&["run", "--yes"]), "");
     }
     assert!(cut.status.success(), "{}", said(&cut));
     assert!(said(&cut).contains("cut:"), "{}", said(&cut));
-    let done = ok(&mut with_link(&["status"]));
+    let done = succeed(&mut with_link(&["status"]));
     assert!(done.contains("Done"), "{done}");
 
     // 10. Evaluate the cut: the robot writes its log when its standard input closes.
@@ -304,17 +279,19 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     while robot.0.try_wait().ok().flatten().is_none() && t0.elapsed() < Duration::from_secs(20) {
         std::thread::sleep(Duration::from_millis(50));
     }
-    ok(Command::new(binary("kerf-sim"))
-        .arg("cut")
-        .arg("--implant")
-        .arg(case.join("implant.ply"))
-        .arg("--trajectory")
-        .arg(&trajectory)
-        .args(["--cutter-radius", "1.0"])
-        .arg("--implant-pose")
-        .arg(case.join("implant_pose.json"))
-        .arg("--out")
-        .arg(w.join("cut")));
+    succeed(
+        Command::new(binary("kerf-sim"))
+            .arg("cut")
+            .arg("--implant")
+            .arg(case.join("implant.ply"))
+            .arg("--trajectory")
+            .arg(&trajectory)
+            .args(["--cutter-radius", "1.0"])
+            .arg("--implant-pose")
+            .arg(case.join("implant_pose.json"))
+            .arg("--out")
+            .arg(w.join("cut")),
+    );
     let evaluated = run_with(
         &mut kerf(&[
             "evaluate".as_ref(),

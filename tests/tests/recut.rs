@@ -13,20 +13,10 @@ use kerf_appliance::core::validate::validate;
 use kerf_host::plan_file::PlanFile;
 use kerf_protocol::link::toolpath::PointFlags;
 use kerf_tests::binary;
+use kerf_tests::process::succeed;
 
 /// How far the implant truly sits from its localized pose, base x, mm.
 const SHIFT_MM: f64 = 0.3;
-
-fn run(cmd: &mut Command) -> String {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?}: {}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
@@ -57,24 +47,32 @@ fn plan(case: &Path, out: &Path, extra: &[&std::ffi::OsStr]) -> Command {
     cmd
 }
 
-/// `kerf-sim seat` of the plans cut one after the other: seat.json's content.
-fn seat(case: &Path, shifted: &Path, plans: &[&Path], out: &Path) -> serde_json::Value {
+/// `kerf-sim WHAT` (`cut` or `seat`) of `plans` cut one after the other through the case's
+/// implant posed by `shifted`, into `out`.
+fn over_plans(what: &str, case: &Path, shifted: &Path, plans: &[&Path], out: &Path) -> Command {
     let mut cmd = Command::new(binary("kerf-sim"));
-    cmd.arg("seat")
+    cmd.arg(what)
         .arg("--implant")
         .arg(case.join("implant.ply"))
-        .arg("--skull")
-        .arg(case.join("defective.ply"))
         .arg("--implant-pose")
         .arg(shifted)
-        .arg("--truth")
-        .arg(case.join("truth.json"))
         .arg("--out")
         .arg(out);
     for p in plans {
         cmd.arg("--plan").arg(p);
     }
-    run(&mut cmd);
+    cmd
+}
+
+/// `kerf-sim seat` of the plans cut one after the other: seat.json's content.
+fn seat(case: &Path, shifted: &Path, plans: &[&Path], out: &Path) -> serde_json::Value {
+    succeed(
+        over_plans("seat", case, shifted, plans, out)
+            .arg("--skull")
+            .arg(case.join("defective.ply"))
+            .arg("--truth")
+            .arg(case.join("truth.json")),
+    );
     json(&out.join("seat.json"))
 }
 
@@ -83,11 +81,13 @@ fn a_recut_after_a_first_cut_shifted_by_0_3_mm_brings_the_implant_to_seat() {
     let dir = tempfile::tempdir().unwrap();
     let w = dir.path();
     let case = w.join("case");
-    run(Command::new(binary("kerf-sim"))
-        .args(["specimen", "--seed", "1", "--out"])
-        .arg(&case));
+    succeed(
+        Command::new(binary("kerf-sim"))
+            .args(["specimen", "--seed", "1", "--out"])
+            .arg(&case),
+    );
     let first = w.join("plan");
-    run(&mut plan(&case, &first, &[]));
+    succeed(&mut plan(&case, &first, &[]));
     // The implant truly sits SHIFT_MM along the base's x from where the touches put it.
     let mut pose = json(&case.join("implant_pose.json"));
     let x = pose["implant_to_base"][0][3].as_f64().unwrap();
@@ -96,16 +96,7 @@ fn a_recut_after_a_first_cut_shifted_by_0_3_mm_brings_the_implant_to_seat() {
     std::fs::write(&shifted, pose.to_string()).unwrap();
 
     let cut = w.join("cut");
-    run(Command::new(binary("kerf-sim"))
-        .arg("cut")
-        .arg("--implant")
-        .arg(case.join("implant.ply"))
-        .arg("--plan")
-        .arg(&first)
-        .arg("--implant-pose")
-        .arg(&shifted)
-        .arg("--out")
-        .arg(&cut));
+    succeed(&mut over_plans("cut", &case, &shifted, &[&first], &cut));
     let once = seat(&case, &shifted, &[&first], &w.join("seat_once"));
     let result = &once["seat"]["result"];
     assert_eq!(result["seats"], false, "the shifted cut seats: {once}");
@@ -113,7 +104,7 @@ fn a_recut_after_a_first_cut_shifted_by_0_3_mm_brings_the_implant_to_seat() {
     assert!(too_large > 0.05, "{once}");
 
     let recut = w.join("recut");
-    let text = run(&mut plan(
+    let text = succeed(&mut plan(
         &case,
         &recut,
         &["--recut".as_ref(), cut.join("top_edge.csv").as_os_str()],
@@ -166,18 +157,13 @@ fn a_recut_after_a_first_cut_shifted_by_0_3_mm_brings_the_implant_to_seat() {
     );
     // A recut planned from the second cut's edge has nothing left to do.
     let cut2 = w.join("cut_twice");
-    run(Command::new(binary("kerf-sim"))
-        .arg("cut")
-        .arg("--implant")
-        .arg(case.join("implant.ply"))
-        .arg("--plan")
-        .arg(&first)
-        .arg("--plan")
-        .arg(&recut)
-        .arg("--implant-pose")
-        .arg(&shifted)
-        .arg("--out")
-        .arg(&cut2));
+    succeed(&mut over_plans(
+        "cut",
+        &case,
+        &shifted,
+        &[&first, &recut],
+        &cut2,
+    ));
     let again = plan(
         &case,
         &w.join("recut_again"),

@@ -2,37 +2,22 @@
 //! latched, and the operator clears the latch from the CLI alone. The command shows the fault and
 //! the open interlocks, asks for confirmation, and is refused while the cause is present.
 
-use std::io::Write;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use kerf_tests::binary;
 use kerf_tests::cell::Cell;
+use kerf_tests::process::{run_with, said};
 
 /// `kerf SUBCOMMAND --tcp ADDRESS --key KEY ARGS`, `input` on its standard input.
 fn kerf(cell: &Cell, subcommand: &str, args: &[&str], input: &str) -> Output {
-    let mut child = Command::new(binary("kerf"))
-        .arg(subcommand)
-        .args(["--tcp", &cell.address, "--key"])
-        .arg(cell.dir.path().join("link.key"))
-        .args(args)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    if let Some(mut stdin) = child.stdin.take() {
-        stdin.write_all(input.as_bytes()).unwrap();
-    }
-    child.wait_with_output().unwrap()
-}
-
-/// What a command printed, both streams.
-fn said(out: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+    run_with(
+        Command::new(binary("kerf"))
+            .arg(subcommand)
+            .args(["--tcp", &cell.address, "--key"])
+            .arg(cell.dir.path().join("link.key"))
+            .args(args),
+        input,
     )
 }
 
