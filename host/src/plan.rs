@@ -37,7 +37,7 @@ use crate::toolpath::path::{
 };
 use crate::toolpath::projection::{NoTopSurface, SurfacePoint, TopSurface};
 use crate::toolpath::recut::{self, RecutError, RecutReport};
-use crate::toolpath::wall_clearance;
+use crate::toolpath::{lean_limit, wall_clearance};
 
 /// Why planning stopped, stage by stage.
 #[derive(Debug)]
@@ -300,6 +300,50 @@ pub struct InsertionReport {
     /// Stations whose flank the scanned wall below the wall fit asked to lean out (where the
     /// scan saw no wall below, nothing was asked).
     pub stations_leaning_for_wall: usize,
+    /// Stretches where the wall narrows the hole faster than the tool can lean.
+    pub steep_walls: Vec<SteepWall>,
+}
+
+/// A stretch where the scanned wall below narrows the hole faster than the tool can lean to
+/// follow it (the axis would tilt past [`MAX_TOOL_TILT_DEG`] from the base's +z): the flank
+/// leans as far as it may, and the implant meets the wall there.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SteepWall {
+    /// First station of the stretch (path order).
+    pub first: usize,
+    /// Last station of the stretch.
+    pub last: usize,
+    /// The station where the wall lies deepest inside the flank, implant frame, mm.
+    pub point: [f64; 3],
+    /// How far the wall lies inside the flank there, beyond the clearance, mm.
+    pub overlap_mm: f64,
+    /// Length of the stretch along the outline, mm.
+    pub length_mm: f64,
+}
+
+/// Least overlap of the wall with a flank that [`SteepWall`] reports, mm.
+const STEEP_WALL_MIN_MM: f64 = 0.02;
+
+/// The stretches of stations (`points`, path order) whose flank the wall overlaps by more than
+/// [`STEEP_WALL_MIN_MM`] (`overlap_mm` per station).
+fn steep_walls(points: &[Point3<f64>], overlap_mm: &[f64], spacing_mm: f64) -> Vec<SteepWall> {
+    path::runs(points.len(), |i| overlap_mm[i] > STEEP_WALL_MIN_MM)
+        .into_iter()
+        .map(|run| {
+            let worst = run
+                .iter()
+                .copied()
+                .max_by(|a, b| overlap_mm[*a].total_cmp(&overlap_mm[*b]))
+                .unwrap_or(run[0]);
+            SteepWall {
+                first: run[0],
+                last: run[run.len() - 1],
+                point: points[worst].coords.into(),
+                overlap_mm: overlap_mm[worst],
+                length_mm: run.len() as f64 * spacing_mm,
+            }
+        })
+        .collect()
 }
 
 /// Largest angle between the walls' mean direction and the contour's normal taken as the
@@ -324,6 +368,39 @@ fn insertion_direction(
         }
         _ => (*up, InsertionRule::ContourNormal),
     }
+}
+
+/// Largest tilt of a tool axis from the base's +z that a plan asks, degrees: 3° inside the
+/// appliance's default limit (60°), for the implant's pose on the fixture.
+pub const MAX_TOOL_TILT_DEG: f64 = 57.0;
+
+/// The largest outward lean (the tangent of its angle from `d`, toward `w`) whose axis
+/// `d + lean w` stays within `limit_deg` of `base_up`: 0 where `d` itself is beyond it.
+fn tilt_lean_limit(
+    d: &Vector3<f64>,
+    w: &Vector3<f64>,
+    base_up: &Vector3<f64>,
+    limit_deg: f64,
+) -> f64 {
+    let limit = limit_deg.to_radians();
+    let tilt = |lean: f64| (d + lean * w).angle(base_up);
+    if tilt(0.0) > limit {
+        return 0.0;
+    }
+    // The tilt grows with the lean once past its least; bisect on the angle of the lean.
+    let (mut lo, mut hi) = (0.0_f64, std::f64::consts::FRAC_PI_2);
+    if tilt(hi.tan()) <= limit {
+        return f64::INFINITY;
+    }
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if tilt(mid.tan()) <= limit {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo.tan()
 }
 
 /// How far the safe plane lies above the highest point of the implant and the path, mm.
@@ -549,6 +626,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     let ruled = Walls {
         axes: &wall_axes,
         least_lean: &[],
+        max_lean: &[],
     };
     let first_axes = path::tool_axes(&stations, &frame, &params, &ruled)
         .map_err(|e| refused(PlanError::Path(e)))?
@@ -562,23 +640,39 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
             .zip(&station_points)
             .map(|(b, p)| b.map(|(bottom, _)| (p - bottom).dot(&insertion)))
             .collect();
-    let deep: Vec<Point3<f64>> = contour.deep.iter().map(|(p, _)| *p).collect();
-    let least_lean = match PointIndex::new(&deep) {
-        Ok(index) => wall_clearance::least_lean(
-            &station_points,
-            &path::outward_normals(&station_points, &centre, &insertion),
-            &insertion,
-            &reach,
-            &contour.deep,
-            &index,
-            budget.clearance_mm,
-        ),
-        Err(_) => Vec::new(),
-    };
+    // The most each axis may lean: within MAX_TOOL_TILT_DEG of the base's +z, and with the
+    // cutter clear of the kept part.
+    let outward = path::outward_normals(&station_points, &centre, &insertion);
+    let base_up = inputs.implant_to_base.inverse().apply_vector(&Vector3::z());
+    let clear_of_part = lean_limit::max_lean(
+        &station_points,
+        &outward,
+        &insertion,
+        &reach,
+        params.cutter_radius_mm + lean_limit::MARGIN_MM,
+    );
+    let max_lean: Vec<f64> = outward
+        .iter()
+        .zip(&clear_of_part)
+        .map(|(w, part)| tilt_lean_limit(&insertion, w, &base_up, MAX_TOOL_TILT_DEG).min(*part))
+        .collect();
+    let wall = wall_clearance::off_the_implant_surface(&contour.deep, &implant_mesh);
+    let clear = wall_clearance::least_lean(
+        &station_points,
+        &outward,
+        &insertion,
+        &reach,
+        &wall,
+        &max_lean,
+        budget.clearance_mm,
+    );
+    let steep_walls = steep_walls(&station_points, &clear.overlap_mm, params.spacing_mm);
+    let least_lean = clear.lean;
     let leaning = least_lean.iter().filter(|l| **l > 0.0).count();
     let walls = Walls {
         axes: &wall_axes,
         least_lean: &least_lean,
+        max_lean: &max_lean,
     };
     let axes = path::tool_axes(&stations, &frame, &params, &walls)
         .map_err(|e| refused(PlanError::Path(e)))?
@@ -705,6 +799,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
             rule: insertion_rule,
             tilt_deg: insertion.angle(&up).to_degrees(),
             limits: cut.insertion_limits.clone(),
+            steep_walls,
             stations_leaning_for_wall: leaning,
         },
         recut,
@@ -718,4 +813,40 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         safe_plane,
         report,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The axis `d + lean w` (w across d) reaches the tilt limit from the base's +z at the
+    /// lean the geometry gives: `tan(limit)` from an upright `d`, `tan(limit - tilt)` from a
+    /// `d` already tilted toward `w`, `tan(limit + tilt)` from one tilted away; none from a `d`
+    /// beyond the limit.
+    #[test]
+    fn the_most_a_flank_may_lean_keeps_its_axis_within_the_tilt_limit() {
+        let up = Vector3::z();
+        // d tilted by `deg` toward +x, and the outward normal across it toward +x.
+        let tilted = |deg: f64| {
+            let (s, c) = deg.to_radians().sin_cos();
+            (Vector3::new(s, 0.0, c), Vector3::new(c, 0.0, -s))
+        };
+        for (tilt, expected_deg) in [(0.0, 57.0), (10.0, 47.0), (-10.0, 67.0)] {
+            let (d, w) = tilted(tilt);
+            let lean = tilt_lean_limit(&d, &w, &up, 57.0);
+            assert!(
+                (lean.atan().to_degrees() - expected_deg).abs() < 1e-6,
+                "tilt {tilt}: lean {lean}"
+            );
+            assert!(((d + lean * w).angle(&up).to_degrees() - 57.0).abs() < 1e-6);
+        }
+        let (beyond, w) = tilted(60.0);
+        assert_eq!(tilt_lean_limit(&beyond, &w, &up, 57.0), 0.0);
+        // Leaning across the plane of the tilt: the limit is reached with the axis turned aside.
+        let (d, _) = tilted(30.0);
+        let lean = tilt_lean_limit(&d, &Vector3::y(), &up, 57.0);
+        // cos 57° = cos 30° / |d + lean y|.
+        let expected = ((30f64.to_radians().cos() / 57f64.to_radians().cos()).powi(2) - 1.0).sqrt();
+        assert!((lean - expected).abs() < 1e-6, "{lean} against {expected}");
+    }
 }

@@ -12,6 +12,7 @@ use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_sim::gap::GapSummary;
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::specimen::Specimen;
+use nalgebra::Vector3;
 
 /// The simulators' top and bottom gaps, and the planner's own predictions of their means.
 fn measured(bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)) {
@@ -29,6 +30,7 @@ fn measured(bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)) {
         &scan,
         &implant,
         case.start,
+        &Vector3::z(),
         &params,
         CutDepth::Given(params.depth_mm),
     );

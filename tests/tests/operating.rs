@@ -210,7 +210,9 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
         "{localized}"
     );
 
-    // 7. Plan, for this tool (one pass at the top feed keeps the simulated cut short).
+    // 7. Plan, for this tool (one pass at 8 mm/s keeps the simulated cut short; at the
+    // appliance's top feed, 10 mm/s, the axis turning round this outline's tightest bend would
+    // ask a joint for more than its limit, and the appliance refuses the plan).
     let files = |name: &str| case.join(name).into_os_string();
     let planned = succeed(&mut kerf(&[
         "plan".as_ref(),
@@ -231,7 +233,7 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
         "--passes".as_ref(),
         "1".as_ref(),
         "--feed".as_ref(),
-        "10".as_ref(),
+        "8".as_ref(),
         "--out".as_ref(),
         "plan".as_ref(),
     ]));

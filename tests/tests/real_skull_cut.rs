@@ -36,6 +36,7 @@ fn cut(case: &RealCase, bevel: BevelRule) -> (GapSummary, GapSummary, (f64, f64)
         &scan,
         &implant,
         case.start,
+        &case.outward.into_inner(),
         &params,
         CutDepth::ThroughImplant,
     );
@@ -85,17 +86,17 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
     }
     // Measured (limits of the planner on this case; the study in the README has every case),
     // aimed at the contour itself (no clearance), with the CT meshed from the complete skull's
-    // mask and the cut through the implant: top 0.090 mm mean / 1.50 mm max with the fixed
-    // bevel, 0.083 / 1.04 mm with the wall bevel (the worst points where the flank leans far out
-    // to clear the wall below); too large along 35 % of the edge (no clearance), worst at the
-    // two burr-hole necks, where the bone's cusp is sharper than the 1 mm cutter can follow.
-    // Bottom: 1.8 mm mean with the fixed 20 degrees (the walls lean up to 55 degrees), 0.97 mm
-    // with the wall bevel; too large along 13 to 14 %, where the wall below was not scanned
-    // (undercut walls are cut upright along the insertion direction).
-    // The planner predicts the bottom from the scanned wall's profile followed down to where each
-    // flank leaves the implant: 1.54 mm and 0.79 mm. The bounds below hold what is measured.
+    // mask, the cut through the implant and the implant held top up on the fixture: top 0.142
+    // mm mean / 2.92 mm max with the fixed bevel, 0.135 / 2.67 mm with the wall bevel (the worst
+    // points where leaned flanks cut into the top, as in the README's study);
+    // too large along 31 % of the edge (no clearance), worst at the two burr-hole necks, where
+    // the bone's cusp is sharper than the 1 mm cutter can follow. Bottom: 2.2 mm mean with the
+    // fixed 20 degrees (the walls lean up to 55 degrees), 1.05 mm with the wall bevel; too large
+    // along 2 to 4 %. The planner predicts the bottom from the scanned wall's profile followed
+    // down to where each flank leaves the implant: 1.71 mm and 0.99 mm. The bounds below hold
+    // what is measured.
     for s in [top, top_w] {
-        assert!(s.mean_mm < 0.15 && s.max_mm < 1.6, "{s:?}");
+        assert!(s.mean_mm < 0.15 && s.max_mm < 3.0, "{s:?}");
     }
     assert!(
         bottom_w.mean_mm < 1.1 && bottom_w.too_large < 0.2,

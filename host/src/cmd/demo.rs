@@ -381,9 +381,11 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             .arg(case.join("landmarks.json"))
             .arg("--calibration")
             .arg(case.join("touches.json"))
-            // One pass at the appliance's top feed keeps the demo under a minute.
+            // One pass at 8 mm/s keeps the demo near a minute. (The appliance's top feed is 10
+            // mm/s; there the axis, turning with the outline round its tightest bend, would ask
+            // a joint for more than its limit, and the appliance refuses the plan.)
             .args(["--depth", &format!("{depth:.2}"), "--passes", "1"])
-            .args(["--feed", "10", "--out"])
+            .args(["--feed", "8", "--out"])
             .arg(&plan_dir),
     )?;
     for line in planned.lines() {

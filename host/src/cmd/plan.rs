@@ -20,7 +20,7 @@ use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
 use kerf_host::frames::{Base, Implant, Rigid};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
-use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, PlanInputs, plan};
+use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, MAX_TOOL_TILT_DEG, PlanInputs, plan};
 use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
 use kerf_host::toolpath::path::{BevelRule, LimitCause, PathParams};
 use nalgebra::{Point3, Vector3};
@@ -505,7 +505,24 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
                     "the wall is undercut; the implant leaves a gap below its top",
                 LimitCause::WallBelow =>
                     "the wall below narrows the hole; the flank leans out to clear it",
+                LimitCause::ToolLean =>
+                    "the axis leans as far as the tool may (its tilt, or its cutter clear of the kept part across a notch)",
             }
+        );
+    }
+    let mut steep: Vec<_> = i.steep_walls.iter().collect();
+    steep.sort_by(|a, b| b.overlap_mm.total_cmp(&a.overlap_mm));
+    if let Some(worst) = steep.first() {
+        let [x, y, z] = worst.point;
+        eprintln!(
+            "warning: on {} stretches ({:.1} mm of the outline; report.json's insertion.steep_walls) the wall \
+             narrows the hole faster than the tool can lean ({} degrees from the base's +z): the implant \
+             meets the wall there, by up to {:.2} mm at ({x:.2}, {y:.2}, {z:.2}) mm; trim it by hand \
+             or plan a recut from its scan",
+            steep.len(),
+            steep.iter().map(|s| s.length_mm).sum::<f64>(),
+            MAX_TOOL_TILT_DEG,
+            worst.overlap_mm
         );
     }
     let mut reliefs: Vec<_> = r.reliefs.iter().collect();

@@ -173,6 +173,10 @@ pub enum LimitCause {
     /// wall below asks for a lean: the axis leans out until the flank clears the wall down to the
     /// implant's bottom.
     WallBelow,
+    /// The axis would have leaned out further than the tool may (tilted past the appliance's
+    /// limit, or, across a notch of the outline, over the kept part beyond it): it leans as far
+    /// as it may, and the flank below may leave a wall inside it.
+    ToolLean,
 }
 
 /// A stretch of the outline where the tool axis was turned from its bevel rule so that the
@@ -214,6 +218,9 @@ pub struct Walls<'a> {
     /// direction, toward the waste) that keeps it clear of the scanned wall down to the
     /// implant's bottom (may be empty: none).
     pub least_lean: &'a [f64],
+    /// The most each axis may lean out from the insertion direction (the same tangent; may be
+    /// empty: no limit): the tool's tilt, and its cutter clear of the kept part across a notch.
+    pub max_lean: &'a [f64],
 }
 
 /// Smallest turn reported as an insertion limit, degrees.
@@ -248,7 +255,7 @@ pub fn outward_normals(
 
 /// The runs of consecutive stations of a loop of `n` for which `flagged` holds, in loop order
 /// from a station outside every run (so that none wraps around the start).
-fn runs(n: usize, flagged: impl Fn(usize) -> bool) -> Vec<Vec<usize>> {
+pub(crate) fn runs(n: usize, flagged: impl Fn(usize) -> bool) -> Vec<Vec<usize>> {
     let Some(start) = (0..n).find(|&i| !flagged(i)) else {
         return Vec::new();
     };
@@ -291,10 +298,14 @@ const MAX_BEVEL_DEG: f64 = 60.0;
 const WALL_AXIS_SMOOTHING_MM: f64 = 2.0;
 
 /// The tool axis at each contour station (unit, tip to spindle): the fixed bevel, or the scanned
-/// wall where [`BevelRule::FollowWall`] has it, averaged along the path; then, where that axis
-/// leans into the implant relative to the insertion direction (going up along it, the implant's
-/// side would move inward: an undercut the implant could not pass), turned about the outline's
-/// tangent until it leans no more. The axes do not depend on the cut's depth.
+/// wall where [`BevelRule::FollowWall`] has it, averaged along the path, taken in the station's
+/// cross-section (the plane of the insertion direction and the outline's outward normal: an axis
+/// tilted along the outline slides its flank off a curved rim, by `(h tan t)^2 / 2R` at a depth
+/// `h` on a rim of radius `R`); then, where that axis leans into the implant relative to the
+/// insertion direction (going up along it, the implant's side would move inward: an undercut
+/// the implant could not pass), or less than the wall below asks, or more than the tool may
+/// ([`Walls`]), turned within that plane to the bound. The axes do not depend on the cut's
+/// depth.
 pub fn tool_axes(
     contour: &[SurfacePoint],
     frame: &ContourFrame,
@@ -308,13 +319,11 @@ pub fn tool_axes(
     check(params)?;
     let beta = params.bevel_deg.to_radians();
     let n_o = frame.normal.normalize();
-    // The seed's bevel leans along the direction out of the centre.
-    let radial = |i: usize| {
-        let r = contour[i].point - frame.centre;
-        (r - r.dot(&n_o) * n_o).normalize()
-    };
-    let fixed: Vec<Vector3<f64>> = (0..n)
-        .map(|i| (beta.cos() * n_o + beta.sin() * radial(i)).normalize())
+    // The fixed bevel leans out across the outline (its outward normal in the contour plane).
+    let points: Vec<Point3<f64>> = contour.iter().map(|s| s.point).collect();
+    let fixed: Vec<Vector3<f64>> = outward_normals(&points, &frame.centre, &n_o)
+        .iter()
+        .map(|w| (beta.cos() * n_o + beta.sin() * w).normalize())
         .collect();
     let ruled = match params.bevel {
         BevelRule::Fixed => fixed,
@@ -338,7 +347,6 @@ pub fn tool_axes(
         }
     };
     let d = frame.insertion.normalize();
-    let points: Vec<Point3<f64>> = contour.iter().map(|s| s.point).collect();
     let out_of_loop = outward_normals(&points, &frame.centre, &d);
     let mut causes = Vec::with_capacity(n);
     let (axes, turned_deg) = ruled
@@ -346,23 +354,41 @@ pub fn tool_axes(
         .zip(&out_of_loop)
         .enumerate()
         .map(|(i, (a, w))| {
-            let least = walls.least_lean.get(i).copied().unwrap_or(0.0).max(0.0);
+            let most = walls
+                .max_lean
+                .get(i)
+                .copied()
+                .unwrap_or(f64::INFINITY)
+                .max(0.0);
+            let asked = walls.least_lean.get(i).copied().unwrap_or(0.0).max(0.0);
+            let least = asked.min(most);
+            // The rule's lean in the station's cross-section (the plane of d and w); none for an
+            // axis level with the outline or below it.
             let (up, out) = (a.dot(&d), a.dot(w));
-            if up > 1e-6 && out >= least * up {
-                causes.push(None);
-                return (*a, 0.0);
-            }
-            causes.push(Some(if least > 0.0 {
-                LimitCause::WallBelow
+            let rule = if up > 1e-6 {
+                out / up
             } else {
-                LimitCause::Undercut
-            }));
-            // The part along the outline kept; up the insertion direction, and out by `least`.
-            let along = a - up * d - out * w;
-            let turned = (along + up.max(1e-3) * (d + least * w))
+                f64::NEG_INFINITY
+            };
+            let cause = if rule > most || asked > most {
+                Some(LimitCause::ToolLean)
+            } else if rule < least && least > 0.0 {
+                Some(LimitCause::WallBelow)
+            } else if rule < least {
+                Some(LimitCause::Undercut)
+            } else {
+                None
+            };
+            causes.push(cause);
+            let axis = (d + rule.clamp(least, most) * w)
                 .try_normalize(1e-9)
                 .unwrap_or(d);
-            (turned, a.angle(&turned).to_degrees())
+            let turned = if cause.is_some() {
+                a.angle(&axis).to_degrees()
+            } else {
+                0.0
+            };
+            (axis, turned)
         })
         .unzip();
     Ok(ToolAxes {
@@ -548,6 +574,7 @@ pub fn generate(
     };
     let mut insertion_limits: Vec<InsertionLimit> = limited(LimitCause::Undercut)
         .chain(limited(LimitCause::WallBelow))
+        .chain(limited(LimitCause::ToolLean))
         .map(|(cause, run)| {
             let most = run
                 .iter()
@@ -1147,6 +1174,7 @@ mod tests {
         let walls = Walls {
             axes: &walls,
             least_lean: &[],
+            max_lean: &[],
         };
         let tool = tool_axes(&contour, &frame(), &params, &walls).unwrap();
         for (s, (a, turned)) in contour.iter().zip(tool.axes.iter().zip(&tool.turned_deg)) {
@@ -1195,6 +1223,7 @@ mod tests {
         let walls = Walls {
             axes: &[],
             least_lean: &lean,
+            max_lean: &[],
         };
         let tool = tool_axes(&contour, &frame(), &params, &walls).unwrap();
         for (s, a) in contour.iter().zip(&tool.axes) {

@@ -8,119 +8,242 @@
 //! `h = (P - q) . d` and outward offset `o = (q - P) . w` is cleared by the plan's clearance `c`
 //! when `o + h lean >= c`, that is `lean >= (c - o) / h` (the top point is already `c` inside
 //! the contour, so a flank along a straight wall needs only the wall's own lean). A wall fitted
-//! near the top tells the bevel there; on thick bone the wall below can narrow the hole (a wall that curves in toward the dura), and a flank along the
-//! top's fit then runs into it: the implant, wider there than the hole, jams.
+//! near the top tells the bevel there; on thick bone the wall below can narrow the hole (a wall
+//! that ramps in toward the dura, or curves in), and a flank along the top's fit then runs into
+//! it: the implant, wider there than the hole, jams.
 //!
-//! Beside the station the outline itself curves away from its tangent; wall points there are
-//! measured from the outline (its bend from the neighbouring stations), so that a straight wall
-//! under a curved outline asks for nothing. The scan is noisy, so the wall's offset is the
-//! median of its points in each 0.5 mm band of depth (three points at least), and the lean a
-//! station needs is the largest over its bands from 1 mm down (the lip above is rounded); the
-//! result is the largest over five stations each way (a millimetre at the default 0.2 mm
-//! spacing), then ramped (at most `RAMP_PER_MM` per millimetre along the path) so that the axis
-//! turns smoothly.
+//! Each wall point is the wall of the station whose flank passes nearest it, among the stations
+//! it faces (round a corner the next side's flanks crowd round it). A wall that ramps
+//! in lies far inward of its station at depth, and where the outline turns a corner the next
+//! side's wall crosses a station's cross-section: only the nearest flank tells which station a
+//! point asks. The flanks move with the leans they are given, so the attribution is made again
+//! from the leans found, three times. The scan is noisy and sparse, so the wall's offset is
+//! the median, in each 0.5 mm band of depth (three points at least), of the points of the
+//! station and its neighbours within 0.8 mm, and the lean a station needs is the largest over
+//! its bands from 1 mm down (the lip above is rounded). Where the scan saw no wall below a
+//! station (a shadow), the wall either side tells it, across up to 20 mm. The result is the
+//! largest over five stations each way (a millimetre at the default 0.2 mm spacing), then ramped
+//! (at most `RAMP_PER_MM` per millimetre along the path) so that the axis turns smoothly, and
+//! capped at what the tool may lean (`toolpath::lean_limit`, the tool's tilt); where the wall
+//! asks more, the overlap left says by how much.
+
+use std::collections::BTreeMap;
 
 use nalgebra::{Point3, Vector3};
+use parry3d_f64::query::PointQuery;
+use parry3d_f64::shape::TriMesh as ParryMesh;
+use rayon::prelude::*;
 
 use crate::spatial::PointIndex;
 use crate::stats::median;
 
-/// Half-width of a station's cross-section: wall points farther along the outline are another
-/// station's, mm.
-const SLAB_MM: f64 = 0.75;
-/// Farthest a wall point may lie from the station's top point across the edge, mm.
+/// Farthest a wall point may lie inward of its station's flank, mm: farther, it is not the
+/// wall (a stray point, or the far side of a narrow neck).
 const REACH_MM: f64 = 12.0;
-/// A wall point counts when its normal faces into the hole from the station's side: its
+/// A wall point counts when its normal faces into the hole from its station's side: its
 /// component along the outline's outward normal is below minus this (the floor faces up, the
 /// far wall the other way).
 const FACING: f64 = 0.2;
 /// Shallowest depth below the top point taken: above it the sawn lip is rounded, mm.
 const FROM_DEPTH_MM: f64 = 1.0;
-/// Points this close above the implant's bottom are the rounded corner where the wall meets
-/// the floor the implant rests on (the dura), not the wall, mm.
-const FLOOR_MM: f64 = 0.5;
-/// Step between the depths queried, mm.
+/// Scanned points this close to the implant's surface are the floor the implant rests on (the
+/// dura, under its bottom face) or the rounded corner where the wall meets it, not the wall, mm.
+pub const FLOOR_MM: f64 = 0.5;
+/// Height of a depth band, mm.
 const STEP_MM: f64 = 0.5;
-/// Wall points queried per depth.
-const PER_DEPTH: usize = 24;
+/// Spacing of the flank samples a wall point is matched to, along the insertion direction, mm.
+const SAMPLE_MM: f64 = 0.25;
+/// How many flank samples nearest a wall point are searched, in turn, for the first whose
+/// station it faces: near a corner the next side's flanks crowd round it.
+const CANDIDATES: [usize; 3] = [32, 128, 512];
+/// Attributions of the wall to the flanks, each from the leans the last one found.
+const ROUNDS: usize = 3;
+/// Stations each way whose wall points a station's bands pool (0.8 mm at the default 0.2 mm
+/// spacing): a scan has a few points per station.
+const POOL_STATIONS: usize = 4;
 /// Points a depth band needs for its median to count.
 const AGREEING: usize = 3;
+/// Longest stretch of unseen wall across which the seen wall's ask is carried, mm.
+const UNSEEN_MM: f64 = 20.0;
 /// Window along the path over which the largest lean is taken, stations each way.
 const WINDOW_STATIONS: usize = 5;
 /// Fastest change of the lean along the path, per mm: a tilt that jumps between neighbouring
 /// stations makes the cutter sweep across the edge between them.
 const RAMP_PER_MM: f64 = 0.1;
 
+/// What the scanned wall asks of each station's flank.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WallClearance {
+    /// The least outward lean (tangent of the angle from the insertion direction), at most the
+    /// station's cap.
+    pub lean: Vec<f64>,
+    /// How far the wall still lies inside the flank at that lean, beyond the clearance (0 where
+    /// the lean clears it), mm: where the wall narrows the hole faster than the tool can lean,
+    /// the implant meets it there.
+    pub overlap_mm: Vec<f64>,
+}
+
 /// The least outward lean per station that keeps the flank `clearance_mm` inside the wall (0
-/// where the wall asks for none or was not seen), from
-/// the scan's points below the outer table with their normals (`wall`: the wall at any slope
-/// and the floor; only points facing into the hole from the station's side count, and none
-/// within `FLOOR_MM` of the implant's bottom).
-/// `points` are the stations' top points, `outward` their outward normals in the plane across
-/// `d`, `depths` how far down each station's flank the implant reaches (none: not known), `wall`
-/// the scanned wall's points and `index` an index over them.
+/// where the wall asks for none or was not seen), from the scan's points below the outer table
+/// with their normals (`wall`, as [`off_the_implant_surface`] keeps them: the wall at any
+/// slope). `points` are the stations' top points, `outward` their outward normals in the plane
+/// across `d`, `depths` how far down each station's flank the implant reaches (none: not known),
+/// `max_lean` the most each may lean (the tool's tilt); where the wall asks more than that,
+/// [`WallClearance::overlap_mm`] says by how much.
 pub fn least_lean(
     points: &[Point3<f64>],
     outward: &[Vector3<f64>],
     d: &Vector3<f64>,
     depths: &[Option<f64>],
     wall: &[(Point3<f64>, Vector3<f64>)],
-    index: &PointIndex,
+    max_lean: &[f64],
     clearance_mm: f64,
-) -> Vec<f64> {
+) -> WallClearance {
     let n = points.len();
-    let needed: Vec<f64> = (0..n)
-        .map(|i| {
-            let (p, w) = (points[i], outward[i]);
-            let Some(bottom) = depths.get(i).copied().flatten() else {
-                return 0.0;
-            };
-            let (before, after) = (points[(i + n - 1) % n], points[(i + 1) % n]);
-            let along = (after - before)
-                .try_normalize(1e-12)
-                .unwrap_or_else(Vector3::zeros);
-            // The outline's own bend: beside the station it curves away from its tangent, and a
-            // wall point there is measured from the outline, not from the tangent.
-            let half = ((after - before).norm() / 2.0).max(1e-9);
-            let bend = (after - 2.0 * p.coords + before.coords).coords.dot(&w) / (half * half);
-            let mut ids: Vec<u32> = Vec::new();
-            let bottom = bottom - FLOOR_MM;
-            let mut h = FROM_DEPTH_MM;
-            while h <= bottom {
-                ids.extend(index.nearest_k(&(p - h * d), PER_DEPTH));
-                h += STEP_MM;
+    let cap = |i: usize| max_lean.get(i).copied().unwrap_or(f64::INFINITY).max(0.0);
+    // What a station's band (depth h, offset o) asks of a flank leaning `lean`: the lean that
+    // clears it, and how far it lies inside a flank at `lean`.
+    let asks = |bands: &[(f64, f64)], f: &dyn Fn(f64, f64) -> f64| {
+        bands.iter().map(|&(h, o)| f(h, o)).fold(0.0, f64::max)
+    };
+    let mut lean = vec![0.0; n];
+    let mut bands = Vec::new();
+    for _ in 0..ROUNDS {
+        bands = wall_bands(points, outward, d, depths, wall, &lean);
+        let needed: Vec<Option<f64>> = bands
+            .iter()
+            .map(|b| (!b.is_empty()).then(|| asks(b, &|h, o| (clearance_mm - o) / h)))
+            .collect();
+        lean = smoothed(points, &across_unseen(points, &needed), RAMP_PER_MM)
+            .iter()
+            .enumerate()
+            .map(|(i, l)| l.min(cap(i)))
+            .collect();
+    }
+    let overlap_mm: Vec<f64> = bands
+        .iter()
+        .zip(&lean)
+        .map(|(b, l)| asks(b, &|h, o| clearance_mm - o - h * l))
+        .collect();
+    WallClearance { lean, overlap_mm }
+}
+
+/// `needed` per station with the stations whose wall the scan did not see (none) given the
+/// ask of the seen wall on either side, interpolated along the path, across at most
+/// [`UNSEEN_MM`] (a wall hidden under a shadow or an overhang is most likely the wall beside
+/// it); 0 across longer stretches or where nothing was seen.
+fn across_unseen(points: &[Point3<f64>], needed: &[Option<f64>]) -> Vec<f64> {
+    let n = needed.len();
+    let Some(start) = (0..n).find(|&i| needed[i].is_some()) else {
+        return vec![0.0; n];
+    };
+    let mut out: Vec<f64> = needed.iter().map(|v| v.unwrap_or(0.0)).collect();
+    let mut k = 0;
+    while k < n {
+        let i = (start + k) % n;
+        // The next seen station after i, and the path length to it.
+        let mut gap = Vec::new();
+        let mut length = 0.0;
+        let mut j = (i + 1) % n;
+        while needed[j].is_none() {
+            length += (points[j] - points[(j + n - 1) % n]).norm();
+            gap.push(j);
+            j = (j + 1) % n;
+        }
+        length += (points[j] - points[(j + n - 1) % n]).norm();
+        if !gap.is_empty() && length <= UNSEEN_MM {
+            let (a, b) = (out[i], out[j]);
+            let mut along = 0.0;
+            for &g in &gap {
+                along += (points[g] - points[(g + n - 1) % n]).norm();
+                out[g] = a + (b - a) * along / length;
             }
-            ids.sort_unstable();
-            ids.dedup();
-            // The wall's offset per depth band: the median of the band's points, so that the
-            // scan's noise does not read as a wall leaning in.
-            let mut bands: std::collections::BTreeMap<i64, Vec<f64>> = Default::default();
-            for r in ids
-                .iter()
-                .map(|&k| wall[k as usize])
-                .filter(|(_, normal)| normal.dot(&w) < -FACING)
-                .map(|(q, _)| q - p)
-                .filter(|r| r.dot(&along).abs() <= SLAB_MM && r.dot(&w).abs() <= REACH_MM)
-            {
-                let depth = -r.dot(d);
-                if (FROM_DEPTH_MM..=bottom).contains(&depth) {
-                    let offset = r.dot(&w) - bend * r.dot(&along).powi(2) / 2.0;
-                    bands
-                        .entry((depth / STEP_MM).floor() as i64)
-                        .or_default()
-                        .push(offset);
+        }
+        k += gap.len() + 1;
+    }
+    out
+}
+
+/// The median offset of each station's own wall points per depth band, as (depth, offset),
+/// each point matched to the flank (as `lean` places them) that passes nearest it.
+fn wall_bands(
+    points: &[Point3<f64>],
+    outward: &[Vector3<f64>],
+    d: &Vector3<f64>,
+    depths: &[Option<f64>],
+    wall: &[(Point3<f64>, Vector3<f64>)],
+    lean: &[f64],
+) -> Vec<Vec<(f64, f64)>> {
+    let n = points.len();
+    // Every flank sampled down its depth: (station, point).
+    let samples: Vec<(usize, Point3<f64>)> = (0..n)
+        .flat_map(|i| {
+            let bottom = depths.get(i).copied().flatten().unwrap_or(0.0);
+            let count = (bottom / SAMPLE_MM).floor().max(0.0) as usize;
+            let (p, w, l) = (points[i], outward[i], lean[i]);
+            (0..=count).map(move |k| {
+                let h = k as f64 * SAMPLE_MM;
+                (i, p - h * d - h * l * w)
+            })
+        })
+        .collect();
+    let at: Vec<Point3<f64>> = samples.iter().map(|(_, q)| *q).collect();
+    let Ok(index) = PointIndex::new(&at) else {
+        return vec![Vec::new(); n];
+    };
+    let mut bands: Vec<BTreeMap<i64, Vec<f64>>> = vec![BTreeMap::new(); n];
+    for (q, normal) in wall {
+        // The nearest flank on whose side the point faces (a corner's next side is not it):
+        // the first among the nearest samples, more of them asked while none is.
+        let faced = |k: usize| {
+            index
+                .nearest_k(q, k)
+                .into_iter()
+                .map(|k| samples[k as usize])
+                .find(|(i, _)| normal.dot(&outward[*i]) < -FACING)
+        };
+        let Some((i, sample)) = CANDIDATES.iter().find_map(|&k| faced(k)) else {
+            continue;
+        };
+        let (p, w) = (points[i], outward[i]);
+        let Some(bottom) = depths.get(i).copied().flatten() else {
+            continue;
+        };
+        let r = q - p;
+        let (depth, offset) = (-r.dot(d), r.dot(&w));
+        if (q - sample).norm() <= REACH_MM && (FROM_DEPTH_MM..=bottom).contains(&depth) {
+            bands[i]
+                .entry((depth / STEP_MM).floor() as i64)
+                .or_default()
+                .push(offset);
+        }
+    }
+    // The scan's noise must not read as a wall leaning in: the median of each band, over the
+    // points of the stations within POOL_STATIONS each way (each offset from its own station).
+    (0..n)
+        .map(|i| {
+            let mut pooled: BTreeMap<i64, Vec<f64>> = BTreeMap::new();
+            for j in 0..=2 * POOL_STATIONS {
+                let station = &bands[(i + j + n - POOL_STATIONS % n) % n];
+                for (band, offsets) in station {
+                    pooled.entry(*band).or_default().extend(offsets);
                 }
             }
-            bands
+            pooled
                 .iter_mut()
                 .filter(|(_, offsets)| offsets.len() >= AGREEING)
                 .filter_map(|(band, offsets)| {
-                    let depth = (*band as f64 + 0.5) * STEP_MM;
-                    median(offsets).map(|o| (clearance_mm - o) / depth)
+                    median(offsets).map(|o| ((*band as f64 + 0.5) * STEP_MM, o))
                 })
-                .fold(0.0, f64::max)
+                .collect()
         })
-        .collect();
+        .collect()
+}
+
+/// The largest of `needed` over [`WINDOW_STATIONS`] each way, then ramped along the path (at
+/// most `ramp_per_mm` per millimetre of path, never below what a station needs).
+fn smoothed(points: &[Point3<f64>], needed: &[f64], ramp_per_mm: f64) -> Vec<f64> {
+    let n = needed.len();
     // Index i + j - WINDOW_STATIONS around the loop, for j in 0..=2 WINDOW_STATIONS.
     let back = n - WINDOW_STATIONS % n.max(1);
     let mut lean: Vec<f64> = (0..n)
@@ -130,9 +253,8 @@ pub fn least_lean(
                 .fold(0.0, f64::max)
         })
         .collect();
-    // Ramps: the lean changes by at most RAMP_PER_MM per millimetre of path, never below what
-    // a station needs (twice round the loop each way, so that a ramp crosses the start).
-    let step = |i: usize, j: usize| (points[i] - points[j]).norm() * RAMP_PER_MM;
+    // Twice round the loop each way, so that a ramp crosses the start.
+    let step = |i: usize, j: usize| (points[i] - points[j]).norm() * ramp_per_mm;
     for _ in 0..2 {
         for i in 0..n {
             let before = (i + n - 1) % n;
@@ -146,6 +268,23 @@ pub fn least_lean(
     lean
 }
 
+/// The scanned points at least [`FLOOR_MM`] from the implant's surface (the implant in the
+/// scan's frame): the wall the implant's side can meet. The dura under the implant's bottom face
+/// and the rounded corners beside it are dropped; so is the lip along its top, which the
+/// flank's bands skip anyway.
+pub fn off_the_implant_surface(
+    deep: &[(Point3<f64>, Vector3<f64>)],
+    implant: &ParryMesh,
+) -> Vec<(Point3<f64>, Vector3<f64>)> {
+    deep.par_iter()
+        .filter(|(q, _)| {
+            let projection = implant.project_local_point(q, false);
+            (projection.point - q).norm() >= FLOOR_MM
+        })
+        .copied()
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -153,8 +292,8 @@ mod tests {
 
     /// A round hole of radius 20 mm at the top (z = 0) whose wall curves in to 19 mm at 6 mm
     /// depth (radius `20 - h^2 / 36`), scanned as points: a flank from the top edge must lean
-    /// out by `h / 36` to clear it at depth `h`, so by 5.5 / 36 down to half a millimetre above
-    /// the implant's bottom at 6 mm, and by nothing on a straight wall.
+    /// out by `h / 36` to clear it at depth `h`, so by 5.75 / 36 (the deepest band's middle)
+    /// down to the implant's bottom at 6 mm, and by nothing on a straight wall.
     #[test]
     fn a_wall_that_narrows_below_makes_the_flank_lean_out_to_clear_it() {
         let radius = |h: f64| 20.0 - h * h / 36.0;
@@ -184,8 +323,6 @@ mod tests {
                     wall: &[(Point3<f64>, Vector3<f64>)],
                     bottom: f64,
                     clearance: f64| {
-            let at: Vec<Point3<f64>> = wall.iter().map(|(p, _)| *p).collect();
-            let index = PointIndex::new(&at).unwrap();
             let depths = vec![Some(bottom); stations.len()];
             least_lean(
                 stations,
@@ -193,17 +330,18 @@ mod tests {
                 &Vector3::z(),
                 &depths,
                 wall,
-                &index,
+                &[],
                 clearance,
             )
+            .lean
         };
         for l in &lean(&points, &wall, 6.0, 0.0) {
-            assert!((l - 5.5 / 36.0).abs() < 0.01, "lean {l}");
+            assert!((l - 5.75 / 36.0).abs() < 0.01, "lean {l}");
         }
-        // Down to 3 mm only (a thinner implant): the deepest band is 2 to 2.5 mm, 2.25 / 36.
+        // Down to 3 mm only (a thinner implant): the deepest band is 2.5 to 3 mm, 2.75 / 36.
         let thin = lean(&points, &wall, 3.0, 0.0);
         assert!(
-            thin.iter().all(|l| (l - 2.25 / 36.0).abs() < 0.01),
+            thin.iter().all(|l| (l - 2.75 / 36.0).abs() < 0.01),
             "{:?}",
             &thin[..3]
         );
@@ -231,6 +369,116 @@ mod tests {
                 "clearance {clearance}: {:?}",
                 &kept[..3]
             );
+        }
+    }
+
+    /// A square hole, 40 mm across at the top (z = 0), 6 mm deep, stations every 0.2 mm round
+    /// its top edge. Its two sides across y ramp in at `ramp_deg` from the insertion direction
+    /// (+z), the two across x stand straight; `unseen` drops the scan of a stretch of the +y side
+    /// (x in -5..5). Returns each station's point with its lean and overlap.
+    fn square_hole(ramp_deg: f64, max_lean: f64, unseen: bool) -> Vec<(Point3<f64>, f64, f64)> {
+        let (half, depth) = (20.0, 6.0);
+        let slope = ramp_deg.to_radians().tan();
+        let (sin, cos) = ramp_deg.to_radians().sin_cos();
+        let mut wall = Vec::new();
+        for k in 0..=60 {
+            let h = 0.1 * k as f64;
+            let narrowed = half - h * slope;
+            for j in 0..=400 {
+                let t = -half + 0.1 * j as f64;
+                // The ramps span the width between the straight sides.
+                if t.abs() <= half {
+                    if !(unseen && t.abs() < 5.0) {
+                        wall.push((Point3::new(t, narrowed, -h), Vector3::new(0.0, -cos, sin)));
+                    }
+                    wall.push((Point3::new(t, -narrowed, -h), Vector3::new(0.0, cos, sin)));
+                }
+                if t.abs() <= narrowed {
+                    wall.push((Point3::new(half, t, -h), -Vector3::x()));
+                    wall.push((Point3::new(-half, t, -h), Vector3::x()));
+                }
+            }
+        }
+        // Counter-clockwise from (half, -half): the +x side, then +y, -x, -y.
+        let corners = [
+            (Point3::new(half, -half, 0.0), Vector3::y()),
+            (Point3::new(half, half, 0.0), -Vector3::x()),
+            (Point3::new(-half, half, 0.0), -Vector3::y()),
+            (Point3::new(-half, -half, 0.0), Vector3::x()),
+        ];
+        let (mut points, mut outward) = (Vec::new(), Vec::new());
+        for (corner, along) in corners {
+            let w = along.cross(&Vector3::z());
+            for k in 0..200 {
+                points.push(corner + 0.2 * k as f64 * along);
+                outward.push(if k == 0 { (w - along).normalize() } else { w });
+            }
+        }
+        let depths = vec![Some(depth); points.len()];
+        let caps = vec![max_lean; points.len()];
+        let clear = least_lean(&points, &outward, &Vector3::z(), &depths, &wall, &caps, 0.0);
+        points
+            .into_iter()
+            .zip(clear.lean)
+            .zip(clear.overlap_mm)
+            .map(|((p, l), o)| (p, l, o))
+            .collect()
+    }
+
+    /// On SkullFix 012 the wall ramps in at 55° from the insertion direction along half the
+    /// outline, 8.6 mm inward of the top edge at 6 mm down: the flank's old query (the scanned
+    /// points nearest the line straight below each station) never reached it, and the implant
+    /// jammed. Each point now asks the station whose flank passes nearest it: the ramped sides
+    /// lean by the ramp, and the straight sides, whose cross-sections the ramps cross at the
+    /// corners, do not lean away from the corners (the lean ramps down at 0.1 per mm).
+    #[test]
+    fn regression_a_wall_ramping_in_at_55_degrees_is_reached_and_the_next_side_is_not_taken() {
+        let ramp = 55f64.to_radians().tan();
+        for (p, lean, overlap) in square_hole(55.0, f64::INFINITY, false) {
+            let from_corner = 20.0 - p.x.abs().max(p.y.abs()).min(p.x.abs().min(p.y.abs()));
+            let on_ramp = (p.y.abs() - 20.0).abs() < 1e-9 && p.x.abs() < 20.0 - 1e-9;
+            if on_ramp {
+                assert!((lean - ramp).abs() < 0.03, "{p}: lean {lean}, ramp {ramp}");
+            } else if from_corner > ramp / RAMP_PER_MM + 1.5 {
+                assert!(lean < 0.02, "{p}: lean {lean}");
+            }
+            assert!(overlap < 0.02, "{p}: overlap {overlap}");
+        }
+    }
+
+    /// The tool may lean 45° at most: the ramped sides lean that far, and the wall stays inside
+    /// the flank by `h (tan 55° - 1)` at the deepest band's middle (5.75 mm), which the overlap
+    /// reports; the straight sides are untouched.
+    #[test]
+    fn a_wall_steeper_than_the_tool_may_lean_is_reported_as_overlap() {
+        let expected = 5.75 * (55f64.to_radians().tan() - 1.0);
+        for (p, lean, overlap) in square_hole(55.0, 1.0, false) {
+            assert!(lean <= 1.0 + 1e-12, "{p}: lean {lean}");
+            if (p.y.abs() - 20.0).abs() < 1e-9 && p.x.abs() < 19.0 {
+                assert!((lean - 1.0).abs() < 1e-9, "{p}: lean {lean}");
+                assert!(
+                    (overlap - expected).abs() < 0.1,
+                    "{p}: overlap {overlap}, expected {expected}"
+                );
+            } else if p.x.abs() > 19.9 && p.y.abs() < 18.0 {
+                assert!(overlap < 0.02, "{p}: overlap {overlap}");
+            }
+        }
+    }
+
+    /// A 10 mm stretch of the ramped side that the scan did not see leans as the seen wall on
+    /// either side does, not upright.
+    #[test]
+    fn an_unseen_stretch_of_wall_leans_as_the_wall_either_side_of_it() {
+        let ramp = 30f64.to_radians().tan();
+        let leans: Vec<(Point3<f64>, f64)> = square_hole(30.0, f64::INFINITY, true)
+            .into_iter()
+            .filter(|(p, _, _)| (p.y - 20.0).abs() < 1e-9 && p.x.abs() < 5.0)
+            .map(|(p, l, _)| (p, l))
+            .collect();
+        assert!(leans.len() > 40);
+        for (p, lean) in leans {
+            assert!((lean - ramp).abs() < 0.03, "{p}: lean {lean}, ramp {ramp}");
         }
     }
 }
