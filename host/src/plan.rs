@@ -330,11 +330,7 @@ fn steep_walls(points: &[Point3<f64>], overlap_mm: &[f64], spacing_mm: f64) -> V
     path::runs(points.len(), |i| overlap_mm[i] > STEEP_WALL_MIN_MM)
         .into_iter()
         .map(|run| {
-            let worst = run
-                .iter()
-                .copied()
-                .max_by(|a, b| overlap_mm[*a].total_cmp(&overlap_mm[*b]))
-                .unwrap_or(run[0]);
+            let worst = path::worst_of(&run, |i| overlap_mm[i]);
             SteepWall {
                 first: run[0],
                 last: run[run.len() - 1],

@@ -253,6 +253,14 @@ pub fn outward_normals(
         .collect()
 }
 
+/// The station of a (non-empty) run where `score` is largest.
+pub(crate) fn worst_of(run: &[usize], score: impl Fn(usize) -> f64) -> usize {
+    run.iter()
+        .copied()
+        .max_by(|a, b| score(*a).total_cmp(&score(*b)))
+        .unwrap_or(run[0])
+}
+
 /// The runs of consecutive stations of a loop of `n` for which `flagged` holds, in loop order
 /// from a station outside every run (so that none wraps around the start).
 pub(crate) fn runs(n: usize, flagged: impl Fn(usize) -> bool) -> Vec<Vec<usize>> {
@@ -576,11 +584,7 @@ pub fn generate(
         .chain(limited(LimitCause::WallBelow))
         .chain(limited(LimitCause::ToolLean))
         .map(|(cause, run)| {
-            let most = run
-                .iter()
-                .copied()
-                .max_by(|a, b| tool.turned_deg[*a].total_cmp(&tool.turned_deg[*b]))
-                .unwrap_or(run[0]);
+            let most = worst_of(&run, |i| tool.turned_deg[i]);
             InsertionLimit {
                 cause,
                 first: run[0],
@@ -658,11 +662,7 @@ fn reliefs(stations: &[Station], r: f64, spacing_mm: f64) -> Vec<Relief> {
         .collect();
     let mut out = Vec::new();
     for run in runs(n, |i| depth[i] > RELIEF_MIN_MM) {
-        let deepest = run
-            .iter()
-            .copied()
-            .max_by(|a, b| depth[*a].total_cmp(&depth[*b]))
-            .unwrap_or(run[0]);
+        let deepest = worst_of(&run, |i| depth[i]);
         out.push(Relief {
             first: run[0],
             last: run[run.len() - 1],
