@@ -274,3 +274,97 @@ fn fri_oversized_datagram_is_rejected() {
         })
     );
 }
+
+/// A length-delimited protobuf field, written byte by byte (lengths below 16,384).
+fn delimited(key: u8, body: &[u8]) -> Vec<u8> {
+    let n = body.len();
+    let mut out = if n < 128 {
+        vec![key, n as u8]
+    } else {
+        vec![key, 0x80 | (n & 0x7f) as u8, (n >> 7) as u8]
+    };
+    out.extend_from_slice(body);
+    out
+}
+
+/// Unpacked doubles of field 1 or 2 (key 0x09 or 0x11), as KUKA's SDK writes them.
+fn doubles(key: u8, values: &[f64]) -> Vec<u8> {
+    values
+        .iter()
+        .flat_map(|v| std::iter::once(key).chain(v.to_le_bytes()))
+        .collect()
+}
+
+/// A monitoring message's protobuf with only what FRI 2.7 added to the monitoring data, built byte
+/// by byte: externalForce (6), measuredCartesianPose (9), measuredRedundancyInformation (10).
+fn monitoring_with_2x_additions(pose_elements: usize) -> Vec<u8> {
+    let header = [0x08, 0xc2, 0xa2, 0x91, 0x01, 0x10, 0x07, 0x18, 0x06];
+    let force = doubles(0x09, &[1.0, 2.0, 3.0, 0.1, 0.2, 0.3]);
+    let pose_values = [0.6, 0.0, 0.4, 0.0, 0.0, 1.0, 0.0, 0.5];
+    let mut pose = delimited(0x0a, b"flange");
+    pose.extend(doubles(0x11, &pose_values[..pose_elements]));
+    let mut redundancy = vec![0x08, 0x00];
+    redundancy.extend(doubles(0x11, &[0.25]));
+    let mut data = delimited(0x32, &force);
+    data.extend(delimited(0x4a, &pose));
+    data.extend(delimited(0x52, &redundancy));
+    let mut message = delimited(0x0a, &header);
+    message.extend(delimited(0x1a, &data));
+    message
+}
+
+/// The 2.x framing around a protobuf: length prefix and CRC-32.
+fn framed_v2(body: &[u8]) -> Vec<u8> {
+    let mut out = (body.len() as u32).to_le_bytes().to_vec();
+    out.extend_from_slice(body);
+    out.extend_from_slice(
+        &crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC)
+            .checksum(body)
+            .to_le_bytes(),
+    );
+    out
+}
+
+#[test]
+fn fri_2x_monitoring_additions_decode_and_reencode_identically() {
+    let datagram = framed_v2(&monitoring_with_2x_additions(7));
+    let m: MonitoringMessage = fri::decode(FriVersion::V2, &datagram).unwrap();
+    let data = m.monitor_data.as_ref().unwrap();
+    assert_eq!(
+        data.external_force.as_ref().unwrap().element.as_slice(),
+        &[1.0, 2.0, 3.0, 0.1, 0.2, 0.3]
+    );
+    let pose = data.measured_cartesian_pose.as_ref().unwrap();
+    assert_eq!(pose.name.as_str(), "flange");
+    assert_eq!(
+        pose.elements.as_slice(),
+        &[0.6, 0.0, 0.4, 0.0, 0.0, 1.0, 0.0]
+    );
+    let redundancy = data.measured_redundancy_information.unwrap();
+    assert_eq!(redundancy.strategy, fri::RedundancyStrategy::E1);
+    assert_eq!(redundancy.value, 0.25);
+    let mut out = [0u8; MAX_DATAGRAM_LEN];
+    let n = fri::encode(FriVersion::V2, &m, &mut out).unwrap();
+    assert_eq!(&out[..n], &datagram[..]);
+}
+
+#[test]
+fn fri_2x_fields_in_a_1x_datagram_and_an_8_element_pose_are_rejected() {
+    assert_eq!(
+        fri::decode::<MonitoringMessage>(FriVersion::V1, &monitoring_with_2x_additions(7)),
+        Err(FriError::NotInVersion {
+            field: "externalForce",
+            version: FriVersion::V1
+        })
+    );
+    assert_eq!(
+        fri::decode::<MonitoringMessage>(
+            FriVersion::V2,
+            &framed_v2(&monitoring_with_2x_additions(8))
+        ),
+        Err(FriError::TooManyElements {
+            field: "measuredCartesianPose",
+            max: 7
+        })
+    );
+}

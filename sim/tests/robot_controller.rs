@@ -62,11 +62,25 @@ fn snapshot_of(m: &MonitoringMessage) -> Snapshot {
             seven(&data.commanded_torque),
             seven(&data.external_torque),
         ],
+        external_force: [0.0; 6],
         ipo: ipo.map_or(seven(&data.measured_joint_position), |i| {
             seven(&i.joint_position)
         }),
         tracking_performance: ipo.map_or(1.0, |i| i.tracking_performance.unwrap()),
         timestamp: data.timestamp.unwrap(),
+    }
+}
+
+/// Takes the fields FRI 2.7 added out of a simulated monitoring message, checking that the
+/// simulator sent each of them.
+fn without_2x_additions(m: &mut MonitoringMessage) {
+    let data = m.monitor_data.as_mut().unwrap();
+    assert!(data.external_force.take().is_some());
+    assert!(data.measured_cartesian_pose.take().is_some());
+    assert!(data.measured_redundancy_information.take().is_some());
+    if let Some(ipo) = m.ipo_data.as_mut() {
+        assert!(ipo.cartesian_pose.take().is_some());
+        assert!(ipo.redundancy_information.take().is_some());
     }
 }
 
@@ -82,8 +96,14 @@ fn the_simulators_monitoring_messages_match_the_captured_format_byte_for_byte() 
                 continue;
             }
             let captured: MonitoringMessage = decode(version, &bytes).unwrap();
+            let mut ours = snapshot_of(&captured).message(version);
+            if version == FriVersion::V2 {
+                // The captures' test controller leaves out what 2.7 added; a Sunrise controller
+                // sends it, and so does the simulator.
+                without_2x_additions(&mut ours);
+            }
             let mut out = [0u8; 1500];
-            let n = encode(version, &snapshot_of(&captured).message(version), &mut out).unwrap();
+            let n = encode(version, &ours, &mut out).unwrap();
             assert_eq!(
                 &out[..n],
                 &bytes[..],
@@ -282,4 +302,34 @@ fn the_receive_multiplier_is_honoured() {
     }
     assert_eq!(c.quality(), ConnectionQuality::Excellent);
     assert_eq!(c.session(), SessionState::CommandingActive);
+}
+
+#[test]
+fn in_2x_the_controller_reports_the_flange_pose_and_redundancy_of_the_measured_joints() {
+    // A2 at +90 degrees lays the straight arm along +x: the flange 926 mm out at the shoulder's
+    // height (340 mm), turned 90 degrees about +y, then 0.3 rad about its own z by A3.
+    let mut c = Controller::new(ControllerParams {
+        start_joints: [0.0, std::f64::consts::FRAC_PI_2, 0.3, 0.0, 0.0, 0.0, 0.0],
+        ..Default::default()
+    });
+    let m = (0..10u64).map(|k| c.monitoring(k * 5)).last().unwrap();
+    let data = m.monitor_data.as_ref().unwrap();
+    let pose = &data.measured_cartesian_pose.as_ref().unwrap().elements;
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let (c, s) = (h * 0.15f64.cos(), h * 0.15f64.sin());
+    for (got, want) in pose.iter().zip([0.926, 0.0, 0.340, c, s, c, s]) {
+        assert!((got - want).abs() < 1e-9, "{pose:?}");
+    }
+    let redundancy = data.measured_redundancy_information.unwrap();
+    assert_eq!(
+        redundancy.strategy,
+        kerf_protocol::fri::RedundancyStrategy::E1
+    );
+    assert_eq!(redundancy.value, 0.3);
+    // The same message in 1.x would not be in its schema: encoding it there is refused.
+    let mut out = [0u8; 1500];
+    assert!(matches!(
+        encode(FriVersion::V1, &m, &mut out),
+        Err(kerf_protocol::fri::FriError::NotInVersion { .. })
+    ));
 }

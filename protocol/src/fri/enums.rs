@@ -130,6 +130,16 @@ fri_enum!(
 );
 
 fri_enum!(
+    /// `RedundancyStrategy` (FRI 2.x): how the redundant degree of freedom is given.
+    RedundancyStrategy, "redundancyStrategy" {
+        /// The angle of joint A3 (the elbow's swivel).
+        E1 = 0,
+        /// No strategy.
+        None = 4,
+    }
+);
+
+fri_enum!(
     /// `OverlayType` of the robot program.
     OverlayType, "overlayType" {
         /// No overlay.

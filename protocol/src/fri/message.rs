@@ -7,9 +7,9 @@
 
 use heapless::{String, Vec};
 
-use super::FriError;
 use super::enums::*;
 use super::wire::*;
+use super::{FriError, FriVersion};
 
 /// Maximum joints in a `JointValues` (the LBR has seven).
 pub const MAX_JOINTS: usize = 7;
@@ -21,8 +21,10 @@ pub const MAX_IO_VALUES: usize = 10;
 pub const MAX_TRANSFORMATIONS: usize = 5;
 /// Maximum length of an I/O or transformation name.
 pub const MAX_NAME_LEN: usize = 64;
-/// Elements of a row-major 3x4 transformation matrix.
+/// Elements of an FRI 1.x transformation: a row-major 3x4 matrix.
 pub const MATRIX_LEN: usize = 12;
+/// Elements of an FRI 2.x `QuaternionTransformation`: x, y, z, qw, qx, qy, qz.
+pub const QUATERNION_POSE_LEN: usize = 7;
 
 /// Message identifier of FRIMonitoringMessage (controller -> client).
 pub const MONITORING_MESSAGE_ID: u32 = 0x0024_5142;
@@ -366,21 +368,39 @@ impl Decode for FriIoValue {
     }
 }
 
-/// `Transformation`: a named 3x4 frame (row-major, metres).
+/// A named frame: FRI 1.x's `Transformation` (a row-major 3x4 matrix, [`MATRIX_LEN`] elements) or
+/// FRI 2.x's `QuaternionTransformation` (x, y, z, qw, qx, qy, qz, [`QUATERNION_POSE_LEN`] elements).
+/// Both put the name in field 1, the elements in field 2 and the time in field 3; which layout a
+/// message carries follows from its [`FriVersion`](super::FriVersion), checked by
+/// [`FriMessage::check_version`](super::FriMessage::check_version).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Transformation {
     /// Frame name.
     pub name: String<MAX_NAME_LEN>,
-    /// Row-major 3x4 matrix.
-    pub matrix: Vec<f64, MATRIX_LEN>,
+    /// The matrix (1.x) or the position and quaternion (2.x).
+    pub elements: Vec<f64, MATRIX_LEN>,
     /// When it was valid.
     pub timestamp: Option<TimeStamp>,
+}
+
+impl Transformation {
+    /// Checks the element count against `version`'s layout (at most its bound, as nanopb does).
+    fn check_version(&self, version: FriVersion, field: &'static str) -> Result<(), FriError> {
+        let max = match version {
+            FriVersion::V1 => MATRIX_LEN,
+            FriVersion::V2 => QUATERNION_POSE_LEN,
+        };
+        if self.elements.len() > max {
+            return Err(FriError::TooManyElements { field, max });
+        }
+        Ok(())
+    }
 }
 
 impl Encode for Transformation {
     fn encode<S: Sink>(&self, s: &mut S) -> Result<(), FriError> {
         put_str(s, 1, &self.name)?;
-        put_doubles(s, 2, &self.matrix)?;
+        put_doubles(s, 2, &self.elements)?;
         put_opt_message(s, 3, &self.timestamp)
     }
 }
@@ -388,21 +408,66 @@ impl Encode for Transformation {
 impl Decode for Transformation {
     fn decode(bytes: &[u8]) -> Result<Self, FriError> {
         let mut name = None;
-        let mut matrix = Vec::new();
+        let mut elements = Vec::new();
         let mut timestamp = None;
         for f in Fields::new(bytes) {
             match f? {
                 (1, v) => name = Some(bounded_str(v, "Transformation.name")?),
-                (2, v) => push_doubles(&mut matrix, v, "Transformation.matrix")?,
+                (2, v) => push_doubles(&mut elements, v, "Transformation.elements")?,
                 (3, v) => timestamp = Some(nested(v, "Transformation.timestamp")?),
                 _ => {}
             }
         }
         Ok(Self {
             name: required(name, "Transformation.name")?,
-            matrix,
+            elements,
             timestamp,
         })
+    }
+}
+
+/// `RedundancyInformation` (FRI 2.x): how the arm's redundant degree of freedom is resolved.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RedundancyInformation {
+    /// The strategy.
+    pub strategy: RedundancyStrategy,
+    /// Its value (for E1, the angle of A3 in rad).
+    pub value: f64,
+}
+
+impl Encode for RedundancyInformation {
+    fn encode<S: Sink>(&self, s: &mut S) -> Result<(), FriError> {
+        put_int32(s, 1, self.strategy.to_wire())?;
+        put_double(s, 2, self.value)
+    }
+}
+
+impl Decode for RedundancyInformation {
+    fn decode(bytes: &[u8]) -> Result<Self, FriError> {
+        let (mut strategy, mut value) = (None, None);
+        for f in Fields::new(bytes) {
+            match f? {
+                (1, v) => strategy = Some(RedundancyStrategy::from_wire(v.int32("strategy")?)?),
+                (2, v) => value = Some(v.double("RedundancyInformation.value")?),
+                _ => {}
+            }
+        }
+        Ok(Self {
+            strategy: required(strategy, "RedundancyInformation.strategy")?,
+            value: required(value, "RedundancyInformation.value")?,
+        })
+    }
+}
+
+/// An error for a field that `version`'s schema does not have.
+fn absent_in<T>(
+    value: &Option<T>,
+    version: FriVersion,
+    field: &'static str,
+) -> Result<(), FriError> {
+    match value {
+        Some(_) => Err(FriError::NotInVersion { field, version }),
+        None => Ok(()),
     }
 }
 
@@ -419,10 +484,46 @@ pub struct MessageMonitorData {
     pub commanded_torque: Option<JointValues>,
     /// External torques (Nm).
     pub external_torque: Option<JointValues>,
+    /// Estimated external force and torque at the TCP (FRI 2.x only).
+    pub external_force: Option<CartesianVector>,
     /// I/O values the client asked to read.
     pub read_io_request: Vec<FriIoValue, MAX_IO_VALUES>,
+    /// Measured flange or TCP pose, position and quaternion (FRI 2.x only).
+    pub measured_cartesian_pose: Option<Transformation>,
+    /// Measured redundancy of the arm (FRI 2.x only).
+    pub measured_redundancy_information: Option<RedundancyInformation>,
     /// Controller time of the sample.
     pub timestamp: Option<TimeStamp>,
+}
+
+impl MessageMonitorData {
+    fn check_version(&self, version: FriVersion) -> Result<(), FriError> {
+        match version {
+            FriVersion::V1 => {
+                absent_in(&self.external_force, version, "externalForce")?;
+                absent_in(
+                    &self.measured_cartesian_pose,
+                    version,
+                    "measuredCartesianPose",
+                )?;
+                absent_in(
+                    &self.measured_redundancy_information,
+                    version,
+                    "measuredRedundancy",
+                )
+            }
+            FriVersion::V2 => {
+                absent_in(
+                    &self.commanded_joint_position,
+                    version,
+                    "commandedJointPosition",
+                )?;
+                self.measured_cartesian_pose.as_ref().map_or(Ok(()), |t| {
+                    t.check_version(version, "measuredCartesianPose")
+                })
+            }
+        }
+    }
 }
 
 impl Encode for MessageMonitorData {
@@ -432,9 +533,12 @@ impl Encode for MessageMonitorData {
         put_opt_message(s, 3, &self.commanded_joint_position)?;
         put_opt_message(s, 4, &self.commanded_torque)?;
         put_opt_message(s, 5, &self.external_torque)?;
+        put_opt_message(s, 6, &self.external_force)?;
         for io in &self.read_io_request {
             put_message(s, 8, io)?;
         }
+        put_opt_message(s, 9, &self.measured_cartesian_pose)?;
+        put_opt_message(s, 10, &self.measured_redundancy_information)?;
         put_opt_message(s, 15, &self.timestamp)
     }
 }
@@ -449,11 +553,16 @@ impl Decode for MessageMonitorData {
                 (3, v) => out.commanded_joint_position = Some(nested(v, "commandedJointPosition")?),
                 (4, v) => out.commanded_torque = Some(nested(v, "commandedTorque")?),
                 (5, v) => out.external_torque = Some(nested(v, "externalTorque")?),
+                (6, v) => out.external_force = Some(nested(v, "externalForce")?),
                 (8, v) => push_bounded(
                     &mut out.read_io_request,
                     nested(v, "readIORequest")?,
                     "MessageMonitorData.readIORequest",
                 )?,
+                (9, v) => out.measured_cartesian_pose = Some(nested(v, "measuredCartesianPose")?),
+                (10, v) => {
+                    out.measured_redundancy_information = Some(nested(v, "measuredRedundancy")?)
+                }
                 (15, v) => out.timestamp = Some(nested(v, "MessageMonitorData.timestamp")?),
                 _ => {}
             }
@@ -467,6 +576,10 @@ impl Decode for MessageMonitorData {
 pub struct MessageIpoData {
     /// Interpolated joint position (rad): what a client commands in COMMANDING_WAIT.
     pub joint_position: Option<JointValues>,
+    /// Interpolated Cartesian pose, position and quaternion (FRI 2.x only).
+    pub cartesian_pose: Option<Transformation>,
+    /// Interpolated redundancy (FRI 2.x only).
+    pub redundancy_information: Option<RedundancyInformation>,
     /// Command mode the robot program expects.
     pub client_command_mode: Option<ClientCommandMode>,
     /// Overlay type of the robot program.
@@ -475,9 +588,25 @@ pub struct MessageIpoData {
     pub tracking_performance: Option<f64>,
 }
 
+impl MessageIpoData {
+    fn check_version(&self, version: FriVersion) -> Result<(), FriError> {
+        match version {
+            FriVersion::V1 => {
+                absent_in(&self.cartesian_pose, version, "ipoData.cartesianPose")?;
+                absent_in(&self.redundancy_information, version, "ipoData.redundancy")
+            }
+            FriVersion::V2 => self.cartesian_pose.as_ref().map_or(Ok(()), |t| {
+                t.check_version(version, "ipoData.cartesianPose")
+            }),
+        }
+    }
+}
+
 impl Encode for MessageIpoData {
     fn encode<S: Sink>(&self, s: &mut S) -> Result<(), FriError> {
         put_opt_message(s, 1, &self.joint_position)?;
+        put_opt_message(s, 2, &self.cartesian_pose)?;
+        put_opt_message(s, 3, &self.redundancy_information)?;
         if let Some(m) = self.client_command_mode {
             put_int32(s, 10, m.to_wire())?;
         }
@@ -495,6 +624,8 @@ impl Decode for MessageIpoData {
         for f in Fields::new(bytes) {
             match f? {
                 (1, v) => out.joint_position = Some(nested(v, "MessageIpoData.jointPosition")?),
+                (2, v) => out.cartesian_pose = Some(nested(v, "ipoData.cartesianPose")?),
+                (3, v) => out.redundancy_information = Some(nested(v, "ipoData.redundancy")?),
                 (10, v) => {
                     let m = ClientCommandMode::from_wire(v.int32("clientCommandMode")?)?;
                     out.client_command_mode = Some(m);
@@ -561,6 +692,24 @@ pub struct MonitoringMessage {
     pub end_of_message_data: Option<MessageEndOf>,
 }
 
+impl MonitoringMessage {
+    /// Checks that every field is in `version`'s schema and within its bounds.
+    pub(super) fn check_version(&self, version: FriVersion) -> Result<(), FriError> {
+        if version == FriVersion::V2 {
+            absent_in(&self.end_of_message_data, version, "endOfMessageData")?;
+        }
+        self.requested_transformations
+            .iter()
+            .try_for_each(|t| t.check_version(version, "requestedTransformations"))?;
+        self.monitor_data
+            .as_ref()
+            .map_or(Ok(()), |m| m.check_version(version))?;
+        self.ipo_data
+            .as_ref()
+            .map_or(Ok(()), |m| m.check_version(version))
+    }
+}
+
 impl Encode for MonitoringMessage {
     fn encode<S: Sink>(&self, s: &mut S) -> Result<(), FriError> {
         put_message(s, 1, &self.header)?;
@@ -613,6 +762,27 @@ pub struct MessageCommandData {
     pub commanded_transformations: Vec<Transformation, MAX_TRANSFORMATIONS>,
     /// I/O values to write.
     pub write_io_request: Vec<FriIoValue, MAX_IO_VALUES>,
+    /// Commanded Cartesian pose, position and quaternion (FRI 2.x only).
+    pub cartesian_pose: Option<Transformation>,
+    /// Commanded redundancy (FRI 2.x only).
+    pub redundancy_information: Option<RedundancyInformation>,
+}
+
+impl MessageCommandData {
+    fn check_version(&self, version: FriVersion) -> Result<(), FriError> {
+        if version == FriVersion::V1 {
+            absent_in(&self.cartesian_pose, version, "commandData.cartesianPose")?;
+            absent_in(
+                &self.redundancy_information,
+                version,
+                "commandData.redundancy",
+            )?;
+        }
+        self.commanded_transformations
+            .iter()
+            .chain(&self.cartesian_pose)
+            .try_for_each(|t| t.check_version(version, "commandData.transformation"))
+    }
 }
 
 impl Encode for MessageCommandData {
@@ -626,7 +796,8 @@ impl Encode for MessageCommandData {
         for io in &self.write_io_request {
             put_message(s, 5, io)?;
         }
-        Ok(())
+        put_opt_message(s, 6, &self.cartesian_pose)?;
+        put_opt_message(s, 7, &self.redundancy_information)
     }
 }
 
@@ -648,6 +819,8 @@ impl Decode for MessageCommandData {
                     nested(v, "writeIORequest")?,
                     "MessageCommandData.writeIORequest",
                 )?,
+                (6, v) => out.cartesian_pose = Some(nested(v, "commandData.cartesianPose")?),
+                (7, v) => out.redundancy_information = Some(nested(v, "commandData.redundancy")?),
                 _ => {}
             }
         }
@@ -664,6 +837,18 @@ pub struct CommandMessage {
     pub command_data: Option<MessageCommandData>,
     /// End-of-message data.
     pub end_of_message_data: Option<MessageEndOf>,
+}
+
+impl CommandMessage {
+    /// Checks that every field is in `version`'s schema and within its bounds.
+    pub(super) fn check_version(&self, version: FriVersion) -> Result<(), FriError> {
+        if version == FriVersion::V2 {
+            absent_in(&self.end_of_message_data, version, "endOfMessageData")?;
+        }
+        self.command_data
+            .as_ref()
+            .map_or(Ok(()), |m| m.check_version(version))
+    }
 }
 
 impl Encode for CommandMessage {

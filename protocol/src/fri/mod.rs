@@ -108,6 +108,13 @@ pub enum FriError {
     },
     /// The output buffer is too small for the encoded datagram.
     BufferTooSmall,
+    /// A field that the configured FRI version's schema does not have.
+    NotInVersion {
+        /// The field.
+        field: &'static str,
+        /// The version whose schema lacks it.
+        version: FriVersion,
+    },
 }
 
 impl core::fmt::Display for FriError {
@@ -145,6 +152,14 @@ impl core::fmt::Display for FriError {
                 write!(f, "FRI datagram of {len} bytes exceeds {MAX_DATAGRAM_LEN}")
             }
             FriError::BufferTooSmall => write!(f, "output buffer too small for the FRI datagram"),
+            FriError::NotInVersion { field, version } => write!(
+                f,
+                "FRI field {field} is not in the FRI {} schema (is the configured FRI version the controller's?)",
+                match version {
+                    FriVersion::V1 => "1.x",
+                    FriVersion::V2 => "2.x",
+                }
+            ),
         }
     }
 }
@@ -156,6 +171,13 @@ impl std::error::Error for FriError {}
 pub trait FriMessage: Sized + private::Sealed {
     /// The `messageIdentifier` this message carries in its header.
     const MESSAGE_IDENTIFIER: u32;
+
+    /// Checks that every field the message carries is in `version`'s schema (1.x has no Cartesian
+    /// poses, external force or redundancy; 2.x has no commanded joint position in the monitoring
+    /// data and no end-of-message data) and that each transformation has at most its version's
+    /// elements. [`decode`] and [`encode`] both apply it: a datagram with another version's fields
+    /// means the configured version is wrong.
+    fn check_version(&self, version: FriVersion) -> Result<(), FriError>;
 }
 
 mod private {
@@ -166,10 +188,18 @@ mod private {
 
 impl FriMessage for MonitoringMessage {
     const MESSAGE_IDENTIFIER: u32 = MONITORING_MESSAGE_ID;
+
+    fn check_version(&self, version: FriVersion) -> Result<(), FriError> {
+        MonitoringMessage::check_version(self, version)
+    }
 }
 
 impl FriMessage for CommandMessage {
     const MESSAGE_IDENTIFIER: u32 = COMMAND_MESSAGE_ID;
+
+    fn check_version(&self, version: FriVersion) -> Result<(), FriError> {
+        CommandMessage::check_version(self, version)
+    }
 }
 
 /// Returns the protobuf payload of a datagram, checking the 2.x length prefix and CRC.
@@ -227,7 +257,9 @@ pub fn decode<M: FriMessage>(version: FriVersion, datagram: &[u8]) -> Result<M, 
             found,
         });
     }
-    M::decode(payload)
+    let message = M::decode(payload)?;
+    message.check_version(version)?;
+    Ok(message)
 }
 
 /// Encodes a message as one datagram into `buf`; returns the datagram length.
@@ -236,6 +268,7 @@ pub fn encode<M: FriMessage>(
     message: &M,
     buf: &mut [u8],
 ) -> Result<usize, FriError> {
+    message.check_version(version)?;
     let body_len = message.encoded_len();
     let (start, total) = match version {
         FriVersion::V1 => (0, body_len),

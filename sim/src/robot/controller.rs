@@ -27,15 +27,16 @@
 
 use std::collections::VecDeque;
 
-use heapless::Vec as HVec;
+use heapless::{String as HString, Vec as HVec};
 use kerf_protocol::fri::{COMMAND_MESSAGE_ID, FriVersion, MONITORING_MESSAGE_ID};
 use kerf_protocol::fri::{
-    ClientCommandMode, CommandMessage, ConnectionInfo, ConnectionQuality, ControlMode, DriveState,
-    JointValues, MessageHeader, MessageIpoData, MessageMonitorData, MonitoringMessage,
-    OperationMode, OverlayType, RobotInfo, SafetyState, SessionState, TimeStamp,
+    CartesianVector, ClientCommandMode, CommandMessage, ConnectionInfo, ConnectionQuality,
+    ControlMode, DriveState, JointValues, MessageHeader, MessageIpoData, MessageMonitorData,
+    MonitoringMessage, OperationMode, OverlayType, RedundancyInformation, RedundancyStrategy,
+    RobotInfo, SafetyState, SessionState, TimeStamp, Transformation,
 };
 
-use super::kinematics::{VELOCITY_LIMIT_DEG_S, within_limits};
+use super::kinematics::{VELOCITY_LIMIT_DEG_S, flange, within_limits};
 
 /// Expected replies over which the quality is measured.
 pub const QUALITY_WINDOW: usize = 20;
@@ -117,6 +118,8 @@ pub struct Snapshot {
     pub commanded: [f64; 7],
     /// Measured, commanded and external torques, N m.
     pub torques: [[f64; 7]; 3],
+    /// External force (N) and torque (N m) at the flange, 2.x reports them.
+    pub external_force: [f64; 6],
     /// Interpolator position, radians.
     pub ipo: [f64; 7],
     /// Tracking performance, 0..1.
@@ -130,11 +133,38 @@ fn joints(values: &[f64; 7]) -> JointValues {
     JointValues::from_slice(values).unwrap_or_default()
 }
 
+/// The flange's pose in the base at `q` as FRI 2.x carries it: x, y, z in metres, then the
+/// quaternion qw, qx, qy, qz.
+fn flange_pose(q: &[f64; 7], timestamp: TimeStamp) -> Transformation {
+    let t = flange(q);
+    let (p, r) = (t.translation.vector / 1000.0, t.rotation);
+    let mut elements = HVec::new();
+    for v in [p.x, p.y, p.z, r.w, r.i, r.j, r.k] {
+        // Seven values always fit the twelve-element bound.
+        let _ = elements.push(v);
+    }
+    Transformation {
+        name: HString::try_from("flange").unwrap_or_default(),
+        elements,
+        timestamp: Some(timestamp),
+    }
+}
+
+/// The redundancy an LBR reports: E1, the angle of A3.
+fn redundancy(q: &[f64; 7]) -> RedundancyInformation {
+    RedundancyInformation {
+        strategy: RedundancyStrategy::E1,
+        value: q[2],
+    }
+}
+
 impl Snapshot {
-    /// The monitoring message of this snapshot in `version`'s field set (1.x adds the commanded
-    /// joint position; no interpolator data once IDLE), as the captures in `shared/data/fri/`
-    /// carry it.
+    /// The monitoring message of this snapshot in `version`'s field set, as the captures in
+    /// `shared/data/fri/` carry it: 1.x adds the commanded joint position, 2.x the measured and
+    /// interpolated flange poses, the redundancy and the external force; no interpolator data once
+    /// IDLE.
     pub fn message(&self, version: FriVersion) -> MonitoringMessage {
+        let v2 = version == FriVersion::V2;
         let drive = if self.drives_on {
             DriveState::Active
         } else {
@@ -156,11 +186,15 @@ impl Snapshot {
             monitor_data: Some(MessageMonitorData {
                 measured_joint_position: Some(joints(&self.measured)),
                 measured_torque: Some(joints(&self.torques[0])),
-                commanded_joint_position: (version == FriVersion::V1)
-                    .then(|| joints(&self.commanded)),
+                commanded_joint_position: (!v2).then(|| joints(&self.commanded)),
                 commanded_torque: Some(joints(&self.torques[1])),
                 external_torque: Some(joints(&self.torques[2])),
+                external_force: v2.then(|| CartesianVector {
+                    element: HVec::from_slice(&self.external_force).unwrap_or_default(),
+                }),
                 read_io_request: HVec::new(),
+                measured_cartesian_pose: v2.then(|| flange_pose(&self.measured, self.timestamp)),
+                measured_redundancy_information: v2.then(|| redundancy(&self.measured)),
                 timestamp: Some(self.timestamp),
             }),
             connection_info: Some(ConnectionInfo {
@@ -172,6 +206,8 @@ impl Snapshot {
             // No interpolator runs once the session has ended.
             ipo_data: (self.session != SessionState::Idle).then(|| MessageIpoData {
                 joint_position: Some(joints(&self.ipo)),
+                cartesian_pose: v2.then(|| flange_pose(&self.ipo, self.timestamp)),
+                redundancy_information: v2.then(|| redundancy(&self.ipo)),
                 client_command_mode: Some(ClientCommandMode::Position),
                 overlay_type: Some(OverlayType::Joint),
                 tracking_performance: Some(self.tracking_performance),
@@ -473,6 +509,15 @@ impl Controller {
                 });
                 [gravity, gravity, external]
             },
+            // The cutting load at the flange: about a newton along the tool, no torque.
+            external_force: [
+                0.0,
+                0.0,
+                1.0 + 0.2 * (self.sequence as f64 * 0.1).sin(),
+                0.0,
+                0.0,
+                0.0,
+            ],
             ipo: self.ipo,
             tracking_performance: self.tracking,
             timestamp,
