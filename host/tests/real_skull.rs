@@ -339,8 +339,8 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
             rim.len(),
             100.0 * within_half,
         );
-        // The targets (mean 0.15 mm, max 0.5 mm); measured on scans 1-3: see the README's
-        // contour table.
+        // The targets (mean 0.15 mm, max 0.5 mm); measured on scans 1-3: see the contour
+        // table in `docs/planning.md`.
         assert!(mean <= 0.07, "scan {seed}: mean {mean} mm");
         assert!(median <= 0.05, "scan {seed}: median {median} mm");
         assert!(

@@ -340,8 +340,8 @@ impl Cell {
     /// The first stall of the machine the event log recorded after line `from`: the appliance's
     /// FRI loop answering late (`answered ... after the monitoring message`) or the controller's
     /// messages pausing (`no monitoring message for ...`). On this virtual machine the loop
-    /// sometimes loses tens of milliseconds in the kernel with nothing of its own in flight (the
-    /// README's fault-table section), which the controller rightly counts as missed replies.
+    /// sometimes loses tens of milliseconds in the kernel with nothing of its own in flight,
+    /// which the controller rightly counts as missed replies.
     pub fn stall_since(&self, from: usize) -> Option<String> {
         self.events().into_iter().skip(from).find(|l| {
             l.contains("\"source\": \"fri\"")

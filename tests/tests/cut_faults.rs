@@ -4,7 +4,7 @@
 //! simulator (or kills the appliance) in the state it names and measures the reaction: the state
 //! reached, the latched fault, the time from the injection to the core's event (its line in the
 //! event log, by the wall clock both sides share), the time until the host saw it, the spindle's
-//! command and whether the robot still moved. The test prints the table the README shows and
+//! command and whether the robot still moved. The test prints the table `docs/reliability-and-security.md` shows and
 //! fails on any row whose outcome differs from the documented one; each row runs once (a stall is
 //! a failure to explain, not to retry: the failure quotes the appliance's timing notes when it
 //! logged a stall of its FRI loop or of the controller's messages).
@@ -15,7 +15,7 @@ use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::message::{ApplianceState, HostMessage, Status};
 use kerf_tests::cell::Cell;
 
-/// What the safety model documents for a fault (README, "signal lost").
+/// What the safety model documents for a fault (`docs/appliance.md`, "signal lost").
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Outcome {
     /// The fault latches in this state, spindle commanded off, motion stopped.

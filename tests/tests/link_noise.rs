@@ -14,7 +14,7 @@
 //! disconnection, the host connects again and says hello again. On TCP a cut closes the
 //! connection, and the host connects again.
 //!
-//! The normal run sends 3 plans per line; `KERF_LINK_NOISE_PLANS=N` sends N (the README's figures).
+//! The normal run sends 3 plans per line; `KERF_LINK_NOISE_PLANS=N` sends N (the figures in `docs/reliability-and-security.md`).
 
 use std::os::unix::net::UnixStream;
 use std::time::{Duration, Instant};

@@ -84,11 +84,11 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
             s.worst_interference_mm
         );
     }
-    // Measured (limits of the planner on this case; the study in the README has every case),
+    // Measured (limits of the planner on this case; `docs/real-anatomy.md` has every case),
     // aimed at the contour itself (no clearance), with the CT meshed from the complete skull's
     // mask, the cut through the implant and the implant held top up on the fixture: top 0.142
     // mm mean / 2.92 mm max with the fixed bevel, 0.135 / 2.67 mm with the wall bevel (the worst
-    // points where leaned flanks cut into the top, as in the README's study);
+    // points where leaned flanks cut into the top, as in `docs/real-anatomy.md`);
     // too large along 31 % of the edge (no clearance), worst at the two burr-hole necks, where
     // the bone's cusp is sharper than the 1 mm cutter can follow. Bottom: 2.2 mm mean with the
     // fixed 20 degrees (the walls lean up to 55 degrees), 1.05 mm with the wall bevel; too large

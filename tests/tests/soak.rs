@@ -9,7 +9,7 @@
 //! do not grow, and prints the figures. A cycle that does not end `Done` fails the soak: a stall
 //! is a failure to explain, not to retry (the failure quotes the appliance's own timing notes,
 //! `Cell::stall_since`, when there are any). Every plan must be accounted for in the event log.
-//! `KERF_SOAK_CYCLES` sets the count (the README's figures: 100); the normal test run does 3.
+//! `KERF_SOAK_CYCLES` sets the count (the figures in `docs/reliability-and-security.md`: 100); the normal test run does 3.
 
 use std::time::{Duration, Instant};
 

@@ -1,7 +1,7 @@
 //! The real-anatomy study through the programs a user runs: `kerf-sim study` makes two SkullFix
 //! cases from their masks, has `kerf plan` plan each (wall-following bevel, the default depth:
 //! through the implant), cuts the plans in the cut simulator and measures them against the true
-//! rims. The full development set's figures are in the README (the same command over every
+//! rims. The full development set's figures are in `docs/real-anatomy.md` (the same command over every
 //! case); this test holds two cases to the targets they meet.
 //!
 //! Regressions, the two cases named after their bugs: 026 was refused with "the defect region has
@@ -73,7 +73,7 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
             figure(&["top", "mean_mm"])
         );
         // The seat is simulated along the plan's insertion direction (whether it seats on these
-        // real cases is the README's study table).
+        // real cases is the study table in `docs/real-anatomy.md`).
         assert!(run["seat"]["seats"].is_boolean(), "case {case}: {run}");
         // The default depth goes through: the bottom face is cut free and its gap predicted. The
         // issue's 0.5 mm bottom-face target is met on 061 (0.32 mm), not on 026 (1.46 mm: an

@@ -1,7 +1,7 @@
 //! The interlocks: what the core reads each cycle, and what losing each signal does.
 //!
 //! Every input is normally closed: a healthy signal is a closed contact, so a cut wire or a dead
-//! module reads as tripped. [`POLICY`] is the table the README publishes: for each signal, the
+//! module reads as tripped. [`POLICY`] is the table `docs/appliance.md` publishes: for each signal, the
 //! fault it latches (or the hold it causes) and how fast the core reacts. "Stop" means the motion
 //! command freezes and the spindle is disabled in the same cycle the loss is seen.
 

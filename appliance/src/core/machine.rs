@@ -12,7 +12,7 @@
 //! commanding session, the controller's own interpolated position), and the measured position
 //! is supervised against it in every state.
 //!
-//! States (see the README's diagram): boot latched in `Fault(PowerOn)`; an authenticated reset
+//! States (listed in `docs/appliance.md`): boot latched in `Fault(PowerOn)`; an authenticated reset
 //! with every interlock healthy leads to `Idle`, and nothing starts by itself after it.
 //! `Idle -> Receiving -> Validating -> Loaded` (commit: the digest, then the whole-plan
 //! validation, a bounded slice of points per cycle; the verdict is taken with

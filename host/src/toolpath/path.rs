@@ -3,12 +3,16 @@
 //!
 //! For each contour point `P` on the top surface (surface normal `m`, curve tangent `τ`, the
 //! contour's plane normal `n_o` and centre `c`):
-//! - the tool axis (from the cutter tip toward the spindle) is `n_o` tilted by the bevel angle
-//!   toward `t`, the in-plane direction from `c` to `P`: `V = cos β n_o + sin β t` (the seed's rule,
-//!   [`BevelRule::Fixed`]); or, with [`BevelRule::FollowWall`], the scanned wall's direction up
-//!   across the edge at `P`, so the implant's edge gets the defect's own bevel where it varies
-//!   (the seed's stated limitation), the fixed rule where the wall was not seen, averaged over
-//!   2 mm of the path so the robot turns smoothly;
+//! - the rule's tool axis (from the cutter tip toward the spindle) is `n_o` tilted by the bevel
+//!   angle toward `t`, the outline's outward normal in the contour plane (from its winding):
+//!   `V = cos β n_o + sin β t` ([`BevelRule::Fixed`]); or, with [`BevelRule::FollowWall`], the
+//!   scanned wall's direction up across the edge at `P`, so the implant's edge gets the defect's
+//!   own bevel where it varies, the fixed rule where the wall was not seen, averaged over 2 mm of
+//!   the path so the robot turns smoothly;
+//! - the axis used ([`tool_axes`]) lies in the station's cross-section, the plane of the insertion
+//!   direction `d` and the outline's outward normal across it: its lean out of `d` is the rule's,
+//!   raised to what the scanned wall below asks (`wall_clearance`) and bounded by what the tool
+//!   may lean there (`lean_limit`);
 //! - the cut surface is the line through `P` along `V`; the cutter axis runs parallel to it at the
 //!   cutter radius, on the waste side: offset `r w` with `w = ±(τ × V)` normalized and pointing
 //!   out of the loop (along its outward normal in the plane, from its winding; not away from `c`,
