@@ -303,6 +303,42 @@ impl Drop for LogWriter {
     }
 }
 
+/// At most one note per [`NoteLimiter::SPACING_MS`], each with the count of what it stands for.
+#[derive(Default)]
+pub struct NoteLimiter {
+    last_ms: Option<u64>,
+    count: u64,
+}
+
+impl NoteLimiter {
+    /// The least time between two notes, ms.
+    pub const SPACING_MS: u64 = 100;
+
+    /// One more occurrence at `now_ms`: `Some(count)` when a note is due.
+    pub fn admit(&mut self, now_ms: u64) -> Option<u64> {
+        self.count += 1;
+        self.pending_note(now_ms)
+    }
+
+    /// `n` more occurrences.
+    pub fn count(&mut self, n: u64) {
+        self.count += n;
+    }
+
+    /// `Some(count)` when occurrences are waiting and a note is due at `now_ms`.
+    pub fn pending_note(&mut self, now_ms: u64) -> Option<u64> {
+        if self.count == 0
+            || self
+                .last_ms
+                .is_some_and(|t| now_ms.saturating_sub(t) < Self::SPACING_MS)
+        {
+            return None;
+        }
+        self.last_ms = Some(now_ms);
+        Some(core::mem::take(&mut self.count))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

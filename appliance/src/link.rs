@@ -1,13 +1,14 @@
 //! The kerf link's byte streams: TCP (one connection at a time, on the configured address) and a
 //! serial port (`tokio-serial`'s port). Their threads own the sockets: an acceptor, a reader per
-//! connection and a writer. The control loop only exchanges bounded, allocation-free messages with
-//! them through lock-free queues: it never waits on a socket, and no input rate can grow memory.
+//! connection and a writer. The link's session ([`crate::link_service`]) only exchanges bounded,
+//! allocation-free messages with them through bounded queues: it never waits on a socket, and no
+//! input rate can grow memory.
 //!
 //! Each connection has a generation number; events and replies carry it, so that nothing of a
-//! connection that was replaced reaches the one after it. While the loop says that an
+//! connection that was replaced reaches the one after it. While the link service says that an
 //! authenticated host session is live ([`Link::set_session_live`]), a new TCP connection is
 //! answered at once with a `LinkBusy` nack and closed; otherwise it replaces the current
-//! connection (which was not authenticated, or whose host went silent) and the loop gives it the
+//! connection (which was not authenticated, or whose host went silent) and the session gives it the
 //! handshake timeout to authenticate.
 
 extern crate std;
@@ -28,10 +29,10 @@ use kerf_protocol::link::message::ApplianceMessage;
 
 /// Bytes one read delivers at most.
 pub const CHUNK_LEN: usize = 512;
-/// Events queued from the link's threads to the loop (with the chunk size, the memory a link can
+/// Events queued from the link's threads to the link service (with the chunk size, the memory a link can
 /// hold: 16 x 512 bytes).
 pub const EVENT_QUEUE: usize = 16;
-/// Replies queued from the loop to the writer; a reply that finds the queue full is dropped (the
+/// Replies queued from the link service to the writer; a reply that finds the queue full is dropped (the
 /// host asks again).
 pub const REPLY_QUEUE: usize = 32;
 
@@ -42,7 +43,7 @@ pub type Frame = heapless::Vec<u8, { MAX_FRAME_LEN + 1 }>;
 /// Who connected.
 pub type Peer = heapless::String<64>;
 
-/// What a link delivers to the control loop.
+/// What a link delivers to the link service.
 #[derive(Debug, Clone, PartialEq, Eq)]
 #[allow(clippy::large_enum_variant)] // by value through a preallocated queue: a box would allocate
 pub enum LinkEvent {
@@ -67,7 +68,7 @@ pub enum LinkEvent {
     },
 }
 
-/// What the loop hands the writer.
+/// What the link service hands the writer.
 #[allow(clippy::large_enum_variant)] // by value through a preallocated queue: a box would allocate
 enum Outgoing {
     /// Send a frame on connection `generation` (dropped if another one is current).
@@ -101,7 +102,7 @@ impl core::fmt::Debug for Link {
 }
 
 /// Reads `stream` into `events` until it ends, as connection `generation` (then recorded in
-/// `ended`, for the acceptor); false once the control loop is gone. A full queue makes the reader
+/// `ended`, for the acceptor); false once the link service is gone. A full queue makes the reader
 /// wait, and the sender with it.
 fn pump(
     stream: &mut dyn Read,
@@ -250,7 +251,7 @@ impl Link {
         link.spawn_writer(&slot, outgoing)?;
         let live = Arc::clone(&link.live);
         let busy = busy_frame();
-        // The newest connection whose stream ended: a session on it is gone, whatever the loop
+        // The newest connection whose stream ended: a session on it is gone, whatever the link service
         // has not yet seen.
         let ended = Arc::new(AtomicU32::new(0));
         std::thread::Builder::new()

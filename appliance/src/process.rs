@@ -1,16 +1,15 @@
 //! The `kerf-appliance run` process: the core driven at the FRI cycle by the robot's monitoring
-//! messages, with the cart's I/O exchanged each cycle, the kerf link's frames handed to the link
-//! session, the core's events appended to the on-disk log (by a writer thread: the loop never
-//! waits for the disk), and each signed command's counter covered by the authentication
-//! counter's reservation on disk before it is handled (kept ahead by a thread of its own, see
-//! [`crate::auth_counter`]). The cart's I/O is exchanged on its own thread too.
+//! messages. Around the loop, each on a thread of its own at normal priority: the kerf link's
+//! session ([`crate::link_service`]: framing, the handshake, signatures and replay counters made
+//! durable on disk, reply encoding), which hands the loop only checked commands through a bounded
+//! queue; the cart's I/O ([`crate::cart_io`]); the event log's writer (the loop never waits for
+//! the disk); and the authentication counter's reservation, kept ahead on disk
+//! ([`crate::auth_counter`]).
 //!
-//! Each cycle the loop takes a bounded number of the link's reads and frames (so that no input
-//! rate takes the cycle), and the core once per monitoring message from the configured
-//! controller. A connection has [`HANDSHAKE_TIMEOUT_MS`] to authenticate; one that does not, or
-//! that only sends refused frames, is closed with the reason. A disk that fails (the event log or
-//! the counter) is a fault like the others (`StorageFailed`): the tool retracts, the spindle
-//! stops, and the appliance goes on serving its status.
+//! Each cycle the loop takes a bounded number of the link's commands (so that no input rate takes
+//! the cycle), and the core once per monitoring message from the configured controller. A disk
+//! that fails (the event log or the counter) is a fault like the others (`StorageFailed`): the
+//! tool retracts, the spindle stops, and the appliance goes on serving its status.
 //!
 //! The core boots latched in `Fault(PowerOn)` with the spindle off; nothing here moves or spins
 //! anything that the core did not command. A restart (a crash, `kill -9`, a power loss) comes back
@@ -23,17 +22,15 @@ use core::fmt::Write as _;
 use std::format;
 use std::os::raw::c_long;
 use std::string::{String, ToString};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::sync_channel;
 use std::time::{Duration, Instant};
 use std::vec::Vec;
 
 use kerf_protocol::fri::ConnectionQuality;
-use kerf_protocol::link::codes::ErrorCode;
-use kerf_protocol::link::frame::{
-    FrameReader, HostFrame, MAX_FRAME_LEN, decode_body, encode_appliance,
-};
 use kerf_protocol::link::key_file::load_key_file;
-use kerf_protocol::link::message::{ApplianceMessage, ApplianceState, HostMessage, Identity};
+use kerf_protocol::link::message::{ApplianceMessage, ApplianceState, Identity};
 use nix::sys::signal::{SigSet, Signal};
 
 use crate::auth_counter::{CounterFile, CounterKeeper};
@@ -41,20 +38,23 @@ use crate::cart_io::CartLink;
 use crate::config::Config;
 use crate::core::machine::{Inputs, Machine};
 use crate::core::robot_pace::newer;
-use crate::core::session::{Replies, Session, nack};
-use crate::event_log::{EventLog, LogWriter, NoteText, Source, note_text};
+use crate::core::session::{Authenticator, capabilities, dispatch};
+use crate::event_log::{EventLog, LogWriter, NoteLimiter, NoteText, Source, note_text};
 use crate::fri_client::{FriClient, Received};
-use crate::link::{Link, LinkEvent};
+use crate::link::Link;
+use crate::link_service::{
+    COMMAND_QUEUE, COMMANDS_PER_CYCLE, FromLoop, LinkService, LoopEnds, REPLY_QUEUE, ToLoop,
+};
 use crate::realtime::enter_real_time;
 
 /// Everything the process opened at start, before the loop runs.
 pub struct Appliance {
     machine: Machine,
-    session: Session,
-    log: LogWriter,
-    counter: CounterKeeper,
+    /// The kerf link's session and its links, moved to their thread when the loop starts.
+    service: Option<LinkService>,
+    log: Arc<LogWriter>,
+    counter: Arc<CounterKeeper>,
     fri: FriClient,
-    links: Vec<Link>,
     tcp_address: Option<std::net::SocketAddr>,
     config: Config,
 }
@@ -88,9 +88,12 @@ impl Appliance {
         let counter = CounterFile::open(&config.log.dir)
             .and_then(CounterKeeper::start)
             .map_err(|e| format!("the authentication counter: {e}"))?;
-        let session = Session::new(key, counter.floor(), identity);
-        let log = LogWriter::spawn(log)
-            .map_err(|e| format!("cannot start the event log's writer: {e}"))?;
+        let auth = Authenticator::new(key, counter.floor(), identity);
+        let counter = Arc::new(counter);
+        let log = Arc::new(
+            LogWriter::spawn(log)
+                .map_err(|e| format!("cannot start the event log's writer: {e}"))?,
+        );
         let fri = FriClient::bind(
             config.fri.bind,
             config.fri_version()?,
@@ -120,13 +123,20 @@ impl Appliance {
                 )
             })?);
         }
+        let service = LinkService::new(
+            links,
+            auth,
+            capabilities(&limits),
+            u64::from(limits.host_heartbeat_timeout_ms),
+            Arc::clone(&log),
+            Arc::clone(&counter),
+        );
         Ok(Appliance {
             machine: Machine::new(limits),
-            session,
+            service: Some(service),
             log,
             counter,
             fri,
-            links,
             tcp_address,
             config,
         })
@@ -139,15 +149,36 @@ impl Appliance {
 
     /// What each link serves on.
     pub fn link_names(&self) -> Vec<String> {
-        self.links.iter().map(|l| l.name().to_string()).collect()
+        self.service
+            .as_ref()
+            .map(LinkService::link_names)
+            .unwrap_or_default()
     }
 
-    /// Runs until `stop` is set.
+    /// Runs until `stop` is set: the link's session on a thread of its own, the loop on this one.
     pub fn run(mut self, stop: &AtomicBool) -> Result<(), String> {
         let start = Instant::now();
+        let (to_loop, commands) = sync_channel(COMMAND_QUEUE);
+        let (replies, from_loop) = sync_channel(REPLY_QUEUE);
+        let service = self
+            .service
+            .take()
+            .ok_or("the appliance's loop was started twice")?;
+        std::thread::scope(|scope| {
+            // Before the loop enters real time, so that the link's thread stays at normal priority.
+            std::thread::Builder::new()
+                .name("kerf-link".into())
+                .spawn_scoped(scope, move || service.run(stop, start, to_loop, from_loop))
+                .map_err(|e| format!("cannot start the kerf link's thread: {e}"))?;
+            self.serve(stop, start, LoopEnds { commands, replies })
+        })
+    }
+
+    /// The loop: the robot's messages set the pace; each cycle the cart, the link's checked
+    /// commands, the core and its answer to the controller, the host's replies, the log.
+    fn serve(&mut self, stop: &AtomicBool, start: Instant, link: LoopEnds) -> Result<(), String> {
         let now_ms = || start.elapsed().as_millis() as u64;
         let cycle = Duration::from_millis(u64::from(self.machine.limits().cycle_ms));
-        let heartbeat_ms = u64::from(self.machine.limits().host_heartbeat_timeout_ms);
         let mut inputs = Inputs::default();
         let mut outputs = self.machine.poll(now_ms(), &inputs);
         let cart = CartLink::spawn(self.config.cart.address, cycle, start, outputs)
@@ -170,17 +201,6 @@ impl Appliance {
                 ),
             }
         }
-        let mut links: Vec<LinkState> = self
-            .links
-            .iter()
-            .map(|l| LinkState::new(l.name().starts_with("tcp://")))
-            .collect();
-        let mut seq = 0u32;
-        let mut out = [0u8; MAX_FRAME_LEN + 1];
-        // The link and connection whose Hello opened the session: where what the core says
-        // unasked goes.
-        let mut owner: Option<(usize, u32)> = None;
-        let mut refusals = NoteLimiter::default();
         let mut foreign = NoteLimiter::default();
         let mut timing = CycleTiming::new(cycle);
         let mut pacer =
@@ -203,165 +223,29 @@ impl Appliance {
                 inputs.io = io;
             }
             timing.reached(Stage::Cart);
-            // The host's frames, a bounded number per cycle, answered on the connection they
-            // came on.
-            for (index, (link, state)) in self.links.iter().zip(links.iter_mut()).enumerate() {
-                for _ in 0..LINK_EVENTS_PER_CYCLE {
-                    if state.frames >= LINK_FRAMES_PER_CYCLE {
-                        break;
+            // The host's commands, checked on the link thread, a bounded number per cycle; the
+            // replies go back to it for the connection each came on.
+            for _ in 0..COMMANDS_PER_CYCLE {
+                let Ok(item) = link.commands.try_recv() else {
+                    break;
+                };
+                match item {
+                    ToLoop::Command {
+                        link: index,
+                        generation,
+                        command,
+                    } => {
+                        timing.link_commands += 1;
+                        let replies = dispatch(&command, &mut self.machine, &inputs, now_ms());
+                        // A full queue drops the replies: the host asks again.
+                        let _ = link.replies.try_send(FromLoop::Replies {
+                            link: index,
+                            generation,
+                            replies,
+                        });
                     }
-                    if state.pending.is_none() {
-                        let Some(event) = link.try_recv() else { break };
-                        match event {
-                            LinkEvent::Connected { generation, .. } => {
-                                state.connect(generation, now_ms());
-                                if owner.is_some_and(|(i, _)| i == index) {
-                                    self.session.close();
-                                    owner = None;
-                                }
-                            }
-                            LinkEvent::Closed { generation } => {
-                                if state.generation == Some(generation) {
-                                    state.generation = None;
-                                    state.reader.clear();
-                                }
-                                if owner == Some((index, generation)) {
-                                    self.session.close();
-                                    owner = None;
-                                }
-                            }
-                            LinkEvent::Bytes { generation, bytes } => {
-                                if state.generation == Some(generation) {
-                                    state.pending = Some((bytes, 0));
-                                }
-                            }
-                        }
-                        continue;
-                    }
-                    let Some(generation) = state.generation else {
-                        state.pending = None;
-                        continue;
-                    };
-                    let Some((bytes, mut at)) = state.pending.take() else {
-                        continue;
-                    };
-                    timing.link_bytes += bytes.len() - at;
-                    while at < bytes.len() && state.frames < LINK_FRAMES_PER_CYCLE {
-                        let byte = bytes[at];
-                        at += 1;
-                        let Some(frame) = state.reader.push(byte) else {
-                            continue;
-                        };
-                        state.frames += 1;
-                        timing.link_frames += 1;
-                        let here = (index, generation);
-                        let body = frame.ok();
-                        let hello = body.is_some_and(is_hello);
-                        let live_elsewhere =
-                            owner.is_some_and(|o| o != here) && self.session.is_authenticated();
-                        let replies = if body.is_none() {
-                            // A frame the reader refused: nacked with its code, nothing else.
-                            self.session
-                                .receive(frame, &mut self.machine, &inputs, now_ms())
-                        } else if hello && live_elsewhere {
-                            nack(0, ErrorCode::LinkBusy, 0)
-                        } else if !hello && owner != Some(here) {
-                            nack(0, ErrorCode::NoHandshake, 0)
-                        } else {
-                            if hello {
-                                self.session.close();
-                                owner = Some(here);
-                                state.deadline_ms = Some(now_ms() + HANDSHAKE_TIMEOUT_MS);
-                            }
-                            // A signed command is handled only once its counter is on disk.
-                            let durable = match body
-                                .and_then(|body| self.session.counter_to_accept(body))
-                            {
-                                Some(c) => self.counter.cover(c).map_err(|e| {
-                                    self.log.note(
-                                        Source::Process,
-                                        now_ms(),
-                                        format_args!("cannot save the authentication counter: {e}"),
-                                    );
-                                    self.machine.storage_failed(now_ms());
-                                }),
-                                None => Ok(()),
-                            };
-                            let replies = match durable {
-                                Ok(()) => self.session.receive(
-                                    frame,
-                                    &mut self.machine,
-                                    &inputs,
-                                    now_ms(),
-                                ),
-                                Err(()) => Replies::new(),
-                            };
-                            if self.session.is_authenticated() {
-                                state.deadline_ms = None;
-                                state.refusals = 0;
-                                state.last_frame_ms = now_ms();
-                            }
-                            replies
-                        };
-                        for reply in replies {
-                            if let ApplianceMessage::Nack { seq, code, detail } = &reply {
-                                state.refusals += 1;
-                                // Every refusal is on record, a note per 100 ms at most with
-                                // the count of those it stands for.
-                                if let Some(more) = refusals.admit(now_ms()) {
-                                    self.log.note(
-                                        Source::Link,
-                                        now_ms(),
-                                                                                format_args!(
-                                            "Refused {{ link: {}, seq: {seq}, code: {}, detail: {detail}, refusals since the last note: {more} }}",
-                                            link.name(),
-                                            code.name()
-                                        ),
-                                    );
-                                }
-                            }
-                            seq = seq.wrapping_add(1);
-                            if let Ok(n) = encode_appliance(seq, &reply, &mut out) {
-                                let sent = Instant::now();
-                                link.send(generation, &out[..n]);
-                                timing.link_sending += sent.elapsed();
-                            }
-                        }
-                    }
-                    if at < bytes.len() {
-                        state.pending = Some((bytes, at));
-                    }
+                    ToLoop::CounterNotSaved => self.machine.storage_failed(now_ms()),
                 }
-                state.frames = 0;
-                // A connection that did not authenticate in time, or only sends refused frames,
-                // is closed with the reason; the session it opened with it.
-                let authenticated = owner.is_some_and(|(i, g)| {
-                    i == index && Some(g) == state.generation && self.session.is_authenticated()
-                });
-                let expired = state.deadline_ms.is_some_and(|d| now_ms() >= d);
-                let abusive = !authenticated && state.refusals >= UNAUTHENTICATED_REFUSALS;
-                if let Some(generation) = state.generation
-                    && (expired || abusive)
-                {
-                    let nack = ApplianceMessage::Nack {
-                        seq: 0,
-                        code: ErrorCode::HandshakeTimeout,
-                        detail: 0,
-                    };
-                    seq = seq.wrapping_add(1);
-                    if let Ok(n) = encode_appliance(seq, &nack, &mut out) {
-                        link.send(generation, &out[..n]);
-                    }
-                    link.close(generation);
-                    if owner.is_some_and(|(i, _)| i == index) {
-                        self.session.close();
-                        owner = None;
-                    }
-                    state.end();
-                }
-                link.set_session_live(
-                    authenticated && now_ms().saturating_sub(state.last_frame_ms) <= heartbeat_ms,
-                );
             }
             timing.reached(Stage::Link);
             // The core: once per monitoring message, oldest first (a message with newer ones
@@ -411,14 +295,10 @@ impl Appliance {
             if let Some(e) = answer_failed {
                 self.log.note(Source::Fri, now_ms(), format_args!("{e:?}"));
             }
-            if let Some(message) = self.session.unsolicited(&mut self.machine) {
-                seq = seq.wrapping_add(1);
-                if let (Some((i, generation)), Ok(n)) =
-                    (owner, encode_appliance(seq, &message, &mut out))
-                    && let Some(link) = self.links.get(i)
-                {
-                    link.send(generation, &out[..n]);
-                }
+            if let Some(verdict) = self.machine.take_verdict() {
+                let _ = link
+                    .replies
+                    .try_send(FromLoop::Unsolicited(ApplianceMessage::Verdict(verdict)));
             }
             timing.reached(Stage::Host);
             if let Some(more) = foreign.pending_note(now_ms()) {
@@ -485,118 +365,8 @@ impl Appliance {
     }
 }
 
-/// How long a new connection (TCP), or a session opened by a `Hello`, has to authenticate with
-/// its first signed frame before it is closed, ms.
-pub const HANDSHAKE_TIMEOUT_MS: u64 = 1_000;
 /// Monitoring messages the loop takes per cycle (a backlog after a late cycle is a few).
 const FRI_MESSAGES_PER_CYCLE: usize = 16;
-/// Link events (reads of at most [`crate::link::CHUNK_LEN`] bytes) the loop takes per link and
-/// cycle.
-const LINK_EVENTS_PER_CYCLE: usize = 8;
-/// Frames the loop handles per link and cycle.
-const LINK_FRAMES_PER_CYCLE: usize = 16;
-/// Refused frames after which a connection that has not authenticated is closed.
-const UNAUTHENTICATED_REFUSALS: u32 = 16;
-
-/// The loop's view of one link's current connection.
-struct LinkState {
-    tcp: bool,
-    generation: Option<u32>,
-    reader: FrameReader,
-    /// A read not yet consumed, and how far.
-    pending: Option<(crate::link::Chunk, usize)>,
-    /// When the connection must have authenticated by.
-    deadline_ms: Option<u64>,
-    /// The last frame of the authenticated session.
-    last_frame_ms: u64,
-    /// Frames refused on this connection.
-    refusals: u32,
-    /// Frames handled in this cycle.
-    frames: usize,
-}
-
-impl LinkState {
-    fn new(tcp: bool) -> Self {
-        Self {
-            tcp,
-            generation: None,
-            reader: FrameReader::new(),
-            pending: None,
-            deadline_ms: None,
-            last_frame_ms: 0,
-            refusals: 0,
-            frames: 0,
-        }
-    }
-
-    /// Connection `generation` is the link's current one from `now_ms`.
-    fn connect(&mut self, generation: u32, now_ms: u64) {
-        self.generation = Some(generation);
-        self.reader.clear();
-        self.pending = None;
-        self.refusals = 0;
-        // A TCP connection must authenticate in time; a serial port is open all the time, and
-        // its clock starts with a Hello.
-        self.deadline_ms = self.tcp.then_some(now_ms + HANDSHAKE_TIMEOUT_MS);
-    }
-
-    /// The connection was closed by the loop (TCP), or its session ended (serial).
-    fn end(&mut self) {
-        if self.tcp {
-            self.generation = None;
-        }
-        self.reader.clear();
-        self.pending = None;
-        self.deadline_ms = None;
-        self.refusals = 0;
-    }
-}
-
-/// Whether a frame body is a handshake.
-fn is_hello(body: &[u8]) -> bool {
-    matches!(
-        decode_body::<HostFrame>(body),
-        Ok(HostFrame {
-            message: HostMessage::Hello(_),
-            ..
-        })
-    )
-}
-
-/// At most one note per [`NoteLimiter::SPACING_MS`], each with the count of what it stands for.
-#[derive(Default)]
-struct NoteLimiter {
-    last_ms: Option<u64>,
-    count: u64,
-}
-
-impl NoteLimiter {
-    const SPACING_MS: u64 = 100;
-
-    /// One more occurrence at `now_ms`: `Some(count)` when a note is due.
-    fn admit(&mut self, now_ms: u64) -> Option<u64> {
-        self.count += 1;
-        self.pending_note(now_ms)
-    }
-
-    /// `n` more occurrences.
-    fn count(&mut self, n: u64) {
-        self.count += n;
-    }
-
-    /// `Some(count)` when occurrences are waiting and a note is due at `now_ms`.
-    fn pending_note(&mut self, now_ms: u64) -> Option<u64> {
-        if self.count == 0
-            || self
-                .last_ms
-                .is_some_and(|t| now_ms.saturating_sub(t) < Self::SPACING_MS)
-        {
-            return None;
-        }
-        self.last_ms = Some(now_ms);
-        Some(core::mem::take(&mut self.count))
-    }
-}
 
 /// Sizes the validation's slice to the time it takes on this build and CPU: each validation
 /// starts with [`ValidationPacer::FIRST`] points per cycle, and each slice after is scaled so
@@ -641,7 +411,7 @@ impl ValidationPacer {
 enum Stage {
     /// The cart's image exchanged.
     Cart,
-    /// The host's frames handled and their replies queued.
+    /// The link's checked commands handled and their replies queued.
     Link,
     /// The core polled for each monitoring message, and the controller answered.
     Core,
@@ -667,11 +437,8 @@ struct CycleTiming {
     /// The loop thread's usage when the message arrived, and when the one before it did.
     usage: Option<ThreadUsage>,
     usage_before_gap: Option<ThreadUsage>,
-    /// Frames and bytes the link stage took in this cycle.
-    link_frames: usize,
-    link_bytes: usize,
-    /// Time the link stage spent queueing replies.
-    link_sending: Duration,
+    /// The link's checked commands the loop handled in this cycle.
+    link_commands: usize,
     /// Monitoring messages of this cycle that had newer ones queued behind them.
     stale: u32,
     /// The gap before this cycle's message, when longer than three cycles.
@@ -687,9 +454,7 @@ impl CycleTiming {
             reached: [None; 5],
             usage: None,
             usage_before_gap: None,
-            link_frames: 0,
-            link_bytes: 0,
-            link_sending: Duration::ZERO,
+            link_commands: 0,
             stale: 0,
             long_gap: None,
             quality: None,
@@ -702,8 +467,7 @@ impl CycleTiming {
         let now = Instant::now();
         let gap = self.last_message.replace(now).map(|t| now - t);
         self.reached = [None; 5];
-        (self.link_frames, self.link_bytes) = (0, 0);
-        self.link_sending = Duration::ZERO;
+        self.link_commands = 0;
         self.stale = 0;
         self.long_gap = gap.filter(|g| *g > 3 * self.cycle);
         self.usage_before_gap = core::mem::replace(&mut self.usage, thread_usage());
@@ -769,10 +533,8 @@ impl CycleTiming {
             }
             let _ = write!(
                 note,
-                " µs; the link took {} frames, {} bytes, and {} µs to queue replies{})",
-                self.link_frames,
-                self.link_bytes,
-                self.link_sending.as_micros(),
+                " µs; the link's commands: {}{})",
+                self.link_commands,
                 UsageBetween(self.usage, thread_usage())
             );
         }

@@ -160,13 +160,9 @@ fn saf_link_3_a_stranger_who_takes_the_link_when_the_host_is_gone_cannot_keep_th
         closed,
         "the unauthenticated stranger is closed after the handshake timeout"
     );
-    // The host is back within a second, and finds the cut held.
-    let t = Instant::now();
-    cell.client = Cell::connect(&address);
-    assert!(t.elapsed() < Duration::from_secs(1), "{:?}", t.elapsed());
-    let s = cell.client.status().unwrap();
-    assert!(matches!(s.state, S::Holding | S::Held), "{s:?}");
-    // The hold came at the heartbeat timeout after the host left, whatever the stranger sent.
+    // The hold came at the heartbeat timeout after the host left, whatever the stranger sent
+    // (awaited before the host comes back: the stranger's handshake timeout and the heartbeat
+    // timeout are both 1 s, and a host back at once would otherwise race the hold).
     let held = cell
         .await_log(|lines| {
             lines
@@ -181,6 +177,12 @@ fn saf_link_3_a_stranger_who_takes_the_link_when_the_host_is_gone_cannot_keep_th
         after <= 1_300,
         "held {after} ms after the host left (heartbeat timeout 1 s)"
     );
+    // The host is back within a second, and finds the cut held.
+    let t = Instant::now();
+    cell.client = Cell::connect(&address);
+    assert!(t.elapsed() < Duration::from_secs(1), "{:?}", t.elapsed());
+    let s = cell.client.status().unwrap();
+    assert!(matches!(s.state, S::Holding | S::Held), "{s:?}");
 }
 
 /// Milliseconds of Unix time now.
