@@ -315,10 +315,83 @@ pub struct SteepWall {
     pub last: usize,
     /// The station where the wall lies deepest inside the flank, implant frame, mm.
     pub point: [f64; 3],
-    /// How far the wall lies inside the flank there, beyond the clearance, mm.
+    /// How far the wall lies inside the flank there, beyond the clearance, mm: the outline is
+    /// moved inward by as much there (the top gap grows by it).
     pub overlap_mm: f64,
     /// Length of the stretch along the outline, mm.
     pub length_mm: f64,
+}
+
+/// Half the stretch of outline whose direction sets a station's move inward, mm.
+const INWARD_NORMAL_BASELINE_MM: f64 = 1.0;
+/// Stations each way of a loop whose insets are halved to undo it.
+const LOOP_WINDOW_MM: f64 = 2.0;
+/// Times the insets are halved where the moved outline loops.
+const LOOP_TRIES: usize = 6;
+
+/// The planned outline's frame for moving its stations inward.
+struct Outline<'a> {
+    centre: &'a Point3<f64>,
+    /// The contour plane's normal.
+    up: &'a Vector3<f64>,
+    top: &'a TopSurface,
+    spacing_mm: f64,
+}
+
+/// `on` (outline order) moved inward along the top surface by `by(i)` mm at station `i`, back
+/// onto the top surface: across the outline (its outward normal about `up`, over a millimetre
+/// either way so that a station's noise does not turn its move), in the surface's tangent plane.
+fn inward(
+    on: &[SurfacePoint],
+    outline: &Outline<'_>,
+    by: impl Fn(usize) -> f64,
+) -> Vec<SurfacePoint> {
+    let points: Vec<Point3<f64>> = on.iter().map(|s| s.point).collect();
+    let k = (INWARD_NORMAL_BASELINE_MM / outline.spacing_mm).round() as usize;
+    path::outward_normals_over(&points, outline.centre, outline.up, k)
+        .iter()
+        .zip(on)
+        .enumerate()
+        .map(|(i, (w, s))| {
+            let along_top = (w - w.dot(&s.normal) * s.normal)
+                .try_normalize(1e-9)
+                .unwrap_or(*w);
+            outline.top.project(&(s.point - by(i) * along_top))
+        })
+        .collect()
+}
+
+/// The stations moved inward where the wall still overlaps the flank (`overlap_mm` per station,
+/// smoothed by [`wall_clearance::inset`]); where the moved outline loops (an inner corner
+/// tighter than the inset), the insets around the loop are halved until it does not.
+fn inset_for_steep_walls(
+    stations: Vec<SurfacePoint>,
+    overlap_mm: &[f64],
+    outline: &Outline<'_>,
+) -> Vec<SurfacePoint> {
+    let points: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
+    let mut inset = wall_clearance::inset(&points, overlap_mm);
+    if inset.iter().all(|d| *d <= 0.0) {
+        return stations;
+    }
+    let n = stations.len();
+    let window = (LOOP_WINDOW_MM / outline.spacing_mm).ceil() as usize;
+    for _ in 0..LOOP_TRIES {
+        let moved = inward(&stations, outline, |i| inset[i]);
+        let moved_points: Vec<Point3<f64>> = moved.iter().map(|s| s.point).collect();
+        let loops = path::crossings(&moved_points, outline.up);
+        if loops.is_empty() {
+            return moved;
+        }
+        for (i, j) in loops {
+            for k in
+                (0..=2 * window).flat_map(|o| [(i + n + o - window) % n, (j + n + o - window) % n])
+            {
+                inset[k] *= 0.5;
+            }
+        }
+    }
+    stations
 }
 
 /// Least overlap of the wall with a flank that [`SteepWall`] reports, mm.
@@ -583,16 +656,13 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     .map_err(|e| refused(PlanError::Budget(e)))?;
     // The planned outline: the contour moved inward by the clearance along the top (the budget's
     // errors are across the edge in the surface), back onto it.
-    let stations: Vec<SurfacePoint> = path::outward_normals(&contour_points, &centre, &up)
-        .iter()
-        .zip(&on_contour)
-        .map(|(w, s)| {
-            let along_top = (w - w.dot(&s.normal) * s.normal)
-                .try_normalize(1e-9)
-                .unwrap_or(*w);
-            top.project(&(s.point - budget.clearance_mm * along_top))
-        })
-        .collect();
+    let outline = Outline {
+        centre: &centre,
+        up: &up,
+        top: &top,
+        spacing_mm: path_params.spacing_mm,
+    };
+    let stations = inward(&on_contour, &outline, |_| budget.clearance_mm);
     times.projection_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -663,6 +733,11 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         budget.clearance_mm,
     );
     let steep_walls = steep_walls(&station_points, &clear.overlap_mm, params.spacing_mm);
+    // Where the wall narrows the hole faster than a flank may lean, the outline moves inward by
+    // what the wall still overlaps (smoothed along the path): a wider gap at the top there
+    // instead of an implant that jams.
+    let stations = inset_for_steep_walls(stations, &clear.overlap_mm, &outline);
+    let station_points: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
     let least_lean = clear.lean;
     let leaning = least_lean.iter().filter(|l| **l > 0.0).count();
     let walls = Walls {

@@ -238,6 +238,17 @@ pub fn outward_normals(
     centre: &Point3<f64>,
     plane_normal: &Vector3<f64>,
 ) -> Vec<Vector3<f64>> {
+    outward_normals_over(points, centre, plane_normal, 1)
+}
+
+/// [`outward_normals`] with each tangent taken between the points `k` stations before and after,
+/// which smooths a noisy outline's normals over `2k` stations.
+pub fn outward_normals_over(
+    points: &[Point3<f64>],
+    centre: &Point3<f64>,
+    plane_normal: &Vector3<f64>,
+    k: usize,
+) -> Vec<Vector3<f64>> {
     let n = points.len();
     let winding: f64 = (0..n)
         .map(|i| {
@@ -246,9 +257,10 @@ pub fn outward_normals(
         })
         .sum::<f64>()
         .signum();
+    let k = k.clamp(1, (n / 4).max(1));
     (0..n)
         .map(|i| {
-            let tangent = points[(i + 1) % n] - points[(i + n - 1) % n];
+            let tangent = points[(i + k) % n] - points[(i + n - k % n) % n];
             let normal = winding * tangent.cross(plane_normal);
             (normal - normal.dot(plane_normal) * plane_normal)
                 .try_normalize(1e-12)
@@ -718,6 +730,16 @@ fn check(p: &PathParams) -> Result<(), PathError> {
 /// The outline projected on the contour plane must be simple (no two of its segments cross); the
 /// lowest crossing station is named, the same on every run.
 fn check_outline(stations: &[Station], n_o: &Vector3<f64>) -> Result<(), PathError> {
+    let points: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
+    match crossings(&points, n_o).iter().map(|(i, j)| *i.min(j)).min() {
+        Some(point) => Err(PathError::OutlineCrossesItself { point }),
+        None => Ok(()),
+    }
+}
+
+/// Every pair of segments of the closed outline `points` (segment `i` from point `i` to the
+/// next) that cross, projected on the plane of normal `n_o`, each pair once with `i < j`.
+pub fn crossings(points: &[Point3<f64>], n_o: &Vector3<f64>) -> Vec<(usize, usize)> {
     let helper = if n_o.x.abs() < 0.9 {
         Vector3::x()
     } else {
@@ -725,11 +747,14 @@ fn check_outline(stations: &[Station], n_o: &Vector3<f64>) -> Result<(), PathErr
     };
     let u = n_o.cross(&helper).normalize();
     let v = n_o.cross(&u);
-    let flat: Vec<[f64; 2]> = stations
+    let flat: Vec<[f64; 2]> = points
         .iter()
-        .map(|s| [s.point.coords.dot(&u), s.point.coords.dot(&v)])
+        .map(|p| [p.coords.dot(&u), p.coords.dot(&v)])
         .collect();
     let n = flat.len();
+    if n < 4 {
+        return Vec::new();
+    }
     let cross = |a: [f64; 2], b: [f64; 2], c: [f64; 2]| {
         (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
     };
@@ -752,7 +777,7 @@ fn check_outline(stations: &[Station], n_o: &Vector3<f64>) -> Result<(), PathErr
             }
         }
     }
-    let mut lowest: Option<usize> = None;
+    let mut found = std::collections::BTreeSet::new();
     for segments in grid.values() {
         for (k, &i) in segments.iter().enumerate() {
             for &j in &segments[k + 1..] {
@@ -764,15 +789,12 @@ fn check_outline(stations: &[Station], n_o: &Vector3<f64>) -> Result<(), PathErr
                 let crosses =
                     cross(a, b, c) * cross(a, b, d) < 0.0 && cross(c, d, a) * cross(c, d, b) < 0.0;
                 if crosses {
-                    lowest = Some(lowest.map_or(i.min(j), |l| l.min(i.min(j))));
+                    found.insert((i.min(j), i.max(j)));
                 }
             }
         }
     }
-    match lowest {
-        Some(point) => Err(PathError::OutlineCrossesItself { point }),
-        None => Ok(()),
-    }
+    found.into_iter().collect()
 }
 
 #[cfg(test)]
@@ -1270,6 +1292,21 @@ mod tests {
             refused.unwrap_err(),
             PathError::OutlineCrossesItself { point: 299 },
         );
+    }
+
+    /// The figure eight's two lobes meet once, at its middle (segments 299 and 599, the seam);
+    /// a circle crosses nowhere.
+    #[test]
+    fn crossings_finds_each_crossing_pair_once() {
+        let eight: Vec<Point3<f64>> = (0..600)
+            .map(|i| {
+                let t = TAU * (i as f64 + 0.5) / 600.0;
+                Point3::new(20.0 * t.sin(), 10.0 * (2.0 * t).sin(), 0.0)
+            })
+            .collect();
+        assert_eq!(crossings(&eight, &Vector3::z()), vec![(299, 599)]);
+        let round: Vec<Point3<f64>> = circle(30.0, 100).iter().map(|s| s.point).collect();
+        assert!(crossings(&round, &Vector3::z()).is_empty());
     }
 
     #[test]

@@ -70,6 +70,8 @@ const WINDOW_STATIONS: usize = 5;
 /// Fastest change of the lean along the path, per mm: a tilt that jumps between neighbouring
 /// stations makes the cutter sweep across the edge between them.
 const RAMP_PER_MM: f64 = 0.1;
+/// Most an inset changes per millimetre of outline (about 11 degrees off the contour).
+pub const INSET_RAMP_PER_MM: f64 = 0.2;
 
 /// What the scanned wall asks of each station's flank.
 #[derive(Debug, Clone, PartialEq)]
@@ -239,6 +241,18 @@ fn wall_bands(
         })
         .collect()
 }
+
+/// How far to move each station inward so that a flank at its lean clears the wall where the
+/// wall still overlaps it (`overlap_mm`, as [`least_lean`] gives it), mm: the largest overlap
+/// over [`WINDOW_STATIONS`] each way, ramped along the path at [`INSET_RAMP_PER_MM`] so that the
+/// outline bends smoothly.
+pub fn inset(points: &[Point3<f64>], overlap_mm: &[f64]) -> Vec<f64> {
+    let capped: Vec<f64> = overlap_mm.iter().map(|o| o.min(MAX_INSET_MM)).collect();
+    smoothed(points, &capped, INSET_RAMP_PER_MM)
+}
+
+/// Most a station is moved inward for a steep wall, mm.
+pub const MAX_INSET_MM: f64 = 0.6;
 
 /// The largest of `needed` over [`WINDOW_STATIONS`] each way, then ramped along the path (at
 /// most `ramp_per_mm` per millimetre of path, never below what a station needs).
@@ -423,6 +437,30 @@ mod tests {
             .zip(clear.overlap_mm)
             .map(|((p, l), o)| (p, l, o))
             .collect()
+    }
+
+    /// A steep wall's overlap of 2 mm at one station of a straight outline (0.2 mm apart) is
+    /// inset by at most [`MAX_INSET_MM`], over the window each way, then ramped down at
+    /// [`INSET_RAMP_PER_MM`]; far from it nothing moves.
+    #[test]
+    fn an_overlap_is_inset_at_most_the_cap_and_ramped_along_the_outline() {
+        let points: Vec<Point3<f64>> = (0..200)
+            .map(|i| Point3::new(0.2 * i as f64, 0.0, 0.0))
+            .collect();
+        let mut overlap = vec![0.0; 200];
+        overlap[100] = 2.0;
+        let inset = inset(&points, &overlap);
+        for (i, d) in inset.iter().enumerate() {
+            let beyond_window = (i as f64 - 100.0).abs() - WINDOW_STATIONS as f64;
+            let expected =
+                (MAX_INSET_MM - 0.2 * beyond_window.max(0.0) * INSET_RAMP_PER_MM).max(0.0);
+            assert!(
+                (d - expected).abs() < 1e-9,
+                "station {i}: {d} against {expected}"
+            );
+        }
+        assert_eq!(inset[100], MAX_INSET_MM);
+        assert_eq!(inset[0], 0.0);
     }
 
     /// On SkullFix 012 the wall ramps in at 55° from the insertion direction along half the
