@@ -16,6 +16,54 @@ use nalgebra::{Matrix4, Point3, Rotation3, Vector3};
 /// The simulated cell's tool tip in the flange frame, mm (the appliance's reference tool).
 const TIP_MM: [f64; 3] = [0.0, 0.0, 150.0];
 
+/// Runs `kerf run` (`cmd`) as an operator would: `h` once it reports cutting, `r` once it reports
+/// the hold complete; its output once it ends. Each key waits for what `kerf run` prints, at
+/// most a minute.
+fn run_holding_and_resuming(cmd: &mut Command) -> Output {
+    let mut child = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    let mut stdin = child.stdin.take().expect("stdin");
+    let mut stderr = child.stderr.take().expect("stderr");
+    let (tx, rx) = std::sync::mpsc::channel::<Vec<u8>>();
+    let reader = std::thread::spawn(move || {
+        let mut buf = [0u8; 4096];
+        while let Ok(n) = std::io::Read::read(&mut stderr, &mut buf) {
+            if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
+                break;
+            }
+        }
+    });
+    let mut seen = Vec::new();
+    let mut await_text = |text: &str, seen: &mut Vec<u8>| {
+        let t0 = Instant::now();
+        while !String::from_utf8_lossy(seen).contains(text) {
+            match rx.recv_timeout(Duration::from_secs(60).saturating_sub(t0.elapsed())) {
+                Ok(bytes) => seen.extend(bytes),
+                Err(_) => return false,
+            }
+        }
+        true
+    };
+    for (state, key) in [("Cutting", "h"), ("Held:", "r")] {
+        if !await_text(state, &mut seen) {
+            break;
+        }
+        writeln!(stdin, "{key}").expect("a key to kerf run");
+    }
+    drop(stdin);
+    let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
+    reader.join().expect("the reader");
+    seen.extend(rx.try_iter().flatten());
+    Output {
+        stderr: seen,
+        ..out
+    }
+}
+
 /// Twelve flange -> base poses tilting the tool about two axes with its tip in one divot.
 fn pivot_poses() -> serde_json::Value {
     let divot = Point3::new(600.0, 20.0, 180.0);
@@ -243,10 +291,26 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     let sent = succeed(&mut with_link(&["send", "--plan", "plan"]));
     assert!(sent.contains("accepted and loaded"), "{sent}");
 
-    // 9. Run to the end. A robot link that a missed FRI cycle stopped (a virtual machine's
-    // scheduling does that now and then) is recovered as the page says, once: the controller's
-    // FRI motion started again, reset, send, run.
-    let mut cut = run_with(&mut with_link(&["run", "--yes"]), "");
+    // 9. Run, hold once it cuts (`h`), resume once held (`r`), to the end. A robot link that a
+    // missed FRI cycle stopped (a virtual machine's scheduling does that now and then) is
+    // recovered as the page says, once: the controller's FRI motion started again, reset, send,
+    // run.
+    let mut cut = run_holding_and_resuming(&mut with_link(&["run", "--yes"]));
+    if cut.status.success() {
+        let followed = said(&cut);
+        let at = |state: &str| {
+            followed
+                .find(state)
+                .unwrap_or_else(|| panic!("no {state} in {followed}"))
+        };
+        assert!(
+            at("Cutting") < at("Holding")
+                && at("Holding") < at("Held")
+                && at("Held") < at("Resuming"),
+            "{followed}"
+        );
+        assert!(followed[at("Resuming")..].contains("Cutting"), "{followed}");
+    }
     let robot_stopped = |out: &Output| {
         ["RobotQualityLow", "RobotLinkLost"]
             .iter()
