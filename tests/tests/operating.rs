@@ -38,7 +38,7 @@ fn run_holding_and_resuming(cmd: &mut Command) -> Output {
         }
     });
     let mut seen = Vec::new();
-    let mut await_text = |text: &str, seen: &mut Vec<u8>| {
+    let await_text = |text: &str, seen: &mut Vec<u8>| {
         let t0 = Instant::now();
         while !String::from_utf8_lossy(seen).contains(text) {
             match rx.recv_timeout(Duration::from_secs(60).saturating_sub(t0.elapsed())) {
