@@ -57,6 +57,13 @@ pub enum CurveError {
     },
     /// A coordinate is NaN or infinite.
     NonFinite,
+    /// No order of the curve fits the points (their basis is degenerate at every order).
+    NoFit {
+        /// The contour's points.
+        count: usize,
+        /// The contour's (closed polyline's) length, mm.
+        contour_mm: f64,
+    },
     /// The fitted curve swings far off the contour between its points (much longer than it).
     Unstable {
         /// The curve's length, mm.
@@ -76,6 +83,12 @@ impl std::fmt::Display for CurveError {
                 )
             }
             CurveError::NonFinite => f.write_str("a contour point is NaN or infinite"),
+            CurveError::NoFit { count, contour_mm } => write!(
+                f,
+                "no closed curve fits the defect contour's {count} points ({contour_mm:.0} mm \
+                 around, see contour.ply): it is not a defect's rim. Check that --scan is the \
+                 scan of the open defect on this skull (not the implant model or another scan)"
+            ),
             CurveError::Unstable {
                 curve_mm,
                 contour_mm,
@@ -92,6 +105,8 @@ impl std::error::Error for CurveError {}
 /// Highest order tried: a real defect's rim (300 to 400 mm, corners of a millimetre or two)
 /// needs harmonics down to a few millimetres' wavelength.
 const MAX_ORDER: usize = 100;
+/// Iterations an order's SVD may take before that order is skipped.
+const SVD_MAX_ITERATIONS: usize = 10_000;
 
 /// Longest a fitted curve may be against its contour: the fit smooths the contour's scatter, so
 /// it is shorter unless it swings off between the points.
@@ -163,7 +178,12 @@ fn fit_by_gcv(ts: &[f64], values: &[Vec<f64>]) -> Option<(usize, Vec<Vec<f64>>)>
             // Cholesky where the block is well conditioned (evenly sampled contours), the
             // pseudo-inverse by SVD where it is not.
             let cholesky = block.clone().cholesky();
-            let svd = cholesky.is_none().then(|| block.svd(true, true));
+            // Bounded: nalgebra's unbounded SVD iterates for minutes on a degenerate block (the
+            // CT given as the scan); a block that does not converge skips its order.
+            let svd = cholesky
+                .is_none()
+                .then(|| block.try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS))
+                .flatten();
             let mut rss = 0.0;
             let mut coefficients = Vec::with_capacity(values.len());
             for (m, bb) in moments.iter().zip(&norms) {
@@ -261,8 +281,12 @@ impl ClosedCurve {
                 .collect();
             (Parametrization::ArcLength, ts, cols)
         };
-        let (k, coefficients) = fit_by_gcv(&ts, &values).ok_or(CurveError::TooFewPoints {
+        let contour_mm: f64 = (0..points.len())
+            .map(|i| (points[(i + 1) % points.len()] - points[i]).norm())
+            .sum();
+        let (k, coefficients) = fit_by_gcv(&ts, &values).ok_or(CurveError::NoFit {
             count: points.len(),
+            contour_mm,
         })?;
         let mut curve = ClosedCurve {
             centre: centre.into(),
@@ -282,9 +306,6 @@ impl ClosedCurve {
             .collect();
         curve.rms_mm = (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
         curve.max_mm = errors.iter().copied().fold(0.0, f64::max);
-        let contour_mm: f64 = (0..points.len())
-            .map(|i| (points[(i + 1) % points.len()] - points[i]).norm())
-            .sum();
         let curve_mm = curve.length_mm();
         if curve_mm.is_nan() || curve_mm > MAX_LENGTH_RATIO * contour_mm {
             return Err(CurveError::Unstable {

@@ -42,6 +42,8 @@ use crate::toolpath::{lean_limit, wall_clearance};
 /// Why planning stopped, stage by stage.
 #[derive(Debug)]
 pub enum PlanError {
+    /// The scan is a closed surface, not the open patch a scan of the defect is.
+    ScanClosed,
     /// Registration refused.
     Registration(RegistrationError),
     /// No contour.
@@ -72,6 +74,12 @@ pub enum PlanError {
 impl std::fmt::Display for PlanError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
+            PlanError::ScanClosed => write!(
+                f,
+                "scan: the scan is a closed surface, with no border; a handheld scan of the open \
+                 defect is a patch with a border. Was the CT or the implant model given as --scan? \
+                 Give the scan of the defect"
+            ),
             PlanError::Registration(e) => write!(f, "registration: {e}"),
             PlanError::Contour(e) => write!(f, "defect contour: {e}"),
             PlanError::Curve(e) => write!(f, "contour curve: {e}"),
@@ -560,6 +568,9 @@ impl<'a> PlanInputs<'a> {
 
 /// Runs the pipeline.
 pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, Refusal> {
+    if !inputs.scan.boundary_vertices().contains(&true) {
+        return Err(PlanError::ScanClosed.into());
+    }
     let mut times = PlanTimes::default();
     let mut stage_times = StageTimes::default();
     let target =

@@ -116,6 +116,10 @@ pub type InitialPose = (
     Option<(f64, f64)>,
 );
 
+/// Worst landmark pair's distance from the rigid fit beyond which the pairs are refused, mm: a
+/// landmark picked by hand is off by a few millimetres at most.
+pub const MAX_LANDMARK_FRE_MM: f64 = 10.0;
+
 /// The initial scan -> CT pose: fitted to the landmark pairs in `landmarks` (each point scaled
 /// to mm by its model's unit, `scan_mm` and `ct_mm`), with the fit's registration error (rms,
 /// max, mm); or read from `init` ([`read_scan_to_ct`]).
@@ -141,6 +145,15 @@ pub fn initial_pose(
                 .collect();
             let fit = kerf_host::registration::landmarks::fit_rigid(&scan, &ct)
                 .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?;
+            if fit.fre_max_mm > MAX_LANDMARK_FRE_MM {
+                return Err(Failure::Refused(format!(
+                    "{}: the landmark pairs do not fit one rigid motion (worst pair {:.1} mm off, \
+                     limit {MAX_LANDMARK_FRE_MM} mm): a pair named wrongly, points picked on \
+                     different features, or a mirrored scan",
+                    path.display(),
+                    fit.fre_max_mm
+                )));
+            }
             Ok((fit.transform, Some((fit.fre_rms_mm, fit.fre_max_mm))))
         }
         (None, Some(path)) => Ok((read_scan_to_ct(path)?, None)),

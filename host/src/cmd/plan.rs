@@ -66,6 +66,9 @@ pub struct PlanArgs {
     /// Unit of the CT, scan and implant files.
     #[arg(long, value_enum, default_value_t = Units::Mm)]
     units: Units,
+    /// Unit of the scan file when it differs from `--units` (a scanner that exports metres).
+    #[arg(long, value_enum)]
+    scan_units: Option<Units>,
     /// Point spacing along the path, mm.
     #[arg(long, default_value_t = 0.2)]
     spacing: f64,
@@ -175,15 +178,22 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         units: args.units,
         require_faces: true,
     };
+    let scan_units = args.scan_units.unwrap_or(args.units);
     let ct = load(&args.ct, surface).map_err(input)?;
-    let scan = load(&args.scan, surface).map_err(input)?;
+    let scan = load(
+        &args.scan,
+        LoadOptions {
+            units: scan_units,
+            ..surface
+        },
+    )
+    .map_err(input)?;
     let implant = load(&args.implant, surface).map_err(input)?;
-    let scale = args.units.to_mm();
     let (initial, _) = initial_pose(
         args.landmarks.as_deref(),
         args.init.as_deref(),
-        scale,
-        scale,
+        scan_units.to_mm(),
+        args.units.to_mm(),
     )?;
     let (implant_to_base, frame, localization): (Rigid<Implant, Base>, &str, _) = match &args
         .calibration

@@ -374,7 +374,7 @@ impl std::fmt::Display for IcpError {
             IcpError::NoOverlap { overlap, required } => write!(
                 f,
                 "registration refused: only {:.1} % of the scan matched the CT (at least {:.0} % required); \
-                 check the landmarks or that the scan shows this skull",
+                 check the landmarks, that the scan shows this skull and that it is not mirrored",
                 overlap * 100.0,
                 required * 100.0
             ),
@@ -398,7 +398,9 @@ impl std::fmt::Display for IcpError {
             } => write!(
                 f,
                 "registration did not converge in {iterations} iterations (last step {last_rotation_step_deg:.2e} deg, \
-                 {last_translation_step_mm:.2e} mm); start closer (landmarks) or raise the iteration cap"
+                 {last_translation_step_mm:.2e} mm): the initial pose is too far off. Check the landmarks (scan and \
+                 CT columns swapped, CT points taken in another frame) and that the scan is of this skull and not \
+                 mirrored; or start closer"
             ),
         }
     }
