@@ -10,15 +10,15 @@
 //! authenticate; one that does not, or that only sends refused frames, is closed with the reason.
 //! While the authenticated host is live (a frame within the heartbeat timeout), a new TCP
 //! connection is refused with `LinkBusy`. Each round takes a bounded number of reads and frames
-//! per link, so that one link cannot starve the other; the queue to the loop is bounded, and a
-//! full one holds the reading, and with it the sender.
+//! per link, so that one link cannot starve the other; the queue to the loop is bounded and never
+//! waited on, and a full one holds the reading, and with it the sender.
 
 extern crate std;
 
 use std::string::{String, ToString};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TryRecvError};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError};
 use std::time::{Duration, Instant};
 use std::vec::Vec;
 
@@ -38,7 +38,7 @@ use crate::link::{Chunk, Link, LinkEvent};
 pub const HANDSHAKE_TIMEOUT_MS: u64 = 1_000;
 /// Checked commands queued for the loop (it takes [`COMMANDS_PER_CYCLE`] a cycle).
 pub const COMMAND_QUEUE: usize = 16;
-/// Replies queued from the loop (two per command at most, and a verdict).
+/// Reply batches queued from the loop (one per command, and the verdicts).
 pub const REPLY_QUEUE: usize = 2 * COMMAND_QUEUE + 8;
 /// Commands the loop takes per cycle.
 pub const COMMANDS_PER_CYCLE: usize = 16;
@@ -155,6 +155,8 @@ pub struct LinkService {
     capabilities: Capabilities,
     /// The link and connection whose Hello opened the session.
     owner: Option<(usize, u32)>,
+    /// A checked command the loop's full queue could not take yet.
+    held: Option<ToLoop>,
     seq: u32,
     out: [u8; MAX_FRAME_LEN + 1],
     refusals: NoteLimiter,
@@ -193,6 +195,7 @@ impl LinkService {
             auth,
             capabilities,
             owner: None,
+            held: None,
             seq: 0,
             out: [0; MAX_FRAME_LEN + 1],
             refusals: NoteLimiter::default(),
@@ -224,6 +227,11 @@ impl LinkService {
         self.start = start;
         while !stop.load(Ordering::Relaxed) {
             let mut busy = false;
+            if let Some(item) = self.held.take()
+                && !self.hand_over(&to_loop, item)
+            {
+                return;
+            }
             loop {
                 match from_loop.try_recv() {
                     Ok(reply) => {
@@ -243,6 +251,20 @@ impl LinkService {
             if !busy {
                 std::thread::sleep(IDLE_SLEEP);
             }
+        }
+    }
+
+    /// Queues `item` for the loop without waiting (a waiting sender would make the loop's
+    /// receive wake it, a lock in the real-time thread): a full queue holds it, and with it the
+    /// reading, until the loop has taken some. False once the loop is gone.
+    fn hand_over(&mut self, to_loop: &SyncSender<ToLoop>, item: ToLoop) -> bool {
+        match to_loop.try_send(item) {
+            Ok(()) => true,
+            Err(TrySendError::Full(item)) => {
+                self.held = Some(item);
+                true
+            }
+            Err(TrySendError::Disconnected(_)) => false,
         }
     }
 
@@ -303,7 +325,7 @@ impl LinkService {
         let mut busy = false;
         let mut frames = 0;
         for _ in 0..EVENTS_PER_ROUND {
-            if frames >= FRAMES_PER_ROUND {
+            if frames >= FRAMES_PER_ROUND || self.held.is_some() {
                 break;
             }
             let state = &mut self.states[index];
@@ -348,7 +370,7 @@ impl LinkService {
             let Some((bytes, mut at)) = state.pending.take() else {
                 continue;
             };
-            while at < bytes.len() && frames < FRAMES_PER_ROUND {
+            while at < bytes.len() && frames < FRAMES_PER_ROUND && self.held.is_none() {
                 let byte = bytes[at];
                 at += 1;
                 let Some(frame) = self.states[index].reader.push(byte) else {
@@ -421,7 +443,7 @@ impl LinkService {
                     self.now_ms(),
                     format_args!("cannot save the authentication counter: {e}"),
                 );
-                return to_loop.send(ToLoop::CounterNotSaved).is_ok();
+                return self.hand_over(to_loop, ToLoop::CounterNotSaved);
             }
             let checked = self.auth.check(frame, &self.capabilities);
             if self.auth.is_authenticated() {
@@ -438,13 +460,14 @@ impl LinkService {
                 self.send(index, generation, core::slice::from_ref(&reply));
                 true
             }
-            Checked::Command(command) => to_loop
-                .send(ToLoop::Command {
+            Checked::Command(command) => self.hand_over(
+                to_loop,
+                ToLoop::Command {
                     link: index,
                     generation,
                     command,
-                })
-                .is_ok(),
+                },
+            ),
         }
     }
 

@@ -24,7 +24,7 @@ use std::os::raw::c_long;
 use std::string::{String, ToString};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::sync_channel;
+use std::sync::mpsc::{TryRecvError, TrySendError, sync_channel};
 use std::time::{Duration, Instant};
 use std::vec::Vec;
 
@@ -209,6 +209,7 @@ impl Appliance {
         self.machine
             .set_validation_budget(pacer.next(false, Duration::ZERO));
         let mut storage_failed = false;
+        let mut unsent_verdict: Option<FromLoop> = None;
         while !stop.load(Ordering::Relaxed) {
             // The robot sets the pace: wait up to a cycle for its monitoring message.
             let mut received = self.fri_receive(cycle, &now_ms, &mut foreign);
@@ -226,8 +227,16 @@ impl Appliance {
             // The host's commands, checked on the link thread, a bounded number per cycle; the
             // replies go back to it for the connection each came on.
             for _ in 0..COMMANDS_PER_CYCLE {
-                let Ok(item) = link.commands.try_recv() else {
-                    break;
+                let item = match link.commands.try_recv() {
+                    Ok(item) => item,
+                    Err(TryRecvError::Empty) => break,
+                    // The link's thread ends with a stop, or it failed.
+                    Err(TryRecvError::Disconnected) if stop.load(Ordering::Relaxed) => {
+                        return Ok(());
+                    }
+                    Err(TryRecvError::Disconnected) => {
+                        return Err("the kerf link's thread stopped".into());
+                    }
                 };
                 match item {
                     ToLoop::Command {
@@ -295,10 +304,17 @@ impl Appliance {
             if let Some(e) = answer_failed {
                 self.log.note(Source::Fri, now_ms(), format_args!("{e:?}"));
             }
-            if let Some(verdict) = self.machine.take_verdict() {
-                let _ = link
-                    .replies
-                    .try_send(FromLoop::Unsolicited(ApplianceMessage::Verdict(verdict)));
+            // A verdict waits for room in the queue: it is said once, and the host needs it.
+            if unsent_verdict.is_none() {
+                unsent_verdict = self
+                    .machine
+                    .take_verdict()
+                    .map(|v| FromLoop::Unsolicited(ApplianceMessage::Verdict(v)));
+            }
+            if let Some(verdict) = unsent_verdict.take()
+                && let Err(TrySendError::Full(verdict)) = link.replies.try_send(verdict)
+            {
+                unsent_verdict = Some(verdict);
             }
             timing.reached(Stage::Host);
             if let Some(more) = foreign.pending_note(now_ms()) {

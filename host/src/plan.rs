@@ -323,9 +323,12 @@ pub struct SteepWall {
     pub last: usize,
     /// The station where the wall lies deepest inside the flank, implant frame, mm.
     pub point: [f64; 3],
-    /// How far the wall lies inside the flank there, beyond the clearance, mm: the outline is
-    /// moved inward by as much there (the top gap grows by it).
+    /// How far the wall lies inside the flank there, beyond the clearance, mm.
     pub overlap_mm: f64,
+    /// How far the outline was moved inward there for it, mm (at most
+    /// [`wall_clearance::MAX_INSET_MM`], less where a tight inner corner would loop); the top
+    /// gap grows by it.
+    pub inset_mm: f64,
     /// Length of the stretch along the outline, mm.
     pub length_mm: f64,
 }
@@ -370,44 +373,52 @@ fn inward(
 }
 
 /// The stations moved inward where the wall still overlaps the flank (`overlap_mm` per station,
-/// smoothed by [`wall_clearance::inset`]); where the moved outline loops (an inner corner
-/// tighter than the inset), the insets around the loop are halved until it does not.
+/// smoothed by [`wall_clearance::inset`]), with the inset each was given, mm. Where the moved
+/// outline loops (an inner corner tighter than the inset), the insets around the loop are halved
+/// until it does not; around a loop that halving does not undo, the inset is dropped.
 fn inset_for_steep_walls(
     stations: Vec<SurfacePoint>,
     overlap_mm: &[f64],
     outline: &Outline<'_>,
-) -> Vec<SurfacePoint> {
+) -> (Vec<SurfacePoint>, Vec<f64>) {
     let points: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
     let mut inset = wall_clearance::inset(&points, overlap_mm);
-    if inset.iter().all(|d| *d <= 0.0) {
-        return stations;
-    }
     let n = stations.len();
-    let window = (LOOP_WINDOW_MM / outline.spacing_mm).ceil() as usize;
-    for _ in 0..LOOP_TRIES {
+    if inset.iter().all(|d| *d <= 0.0) {
+        return (stations, vec![0.0; n]);
+    }
+    let window = (LOOP_WINDOW_MM / outline.spacing_mm).ceil() as usize % n.max(1);
+    for attempt in 0..=LOOP_TRIES {
         let moved = inward(&stations, outline, |i| inset[i]);
         let moved_points: Vec<Point3<f64>> = moved.iter().map(|s| s.point).collect();
         let loops = path::crossings(&moved_points, outline.up);
         if loops.is_empty() {
-            return moved;
+            return (moved, inset);
         }
+        let factor = if attempt + 1 < LOOP_TRIES { 0.5 } else { 0.0 };
         for (i, j) in loops {
             for k in
                 (0..=2 * window).flat_map(|o| [(i + n + o - window) % n, (j + n + o - window) % n])
             {
-                inset[k] *= 0.5;
+                inset[k] *= factor;
             }
         }
     }
-    stations
+    (stations, vec![0.0; n])
 }
 
 /// Least overlap of the wall with a flank that [`SteepWall`] reports, mm.
 const STEEP_WALL_MIN_MM: f64 = 0.02;
 
 /// The stretches of stations (`points`, path order) whose flank the wall overlaps by more than
-/// [`STEEP_WALL_MIN_MM`] (`overlap_mm` per station).
-fn steep_walls(points: &[Point3<f64>], overlap_mm: &[f64], spacing_mm: f64) -> Vec<SteepWall> {
+/// [`STEEP_WALL_MIN_MM`] (`overlap_mm` per station), with the inset each station was given
+/// (`inset_mm`).
+fn steep_walls(
+    points: &[Point3<f64>],
+    overlap_mm: &[f64],
+    inset_mm: &[f64],
+    spacing_mm: f64,
+) -> Vec<SteepWall> {
     path::runs(points.len(), |i| overlap_mm[i] > STEEP_WALL_MIN_MM)
         .into_iter()
         .map(|run| {
@@ -417,6 +428,7 @@ fn steep_walls(points: &[Point3<f64>], overlap_mm: &[f64], spacing_mm: f64) -> V
                 last: run[run.len() - 1],
                 point: points[worst].coords.into(),
                 overlap_mm: overlap_mm[worst],
+                inset_mm: inset_mm[worst],
                 length_mm: run.len() as f64 * spacing_mm,
             }
         })
@@ -743,11 +755,17 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         &max_lean,
         budget.clearance_mm,
     );
-    let steep_walls = steep_walls(&station_points, &clear.overlap_mm, params.spacing_mm);
+
     // Where the wall narrows the hole faster than a flank may lean, the outline moves inward by
     // what the wall still overlaps (smoothed along the path): a wider gap at the top there
     // instead of an implant that jams.
-    let stations = inset_for_steep_walls(stations, &clear.overlap_mm, &outline);
+    let (stations, inset) = inset_for_steep_walls(stations, &clear.overlap_mm, &outline);
+    let steep_walls = steep_walls(
+        &station_points,
+        &clear.overlap_mm,
+        &inset,
+        params.spacing_mm,
+    );
     let station_points: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
     let least_lean = clear.lean;
     let leaning = least_lean.iter().filter(|l| **l > 0.0).count();

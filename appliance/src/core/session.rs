@@ -6,8 +6,8 @@
 //! sequence 0; a handshake with another protocol version or schema is refused by what differs,
 //! read before the rest is decoded; a body that does not decode is nacked; every command before a
 //! successful `Hello` is refused; a tagged frame must verify with a counter above every one
-//! accepted before (the counter survives restarts through [`Session::last_counter`]; the process
-//! makes [`Session::counter_to_accept`] durable first), and the commands that
+//! accepted before (the counter survives restarts through [`Authenticator::last_counter`]; the
+//! caller makes [`Authenticator::counter_to_accept`] durable first), and the commands that
 //! [`HostMessage::requires_auth`] names must be tagged (an untagged abort of a cut in progress is
 //! taken as a hold: stopping never waits for a key); then the [`Machine`] decides. Every refusal is a nack with a
 //! code, and none changes the machine's state.

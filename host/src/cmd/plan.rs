@@ -526,12 +526,14 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         let [x, y, z] = worst.point;
         eprintln!(
             "warning: on {} stretches ({:.1} mm of the outline; report.json's insertion.steep_walls) the wall \
-             narrows the hole faster than the tool can lean ({} degrees from the base's +z): the implant \
-             meets the wall there, by up to {:.2} mm at ({x:.2}, {y:.2}, {z:.2}) mm; trim it by hand \
-             or plan a recut from its scan",
+             narrows the hole faster than the tool can lean ({} degrees from the base's +z); the outline \
+             moves inward there, most at ({x:.2}, {y:.2}, {z:.2}) mm: by {:.2} mm for an overlap of \
+             {:.2} mm. Where the inset is less than the overlap the implant may meet the wall: check it \
+             seats, and trim or plan a recut from its scan if not",
             steep.len(),
             steep.iter().map(|s| s.length_mm).sum::<f64>(),
             MAX_TOOL_TILT_DEG,
+            worst.inset_mm,
             worst.overlap_mm
         );
     }

@@ -244,7 +244,7 @@ fn wall_bands(
 
 /// How far to move each station inward so that a flank at its lean clears the wall where the
 /// wall still overlaps it (`overlap_mm`, as [`least_lean`] gives it), mm: the largest overlap
-/// over [`WINDOW_STATIONS`] each way, ramped along the path at [`INSET_RAMP_PER_MM`] so that the
+/// over five stations each way (`WINDOW_STATIONS`), ramped along the path at [`INSET_RAMP_PER_MM`] so that the
 /// outline bends smoothly.
 pub fn inset(points: &[Point3<f64>], overlap_mm: &[f64]) -> Vec<f64> {
     let capped: Vec<f64> = overlap_mm.iter().map(|o| o.min(MAX_INSET_MM)).collect();
