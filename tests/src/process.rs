@@ -1,7 +1,7 @@
 //! Running a workspace program as a process in a test: its input, its output, its exit.
 
 use std::io::Write;
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 
 /// What a command printed, standard output then standard error.
 pub fn said(out: &Output) -> String {
@@ -12,14 +12,18 @@ pub fn said(out: &Output) -> String {
     )
 }
 
-/// Runs `cmd` with `input` on its standard input; its output.
-pub fn run_with(cmd: &mut Command, input: &str) -> Output {
-    let mut child = cmd
-        .stdin(Stdio::piped())
+/// Starts `cmd` with its standard input, output and error piped.
+pub fn spawn_piped(cmd: &mut Command) -> Child {
+    cmd.stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+        .unwrap_or_else(|e| panic!("{cmd:?}: {e}"))
+}
+
+/// Runs `cmd` with `input` on its standard input; its output.
+pub fn run_with(cmd: &mut Command, input: &str) -> Output {
+    let mut child = spawn_piped(cmd);
     if let Some(mut stdin) = child.stdin.take() {
         stdin
             .write_all(input.as_bytes())

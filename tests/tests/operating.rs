@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use kerf_host::loopback_cell::{CellPorts, Running, free_port};
 use kerf_tests::binary;
-use kerf_tests::process::{run_with, said, succeed};
+use kerf_tests::process::{run_with, said, spawn_piped, succeed};
 use nalgebra::{Matrix4, Point3, Rotation3, Vector3};
 
 /// The simulated cell's tool tip in the flange frame, mm (the appliance's reference tool).
@@ -20,12 +20,7 @@ const TIP_MM: [f64; 3] = [0.0, 0.0, 150.0];
 /// the hold complete; its output once it ends. Each key waits for what `kerf run` prints, at
 /// most a minute.
 fn run_holding_and_resuming(cmd: &mut Command) -> Output {
-    let mut child = cmd
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    let mut child = spawn_piped(cmd);
     let mut stdin = child.stdin.take().expect("stdin");
     let mut stderr = child.stderr.take().expect("stderr");
     let (tx, rx) = std::sync::mpsc::channel::<Vec<u8>>();
