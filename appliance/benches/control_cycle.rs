@@ -7,10 +7,11 @@
 
 use std::time::Instant;
 
+use kerf_appliance::core::interface::Inputs;
 use kerf_appliance::core::kinematics::{Arm, READY};
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::machine::{Inputs, Machine};
-use kerf_appliance::core::store::CAPACITY;
+use kerf_appliance::core::machine::Machine;
+use kerf_appliance::core::store::{CAPACITY, Store};
 use kerf_appliance::core::validate::validate;
 use kerf_protocol::link::message::{ApplianceState, HostMessage, PlanHeader, PlanRef};
 use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest};
@@ -40,10 +41,10 @@ fn main() {
     );
 
     // The cut, on the core's own clock: ideal robot and spindle, healthy I/O.
-    let mut m = Machine::new(limits);
+    let mut m = Machine::new(limits, Box::new(Store::new()));
     let mut inputs = Inputs::healthy(0, READY);
     let mut now = 0u64;
-    let send = |m: &mut Machine, msg: HostMessage, now: u64| m.handle(&msg, now);
+    let send = |m: &mut Machine<Box<Store>>, msg: HostMessage, now: u64| m.handle(&msg, now);
     m.poll(now, &inputs);
     let _ = send(&mut m, HostMessage::Reset, now);
     let digest = PlanDigest::of_plan(1, &kerf_sim::plans::parameters(4.0), &points);

@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use tokio_modbus::client::sync::{self, Reader, Writer};
 
-use crate::core::machine::{IoInputs, Outputs};
+use crate::core::interface::{IoInputs, Outputs};
 
 /// Discrete inputs: e-stop chain, guard, clamp, tool (in that order from address 0).
 const DISCRETE_INPUTS: u16 = 4;

@@ -24,8 +24,8 @@ use kerf_protocol::fri::{
 };
 use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
 
+use crate::core::interface::RobotInputs;
 use crate::core::kinematics::Joints;
-use crate::core::machine::RobotInputs;
 
 /// Why a datagram was not used.
 #[derive(Debug)]

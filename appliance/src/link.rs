@@ -133,8 +133,8 @@ fn pump(
     events.send(LinkEvent::Closed { generation }).is_ok()
 }
 
-/// The writer thread: sends each queued frame on its connection, closes on request (the
-/// request is also in `close_wanted`, in case its queue entry found the queue full).
+/// The writer thread: sends each queued frame on its connection, closes on request (in the
+/// queue, or in `close_wanted` when its queue entry found the queue full).
 fn write_replies(slot: Slot, replies: Receiver<Outgoing>, close_wanted: Arc<AtomicU32>) {
     for outgoing in replies {
         let Ok(mut current) = slot.lock() else {
@@ -388,8 +388,11 @@ impl Link {
     /// Closes connection `generation` once what was queued for it is written (a TCP connection;
     /// a serial port stays open).
     pub fn close(&self, generation: u32) {
-        self.close_wanted.store(generation, Ordering::Release);
-        self.replies.try_send(Outgoing::Close(generation)).ok();
+        // In the queue, after what was queued for it (the reason for the close among it); only
+        // when the queue is full does the writer close at its next item instead.
+        if self.replies.try_send(Outgoing::Close(generation)).is_err() {
+            self.close_wanted.store(generation, Ordering::Release);
+        }
     }
 
     /// Tells the acceptor whether an authenticated host session is live (new connections are then

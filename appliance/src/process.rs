@@ -19,6 +19,7 @@
 extern crate std;
 
 use core::fmt::Write as _;
+use std::boxed::Box;
 use std::format;
 use std::os::raw::c_long;
 use std::string::{String, ToString};
@@ -36,9 +37,11 @@ use nix::sys::signal::{SigSet, Signal};
 use crate::auth_counter::{CounterFile, CounterKeeper};
 use crate::cart_io::CartLink;
 use crate::config::Config;
-use crate::core::machine::{Inputs, Machine};
+use crate::core::interface::Inputs;
+use crate::core::machine::Machine;
 use crate::core::robot_pace::newer;
 use crate::core::session::{Authenticator, capabilities, dispatch};
+use crate::core::store::Store;
 use crate::event_log::{EventLog, LogWriter, NoteLimiter, NoteText, Source, note_text};
 use crate::fri_client::{FriClient, Received};
 use crate::link::Link;
@@ -49,7 +52,7 @@ use crate::realtime::enter_real_time;
 
 /// Everything the process opened at start, before the loop runs.
 pub struct Appliance {
-    machine: Machine,
+    machine: Machine<Box<Store>>,
     /// The kerf link's session and its links, moved to their thread when the loop starts.
     service: Option<LinkService>,
     log: Arc<LogWriter>,
@@ -132,7 +135,7 @@ impl Appliance {
             Arc::clone(&counter),
         );
         Ok(Appliance {
-            machine: Machine::new(limits),
+            machine: Machine::new(limits, Box::new(Store::new())),
             service: Some(service),
             log,
             counter,

@@ -32,7 +32,7 @@ struct Fault {
     seen_after_ms: Option<u64>,
 }
 
-fn robot(rig: &mut Rig) -> &mut kerf_appliance::core::machine::RobotInputs {
+fn robot(rig: &mut Rig) -> &mut kerf_appliance::core::interface::RobotInputs {
     rig.inputs
         .robot
         .as_mut()

@@ -6,14 +6,14 @@ mod support;
 
 use kerf_protocol::fri::SessionState;
 
+use kerf_appliance::core::interface::Refusal;
 use kerf_appliance::core::kinematics::VELOCITY_LIMIT_DEG_S;
-use kerf_appliance::core::machine::Refusal;
 use kerf_protocol::link::codes::{ErrorCode, FaultCode};
 use kerf_protocol::link::message::{
     ApplianceState as S, EventKind, HostMessage, Interlocks, PlanRef,
 };
 use kerf_protocol::link::toolpath::{PlanDigest, PointFlags, ToolpathPoint};
-use support::{Rig, circle, parameters};
+use support::{Rig, circle, parameters, two_stretches};
 
 fn events(rig: &mut Rig) -> Vec<EventKind> {
     std::iter::from_fn(|| rig.machine.pop_event())
@@ -451,14 +451,7 @@ fn saf_transfer_1_no_move_between_two_places_passes_through_a_domed_implant() {
 
 #[test]
 fn saf_transfer_2_a_plan_in_two_stretches_crosses_between_them_over_the_safe_plane() {
-    // A quarter of the 40 mm circle, then the opposite quarter after a transfer: 56 mm apart,
-    // the dome between them.
-    let turn = circle(40.0);
-    let quarter = turn.len() / 4;
-    let mut points: Vec<_> = turn[..quarter].to_vec();
-    let mut second = turn[2 * quarter..3 * quarter].to_vec();
-    second[0].flags = PointFlags(second[0].flags.0 | PointFlags::TRANSFER);
-    points.extend(&second);
+    let (points, quarter) = two_stretches();
     let mut rig = Rig::cutting(&points);
     let from = rig.commands.len();
     assert!(rig.run_until(|r| r.state() == S::Done, 120_000));

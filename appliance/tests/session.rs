@@ -335,7 +335,7 @@ fn saf_link_2_an_unsigned_abort_only_holds_and_nothing_unsigned_discards_a_plan(
     let f = host.frame(&HostMessage::Abort, false);
     assert_eq!(nack_code(&deliver(&mut s, &mut rig, &f)), None);
     assert!(rig.run_until(|r| r.state() == S::Held, 10_000));
-    assert_eq!(rig.machine.loaded().map(|(p, _)| p.plan_id), Some(7));
+    assert_eq!(rig.machine.loaded().map(|l| l.plan.plan_id), Some(7));
     // A signed abort unloads it.
     let f = host.frame(&HostMessage::Abort, true);
     assert_eq!(nack_code(&deliver(&mut s, &mut rig, &f)), None);

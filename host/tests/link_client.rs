@@ -10,10 +10,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use kerf_appliance::core::interface::Inputs;
 use kerf_appliance::core::kinematics::READY;
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::machine::{Inputs, Machine};
+use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::session::Session;
+use kerf_appliance::core::store::Store;
 use kerf_host::link_client::{Client, LinkError};
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
@@ -37,8 +39,15 @@ struct Damage {
 }
 
 /// Serves the appliance's session and core on `stream` until `stop`, polling every millisecond.
-fn serve(mut stream: UnixStream, damage: Damage, stop: Arc<AtomicBool>) -> Arc<Mutex<Machine>> {
-    let machine = Arc::new(Mutex::new(Machine::new(Limits::default())));
+fn serve(
+    mut stream: UnixStream,
+    damage: Damage,
+    stop: Arc<AtomicBool>,
+) -> Arc<Mutex<Machine<Box<Store>>>> {
+    let machine = Arc::new(Mutex::new(Machine::new(
+        Limits::default(),
+        Box::new(Store::new()),
+    )));
     let shared = Arc::clone(&machine);
     std::thread::spawn(move || {
         let key = LinkKey::from_hex(KEY_HEX).unwrap();
@@ -136,7 +145,7 @@ fn a_plan_crosses_a_damaged_line_whole_after_a_corrupted_frame_and_a_lost_ack() 
     );
     let m = machine.lock().unwrap();
     assert_eq!(m.state(), ApplianceState::Loaded);
-    assert_eq!(m.loaded().map(|(p, _)| p.plan_id), Some(9));
+    assert_eq!(m.loaded().map(|l| l.plan.plan_id), Some(9));
 }
 
 #[test]

@@ -8,10 +8,12 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use kerf_appliance::core::interface::Inputs;
 use kerf_appliance::core::kinematics::READY;
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::machine::{Inputs, Machine};
+use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::session::Session;
+use kerf_appliance::core::store::Store;
 use kerf_host::link_client::Client;
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
@@ -38,7 +40,7 @@ pub fn client_on(host_end: &UnixStream, key: LinkKey) -> Result<Client, String> 
 
 /// The appliance's core and link session with healthy inputs, outliving its connections.
 pub struct Appliance {
-    shared: Arc<Mutex<(Machine, Session)>>,
+    shared: Arc<Mutex<(Machine<Box<Store>>, Session)>>,
     start: Instant,
 }
 
@@ -47,7 +49,10 @@ impl Appliance {
     pub fn new(key: LinkKey) -> Appliance {
         let session = Session::new(key, 0, identity());
         Appliance {
-            shared: Arc::new(Mutex::new((Machine::new(Limits::default()), session))),
+            shared: Arc::new(Mutex::new((
+                Machine::new(Limits::default(), Box::new(Store::new())),
+                session,
+            ))),
             start: Instant::now(),
         }
     }
@@ -114,7 +119,7 @@ impl Appliance {
     }
 
     /// The core and the session, locked.
-    pub fn lock(&self) -> MutexGuard<'_, (Machine, Session)> {
+    pub fn lock(&self) -> MutexGuard<'_, (Machine<Box<Store>>, Session)> {
         self.shared
             .lock()
             .unwrap_or_else(|_| panic!("a server thread panicked"))

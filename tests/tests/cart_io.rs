@@ -7,9 +7,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use kerf_appliance::cart_io::CartIo;
+use kerf_appliance::core::interface::Inputs;
 use kerf_appliance::core::kinematics::READY;
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::machine::{Inputs, Machine};
+use kerf_appliance::core::machine::Machine;
+use kerf_appliance::core::store::Store;
 use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::message::{ApplianceState as S, HostMessage, PlanHeader, PlanRef};
 use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest};
@@ -42,10 +44,10 @@ fn cut(
     inject: impl Fn(&mut Cart),
     until: S,
     max: Duration,
-) -> (Machine, Option<Duration>, Arc<Mutex<Cart>>) {
+) -> (Machine<Box<Store>>, Option<Duration>, Arc<Mutex<Cart>>) {
     let (cart, address) = cart();
     let mut io = CartIo::connect(address, Duration::from_millis(20)).unwrap();
-    let mut m = Machine::new(Limits::default());
+    let mut m = Machine::new(Limits::default(), Box::new(Store::new()));
     let mut inputs = Inputs::healthy(0, READY);
     let mut out = m.poll(0, &inputs);
     let points = kerf_sim::plans::circle(5.0, 0.0, None);
@@ -152,8 +154,8 @@ fn a_silent_io_coupler_latches_io_link_lost() {
 }
 
 /// What a master cutting at 10,000 rpm writes.
-fn spinning() -> kerf_appliance::core::machine::Outputs {
-    kerf_appliance::core::machine::Outputs {
+fn spinning() -> kerf_appliance::core::interface::Outputs {
+    kerf_appliance::core::interface::Outputs {
         spindle_enable: true,
         spindle_rpm: 10_000,
         joints: None,
@@ -223,7 +225,7 @@ fn the_cart_command_serves_the_io_and_injects_its_faults_on_time() {
             Err(e) => panic!("kerf-sim cart did not serve on {address}: {e}"),
         }
     };
-    let idle = kerf_appliance::core::machine::Outputs {
+    let idle = kerf_appliance::core::interface::Outputs {
         spindle_enable: false,
         spindle_rpm: 0,
         joints: None,

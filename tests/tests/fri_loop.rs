@@ -10,9 +10,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use kerf_appliance::core::interface::Inputs;
 use kerf_appliance::core::kinematics::{Arm, IkTolerance, READY, TcpState};
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::machine::{Inputs, Machine};
+use kerf_appliance::core::machine::Machine;
+use kerf_appliance::core::store::Store;
 use kerf_appliance::fri_client::FriClient;
 use kerf_protocol::fri::{FriVersion, SafetyState};
 use kerf_protocol::link::codes::FaultCode;
@@ -56,8 +58,8 @@ fn session(
     version: FriVersion,
     faults: Faults,
     max: Duration,
-    until: impl Fn(&Machine) -> bool,
-) -> (Machine, Vec<LogRow>) {
+    until: impl Fn(&Machine<Box<Store>>) -> bool,
+) -> (Machine<Box<Store>>, Vec<LogRow>) {
     session_timed(version, DEFAULT_TIMING, faults, max, until)
 }
 
@@ -67,8 +69,8 @@ fn session_timed(
     timing: Timing,
     faults: Faults,
     max: Duration,
-    until: impl Fn(&Machine) -> bool,
-) -> (Machine, Vec<LogRow>) {
+    until: impl Fn(&Machine<Box<Store>>) -> bool,
+) -> (Machine<Box<Store>>, Vec<LogRow>) {
     let limits = Limits {
         cycle_ms: timing.appliance_cycle_ms,
         robot_timeout_ms: 100,
@@ -121,7 +123,7 @@ fn session_timed(
         })
     };
 
-    let mut m = Machine::new(limits);
+    let mut m = Machine::new(limits, Box::new(Store::new()));
     let t0 = Instant::now();
     let mut inputs = Inputs::healthy(0, READY);
     inputs.robot = None;
@@ -162,7 +164,7 @@ fn session_timed(
             last_heartbeat = now;
             m.host_alive(now);
         }
-        let commanding = latest.is_some_and(|r: kerf_appliance::core::machine::RobotInputs| {
+        let commanding = latest.is_some_and(|r: kerf_appliance::core::interface::RobotInputs| {
             r.commanding() && r.quality_good
         });
         if let Some(verdict) = m.take_verdict() {

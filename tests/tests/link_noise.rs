@@ -110,7 +110,7 @@ impl Endpoint for Appliance {
         let guard = self.lock();
         let machine = &guard.0;
         machine.state() == ApplianceState::Loaded
-            && machine.loaded().map(|(p, _)| p.plan_id) == Some(plan_id)
+            && machine.loaded().map(|l| l.plan.plan_id) == Some(plan_id)
             && machine.stored_points() == points
     }
 

@@ -4,9 +4,13 @@
 //! module reads as tripped. [`POLICY`] is the table `docs/appliance.md` publishes: for each signal, the
 //! fault it latches (or the hold it causes) and how fast the core reacts. "Stop" means the motion
 //! command freezes and the spindle is disabled in the same cycle the loss is seen.
+//! [`Supervisor`] evaluates the signals each cycle.
 
 use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::message::Interlocks;
+
+use super::interface::{IoInputs, RobotInputs};
+use super::limits::Limits;
 
 /// What losing a signal does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -99,4 +103,90 @@ pub fn signal_of(fault: FaultCode) -> Option<u16> {
         Reaction::LatchStop(code) if code == fault => Some(p.signal),
         _ => None,
     })
+}
+
+/// Interlock supervision: which signals are healthy at each cycle, from the cart's I/O, the age
+/// of the controller's last monitoring message and the host's last sign of life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Supervisor {
+    interlocks: Interlocks,
+    last_host_ms: Option<u64>,
+}
+
+impl Default for Supervisor {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Supervisor {
+    /// Nothing seen yet: every signal open.
+    pub const fn new() -> Self {
+        Self {
+            interlocks: Interlocks(0),
+            last_host_ms: None,
+        }
+    }
+
+    /// The interlocks as last evaluated (the host's heartbeat as of its last sign of life).
+    pub fn interlocks(&self) -> Interlocks {
+        self.interlocks
+    }
+
+    /// The open signals among [`Interlocks::ALL`], as the bits of a refusal's detail.
+    pub fn open(&self) -> u32 {
+        u32::from(!self.interlocks.0 & Interlocks::ALL)
+    }
+
+    /// The authenticated host is alive at `now_ms`: the dead-man's sign of life.
+    pub fn host_alive(&mut self, now_ms: u64) {
+        self.last_host_ms = Some(now_ms);
+        self.interlocks.0 |= Interlocks::HOST_HEARTBEAT;
+    }
+
+    /// Evaluates every signal at `now_ms`: the I/O's contacts while its link is fresh, the robot's
+    /// from its last new monitoring message while that is fresh, the host's heartbeat.
+    pub fn evaluate(
+        &mut self,
+        limits: &Limits,
+        io: &IoInputs,
+        robot: Option<&RobotInputs>,
+        now_ms: u64,
+    ) -> Interlocks {
+        let fresh = |t: u64, timeout: u32| now_ms.saturating_sub(t) <= u64::from(timeout);
+        let io_alive = io
+            .received_ms
+            .is_some_and(|t| fresh(t, limits.io_timeout_ms));
+        let robot = robot.filter(|r| fresh(r.received_ms, limits.robot_timeout_ms));
+        let host = self
+            .last_host_ms
+            .is_some_and(|t| fresh(t, limits.host_heartbeat_timeout_ms));
+        let bits = [
+            (Interlocks::ESTOP_CHAIN, io_alive && io.estop_closed),
+            (Interlocks::GUARD_CLOSED, io_alive && io.guard_closed),
+            (Interlocks::CLAMPED, io_alive && io.clamped),
+            (Interlocks::TOOL_PRESENT, io_alive && io.tool_present),
+            (
+                Interlocks::SPINDLE_DRIVE_OK,
+                io_alive && io.spindle_drive_ok,
+            ),
+            (
+                Interlocks::ROBOT_SAFETY_OK,
+                robot.is_some_and(|r| r.safety_ok),
+            ),
+            (Interlocks::ROBOT_LINK_OK, robot.is_some()),
+            (
+                Interlocks::ROBOT_QUALITY_OK,
+                robot.is_some_and(|r| r.quality_good),
+            ),
+            (Interlocks::HOST_HEARTBEAT, host),
+            (Interlocks::IO_LINK, io_alive),
+        ];
+        self.interlocks = Interlocks(
+            bits.iter()
+                .filter(|(_, ok)| *ok)
+                .fold(0, |acc, (bit, _)| acc | bit),
+        );
+        self.interlocks
+    }
 }

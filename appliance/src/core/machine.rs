@@ -25,237 +25,68 @@
 //! the next stretch (`Cutting -> Approach -> Cutting`, the spindle kept at speed). Abort retracts
 //! and unloads. Any latched fault freezes the motion command and disables the spindle in the cycle
 //! it is seen (`Fault`, or `EStop` for the e-stop chain).
+//!
+//! The machine ties the concerns together; each lives in its own module: the interlocks'
+//! supervision ([`super::interlocks::Supervisor`]), the plan's lifecycle
+//! ([`super::plan_lifecycle`]), the spindle ([`super::spindle`]), the interpolation
+//! ([`super::motion`]). The state is one value of [`Mode`], which carries each state's data, and
+//! every change of it is one `StateChanged` event.
 
-use heapless::Deque;
-use kerf_protocol::fri::SessionState;
+use core::borrow::BorrowMut;
+
 use kerf_protocol::link::codes::{ErrorCode, FaultCode};
 use kerf_protocol::link::message::{
-    ApplianceState, Event, EventKind, HostMessage, Interlocks, PlanRef, PlanVerdict, Progress,
-    Rejection, SpindleStatus, Status, TcpPose,
+    ApplianceState, Event, EventKind, HostMessage, Interlocks, PlanVerdict, Progress,
+    SpindleStatus, Status, TcpPose,
 };
-use kerf_protocol::link::toolpath::PointFlags;
+use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint};
 use nalgebra::Vector3;
 
-use super::interlocks::{first_fault, signal_of};
+use super::events::EventQueue;
+use super::interface::{Inputs, Outputs, Refusal, RobotInputs};
+use super::interlocks::{Supervisor, first_fault, signal_of};
 use super::kinematics::{Arm, IkTolerance, JOINTS, Joints, READY, TcpState, VELOCITY_LIMIT_DEG_S};
 use super::limits::Limits;
+use super::mode::{AfterStop, Mode, Motion};
 use super::motion::{Line, PathFollower, Profile};
-use super::robot_pace::{Arrival, RobotPace, step_ms};
-use super::spindle::{Spindle, SpindleEvent};
+use super::plan_lifecycle::{Committed, Concluded, LoadedPlan, PlanLifecycle};
+use super::robot_pace::{Arrival, RobotPace};
+use super::spindle::{Phase, Spindle, SpindleEvent};
 use super::store::Store;
-use super::validate::{self, Summary, Validation, target};
+use super::validate::{self, target};
 
-/// Events kept until the process drains them.
-pub const EVENT_QUEUE: usize = 64;
-
-/// The cart's I/O and the spindle drive, as last read.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct IoInputs {
-    /// E-stop chain closed.
-    pub estop_closed: bool,
-    /// Guard closed.
-    pub guard_closed: bool,
-    /// Implant fixture clamped.
-    pub clamped: bool,
-    /// Tool present.
-    pub tool_present: bool,
-    /// Spindle drive reports no fault.
-    pub spindle_drive_ok: bool,
-    /// Measured spindle speed, rpm.
-    pub spindle_rpm: u32,
-    /// When the I/O link last delivered, ms (`None`: never).
-    pub received_ms: Option<u64>,
-}
-
-/// One monitoring message from the robot controller, as the core reads it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RobotInputs {
-    /// Measured joint positions, radians.
-    pub measured: Joints,
-    /// The controller's interpolated position (its robot application's own motion), radians:
-    /// what the robot holds while the client commands nothing else.
-    pub ipo: Option<Joints>,
-    /// The FRI session state.
-    pub session: SessionState,
-    /// Connection quality is GOOD or EXCELLENT.
-    pub quality_good: bool,
-    /// Safety state NORMAL_OPERATION and drives on.
-    pub safety_ok: bool,
-    /// The controller's sequence counter.
-    pub sequence: u32,
-    /// The controller's send period, ms (0: not reported).
-    pub send_period_ms: u32,
-    /// The controller's receive multiplier (0: not reported).
-    pub receive_multiplier: u32,
-    /// Newer messages were already queued behind this one (the loop was late): it is counted and
-    /// answered, but moves nothing.
-    pub stale: bool,
-    /// When it arrived, ms.
-    pub received_ms: u64,
-}
-
-impl RobotInputs {
-    /// The session is COMMANDING_ACTIVE.
-    pub fn commanding(&self) -> bool {
-        self.session == SessionState::CommandingActive
-    }
-
-    /// The session is COMMANDING_WAIT or COMMANDING_ACTIVE: the controller takes the client's
-    /// joint command.
-    pub fn commanding_session(&self) -> bool {
-        matches!(
-            self.session,
-            SessionState::CommandingWait | SessionState::CommandingActive
-        )
-    }
-
-    /// The commanded step this message announces, ms.
-    pub fn step_ms(&self) -> u32 {
-        step_ms(self.send_period_ms, self.receive_multiplier)
-    }
-}
-
-/// Everything the core reads in a cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Inputs {
-    /// Cart I/O and spindle drive.
-    pub io: IoInputs,
-    /// The monitoring message received for this poll (`None`: none arrived since the last poll).
-    pub robot: Option<RobotInputs>,
-}
-
-impl Inputs {
-    /// A cell where everything is fine at `now_ms`: I/O closed and fresh, the robot at `measured`
-    /// (its interpolator there too), commanding with good quality and no safety stop, a 5 ms send
-    /// period answered every message, the message of the period `now_ms` falls in (sequence
-    /// `now_ms / 5`: polls within one period see the same message again) (for the simulator,
-    /// tests and benches).
-    pub fn healthy(now_ms: u64, measured: Joints) -> Self {
-        Self {
-            io: IoInputs {
-                estop_closed: true,
-                guard_closed: true,
-                clamped: true,
-                tool_present: true,
-                spindle_drive_ok: true,
-                spindle_rpm: 0,
-                received_ms: Some(now_ms),
-            },
-            robot: Some(RobotInputs {
-                measured,
-                ipo: Some(measured),
-                session: SessionState::CommandingActive,
-                quality_good: true,
-                safety_ok: true,
-                sequence: (now_ms / 5) as u32,
-                send_period_ms: 5,
-                receive_multiplier: 1,
-                stale: false,
-                received_ms: now_ms,
-            }),
-        }
-    }
-}
-
-/// Everything the core commands in a cycle.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Outputs {
-    /// Spindle drive enable.
-    pub spindle_enable: bool,
-    /// Spindle speed set-point, rpm.
-    pub spindle_rpm: u32,
-    /// Joint command for the robot (`None`: nothing commanded in this commanding session yet, or
-    /// not commanding; the FRI client then sends the controller's interpolated position while
-    /// commanding, and while monitoring nothing in FRI 2.x, the controller's commanded position
-    /// in 1.x).
-    pub joints: Option<Joints>,
-    /// Whether the FRI client answers this poll's monitoring message.
-    pub answer: bool,
-    /// State after this cycle.
-    pub state: ApplianceState,
-}
-
-/// A refused host command: the code and its detail for the nack.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Refusal {
-    /// The reason.
-    pub code: ErrorCode,
-    /// Code-specific detail (0 when none).
-    pub detail: u32,
-}
-
-impl Refusal {
-    const fn of(code: ErrorCode) -> Self {
-        Self { code, detail: 0 }
-    }
-}
-
-/// A plan being validated, a slice per cycle.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct PendingVerdict {
-    plan: PlanRef,
-    check_only: bool,
-    validation: Validation,
-}
-
-/// The motion in progress.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Motion {
-    /// Standing still.
-    None,
-    /// Straight moves (`line`, then on to each of `next` in turn): up along the current tool
-    /// axis out of any kerf the tool stands in, across to above the point along its axis, down
-    /// onto it; then the cut from it.
-    Approach {
-        line: Line,
-        next: [Option<TcpState>; 2],
-        from_index: usize,
-    },
-    /// Along the path, up to `end` (exclusive): the next transfer's point, or the plan's end.
-    Path { follower: PathFollower, end: usize },
-    /// Straight up along the tool axis; `then` is the state once the spindle has stopped.
-    Retract { line: Line, then: ApplianceState },
-    /// Waiting for the spindle to stop before entering `then`.
-    Spindown { then: ApplianceState },
-}
-
-/// The appliance core.
-#[derive(Debug, Clone)]
-pub struct Machine {
+/// The appliance core. The toolpath store `S` is the caller's: a `&'static mut Store` on a
+/// microcontroller, a `Box<Store>` in a process (about 330 kB: never on a stack).
+#[derive(Debug)]
+pub struct Machine<S> {
     limits: Limits,
     arm: Arm,
-    state: ApplianceState,
+    mode: Mode,
+    /// The first fault since the last reset: the latched one, or the failed disk whose retract
+    /// is under way.
     fault: Option<FaultCode>,
-    store: Store,
-    loaded: Option<(PlanRef, Summary)>,
-    validating: Option<PendingVerdict>,
-    /// Points validated per cycle now (at most the limit's `validation_points_per_cycle`).
-    validation_budget: u32,
-    verdict: Option<PlanVerdict>,
+    /// The disk failed: no reset until a restart.
+    disk_failed: bool,
+    plans: PlanLifecycle<S>,
+    supervisor: Supervisor,
     spindle: Spindle,
-    motion: Motion,
-    hold_requested: bool,
-    resume_index: usize,
-    progress_index: usize,
+    /// The last joint command of this commanding session.
     commanded: Option<Joints>,
     /// The last new monitoring message.
     robot: Option<RobotInputs>,
     pace: RobotPace,
-    /// The commanded step armed with, ms: it must not change until the cut ends.
-    armed_step_ms: Option<u32>,
-    /// The disk failed: no reset until a restart.
-    disk_failed: bool,
-    interlocks: Interlocks,
-    last_host_ms: Option<u64>,
+    /// The point the cut last commanded.
+    progress_index: usize,
+    /// The state the last `StateChanged` event reported.
+    reported: ApplianceState,
+    events: EventQueue,
     now_ms: u64,
-    events: Deque<Event, EVENT_QUEUE>,
-    event_number: u32,
-    events_dropped: u32,
 }
 
-impl Machine {
-    /// A machine just powered on: latched in `Fault(PowerOn)`.
-    pub fn new(limits: Limits) -> Self {
+impl<S: BorrowMut<Store>> Machine<S> {
+    /// A machine just powered on, its toolpath store `store` (cleared): latched in
+    /// `Fault(PowerOn)`.
+    pub fn new(limits: Limits, store: S) -> Self {
         let mut m = Self {
             arm: Arm::new(limits.flange_to_tcp),
             spindle: Spindle::new(
@@ -263,29 +94,22 @@ impl Machine {
                 limits.spindle_ramp_timeout_ms,
                 limits.spindown_timeout_ms,
             ),
-            state: ApplianceState::Fault,
+            mode: Mode::Latched {
+                estop: false,
+                plan: None,
+            },
             fault: None,
-            store: Store::new(),
-            loaded: None,
-            validating: None,
-            validation_budget: limits.validation_points_per_cycle,
+            disk_failed: false,
+            plans: PlanLifecycle::new(store, limits.validation_points_per_cycle),
             limits,
-            verdict: None,
-            motion: Motion::None,
-            hold_requested: false,
-            resume_index: 0,
-            progress_index: 0,
+            supervisor: Supervisor::new(),
             commanded: None,
             robot: None,
             pace: RobotPace::new(),
-            armed_step_ms: None,
-            disk_failed: false,
-            interlocks: Interlocks(0),
-            last_host_ms: None,
+            progress_index: 0,
+            reported: ApplianceState::Fault,
+            events: EventQueue::new(),
             now_ms: 0,
-            events: Deque::new(),
-            event_number: 0,
-            events_dropped: 0,
         };
         m.latch(FaultCode::PowerOn);
         m
@@ -293,7 +117,7 @@ impl Machine {
 
     /// The state.
     pub fn state(&self) -> ApplianceState {
-        self.state
+        self.mode.state()
     }
 
     /// The latched fault.
@@ -303,17 +127,17 @@ impl Machine {
 
     /// The interlocks as last evaluated.
     pub fn interlocks(&self) -> Interlocks {
-        self.interlocks
+        self.supervisor.interlocks()
     }
 
     /// The loaded plan and what validation found.
-    pub fn loaded(&self) -> Option<&(PlanRef, Summary)> {
-        self.loaded.as_ref()
+    pub fn loaded(&self) -> Option<&LoadedPlan> {
+        self.mode.plan()
     }
 
     /// The points in the toolpath store (the loaded plan's, once one is loaded).
-    pub fn stored_points(&self) -> &[kerf_protocol::link::toolpath::QuantizedPoint] {
-        self.store.points()
+    pub fn stored_points(&self) -> &[QuantizedPoint] {
+        self.plans.points()
     }
 
     /// The limits.
@@ -325,50 +149,46 @@ impl Machine {
     /// `validation_points_per_cycle`: a process whose build or CPU is slower than the limit
     /// assumes lowers it so that a slice fits its cycle.
     pub fn set_validation_budget(&mut self, points: u32) {
-        self.validation_budget = points.clamp(1, self.limits.validation_points_per_cycle.max(1));
+        self.plans.set_budget(points);
     }
 
     /// The verdict on the last committed or checked plan, once (the session sends it to the host).
     pub fn take_verdict(&mut self) -> Option<PlanVerdict> {
-        self.verdict.take()
+        self.plans.take_verdict()
     }
 
     /// The next event, oldest first.
     pub fn pop_event(&mut self) -> Option<Event> {
-        self.events.pop_front()
+        self.events.pop()
     }
 
     /// Events dropped because the queue was full (the numbers show the gap too).
     pub fn events_dropped(&self) -> u32 {
-        self.events_dropped
+        self.events.dropped()
+    }
+
+    /// Whether a hold would stop something now: the spindle running or coming up, the tool on its
+    /// way or cutting.
+    pub fn holdable(&self) -> bool {
+        self.mode.holdable()
+    }
+
+    /// The controller's pace: duplicates, repeated and out-of-order counters, and how many
+    /// datagrams it ignored for them.
+    pub fn robot_pace(&self) -> &RobotPace {
+        &self.pace
     }
 
     fn emit(&mut self, kind: EventKind) {
-        let event = Event {
-            number: self.event_number,
-            time_ms: self.now_ms,
-            kind,
-        };
-        self.event_number = self.event_number.wrapping_add(1);
-        if self.events.is_full() {
-            self.events.pop_front();
-            self.events_dropped = self.events_dropped.saturating_add(1);
-        }
-        // Cannot fail: a slot was just freed if the queue was full.
-        let _ = self.events.push_back(event);
+        self.events.push(kind, self.now_ms);
     }
 
-    fn enter(&mut self, to: ApplianceState) {
-        if matches!(
-            to,
-            ApplianceState::Idle | ApplianceState::Loaded | ApplianceState::Done
-        ) {
-            // Nothing armed any more: the next arm takes the controller's step again.
-            self.armed_step_ms = None;
-        }
-        if to != self.state {
-            let from = self.state;
-            self.state = to;
+    /// Reports a change of state since the last report: every public entry point ends with it.
+    fn settle(&mut self) {
+        let to = self.mode.state();
+        if to != self.reported {
+            let from = self.reported;
+            self.reported = to;
             self.emit(EventKind::StateChanged { from, to });
         }
     }
@@ -376,32 +196,22 @@ impl Machine {
     /// Latches `fault`: spindle off, motion frozen, now.
     fn latch(&mut self, fault: FaultCode) {
         self.raise(fault);
-        self.motion = Motion::None;
-        // An e-stop stays the state whatever latches after it.
-        let to = if fault == FaultCode::EStop || self.state == ApplianceState::EStop {
-            ApplianceState::EStop
-        } else {
-            ApplianceState::Fault
-        };
-        self.enter(to);
+        let estop = fault == FaultCode::EStop || self.mode.state() == ApplianceState::EStop;
+        let plan = self.mode.plan().copied();
+        self.mode = Mode::Latched { estop, plan };
     }
 
     /// Records `fault` (the first one stays the reported one), stops the spindle and ends any
-    /// validation and hold request: what every fault does before the motion is decided.
+    /// validation: what every fault does before the motion is decided.
     fn raise(&mut self, fault: FaultCode) {
         if self.fault.is_none() {
             self.fault = Some(fault);
             self.emit(EventKind::FaultRaised(fault));
         }
         self.spindle.stop(self.now_ms);
-        self.hold_requested = false;
-        self.armed_step_ms = None;
-        if let Some(pending) = self.validating.take() {
-            let rejection = Rejection {
-                code: ErrorCode::FaultLatched,
-                point_index: None,
-            };
-            self.conclude(pending.plan, pending.check_only, Err(rejection));
+        if let Mode::Validating(validating) = self.mode {
+            let concluded = self.plans.abandon(validating);
+            self.concluded(concluded);
         }
     }
 
@@ -412,97 +222,25 @@ impl Machine {
     pub fn storage_failed(&mut self, now_ms: u64) {
         self.now_ms = now_ms;
         self.disk_failed = true;
-        if self.latched() || self.fault.is_some() {
+        if self.mode.latched() || self.fault.is_some() {
             return;
         }
-        let moving = self.moving();
-        let motion = self.motion;
         self.raise(FaultCode::StorageFailed);
-        self.motion = match motion {
-            Motion::Retract { line, .. } => Motion::Retract {
+        match self.mode.motion() {
+            Some(Motion::Retract { line, .. }) => self.mode.set_motion(Motion::Retract {
                 line,
-                then: ApplianceState::Fault,
-            },
-            Motion::Spindown { .. } => Motion::Spindown {
-                then: ApplianceState::Fault,
-            },
-            _ if moving => {
-                self.enter(ApplianceState::Retract);
-                self.retract(ApplianceState::Fault);
-                self.motion
+                then: AfterStop::Fault,
+            }),
+            Some(Motion::Spindown { .. }) => self.mode.set_motion(Motion::Spindown {
+                then: AfterStop::Fault,
+            }),
+            Some(_) => self.mode.set_motion(self.retract(AfterStop::Fault)),
+            None => {
+                let plan = self.mode.plan().copied();
+                self.mode = Mode::Latched { estop: false, plan };
             }
-            _ => {
-                self.enter(ApplianceState::Fault);
-                Motion::None
-            }
-        };
-    }
-
-    fn evaluate_interlocks(&self, io: &IoInputs, now_ms: u64) -> Interlocks {
-        let l = &self.limits;
-        let fresh = |t: u64, timeout: u32| now_ms.saturating_sub(t) <= u64::from(timeout);
-        let io_alive = io.received_ms.is_some_and(|t| fresh(t, l.io_timeout_ms));
-        let robot = self
-            .robot
-            .filter(|r| fresh(r.received_ms, l.robot_timeout_ms));
-        let bits = [
-            (Interlocks::ESTOP_CHAIN, io_alive && io.estop_closed),
-            (Interlocks::GUARD_CLOSED, io_alive && io.guard_closed),
-            (Interlocks::CLAMPED, io_alive && io.clamped),
-            (Interlocks::TOOL_PRESENT, io_alive && io.tool_present),
-            (
-                Interlocks::SPINDLE_DRIVE_OK,
-                io_alive && io.spindle_drive_ok,
-            ),
-            (
-                Interlocks::ROBOT_SAFETY_OK,
-                robot.is_some_and(|r| r.safety_ok),
-            ),
-            (Interlocks::ROBOT_LINK_OK, robot.is_some()),
-            (
-                Interlocks::ROBOT_QUALITY_OK,
-                robot.is_some_and(|r| r.quality_good),
-            ),
-            (
-                Interlocks::HOST_HEARTBEAT,
-                self.last_host_ms
-                    .is_some_and(|t| fresh(t, l.host_heartbeat_timeout_ms)),
-            ),
-            (Interlocks::IO_LINK, io_alive),
-        ];
-        Interlocks(
-            bits.iter()
-                .filter(|(_, ok)| *ok)
-                .fold(0, |acc, (bit, _)| acc | bit),
-        )
-    }
-
-    fn moving(&self) -> bool {
-        matches!(
-            self.state,
-            ApplianceState::SpindleRamp
-                | ApplianceState::Approach
-                | ApplianceState::Cutting
-                | ApplianceState::Holding
-                | ApplianceState::Resuming
-                | ApplianceState::Retract
-        )
-    }
-
-    /// Whether a hold would stop something now: the spindle running or coming up, the tool on its
-    /// way or cutting.
-    pub fn holdable(&self) -> bool {
-        matches!(
-            self.state,
-            ApplianceState::SpindleRamp
-                | ApplianceState::Approach
-                | ApplianceState::Cutting
-                | ApplianceState::Resuming
-        )
-    }
-
-    fn latched(&self) -> bool {
-        matches!(self.state, ApplianceState::Fault | ApplianceState::EStop)
+        }
+        self.settle();
     }
 
     /// The joints the robot holds: the last command of this commanding session, or before it the
@@ -519,12 +257,6 @@ impl Machine {
             .or(self.robot.map(|r| r.measured))
             .unwrap_or(READY);
         self.arm.tcp(&q)
-    }
-
-    /// The controller's pace: duplicates, repeated and out-of-order counters, and how many
-    /// datagrams it ignored for them.
-    pub fn robot_pace(&self) -> &RobotPace {
-        &self.pace
     }
 
     /// Takes this poll's monitoring message: whether it is answered, the step (ms) the motion
@@ -554,9 +286,13 @@ impl Machine {
             Some(FaultCode::RobotRateUnexpected)
         } else if jumped {
             Some(FaultCode::FollowingError)
-        } else if self.armed_step_ms.is_some_and(|armed| armed != r.step_ms()) {
+        } else if self
+            .mode
+            .armed_step_ms()
+            .is_some_and(|armed| armed != r.step_ms())
+        {
             Some(FaultCode::RobotTimingChanged)
-        } else if self.moving() && !r.commanding() {
+        } else if self.mode.moving() && !r.commanding() {
             Some(FaultCode::RobotNotCommanding)
         } else {
             None
@@ -598,22 +334,23 @@ impl Machine {
             Some(r) => self.receive_robot(r),
             None => (false, None, None),
         };
-        self.interlocks = self.evaluate_interlocks(&inputs.io, now_ms);
-        if !self.latched()
-            && let Some(fault) = first_fault(self.interlocks).or(robot_fault)
+        let interlocks =
+            self.supervisor
+                .evaluate(&self.limits, &inputs.io, self.robot.as_ref(), now_ms);
+        if !self.mode.latched()
+            && let Some(fault) = first_fault(interlocks).or(robot_fault)
         {
             self.latch(fault);
         }
-        if !self.latched() && !self.interlocks.healthy(Interlocks::HOST_HEARTBEAT) {
-            self.hold_requested |= self.holdable();
+        if !interlocks.healthy(Interlocks::HOST_HEARTBEAT) {
+            self.hold();
         }
         self.supervise_spindle(inputs.io.spindle_rpm);
         self.step_validation();
-        if !self.latched()
-            && let Some(step_ms) = step
-        {
+        if let Some(step_ms) = step {
             self.step_motion(f64::from(step_ms) / 1000.0);
         }
+        self.settle();
         Outputs {
             spindle_enable: self.spindle.enabled(),
             spindle_rpm: self.spindle.commanded_rpm(),
@@ -623,17 +360,16 @@ impl Machine {
                 None
             },
             answer,
-            state: self.state,
+            state: self.mode.state(),
         }
     }
 
     fn supervise_spindle(&mut self, rpm: u32) {
+        let latched = self.mode.latched();
         match self.spindle.update(rpm, self.now_ms) {
-            SpindleEvent::RampTimeout if !self.latched() => {
-                self.latch(FaultCode::SpindleNotAtSpeed)
-            }
-            SpindleEvent::Stalled if !self.latched() => self.latch(FaultCode::SpindleStall),
-            SpindleEvent::Overspeed if !self.latched() => self.latch(FaultCode::SpindleOverspeed),
+            SpindleEvent::RampTimeout if !latched => self.latch(FaultCode::SpindleNotAtSpeed),
+            SpindleEvent::Stalled if !latched => self.latch(FaultCode::SpindleStall),
+            SpindleEvent::Overspeed if !latched => self.latch(FaultCode::SpindleOverspeed),
             // Latch even when already latched for another cause: the spindle is still turning.
             // The first fault stays the reported one.
             SpindleEvent::SpindownTimeout => self.latch(FaultCode::SpindleSpindownTimeout),
@@ -673,7 +409,7 @@ impl Machine {
     }
 
     fn plan_feed(&self) -> f64 {
-        self.store
+        self.plans
             .parameters()
             .map_or(self.limits.feed_mm_s[0], |p| f64::from(p.feed_mm_s))
     }
@@ -681,7 +417,7 @@ impl Machine {
     /// The end (exclusive) of the stretch from `index`: the next point after it that starts a
     /// transfer, or the plan's end.
     fn stretch_end(&self, index: usize) -> usize {
-        let points = self.store.points();
+        let points = self.plans.points();
         points
             .iter()
             .enumerate()
@@ -690,16 +426,15 @@ impl Machine {
             .map_or(points.len(), |(i, _)| i)
     }
 
-    /// Starts the approach to point `index` (where a resume then starts too).
-    fn approach_to(&mut self, index: usize) {
+    /// The approach to point `index`, or `None` with `InternalLimit` latched.
+    fn approach_to(&mut self, index: usize) -> Option<Motion> {
         // Validation refused a plan without a safe plane, and every point whose axis does not rise
         // toward it: should either be missing, the machine stops rather than move.
-        let plane = self.store.parameters().and_then(validate::safe_plane);
-        let (Some(point), Some(plane)) = (self.store.points().get(index), plane) else {
+        let plane = self.plans.parameters().and_then(validate::safe_plane);
+        let (Some(point), Some(plane)) = (self.plans.points().get(index), plane) else {
             self.latch(FaultCode::InternalLimit);
-            return;
+            return None;
         };
-        self.resume_index = index;
         let first = target(point);
         let from = self.current_tcp();
         // The tool leaves along its own axis (a tool that a fault stopped inside the part, then
@@ -720,107 +455,138 @@ impl Machine {
         };
         let Some(above) = validate::above_on_plane(&first, plane, self.limits.approach_mm) else {
             self.latch(FaultCode::InternalLimit);
-            return;
+            return None;
         };
-        self.motion = Motion::Approach {
+        Some(Motion::Approach {
             line: Line::new(from, clear, Profile::REST),
             next: [Some(above), Some(first)],
-            from_index: index,
-        };
-        self.enter(ApplianceState::Approach);
+            from: index,
+        })
     }
 
-    fn retract(&mut self, then: ApplianceState) {
+    /// The retract along the tool axis from where the robot holds, then `then`.
+    fn retract(&self, then: AfterStop) -> Motion {
         let from = self.current_tcp();
         let to = TcpState {
             position: from.position + from.axis * self.limits.retract_mm,
             axis: from.axis,
         };
-        self.motion = Motion::Retract {
+        Motion::Retract {
             line: Line::new(from, to, Profile::REST),
             then,
+        }
+    }
+
+    /// A hold (operator, or the host's heartbeat lost), when one would stop something: the
+    /// spindle coming up or the tool on its way retracts at once, a cut decelerates on the path.
+    fn hold(&mut self) {
+        let motion = match self.mode.motion() {
+            Some(Motion::SpinUp { from, .. } | Motion::Approach { from, .. }) => {
+                self.retract(AfterStop::Held { resume: from })
+            }
+            Some(Motion::Path {
+                follower,
+                end,
+                stopping: false,
+            }) => Motion::Path {
+                follower,
+                end,
+                stopping: true,
+            },
+            _ => return,
         };
+        self.mode.set_motion(motion);
+    }
+
+    /// An abort: a moving tool retracts and the plan is then dropped (a disk failure's retract
+    /// still ends latched); a standing one drops the plan at once.
+    fn abort(&mut self) {
+        let motion = match self.mode.motion() {
+            Some(Motion::Retract { line, then }) if then != AfterStop::Fault => Motion::Retract {
+                line,
+                then: AfterStop::Unload,
+            },
+            Some(Motion::Spindown { then }) if then != AfterStop::Fault => Motion::Spindown {
+                then: AfterStop::Unload,
+            },
+            Some(Motion::Retract { .. } | Motion::Spindown { .. }) => return,
+            Some(_) => self.retract(AfterStop::Unload),
+            None if self.mode.latched() => return,
+            None => {
+                self.plans.unload();
+                self.mode = Mode::Idle;
+                return;
+            }
+        };
+        self.mode.set_motion(motion);
     }
 
     /// One step of `dt` seconds along the motion in progress.
     fn step_motion(&mut self, dt: f64) {
+        let (Some(motion), Some(&plan)) = (self.mode.motion(), self.mode.plan()) else {
+            return;
+        };
         let accel = self.limits.path_accel_mm_s2;
         let rapid = self.limits.rapid_feed_mm_s;
-        if self.hold_requested {
-            self.hold_requested = false;
-            match self.state {
-                ApplianceState::SpindleRamp
-                | ApplianceState::Resuming
-                | ApplianceState::Approach => {
-                    self.enter(ApplianceState::Holding);
-                    self.retract(ApplianceState::Held);
+        let next = match motion {
+            Motion::SpinUp { from, .. } => {
+                if self.spindle.phase() != Phase::AtSpeed {
+                    return;
                 }
-                ApplianceState::Cutting => self.enter(ApplianceState::Holding),
-                _ => {}
+                self.approach_to(from)
             }
-        }
-        match self.motion {
-            Motion::None => match self.state {
-                ApplianceState::SpindleRamp | ApplianceState::Resuming
-                    if self.spindle.phase() == super::spindle::Phase::AtSpeed =>
-                {
-                    self.approach_to(self.resume_index);
-                }
-                _ => {}
-            },
             Motion::Approach {
                 mut line,
                 next,
-                from_index,
+                from,
             } => {
                 let (pose, done) = line.step(dt, rapid, accel);
                 if !self.command(&pose, dt) {
                     return;
                 }
-                self.motion = match (done, next) {
-                    (false, _) => Motion::Approach {
-                        line,
-                        next,
-                        from_index,
-                    },
+                Some(match (done, next) {
+                    (false, _) => Motion::Approach { line, next, from },
                     (true, [Some(to), later]) => Motion::Approach {
                         line: Line::new(pose, to, Profile::REST),
                         next: [later, None],
-                        from_index,
+                        from,
                     },
-                    (true, [None, _]) => {
-                        self.enter(ApplianceState::Cutting);
-                        Motion::Path {
-                            follower: PathFollower::new(from_index),
-                            end: self.stretch_end(from_index),
-                        }
-                    }
-                };
+                    (true, [None, _]) => Motion::Path {
+                        follower: PathFollower::new(from),
+                        end: self.stretch_end(from),
+                        stopping: false,
+                    },
+                })
             }
-            Motion::Path { mut follower, end } => {
-                let stopping = self.state == ApplianceState::Holding;
+            Motion::Path {
+                mut follower,
+                end,
+                stopping,
+            } => {
                 let feed = self.plan_feed();
-                let stretch = self.store.points().get(..end).unwrap_or(&[]);
+                let stretch = self.plans.points().get(..end).unwrap_or(&[]);
                 let step = follower.step(stretch, dt, feed, accel, stopping);
                 if !self.command(&step.pose, dt) {
                     return;
                 }
                 self.progress_index = step.index;
-                self.motion = Motion::Path { follower, end };
-                if step.done && end < self.store.points().len() {
-                    // The stretch ends; the next begins after a transfer over the safe plane.
-                    self.approach_to(end);
+                if step.done && end >= self.plans.points().len() {
+                    self.emit(EventKind::CutComplete {
+                        plan_id: plan.plan.plan_id,
+                    });
+                    Some(self.retract(AfterStop::Done))
+                } else if stopping && (step.done || step.at_rest) {
+                    let resume = if step.done { end } else { follower.index() };
+                    Some(self.retract(AfterStop::Held { resume }))
                 } else if step.done {
-                    if let Some((plan, _)) = self.loaded {
-                        self.emit(EventKind::CutComplete {
-                            plan_id: plan.plan_id,
-                        });
-                    }
-                    self.enter(ApplianceState::Retract);
-                    self.retract(ApplianceState::Done);
-                } else if stopping && step.at_rest {
-                    self.resume_index = follower.index();
-                    self.retract(ApplianceState::Held);
+                    // The stretch ends; the next begins after a transfer over the safe plane.
+                    self.approach_to(end)
+                } else {
+                    Some(Motion::Path {
+                        follower,
+                        end,
+                        stopping,
+                    })
                 }
             }
             Motion::Retract { mut line, then } => {
@@ -828,144 +594,163 @@ impl Machine {
                 if !self.command(&pose, dt) {
                     return;
                 }
-                self.motion = if done {
+                if done {
                     self.spindle.stop(self.now_ms);
-                    Motion::Spindown { then }
+                    Some(Motion::Spindown { then })
                 } else {
-                    Motion::Retract { line, then }
-                };
-            }
-            Motion::Spindown { then } => {
-                if self.spindle.phase() == super::spindle::Phase::Off {
-                    self.motion = Motion::None;
-                    self.armed_step_ms = None;
-                    if then == ApplianceState::Idle {
-                        self.loaded = None;
-                        self.store.clear();
-                    }
-                    self.enter(then);
+                    Some(Motion::Retract { line, then })
                 }
             }
+            Motion::Spindown { then } => {
+                if self.spindle.phase() != Phase::Off {
+                    return;
+                }
+                self.mode = match then {
+                    AfterStop::Held { resume } => Mode::Held { plan, resume },
+                    AfterStop::Done => Mode::Done(plan),
+                    AfterStop::Unload => {
+                        self.plans.unload();
+                        Mode::Idle
+                    }
+                    AfterStop::Fault => Mode::Latched {
+                        estop: false,
+                        plan: Some(plan),
+                    },
+                };
+                return;
+            }
+        };
+        // `None`: the step latched a fault, which is the mode now.
+        if let Some(motion) = next {
+            self.mode.set_motion(motion);
         }
     }
 
     /// The authenticated host is alive at `now_ms` (the link session calls it for every frame on
     /// an authenticated session): the dead-man's sign of life.
     pub fn host_alive(&mut self, now_ms: u64) {
-        self.last_host_ms = Some(now_ms);
-        self.interlocks.0 |= Interlocks::HOST_HEARTBEAT;
+        self.supervisor.host_alive(now_ms);
     }
 
     /// Handles a host command that passed the link's checks.
     pub fn handle(&mut self, message: &HostMessage, now_ms: u64) -> Result<(), Refusal> {
         self.now_ms = now_ms;
-        use ApplianceState as S;
+        let handled = self.decide(message);
+        self.settle();
+        handled
+    }
+
+    fn decide(&mut self, message: &HostMessage) -> Result<(), Refusal> {
         match message {
             HostMessage::Hello(_) | HostMessage::Heartbeat { .. } | HostMessage::GetStatus => {
                 Ok(())
             }
             HostMessage::Hold => {
-                self.hold_requested |= self.holdable();
+                self.hold();
                 Ok(())
             }
             HostMessage::Abort => {
-                match self.state {
-                    S::SpindleRamp | S::Approach | S::Cutting | S::Holding | S::Resuming => {
-                        self.enter(S::Retract);
-                        self.retract(S::Idle);
-                    }
-                    S::Held | S::Loaded | S::Armed | S::Receiving | S::Validating | S::Done => {
-                        self.validating = None;
-                        self.loaded = None;
-                        self.store.clear();
-                        self.enter(S::Idle);
-                    }
-                    _ => {}
-                }
+                self.abort();
                 Ok(())
             }
             HostMessage::Reset => self.reset(),
-            _ if self.latched() => Err(Refusal::of(ErrorCode::FaultLatched)),
+            _ if self.mode.latched() => Err(Refusal::of(ErrorCode::FaultLatched)),
             HostMessage::PlanHeader(header) => {
-                if !matches!(self.state, S::Idle | S::Receiving | S::Loaded | S::Done) {
+                if !matches!(
+                    self.mode,
+                    Mode::Idle | Mode::Receiving | Mode::Loaded(_) | Mode::Done(_)
+                ) {
                     return Err(Refusal::of(ErrorCode::WrongState));
                 }
-                self.loaded = None;
-                let begun = self.store.begin(header);
-                self.enter(if begun.is_ok() { S::Receiving } else { S::Idle });
-                begun.map_err(|e| Refusal {
-                    code: e.code,
-                    detail: e.index.unwrap_or(0),
-                })
+                let begun = self.plans.begin(header);
+                self.mode = if begun.is_ok() {
+                    Mode::Receiving
+                } else {
+                    Mode::Idle
+                };
+                begun
             }
             HostMessage::Chunk(chunk) => {
-                if self.state != S::Receiving {
+                if self.mode != Mode::Receiving {
                     return Err(Refusal::of(ErrorCode::WrongState));
                 }
-                self.store.append(chunk).map_err(|e| Refusal {
-                    code: e.code,
-                    detail: e.index.unwrap_or(0),
-                })
+                self.plans.append(chunk)
             }
             HostMessage::Commit(plan) | HostMessage::Check(plan) => {
-                let check_only = matches!(message, HostMessage::Check(_));
-                if self.state != S::Receiving {
+                if self.mode != Mode::Receiving {
                     return Err(Refusal::of(ErrorCode::WrongState));
                 }
-                self.verify(plan, check_only);
+                let check_only = matches!(message, HostMessage::Check(_));
+                match self.plans.commit(plan, check_only, &self.limits) {
+                    Committed::Validating(validating) => self.mode = Mode::Validating(validating),
+                    Committed::Concluded(concluded) => self.concluded(concluded),
+                }
                 Ok(())
             }
             HostMessage::Arm { plan_id } => {
-                if self.state != S::Loaded {
+                let Mode::Loaded(plan) = self.mode else {
                     return Err(Refusal::of(ErrorCode::WrongState));
-                }
-                self.require_plan(*plan_id)?;
+                };
+                require_plan(&plan, *plan_id)?;
                 self.require_interlocks()?;
                 self.require_commanding()?;
-                self.armed_step_ms = Some(self.require_timing()?);
-                self.enter(S::Armed);
+                let step_ms = self.require_timing()?;
+                self.mode = Mode::Armed { plan, step_ms };
                 Ok(())
             }
             HostMessage::Start { plan_id } => {
-                if self.state != S::Armed {
+                let Mode::Armed { plan, step_ms } = self.mode else {
                     return Err(Refusal::of(ErrorCode::WrongState));
-                }
-                self.require_plan(*plan_id)?;
+                };
+                require_plan(&plan, *plan_id)?;
                 self.require_interlocks()?;
                 self.require_commanding()?;
                 self.start_spindle();
-                self.resume_index = 0;
                 self.progress_index = 0;
-                self.enter(S::SpindleRamp);
+                self.mode = Mode::Moving {
+                    plan,
+                    step_ms,
+                    motion: Motion::SpinUp {
+                        from: 0,
+                        resuming: false,
+                    },
+                };
                 Ok(())
             }
             HostMessage::Resume => {
-                if self.state != S::Held {
+                let Mode::Held { plan, resume } = self.mode else {
                     return Err(Refusal::of(ErrorCode::WrongState));
-                }
+                };
                 self.require_interlocks()?;
                 self.require_commanding()?;
-                self.armed_step_ms = Some(self.require_timing()?);
+                let step_ms = self.require_timing()?;
                 self.start_spindle();
-                self.enter(S::Resuming);
+                self.mode = Mode::Moving {
+                    plan,
+                    step_ms,
+                    motion: Motion::SpinUp {
+                        from: resume,
+                        resuming: true,
+                    },
+                };
                 Ok(())
             }
         }
     }
 
     fn start_spindle(&mut self) {
-        let rpm = self.store.parameters().map_or(0, |p| p.spindle_rpm);
+        let rpm = self.plans.parameters().map_or(0, |p| p.spindle_rpm);
         self.spindle.start(rpm, self.now_ms);
     }
 
     /// Every interlock healthy, or a refusal naming the open ones (bits of [`Interlocks`]).
     fn require_interlocks(&self) -> Result<(), Refusal> {
-        if self.interlocks.healthy(Interlocks::ALL) {
+        if self.interlocks().healthy(Interlocks::ALL) {
             return Ok(());
         }
         Err(Refusal {
             code: ErrorCode::InterlockOpen,
-            detail: u32::from(!self.interlocks.0 & Interlocks::ALL),
+            detail: self.supervisor.open(),
         })
     }
 
@@ -993,107 +778,55 @@ impl Machine {
         }
     }
 
-    fn require_plan(&self, plan_id: u32) -> Result<(), Refusal> {
-        match self.loaded {
-            Some((plan, _)) if plan.plan_id == plan_id => Ok(()),
-            Some(_) => Err(Refusal::of(ErrorCode::PlanIdMismatch)),
-            None => Err(Refusal::of(ErrorCode::NoPlanLoaded)),
-        }
-    }
-
-    /// Checks the digest and begins the whole-plan validation, which [`Machine::poll`] runs a
-    /// slice per cycle; a digest or parameter failure is the verdict at once.
-    fn verify(&mut self, plan: &PlanRef, check_only: bool) {
-        let begun = self
-            .store
-            .finish(plan)
-            .map_err(|e| Rejection {
-                code: e.code,
-                point_index: e.index,
-            })
-            .and_then(|()| match self.store.parameters() {
-                Some(p) => Validation::begin(p, self.store.points(), &self.limits),
-                None => Err(Rejection {
-                    code: ErrorCode::NoPlanHeader,
-                    point_index: None,
-                }),
-            });
-        let pending = |validation| PendingVerdict {
-            plan: *plan,
-            check_only,
-            validation,
-        };
-        match begun {
-            Ok(validation) => {
-                self.validating = Some(pending(validation));
-                self.enter(ApplianceState::Validating);
-            }
-            Err(rejection) => self.conclude(*plan, check_only, Err(rejection)),
-        }
-    }
-
     /// One slice of the validation in progress; its verdict when it ends.
     fn step_validation(&mut self) {
-        let Some(mut pending) = self.validating.take() else {
+        let Mode::Validating(mut validating) = self.mode else {
             return;
         };
-        let budget = self.validation_budget as usize;
-        match pending
-            .validation
-            .step(self.store.points(), &self.limits, &self.arm, budget)
-        {
-            Some(outcome) => self.conclude(pending.plan, pending.check_only, outcome),
-            None => self.validating = Some(pending),
+        match self.plans.step(&mut validating, &self.limits, &self.arm) {
+            Some(concluded) => self.concluded(concluded),
+            None => self.mode = Mode::Validating(validating),
         }
     }
 
-    /// The verdict: a passing commit loads the plan, a failing one clears the store; a check
-    /// returns to receiving either way (nothing loaded, nothing armed).
-    fn conclude(&mut self, plan: PlanRef, check_only: bool, outcome: Result<Summary, Rejection>) {
-        let rejection = outcome.err();
-        match (check_only, outcome) {
-            (false, Ok(summary)) => {
-                self.loaded = Some((plan, summary));
-                self.emit(EventKind::PlanAccepted(plan));
-                self.enter(ApplianceState::Loaded);
+    /// Enters what a validation's end leads to: a passing commit loads the plan, a failing one
+    /// leaves nothing; a check returns to receiving either way (nothing loaded, nothing armed).
+    fn concluded(&mut self, concluded: Concluded) {
+        self.mode = match concluded {
+            Concluded::Loaded(loaded) => {
+                self.emit(EventKind::PlanAccepted(loaded.plan));
+                Mode::Loaded(loaded)
             }
-            (false, Err(rejection)) => {
-                self.store.clear();
+            Concluded::Rejected { plan, rejection } => {
                 self.emit(EventKind::PlanRejected { plan, rejection });
-                self.enter(ApplianceState::Idle);
+                Mode::Idle
             }
-            (true, _) => self.enter(ApplianceState::Receiving),
-        }
-        self.verdict = Some(PlanVerdict {
-            plan,
-            check_only,
-            rejection,
-        });
+            Concluded::Checked => Mode::Receiving,
+        };
     }
 
     /// Clears a latched fault when its cause has cleared and every interlock is healthy.
     fn reset(&mut self) -> Result<(), Refusal> {
-        let Some(fault) = self.fault.filter(|_| self.latched()) else {
+        let Some(fault) = self.fault.filter(|_| self.mode.latched()) else {
             return Err(Refusal::of(ErrorCode::WrongState));
         };
-        let cleared = self.interlocks.healthy(Interlocks::ALL)
-            && signal_of(fault).is_none_or(|s| self.interlocks.healthy(s))
+        let interlocks = self.interlocks();
+        let cleared = interlocks.healthy(Interlocks::ALL)
+            && signal_of(fault).is_none_or(|s| interlocks.healthy(s))
             && self.spindle.stopped()
             && !self.disk_failed;
         if !cleared {
             return Err(Refusal {
                 code: ErrorCode::CauseNotCleared,
-                detail: u32::from(!self.interlocks.0 & Interlocks::ALL),
+                detail: self.supervisor.open(),
             });
         }
         self.fault = None;
         self.emit(EventKind::FaultCleared(fault));
         self.pace.refill();
-        self.loaded = None;
-        self.store.clear();
+        self.plans.unload();
         // The robot keeps holding the last command: a reset moves nothing.
-        self.motion = Motion::None;
-        self.enter(ApplianceState::Idle);
+        self.mode = Mode::Idle;
         Ok(())
     }
 
@@ -1103,17 +836,17 @@ impl Machine {
         let axis: Vector3<f32> = tcp.axis.cast();
         Status {
             time_ms: self.now_ms,
-            state: self.state,
-            interlocks: self.interlocks,
+            state: self.mode.state(),
+            interlocks: self.interlocks(),
             spindle: SpindleStatus {
                 commanded_rpm: self.spindle.commanded_rpm(),
                 actual_rpm: inputs.io.spindle_rpm,
                 at_speed: self.spindle.in_band(inputs.io.spindle_rpm),
             },
             progress: Progress {
-                plan_id: self.loaded.map_or(0, |(p, _)| p.plan_id),
+                plan_id: self.mode.plan().map_or(0, |p| p.plan.plan_id),
                 point_index: self.progress_index as u32,
-                point_count: self.store.points().len() as u32,
+                point_count: self.plans.points().len() as u32,
             },
             tcp: TcpPose {
                 position_mm: [
@@ -1125,5 +858,14 @@ impl Machine {
             },
             active_fault: self.fault,
         }
+    }
+}
+
+/// The loaded plan is the one the host names.
+fn require_plan(plan: &LoadedPlan, plan_id: u32) -> Result<(), Refusal> {
+    if plan.plan.plan_id == plan_id {
+        Ok(())
+    } else {
+        Err(Refusal::of(ErrorCode::PlanIdMismatch))
     }
 }

@@ -9,14 +9,22 @@
 //! - [`spindle`]: spindle supervision (at speed, stall, spindown);
 //! - [`motion`]: interpolation along the path at the planned feed;
 //! - [`robot_pace`]: the controller's pace (new, duplicate and answered messages, the step);
+//! - [`interface`]: what the core reads and commands each cycle, and a refusal's reason;
+//! - [`events`]: the bounded queue of numbered events for the event log;
+//! - [`plan_lifecycle`]: a plan received, digest-checked, validated, loaded or dropped;
+//! - [`mode`]: the state as a type carrying each state's data (the plan, the step, the motion);
 //! - [`machine`]: the state machine tying them together;
 //! - [`session`]: the kerf link in front of it (handshake, authentication, replay, nacks).
 
+pub mod events;
+pub mod interface;
 pub mod interlocks;
 pub mod kinematics;
 pub mod limits;
 pub mod machine;
+pub mod mode;
 pub mod motion;
+pub mod plan_lifecycle;
 pub mod robot_pace;
 pub mod session;
 pub mod spindle;

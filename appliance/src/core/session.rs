@@ -26,8 +26,12 @@ use kerf_protocol::link::message::{
 use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, ReplayGuard, SCHEMA_HASH, peek_handshake};
 
 use super::limits::Limits;
-use super::machine::{Inputs, Machine};
+use core::borrow::BorrowMut;
+
+use super::interface::Inputs;
+use super::machine::Machine;
 use super::store::CAPACITY;
+use super::store::Store;
 
 /// The replies to one frame (at most an ack and a status).
 pub type Replies = Vec<ApplianceMessage, 2>;
@@ -229,7 +233,12 @@ impl Authenticator {
 /// Hands a checked command to the machine: the host's sign of life first, then the machine
 /// decides; the replies are an ack (with the status when asked) or a nack with the machine's
 /// reason. A refusal changes nothing in the machine.
-pub fn dispatch(command: &Command, machine: &mut Machine, inputs: &Inputs, now_ms: u64) -> Replies {
+pub fn dispatch<S: BorrowMut<Store>>(
+    command: &Command,
+    machine: &mut Machine<S>,
+    inputs: &Inputs,
+    now_ms: u64,
+) -> Replies {
     let seq = command.seq;
     let message = match &command.request {
         Request::Message(m) => m,
@@ -293,15 +302,18 @@ impl Session {
 
     /// What the machine has to tell the host unasked, after a poll: the verdict on a committed or
     /// checked plan once its validation ends.
-    pub fn unsolicited(&self, machine: &mut Machine) -> Option<ApplianceMessage> {
+    pub fn unsolicited<S: BorrowMut<Store>>(
+        &self,
+        machine: &mut Machine<S>,
+    ) -> Option<ApplianceMessage> {
         machine.take_verdict().map(ApplianceMessage::Verdict)
     }
 
     /// Handles one frame as the reader delivered it: the link's checks, then the machine.
-    pub fn receive(
+    pub fn receive<S: BorrowMut<Store>>(
         &mut self,
         frame: Result<&[u8], FrameError>,
-        machine: &mut Machine,
+        machine: &mut Machine<S>,
         inputs: &Inputs,
         now_ms: u64,
     ) -> Replies {

@@ -3,13 +3,15 @@
 //! that sends a heartbeat every 100 ms. Tests break one thing at a time and watch the outputs.
 #![allow(dead_code)]
 
+use kerf_appliance::core::interface::{Inputs, Outputs, Refusal};
 use kerf_appliance::core::kinematics::{Arm, READY, TcpState};
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::machine::{Inputs, Machine, Outputs, Refusal};
+use kerf_appliance::core::machine::Machine;
+use kerf_appliance::core::store::Store;
 use kerf_protocol::link::message::{
     ApplianceState, HostMessage, PlanHeader, PlanParameters, PlanRef, PlanVerdict,
 };
-use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest, QuantizedPoint};
+use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest, PointFlags, QuantizedPoint};
 
 /// The reference cut's parameters at 4 mm/s.
 pub fn parameters() -> PlanParameters {
@@ -21,10 +23,22 @@ pub fn circle(radius_mm: f64) -> Vec<QuantizedPoint> {
     kerf_sim::plans::circle(radius_mm, 0.0, None)
 }
 
+/// A quarter of the 40 mm circle, then the opposite quarter after a transfer (56 mm apart, the
+/// dome between them); and the index of the transfer's point.
+pub fn two_stretches() -> (Vec<QuantizedPoint>, usize) {
+    let turn = circle(40.0);
+    let quarter = turn.len() / 4;
+    let mut points: Vec<_> = turn[..quarter].to_vec();
+    let mut second = turn[2 * quarter..3 * quarter].to_vec();
+    second[0].flags = PointFlags(second[0].flags.0 | PointFlags::TRANSFER);
+    points.extend(&second);
+    (points, quarter)
+}
+
 /// The rig.
 pub struct Rig {
     /// Boxed: the toolpath store makes the machine too large for several on a test thread's stack.
-    pub machine: Box<Machine>,
+    pub machine: Machine<Box<Store>>,
     pub now_ms: u64,
     pub inputs: Inputs,
     pub out: Outputs,
@@ -50,7 +64,7 @@ impl Rig {
     pub fn new() -> Rig {
         let inputs = Inputs::healthy(0, READY);
         let mut rig = Rig {
-            machine: Box::new(Machine::new(Limits::default())),
+            machine: Machine::new(Limits::default(), Box::new(Store::new())),
             now_ms: 0,
             inputs,
             out: Outputs {
