@@ -28,6 +28,7 @@ use crate::frames::{Base, Ct, Implant, Rigid, Scan, TransformRecord};
 use crate::gap::{self, GapStats};
 use crate::mesh::TriMesh;
 use crate::plan_file::SafePlaneFile;
+use crate::registration::coverage;
 use crate::registration::icp::{IcpParams, IcpTarget};
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
 use crate::spatial::PointIndex;
@@ -46,6 +47,12 @@ pub enum PlanError {
     ScanClosed,
     /// Registration refused.
     Registration(RegistrationError),
+    /// The CT ends inside the scanned region: this share of the scan lies past an open edge of
+    /// its mesh.
+    CtCutOff {
+        /// The share of the scan past the edge.
+        share: f64,
+    },
     /// No contour.
     Contour(ContourError),
     /// No curve.
@@ -81,6 +88,14 @@ impl std::fmt::Display for PlanError {
                  Give the scan of the defect"
             ),
             PlanError::Registration(e) => write!(f, "registration: {e}"),
+            PlanError::CtCutOff { share } => write!(
+                f,
+                "CT: {:.0} % of the registered scan lies past an open edge of the CT mesh: the \
+                 CT ends inside the scanned region (cropped, or its field of view cut the skull \
+                 there), and the scan beyond it would be taken for the defect. Give a CT model \
+                 that covers the whole scanned area",
+                share * 100.0
+            ),
             PlanError::Contour(e) => write!(f, "defect contour: {e}"),
             PlanError::Curve(e) => write!(f, "contour curve: {e}"),
             PlanError::Implant(e) => write!(f, "implant: {e}"),
@@ -610,6 +625,10 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
             .collect(),
         inputs.scan.faces.clone(),
     );
+    let share = coverage::share_past_open_edge(inputs.ct, &target, &scan_in_ct.vertices);
+    if share > coverage::MAX_SHARE_PAST_EDGE {
+        return Err(PlanError::CtCutOff { share }.into());
+    }
     let contour = contour::extract(&scan_in_ct, &target, &ContourParams::default())
         .map_err(PlanError::Contour)?;
     times.contour_s = t.elapsed().as_secs_f64();

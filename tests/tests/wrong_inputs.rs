@@ -4,8 +4,8 @@
 //! `docs/planning.md`.
 //!
 //! Every stage has a bound (the ICP's iterations, the curve fit's orders and each order's SVD
-//! iterations), so a wrong input ends in seconds; the wall time each took is printed, and a
-//! minute is the bound asserted here (a wrong input used to run for 15 minutes and more).
+//! iterations), so a wrong input ends in seconds; the wall time each took is printed, and the
+//! bound asserted here is 10 s, in a debug build (a wrong input used to run for 15 minutes and more).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -131,7 +131,7 @@ fn fixture() -> &'static Fixture {
 }
 
 /// `kerf plan` with `--ct`, `--scan`, `--implant` and `--landmarks` (the case's files where
-/// `None`) must exit with `code` within a minute, name each of `names`, and write no plan.
+/// `None`) must exit with `code` within 10 s, name each of `names`, and write no plan.
 fn refused(
     input: &str,
     [ct, scan, implant, marks]: [Option<String>; 4],
@@ -173,7 +173,7 @@ fn refused(
     for name in names {
         assert!(text.contains(name), "{input}: no {name:?} in {text}");
     }
-    assert!(took < Duration::from_secs(60), "{input}: {took:?}");
+    assert!(took < Duration::from_secs(10), "{input}: {took:?}");
     assert!(
         !out_dir.join("plan.json").exists(),
         "{input}: a refused plan wrote plan.json"
@@ -231,7 +231,7 @@ fn a_mirrored_scan_is_refused_naming_mirroring() {
             Some(f.made("mirrored.json")),
         ],
         3,
-        &["not mirrored"],
+        &["the scan is mirrored", "mirrored.json"],
     );
 }
 
@@ -251,7 +251,7 @@ fn landmarks_with_swapped_columns_are_refused_naming_the_swap() {
         "the landmarks' scan and CT columns swapped",
         [None, None, None, Some(fixture().made("swapped.json"))],
         3,
-        &["did not converge", "swapped"],
+        &["swapped.json", "columns are swapped", "exchange them"],
     );
 }
 
@@ -271,7 +271,11 @@ fn ct_landmarks_in_another_frame_are_refused_naming_the_frame() {
         "the CT landmarks taken in another frame",
         [None, None, None, Some(fixture().made("elsewhere.json"))],
         3,
-        &["did not converge", "another frame"],
+        &[
+            "elsewhere.json",
+            "do not lie on the CT model",
+            "another frame",
+        ],
     );
 }
 
@@ -285,14 +289,15 @@ fn an_implant_far_from_the_defect_is_refused_as_not_under_it() {
     );
 }
 
-/// Refused, but not yet for its cause: the message names the outline (the cropped CT's edge is
-/// taken for the defect's rim).
 #[test]
-fn a_ct_without_the_scanned_region_is_refused() {
+fn a_ct_without_the_scanned_region_is_refused_as_not_covering_the_scan() {
     refused(
         "a CT without the skull region the scan shows",
         [Some(fixture().made("cropped_ct.ply")), None, None, None],
         3,
-        &["refused"],
+        &[
+            "past an open edge of the CT mesh",
+            "covers the whole scanned area",
+        ],
     );
 }

@@ -192,8 +192,8 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     let (initial, _) = initial_pose(
         args.landmarks.as_deref(),
         args.init.as_deref(),
-        scan_units.to_mm(),
-        args.units.to_mm(),
+        (scan_units.to_mm(), args.units.to_mm()),
+        (&scan, &ct),
     )?;
     let (implant_to_base, frame, localization): (Rigid<Implant, Base>, &str, _) = match &args
         .calibration

@@ -86,8 +86,8 @@ pub fn run(args: RegisterArgs) -> Result<(), Failure> {
     let (initial, fre) = initial_pose(
         args.landmarks.as_deref(),
         args.init.as_deref(),
-        args.scan_units.to_mm(),
-        args.ct_units.to_mm(),
+        (args.scan_units.to_mm(), args.ct_units.to_mm()),
+        (&scan, &ct),
     )?;
     let landmarks_s = t.elapsed().as_secs_f64();
 

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use crate::frames::{Frame, Rigid};
+use crate::spatial::PointIndex;
 
 /// Why paired points gave no transform.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,6 +53,10 @@ pub struct PairedFit<F: Frame, T: Frame> {
     pub fre_rms_mm: f64,
     /// Largest such distance, mm.
     pub fre_max_mm: f64,
+    /// RMS distance of the best fit that may also mirror (a reflection in place of the
+    /// rotation), mm: well below `fre_rms_mm` when one point set is the other's mirror image,
+    /// equal to it otherwise.
+    pub mirror_rms_mm: f64,
 }
 
 /// Least-squares rigid transform mapping `from[i]` onto `to[i]` (no scaling).
@@ -109,10 +114,24 @@ pub fn fit_rigid<F: Frame, T: Frame>(
         .zip(to)
         .map(|(a, b)| (transform.apply(a) - b).norm())
         .collect();
+    let fre_rms_mm = (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    // Without the correction the least-squares map is a reflection exactly when d < 0.
+    let mirror_rms_mm = if d < 0.0 {
+        let m = u * v_t;
+        let sum: f64 = from
+            .iter()
+            .zip(to)
+            .map(|(a, b)| (m * (a.coords - ca) - (b.coords - cb)).norm_squared())
+            .sum();
+        (sum / n).sqrt()
+    } else {
+        fre_rms_mm
+    };
     Ok(PairedFit {
         transform,
-        fre_rms_mm: (errors.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
+        fre_rms_mm,
         fre_max_mm: errors.iter().copied().fold(0.0, f64::max),
+        mirror_rms_mm,
     })
 }
 
@@ -145,6 +164,38 @@ pub fn read_landmarks(path: &Path) -> Result<LandmarkFile, String> {
     })
 }
 
+/// Where a landmark file's points lie against the models: the median distance from each column's
+/// points to the nearest vertex of a model, mm. A point picked on a model lies on it; a CT column
+/// on the scan is a swap, on neither model another frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    /// The CT column to the CT.
+    pub ct_on_ct_mm: f64,
+    /// The scan column to the CT.
+    pub scan_on_ct_mm: f64,
+    /// The CT column to the scan.
+    pub ct_on_scan_mm: f64,
+}
+
+/// The [`Placement`] of the `scan` and `ct` columns against the two models' vertices.
+pub fn placement(
+    scan: &[Point3<f64>],
+    ct: &[Point3<f64>],
+    scan_model: &PointIndex,
+    ct_model: &PointIndex,
+) -> Placement {
+    let median = |points: &[Point3<f64>], model: &PointIndex| {
+        let mut d: Vec<f64> = points.iter().map(|p| model.nearest(p).1.sqrt()).collect();
+        d.sort_by(f64::total_cmp);
+        d.get(d.len() / 2).copied().unwrap_or(0.0)
+    };
+    Placement {
+        ct_on_ct_mm: median(ct, ct_model),
+        scan_on_ct_mm: median(scan, ct_model),
+        ct_on_scan_mm: median(ct, scan_model),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -170,6 +221,45 @@ mod tests {
         let (deg, mm) = fit.transform.difference(&truth());
         assert!(deg < 1e-9 && mm < 1e-9, "{deg} deg {mm} mm");
         assert!(fit.fre_rms_mm < 1e-9);
+    }
+
+    #[test]
+    fn a_mirror_image_fits_a_reflection_far_better_than_a_rotation() {
+        let a = [
+            Point3::new(0.0, 0.0, 0.0),
+            Point3::new(80.0, 0.0, 0.0),
+            Point3::new(0.0, 60.0, 10.0),
+            Point3::new(30.0, 20.0, 40.0),
+            Point3::new(-20.0, 35.0, 25.0),
+        ];
+        let rigid: Vec<_> = a.iter().map(|p| truth().apply(p)).collect();
+        let fit = fit_rigid::<Scan, Ct>(&a, &rigid).unwrap();
+        assert!(fit.fre_rms_mm < 1e-9 && fit.mirror_rms_mm < 1e-9);
+        let mirrored: Vec<_> = a.iter().map(|p| Point3::new(-p.x, p.y, p.z)).collect();
+        let fit = fit_rigid::<Scan, Ct>(&mirrored, &rigid).unwrap();
+        assert!(fit.mirror_rms_mm < 1e-9, "{}", fit.mirror_rms_mm);
+        assert!(fit.fre_rms_mm > 5.0, "{}", fit.fre_rms_mm);
+    }
+
+    #[test]
+    fn placement_tells_a_column_on_its_model_from_one_on_the_other_or_on_neither() {
+        let grid = |z: f64| -> Vec<Point3<f64>> {
+            (0..400)
+                .map(|k| Point3::new(f64::from(k % 20), f64::from(k / 20), z))
+                .collect()
+        };
+        let (scan_model, ct_model) = (grid(0.0), grid(50.0));
+        let (scan_index, ct_index) = (
+            PointIndex::new(&scan_model).unwrap(),
+            PointIndex::new(&ct_model).unwrap(),
+        );
+        let on_scan = [Point3::new(3.2, 4.1, 0.0), Point3::new(10.0, 12.0, 0.3)];
+        let on_ct = [Point3::new(5.0, 5.0, 50.0), Point3::new(1.0, 17.0, 50.2)];
+        let right = placement(&on_scan, &on_ct, &scan_index, &ct_index);
+        assert!(right.ct_on_ct_mm < 0.5 && right.scan_on_ct_mm > 40.0);
+        let swapped = placement(&on_ct, &on_scan, &scan_index, &ct_index);
+        assert!(swapped.ct_on_ct_mm > 40.0 && swapped.ct_on_scan_mm < 0.5);
+        assert!(swapped.scan_on_ct_mm < 0.5);
     }
 
     #[test]

@@ -4,8 +4,10 @@
 //! - [`landmarks`]: paired-point rigid fit and the landmark file;
 //! - [`outer_table`]: which CT vertices a scan can see;
 //! - [`icp`]: robust point-to-plane ICP with explicit failure;
+//! - [`coverage`]: whether the CT covers the scanned region (no scan past an open edge of it);
 //! - [`two_scan`]: a defect scan chained to the CT through drape fiducials seen in a first scan.
 
+pub mod coverage;
 pub mod icp;
 pub mod landmarks;
 pub mod outer_table;
