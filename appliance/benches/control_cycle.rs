@@ -45,10 +45,13 @@ fn main() {
     let mut inputs = Inputs::healthy(0, READY);
     let mut now = 0u64;
     let send = |m: &mut Machine<Box<Store>>, msg: HostMessage, now: u64| m.handle(&msg, now);
+    // The host's heartbeat is an interlock: alive before the reset.
+    m.host_alive(now);
     m.poll(now, &inputs);
-    let _ = send(&mut m, HostMessage::Reset, now);
+    let reset = send(&mut m, HostMessage::Reset, now);
+    assert!(reset.is_ok(), "reset: {reset:?}");
     let digest = PlanDigest::of_plan(1, &kerf_sim::plans::parameters(4.0), &points);
-    let _ = send(
+    let begun = send(
         &mut m,
         HostMessage::PlanHeader(PlanHeader {
             plan_id: 1,
@@ -58,8 +61,10 @@ fn main() {
         }),
         now,
     );
+    assert!(begun.is_ok(), "plan header: {begun:?}");
     for chunk in ChunkEncoder::new(1, &points, 1024) {
-        let _ = send(&mut m, HostMessage::Chunk(chunk), now);
+        let appended = send(&mut m, HostMessage::Chunk(chunk), now);
+        assert!(appended.is_ok(), "chunk: {appended:?}");
     }
     // The commit checks the digest; the validation then runs a slice per cycle.
     let t = Instant::now();
@@ -96,8 +101,13 @@ fn main() {
         percentile(&slice_us, 0.5),
         slice_us[slice_us.len() - 1]
     );
-    let _ = send(&mut m, HostMessage::Arm { plan_id: 1 }, now);
-    let _ = send(&mut m, HostMessage::Start { plan_id: 1 }, now);
+    for command in [
+        HostMessage::Arm { plan_id: 1 },
+        HostMessage::Start { plan_id: 1 },
+    ] {
+        let taken = send(&mut m, command.clone(), now);
+        assert!(taken.is_ok(), "{command:?}: {taken:?}");
+    }
     let mut cycle_us = Vec::new();
     let cycles: u32 = 40_000;
     for i in 0..cycles {
