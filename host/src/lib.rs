@@ -17,7 +17,8 @@
 //! - [`plan_file`]: the plan file `kerf plan` writes and `kerf send` streams;
 //! - [`link_key`]: creating the pre-shared link key file;
 //! - [`link_client`]: the host's end of the kerf link (handshake, requests, plans, status);
-//! - [`report`]: `report.html`, the figures of a plan and its cut.
+//! - [`report`]: `report.html`, the figures of a plan and its cut;
+//! - [`report_scene`]: its interactive 3D view (the scene as JSON, the three.js viewer inlined).
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 pub mod budget;
@@ -35,6 +36,7 @@ pub mod plan;
 pub mod plan_file;
 pub mod registration;
 pub mod report;
+pub mod report_scene;
 pub mod spatial;
 pub mod stats;
 pub mod toolpath;

@@ -1,5 +1,6 @@
 //! `report.html`: the figures of a plan and its cut, as one self-contained page (inline SVG drawn
-//! with `plotters`, no scripts, no external files) that opens offline in any browser.
+//! with `plotters`, and the interactive 3D view of [`crate::report_scene`] with its viewer
+//! inlined; no external files) that opens offline in any browser.
 //!
 //! Figures: the defect contour over the registered scan coloured by mean curvature; the
 //! registration residual map (each scan point's distance to the CT surface); the toolpath in the
@@ -11,6 +12,8 @@ use nalgebra::{Matrix3, Point3, Vector3};
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::prelude::*;
+
+use crate::report_scene::{Scene, section};
 
 /// Everything the report shows.
 pub struct ReportInputs<'a> {
@@ -32,6 +35,8 @@ pub struct ReportInputs<'a> {
     pub gaps_bottom: &'a [(Point3<f64>, f64)],
     /// Every figure as (name, value) rows.
     pub table: &'a [(String, String)],
+    /// The interactive 3D view's scene (`None`: the 2D figures only, no script).
+    pub scene: Option<Scene<'a>>,
 }
 
 /// The plane the CT-frame views look at: centroid and two in-plane axes.
@@ -92,7 +97,8 @@ fn sequential(value: f64, scale: f64) -> RGBColor {
     RGBColor(mix(235.0, 10.0), mix(235.0, 50.0), mix(240.0, 140.0))
 }
 
-fn quantile(values: &[f64], q: f64) -> f64 {
+/// The `q` quantile of the finite `values` (0 when there are none).
+pub(crate) fn quantile(values: &[f64], q: f64) -> f64 {
     let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
     if v.is_empty() {
         return 0.0;
@@ -102,7 +108,7 @@ fn quantile(values: &[f64], q: f64) -> f64 {
 }
 
 /// At most `max` evenly spaced indices of `0..n`.
-fn thinned(n: usize, max: usize) -> impl Iterator<Item = usize> {
+pub(crate) fn thinned(n: usize, max: usize) -> impl Iterator<Item = usize> {
     let step = n.div_ceil(max.max(1)).max(1);
     (0..n).step_by(step)
 }
@@ -405,6 +411,9 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
         );
     }
     page += "</table>\n";
+    if let Some(scene) = &r.scene {
+        page += &section(scene);
+    }
     for (title, caption, figure) in figures {
         page += &format!(
             "<figure><h2>{}</h2>{figure}<figcaption>{}</figcaption></figure>\n",
@@ -443,6 +452,7 @@ mod tests {
             gaps_top: &gaps,
             gaps_bottom: &gaps,
             table: &table,
+            scene: None,
         })
         .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(page.matches("<svg").count(), 6);

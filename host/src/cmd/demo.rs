@@ -19,13 +19,14 @@ use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
 use kerf_host::link_client::Client;
 use kerf_host::loopback_cell::{self, CellPorts, Running};
 use kerf_host::mesh::TriMesh;
-use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
+use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, load_with_scalar, write_ply};
 use kerf_host::plan_file::PlanFile;
 use kerf_host::report::{ReportInputs, html};
+use kerf_host::report_scene::Scene;
 use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::key_file::load_key_file;
 use kerf_protocol::link::message::Status;
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Matrix4, Point3, Vector3};
 use nix::pty::openpty;
 use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
 use parry3d_f64::query::PointQuery;
@@ -200,6 +201,49 @@ fn read_gaps(path: &Path) -> Result<Vec<(Point3<f64>, f64)>, Failure> {
         .collect())
 }
 
+/// How far beyond the contour the 3D view shows the CT, mm.
+const CT_AROUND_MM: f64 = 25.0;
+
+/// The robot base -> CT transform from the plan report's chain (CT -> implant -> base).
+fn base_to_ct(report: &serde_json::Value) -> Result<Matrix4<f64>, Failure> {
+    let matrix = |from: &str, to: &str| -> Result<Matrix4<f64>, Failure> {
+        let record = report["transforms"]
+            .as_array()
+            .and_then(|t| t.iter().find(|r| r["from"] == from && r["to"] == to))
+            .ok_or_else(|| {
+                Failure::Input(format!("the plan report has no {from} -> {to} transform"))
+            })?;
+        let rows: [[f64; 4]; 4] = serde_json::from_value(record["matrix"].clone())
+            .map_err(|e| Failure::Input(format!("the {from} -> {to} transform: {e}")))?;
+        Ok(Matrix4::from_fn(|r, c| rows[r][c]))
+    };
+    (matrix("Implant", "Base")? * matrix("Ct", "Implant")?)
+        .try_inverse()
+        .ok_or_else(|| Failure::Input("the CT -> base transform is singular".into()))
+}
+
+/// Whether each of the `n` contour stations lies in one of the plan report's reliefs.
+fn stations_in_reliefs(report: &serde_json::Value, n: usize) -> Vec<bool> {
+    let mut relieved = vec![false; n];
+    for relief in report["reliefs"].as_array().into_iter().flatten() {
+        let (Some(first), Some(last)) = (relief["first"].as_u64(), relief["last"].as_u64()) else {
+            continue;
+        };
+        let (first, last) = (first as usize, last as usize);
+        let span = if last >= first {
+            last - first
+        } else {
+            last + n - first
+        };
+        for k in 0..=span.min(n) {
+            if let Some(r) = relieved.get_mut((first + k) % n.max(1)) {
+                *r = true;
+            }
+        }
+    }
+    relieved
+}
+
 /// `report.html` from the demo's files, the plan's `report` and the `summary`.
 fn write_report(
     w: &Path,
@@ -213,8 +257,10 @@ fn write_report(
     };
     let load_mesh = |p: PathBuf| load(&p, options).map_err(|e| Failure::Input(e.to_string()));
     let scan = load_mesh(w.join("plan/scan_curvature.ply"))?;
-    let contour = load_mesh(w.join("plan/contour.ply"))?;
+    let (contour, contour_gap) = load_with_scalar(&w.join("plan/contour.ply"), options, "gap_mm")
+        .map_err(|e| Failure::Input(e.to_string()))?;
     let ct = load_mesh(w.join("case/ct.ply"))?;
+    let implant = load_mesh(w.join("case/implant.ply"))?;
     let curvature = mean_curvature(&scan, &QuadricParams::default());
     let ct_mesh = ParryMesh::new(ct.vertices.clone(), ct.faces.clone())
         .map_err(|e| Failure::Input(format!("the CT mesh: {e}")))?;
@@ -318,6 +364,38 @@ fn write_report(
             .as_f64()
             .map_or("-".into(), |s| format!("{s:.0} s")),
     );
+    let base_to_ct = base_to_ct(report)?;
+    let toolpath_ct: Vec<(Point3<f64>, Vector3<f64>)> = toolpath
+        .iter()
+        .map(|(p, a)| {
+            (
+                Point3::from_homogeneous(base_to_ct * p.to_homogeneous()).unwrap_or(*p),
+                (base_to_ct.fixed_view::<3, 3>(0, 0) * a),
+            )
+        })
+        .collect();
+    let relief = stations_in_reliefs(report, contour.vertices.len());
+    let n = contour.vertices.len().max(1) as f64;
+    let centre = Point3::from(
+        contour
+            .vertices
+            .iter()
+            .map(|p| p.coords)
+            .sum::<Vector3<f64>>()
+            / n,
+    );
+    let reach = contour
+        .vertices
+        .iter()
+        .map(|p| (p - centre).norm())
+        .fold(0.0, f64::max)
+        + CT_AROUND_MM;
+    let ct_near: Vec<Point3<f64>> = ct
+        .vertices
+        .iter()
+        .filter(|p| (*p - centre).norm() < reach)
+        .copied()
+        .collect();
     let page = html(&ReportInputs {
         title: "Kerf demo: plan and cut of a phantom",
         scan: &scan.vertices,
@@ -328,6 +406,18 @@ fn write_report(
         gaps_top: &top,
         gaps_bottom: &bottom,
         table: &table,
+        scene: Some(Scene {
+            scan: &scan.vertices,
+            scan_curvature: &curvature,
+            scan_residual: &residual,
+            ct: &ct_near,
+            contour: &contour.vertices,
+            contour_gap_mm: &contour_gap,
+            contour_relief: &relief,
+            toolpath: &toolpath_ct,
+            implant: (&implant.vertices, &implant.faces),
+            gaps_top: &top,
+        }),
     })
     .map_err(Failure::Input)?;
     std::fs::write(path, page).map_err(io("report.html"))

@@ -198,6 +198,25 @@ pub fn load(path: &Path, options: LoadOptions) -> Result<TriMesh, MeshError> {
     parse(&bytes, format, options).map_err(|kind| error(path, kind))
 }
 
+/// Reads a PLY model as [`load`] does, with the per-vertex scalar property `name` (as
+/// [`write_ply`] writes one: a gap, a curvature); an error when the file has none.
+pub fn load_with_scalar(
+    path: &Path,
+    options: LoadOptions,
+    name: &str,
+) -> Result<(TriMesh, Vec<f64>), MeshError> {
+    let bytes = std::fs::read(path).map_err(|e| error(path, MeshErrorKind::Io(e)))?;
+    let (_, values) = ply::read_with_scalar(&bytes, Some(name)).map_err(|k| error(path, k))?;
+    let values = values.ok_or_else(|| {
+        error(
+            path,
+            MeshErrorKind::Parse(format!("no vertex property {name:?}")),
+        )
+    })?;
+    let mesh = parse(&bytes, Format::Ply, options).map_err(|kind| error(path, kind))?;
+    Ok((mesh, values))
+}
+
 /// Reads a model from a file's bytes in `format`, converts it to millimetres and checks it, as
 /// [`load`] does (the fuzz target `host/fuzz/fuzz_targets/mesh_file.rs` drives it).
 pub fn parse(bytes: &[u8], format: Format, options: LoadOptions) -> Result<TriMesh, MeshErrorKind> {

@@ -244,6 +244,15 @@ fn check_sizes(
 
 /// Reads a PLY file.
 pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
+    read_with_scalar(bytes, None).map(|(mesh, _)| mesh)
+}
+
+/// The mesh and, when `scalar` names a vertex property, its value at each vertex (`None` when
+/// the file has no such property).
+pub(super) fn read_with_scalar(
+    bytes: &[u8],
+    scalar: Option<&str>,
+) -> Result<(TriMesh, Option<Vec<f64>>), MeshErrorKind> {
     let (encoding, elements, body) = header(bytes)?;
     let data = &bytes[body..];
     check_sizes(&elements, encoding, data.len())?;
@@ -256,6 +265,7 @@ pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
                 &mut Ascii {
                     tokens: text.split_ascii_whitespace(),
                 },
+                scalar,
             )
         }
         Encoding::BinaryLittle | Encoding::BinaryBig => read_body(
@@ -265,24 +275,30 @@ pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
                 pos: 0,
                 big_endian: encoding == Encoding::BinaryBig,
             },
+            scalar,
         ),
     }
 }
 
-fn read_body(elements: &[Element], src: &mut dyn ValueSource) -> Result<TriMesh, MeshErrorKind> {
+fn read_body(
+    elements: &[Element],
+    src: &mut dyn ValueSource,
+    scalar: Option<&str>,
+) -> Result<(TriMesh, Option<Vec<f64>>), MeshErrorKind> {
     let mut mesh = TriMesh::default();
     let mut vertex_count = None;
+    let mut values = None;
     for element in elements {
         match element.name.as_str() {
             "vertex" => {
-                read_vertices(element, src, &mut mesh)?;
+                values = read_vertices(element, src, &mut mesh, scalar)?;
                 vertex_count = Some(element.count);
             }
             "face" => read_faces(element, src, &mut mesh, vertex_count.unwrap_or(usize::MAX))?,
             _ => skip_element(element, src)?,
         }
     }
-    Ok(mesh)
+    Ok((mesh, values))
 }
 
 fn scalar_index(element: &Element, name: &str) -> Option<usize> {
@@ -296,7 +312,10 @@ fn read_vertices(
     element: &Element,
     src: &mut dyn ValueSource,
     mesh: &mut TriMesh,
-) -> Result<(), MeshErrorKind> {
+    scalar: Option<&str>,
+) -> Result<Option<Vec<f64>>, MeshErrorKind> {
+    let wanted = scalar.and_then(|name| scalar_index(element, name));
+    let mut scalars = wanted.map(|_| Vec::with_capacity(element.count));
     let xyz = ["x", "y", "z"].map(|n| scalar_index(element, n));
     let [Some(ix), Some(iy), Some(iz)] = xyz else {
         return Err(bad("vertex element lacks x, y or z"));
@@ -322,6 +341,9 @@ fn read_vertices(
         }
         mesh.vertices
             .push(Point3::new(values[ix], values[iy], values[iz]));
+        if let (Some(k), Some(out)) = (wanted, scalars.as_mut()) {
+            out.push(values[k]);
+        }
         if let [Some(a), Some(b), Some(c)] = normal {
             normals.push(Vector3::new(values[a], values[b], values[c]));
         }
@@ -335,7 +357,7 @@ fn read_vertices(
         }
         mesh.normals = Some(normals);
     }
-    Ok(())
+    Ok(scalars)
 }
 
 fn read_faces(
