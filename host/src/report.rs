@@ -6,6 +6,7 @@
 //! registration residual map (each scan point's distance to the CT surface); the toolpath in the
 //! robot base with its tool axes; the measured gap along the edge as a colour map and along the
 //! edge's length; the gap histograms at the top and bottom faces; and a table of every figure.
+//! Every colour-mapped figure has a colour bar naming its quantity and unit.
 //! Views of the CT frame look along the contour plane's normal (its centroid at the origin).
 
 use nalgebra::{Matrix3, Point3, Vector3};
@@ -178,12 +179,51 @@ where
     Ok(chart)
 }
 
-/// Scattered points coloured by `colour`, with an optional polyline over them, in a square view.
+/// The colour scale of a colour-mapped figure: the quantity, its unit, the range the colours
+/// span, and the colour of a value.
+struct ColourKey<'a> {
+    quantity: &'a str,
+    unit: &'a str,
+    range: (f64, f64),
+    colour: &'a dyn Fn(f64) -> RGBColor,
+}
+
+/// Draws `key` as a bar across `area` with its range's ends and the quantity with its unit.
+fn draw_key(area: &Area, key: &ColourKey<'_>) -> Result<(), String> {
+    let width = area.dim_in_pixel().0 as i32;
+    let (x0, x1, y0, y1) = (52, width - 24, 6, 22);
+    let steps = 120;
+    let (low, high) = key.range;
+    for k in 0..steps {
+        let value = low + (high - low) * (f64::from(k) + 0.5) / f64::from(steps);
+        let (a, b) = (x0 + (x1 - x0) * k / steps, x0 + (x1 - x0) * (k + 1) / steps);
+        area.draw(&Rectangle::new(
+            [(a, y0), (b + 1, y1)],
+            (key.colour)(value).filled(),
+        ))
+        .map_err(failed)?;
+    }
+    let font = ("sans-serif", 13).into_font().color(&BLACK);
+    let texts = [
+        (format!("{low:.3}"), x0),
+        (format!("{} ({})", key.quantity, key.unit), width / 2 - 90),
+        (format!("{high:.3}"), x1 - 36),
+    ];
+    for (text, x) in texts {
+        area.draw(&Text::new(text, (x, y1 + 6), font.clone()))
+            .map_err(failed)?;
+    }
+    Ok(())
+}
+
+/// Scattered points coloured by `key`'s colours, with an optional polyline over them, in a
+/// square view, the colour bar below it.
 fn map_figure(
     caption: &str,
     points: &[((f64, f64), RGBColor)],
     line: &[(f64, f64)],
     axis_label: &str,
+    key: &ColourKey<'_>,
 ) -> Result<String, String> {
     let all: Vec<(f64, f64)> = points
         .iter()
@@ -191,7 +231,10 @@ fn map_figure(
         .chain(line.iter().copied())
         .collect();
     let (xs, ys) = extent(&all);
-    svg((560, 560), |root| {
+    svg((560, 610), |whole| {
+        let (root, bar) = whole.split_vertically(560);
+        draw_key(&bar, key)?;
+        let root = &root;
         let mut chart = axes(
             root,
             caption,
@@ -362,6 +405,12 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
                 &scan_by(r.scan_curvature, &|h| diverging(h, curvature_scale)),
                 &contour,
                 "contour plane",
+                &ColourKey {
+                    quantity: "mean curvature",
+                    unit: "1/mm",
+                    range: (-curvature_scale, curvature_scale),
+                    colour: &|h| diverging(h, curvature_scale),
+                },
             )?,
         ),
         (
@@ -372,6 +421,12 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
                 &scan_by(r.scan_residual, &|d| sequential(d, residual_scale)),
                 &contour,
                 "contour plane",
+                &ColourKey {
+                    quantity: "distance to the CT",
+                    unit: "mm",
+                    range: (0.0, residual_scale),
+                    colour: &|d| sequential(d, residual_scale),
+                },
             )?,
         ),
         (
@@ -382,7 +437,18 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
         (
             "Measured gap along the edge, top face",
             "Each true edge point coloured by the gap the simulated cut left (red: gap, blue: implant too large).",
-            map_figure("Gap at the top face", &gap_points, &[], "contour plane")?,
+            map_figure(
+                "Gap at the top face",
+                &gap_points,
+                &[],
+                "contour plane",
+                &ColourKey {
+                    quantity: "measured gap, negative: too large",
+                    unit: "mm",
+                    range: (-gap_scale, gap_scale),
+                    colour: &|g| diverging(g, gap_scale),
+                },
+            )?,
         ),
         (
             "Gap profile",
@@ -456,6 +522,14 @@ mod tests {
         })
         .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(page.matches("<svg").count(), 6);
+        // Every colour-mapped figure has its colour bar with the quantity and unit.
+        for key in [
+            "mean curvature (1/mm)",
+            "distance to the CT (mm)",
+            "measured gap, negative: too large (mm)",
+        ] {
+            assert!(page.contains(key), "no colour bar {key:?}");
+        }
         assert!(page.contains("test &lt;report&gt;"));
         assert!(
             !page.contains("<script") && !page.contains("src="),
