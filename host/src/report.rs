@@ -380,21 +380,38 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
     );
     let residual_scale = quantile(r.scan_residual, 0.95);
     let contour: Vec<(f64, f64)> = r.contour.iter().map(|p| view.project(p)).collect();
-    let scan_by =
-        |value: &[f64], colour: &dyn Fn(f64) -> RGBColor| -> Vec<((f64, f64), RGBColor)> {
-            keep.iter()
-                .filter_map(|&i| Some((view.project(&r.scan[i]), colour(*value.get(i)?))))
-                .collect()
-        };
     let gap_scale = quantile(
         &r.gaps_top.iter().map(|g| g.1.abs()).collect::<Vec<_>>(),
         1.0,
     )
     .max(0.05);
+    let curvature_key = ColourKey {
+        quantity: "mean curvature",
+        unit: "1/mm",
+        range: (-curvature_scale, curvature_scale),
+        colour: &|h| diverging(h, curvature_scale),
+    };
+    let residual_key = ColourKey {
+        quantity: "distance to the CT",
+        unit: "mm",
+        range: (0.0, residual_scale),
+        colour: &|d| sequential(d, residual_scale),
+    };
+    let gap_key = ColourKey {
+        quantity: "measured gap, negative: too large",
+        unit: "mm",
+        range: (-gap_scale, gap_scale),
+        colour: &|g| diverging(g, gap_scale),
+    };
+    let scan_by = |value: &[f64], key: &ColourKey<'_>| -> Vec<((f64, f64), RGBColor)> {
+        keep.iter()
+            .filter_map(|&i| Some((view.project(&r.scan[i]), (key.colour)(*value.get(i)?))))
+            .collect()
+    };
     let gap_points: Vec<((f64, f64), RGBColor)> = r
         .gaps_top
         .iter()
-        .map(|(p, g)| (view.project(p), diverging(*g, gap_scale)))
+        .map(|(p, g)| (view.project(p), (gap_key.colour)(*g)))
         .collect();
     let figures = [
         (
@@ -402,15 +419,10 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
             "Scan points coloured by mean curvature (blue concave, red convex, saturating at the 95th percentile); the extracted contour in red.",
             map_figure(
                 "Contour over the scan (mean curvature)",
-                &scan_by(r.scan_curvature, &|h| diverging(h, curvature_scale)),
+                &scan_by(r.scan_curvature, &curvature_key),
                 &contour,
                 "contour plane",
-                &ColourKey {
-                    quantity: "mean curvature",
-                    unit: "1/mm",
-                    range: (-curvature_scale, curvature_scale),
-                    colour: &|h| diverging(h, curvature_scale),
-                },
+                &curvature_key,
             )?,
         ),
         (
@@ -418,15 +430,10 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
             "Each scan point's distance to the CT surface after registration (dark: far); the open defect stands out, the bone around it should be light.",
             map_figure(
                 "Registration residual (distance to the CT)",
-                &scan_by(r.scan_residual, &|d| sequential(d, residual_scale)),
+                &scan_by(r.scan_residual, &residual_key),
                 &contour,
                 "contour plane",
-                &ColourKey {
-                    quantity: "distance to the CT",
-                    unit: "mm",
-                    range: (0.0, residual_scale),
-                    colour: &|d| sequential(d, residual_scale),
-                },
+                &residual_key,
             )?,
         ),
         (
@@ -442,12 +449,7 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
                 &gap_points,
                 &[],
                 "contour plane",
-                &ColourKey {
-                    quantity: "measured gap, negative: too large",
-                    unit: "mm",
-                    range: (-gap_scale, gap_scale),
-                    colour: &|g| diverging(g, gap_scale),
-                },
+                &gap_key,
             )?,
         ),
         (
