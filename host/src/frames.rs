@@ -150,6 +150,15 @@ impl<F: Frame, T: Frame> Rigid<F, T> {
         )
     }
 
+    /// The transform a record holds, when it maps `F` -> `T` and is rigid (see
+    /// [`Rigid::from_matrix`]); the inverse of [`Rigid::record`].
+    pub fn from_record(record: &TransformRecord) -> Option<Self> {
+        if record.from != F::NAME || record.to != T::NAME {
+            return None;
+        }
+        Self::from_matrix(&Matrix4::from_fn(|i, j| record.matrix[i][j]))
+    }
+
     /// Serializable form with frame names.
     pub fn record(&self) -> TransformRecord {
         let m = self.matrix();
@@ -202,6 +211,19 @@ mod tests {
         assert!(deg < 1e-9 && mm < 1e-12);
         assert_eq!(ab.record().from, "Scan");
         assert_eq!(ab.record().to, "Base");
+    }
+
+    #[test]
+    fn a_record_reads_back_as_its_transform_between_its_frames_only() {
+        let t = Rigid::<Scan, Ct>::from_parts(
+            Rotation3::from_euler_angles(0.4, -0.2, 1.3),
+            Vector3::new(10.0, -20.0, 5.0),
+        );
+        let back = Rigid::<Scan, Ct>::from_record(&t.record()).unwrap();
+        let (deg, mm) = back.difference(&t);
+        assert!(deg < 1e-9 && mm < 1e-9, "{deg} deg {mm} mm");
+        assert!(Rigid::<Ct, Scan>::from_record(&t.record()).is_none());
+        assert!(Rigid::<Scan, Base>::from_record(&t.record()).is_none());
     }
 
     #[test]

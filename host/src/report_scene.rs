@@ -14,6 +14,8 @@ const VIEWER: &str = include_str!("../review/dist/viewer.js");
 const SCAN_POINTS: usize = 30_000;
 /// CT points shown at most.
 const CT_POINTS: usize = 20_000;
+/// How far beyond the contour the view shows the CT, mm.
+pub const CT_AROUND_MM: f64 = 25.0;
 /// Implant triangles shown at most (every k-th: a see-through display, not a model).
 const IMPLANT_FACES: usize = 30_000;
 /// Every how many toolpath points a tool axis is drawn.
@@ -29,7 +31,7 @@ pub struct Scene<'a> {
     pub scan_curvature: &'a [f64],
     /// Distance of each scan point to the CT surface, mm.
     pub scan_residual: &'a [f64],
-    /// The CT's surface points around the defect.
+    /// The CT's vertices (those within [`CT_AROUND_MM`] of the contour are shown).
     pub ct: &'a [Point3<f64>],
     /// The contour's stations.
     pub contour: &'a [Point3<f64>],
@@ -102,7 +104,11 @@ fn scene_json(s: &Scene<'_>) -> Value {
         quantile(&curvature.iter().map(|h| h.abs()).collect::<Vec<_>>(), 0.95).max(1e-4);
     let residual_scale = quantile(&residual, 0.95).max(0.01);
     let scan_positions = flat(scan.iter().map(|&i| &s.scan[i]));
-    let ct = flat(thinned(s.ct.len(), CT_POINTS).map(|i| &s.ct[i]));
+    let near: Vec<&Point3<f64>> =
+        s.ct.iter()
+            .filter(|p| (*p - centre).norm() < radius + CT_AROUND_MM)
+            .collect();
+    let ct = flat(thinned(near.len(), CT_POINTS).map(|i| near[i]));
     let tool: Vec<f32> = flat(s.toolpath.iter().map(|(p, _)| p));
     let axes: Vec<f32> = s
         .toolpath

@@ -17,6 +17,8 @@
 //! sign of life (the dead-man). Frames on a session not yet authenticated never are: a stranger
 //! who connects while the host is away can read the status, but cannot keep a cut going.
 
+use core::borrow::BorrowMut;
+
 use heapless::Vec;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::frame::{FrameError, HostFrame, MAX_FRAME_LEN, authenticate, decode_body};
@@ -25,13 +27,10 @@ use kerf_protocol::link::message::{
 };
 use kerf_protocol::link::{LinkKey, PROTOCOL_VERSION, ReplayGuard, SCHEMA_HASH, peek_handshake};
 
-use super::limits::Limits;
-use core::borrow::BorrowMut;
-
 use super::interface::Inputs;
+use super::limits::Limits;
 use super::machine::Machine;
-use super::store::CAPACITY;
-use super::store::Store;
+use super::store::{CAPACITY, Store};
 
 /// The replies to one frame (at most an ack and a status).
 pub type Replies = Vec<ApplianceMessage, 2>;

@@ -16,6 +16,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
+use kerf_host::frames::{Base, Ct, Frame, Implant, Rigid, TransformRecord};
 use kerf_host::link_client::Client;
 use kerf_host::loopback_cell::{self, CellPorts, Running};
 use kerf_host::mesh::TriMesh;
@@ -26,7 +27,7 @@ use kerf_host::report_scene::Scene;
 use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::key_file::load_key_file;
 use kerf_protocol::link::message::Status;
-use nalgebra::{Matrix4, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
 use nix::pty::openpty;
 use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
 use parry3d_f64::query::PointQuery;
@@ -201,25 +202,21 @@ fn read_gaps(path: &Path) -> Result<Vec<(Point3<f64>, f64)>, Failure> {
         .collect())
 }
 
-/// How far beyond the contour the 3D view shows the CT, mm.
-const CT_AROUND_MM: f64 = 25.0;
-
 /// The robot base -> CT transform from the plan report's chain (CT -> implant -> base).
-fn base_to_ct(report: &serde_json::Value) -> Result<Matrix4<f64>, Failure> {
-    let matrix = |from: &str, to: &str| -> Result<Matrix4<f64>, Failure> {
-        let record = report["transforms"]
-            .as_array()
-            .and_then(|t| t.iter().find(|r| r["from"] == from && r["to"] == to))
-            .ok_or_else(|| {
-                Failure::Input(format!("the plan report has no {from} -> {to} transform"))
-            })?;
-        let rows: [[f64; 4]; 4] = serde_json::from_value(record["matrix"].clone())
-            .map_err(|e| Failure::Input(format!("the {from} -> {to} transform: {e}")))?;
-        Ok(Matrix4::from_fn(|r, c| rows[r][c]))
-    };
-    (matrix("Implant", "Base")? * matrix("Ct", "Implant")?)
-        .try_inverse()
-        .ok_or_else(|| Failure::Input("the CT -> base transform is singular".into()))
+fn base_to_ct(report: &serde_json::Value) -> Result<Rigid<Base, Ct>, Failure> {
+    let records: Vec<TransformRecord> = serde_json::from_value(report["transforms"].clone())
+        .map_err(|e| Failure::Input(format!("the plan report's transforms: {e}")))?;
+    fn find<F: Frame, T: Frame>(records: &[TransformRecord]) -> Result<Rigid<F, T>, Failure> {
+        records.iter().find_map(Rigid::from_record).ok_or_else(|| {
+            Failure::Input(format!(
+                "the plan report has no rigid {} -> {} transform",
+                F::NAME,
+                T::NAME
+            ))
+        })
+    }
+    let ct_to_base = find::<Implant, Base>(&records)? * find::<Ct, Implant>(&records)?;
+    Ok(ct_to_base.inverse())
 }
 
 /// Whether each of the `n` contour stations lies in one of the plan report's reliefs.
@@ -367,35 +364,9 @@ fn write_report(
     let base_to_ct = base_to_ct(report)?;
     let toolpath_ct: Vec<(Point3<f64>, Vector3<f64>)> = toolpath
         .iter()
-        .map(|(p, a)| {
-            (
-                Point3::from_homogeneous(base_to_ct * p.to_homogeneous()).unwrap_or(*p),
-                (base_to_ct.fixed_view::<3, 3>(0, 0) * a),
-            )
-        })
+        .map(|(p, a)| (base_to_ct.apply(p), base_to_ct.apply_vector(a)))
         .collect();
     let relief = stations_in_reliefs(report, contour.vertices.len());
-    let n = contour.vertices.len().max(1) as f64;
-    let centre = Point3::from(
-        contour
-            .vertices
-            .iter()
-            .map(|p| p.coords)
-            .sum::<Vector3<f64>>()
-            / n,
-    );
-    let reach = contour
-        .vertices
-        .iter()
-        .map(|p| (p - centre).norm())
-        .fold(0.0, f64::max)
-        + CT_AROUND_MM;
-    let ct_near: Vec<Point3<f64>> = ct
-        .vertices
-        .iter()
-        .filter(|p| (*p - centre).norm() < reach)
-        .copied()
-        .collect();
     let page = html(&ReportInputs {
         title: "Kerf demo: plan and cut of a phantom",
         scan: &scan.vertices,
@@ -410,7 +381,7 @@ fn write_report(
             scan: &scan.vertices,
             scan_curvature: &curvature,
             scan_residual: &residual,
-            ct: &ct_near,
+            ct: &ct.vertices,
             contour: &contour.vertices,
             contour_gap_mm: &contour_gap,
             contour_relief: &relief,

@@ -7,9 +7,10 @@ pub mod link;
 pub mod plan;
 pub mod register;
 
-use kerf_host::mesh::TriMesh;
 use std::path::Path;
 use std::process::ExitCode;
+
+use kerf_host::mesh::TriMesh;
 
 /// How a command failed, and the exit code that says so.
 pub enum Failure {

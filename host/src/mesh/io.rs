@@ -206,25 +206,29 @@ pub fn load_with_scalar(
     name: &str,
 ) -> Result<(TriMesh, Vec<f64>), MeshError> {
     let bytes = std::fs::read(path).map_err(|e| error(path, MeshErrorKind::Io(e)))?;
-    let (_, values) = ply::read_with_scalar(&bytes, Some(name)).map_err(|k| error(path, k))?;
+    let (mesh, values) = ply::read_with_scalar(&bytes, Some(name)).map_err(|k| error(path, k))?;
     let values = values.ok_or_else(|| {
         error(
             path,
             MeshErrorKind::Parse(format!("no vertex property {name:?}")),
         )
     })?;
-    let mesh = parse(&bytes, Format::Ply, options).map_err(|kind| error(path, kind))?;
-    Ok((mesh, values))
+    Ok((finish(mesh, options).map_err(|k| error(path, k))?, values))
 }
 
 /// Reads a model from a file's bytes in `format`, converts it to millimetres and checks it, as
 /// [`load`] does (the fuzz target `host/fuzz/fuzz_targets/mesh_file.rs` drives it).
 pub fn parse(bytes: &[u8], format: Format, options: LoadOptions) -> Result<TriMesh, MeshErrorKind> {
-    let mut mesh = match format {
+    let mesh = match format {
         Format::Ply => ply::read(bytes),
         Format::Stl => read_stl(bytes),
         Format::Obj => obj::read(bytes),
     }?;
+    finish(mesh, options)
+}
+
+/// A model as read, converted to millimetres and checked.
+fn finish(mut mesh: TriMesh, options: LoadOptions) -> Result<TriMesh, MeshErrorKind> {
     // Scaled before the check, so that a coordinate the scale overflows is refused too.
     for v in &mut mesh.vertices {
         v.coords *= options.units.to_mm();
