@@ -13,7 +13,7 @@ pub mod landmarks;
 pub mod outer_table;
 pub mod two_scan;
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::time::Instant;
 
 use nalgebra::Point3;
@@ -217,7 +217,7 @@ pub fn residual_correlation(
     gate_mm: f64,
     stride: usize,
 ) -> f64 {
-    let mut cells: HashMap<[i64; 3], f64> = HashMap::new();
+    let mut cells: BTreeMap<[i64; 3], f64> = BTreeMap::new();
     let mut squares = 0.0;
     for p in points {
         let Some((r, _)) = target.signed_distance(p) else {
@@ -235,4 +235,51 @@ pub fn residual_correlation(
     }
     let m = cells.values().map(|s| s * s).sum::<f64>() / squares;
     (1.0 + stride as f64 * (m - 1.0)).max(1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Regression: the cells' sums were added in a hash map's order, random per map, so the same
+    /// points gave a correlation (and the registration's uncertainty, and the clearance) that
+    /// differed in the last bits between runs.
+    #[test]
+    fn regression_residual_correlation_summed_in_hash_order() {
+        // A 200 mm square plate of 2 mm triangles, and points above and below it in 1600 cells.
+        let side = 100;
+        let vertices: Vec<Point3<f64>> = (0..=side)
+            .flat_map(|i| (0..=side).map(move |j| Point3::new(2.0 * i as f64, 2.0 * j as f64, 0.0)))
+            .collect();
+        let at = |i: u32, j: u32| i * (side + 1) + j;
+        let faces: Vec<[u32; 3]> = (0..side)
+            .flat_map(|i| {
+                (0..side).flat_map(move |j| {
+                    [
+                        [at(i, j), at(i + 1, j), at(i + 1, j + 1)],
+                        [at(i, j), at(i + 1, j + 1), at(i, j + 1)],
+                    ]
+                })
+            })
+            .collect();
+        let Some(target) = IcpTarget::new(TriMesh::new(vertices, faces)) else {
+            panic!("a plate is a target");
+        };
+        let points: Vec<Point3<f64>> = (0..20_000)
+            .map(|k| {
+                let t = f64::from(k);
+                Point3::new(
+                    1.0 + (t * 0.618_034).fract() * 198.0,
+                    1.0 + (t * 0.414_214).fract() * 198.0,
+                    0.3 * (t * 1.732_05).sin() + 0.1 * ((t * 0.01).floor()).cos(),
+                )
+            })
+            .collect();
+        let first = residual_correlation(&target, &points, 1.0, 4);
+        assert!(first > 1.0, "correlated residuals: {first}");
+        for _ in 0..20 {
+            let again = residual_correlation(&target, &points, 1.0, 4);
+            assert_eq!(again.to_bits(), first.to_bits(), "{again} != {first}");
+        }
+    }
 }

@@ -196,15 +196,21 @@ fn wall_bands(
     let mut bands: Vec<BTreeMap<i64, Vec<f64>>> = vec![BTreeMap::new(); n];
     for (q, normal) in wall {
         // The nearest flank on whose side the point faces (a corner's next side is not it):
-        // the first among the nearest samples, more of them asked while none is.
+        // the nearest sample when it faces (most points), else the first among the nearest
+        // samples, more of them asked while none is.
+        let faces = |(i, _): &(usize, Point3<f64>)| normal.dot(&outward[*i]) < -FACING;
         let faced = |k: usize| {
             index
                 .nearest_k(q, k)
                 .into_iter()
                 .map(|k| samples[k as usize])
-                .find(|(i, _)| normal.dot(&outward[*i]) < -FACING)
+                .find(faces)
         };
-        let Some((i, sample)) = CANDIDATES.iter().find_map(|&k| faced(k)) else {
+        let nearest = samples[index.nearest(q).0 as usize];
+        let Some((i, sample)) = Some(nearest)
+            .filter(faces)
+            .or_else(|| CANDIDATES.iter().find_map(|&k| faced(k)))
+        else {
             continue;
         };
         let (p, w) = (points[i], outward[i]);
