@@ -419,6 +419,8 @@ struct Pair {
 /// The outcome of one linearization.
 struct Step {
     delta: Rigid<Ct, Ct>,
+    /// The point `delta` turns about, CT frame.
+    centre: Vector3<f64>,
     rotation_rad: f64,
     translation_mm: f64,
     inliers: usize,
@@ -426,6 +428,59 @@ struct Step {
     scale_mm: f64,
     conditioning: f64,
     uncertainty_mm: f64,
+}
+
+/// How far the pose has moved over a level's steps, as two sums from which a bound on any
+/// point's displacement follows: a step turning by `theta` about `c` and moving by `t` displaces
+/// a point `p` (CT frame) by at most `theta (|p| + |c|) + |t|`.
+#[derive(Debug, Clone, Copy, Default)]
+struct Moved {
+    /// Sum of the steps' angles, radians.
+    turned_rad: f64,
+    /// Sum of `theta |c| + |t|`, mm.
+    shifted_mm: f64,
+}
+
+impl Moved {
+    fn add(&mut self, step: &Step) {
+        self.turned_rad += step.rotation_rad;
+        self.shifted_mm += step.rotation_rad * step.centre.norm() + step.translation_mm;
+    }
+
+    /// The most a point now at `p` can have moved since the pose had moved by `then`, mm (its
+    /// distance from the origin changed by no more than that, 1 mm allowed for it).
+    fn since(&self, then: Moved, p: &Point3<f64>) -> f64 {
+        (self.turned_rad - then.turned_rad) * (p.coords.norm() + 1.0)
+            + (self.shifted_mm - then.shifted_mm)
+    }
+}
+
+/// What a level's earlier steps learnt of one scan point.
+#[derive(Debug, Clone, Copy)]
+struct Memory {
+    /// The face it matched last (`u32::MAX`: none yet): most points still project into it.
+    face: u32,
+    /// When the gate rejected it: its distance to the target then, and how far the pose had
+    /// moved by then. A point that cannot have come within the gate since is not matched again
+    /// (the scan over the open defect, or past the CT, is most of what misses its last face).
+    beyond: Option<(f64, Moved)>,
+}
+
+impl Default for Memory {
+    fn default() -> Self {
+        Self {
+            face: u32::MAX,
+            beyond: None,
+        }
+    }
+}
+
+impl Memory {
+    /// Whether the point, now at `p`, is still farther than `gate_mm` from the target.
+    fn still_beyond(&self, p: &Point3<f64>, moved: Moved, gate_mm: f64) -> bool {
+        self.beyond
+            .is_some_and(|(distance_mm, then)| distance_mm - moved.since(then, p) > gate_mm)
+    }
 }
 
 /// A reproducible shuffle (SplitMix64 keys), so level subsets are uniform random prefixes.
@@ -481,7 +536,8 @@ pub fn register(
         } else {
             &order[..count]
         };
-        let mut hints = vec![u32::MAX; count];
+        let mut memory = vec![Memory::default(); count];
+        let mut moved = Moved::default();
         loop {
             if iterations >= params.max_iterations {
                 // A pose that keeps sliding along a direction the surface does not constrain is
@@ -503,7 +559,8 @@ pub fn register(
                 scan,
                 scan_normals,
                 subset,
-                &mut hints,
+                &mut memory,
+                moved,
                 target,
                 &pose,
                 gate,
@@ -514,6 +571,7 @@ pub fn register(
                 required: params.min_overlap,
             })?;
             pose = step.delta * pose;
+            moved.add(&step);
             last = (step.rotation_rad, step.translation_mm);
             // What the geometry alone allows (residuals at the noise floor): a pose still far off
             // has large residuals, which must not read as an ill-conditioned surface.
@@ -594,7 +652,8 @@ fn linearize(
     scan: &[Point3<f64>],
     scan_normals: &[Vector3<f64>],
     subset: &[u32],
-    hints: &mut [u32],
+    memory: &mut [Memory],
+    moved: Moved,
     target: &IcpTarget,
     pose: &Rigid<Scan, Ct>,
     gate: f64,
@@ -603,20 +662,26 @@ fn linearize(
     let gate2 = gate * gate;
     let pairs: Vec<Pair> = subset
         .par_iter()
-        .zip(hints.par_iter_mut())
-        .filter_map(|(&i, hint)| {
+        .zip(memory.par_iter_mut())
+        .filter_map(|(&i, memory)| {
             let p = pose.apply(&scan[i as usize]);
+            if memory.still_beyond(&p, moved, gate) {
+                return None;
+            }
             let direction = pose.apply_vector(&scan_normals[i as usize]);
             let c = target.closest(
                 &p,
                 &direction,
                 cos_max,
-                (*hint != u32::MAX).then_some(*hint),
+                (memory.face != u32::MAX).then_some(memory.face),
             )?;
-            *hint = c.face;
-            if (p - c.point).norm_squared() > gate2 {
+            memory.face = c.face;
+            let distance2 = (p - c.point).norm_squared();
+            if distance2 > gate2 {
+                memory.beyond = Some((distance2.sqrt(), moved));
                 return None;
             }
+            memory.beyond = None;
             Some(Pair {
                 p: p.coords,
                 n: c.normal,
@@ -714,6 +779,7 @@ fn linearize(
     let delta = Rigid::from_parts(rotation, centre - rotation * centre + t);
     Some(Step {
         delta,
+        centre,
         rotation_rad: omega.norm(),
         translation_mm: t.norm(),
         inliers,
