@@ -304,12 +304,11 @@ impl Config {
 mod tests {
     use super::*;
 
-    fn write(text: &str) -> (std::path::PathBuf, PathBuf) {
-        let dir =
-            std::env::temp_dir().join(format!("kerf-config-{}-{}", std::process::id(), text.len()));
-        std::fs::create_dir_all(&dir).ok();
-        let path = dir.join("appliance.toml");
-        std::fs::write(&path, text).ok();
+    /// `text` as `appliance.toml` in a temporary folder (removed when the handle drops).
+    fn write(text: &str) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let path = dir.path().join("appliance.toml");
+        std::fs::write(&path, text).unwrap_or_else(|e| panic!("{e}"));
         (dir, path)
     }
 
@@ -319,8 +318,8 @@ mod tests {
     fn a_configuration_reads_with_its_overrides_and_paths_beside_it() {
         let (dir, path) = write(GOOD);
         let c = Config::read(&path).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(c.link.key_file, dir.join("link.key"));
-        assert_eq!(c.log.dir, dir.join("log"));
+        assert_eq!(c.link.key_file, dir.path().join("link.key"));
+        assert_eq!(c.log.dir, dir.path().join("log"));
         assert_eq!(c.fri_version(), Ok(FriVersion::V1));
         let l = c.limits().unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(l.cutter_radius_mm, 1.5);
@@ -353,7 +352,7 @@ mod tests {
                 "missing field `controller`",
             ),
         ] {
-            let (_, path) = write(&text);
+            let (_dir, path) = write(&text);
             let e = Config::read(&path).expect_err("refused");
             assert!(e.contains(says), "{e}");
         }

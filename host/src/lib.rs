@@ -18,7 +18,8 @@
 //! - [`link_key`]: creating the pre-shared link key file;
 //! - [`link_client`]: the host's end of the kerf link (handshake, requests, plans, status);
 //! - [`report`]: `report.html`, the figures of a plan and its cut;
-//! - [`report_scene`]: its interactive 3D view (the scene as JSON, the three.js viewer inlined).
+//! - [`report_scene`]: its interactive 3D view (the scene as JSON, the three.js viewer inlined);
+//! - [`review`]: the page of a plan, refused or not, and of its cut, from the plan's outputs.
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 pub mod budget;
@@ -37,6 +38,7 @@ pub mod plan_file;
 pub mod registration;
 pub mod report;
 pub mod report_scene;
+pub mod review;
 pub mod spatial;
 pub mod stats;
 pub mod toolpath;

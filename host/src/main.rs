@@ -40,6 +40,9 @@ enum Command {
     Reset(cmd::link::ResetArgs),
     /// Plan and cut a phantom end to end with the simulated cell (no arguments needed).
     Demo(cmd::demo::DemoArgs),
+    /// Show a plan or demo folder's review page (report.html): its path, opened where there is a
+    /// desktop.
+    Review(cmd::review::ReviewArgs),
     /// Print the kerf-link protocol this build speaks (version and schema hash).
     Protocol,
     /// Create a new pre-shared link key file (mode 0600; never overwrites).
@@ -68,6 +71,7 @@ fn main() -> ExitCode {
         Command::Status(args) => cmd::link::run_status(args),
         Command::Reset(args) => cmd::link::run_reset(args),
         Command::Demo(args) => cmd::demo::run_demo(args),
+        Command::Review(args) => cmd::review::run(args),
         Command::Protocol => {
             println!("{}", kerf_protocol::link::ProtocolInfo);
             Ok(())

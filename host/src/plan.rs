@@ -131,6 +131,8 @@ impl std::error::Error for PlanError {}
 pub struct Refusal {
     /// Why.
     pub error: PlanError,
+    /// The scan -> CT registration, once it succeeded (boxed: refusals stay small to return).
+    pub registration: Option<Box<Rigid<Scan, Ct>>>,
     /// The contour, once extracted.
     pub contour: Option<Vec<Point3<f64>>>,
 }
@@ -139,6 +141,7 @@ impl From<PlanError> for Refusal {
     fn from(error: PlanError) -> Self {
         Refusal {
             error,
+            registration: None,
             contour: None,
         }
     }
@@ -626,15 +629,20 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         inputs.scan.faces.clone(),
     );
     let share = coverage::share_past_open_edge(inputs.ct, &target, &scan_in_ct.vertices);
+    let registered = |error: PlanError| Refusal {
+        error,
+        registration: Some(Box::new(scan_to_ct)),
+        contour: None,
+    };
     if share > coverage::MAX_SHARE_PAST_EDGE {
-        return Err(PlanError::CtCutOff { share }.into());
+        return Err(registered(PlanError::CtCutOff { share }));
     }
     let contour = contour::extract(&scan_in_ct, &target, &ContourParams::default())
-        .map_err(PlanError::Contour)?;
+        .map_err(|e| registered(PlanError::Contour(e)))?;
     times.contour_s = t.elapsed().as_secs_f64();
     let refused = |error: PlanError| Refusal {
-        error,
         contour: Some(contour.points.clone()),
+        ..registered(error)
     };
 
     let t = Instant::now();

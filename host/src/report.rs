@@ -3,9 +3,11 @@
 //! inlined; no external files) that opens offline in any browser.
 //!
 //! Figures: the defect contour over the registered scan coloured by mean curvature; the
-//! registration residual map (each scan point's distance to the CT surface); the toolpath in the
-//! robot base with its tool axes; the measured gap along the edge as a colour map and along the
-//! edge's length; the gap histograms at the top and bottom faces; and a table of every figure.
+//! registration residual map (each scan point's distance to the CT surface); the predicted gap
+//! along the contour; the toolpath in the robot base with its tool axes; after a cut, the
+//! measured gap along the edge as a colour map and along the edge's length and the gap
+//! histograms at the top and bottom faces; and a table of every figure. A refused plan's page
+//! says why first and shows what was found (the scan, and the contour once extracted).
 //! Every colour-mapped figure has a colour bar naming its quantity and unit.
 //! Views of the CT frame look along the contour plane's normal (its centroid at the origin).
 
@@ -20,36 +22,29 @@ use crate::report_scene::{Scene, section};
 pub struct ReportInputs<'a> {
     /// Page title.
     pub title: &'a str,
-    /// Registered scan points, CT frame.
-    pub scan: &'a [Point3<f64>],
-    /// Mean curvature per scan point, 1/mm.
-    pub scan_curvature: &'a [f64],
-    /// Distance of each scan point to the CT surface, mm.
-    pub scan_residual: &'a [f64],
-    /// The extracted defect contour, CT frame.
-    pub contour: &'a [Point3<f64>],
-    /// Toolpath points and tool axes, robot base.
-    pub toolpath: &'a [(Point3<f64>, Vector3<f64>)],
-    /// Measured gap along the true edge at the top face: edge point (CT frame) and gap, mm.
-    pub gaps_top: &'a [(Point3<f64>, f64)],
-    /// The same at the bottom face.
+    /// Why the plan was refused, for a refused plan (shown first).
+    pub refused: Option<&'a str>,
+    /// The scan, contour, toolpath and gaps in the CT frame: the 3D view, and the 2D maps
+    /// (which look along the contour's plane normal).
+    pub scene: Scene<'a>,
+    /// Toolpath points and tool axes, robot base (empty for a refused plan).
+    pub toolpath_base: &'a [(Point3<f64>, Vector3<f64>)],
+    /// Measured gap along the true edge at the bottom face (empty before a cut), mm.
     pub gaps_bottom: &'a [(Point3<f64>, f64)],
     /// Every figure as (name, value) rows.
     pub table: &'a [(String, String)],
-    /// The interactive 3D view's scene (`None`: the 2D figures only, no script).
-    pub scene: Option<Scene<'a>>,
 }
 
 /// The plane the CT-frame views look at: centroid and two in-plane axes.
-struct View {
+pub(crate) struct View {
     centre: Point3<f64>,
     u: Vector3<f64>,
     v: Vector3<f64>,
 }
 
 impl View {
-    /// The contour's best-fit plane (principal axes).
-    fn of(points: &[Point3<f64>]) -> View {
+    /// The points' best-fit plane (principal axes).
+    pub(crate) fn of(points: &[Point3<f64>]) -> View {
         let n = points.len().max(1) as f64;
         let centre = Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
         let covariance = points.iter().fold(Matrix3::zeros(), |m, p| {
@@ -64,6 +59,11 @@ impl View {
             u: eigen.eigenvectors.column(order[0]).into_owned(),
             v: eigen.eigenvectors.column(order[1]).into_owned(),
         }
+    }
+
+    /// The plane's unit normal (of either sign).
+    pub(crate) fn normal(&self) -> Vector3<f64> {
+        self.u.cross(&self.v)
     }
 
     fn project(&self, p: &Point3<f64>) -> (f64, f64) {
@@ -372,19 +372,25 @@ fn escape(text: &str) -> String {
 
 /// The report page.
 pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
-    let view = View::of(r.contour);
-    let keep: Vec<usize> = thinned(r.scan.len(), 6_000).collect();
+    let s = &r.scene;
+    // Before the contour is found, the views look at the scan's plane.
+    let view = View::of(if s.contour.len() >= 3 {
+        s.contour
+    } else {
+        s.scan
+    });
+    let keep: Vec<usize> = thinned(s.scan.len(), 6_000).collect();
     let curvature_scale = quantile(
-        &r.scan_curvature.iter().map(|h| h.abs()).collect::<Vec<_>>(),
+        &s.scan_curvature.iter().map(|h| h.abs()).collect::<Vec<_>>(),
         0.95,
     );
-    let residual_scale = quantile(r.scan_residual, 0.95);
-    let contour: Vec<(f64, f64)> = r.contour.iter().map(|p| view.project(p)).collect();
-    let gap_scale = quantile(
-        &r.gaps_top.iter().map(|g| g.1.abs()).collect::<Vec<_>>(),
-        1.0,
-    )
-    .max(0.05);
+    let residual_scale = quantile(s.scan_residual, 0.95);
+    let contour: Vec<(f64, f64)> = s.contour.iter().map(|p| view.project(p)).collect();
+    let largest = |values: &mut dyn Iterator<Item = f64>| {
+        quantile(&values.map(f64::abs).collect::<Vec<_>>(), 1.0).max(0.05)
+    };
+    let gap_scale = largest(&mut s.gaps_top.iter().map(|g| g.1));
+    let predicted_scale = largest(&mut s.contour_gap_mm.iter().copied());
     let curvature_key = ColourKey {
         quantity: "mean curvature",
         unit: "1/mm",
@@ -403,23 +409,36 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
         range: (-gap_scale, gap_scale),
         colour: &|g| diverging(g, gap_scale),
     };
+    let predicted_key = ColourKey {
+        quantity: "predicted gap, negative: too large",
+        unit: "mm",
+        range: (-predicted_scale, predicted_scale),
+        colour: &|g| diverging(g, predicted_scale),
+    };
     let scan_by = |value: &[f64], key: &ColourKey<'_>| -> Vec<((f64, f64), RGBColor)> {
         keep.iter()
-            .filter_map(|&i| Some((view.project(&r.scan[i]), (key.colour)(*value.get(i)?))))
+            .filter_map(|&i| Some((view.project(&s.scan[i]), (key.colour)(*value.get(i)?))))
             .collect()
     };
-    let gap_points: Vec<((f64, f64), RGBColor)> = r
+    let gap_points: Vec<((f64, f64), RGBColor)> = s
         .gaps_top
         .iter()
         .map(|(p, g)| (view.project(p), (gap_key.colour)(*g)))
         .collect();
-    let figures = [
+    let predicted_points: Vec<((f64, f64), RGBColor)> = s
+        .contour
+        .iter()
+        .zip(s.contour_gap_mm)
+        .map(|(p, g)| (view.project(p), (predicted_key.colour)(*g)))
+        .collect();
+    let (planned, cut) = (!r.toolpath_base.is_empty(), !s.gaps_top.is_empty());
+    let mut figures = vec![
         (
             "The defect contour over the registered scan",
             "Scan points coloured by mean curvature (blue concave, red convex, saturating at the 95th percentile); the extracted contour in red.",
             map_figure(
                 "Contour over the scan (mean curvature)",
-                &scan_by(r.scan_curvature, &curvature_key),
+                &scan_by(s.scan_curvature, &curvature_key),
                 &contour,
                 "contour plane",
                 &curvature_key,
@@ -430,18 +449,33 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
             "Each scan point's distance to the CT surface after registration (dark: far); the open defect stands out, the bone around it should be light.",
             map_figure(
                 "Registration residual (distance to the CT)",
-                &scan_by(r.scan_residual, &residual_key),
+                &scan_by(s.scan_residual, &residual_key),
                 &contour,
                 "contour plane",
                 &residual_key,
             )?,
         ),
-        (
+    ];
+    if planned {
+        figures.push((
+            "Predicted gap along the contour",
+            "Each contour station coloured by the gap the plan predicts at the implant's top face (red: gap, blue: implant too large).",
+            map_figure(
+                "Predicted gap at the top face",
+                &predicted_points,
+                &[],
+                "contour plane",
+                &predicted_key,
+            )?,
+        ));
+        figures.push((
             "Toolpath",
             "The cutter tip's path in the robot base with every 25th tool axis (8 mm of it), seen from above.",
-            toolpath_figure(r.toolpath)?,
-        ),
-        (
+            toolpath_figure(r.toolpath_base)?,
+        ));
+    }
+    if cut {
+        figures.push((
             "Measured gap along the edge, top face",
             "Each true edge point coloured by the gap the simulated cut left (red: gap, blue: implant too large).",
             map_figure(
@@ -451,26 +485,38 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
                 "contour plane",
                 &gap_key,
             )?,
-        ),
-        (
+        ));
+        figures.push((
             "Gap profile",
             "The gap along the edge's length at the top and bottom faces.",
-            gap_profile_figure(r.gaps_top, r.gaps_bottom)?,
-        ),
-        (
+            gap_profile_figure(s.gaps_top, r.gaps_bottom)?,
+        ));
+        figures.push((
             "Gap histogram",
             "How many edge points have each gap.",
-            histogram_figure(r.gaps_top, r.gaps_bottom)?,
-        ),
-    ];
+            histogram_figure(s.gaps_top, r.gaps_bottom)?,
+        ));
+    }
     let mut page = format!(
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{0}</title>\n\
          <style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222}}\
          figure{{display:inline-block;vertical-align:top;margin:0.5em}}figcaption{{max-width:560px;font-size:0.9em}}\
-         table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:0.2em 0.6em;text-align:left}}</style>\n\
-         </head><body><h1>{0}</h1>\n<h2>Figures</h2>\n<table><tr><th>figure</th><th>value</th></tr>\n",
+         table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:0.2em 0.6em;text-align:left}}\
+         .refused{{border:2px solid #b00;background:#fee;padding:0.6em 1em}}</style>\n\
+         </head><body><h1>{0}</h1>\n",
         escape(r.title)
     );
+    if let Some(reason) = r.refused {
+        page += &format!(
+            "<p class=\"refused\"><strong>Refused:</strong> {}</p>\n\
+             <p>No plan was written. What was found before the refusal is shown below: the scan \
+             (registered to the CT when the registration succeeded) and the contour once it was \
+             extracted (a contour point a message names is its station index here and in \
+             <code>contour.ply</code>).</p>\n",
+            escape(reason)
+        );
+    }
+    page += "<h2>Figures</h2>\n<table><tr><th>figure</th><th>value</th></tr>\n";
     for (name, value) in r.table {
         page += &format!(
             "<tr><td>{}</td><td>{}</td></tr>\n",
@@ -479,9 +525,7 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
         );
     }
     page += "</table>\n";
-    if let Some(scene) = &r.scene {
-        page += &section(scene);
-    }
+    page += &section(s);
     for (title, caption, figure) in figures {
         page += &format!(
             "<figure><h2>{}</h2>{figure}<figcaption>{}</figcaption></figure>\n",
@@ -497,45 +541,118 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
 mod tests {
     use super::*;
 
+    fn ring(n: u32, radius: f64) -> Vec<Point3<f64>> {
+        (0..n)
+            .map(|i| {
+                let t = std::f64::consts::TAU * f64::from(i) / f64::from(n);
+                Point3::new(radius * t.cos(), radius * t.sin(), 5.0)
+            })
+            .collect()
+    }
+
+    /// The page of `scene`, with the toolpath's points in the base as in the CT.
+    fn page(scene: Scene<'_>, refused: Option<&str>) -> String {
+        let table = [("mean gap".to_string(), "0.1 mm".to_string())];
+        let toolpath = scene.toolpath;
+        let gaps = scene.gaps_top;
+        html(&ReportInputs {
+            title: "test <report>",
+            refused,
+            scene,
+            toolpath_base: toolpath,
+            gaps_bottom: gaps,
+            table: &table,
+        })
+        .unwrap_or_else(|e| panic!("{e}"))
+    }
+
     #[test]
     fn the_report_is_one_page_with_every_figure_inline() {
-        let ring: Vec<Point3<f64>> = (0..100)
-            .map(|i| {
-                let t = std::f64::consts::TAU * f64::from(i) / 100.0;
-                Point3::new(10.0 * t.cos(), 10.0 * t.sin(), 5.0)
-            })
-            .collect();
-        let curvature: Vec<f64> = (0..100).map(|i| f64::from(i) * 1e-3).collect();
+        let points = ring(100, 10.0);
+        let values: Vec<f64> = (0..100).map(|i| f64::from(i) * 1e-3).collect();
         let tool: Vec<(Point3<f64>, Vector3<f64>)> =
-            ring.iter().map(|p| (*p, Vector3::z())).collect();
-        let gaps: Vec<(Point3<f64>, f64)> = ring.iter().map(|p| (*p, 0.1)).collect();
-        let table = [("mean gap".to_string(), "0.1 mm".to_string())];
-        let page = html(&ReportInputs {
-            title: "test <report>",
-            scan: &ring,
-            scan_curvature: &curvature,
-            scan_residual: &curvature,
-            contour: &ring,
+            points.iter().map(|p| (*p, Vector3::z())).collect();
+        let gaps: Vec<(Point3<f64>, f64)> = points.iter().map(|p| (*p, 0.1)).collect();
+        let relief = vec![false; 100];
+        let faces = [[0u32, 1, 2]];
+        let scene = Scene {
+            scan: &points,
+            scan_curvature: &values,
+            scan_residual: &values,
+            ct: &points,
+            contour: &points,
+            contour_gap_mm: &values,
+            contour_relief: &relief,
             toolpath: &tool,
+            implant: (&points, &faces),
             gaps_top: &gaps,
-            gaps_bottom: &gaps,
-            table: &table,
-            scene: None,
-        })
-        .unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(page.matches("<svg").count(), 6);
+        };
+        let cut = page(scene, None);
+        // Contour, residual, predicted gap, toolpath; the measured gap map, profile, histogram.
+        assert_eq!(cut.matches("<svg").count(), 7);
         // Every colour-mapped figure has its colour bar with the quantity and unit.
         for key in [
             "mean curvature (1/mm)",
             "distance to the CT (mm)",
+            "predicted gap, negative: too large (mm)",
             "measured gap, negative: too large (mm)",
         ] {
-            assert!(page.contains(key), "no colour bar {key:?}");
+            assert!(cut.contains(key), "no colour bar {key:?}");
         }
-        assert!(page.contains("test &lt;report&gt;"));
-        assert!(
-            !page.contains("<script") && !page.contains("src="),
-            "self-contained"
+        assert!(cut.contains("test &lt;report&gt;") && !cut.contains("Refused"));
+        assert!(cut.contains("id=\"kerf-scene\""), "the 3D view");
+        assert!(!cut.contains(" src="), "self-contained");
+        // Before the cut: no measured-gap figures.
+        let planned = page(
+            Scene {
+                gaps_top: &[],
+                ..scene
+            },
+            None,
         );
+        assert_eq!(planned.matches("<svg").count(), 4);
+        assert!(!planned.contains("measured gap"));
+    }
+
+    #[test]
+    fn a_refused_plan_says_why_first_and_shows_the_scan_and_contour() {
+        let scan = ring(300, 30.0);
+        let contour = ring(80, 20.0);
+        let values = vec![0.01; 300];
+        let scene = Scene {
+            scan: &scan,
+            scan_curvature: &values,
+            scan_residual: &values,
+            ct: &scan,
+            contour: &contour,
+            contour_gap_mm: &[],
+            contour_relief: &[],
+            toolpath: &[],
+            implant: (&[], &[]),
+            gaps_top: &[],
+        };
+        let text = page(
+            scene,
+            Some("the cutter path crosses itself near contour point 12"),
+        );
+        let banner =
+            text.find("Refused:</strong> the cutter path crosses itself near contour point 12");
+        let figures = text.find("<svg");
+        assert!(
+            banner.is_some() && banner < figures,
+            "the reason comes first"
+        );
+        // The contour over the scan and the residual map; no toolpath, no gaps.
+        assert_eq!(text.matches("<svg").count(), 2);
+        assert!(text.contains("id=\"kerf-scene\""), "the 3D view");
+        // Without a contour the views look at the scan.
+        let none = page(
+            Scene {
+                contour: &[],
+                ..scene
+            },
+            Some("registration refused"),
+        );
+        assert_eq!(none.matches("<svg").count(), 2);
     }
 }

@@ -2,28 +2,33 @@
 //! `host/review/` builds with three.js (`dist/viewer.js`, inlined: the page stays one file that
 //! opens offline). Everything is in the CT frame, in mm, thinned for display.
 
+use std::collections::{HashMap, HashSet};
+
 use nalgebra::{Point3, Vector3};
 use serde_json::{Value, json};
 
-use crate::report::{quantile, thinned};
+use crate::report::{View, quantile, thinned};
 
 /// The viewer, bundled with three.js (MIT, `host/review/LICENSE-three.txt`).
 const VIEWER: &str = include_str!("../review/dist/viewer.js");
 
 /// Scan points shown at most.
-const SCAN_POINTS: usize = 30_000;
+pub(crate) const SCAN_POINTS: usize = 30_000;
 /// CT points shown at most.
 const CT_POINTS: usize = 20_000;
 /// How far beyond the contour the view shows the CT, mm.
 pub const CT_AROUND_MM: f64 = 25.0;
-/// Implant triangles shown at most (every k-th: a see-through display, not a model).
-const IMPLANT_FACES: usize = 30_000;
+/// Cell of the grid the implant's vertices are clustered on for display, mm: a see-through
+/// display of its shape, not a model.
+const IMPLANT_CELL_MM: f64 = 1.0;
 /// Every how many toolpath points a tool axis is drawn.
 const AXIS_EVERY: usize = 25;
 /// Length of a drawn tool axis, mm.
 const AXIS_MM: f64 = 8.0;
 
-/// What the 3D view shows, CT frame, mm.
+/// What the 3D view shows, CT frame, mm. A refused plan has no toolpath and no predicted gaps,
+/// and before the contour was found no contour either.
+#[derive(Clone, Copy)]
 pub struct Scene<'a> {
     /// Registered scan points.
     pub scan: &'a [Point3<f64>],
@@ -35,9 +40,9 @@ pub struct Scene<'a> {
     pub ct: &'a [Point3<f64>],
     /// The contour's stations.
     pub contour: &'a [Point3<f64>],
-    /// Predicted gap at each station, mm.
+    /// Predicted gap at each station (empty: not predicted), mm.
     pub contour_gap_mm: &'a [f64],
-    /// Whether each station lies in a relief.
+    /// Whether each station lies in a relief (empty: none known).
     pub contour_relief: &'a [bool],
     /// Toolpath points and tool axes.
     pub toolpath: &'a [(Point3<f64>, Vector3<f64>)],
@@ -70,18 +75,73 @@ fn field(quantity: &str, unit: &str, map: &str, values: Vec<f64>, scale: f64) ->
     })
 }
 
+/// The mesh decimated by vertex clustering: the vertices in each `cell_mm` cube merged into
+/// their mean, each triangle between three different clusters kept once (in the mesh's order,
+/// so the same mesh gives the same display).
+fn clustered(
+    vertices: &[Point3<f64>],
+    faces: &[[u32; 3]],
+    cell_mm: f64,
+) -> (Vec<Point3<f64>>, Vec<u32>) {
+    let mut cluster_of_cell: HashMap<[i64; 3], u32> = HashMap::new();
+    let mut sums: Vec<(Vector3<f64>, f64)> = Vec::new();
+    let cluster: Vec<u32> = vertices
+        .iter()
+        .map(|p| {
+            let cell = [p.x, p.y, p.z].map(|c| (c / cell_mm).floor() as i64);
+            let next = sums.len() as u32;
+            let k = *cluster_of_cell.entry(cell).or_insert(next);
+            if k == next {
+                sums.push((Vector3::zeros(), 0.0));
+            }
+            sums[k as usize].0 += p.coords;
+            sums[k as usize].1 += 1.0;
+            k
+        })
+        .collect();
+    let mut seen = HashSet::new();
+    let indices = faces
+        .iter()
+        .filter_map(|f| {
+            let [a, b, c] = f.map(|v| cluster.get(v as usize).copied());
+            let (a, b, c) = (a?, b?, c?);
+            let mut key = [a, b, c];
+            key.sort_unstable();
+            (a != b && b != c && a != c && seen.insert(key)).then_some([a, b, c])
+        })
+        .flatten()
+        .collect();
+    let points = sums.iter().map(|(sum, n)| Point3::from(sum / *n)).collect();
+    (points, indices)
+}
+
 /// The scene as the viewer reads it.
 fn scene_json(s: &Scene<'_>) -> Value {
-    let n = s.contour.len().max(1) as f64;
-    let centre = Point3::from(s.contour.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
-    let radius = s
-        .contour
+    // The view frames the contour, or the scan before the contour was found.
+    let framed = if s.contour.is_empty() {
+        s.scan
+    } else {
+        s.contour
+    };
+    let n = framed.len().max(1) as f64;
+    let centre = Point3::from(framed.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
+    let radius = framed
         .iter()
         .map(|p| (p - centre).norm())
         .fold(1.0, f64::max);
-    // Looking down the toolpath's mean axis (the tool's side of the implant), +y up the screen.
+    // Looking down the toolpath's mean axis (the tool's side of the implant), +y up the screen;
+    // without a toolpath, along the framed points' plane normal from outside the skull.
     let axis_sum: Vector3<f64> = s.toolpath.iter().map(|(_, a)| *a).sum();
-    let down_axis = axis_sum.try_normalize(1e-9).unwrap_or_else(Vector3::z);
+    let outside = || {
+        let normal = View::of(framed).normal();
+        let skull = s.ct.iter().map(|p| p.coords).sum::<Vector3<f64>>() / s.ct.len().max(1) as f64;
+        if normal.dot(&(centre.coords - skull)) < 0.0 {
+            -normal
+        } else {
+            normal
+        }
+    };
+    let down_axis = axis_sum.try_normalize(1e-9).unwrap_or_else(outside);
     let side: Vector3<f64> = if down_axis.y.abs() < 0.9 {
         Vector3::y()
     } else {
@@ -120,9 +180,7 @@ fn scene_json(s: &Scene<'_>) -> Value {
         })
         .collect();
     let (vertices, faces) = s.implant;
-    let indices: Vec<u32> = thinned(faces.len(), IMPLANT_FACES)
-        .flat_map(|f| faces[f])
-        .collect();
+    let (implant, indices) = clustered(vertices, faces, IMPLANT_CELL_MM);
     let gap_scale = quantile(
         &s.contour_gap_mm.iter().map(|g| g.abs()).collect::<Vec<_>>(),
         1.0,
@@ -143,23 +201,29 @@ fn scene_json(s: &Scene<'_>) -> Value {
         "ct".into(),
         json!({"kind": "points", "positions": ct, "size_mm": 0.4, "colour": 0.55}),
     );
-    layers.insert(
-        "contour".into(),
-        json!({"kind": "line", "positions": flat(s.contour.iter()), "colour_hex": 0xff3030}),
-    );
-    layers.insert(
-        "toolpath".into(),
-        json!({"kind": "line", "closed": false, "positions": tool, "colour_hex": 0x30d0ff}),
-    );
-    layers.insert(
-        "axes".into(),
-        json!({"kind": "segments", "positions": axes, "colour_hex": 0xffd040}),
-    );
-    layers.insert(
-        "implant".into(),
-        json!({"kind": "mesh", "positions": flat(vertices.iter()), "indices": indices,
-               "colour_hex": 0xd8c8a0}),
-    );
+    if !s.contour.is_empty() {
+        layers.insert(
+            "contour".into(),
+            json!({"kind": "line", "positions": flat(s.contour.iter()), "colour_hex": 0xff3030}),
+        );
+    }
+    if !s.toolpath.is_empty() {
+        layers.insert(
+            "toolpath".into(),
+            json!({"kind": "line", "closed": false, "positions": tool, "colour_hex": 0x30d0ff}),
+        );
+        layers.insert(
+            "axes".into(),
+            json!({"kind": "segments", "positions": axes, "colour_hex": 0xffd040}),
+        );
+    }
+    if !faces.is_empty() {
+        layers.insert(
+            "implant".into(),
+            json!({"kind": "mesh", "positions": flat(implant.iter()), "indices": indices,
+                   "colour_hex": 0xd8c8a0}),
+        );
+    }
     if !s.gaps_top.is_empty() {
         let top_scale = quantile(
             &s.gaps_top.iter().map(|g| g.1.abs()).collect::<Vec<_>>(),
@@ -275,5 +339,22 @@ mod tests {
         assert_eq!(json["layers"]["scan"]["field"]["unit"], "1/mm");
         // The viewer inline, with three.js's licence header.
         assert!(page.contains(VIEWER) && VIEWER.contains("Three.js Authors"));
+    }
+
+    #[test]
+    fn the_implant_is_decimated_by_clustering_and_keeps_its_extent() {
+        // A 10 mm square of 0.1 mm triangles: 10,201 vertices, 20,000 triangles.
+        let square = crate::mesh::plate(100, 0.1);
+        let (points, indices) = clustered(&square.vertices, &square.faces, 1.0);
+        // One cluster per 1 mm cell (the far edge's row of vertices in cells of their own).
+        assert_eq!(points.len(), 11 * 11);
+        assert!(
+            indices.len() % 3 == 0 && indices.len() / 3 >= 150,
+            "{}",
+            indices.len() / 3
+        );
+        assert!(indices.iter().all(|&k| (k as usize) < points.len()));
+        let reach = points.iter().map(|p| p.x.max(p.y)).fold(0.0, f64::max);
+        assert!(reach > 9.5, "the extent is kept: {reach}");
     }
 }

@@ -9,8 +9,46 @@ use kerf_sim::phantom::{Phantom, PhantomParams, ScanParams};
 use nalgebra::{Point3, Rotation3, Vector3};
 use std::process::Command;
 
+/// `kerf plan` of the case in `root` (models, landmarks, touches) into `out`, with `extra`.
+fn plan_in(root: &std::path::Path, out: &std::path::Path, extra: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_kerf"))
+        .arg("plan")
+        .args([
+            "--ct",
+            "ct.ply",
+            "--scan",
+            "scan.ply",
+            "--implant",
+            "implant.ply",
+            "--landmarks",
+            "landmarks.json",
+            "--calibration",
+            "calibration.json",
+        ])
+        .args(extra)
+        .arg("--out")
+        .arg(out)
+        .current_dir(root)
+        .output()
+        .unwrap()
+}
+
+/// `kerf review DIR --no-open`: exit code, standard output and standard error.
+fn review(dir: &std::path::Path) -> (Option<i32>, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_kerf"))
+        .args(["review", "--no-open"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
 #[test]
-fn plan_writes_the_plan_report_and_ply_files() {
+fn plan_writes_its_files_and_review_page_and_a_refused_replan_replaces_them() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
     let params = PhantomParams {
@@ -84,24 +122,11 @@ fn plan_writes_the_plan_report_and_ply_files() {
     )
     .unwrap();
     let out = root.join("plan");
-    let o = Command::new(env!("CARGO_BIN_EXE_kerf"))
-        .arg("plan")
-        .args(["--tool", "tool.json", "--tool-id", "3"])
-        .args([
-            "--ct",
-            "ct.ply",
-            "--scan",
-            "scan.ply",
-            "--implant",
-            "implant.ply",
-            "--landmarks",
-            "landmarks.json",
-        ])
-        .args(["--calibration", "calibration.json", "--depth", "6", "--out"])
-        .arg(&out)
-        .current_dir(root)
-        .output()
-        .unwrap();
+    let o = plan_in(
+        root,
+        &out,
+        &["--tool", "tool.json", "--tool-id", "3", "--depth", "6"],
+    );
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -176,6 +201,45 @@ fn plan_writes_the_plan_report_and_ply_files() {
     let toolpath = load(&out.join("toolpath.ply"), points_only).unwrap();
     assert_eq!(toolpath.vertices.len(), points.len());
     assert!(toolpath.normals.is_some(), "tool axes readable as normals");
+
+    // The review page, with the 3D scene; `kerf review` names it.
+    let page = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(page.contains("id=\"kerf-scene\"") && !page.contains("Refused"));
+    let (code, said, _) = review(&out);
+    assert_eq!(code, Some(0));
+    assert!(
+        said.starts_with("planned\n") && said.trim_end().ends_with("report.html"),
+        "{said}"
+    );
+
+    // Planned again into the same folder with too small a clearance allowed: refused, with no
+    // plan file left from the first plan, and the reason and the contour on the review page.
+    let o = plan_in(root, &out, &["--max-clearance", "0.05"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("kerf review"), "{stderr}");
+    assert!(!out.join("plan.json").exists() && !out.join("toolpath.ply").exists());
+    let contour = load(&out.join("contour.ply"), points_only).unwrap();
+    assert!(contour.vertices.len() > 100);
+    let page = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        page.contains("Refused:</strong> error budget"),
+        "the reason on the page"
+    );
+    let (code, said, _) = review(&out);
+    assert_eq!(code, Some(0));
+    assert!(
+        said.starts_with("the plan was refused: error budget"),
+        "{said}"
+    );
+
+    // A folder with no page is named, with what to give instead.
+    let (code, _, err) = review(root);
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains("no report.html") && err.contains("kerf plan --out"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -100,6 +100,12 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
         for file in ["plan.json", "report.json", "contour.ply"] {
             assert!(plan.join(file).is_file(), "case {case}: no {file}");
         }
+        // The review page of a real skull's plan stays a file a browser opens at once.
+        let page = std::fs::metadata(plan.join("report.html")).map_or(0, |m| m.len());
+        assert!(
+            page > 1_000_000 && page < 10_000_000,
+            "case {case}: report.html is {page} bytes"
+        );
     }
     let reliefs = |case: &str| {
         runs.iter()

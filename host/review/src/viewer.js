@@ -120,8 +120,10 @@ function start() {
   }
   // The contour's stations as pickable points over its line.
   const stations = data.stations;
-  const stationPoints = new THREE.Points(geometry(stations.positions,
-    colours(stations.gap_mm, 'diverging', stations.range)), pointSize(1.4));
+  // Coloured by predicted gap; a refused plan's contour (no gap predicted) in the line's red.
+  const stationColours = stations.gap_mm.length ? colours(stations.gap_mm, 'diverging', stations.range)
+    : new Float32Array(stations.positions.length).map((_, k) => [1, 0.19, 0.19][k % 3]);
+  const stationPoints = new THREE.Points(geometry(stations.positions, stationColours), pointSize(1.4));
   stationPoints.name = 'stations';
   scene.add(stationPoints);
 
@@ -160,7 +162,10 @@ function start() {
     }
     const i = hit.index;
     const relief = stations.relief[i] ? 'relieved (an inner corner tighter than the cutter)' : 'no relief';
-    info.textContent = `contour station ${i}: predicted gap ${stations.gap_mm[i].toFixed(3)} mm, ${relief}`;
+    // A refused plan predicts no gap: its contour points are shown for what they are.
+    info.textContent = i < stations.gap_mm.length
+      ? `contour station ${i}: predicted gap ${stations.gap_mm[i].toFixed(3)} mm, ${relief}`
+      : `contour point ${i} (no gap predicted: the plan was refused)`;
     return i;
   };
   let down = null;

@@ -1,14 +1,16 @@
 // The report's 3D view in a real browser (headless Chromium through playwright-core): loads a
 // report.html, fails on any console error, checks that the canvas renders (not blank, the
 // contour's colour where a station projects), that the layer switches and the picking work
-// through the page's own controls, and saves a screenshot.
+// through the page's own controls, and saves a screenshot. A refused plan's page must say why
+// before anything else, and its contour points pick without a predicted gap.
 //
-// Usage: node test/report.test.js REPORT.html SCREENSHOT.png   (CHROMIUM=/path overrides
-// /usr/bin/chromium). Exit 0 when every check passes; the failures otherwise.
+// Usage: node test/report.test.js REPORT.html SCREENSHOT.png [MAX_SECONDS]   (CHROMIUM=/path
+// overrides /usr/bin/chromium; the 3D view must be ready within MAX_SECONDS, 10 by default).
+// Exit 0 when every check passes; the failures otherwise.
 import { chromium } from 'playwright-core';
 import { pathToFileURL } from 'node:url';
 
-const [report, screenshot] = process.argv.slice(2);
+const [report, screenshot, maxSeconds = '10'] = process.argv.slice(2);
 if (!report || !screenshot) {
   console.error('usage: node test/report.test.js REPORT.html SCREENSHOT.png');
   process.exit(2);
@@ -34,7 +36,16 @@ try {
   await page.goto(pathToFileURL(report).href);
   await page.waitForFunction(() => window.kerfReview?.ready === true, null, { timeout: 30000 });
   const seconds = (Date.now() - started) / 1000;
-  check(seconds < 10, `the 3D view is ready in ${seconds.toFixed(1)} s (under 10 s)`);
+  check(seconds < Number(maxSeconds), `the 3D view is ready in ${seconds.toFixed(1)} s (under ${maxSeconds} s)`);
+  const refused = await page.locator('.refused').count() > 0;
+  if (refused) {
+    const first = await page.evaluate(() => {
+      const banner = document.querySelector('.refused');
+      const figure = document.querySelector('svg, #kerf-3d');
+      return banner.compareDocumentPosition(figure) & Node.DOCUMENT_POSITION_FOLLOWING;
+    });
+    check(first !== 0, `a refused plan says why first: "${await page.locator('.refused').textContent()}"`);
+  }
   await page.locator('#kerf-3d').scrollIntoViewIfNeeded();
 
   const drawn = await page.evaluate(() => window.kerfReview.drawnShare());
@@ -44,7 +55,7 @@ try {
   // station's projected position the pixel is neither the background nor absent when the
   // contour is switched off.
   const stations = await page.evaluate(() =>
-    JSON.parse(document.getElementById('kerf-scene').textContent).stations.gap_mm.length);
+    JSON.parse(document.getElementById('kerf-scene').textContent).stations.positions.length / 3);
   check(stations > 10, `the scene has ${stations} contour stations`);
   const probe = [0, Math.floor(stations / 4), Math.floor(stations / 2), Math.floor((3 * stations) / 4)];
   const at = async () => Promise.all(probe.map(async (i) => {
@@ -66,7 +77,8 @@ try {
   const [x, y] = await page.evaluate((i) => window.kerfReview.stationOnPage(i), k);
   await page.mouse.click(x, y);
   const picked = await page.locator('.kerf-pick').textContent();
-  const shown = /contour station (\d+): predicted gap -?\d+\.\d+ mm/.exec(picked ?? '');
+  const shown = (refused ? /contour point (\d+) \(no gap predicted/
+    : /contour station (\d+): predicted gap -?\d+\.\d+ mm/).exec(picked ?? '');
   check(shown !== null && Math.abs(Number(shown[1]) - k) <= 2,
     `a click on station ${k} shows it (within 2 stations): "${picked}"`);
 

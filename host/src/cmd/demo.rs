@@ -15,23 +15,18 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
-use kerf_host::frames::{Base, Ct, Frame, Implant, Rigid, TransformRecord};
 use kerf_host::link_client::Client;
 use kerf_host::loopback_cell::{self, CellPorts, Running};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, load_with_scalar, write_ply};
 use kerf_host::plan_file::PlanFile;
-use kerf_host::report::{ReportInputs, html};
-use kerf_host::report_scene::Scene;
+use kerf_host::review::{MeasuredCut, Review, page, residual_mm};
 use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::key_file::load_key_file;
 use kerf_protocol::link::message::Status;
 use nalgebra::{Point3, Vector3};
 use nix::pty::openpty;
 use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
-use parry3d_f64::query::PointQuery;
-use parry3d_f64::shape::TriMesh as ParryMesh;
 
 use super::link::{Outcome, bar, cut, describe, failed, identity, reset_to_idle, send_plan};
 use super::{Failure, read_csv_columns};
@@ -202,45 +197,6 @@ fn read_gaps(path: &Path) -> Result<Vec<(Point3<f64>, f64)>, Failure> {
         .collect())
 }
 
-/// The robot base -> CT transform from the plan report's chain (CT -> implant -> base).
-fn base_to_ct(report: &serde_json::Value) -> Result<Rigid<Base, Ct>, Failure> {
-    let records: Vec<TransformRecord> = serde_json::from_value(report["transforms"].clone())
-        .map_err(|e| Failure::Input(format!("the plan report's transforms: {e}")))?;
-    fn find<F: Frame, T: Frame>(records: &[TransformRecord]) -> Result<Rigid<F, T>, Failure> {
-        records.iter().find_map(Rigid::from_record).ok_or_else(|| {
-            Failure::Input(format!(
-                "the plan report has no rigid {} -> {} transform",
-                F::NAME,
-                T::NAME
-            ))
-        })
-    }
-    let ct_to_base = find::<Implant, Base>(&records)? * find::<Ct, Implant>(&records)?;
-    Ok(ct_to_base.inverse())
-}
-
-/// Whether each of the `n` contour stations lies in one of the plan report's reliefs.
-fn stations_in_reliefs(report: &serde_json::Value, n: usize) -> Vec<bool> {
-    let mut relieved = vec![false; n];
-    for relief in report["reliefs"].as_array().into_iter().flatten() {
-        let (Some(first), Some(last)) = (relief["first"].as_u64(), relief["last"].as_u64()) else {
-            continue;
-        };
-        let (first, last) = (first as usize, last as usize);
-        let span = if last >= first {
-            last - first
-        } else {
-            last + n - first
-        };
-        for k in 0..=span.min(n) {
-            if let Some(r) = relieved.get_mut((first + k) % n.max(1)) {
-                *r = true;
-            }
-        }
-    }
-    relieved
-}
-
 /// `report.html` from the demo's files, the plan's `report` and the `summary`.
 fn write_report(
     w: &Path,
@@ -252,30 +208,28 @@ fn write_report(
         units: Units::Mm,
         require_faces: false,
     };
-    let load_mesh = |p: PathBuf| load(&p, options).map_err(|e| Failure::Input(e.to_string()));
-    let scan = load_mesh(w.join("plan/scan_curvature.ply"))?;
-    let (contour, contour_gap) = load_with_scalar(&w.join("plan/contour.ply"), options, "gap_mm")
-        .map_err(|e| Failure::Input(e.to_string()))?;
+    let input = |e: kerf_host::mesh::io::MeshError| Failure::Input(e.to_string());
+    let load_mesh = |p: PathBuf| load(&p, options).map_err(input);
+    let (scan, curvature) = load_with_scalar(
+        &w.join("plan/scan_curvature.ply"),
+        options,
+        "mean_curvature",
+    )
+    .map_err(input)?;
+    let (contour, contour_gap) =
+        load_with_scalar(&w.join("plan/contour.ply"), options, "gap_mm").map_err(input)?;
     let ct = load_mesh(w.join("case/ct.ply"))?;
     let implant = load_mesh(w.join("case/implant.ply"))?;
-    let curvature = mean_curvature(&scan, &QuadricParams::default());
-    let ct_mesh = ParryMesh::new(ct.vertices.clone(), ct.faces.clone())
-        .map_err(|e| Failure::Input(format!("the CT mesh: {e}")))?;
-    let residual: Vec<f64> = scan
-        .vertices
-        .iter()
-        .map(|p| ct_mesh.distance_to_local_point(p, true))
-        .collect();
     // The residual map for MeshLab and ParaView too.
     write_ply(
         &w.join("scan_residual.ply"),
         &scan,
         &[VertexScalar {
             name: "residual_mm",
-            values: &residual,
+            values: &residual_mm(&ct, &scan.vertices).map_err(Failure::Input)?,
         }],
     )
-    .map_err(|e| Failure::Input(e.to_string()))?;
+    .map_err(input)?;
     let plan = PlanFile::read(&w.join("plan")).map_err(Failure::Input)?;
     let toolpath: Vec<(Point3<f64>, Vector3<f64>)> = plan
         .points
@@ -307,87 +261,59 @@ fn write_report(
                 values: &values,
             }],
         )
-        .map_err(|e| Failure::Input(e.to_string()))?;
+        .map_err(input)?;
     }
-    let mut table = Vec::new();
-    let mut row = |name: &str, value: String| table.push((name.to_string(), value));
-    let icp = &report["registration"]["icp"];
     let mm = |v: &serde_json::Value| v.as_f64().map_or("-".into(), |x| format!("{x:.3} mm"));
     let pct = |v: &serde_json::Value| {
         v.as_f64()
             .map_or("-".into(), |x| format!("{:.0} %", 100.0 * x))
     };
-    row("registration RMS", mm(&icp["rms_mm"]));
-    row("registration overlap", pct(&icp["overlap"]));
-    row("registration uncertainty", mm(&icp["uncertainty_mm"]));
-    row("contour length", mm(&report["contour"]["length_mm"]));
-    row("contour points", contour.vertices.len().to_string());
-    row("toolpath points", toolpath.len().to_string());
+    let mut rows = Vec::new();
     for face in ["top", "bottom"] {
-        let predicted = &summary["predicted"][face];
         let measured = &summary["measured"][face];
-        row(
-            &format!("predicted gap, {face}: mean"),
-            mm(&predicted["mean_mm"]),
-        );
-        row(
-            &format!("predicted gap, {face}: max"),
-            mm(&predicted["max_mm"]),
-        );
-        row(
-            &format!("measured gap, {face}: mean"),
-            mm(&measured["mean_mm"]),
-        );
-        row(
-            &format!("measured gap, {face}: max"),
-            mm(&measured["max_mm"]),
-        );
-        row(
-            &format!("measured gap, {face}: RMS"),
-            mm(&measured["rms_mm"]),
-        );
-        row(
-            &format!("measured, {face}: under 1 mm"),
-            pct(&measured["under_1mm"]),
-        );
-        row(
-            &format!("measured, {face}: implant too large"),
-            pct(&measured["too_large"]),
-        );
+        rows.extend([
+            (
+                format!("measured gap, {face}: mean"),
+                mm(&measured["mean_mm"]),
+            ),
+            (
+                format!("measured gap, {face}: max"),
+                mm(&measured["max_mm"]),
+            ),
+            (
+                format!("measured gap, {face}: RMS"),
+                mm(&measured["rms_mm"]),
+            ),
+            (
+                format!("measured, {face}: under 1 mm"),
+                pct(&measured["under_1mm"]),
+            ),
+            (
+                format!("measured, {face}: implant too large"),
+                pct(&measured["too_large"]),
+            ),
+        ]);
     }
-    row(
-        "demo duration",
+    rows.push((
+        "demo duration".into(),
         summary["seconds"]
             .as_f64()
             .map_or("-".into(), |s| format!("{s:.0} s")),
-    );
-    let base_to_ct = base_to_ct(report)?;
-    let toolpath_ct: Vec<(Point3<f64>, Vector3<f64>)> = toolpath
-        .iter()
-        .map(|(p, a)| (base_to_ct.apply(p), base_to_ct.apply_vector(a)))
-        .collect();
-    let relief = stations_in_reliefs(report, contour.vertices.len());
-    let page = html(&ReportInputs {
+    ));
+    let page = page(&Review {
         title: "Kerf demo: plan and cut of a phantom",
-        scan: &scan.vertices,
+        report,
+        scan: &scan,
         scan_curvature: &curvature,
-        scan_residual: &residual,
+        ct: &ct,
+        implant: &implant,
         contour: &contour.vertices,
-        toolpath: &toolpath,
-        gaps_top: &top,
-        gaps_bottom: &bottom,
-        table: &table,
-        scene: Some(Scene {
-            scan: &scan.vertices,
-            scan_curvature: &curvature,
-            scan_residual: &residual,
-            ct: &ct.vertices,
-            contour: &contour.vertices,
-            contour_gap_mm: &contour_gap,
-            contour_relief: &relief,
-            toolpath: &toolpath_ct,
-            implant: (&implant.vertices, &implant.faces),
-            gaps_top: &top,
+        contour_gap_mm: &contour_gap,
+        toolpath_base: &toolpath,
+        cut: Some(MeasuredCut {
+            top: &top,
+            bottom: &bottom,
+            rows: &rows,
         }),
     })
     .map_err(Failure::Input)?;

@@ -6,6 +6,7 @@ pub mod evaluate;
 pub mod link;
 pub mod plan;
 pub mod register;
+pub mod review;
 
 use std::path::Path;
 use std::process::ExitCode;

@@ -6,22 +6,27 @@
 //! - `report.json`: every transform, residual, parameter, stage time and the predicted gap;
 //! - `contour.ply`, `toolpath.ply` (points with the tool axis as `nx ny nz` and the `flags`),
 //!   `scan_curvature.ply` (the registered scan with its mean curvature per vertex): for MeshLab and
-//!   ParaView.
+//!   ParaView;
+//! - `report.html`: the review page, figures and the plan in 3D ([`kerf_host::review`]; `kerf
+//!   review DIR` shows it).
 //!
-//! A refused plan writes `report.json` with the reason and, once the contour was found,
-//! `contour.ply` (the point the reason names is its index there); no `plan.json` (a stale one is
-//! removed).
+//! A refused plan writes `report.json` with the reason, `report.html` with the reason and what
+//! was found (the scan, registered once the registration succeeded, and the contour once it was
+//! extracted), and, once the contour was found, `contour.ply` (the point the reason names is its
+//! index there); no `plan.json`. An earlier plan's files in `--out` are removed first, so that
+//! none passes for this plan's when it stops.
 
 use std::path::{Path, PathBuf};
 
 use kerf_host::budget::{CellErrors, ClearanceRule, Localization};
 use kerf_host::calibration::fiducials::{FiducialTouch, localize};
 use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
-use kerf_host::frames::{Base, Implant, Rigid};
+use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, MAX_TOOL_TILT_DEG, PlanInputs, plan};
 use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
+use kerf_host::review::{Review, page};
 use kerf_host::toolpath::path::{BevelRule, LimitCause, PathParams};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -165,6 +170,23 @@ struct CalibrationFile {
     fiducials: Vec<FiducialTouch>,
 }
 
+/// The scan moved into the CT frame by `to_ct`, with its mean curvature per vertex.
+fn scan_in_ct(scan: &TriMesh, to_ct: &Rigid<Scan, Ct>) -> (TriMesh, Vec<f64>) {
+    let moved = TriMesh::new(
+        scan.vertices.iter().map(|v| to_ct.apply(v)).collect(),
+        scan.faces.clone(),
+    );
+    let curvature = mean_curvature(&moved, &QuadricParams::default());
+    (moved, curvature)
+}
+
+/// Writes `report.html`, the review page.
+fn write_review(out: &Path, review: &Review<'_>) -> Result<(), Failure> {
+    let path = out.join("report.html");
+    let text = page(review).map_err(Failure::Input)?;
+    std::fs::write(&path, text).map_err(|e| Failure::Input(format!("{}: {e}", path.display())))
+}
+
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Failure> {
     let text = serde_json::to_string_pretty(value).map_err(|e| Failure::Input(e.to_string()))?;
     std::fs::write(path, text + "\n")
@@ -173,6 +195,17 @@ fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Failure> {
 
 /// Runs the command.
 pub fn run(args: PlanArgs) -> Result<(), Failure> {
+    // An earlier plan's outputs must not pass for this one's if it stops half-way.
+    for stale in [
+        "plan.json",
+        "report.json",
+        "report.html",
+        "contour.ply",
+        "toolpath.ply",
+        "scan_curvature.ply",
+    ] {
+        let _ = std::fs::remove_file(args.out.join(stale));
+    }
     let input = |e: kerf_host::mesh::io::MeshError| Failure::Input(e.to_string());
     let surface = LoadOptions {
         units: args.units,
@@ -288,21 +321,43 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         Ok(p) => p,
         Err(refusal) => {
             // What was found is written for review; no plan file is.
-            let _ = std::fs::remove_file(args.out.join("plan.json"));
-            write_json(
-                &args.out.join("report.json"),
-                &RefusedReport {
-                    refused: refusal.to_string(),
-                    contour_points: refusal.contour.as_ref().map(Vec::len),
-                },
-            )?;
-            if let Some(contour) = &refusal.contour {
+            let report = RefusedReport {
+                refused: refusal.to_string(),
+                contour_points: refusal.contour.as_ref().map(Vec::len),
+            };
+            write_json(&args.out.join("report.json"), &report)?;
+            let contour = refusal.contour.as_deref().unwrap_or_default();
+            if !contour.is_empty() {
                 ply(
                     "contour.ply",
-                    &TriMesh::new(contour.clone(), Vec::new()),
+                    &TriMesh::new(contour.to_vec(), Vec::new()),
                     &[],
                 )?;
             }
+            // Where the landmarks put the scan when the registration itself was refused.
+            let (scan_ct, curvature) =
+                scan_in_ct(&scan, refusal.registration.as_deref().unwrap_or(&initial));
+            let report =
+                serde_json::to_value(&report).map_err(|e| Failure::Input(e.to_string()))?;
+            write_review(
+                &args.out,
+                &Review {
+                    title: "Kerf plan: refused",
+                    report: &report,
+                    scan: &scan_ct,
+                    scan_curvature: &curvature,
+                    ct: &ct,
+                    implant: &implant,
+                    contour,
+                    contour_gap_mm: &[],
+                    toolpath_base: &[],
+                    cut: None,
+                },
+            )?;
+            eprintln!(
+                "what was found is on the review page: kerf review {}",
+                args.out.display()
+            );
             return Err(Failure::Refused(refusal.to_string()));
         }
     };
@@ -387,12 +442,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             },
         ],
     )?;
-    let to_ct = p.report.registration.icp.transform;
-    let scan_ct = TriMesh::new(
-        scan.vertices.iter().map(|v| to_ct.apply(v)).collect(),
-        scan.faces.clone(),
-    );
-    let curvature = mean_curvature(&scan_ct, &QuadricParams::default());
+    let (scan_ct, curvature) = scan_in_ct(&scan, &p.report.registration.icp.transform);
     ply(
         "scan_curvature.ply",
         &scan_ct,
@@ -400,6 +450,27 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             name: "mean_curvature",
             values: &curvature,
         }],
+    )?;
+    let report = serde_json::to_value(&p.report).map_err(|e| Failure::Input(e.to_string()))?;
+    let toolpath: Vec<(Point3<f64>, Vector3<f64>)> = p
+        .points
+        .iter()
+        .map(|q| (Point3::from(q.position_mm), Vector3::from(q.axis)))
+        .collect();
+    write_review(
+        &args.out,
+        &Review {
+            title: "Kerf plan",
+            report: &report,
+            scan: &scan_ct,
+            scan_curvature: &curvature,
+            ct: &ct,
+            implant: &implant,
+            contour: &p.contour,
+            contour_gap_mm: &p.gaps_top,
+            toolpath_base: &toolpath,
+            cut: None,
+        },
     )?;
 
     let r = &p.report;
@@ -566,8 +637,9 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         );
     }
     println!(
-        "toolpath: {} points in the {frame} frame; wrote {}",
+        "toolpath: {} points in the {frame} frame; wrote {} (its review page: kerf review {})",
         p.points.len(),
+        args.out.display(),
         args.out.display()
     );
     Ok(())

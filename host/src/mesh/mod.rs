@@ -279,6 +279,31 @@ pub fn loop_length(vertices: &[Point3<f64>], l: &[u32]) -> f64 {
         .sum()
 }
 
+/// A flat square of `side` x `side` cells of `spacing_mm`, two triangles each, in the z = 0
+/// plane from the origin: a test surface.
+#[cfg(test)]
+pub(crate) fn plate(side: u32, spacing_mm: f64) -> TriMesh {
+    let vertices: Vec<Point3<f64>> = (0..=side)
+        .flat_map(|i| {
+            (0..=side).map(move |j| {
+                Point3::new(spacing_mm * f64::from(i), spacing_mm * f64::from(j), 0.0)
+            })
+        })
+        .collect();
+    let at = |i: u32, j: u32| i * (side + 1) + j;
+    let faces: Vec<[u32; 3]> = (0..side)
+        .flat_map(|i| {
+            (0..side).flat_map(move |j| {
+                [
+                    [at(i, j), at(i + 1, j), at(i + 1, j + 1)],
+                    [at(i, j), at(i + 1, j + 1), at(i, j + 1)],
+                ]
+            })
+        })
+        .collect();
+    TriMesh::new(vertices, faces)
+}
+
 #[cfg(test)]
 pub(crate) mod test_shapes {
     use super::*;

@@ -247,22 +247,7 @@ mod tests {
     #[test]
     fn regression_residual_correlation_summed_in_hash_order() {
         // A 200 mm square plate of 2 mm triangles, and points above and below it in 1600 cells.
-        let side = 100;
-        let vertices: Vec<Point3<f64>> = (0..=side)
-            .flat_map(|i| (0..=side).map(move |j| Point3::new(2.0 * i as f64, 2.0 * j as f64, 0.0)))
-            .collect();
-        let at = |i: u32, j: u32| i * (side + 1) + j;
-        let faces: Vec<[u32; 3]> = (0..side)
-            .flat_map(|i| {
-                (0..side).flat_map(move |j| {
-                    [
-                        [at(i, j), at(i + 1, j), at(i + 1, j + 1)],
-                        [at(i, j), at(i + 1, j + 1), at(i, j + 1)],
-                    ]
-                })
-            })
-            .collect();
-        let Some(target) = IcpTarget::new(TriMesh::new(vertices, faces)) else {
+        let Some(target) = IcpTarget::new(crate::mesh::plate(100, 2.0)) else {
             panic!("a plate is a target");
         };
         let points: Vec<Point3<f64>> = (0..20_000)

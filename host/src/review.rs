@@ -1,0 +1,196 @@
+//! The review page of a plan, and of its cut once there is one: `report.html` assembled from the
+//! plan's report (`report.json`'s content), its point sets and the models it was planned on.
+//! `kerf plan` writes it for every plan, a refused one too (the reason first, then the scan and
+//! the contour as far as they were found); the demo adds the cut's measured gaps.
+//!
+//! The implant model is in the CT frame (it was designed on the CT), so it is drawn as it is.
+
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+use serde_json::Value;
+
+use crate::frames::{Base, Ct, Frame, Implant, Rigid, TransformRecord};
+use crate::mesh::TriMesh;
+use crate::registration::icp::IcpTarget;
+use crate::report::{ReportInputs, html, thinned};
+use crate::report_scene::{SCAN_POINTS, Scene};
+
+/// What the review page of a plan shows.
+pub struct Review<'a> {
+    /// Page title.
+    pub title: &'a str,
+    /// The plan's `report.json` (a refused plan's names the reason as `refused`).
+    pub report: &'a Value,
+    /// The scan in the CT frame: registered, or at its initial pose when the registration failed.
+    pub scan: &'a TriMesh,
+    /// Mean curvature per scan vertex, 1/mm.
+    pub scan_curvature: &'a [f64],
+    /// The CT model.
+    pub ct: &'a TriMesh,
+    /// The implant model (CT frame).
+    pub implant: &'a TriMesh,
+    /// The contour's stations, CT frame (empty when it was not found).
+    pub contour: &'a [Point3<f64>],
+    /// Predicted gap at each station, mm (empty for a refused plan).
+    pub contour_gap_mm: &'a [f64],
+    /// Toolpath points and tool axes, robot base (empty for a refused plan).
+    pub toolpath_base: &'a [(Point3<f64>, Vector3<f64>)],
+    /// The cut's measured gaps, after a cut.
+    pub cut: Option<MeasuredCut<'a>>,
+}
+
+/// What a simulated or scanned cut measured.
+pub struct MeasuredCut<'a> {
+    /// Gap along the true edge at the top face: edge point (CT frame) and gap, mm.
+    pub top: &'a [(Point3<f64>, f64)],
+    /// The same at the bottom face.
+    pub bottom: &'a [(Point3<f64>, f64)],
+    /// Its figures as (name, value) rows, after the plan's.
+    pub rows: &'a [(String, String)],
+}
+
+/// Each point's distance to the `ct` surface (the closest point on the triangles around its
+/// nearest vertex, as the registration measures it), mm: the registration residual once
+/// registered. The CT is indexed as a registration target (faster to build than a hierarchy of
+/// its triangles).
+pub fn residual_mm(ct: &TriMesh, points: &[Point3<f64>]) -> Result<Vec<f64>, String> {
+    let target = IcpTarget::new(ct.clone()).ok_or("the CT model has no triangles")?;
+    Ok(points
+        .par_iter()
+        .map(|p| target.signed_distance(p).map_or(f64::NAN, |(d, _)| d.abs()))
+        .collect())
+}
+
+/// The page.
+pub fn page(r: &Review<'_>) -> Result<String, String> {
+    // The page carries the 3D view's share of the scan; the residual is measured on that share.
+    let keep: Vec<usize> = thinned(r.scan.vertices.len(), SCAN_POINTS).collect();
+    let scan: Vec<Point3<f64>> = keep.iter().map(|&i| r.scan.vertices[i]).collect();
+    let curvature: Vec<f64> = keep
+        .iter()
+        .map(|&i| r.scan_curvature.get(i).copied().unwrap_or(0.0))
+        .collect();
+    let residual = residual_mm(r.ct, &scan)?;
+    let toolpath_ct: Vec<(Point3<f64>, Vector3<f64>)> = if r.toolpath_base.is_empty() {
+        Vec::new()
+    } else {
+        let base_to_ct = base_to_ct(r.report)?;
+        r.toolpath_base
+            .iter()
+            .map(|(p, a)| (base_to_ct.apply(p), base_to_ct.apply_vector(a)))
+            .collect()
+    };
+    let relief = stations_in_reliefs(r.report, r.contour.len());
+    let mut table = plan_rows(r.report, r.contour.len(), r.toolpath_base.len());
+    let (top, bottom): (&[_], &[_]) = match &r.cut {
+        Some(cut) => {
+            table.extend(cut.rows.iter().cloned());
+            (cut.top, cut.bottom)
+        }
+        None => (&[], &[]),
+    };
+    html(&ReportInputs {
+        title: r.title,
+        refused: r.report["refused"].as_str(),
+        scene: Scene {
+            scan: &scan,
+            scan_curvature: &curvature,
+            scan_residual: &residual,
+            ct: &r.ct.vertices,
+            contour: r.contour,
+            contour_gap_mm: r.contour_gap_mm,
+            contour_relief: &relief,
+            toolpath: &toolpath_ct,
+            implant: (&r.implant.vertices, &r.implant.faces),
+            gaps_top: top,
+        },
+        toolpath_base: r.toolpath_base,
+        gaps_bottom: bottom,
+        table: &table,
+    })
+}
+
+/// The plan's figures as (name, value) rows ("-" for one the report does not have).
+fn plan_rows(
+    report: &Value,
+    contour_points: usize,
+    toolpath_points: usize,
+) -> Vec<(String, String)> {
+    let mm = |v: &Value| v.as_f64().map_or("-".into(), |x| format!("{x:.3} mm"));
+    let pct = |v: &Value| {
+        v.as_f64()
+            .map_or("-".into(), |x| format!("{:.0} %", 100.0 * x))
+    };
+    let registration = &report["registration"];
+    let count = |v: &Value| v.as_array().map_or("-".into(), |a| a.len().to_string());
+    let mut rows: Vec<(String, String)> = [
+        ("registration RMS", mm(&registration["icp"]["rms_mm"])),
+        ("registration overlap", pct(&registration["icp"]["overlap"])),
+        (
+            "registration uncertainty",
+            mm(&registration["uncertainty_mm"]),
+        ),
+        ("contour length", mm(&report["contour"]["length_mm"])),
+        ("contour points", contour_points.to_string()),
+        ("toolpath points", toolpath_points.to_string()),
+        ("clearance", mm(&report["budget"]["clearance_mm"])),
+        ("cut depth", mm(&report["path"]["depth_mm"])),
+        ("reliefs", count(&report["reliefs"])),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    // A planned face with no prediction is one the cut does not go through.
+    let planned = report["depth"].is_object();
+    for face in ["top", "bottom"] {
+        let predicted = &report[format!("gap_{face}").as_str()];
+        for (what, key) in [("mean", "mean_mm"), ("max", "max_mm")] {
+            let value = if planned && predicted.is_null() {
+                "not cut through: none predicted".into()
+            } else {
+                mm(&predicted[key])
+            };
+            rows.push((format!("predicted gap, {face}: {what}"), value));
+        }
+    }
+    rows
+}
+
+/// The robot base -> CT transform from the plan report's chain (CT -> implant -> base).
+fn base_to_ct(report: &Value) -> Result<Rigid<Base, Ct>, String> {
+    let records: Vec<TransformRecord> = serde_json::from_value(report["transforms"].clone())
+        .map_err(|e| format!("the plan report's transforms: {e}"))?;
+    fn find<F: Frame, T: Frame>(records: &[TransformRecord]) -> Result<Rigid<F, T>, String> {
+        records.iter().find_map(Rigid::from_record).ok_or_else(|| {
+            format!(
+                "the plan report has no rigid {} -> {} transform",
+                F::NAME,
+                T::NAME
+            )
+        })
+    }
+    let ct_to_base = find::<Implant, Base>(&records)? * find::<Ct, Implant>(&records)?;
+    Ok(ct_to_base.inverse())
+}
+
+/// Whether each of the `n` contour stations lies in one of the plan report's reliefs.
+fn stations_in_reliefs(report: &Value, n: usize) -> Vec<bool> {
+    let mut relieved = vec![false; n];
+    for relief in report["reliefs"].as_array().into_iter().flatten() {
+        let (Some(first), Some(last)) = (relief["first"].as_u64(), relief["last"].as_u64()) else {
+            continue;
+        };
+        let (first, last) = (first as usize, last as usize);
+        let span = if last >= first {
+            last - first
+        } else {
+            last + n - first
+        };
+        for k in 0..=span.min(n) {
+            if let Some(r) = relieved.get_mut((first + k) % n.max(1)) {
+                *r = true;
+            }
+        }
+    }
+    relieved
+}
