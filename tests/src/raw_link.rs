@@ -66,6 +66,23 @@ impl RawLink {
         (self.seq, bytes)
     }
 
+    /// Frames and sends `message` as [`RawLink::send`] does; false when the appliance has closed
+    /// the connection (the write fails with a broken pipe or a reset), for a test that keeps
+    /// sending until the appliance closes it.
+    pub fn send_unless_closed(
+        &mut self,
+        message: &HostMessage,
+        auth: Option<(&LinkKey, u64)>,
+    ) -> bool {
+        use std::io::ErrorKind::{BrokenPipe, ConnectionAborted, ConnectionReset};
+        let bytes = self.frame(message, auth);
+        match self.stream.write_all(&bytes) {
+            Ok(()) => true,
+            Err(e) if matches!(e.kind(), BrokenPipe | ConnectionReset | ConnectionAborted) => false,
+            Err(e) => panic!("{e}"),
+        }
+    }
+
     /// Sends `bytes` as they are.
     pub fn write(&mut self, bytes: &[u8]) {
         self.stream

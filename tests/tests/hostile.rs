@@ -151,10 +151,12 @@ fn saf_link_3_a_stranger_who_takes_the_link_when_the_host_is_gone_cannot_keep_th
     assert!(welcomed, "the stranger may read the status");
     let t0 = Instant::now();
     let mut closed = false;
+    // The appliance may close the link between two of the stranger's writes: a write that
+    // finds it closed counts (a test that panicked on the broken pipe failed at random).
     while t0.elapsed() < Duration::from_secs(3) && !closed {
-        raw.send(&HostMessage::Heartbeat { host_time_ms: 0 }, None);
-        raw.send(&HostMessage::GetStatus, None);
-        closed = raw.closed_within(Duration::from_millis(100));
+        closed = !raw.send_unless_closed(&HostMessage::Heartbeat { host_time_ms: 0 }, None)
+            || !raw.send_unless_closed(&HostMessage::GetStatus, None)
+            || raw.closed_within(Duration::from_millis(100));
     }
     assert!(
         closed,
