@@ -195,6 +195,11 @@ fn wall_bands(
     };
     let mut bands: Vec<BTreeMap<i64, Vec<f64>>> = vec![BTreeMap::new(); n];
     for (q, normal) in wall {
+        // The outward normals lie across `d`: a point whose normal is within FACING of `d` (the
+        // floor, a lip) faces no station, and no search would find it one.
+        if (normal - d * normal.dot(d)).norm() < FACING * (1.0 - 1e-9) {
+            continue;
+        }
         // The nearest flank on whose side the point faces (a corner's next side is not it):
         // the nearest sample when it faces (most points), else the first among the nearest
         // samples, more of them asked while none is.
