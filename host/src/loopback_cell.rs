@@ -1,10 +1,15 @@
 //! The simulated cell's processes on loopback, as `kerf demo` and the cross-process tests start
-//! them: child processes killed when dropped, free loopback ports, and the command lines and
-//! appliance configuration for such a cell (FRI 2.7 at a 10 ms cycle with a 100 ms robot timeout,
-//! both real-time loops at their priorities where the OS grants them).
+//! them: child processes killed when dropped, free loopback ports, a pseudo-terminal for the serial
+//! link, and the command lines and appliance configuration for such a cell (FRI 2.7 at a 10 ms
+//! cycle with a 100 ms robot timeout, both real-time loops at their priorities where the OS grants
+//! them).
 
 use std::io;
+use std::path::PathBuf;
 use std::process::Child;
+
+use nix::pty::OpenptyResult;
+use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
 
 /// A child process, killed (and reaped) when dropped, whatever happened.
 pub struct Running(pub Child);
@@ -24,6 +29,18 @@ pub fn free_port(udp: bool) -> io::Result<u16> {
         std::net::TcpListener::bind("127.0.0.1:0").and_then(|s| s.local_addr())
     };
     address.map(|a| a.port())
+}
+
+/// A pseudo-terminal pair standing in for a serial cable, its slave side in raw mode (bytes as
+/// they are: no echo, no line editing, no newline translation), and the slave's path (the
+/// appliance opens it as its serial port; the host talks on the master).
+pub fn raw_pty() -> nix::Result<(OpenptyResult, PathBuf)> {
+    let pty = nix::pty::openpty(None, None)?;
+    let mut raw = tcgetattr(&pty.slave)?;
+    cfmakeraw(&mut raw);
+    tcsetattr(&pty.slave, SetArg::TCSANOW, &raw)?;
+    let path = nix::unistd::ttyname(&pty.slave)?;
+    Ok((pty, path))
 }
 
 /// The loopback ports of one cell.

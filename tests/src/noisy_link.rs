@@ -199,17 +199,12 @@ impl SerialCable {
     /// test process.
     pub fn open() -> std::io::Result<SerialCable> {
         use nix::fcntl::{FcntlArg, FdFlag};
-        use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
         let io = std::io::Error::from;
-        let pty = nix::pty::openpty(None, None).map_err(io)?;
+        let (pty, path) = kerf_host::loopback_cell::raw_pty().map_err(io)?;
         // Not inherited by the processes the tests start (they would hold the cable open).
         for fd in [&pty.master, &pty.slave] {
             nix::fcntl::fcntl(fd, FcntlArg::F_SETFD(FdFlag::FD_CLOEXEC)).map_err(io)?;
         }
-        let mut raw = tcgetattr(&pty.slave).map_err(io)?;
-        cfmakeraw(&mut raw);
-        tcsetattr(&pty.slave, SetArg::TCSANOW, &raw).map_err(io)?;
-        let path = nix::unistd::ttyname(&pty.slave).map_err(io)?;
         let master = std::fs::File::from(pty.master);
         let current: Arc<Mutex<Option<UnixStream>>> = Arc::new(Mutex::new(None));
         let (mut from, to) = (master.try_clone()?, Arc::clone(&current));

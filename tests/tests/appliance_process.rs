@@ -160,14 +160,8 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
 /// its slave side by path, the host talks on the master side).
 #[test]
 fn the_appliance_serves_the_link_on_a_serial_port() {
-    use nix::pty::openpty;
-    use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
     let dir = tempfile::tempdir().unwrap();
-    let pty = openpty(None, None).unwrap();
-    let mut raw = tcgetattr(&pty.slave).unwrap();
-    cfmakeraw(&mut raw);
-    tcsetattr(&pty.slave, SetArg::TCSANOW, &raw).unwrap();
-    let slave = nix::unistd::ttyname(&pty.slave).unwrap();
+    let (pty, slave) = kerf_host::loopback_cell::raw_pty().unwrap();
     let key = dir.path().join("link.key");
     std::fs::write(&key, format!("{KEY_HEX}\n")).unwrap();
     std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();

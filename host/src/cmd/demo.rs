@@ -25,8 +25,6 @@ use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::key_file::load_key_file;
 use kerf_protocol::link::message::Status;
 use nalgebra::{Point3, Vector3};
-use nix::pty::openpty;
-use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
 
 use super::link::{Outcome, bar, cut, describe, failed, identity, reset_to_idle, send_plan};
 use super::{Failure, read_csv_columns};
@@ -74,11 +72,7 @@ impl Line {
         let term = |e: nix::Error| Failure::Input(format!("pseudo-terminal: {e}"));
         match kind {
             DemoLink::Serial => {
-                let pty = openpty(None, None).map_err(term)?;
-                let mut raw = tcgetattr(&pty.slave).map_err(term)?;
-                cfmakeraw(&mut raw);
-                tcsetattr(&pty.slave, SetArg::TCSANOW, &raw).map_err(term)?;
-                let path = nix::unistd::ttyname(&pty.slave).map_err(term)?;
+                let (pty, path) = loopback_cell::raw_pty().map_err(term)?;
                 Ok(Line::Pty(pty, path))
             }
             DemoLink::Tcp => Ok(Line::Tcp(format!("127.0.0.1:{}", free_port(false)?))),
