@@ -495,7 +495,7 @@ fn saf_transfer_2_a_plan_in_two_stretches_crosses_between_them_over_the_safe_pla
     }
     // A transfer is no lead-out.
     let mut bad = points.clone();
-    bad[quarter].flags = PointFlags(PointFlags::TRANSFER | PointFlags::LEAD_OUT);
+    bad[quarter].flags = PointFlags::TRANSFER | PointFlags::LEAD_OUT;
     let limits = *rig.machine.limits();
     let r =
         kerf_appliance::core::validate::validate(&parameters(), &bad, &limits, &arm).unwrap_err();
@@ -505,7 +505,7 @@ fn saf_transfer_2_a_plan_in_two_stretches_crosses_between_them_over_the_safe_pla
     );
     // Without the flag the jump is a segment far too long.
     let mut joined = points.clone();
-    joined[quarter].flags = PointFlags(PointFlags::CUTTING);
+    joined[quarter].flags = PointFlags::CUTTING;
     let r = kerf_appliance::core::validate::validate(&parameters(), &joined, &limits, &arm)
         .unwrap_err();
     assert_eq!(
@@ -837,7 +837,7 @@ fn saf_arm_1_arm_and_start_need_healthy_interlocks_and_the_loaded_plan() {
         refusal,
         Err(Refusal {
             code: ErrorCode::InterlockOpen,
-            detail: u32::from(Interlocks::HOST_HEARTBEAT)
+            detail: u32::from(Interlocks::HOST_HEARTBEAT.bits())
         })
     );
     rig.machine.host_alive(rig.now_ms);

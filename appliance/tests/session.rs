@@ -304,7 +304,11 @@ fn saf_link_1_only_an_authenticated_session_keeps_the_dead_man_alive() {
         deliver(&mut s, &mut rig, &f);
         rig.run_ms(100);
     }
-    assert!(rig.machine.interlocks().healthy(Interlocks::HOST_HEARTBEAT));
+    assert!(
+        rig.machine
+            .interlocks()
+            .contains(Interlocks::HOST_HEARTBEAT)
+    );
 }
 
 #[test]

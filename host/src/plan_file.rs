@@ -157,7 +157,7 @@ impl PlanFile {
                 ToolpathPoint {
                     position_mm: [q[0], q[1], q[2]],
                     axis: [q[3], q[4], q[5]],
-                    flags: PointFlags(flags),
+                    flags: PointFlags::from_bits_retain(flags),
                 }
                 .quantize()
                 .map_err(|e| format!("point {i}: {e:?}"))

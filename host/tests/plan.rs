@@ -73,7 +73,7 @@ fn a_phantom_plan_has_the_predicted_gaps_and_lands_in_the_base_frame() {
     let first_cut = p
         .points
         .iter()
-        .position(|q| q.flags.0 == PointFlags::CUTTING)
+        .position(|q| q.flags == PointFlags::CUTTING)
         .unwrap();
     let station = Point3::from(p.stations[0]);
     let in_base = implant_to_base.apply(&station);
@@ -131,7 +131,7 @@ fn against_the_true_wall(
     let first_pass = plan
         .points
         .iter()
-        .filter(|q| q.flags.0 == PointFlags::CUTTING)
+        .filter(|q| q.flags == PointFlags::CUTTING)
         .take(plan.stations.len());
     first_pass
         .zip(&plan.stations)

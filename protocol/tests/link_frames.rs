@@ -184,7 +184,7 @@ fn vector_cases() -> Vec<Case> {
     let status = Status {
         time_ms: 123_456,
         state: ApplianceState::Cutting,
-        interlocks: Interlocks(Interlocks::ALL),
+        interlocks: Interlocks::all(),
         spindle: SpindleStatus {
             commanded_rpm: 30_000,
             actual_rpm: 29_950,
@@ -319,7 +319,7 @@ fn vector_cases() -> Vec<Case> {
             None,
             appliance(ApplianceMessage::Status(Status {
                 state: ApplianceState::EStop,
-                interlocks: Interlocks(Interlocks::ALL & !Interlocks::ESTOP_CHAIN),
+                interlocks: Interlocks::all() - Interlocks::ESTOP_CHAIN,
                 active_fault: Some(FaultCode::EStop),
                 ..status
             })),

@@ -74,7 +74,7 @@ fn quantization_refuses_non_finite_out_of_range_and_zero_axis() {
     let ok = ToolpathPoint {
         position_mm: [1.0, 2.0, 3.0],
         axis: [0.0, 0.0, 1.0],
-        flags: PointFlags(0),
+        flags: PointFlags::empty(),
     };
     assert!(ok.quantize().is_ok());
     let nan = ToolpathPoint {
@@ -173,7 +173,7 @@ fn point() -> impl Strategy<Value = ToolpathPoint> {
         .prop_map(|(position_mm, axis, flags)| ToolpathPoint {
             position_mm,
             axis,
-            flags: PointFlags(flags),
+            flags: PointFlags::from_bits_retain(flags),
         })
 }
 
@@ -189,7 +189,7 @@ proptest! {
     /// Every unit axis, including the lower hemisphere and the octahedral folds, is within the bound.
     #[test]
     fn axis_quantization_error_is_bounded(axis in unit_vector()) {
-        let p = ToolpathPoint { position_mm: [0.0; 3], axis, flags: PointFlags(0) };
+        let p = ToolpathPoint { position_mm: [0.0; 3], axis, flags: PointFlags::empty() };
         let back = p.quantize().unwrap().dequantize();
         prop_assert!(angle_deg(axis, back.axis) <= AXIS_MAX_ERROR_DEG);
     }

@@ -60,9 +60,12 @@ pub fn circle(radius_mm: f64, descent_mm: f64, points: Option<usize>) -> Vec<Qua
             ToolpathPoint {
                 position_mm: p.coords.into(),
                 axis: axis.into(),
-                flags: PointFlags(
-                    PointFlags::CUTTING | if i == 0 { PointFlags::PASS_START } else { 0 },
-                ),
+                flags: PointFlags::CUTTING
+                    | if i == 0 {
+                        PointFlags::PASS_START
+                    } else {
+                        PointFlags::empty()
+                    },
             }
             .quantize()
             .unwrap_or_default()

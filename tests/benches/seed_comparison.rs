@@ -162,7 +162,10 @@ fn compare(errors: &ErrorModel, localizing: Localizing) {
         let poses: Vec<CutterPose> = p
             .points
             .iter()
-            .filter(|q| q.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
+            .filter(|q| {
+                !q.flags
+                    .intersects(PointFlags::LEAD_IN | PointFlags::LEAD_OUT)
+            })
             .map(|q| {
                 let reached =
                     Point3::from(q.position_mm) + tcp_error + errors.repeatability(&mut rng);

@@ -26,8 +26,8 @@ pub enum Reaction {
 /// One row of the interlock table.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Policy {
-    /// The signal's bit in [`Interlocks`].
-    pub signal: u16,
+    /// The signal.
+    pub signal: Interlocks,
     /// Its name.
     pub name: &'static str,
     /// What losing it does.
@@ -92,13 +92,13 @@ pub const POLICY: [Policy; 10] = [
 /// The first lost signal whose reaction latches a fault.
 pub fn first_fault(interlocks: Interlocks) -> Option<FaultCode> {
     POLICY.iter().find_map(|p| match p.reaction {
-        Reaction::LatchStop(code) if !interlocks.healthy(p.signal) => Some(code),
+        Reaction::LatchStop(code) if !interlocks.contains(p.signal) => Some(code),
         _ => None,
     })
 }
 
 /// The signal a fault code latches on, if it is an interlock's.
-pub fn signal_of(fault: FaultCode) -> Option<u16> {
+pub fn signal_of(fault: FaultCode) -> Option<Interlocks> {
     POLICY.iter().find_map(|p| match p.reaction {
         Reaction::LatchStop(code) if code == fault => Some(p.signal),
         _ => None,
@@ -123,7 +123,7 @@ impl Supervisor {
     /// Nothing seen yet: every signal open.
     pub const fn new() -> Self {
         Self {
-            interlocks: Interlocks(0),
+            interlocks: Interlocks::empty(),
             last_host_ms: None,
         }
     }
@@ -133,15 +133,15 @@ impl Supervisor {
         self.interlocks
     }
 
-    /// The open signals among [`Interlocks::ALL`], as the bits of a refusal's detail.
+    /// The open signals, as the bits of a refusal's detail.
     pub fn open(&self) -> u32 {
-        u32::from(!self.interlocks.0 & Interlocks::ALL)
+        u32::from((Interlocks::all() - self.interlocks).bits())
     }
 
     /// The authenticated host is alive at `now_ms`: the dead-man's sign of life.
     pub fn host_alive(&mut self, now_ms: u64) {
         self.last_host_ms = Some(now_ms);
-        self.interlocks.0 |= Interlocks::HOST_HEARTBEAT;
+        self.interlocks.insert(Interlocks::HOST_HEARTBEAT);
     }
 
     /// Evaluates every signal at `now_ms`: the I/O's contacts while its link is fresh, the robot's
@@ -161,7 +161,7 @@ impl Supervisor {
         let host = self
             .last_host_ms
             .is_some_and(|t| fresh(t, limits.host_heartbeat_timeout_ms));
-        let bits = [
+        let signals = [
             (Interlocks::ESTOP_CHAIN, io_alive && io.estop_closed),
             (Interlocks::GUARD_CLOSED, io_alive && io.guard_closed),
             (Interlocks::CLAMPED, io_alive && io.clamped),
@@ -182,11 +182,11 @@ impl Supervisor {
             (Interlocks::HOST_HEARTBEAT, host),
             (Interlocks::IO_LINK, io_alive),
         ];
-        self.interlocks = Interlocks(
-            bits.iter()
-                .filter(|(_, ok)| *ok)
-                .fold(0, |acc, (bit, _)| acc | bit),
-        );
+        let mut healthy = Interlocks::empty();
+        for (signal, ok) in signals {
+            healthy.set(signal, ok);
+        }
+        self.interlocks = healthy;
         self.interlocks
     }
 }

@@ -342,7 +342,7 @@ impl<S: BorrowMut<Store>> Machine<S> {
         {
             self.latch(fault);
         }
-        if !interlocks.healthy(Interlocks::HOST_HEARTBEAT) {
+        if !interlocks.contains(Interlocks::HOST_HEARTBEAT) {
             self.hold();
         }
         self.supervise_spindle(inputs.io.spindle_rpm);
@@ -745,7 +745,7 @@ impl<S: BorrowMut<Store>> Machine<S> {
 
     /// Every interlock healthy, or a refusal naming the open ones (bits of [`Interlocks`]).
     fn require_interlocks(&self) -> Result<(), Refusal> {
-        if self.interlocks().healthy(Interlocks::ALL) {
+        if self.interlocks().is_all() {
             return Ok(());
         }
         Err(Refusal {
@@ -811,8 +811,8 @@ impl<S: BorrowMut<Store>> Machine<S> {
             return Err(Refusal::of(ErrorCode::WrongState));
         };
         let interlocks = self.interlocks();
-        let cleared = interlocks.healthy(Interlocks::ALL)
-            && signal_of(fault).is_none_or(|s| interlocks.healthy(s))
+        let cleared = interlocks.is_all()
+            && signal_of(fault).is_none_or(|s| interlocks.contains(s))
             && self.spindle.stopped()
             && !self.disk_failed;
         if !cleared {

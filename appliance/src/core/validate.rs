@@ -220,7 +220,7 @@ impl Validation {
         arm: &Arm,
     ) -> Result<(), Rejection> {
         let flags = point.flags;
-        if flags.0 & !PointFlags::DEFINED != 0
+        if !PointFlags::all().contains(flags)
             || flags.contains(PointFlags::LEAD_IN | PointFlags::LEAD_OUT)
             || flags.contains(PointFlags::TRANSFER | PointFlags::LEAD_OUT)
         {

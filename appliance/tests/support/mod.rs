@@ -30,7 +30,7 @@ pub fn two_stretches() -> (Vec<QuantizedPoint>, usize) {
     let quarter = turn.len() / 4;
     let mut points: Vec<_> = turn[..quarter].to_vec();
     let mut second = turn[2 * quarter..3 * quarter].to_vec();
-    second[0].flags = PointFlags(second[0].flags.0 | PointFlags::TRANSFER);
+    second[0].flags |= PointFlags::TRANSFER;
     points.extend(&second);
     (points, quarter)
 }

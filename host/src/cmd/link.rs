@@ -111,8 +111,8 @@ fn connect(args: &LinkArgs) -> Result<Client, Failure> {
     Ok(client)
 }
 
-/// The interlocks whose bits are clear (open) in `bits`, by name.
-pub fn open_interlocks(bits: u16) -> String {
+/// The interlocks open (not healthy) in `interlocks`, by name.
+pub fn open_interlocks(interlocks: Interlocks) -> String {
     let names = [
         (Interlocks::ESTOP_CHAIN, "e-stop"),
         (Interlocks::GUARD_CLOSED, "guard"),
@@ -127,7 +127,7 @@ pub fn open_interlocks(bits: u16) -> String {
     ];
     let open: Vec<&str> = names
         .iter()
-        .filter(|(bit, _)| bits & bit == 0)
+        .filter(|(signal, _)| !interlocks.contains(*signal))
         .map(|(_, n)| *n)
         .collect();
     if open.is_empty() {
@@ -151,7 +151,7 @@ pub fn describe(s: &Status) -> String {
         s.progress.plan_id,
         s.spindle.actual_rpm,
         s.spindle.commanded_rpm,
-        open_interlocks(s.interlocks.0),
+        open_interlocks(s.interlocks),
     )
 }
 
@@ -262,7 +262,7 @@ pub fn run_reset(args: ResetArgs) -> Result<(), Failure> {
         .map_or("none named".into(), |f| f.to_string());
     eprintln!(
         "latched: {fault}; interlocks {}",
-        open_interlocks(s.interlocks.0)
+        open_interlocks(s.interlocks)
     );
     if !args.yes {
         eprint!("Type `reset` and Enter to clear the latch (nothing moves or starts): ");
@@ -282,7 +282,7 @@ pub fn run_reset(args: ResetArgs) -> Result<(), Failure> {
             let now = client.status().map_err(failed)?;
             return Err(Failure::Refused(format!(
                 "the appliance refused the reset: the cause is still present (interlocks {}); clear it, then reset again",
-                open_interlocks(now.interlocks.0)
+                open_interlocks(now.interlocks)
             )));
         }
         Err(e) => return Err(failed(e)),
@@ -302,7 +302,7 @@ pub fn run_status(args: StatusArgs) -> Result<(), Failure> {
             serde_json::json!({
                 "state": format!("{:?}", s.state),
                 "fault": s.active_fault.map(|f| f.name()),
-                "interlocks": s.interlocks.0,
+                "interlocks": s.interlocks.bits(),
                 "plan_id": s.progress.plan_id,
                 "point_index": s.progress.point_index,
                 "point_count": s.progress.point_count,

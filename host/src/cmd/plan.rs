@@ -395,7 +395,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
                     q.axis[0],
                     q.axis[1],
                     q.axis[2],
-                    f64::from(q.flags.0),
+                    f64::from(q.flags.bits()),
                 ]
             })
             .collect(),
@@ -419,7 +419,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         Vec::new(),
     );
     let axis: [Vec<f64>; 3] = [0, 1, 2].map(|k| p.points.iter().map(|q| q.axis[k]).collect());
-    let flags: Vec<f64> = p.points.iter().map(|q| f64::from(q.flags.0)).collect();
+    let flags: Vec<f64> = p.points.iter().map(|q| f64::from(q.flags.bits())).collect();
     ply(
         "toolpath.ply",
         &tool,

@@ -503,49 +503,50 @@ pub fn generate(
         Point3::from(s.point.coords + r * s.offset - along * s.axis)
     };
     // A point of the lead at station `s`, `k` lead lengths outward from it, in the waste.
-    let lead = |s: &Station, k: f64, depth: f64, flags: u8| ToolpathPoint {
+    let lead = |s: &Station, k: f64, depth: f64, flags: PointFlags| ToolpathPoint {
         position_mm: (tip(s, depth).coords + k * params.lead_in_mm * s.offset).into(),
         axis: s.axis.into(),
-        flags: PointFlags(flags),
+        flags,
     };
     let steps = |length: f64| (length / params.spacing_mm).ceil().max(1.0) as usize;
     let lead_steps = steps(params.lead_in_mm);
     // The lead-in at the first of `order`'s stations (its first point flagged `start` too), the
     // cut along them at `depth`, and the lead-out at the last.
-    let stretch = |points: &mut Vec<ToolpathPoint>, order: &[usize], depth: f64, start: u8| {
-        let (Some(&first), Some(&end)) = (order.first(), order.last()) else {
-            return;
+    let stretch =
+        |points: &mut Vec<ToolpathPoint>, order: &[usize], depth: f64, start: PointFlags| {
+            let (Some(&first), Some(&end)) = (order.first(), order.last()) else {
+                return;
+            };
+            let mut start = start;
+            for s in 0..lead_steps {
+                let k = 1.0 - s as f64 / lead_steps as f64;
+                let flags = PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
+                points.push(lead(&stations[first], k, depth, flags));
+            }
+            let mut last = tip(&stations[first], depth);
+            points.push(cutting(&stations[first], last));
+            for station in order[1..].iter().map(|&i| &stations[i]) {
+                let next = tip(station, depth);
+                // Within a relief's fold consecutive tips can lie farther apart than the spacing, or
+                // almost on each other where the fold turns back.
+                let step = (next - last).norm();
+                if step < MIN_STEP_MM {
+                    continue;
+                }
+                let pieces = (step / (2.0 * params.spacing_mm)).ceil().max(1.0) as usize;
+                for k in 1..pieces {
+                    let between = last + (next - last) * (k as f64 / pieces as f64);
+                    points.push(cutting(station, between));
+                }
+                points.push(cutting(station, next));
+                last = next;
+            }
+            for s in 1..=lead_steps {
+                let k = s as f64 / lead_steps as f64;
+                let flags = PointFlags::LEAD_OUT | PointFlags::CUTTING;
+                points.push(lead(&stations[end], k, depth, flags));
+            }
         };
-        let mut start = start;
-        for s in 0..lead_steps {
-            let k = 1.0 - s as f64 / lead_steps as f64;
-            let flags = PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
-            points.push(lead(&stations[first], k, depth, flags));
-        }
-        let mut last = tip(&stations[first], depth);
-        points.push(cutting(&stations[first], last));
-        for station in order[1..].iter().map(|&i| &stations[i]) {
-            let next = tip(station, depth);
-            // Within a relief's fold consecutive tips can lie farther apart than the spacing, or
-            // almost on each other where the fold turns back.
-            let step = (next - last).norm();
-            if step < MIN_STEP_MM {
-                continue;
-            }
-            let pieces = (step / (2.0 * params.spacing_mm)).ceil().max(1.0) as usize;
-            for k in 1..pieces {
-                let between = last + (next - last) * (k as f64 / pieces as f64);
-                points.push(cutting(station, between));
-            }
-            points.push(cutting(station, next));
-            last = next;
-        }
-        for s in 1..=lead_steps {
-            let k = s as f64 / lead_steps as f64;
-            let flags = PointFlags::LEAD_OUT | PointFlags::CUTTING;
-            points.push(lead(&stations[end], k, depth, flags));
-        }
-    };
     let mut points = Vec::new();
     match cover {
         Cover::Loop => {
@@ -578,7 +579,11 @@ pub fn generate(
             let depth = pass_depth(params.passes);
             for (k, s) in stretches.iter().enumerate() {
                 let order: Vec<usize> = s.stations(n).collect();
-                let transfer = if k == 0 { 0 } else { PointFlags::TRANSFER };
+                let transfer = if k == 0 {
+                    PointFlags::empty()
+                } else {
+                    PointFlags::TRANSFER
+                };
                 stretch(
                     &mut points,
                     &order,
@@ -625,7 +630,7 @@ fn cutting(station: &Station, tip: Point3<f64>) -> ToolpathPoint {
     ToolpathPoint {
         position_mm: tip.coords.into(),
         axis: station.axis.into(),
-        flags: PointFlags(PointFlags::CUTTING),
+        flags: PointFlags::CUTTING,
     }
 }
 
@@ -871,7 +876,7 @@ mod tests {
         let cutting: Vec<&ToolpathPoint> = path
             .points
             .iter()
-            .filter(|p| p.flags.0 == PointFlags::CUTTING)
+            .filter(|p| p.flags == PointFlags::CUTTING)
             .collect();
         assert!(!cutting.is_empty());
         for p in cutting {
@@ -891,7 +896,10 @@ mod tests {
         let cutting: Vec<&ToolpathPoint> = path
             .points
             .iter()
-            .filter(|p| p.flags.0 & (PointFlags::LEAD_IN | PointFlags::LEAD_OUT) == 0)
+            .filter(|p| {
+                !p.flags
+                    .intersects(PointFlags::LEAD_IN | PointFlags::LEAD_OUT)
+            })
             .collect();
         assert_eq!(cutting.len(), params.passes * (path.stations + 1));
         for (k, p) in cutting.iter().enumerate() {
@@ -942,7 +950,7 @@ mod tests {
             .map(|(i, _)| {
                 -path.points[i..]
                     .iter()
-                    .find(|p| p.flags.0 == PointFlags::CUTTING)
+                    .find(|p| p.flags == PointFlags::CUTTING)
                     .unwrap()
                     .position_mm[2]
             })
@@ -980,7 +988,7 @@ mod tests {
             &Cover::Stretches(stretches),
         )
         .unwrap();
-        let flagged = |mask: u8| -> Vec<usize> {
+        let flagged = |mask: PointFlags| -> Vec<usize> {
             (0..path.points.len())
                 .filter(|&i| path.points[i].flags.contains(mask))
                 .collect()
@@ -997,7 +1005,7 @@ mod tests {
         ] {
             let per_station = 360.0 / 785.0;
             for p in &path.points[range] {
-                if p.flags.0 == PointFlags::CUTTING {
+                if p.flags == PointFlags::CUTTING {
                     assert!((p.position_mm[2] + 3.5).abs() < 1e-9, "{p:?}");
                     let a = (angle(p) - from * per_station).rem_euclid(360.0);
                     assert!(
@@ -1010,7 +1018,7 @@ mod tests {
         }
         // The second stretch leads in from 4 mm out in the waste, and the last leads out as far.
         let radius = |p: &ToolpathPoint| p.position_mm[0].hypot(p.position_mm[1]);
-        let on_outline = |p: &&ToolpathPoint| p.flags.0 == PointFlags::CUTTING;
+        let on_outline = |p: &&ToolpathPoint| p.flags == PointFlags::CUTTING;
         let lead_in = &path.points[transfers[0]];
         let entered = path.points[transfers[0]..].iter().find(on_outline);
         let left = path.points.iter().rev().find(on_outline);
@@ -1056,12 +1064,12 @@ mod tests {
         // Each lead point lies outward of the loop's first cutting point at the same depth.
         let mut loop_start = 0.0;
         for (i, p) in path.points.iter().enumerate() {
-            if p.flags.0 == PointFlags::CUTTING
+            if p.flags == PointFlags::CUTTING
                 && !path.points[i - 1].flags.contains(PointFlags::CUTTING)
             {
                 unreachable!("cutting points follow a lead-in");
             }
-            if p.flags.0 == PointFlags::CUTTING
+            if p.flags == PointFlags::CUTTING
                 && path.points[i - 1].flags.contains(PointFlags::LEAD_IN)
             {
                 loop_start = radius(p);
@@ -1072,7 +1080,7 @@ mod tests {
             if p.flags.contains(PointFlags::LEAD_IN) {
                 let entry = path.points[i..]
                     .iter()
-                    .find(|q| q.flags.0 == PointFlags::CUTTING)
+                    .find(|q| q.flags == PointFlags::CUTTING)
                     .unwrap();
                 assert!(radius(p) >= radius(entry) - 1e-9, "lead-in inside the cut");
             }
@@ -1144,7 +1152,7 @@ mod tests {
             .points
             .iter()
             .take_while(|p| !p.flags.contains(PointFlags::LEAD_OUT))
-            .filter(|p| p.flags.0 == PointFlags::CUTTING)
+            .filter(|p| p.flags == PointFlags::CUTTING)
             .map(|p| Point3::new(p.position_mm[0], p.position_mm[1], 0.0))
             .collect();
         for s in &contour {

@@ -309,37 +309,33 @@ pub enum ApplianceState {
     Validating,
 }
 
-/// Interlock signals as a bit set; a set bit means the signal is healthy.
+/// Interlock signals as a bit set ([`bitflags`]); a set bit means the signal is healthy, and
+/// `all()` is every signal. On the wire it is its `u16` (a newtype struct in the schema).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Schema, MaxSize)]
-pub struct Interlocks(pub u16);
+pub struct Interlocks(u16);
 
-impl Interlocks {
-    /// E-stop chain closed.
-    pub const ESTOP_CHAIN: u16 = 1 << 0;
-    /// Guard closed.
-    pub const GUARD_CLOSED: u16 = 1 << 1;
-    /// Implant fixture clamped.
-    pub const CLAMPED: u16 = 1 << 2;
-    /// Tool present.
-    pub const TOOL_PRESENT: u16 = 1 << 3;
-    /// Spindle drive healthy.
-    pub const SPINDLE_DRIVE_OK: u16 = 1 << 4;
-    /// Robot in normal operation, no safety stop.
-    pub const ROBOT_SAFETY_OK: u16 = 1 << 5;
-    /// Robot FRI monitoring messages fresh (the last within the robot timeout).
-    pub const ROBOT_LINK_OK: u16 = 1 << 6;
-    /// Host heartbeat fresh.
-    pub const HOST_HEARTBEAT: u16 = 1 << 7;
-    /// Cart I/O link alive.
-    pub const IO_LINK: u16 = 1 << 8;
-    /// Robot FRI connection quality, as the controller reports it, GOOD or better.
-    pub const ROBOT_QUALITY_OK: u16 = 1 << 9;
-    /// All of the above.
-    pub const ALL: u16 = (1 << 10) - 1;
-
-    /// Whether every signal in `mask` is healthy.
-    pub const fn healthy(self, mask: u16) -> bool {
-        self.0 & mask == mask
+bitflags::bitflags! {
+    impl Interlocks: u16 {
+        /// E-stop chain closed.
+        const ESTOP_CHAIN = 1 << 0;
+        /// Guard closed.
+        const GUARD_CLOSED = 1 << 1;
+        /// Implant fixture clamped.
+        const CLAMPED = 1 << 2;
+        /// Tool present.
+        const TOOL_PRESENT = 1 << 3;
+        /// Spindle drive healthy.
+        const SPINDLE_DRIVE_OK = 1 << 4;
+        /// Robot in normal operation, no safety stop.
+        const ROBOT_SAFETY_OK = 1 << 5;
+        /// Robot FRI monitoring messages fresh (the last within the robot timeout).
+        const ROBOT_LINK_OK = 1 << 6;
+        /// Host heartbeat fresh.
+        const HOST_HEARTBEAT = 1 << 7;
+        /// Cart I/O link alive.
+        const IO_LINK = 1 << 8;
+        /// Robot FRI connection quality, as the controller reports it, GOOD or better.
+        const ROBOT_QUALITY_OK = 1 << 9;
     }
 }
 

@@ -31,30 +31,26 @@ pub const AXIS_MAX_ERROR_DEG: f64 = 0.005;
 /// Longest coded point: five varints of at most ten bytes and a flags byte.
 pub const MAX_POINT_RECORD_LEN: usize = 5 * 10 + 1;
 
-/// Per-point flags.
+/// Per-point flags, a bit set ([`bitflags`]): `bits()` is the byte on the wire and in the
+/// digest. A byte with bits outside the defined flags decodes as it is (`from_bits_retain`), so
+/// that the validator can refuse it by name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-pub struct PointFlags(pub u8);
+pub struct PointFlags(u8);
 
-impl PointFlags {
-    /// The cutter is in material: the spindle must be at speed.
-    pub const CUTTING: u8 = 1 << 0;
-    /// Lead-in move from off the part onto the contour.
-    pub const LEAD_IN: u8 = 1 << 1;
-    /// Lead-out move from the contour off the part.
-    pub const LEAD_OUT: u8 = 1 << 2;
-    /// First point of a depth pass.
-    pub const PASS_START: u8 = 1 << 3;
-    /// First point of a new stretch: the tool gets there by a transfer over the plan's safe
-    /// plane (up the previous point's axis, across, down this point's axis), not along a
-    /// segment from the previous point.
-    pub const TRANSFER: u8 = 1 << 4;
-    /// Every defined flag.
-    pub const DEFINED: u8 =
-        Self::CUTTING | Self::LEAD_IN | Self::LEAD_OUT | Self::PASS_START | Self::TRANSFER;
-
-    /// Whether all bits of `mask` are set.
-    pub const fn contains(self, mask: u8) -> bool {
-        self.0 & mask == mask
+bitflags::bitflags! {
+    impl PointFlags: u8 {
+        /// The cutter is in material: the spindle must be at speed.
+        const CUTTING = 1 << 0;
+        /// Lead-in move from off the part onto the contour.
+        const LEAD_IN = 1 << 1;
+        /// Lead-out move from the contour off the part.
+        const LEAD_OUT = 1 << 2;
+        /// First point of a depth pass.
+        const PASS_START = 1 << 3;
+        /// First point of a new stretch: the tool gets there by a transfer over the plan's safe
+        /// plane (up the previous point's axis, across, down this point's axis), not along a
+        /// segment from the previous point.
+        const TRANSFER = 1 << 4;
     }
 }
 
@@ -193,7 +189,7 @@ impl QuantizedPoint {
                 i32::try_from(c[2]).ok()?,
             ],
             axis: [i16::try_from(c[3]).ok()?, i16::try_from(c[4]).ok()?],
-            flags: PointFlags(flags),
+            flags: PointFlags::from_bits_retain(flags),
         })
     }
 
@@ -205,7 +201,7 @@ impl QuantizedPoint {
         }
         b[12..14].copy_from_slice(&self.axis[0].to_le_bytes());
         b[14..16].copy_from_slice(&self.axis[1].to_le_bytes());
-        b[16] = self.flags.0;
+        b[16] = self.flags.bits();
         b
     }
 }
@@ -302,7 +298,7 @@ impl Iterator for ChunkEncoder<'_> {
             for k in 0..5 {
                 put_varint(&mut record, &mut len, zigzag(c[k] - prediction[k]));
             }
-            record[len] = point.flags.0;
+            record[len] = point.flags.bits();
             len += 1;
             let full = data.len() + len > self.max_data
                 || self.next - first_index == usize::from(u16::MAX);

@@ -52,9 +52,12 @@ pub fn defect_contour(n: usize, spacing_mm: f64, bevel_deg: f64) -> Vec<Toolpath
         out.push(ToolpathPoint {
             position_mm: [600.0 + x, -150.0 + y, 250.0 + z],
             axis,
-            flags: PointFlags(
-                PointFlags::CUTTING | if k == 0 { PointFlags::PASS_START } else { 0 },
-            ),
+            flags: PointFlags::CUTTING
+                | if k == 0 {
+                    PointFlags::PASS_START
+                } else {
+                    PointFlags::empty()
+                },
         });
     }
     out
