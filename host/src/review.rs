@@ -194,3 +194,55 @@ fn stations_in_reliefs(report: &Value, n: usize) -> Vec<bool> {
     }
     relieved
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn a_relief_marks_its_stations_across_the_contour_start() {
+        let report = json!({"reliefs": [{"first": 8, "last": 1}, {"first": 4, "last": 4}]});
+        let relieved = stations_in_reliefs(&report, 10);
+        let marked: Vec<usize> = (0..10).filter(|&i| relieved[i]).collect();
+        assert_eq!(marked, [0, 1, 4, 8, 9]);
+        // A refused plan's report has no reliefs.
+        assert_eq!(
+            stations_in_reliefs(&json!({"refused": "why"}), 3),
+            [false; 3]
+        );
+    }
+
+    #[test]
+    fn a_face_not_cut_through_says_so_and_a_missing_figure_shows_a_dash() {
+        let report = json!({
+            "registration": {"icp": {"rms_mm": 0.07, "overlap": 0.7}, "uncertainty_mm": 0.008},
+            "depth": {"stations_not_through": 12},
+            "gap_top": {"mean_mm": 0.3, "max_mm": 0.5},
+            "gap_bottom": null,
+        });
+        let rows = plan_rows(&report, 10, 20);
+        let value = |name: &str| {
+            rows.iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, v)| v.as_str())
+                .unwrap_or_else(|| panic!("no row {name}"))
+        };
+        assert_eq!(value("registration RMS"), "0.070 mm");
+        assert_eq!(value("registration overlap"), "70 %");
+        assert_eq!(value("predicted gap, top: max"), "0.500 mm");
+        assert_eq!(
+            value("predicted gap, bottom: mean"),
+            "not cut through: none predicted"
+        );
+        assert_eq!(value("clearance"), "-");
+        // A refused plan predicts nothing: dashes, not "not cut through".
+        let refused = plan_rows(&json!({"refused": "why"}), 10, 0);
+        assert!(
+            refused
+                .iter()
+                .filter(|(n, _)| n.starts_with("predicted"))
+                .all(|(_, v)| v == "-")
+        );
+    }
+}
