@@ -37,6 +37,7 @@ pub struct IcpTarget {
     rings: Csr,
     index: PointIndex,
     spacing_mm: f64,
+    longest_edge_mm: f64,
 }
 
 /// A triangle prepared for projections: corner, edges, unit normal, inverse Gram terms.
@@ -140,12 +141,19 @@ impl IcpTarget {
             e if e > 0.0 => e,
             _ => 1.0,
         };
+        let longest_edge_mm = (0..mesh.faces.len())
+            .flat_map(|f| {
+                let [a, b, c] = mesh.triangle(f);
+                [(b - a).norm(), (c - b).norm(), (a - c).norm()]
+            })
+            .fold(0.0, f64::max);
         Some(Self {
             mesh,
             faces,
             rings,
             index,
             spacing_mm,
+            longest_edge_mm,
         })
     }
 
@@ -175,6 +183,12 @@ impl IcpTarget {
     pub fn normal_at(&self, p: &Point3<f64>) -> Option<Vector3<f64>> {
         self.closest(p, &Vector3::zeros(), -2.0, None)
             .map(|c| c.normal)
+    }
+
+    /// A distance `p` lies at least from every face of the target: its nearest vertex's, less
+    /// the longest edge (each point of a triangle lies within its longest edge of each corner).
+    fn distance_lower_bound(&self, p: &Point3<f64>) -> f64 {
+        self.index.nearest(p).1.sqrt() - self.longest_edge_mm
     }
 
     /// The closest point on the target among faces whose normal is within the angle of
@@ -460,8 +474,8 @@ impl Moved {
 struct Memory {
     /// The face it matched last (`u32::MAX`: none yet): most points still project into it.
     face: u32,
-    /// When the gate rejected it: its distance to the target then, and how far the pose had
-    /// moved by then. A point that cannot have come within the gate since is not matched again
+    /// When the gate rejected it: its distance to the target then (or a lower bound on it), and
+    /// how far the pose had moved by then. A point that cannot have come within the gate since is not matched again
     /// (the scan over the open defect, or past the CT, is most of what misses its last face).
     beyond: Option<(f64, Moved)>,
 }
@@ -669,12 +683,20 @@ fn linearize(
                 return None;
             }
             let direction = pose.apply_vector(&scan_normals[i as usize]);
-            let c = target.closest(
+            let Some(c) = target.closest(
                 &p,
                 &direction,
                 cos_max,
                 (memory.face != u32::MAX).then_some(memory.face),
-            )?;
+            ) else {
+                // No face near it faces its way (the scan over the open defect, mostly): where
+                // no face at all lies within the gate, none will until the pose has moved it.
+                let lower = target.distance_lower_bound(&p);
+                if lower > gate {
+                    memory.beyond = Some((lower, moved));
+                }
+                return None;
+            };
             memory.face = c.face;
             let distance2 = (p - c.point).norm_squared();
             if distance2 > gate2 {
