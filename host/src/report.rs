@@ -108,6 +108,12 @@ pub(crate) fn quantile(values: &[f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
+/// The colour scale of a gap map: the largest magnitude among the finite `gaps`, at least
+/// 0.05 mm (so that a near-uniform gap does not fill the whole scale), mm.
+pub(crate) fn gap_scale(gaps: impl Iterator<Item = f64>) -> f64 {
+    quantile(&gaps.map(f64::abs).collect::<Vec<_>>(), 1.0).max(0.05)
+}
+
 /// At most `max` evenly spaced indices of `0..n`.
 pub(crate) fn thinned(n: usize, max: usize) -> impl Iterator<Item = usize> {
     let step = n.div_ceil(max.max(1)).max(1);
@@ -373,12 +379,7 @@ fn escape(text: &str) -> String {
 /// The report page.
 pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
     let s = &r.scene;
-    // Before the contour is found, the views look at the scan's plane.
-    let view = View::of(if s.contour.len() >= 3 {
-        s.contour
-    } else {
-        s.scan
-    });
+    let view = View::of(s.framed());
     let keep: Vec<usize> = thinned(s.scan.len(), 6_000).collect();
     let curvature_scale = quantile(
         &s.scan_curvature.iter().map(|h| h.abs()).collect::<Vec<_>>(),
@@ -386,11 +387,8 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
     );
     let residual_scale = quantile(s.scan_residual, 0.95);
     let contour: Vec<(f64, f64)> = s.contour.iter().map(|p| view.project(p)).collect();
-    let largest = |values: &mut dyn Iterator<Item = f64>| {
-        quantile(&values.map(f64::abs).collect::<Vec<_>>(), 1.0).max(0.05)
-    };
-    let gap_scale = largest(&mut s.gaps_top.iter().map(|g| g.1));
-    let predicted_scale = largest(&mut s.contour_gap_mm.iter().copied());
+    let measured_scale = gap_scale(s.gaps_top.iter().map(|g| g.1));
+    let predicted_scale = gap_scale(s.contour_gap_mm.iter().copied());
     let curvature_key = ColourKey {
         quantity: "mean curvature",
         unit: "1/mm",
@@ -406,8 +404,8 @@ pub fn html(r: &ReportInputs<'_>) -> Result<String, String> {
     let gap_key = ColourKey {
         quantity: "measured gap, negative: too large",
         unit: "mm",
-        range: (-gap_scale, gap_scale),
-        colour: &|g| diverging(g, gap_scale),
+        range: (-measured_scale, measured_scale),
+        colour: &|g| diverging(g, measured_scale),
     };
     let predicted_key = ColourKey {
         quantity: "predicted gap, negative: too large",

@@ -7,7 +7,7 @@ use std::collections::{HashMap, HashSet};
 use nalgebra::{Point3, Vector3};
 use serde_json::{Value, json};
 
-use crate::report::{View, quantile, thinned};
+use crate::report::{View, gap_scale, quantile, thinned};
 
 /// The viewer, bundled with three.js (MIT, `host/review/LICENSE-three.txt`).
 const VIEWER: &str = include_str!("../review/dist/viewer.js");
@@ -50,6 +50,18 @@ pub struct Scene<'a> {
     pub implant: (&'a [Point3<f64>], &'a [[u32; 3]]),
     /// Measured gap along the true edge at the top face (empty before a cut), mm.
     pub gaps_top: &'a [(Point3<f64>, f64)],
+}
+
+impl Scene<'_> {
+    /// The points the views frame: the contour, or the scan before a contour was found (a plane
+    /// needs three points).
+    pub(crate) fn framed(&self) -> &[Point3<f64>] {
+        if self.contour.len() >= 3 {
+            self.contour
+        } else {
+            self.scan
+        }
+    }
 }
 
 /// Coordinates to 0.01 mm: finer than the display shows, and short in the page.
@@ -117,12 +129,7 @@ fn clustered(
 
 /// The scene as the viewer reads it.
 fn scene_json(s: &Scene<'_>) -> Value {
-    // The view frames the contour, or the scan before the contour was found.
-    let framed = if s.contour.is_empty() {
-        s.scan
-    } else {
-        s.contour
-    };
+    let framed = s.framed();
     let n = framed.len().max(1) as f64;
     let centre = Point3::from(framed.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
     let radius = framed
@@ -181,11 +188,7 @@ fn scene_json(s: &Scene<'_>) -> Value {
         .collect();
     let (vertices, faces) = s.implant;
     let (implant, indices) = clustered(vertices, faces, IMPLANT_CELL_MM);
-    let gap_scale = quantile(
-        &s.contour_gap_mm.iter().map(|g| g.abs()).collect::<Vec<_>>(),
-        1.0,
-    )
-    .max(0.05);
+    let predicted_scale = gap_scale(s.contour_gap_mm.iter().copied());
     let mut layers = serde_json::Map::new();
     layers.insert(
         "scan".into(),
@@ -225,11 +228,7 @@ fn scene_json(s: &Scene<'_>) -> Value {
         );
     }
     if !s.gaps_top.is_empty() {
-        let top_scale = quantile(
-            &s.gaps_top.iter().map(|g| g.1.abs()).collect::<Vec<_>>(),
-            1.0,
-        )
-        .max(0.05);
+        let top_scale = gap_scale(s.gaps_top.iter().map(|g| g.1));
         layers.insert(
             "gap".into(),
             json!({"kind": "points", "positions": flat(s.gaps_top.iter().map(|(p, _)| p)), "size_mm": 1.2,
@@ -249,8 +248,8 @@ fn scene_json(s: &Scene<'_>) -> Value {
             "positions": flat(s.contour.iter()),
             "gap_mm": s.contour_gap_mm.iter().map(|g| *g as f32).collect::<Vec<f32>>(),
             "relief": s.contour_relief,
-            "range": [-gap_scale, gap_scale],
-            "field": field("contour: predicted gap", "mm", "diverging", s.contour_gap_mm.to_vec(), gap_scale),
+            "range": [-predicted_scale, predicted_scale],
+            "field": field("contour: predicted gap", "mm", "diverging", s.contour_gap_mm.to_vec(), predicted_scale),
         },
     })
 }

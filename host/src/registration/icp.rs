@@ -475,8 +475,9 @@ struct Memory {
     /// The face it matched last (`u32::MAX`: none yet): most points still project into it.
     face: u32,
     /// When the gate rejected it: its distance to the target then (or a lower bound on it), and
-    /// how far the pose had moved by then. A point that cannot have come within the gate since is not matched again
-    /// (the scan over the open defect, or past the CT, is most of what misses its last face).
+    /// how far the pose had moved by then. A point that cannot have come within the gate since
+    /// is not matched again (the scan over the open defect, or past the CT, is most of what
+    /// misses its last face).
     beyond: Option<(f64, Moved)>,
 }
 
