@@ -349,10 +349,11 @@ pub struct SteepWall {
     pub inset_mm: f64,
     /// Length of the stretch along the outline, mm.
     pub length_mm: f64,
+    /// The points of the stations moved inward for it (the stretch and the insets ramping down
+    /// beside it, to [`STEEP_WALL_MIN_MM`]), before the move, implant frame, mm.
+    pub points: Vec<[f64; 3]>,
 }
 
-/// Half the stretch of outline whose direction sets a station's move inward, mm.
-const INWARD_NORMAL_BASELINE_MM: f64 = 1.0;
 /// Stations each way of a loop whose insets are halved to undo it.
 const LOOP_WINDOW_MM: f64 = 2.0;
 /// Times the insets are halved where the moved outline loops.
@@ -376,8 +377,7 @@ fn inward(
     by: impl Fn(usize) -> f64,
 ) -> Vec<SurfacePoint> {
     let points: Vec<Point3<f64>> = on.iter().map(|s| s.point).collect();
-    let k = (INWARD_NORMAL_BASELINE_MM / outline.spacing_mm).round() as usize;
-    path::outward_normals_over(&points, outline.centre, outline.up, k)
+    path::outward_normals(&points, outline.centre, outline.up, outline.spacing_mm)
         .iter()
         .zip(on)
         .enumerate()
@@ -390,10 +390,51 @@ fn inward(
         .collect()
 }
 
+/// Longest loop of the moved outline cut off along its chord, mm of outline: a corner tighter
+/// than its inset; a longer loop is not a corner.
+const LOOP_CHORD_MAX_MM: f64 = 10.0;
+
+/// `moved` with each loop of `loops` (pairs of crossing segments, as [`path::crossings`] gives
+/// them) of at most `longest` stations cut off: its stations spread along the chord between the
+/// two that stay, back onto the top surface, as an offset curve has its swallowtail trimmed at a
+/// corner tighter than the offset. False where a loop was longer.
+fn without_loops(
+    moved: &mut [SurfacePoint],
+    loops: &[(usize, usize)],
+    top: &TopSurface,
+    longest: usize,
+) -> bool {
+    let n = moved.len();
+    let mut all = true;
+    for &(i, j) in loops {
+        // The loop is the shorter way round between the two segments: stations from + 1 to
+        // from + count; from and from + count + 1 stay.
+        let (from, count) = if j - i <= n / 2 {
+            (i, j - i)
+        } else {
+            (j, n - (j - i))
+        };
+        if count > longest {
+            all = false;
+            continue;
+        }
+        let (a, b) = (moved[from].point, moved[(from + count + 1) % n].point);
+        for k in 1..=count {
+            let t = k as f64 / (count + 1) as f64;
+            moved[(from + k) % n] = top.project(&(a + (b - a) * t));
+        }
+    }
+    all
+}
+
+/// Rounds of loop trimming before an inset is halved instead.
+const TRIM_ROUNDS: usize = 3;
+
 /// The stations moved inward where the wall still overlaps the flank (`overlap_mm` per station,
 /// smoothed by [`wall_clearance::inset`]), with the inset each was given, mm. Where the moved
-/// outline loops (an inner corner tighter than the inset), the insets around the loop are halved
-/// until it does not; around a loop that halving does not undo, the inset is dropped.
+/// outline loops (a corner tighter than the inset), the loop is trimmed off ([`without_loops`]);
+/// around a loop too long to trim, the insets are halved until it does not loop, and where
+/// halving does not undo it, the inset is dropped.
 fn inset_for_steep_walls(
     stations: Vec<SurfacePoint>,
     overlap_mm: &[f64],
@@ -409,9 +450,21 @@ fn inset_for_steep_walls(
     for attempt in 0..=LOOP_TRIES {
         let moved = inward(&stations, outline, |i| inset[i]);
         let moved_points: Vec<Point3<f64>> = moved.iter().map(|s| s.point).collect();
-        let loops = path::crossings(&moved_points, outline.up);
+        let mut loops = path::crossings(&moved_points, outline.up);
         if loops.is_empty() {
             return (moved, inset);
+        }
+        let longest = (LOOP_CHORD_MAX_MM / outline.spacing_mm).ceil() as usize;
+        let mut trimmed = moved.clone();
+        for _ in 0..TRIM_ROUNDS {
+            if !without_loops(&mut trimmed, &loops, outline.top, longest) {
+                break;
+            }
+            let points: Vec<Point3<f64>> = trimmed.iter().map(|s| s.point).collect();
+            loops = path::crossings(&points, outline.up);
+            if loops.is_empty() {
+                return (trimmed, inset);
+            }
         }
         let factor = if attempt + 1 < LOOP_TRIES { 0.5 } else { 0.0 };
         for (i, j) in loops {
@@ -441,6 +494,15 @@ fn steep_walls(
         .into_iter()
         .map(|run| {
             let worst = path::worst_of(&run, |i| overlap_mm[i]);
+            let n = points.len();
+            let moved = |i: &usize| inset_mm[*i] > STEEP_WALL_MIN_MM;
+            let before = (1..n).map(|k| (run[0] + n - k) % n).take_while(moved);
+            let after = (1..n)
+                .map(|k| (run[run.len() - 1] + k) % n)
+                .take_while(moved);
+            let mut stations: Vec<usize> = before.chain(run.iter().copied()).chain(after).collect();
+            stations.sort_unstable();
+            stations.dedup();
             SteepWall {
                 first: run[0],
                 last: run[run.len() - 1],
@@ -448,6 +510,7 @@ fn steep_walls(
                 overlap_mm: overlap_mm[worst],
                 inset_mm: inset_mm[worst],
                 length_mm: run.len() as f64 * spacing_mm,
+                points: stations.iter().map(|&i| points[i].coords.into()).collect(),
             }
         })
         .collect()
@@ -758,7 +821,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
             .collect();
     // The most each axis may lean: within MAX_TOOL_TILT_DEG of the base's +z, and with the
     // cutter clear of the kept part.
-    let outward = path::outward_normals(&station_points, &centre, &insertion);
+    let outward = path::outward_normals(&station_points, &centre, &insertion, params.spacing_mm);
     let base_up = inputs.implant_to_base.inverse().apply_vector(&Vector3::z());
     let clear_of_part = lean_limit::max_lean(
         &station_points,
@@ -823,7 +886,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         Some(measured) => {
             let r = recut::recut(
                 &station_points,
-                &path::outward_normals(&station_points, &centre, &up),
+                &path::outward_normals(&station_points, &centre, &up, params.spacing_mm),
                 measured,
                 budget.clearance_mm,
                 params.spacing_mm,
@@ -945,6 +1008,65 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A square outline 20 mm across on a flat top (z = 0), counter-clockwise, its stations
+    /// 0.2 mm apart, moved inward by a steep wall's full inset everywhere: its sharp corners are
+    /// tighter than the inset, and the moved outline loops there. The loops are trimmed off; the
+    /// inset stays whole (it was halved around each loop, and a wall 1.5 mm over the flank left
+    /// an implant that jams) and the outline does not cross itself.
+    #[test]
+    fn regression_a_steep_walls_inset_round_a_sharp_corner_is_trimmed_not_halved() {
+        let plate = TriMesh {
+            vertices: vec![
+                Point3::new(-50.0, -50.0, 0.0),
+                Point3::new(50.0, -50.0, 0.0),
+                Point3::new(50.0, 50.0, 0.0),
+                Point3::new(-50.0, 50.0, 0.0),
+            ],
+            faces: vec![[0, 1, 2], [0, 2, 3]],
+            normals: None,
+        };
+        let up = Vector3::z();
+        let top = TopSurface::new(&plate, &up).unwrap();
+        let corners = [(-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0)];
+        let stations: Vec<SurfacePoint> = (0..4)
+            .flat_map(|c| {
+                let (a, b) = (corners[c], corners[(c + 1) % 4]);
+                (0..100).map(move |k| {
+                    let t = k as f64 / 100.0;
+                    SurfacePoint {
+                        point: Point3::new(a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t, 0.0),
+                        normal: Vector3::z(),
+                    }
+                })
+            })
+            .collect();
+        let centre = Point3::origin();
+        let outline = Outline {
+            centre: &centre,
+            up: &up,
+            top: &top,
+            spacing_mm: 0.2,
+        };
+        let overlap = vec![wall_clearance::MAX_INSET_MM; stations.len()];
+        let (moved, inset) = inset_for_steep_walls(stations, &overlap, &outline);
+        assert!(
+            inset
+                .iter()
+                .all(|d| (d - wall_clearance::MAX_INSET_MM).abs() < 1e-12),
+            "an inset was cut: {:?}",
+            inset.iter().copied().fold(f64::INFINITY, f64::min)
+        );
+        let points: Vec<Point3<f64>> = moved.iter().map(|s| s.point).collect();
+        assert!(path::crossings(&points, &up).is_empty());
+        for p in &points {
+            let inside = 10.0 - p.x.abs().max(p.y.abs());
+            assert!(
+                inside > wall_clearance::MAX_INSET_MM - 0.05,
+                "{p} is {inside} mm inside the square"
+            );
+        }
+    }
 
     /// The axis `d + lean w` (w across d) reaches the tilt limit from the base's +z at the
     /// lean the geometry gives: `tan(limit)` from an upright `d`, `tan(limit - tilt)` from a

@@ -23,7 +23,12 @@
 //!
 //! Each pass starts in the waste `lead_in_mm` outward from the first point (stepping down there from
 //! the previous pass's depth), moves in to it, runs once around (closing on the first point), and
-//! leaves outward by `lead_in_mm`. No step is longer than twice the spacing. A recut
+//! leaves outward by `lead_in_mm`. No step is longer than twice the spacing. Between two
+//! stations the axis turns in step with the tip, so that the cutter's line sweeps from one
+//! station's cut line to the next (with the next axis already in place, the tip's move would
+//! carry that axis through the first station's tip, its line `h Δ` inside the edge at a height
+//! `h` above the tip for a change `Δ` of lean: several millimetres into the kept part's top face
+//! on a thick implant). A recut
 //! ([`Cover::Stretches`]) cuts stretches of the outline only, each in one pass at the full depth
 //! between its own lead-in and lead-out, the next one's first point flagged `TRANSFER`.
 //!
@@ -230,25 +235,22 @@ pub struct Walls<'a> {
 /// Smallest turn reported as an insertion limit, degrees.
 const INSERTION_TURN_MIN_DEG: f64 = 0.5;
 
-/// Unit in-plane normals of the closed outline `points` pointing out of the loop (from its
-/// tangent and its winding about `plane_normal` around `centre`): the direction out of the centre
-/// points into the part along the inner side of a hook (an outline that is not star-shaped).
+/// Half the stretch of outline whose direction gives a station's outward normal, mm: a noisy
+/// outline's neighbouring points can turn its direction by tens of degrees, and the tool axis
+/// leaning along it would turn with it.
+pub const NORMAL_BASELINE_MM: f64 = 1.0;
+
+/// Unit in-plane normals of the closed outline `points` (spaced about `spacing_mm` apart)
+/// pointing out of the loop, from its tangent over [`NORMAL_BASELINE_MM`] either way and its
+/// winding about `plane_normal` around `centre` (the direction out of the centre points into the
+/// part along the inner side of a hook, an outline that is not star-shaped).
 pub fn outward_normals(
     points: &[Point3<f64>],
     centre: &Point3<f64>,
     plane_normal: &Vector3<f64>,
+    spacing_mm: f64,
 ) -> Vec<Vector3<f64>> {
-    outward_normals_over(points, centre, plane_normal, 1)
-}
-
-/// [`outward_normals`] with each tangent taken between the points `k` stations before and after,
-/// which smooths a noisy outline's normals over `2k` stations.
-pub fn outward_normals_over(
-    points: &[Point3<f64>],
-    centre: &Point3<f64>,
-    plane_normal: &Vector3<f64>,
-    k: usize,
-) -> Vec<Vector3<f64>> {
+    let k = (NORMAL_BASELINE_MM / spacing_mm).round().max(1.0) as usize;
     let n = points.len();
     let winding: f64 = (0..n)
         .map(|i| {
@@ -345,7 +347,7 @@ pub fn tool_axes(
     let n_o = frame.normal.normalize();
     // The fixed bevel leans out across the outline (its outward normal in the contour plane).
     let points: Vec<Point3<f64>> = contour.iter().map(|s| s.point).collect();
-    let fixed: Vec<Vector3<f64>> = outward_normals(&points, &frame.centre, &n_o)
+    let fixed: Vec<Vector3<f64>> = outward_normals(&points, &frame.centre, &n_o, params.spacing_mm)
         .iter()
         .map(|w| (beta.cos() * n_o + beta.sin() * w).normalize())
         .collect();
@@ -371,7 +373,7 @@ pub fn tool_axes(
         }
     };
     let d = frame.insertion.normalize();
-    let out_of_loop = outward_normals(&points, &frame.centre, &d);
+    let out_of_loop = outward_normals(&points, &frame.centre, &d, params.spacing_mm);
     let mut causes = Vec::with_capacity(n);
     let (axes, turned_deg) = ruled
         .iter()
@@ -467,7 +469,7 @@ pub fn generate(
     let n_o = frame.normal.normalize();
     // The waste side is the loop's in-plane outward normal.
     let points: Vec<Point3<f64>> = contour.iter().map(|s| s.point).collect();
-    let outward = outward_normals(&points, &frame.centre, &n_o);
+    let outward = outward_normals(&points, &frame.centre, &n_o, params.spacing_mm);
     let stations: Vec<Station> = (0..n)
         .map(|i| {
             let p = contour[i].point;
@@ -489,10 +491,14 @@ pub fn generate(
     check_outline(&stations, &n_o)?;
     let reliefs = reliefs(&stations, r, params.spacing_mm);
 
-    let pass_depth = |pass: usize| {
+    // How deep pass `pass` goes at station `s` (none: pass 0). The last one adds the through-cut
+    // allowance and what the cutter's flat end, tilted from the surface by the axis's angle `θ`
+    // to `m`, rises above its centre (`r sin θ`): all of it is then through a bottom face
+    // parallel to the top.
+    let pass_depth = |pass: usize, s: &Station| {
         let d = params.depth_mm * pass as f64 / params.passes as f64;
         if pass == params.passes {
-            d + params.through_mm
+            d + params.through_mm + r * s.axis.cross(&s.normal).norm()
         } else {
             d
         }
@@ -511,9 +517,9 @@ pub fn generate(
     let steps = |length: f64| (length / params.spacing_mm).ceil().max(1.0) as usize;
     let lead_steps = steps(params.lead_in_mm);
     // The lead-in at the first of `order`'s stations (its first point flagged `start` too), the
-    // cut along them at `depth`, and the lead-out at the last.
+    // cut along them at pass `pass`'s depth, and the lead-out at the last.
     let stretch =
-        |points: &mut Vec<ToolpathPoint>, order: &[usize], depth: f64, start: PointFlags| {
+        |points: &mut Vec<ToolpathPoint>, order: &[usize], pass: usize, start: PointFlags| {
             let (Some(&first), Some(&end)) = (order.first(), order.last()) else {
                 return;
             };
@@ -521,29 +527,45 @@ pub fn generate(
             for s in 0..lead_steps {
                 let k = 1.0 - s as f64 / lead_steps as f64;
                 let flags = PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
+                let depth = pass_depth(pass, &stations[first]);
                 points.push(lead(&stations[first], k, depth, flags));
             }
-            let mut last = tip(&stations[first], depth);
-            points.push(cutting(&stations[first], last));
+            // The cutter's axis line by two of its points: the tip, and where it passes the
+            // station's top point (at the cutter radius from it, into the waste).
+            let top = |s: &Station| s.point + r * s.offset;
+            let mut last = tip(&stations[first], pass_depth(pass, &stations[first]));
+            let mut last_top = top(&stations[first]);
+            points.push(cutting(last, &stations[first].axis));
             for station in order[1..].iter().map(|&i| &stations[i]) {
-                let next = tip(station, depth);
+                let next = tip(station, pass_depth(pass, station));
                 // Within a relief's fold consecutive tips can lie farther apart than the spacing, or
                 // almost on each other where the fold turns back.
                 let step = (next - last).norm();
                 if step < MIN_STEP_MM {
                     continue;
                 }
+                // Both of the line's points move evenly, so the line sweeps from one station's
+                // to the next: a tip moved with the next station's axis already in place would
+                // carry that axis's line through the previous station's tip, `h` times the
+                // change of lean inside the edge at a height `h`.
+                let next_top = top(station);
                 let pieces = (step / (2.0 * params.spacing_mm)).ceil().max(1.0) as usize;
                 for k in 1..pieces {
-                    let between = last + (next - last) * (k as f64 / pieces as f64);
-                    points.push(cutting(station, between));
+                    let t = k as f64 / pieces as f64;
+                    let between = last + (next - last) * t;
+                    let axis = (last_top + (next_top - last_top) * t - between)
+                        .try_normalize(1e-9)
+                        .unwrap_or(station.axis);
+                    points.push(cutting(between, &axis));
                 }
-                points.push(cutting(station, next));
+                points.push(cutting(next, &station.axis));
                 last = next;
+                last_top = next_top;
             }
             for s in 1..=lead_steps {
                 let k = s as f64 / lead_steps as f64;
                 let flags = PointFlags::LEAD_OUT | PointFlags::CUTTING;
+                let depth = pass_depth(pass, &stations[end]);
                 points.push(lead(&stations[end], k, depth, flags));
             }
         };
@@ -552,12 +574,12 @@ pub fn generate(
         Cover::Loop => {
             let order: Vec<usize> = (0..n).chain(std::iter::once(0)).collect();
             for pass in 1..=params.passes {
-                let depth = pass_depth(pass);
+                let depth = pass_depth(pass, &stations[0]);
                 // Step down in the waste from the previous pass's depth (none before the first
                 // pass). The pass's first point carries PASS_START. The step-down leaves the
                 // previous pass's last point (already there) and ends on the lead-in's first
                 // (pushed next): neither twice.
-                let previous = pass_depth(pass - 1);
+                let previous = pass_depth(pass - 1, &stations[0]);
                 let down = if pass == 1 {
                     0
                 } else {
@@ -570,13 +592,12 @@ pub fn generate(
                         PointFlags::LEAD_IN | PointFlags::CUTTING | std::mem::take(&mut start);
                     points.push(lead(&stations[0], 1.0, d, flags));
                 }
-                stretch(&mut points, &order, depth, start);
+                stretch(&mut points, &order, pass, start);
             }
         }
         Cover::Stretches(stretches) => {
             // One pass each, at the full depth: the waste beside them is gone, and what is left
             // to cut is a sliver. Each after the first starts with a transfer.
-            let depth = pass_depth(params.passes);
             for (k, s) in stretches.iter().enumerate() {
                 let order: Vec<usize> = s.stations(n).collect();
                 let transfer = if k == 0 {
@@ -587,7 +608,7 @@ pub fn generate(
                 stretch(
                     &mut points,
                     &order,
-                    depth,
+                    params.passes,
                     PointFlags::PASS_START | transfer,
                 );
             }
@@ -625,11 +646,11 @@ pub fn generate(
     })
 }
 
-/// A cutting point at `tip` with `station`'s axis.
-fn cutting(station: &Station, tip: Point3<f64>) -> ToolpathPoint {
+/// A cutting point at `tip` with tool axis `axis`.
+fn cutting(tip: Point3<f64>, axis: &Vector3<f64>) -> ToolpathPoint {
     ToolpathPoint {
         position_mm: tip.coords.into(),
-        axis: station.axis.into(),
+        axis: (*axis).into(),
         flags: PointFlags::CUTTING,
     }
 }
@@ -959,7 +980,54 @@ mod tests {
             (depths[0] - 1.0).abs() < 1e-9 && (depths[1] - 2.0).abs() < 1e-9,
             "{depths:?}"
         );
-        assert!((depths[2] - 3.5).abs() < 1e-9, "{depths:?}");
+        // The last pass adds the through-cut allowance and the rise of the cutter's flat end,
+        // tilted by the bevel: r sin 20°.
+        let end_rise = params.cutter_radius_mm * 20f64.to_radians().sin();
+        assert!((depths[2] - 3.5 - end_rise).abs() < 1e-9, "{depths:?}");
+    }
+
+    /// Regression (SkullFix 084 through the cut simulator: the top face cut up to 6.5 mm inside
+    /// the outline where the lean changed between two stations): the points added between two
+    /// stations whose tips lie far apart carried the second station's axis, so the first of them
+    /// stood at the first station's tip with the second's lean, its line `h Δ` inside the edge at
+    /// a height `h`. On a 10 mm deep cut whose lean jumps from 0 to 1 (45 degrees) halfway round,
+    /// every cutting point's line must cross the top outside the contour by the cutter radius
+    /// (within 0.05 mm: the stations' lines meet the top at different heights).
+    #[test]
+    fn regression_a_lean_that_changes_between_stations_turns_with_the_tip_not_before_it() {
+        let contour = circle(25.0, 785);
+        let lean: Vec<f64> = contour
+            .iter()
+            .map(|s| if s.point.y > 0.0 { 1.0 } else { 0.0 })
+            .collect();
+        let params = PathParams {
+            bevel_deg: 0.0,
+            depth_mm: 10.0,
+            ..Default::default()
+        };
+        let walls = Walls {
+            axes: &[],
+            least_lean: &lean,
+            max_lean: &[],
+        };
+        let path = generate(&contour, &frame(), &params, &walls, &Cover::Loop).unwrap();
+        let mut between = 0;
+        for p in path
+            .points
+            .iter()
+            .filter(|p| p.flags == PointFlags::CUTTING)
+        {
+            let (tip, axis) = (Point3::from(p.position_mm), Vector3::from(p.axis));
+            let at_top = tip - axis * (tip.z / axis.z);
+            let radius = at_top.coords.norm();
+            assert!(
+                radius > 25.0 + params.cutter_radius_mm - 0.05,
+                "the line through {tip} crosses the top {radius} mm from the centre"
+            );
+            let lean = (axis - axis.z * Vector3::z()).norm() / axis.z;
+            between += usize::from(lean > 0.05 && lean < 0.95);
+        }
+        assert!(between > 40, "{between} points between the two leans");
     }
 
     #[test]
@@ -996,7 +1064,8 @@ mod tests {
         assert_eq!(flagged(PointFlags::PASS_START).len(), 2);
         let transfers = flagged(PointFlags::TRANSFER);
         assert_eq!(transfers.len(), 1);
-        // Each stretch leads in from the waste at the full depth (3.5 mm with the through-cut) and
+        // Each stretch leads in from the waste at the full depth (3.5 mm with the through-cut, and
+        // the rise of the cutter's flat end tilted by the bevel) and
         // cuts its stations only: the cutting points lie within their angles.
         let angle = |p: &ToolpathPoint| p.position_mm[1].atan2(p.position_mm[0]).to_degrees();
         for (range, (from, to)) in [
@@ -1006,7 +1075,8 @@ mod tests {
             let per_station = 360.0 / 785.0;
             for p in &path.points[range] {
                 if p.flags == PointFlags::CUTTING {
-                    assert!((p.position_mm[2] + 3.5).abs() < 1e-9, "{p:?}");
+                    let end_rise = params.cutter_radius_mm * 20f64.to_radians().sin();
+                    assert!((p.position_mm[2] + 3.5 + end_rise).abs() < 1e-9, "{p:?}");
                     let a = (angle(p) - from * per_station).rem_euclid(360.0);
                     assert!(
                         a <= (to - from) * per_station + 0.5,

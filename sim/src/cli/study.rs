@@ -89,7 +89,8 @@ struct Run {
     predicted_bottom: Option<Predicted>,
     /// The simulated cut's gap at the outer rim.
     top: Option<GapSummary>,
-    /// Its largest value farther than the cutter's diameter from every relief, mm.
+    /// Its largest value farther than the cutter's diameter from every relief and every station
+    /// a steep wall's inset moved, mm.
     top_max_away_mm: Option<f64>,
     /// The simulated cut's gap at the inner rim.
     bottom: Option<GapSummary>,
@@ -303,6 +304,16 @@ fn run_one(
             .flatten()
             .map(Point3::from)
             .collect();
+        // The stations a steep wall's inset moved inward leave a wider gap by design, as reliefs do.
+        relieved.extend(
+            report["insertion"]["steep_walls"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|w| serde_json::from_value::<Vec<[f64; 3]>>(w["points"].clone()).ok())
+                .flatten()
+                .map(Point3::from),
+        );
         run.clearance_mm = report["budget"]["clearance_mm"].as_f64();
         run.predicted_top = predicted(&report, "gap_top");
         run.predicted_bottom = predicted(&report, "gap_bottom");
@@ -416,7 +427,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
         "# Kerf study\n\n`{command}`\n\nGaps in mm against the true rims; top = outer table, bottom = inner table. \
          Too large = share of the rim where the cut implant reaches beyond the defect.\n\n\
          Seat = the cut implant pressed in along the plan's insertion direction: `seats`, or the height at which it jams.\n\n\
-         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | clearance | seat | interference | top predicted | top mean | top max | top max away from reliefs | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
+         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | clearance | seat | interference | top predicted | top mean | top max | top max away from reliefs and insets | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
          |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in runs {
@@ -453,7 +464,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             r.plan_s
         );
     }
-    out += "\n| bevel | planned | seated | contour mean (worst) | contour max (worst) | top mean (worst) | top max away from reliefs (worst) | bottom mean (worst) | plan s (median) |\n|---|---|---|---|---|---|---|---|---|\n";
+    out += "\n| bevel | planned | seated | contour mean (worst) | contour max (worst) | top mean (worst) | top max away from reliefs and insets (worst) | bottom mean (worst) | plan s (median) |\n|---|---|---|---|---|---|---|---|---|\n";
     for bevel in [Bevel::Fixed, Bevel::Wall] {
         let of: Vec<&Run> = runs.iter().filter(|r| r.bevel == bevel).collect();
         if of.is_empty() {
