@@ -350,7 +350,7 @@ pub struct SteepWall {
     /// Length of the stretch along the outline, mm.
     pub length_mm: f64,
     /// The points of the stations moved inward for it (the stretch and the insets ramping down
-    /// beside it, to [`STEEP_WALL_MIN_MM`]), before the move, implant frame, mm.
+    /// beside it, to 0.02 mm), before the move, implant frame, mm.
     pub points: Vec<[f64; 3]>,
 }
 

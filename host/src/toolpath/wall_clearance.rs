@@ -263,7 +263,7 @@ pub fn inset(points: &[Point3<f64>], overlap_mm: &[f64]) -> Vec<f64> {
 }
 
 /// Most a station is moved inward for a steep wall, mm.
-pub const MAX_INSET_MM: f64 = 1.5;
+pub const MAX_INSET_MM: f64 = 1.0;
 
 /// The largest of `needed` over [`WINDOW_STATIONS`] each way, then ramped along the path (at
 /// most `ramp_per_mm` per millimetre of path, never below what a station needs).
