@@ -1059,10 +1059,19 @@ mod tests {
         );
         let points: Vec<Point3<f64>> = moved.iter().map(|s| s.point).collect();
         assert!(path::crossings(&points, &up).is_empty());
+        // Along the sides the stations move in by the whole inset; at a corner, moved along the
+        // normal averaged round it, by the inset along the diagonal.
+        let inset_mm = wall_clearance::MAX_INSET_MM;
         for p in &points {
             let inside = 10.0 - p.x.abs().max(p.y.abs());
+            let from_corner = 10.0 - p.x.abs().min(p.y.abs());
+            let least = if from_corner > 2.0 {
+                inset_mm
+            } else {
+                inset_mm / 2f64.sqrt()
+            };
             assert!(
-                inside > wall_clearance::MAX_INSET_MM - 0.05,
+                inside > least - 0.05,
                 "{p} is {inside} mm inside the square"
             );
         }
