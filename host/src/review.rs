@@ -180,7 +180,7 @@ fn stations_in_reliefs(report: &Value, n: usize) -> Vec<bool> {
         let (Some(first), Some(last)) = (relief["first"].as_u64(), relief["last"].as_u64()) else {
             continue;
         };
-        let (first, last) = (first as usize, last as usize);
+        let (first, last) = (first as usize % n.max(1), last as usize % n.max(1));
         let span = if last >= first {
             last - first
         } else {
