@@ -447,6 +447,7 @@ fn inset_for_steep_walls(
         return (stations, vec![0.0; n]);
     }
     let window = (LOOP_WINDOW_MM / outline.spacing_mm).ceil() as usize % n.max(1);
+    let longest = (LOOP_CHORD_MAX_MM / outline.spacing_mm).ceil() as usize;
     for attempt in 0..=LOOP_TRIES {
         let moved = inward(&stations, outline, |i| inset[i]);
         let moved_points: Vec<Point3<f64>> = moved.iter().map(|s| s.point).collect();
@@ -454,7 +455,6 @@ fn inset_for_steep_walls(
         if loops.is_empty() {
             return (moved, inset);
         }
-        let longest = (LOOP_CHORD_MAX_MM / outline.spacing_mm).ceil() as usize;
         let mut trimmed = moved.clone();
         for _ in 0..TRIM_ROUNDS {
             if !without_loops(&mut trimmed, &loops, outline.top, longest) {
@@ -490,11 +490,11 @@ fn steep_walls(
     inset_mm: &[f64],
     spacing_mm: f64,
 ) -> Vec<SteepWall> {
-    path::runs(points.len(), |i| overlap_mm[i] > STEEP_WALL_MIN_MM)
+    let n = points.len();
+    path::runs(n, |i| overlap_mm[i] > STEEP_WALL_MIN_MM)
         .into_iter()
         .map(|run| {
             let worst = path::worst_of(&run, |i| overlap_mm[i]);
-            let n = points.len();
             let moved = |i: &usize| inset_mm[*i] > STEEP_WALL_MIN_MM;
             let before = (1..n).map(|k| (run[0] + n - k) % n).take_while(moved);
             let after = (1..n)

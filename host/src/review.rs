@@ -14,6 +14,7 @@ use crate::mesh::TriMesh;
 use crate::registration::icp::IcpTarget;
 use crate::report::{ReportInputs, html, thinned};
 use crate::report_scene::{SCAN_POINTS, Scene};
+use crate::spatial::PointIndex;
 
 /// What the review page of a plan shows.
 pub struct Review<'a> {
@@ -80,7 +81,7 @@ pub fn page(r: &Review<'_>) -> Result<String, String> {
             .map(|(p, a)| (base_to_ct.apply(p), base_to_ct.apply_vector(a)))
             .collect()
     };
-    let relief = stations_in_reliefs(r.report, r.contour.len());
+    let relief = contour_in_reliefs(r.report, r.contour)?;
     let mut table = plan_rows(r.report, r.contour.len(), r.toolpath_base.len());
     let (top, bottom): (&[_], &[_]) = match &r.cut {
         Some(cut) => {
@@ -158,41 +159,58 @@ fn plan_rows(
 
 /// The robot base -> CT transform from the plan report's chain (CT -> implant -> base).
 fn base_to_ct(report: &Value) -> Result<Rigid<Base, Ct>, String> {
-    let records: Vec<TransformRecord> = serde_json::from_value(report["transforms"].clone())
-        .map_err(|e| format!("the plan report's transforms: {e}"))?;
-    fn find<F: Frame, T: Frame>(records: &[TransformRecord]) -> Result<Rigid<F, T>, String> {
-        records.iter().find_map(Rigid::from_record).ok_or_else(|| {
-            format!(
-                "the plan report has no rigid {} -> {} transform",
-                F::NAME,
-                T::NAME
-            )
-        })
-    }
-    let ct_to_base = find::<Implant, Base>(&records)? * find::<Ct, Implant>(&records)?;
+    let ct_to_base =
+        find_transform::<Implant, Base>(report)? * find_transform::<Ct, Implant>(report)?;
     Ok(ct_to_base.inverse())
 }
 
-/// Whether each of the `n` contour stations lies in one of the plan report's reliefs.
-fn stations_in_reliefs(report: &Value, n: usize) -> Vec<bool> {
-    let mut relieved = vec![false; n];
-    for relief in report["reliefs"].as_array().into_iter().flatten() {
-        let (Some(first), Some(last)) = (relief["first"].as_u64(), relief["last"].as_u64()) else {
+/// The plan report's rigid `F -> T` transform.
+fn find_transform<F: Frame, T: Frame>(report: &Value) -> Result<Rigid<F, T>, String> {
+    let records: Vec<TransformRecord> = serde_json::from_value(report["transforms"].clone())
+        .map_err(|e| format!("the plan report's transforms: {e}"))?;
+    records.iter().find_map(Rigid::from_record).ok_or_else(|| {
+        format!(
+            "the plan report has no rigid {} -> {} transform",
+            F::NAME,
+            T::NAME
+        )
+    })
+}
+
+/// Whether each contour point (CT frame) lies in one of the plan report's reliefs. A relief names
+/// its stretch by the implant-frame points of its stations (the toolpath's stations are not the
+/// contour's points); each stretch marks the contour points between the ones nearest its first and
+/// its last station, the shorter way round.
+fn contour_in_reliefs(report: &Value, contour: &[Point3<f64>]) -> Result<Vec<bool>, String> {
+    let mut relieved = vec![false; contour.len()];
+    let reliefs = report["reliefs"].as_array().map_or(&[][..], Vec::as_slice);
+    let Ok(index) = PointIndex::new(contour) else {
+        return Ok(relieved);
+    };
+    if reliefs.is_empty() {
+        return Ok(relieved);
+    }
+    let implant_to_ct = find_transform::<Ct, Implant>(report)?.inverse();
+    let n = contour.len();
+    for relief in reliefs {
+        let points: Vec<[f64; 3]> = serde_json::from_value(relief["points"].clone())
+            .map_err(|e| format!("a relief's points in the plan report: {e}"))?;
+        let (Some(first), Some(last)) = (points.first(), points.last()) else {
             continue;
         };
-        let (first, last) = (first as usize % n.max(1), last as usize % n.max(1));
-        let span = if last >= first {
-            last - first
+        let nearest = |p: &[f64; 3]| index.nearest(&implant_to_ct.apply(&Point3::from(*p))).0;
+        let (first, last) = (nearest(first) as usize, nearest(last) as usize);
+        let forward = (last + n - first) % n;
+        let (start, span) = if forward <= n - forward {
+            (first, forward)
         } else {
-            last + n - first
+            (last, n - forward)
         };
-        for k in 0..=span.min(n) {
-            if let Some(r) = relieved.get_mut((first + k) % n.max(1)) {
-                *r = true;
-            }
+        for k in 0..=span {
+            relieved[(start + k) % n] = true;
         }
     }
-    relieved
+    Ok(relieved)
 }
 
 #[cfg(test)]
@@ -201,16 +219,40 @@ mod tests {
     use serde_json::json;
 
     #[test]
-    fn a_relief_marks_its_stations_across_the_contour_start() {
-        let report = json!({"reliefs": [{"first": 8, "last": 1}, {"first": 4, "last": 4}]});
-        let relieved = stations_in_reliefs(&report, 10);
+    fn a_relief_marks_the_contour_points_nearest_its_stations_across_the_contour_start() {
+        // Ten contour points on a circle of radius 10 (CT frame); the implant frame is the CT
+        // shifted by 5 mm along z, so a relief's points are the contour's less 5 mm in z.
+        let contour: Vec<Point3<f64>> = (0..10)
+            .map(|i| {
+                let a = i as f64 * std::f64::consts::TAU / 10.0;
+                Point3::new(10.0 * a.cos(), 10.0 * a.sin(), 0.0)
+            })
+            .collect();
+        let ct_to_implant =
+            Rigid::<Ct, Implant>::from_parts(Default::default(), Vector3::new(0.0, 0.0, -5.0));
+        let at = |i: usize, off: f64| {
+            let p = ct_to_implant.apply(&contour[i]);
+            [p.x * (1.0 + off), p.y * (1.0 + off), p.z]
+        };
+        // A relief over points 8, 9, 0, 1 (its stations a little off the contour, as projected
+        // stations are, and more of them than contour points), and one at point 4 alone.
+        let report = json!({
+            "transforms": [ct_to_implant.record()],
+            "reliefs": [
+                {"points": [at(8, 0.02), at(9, -0.02), at(9, 0.01), at(0, 0.02), at(1, 0.0)]},
+                {"points": [at(4, 0.03)]},
+            ],
+        });
+        let relieved = contour_in_reliefs(&report, &contour).unwrap();
         let marked: Vec<usize> = (0..10).filter(|&i| relieved[i]).collect();
         assert_eq!(marked, [0, 1, 4, 8, 9]);
-        // A refused plan's report has no reliefs.
+        // A refused plan's report has no reliefs (and no transforms).
         assert_eq!(
-            stations_in_reliefs(&json!({"refused": "why"}), 3),
+            contour_in_reliefs(&json!({"refused": "why"}), &contour[..3]).unwrap(),
             [false; 3]
         );
+        // Nor has a refusal before the contour was found.
+        assert!(contour_in_reliefs(&report, &[]).unwrap().is_empty());
     }
 
     #[test]
