@@ -1,27 +1,26 @@
 //! The event log on disk: append-only, one line per event, never truncated, surviving restarts.
 //!
-//! `events.log` holds one JSON object per line: `{"boot": B, "source": S, "number": N,
-//! "time_ms": T, "unix_ms": U, "event": "..."}`, where `boot` counts the process starts recorded
-//! in the file (each start writes a `Boot` line first), `source` says who recorded it (`process`,
-//! `core`: the safety core's events, numbered; `link`: commands the link refused, with their
-//! sequence and code; `fri`: FRI datagrams that failed, and the FRI loop's timing: a late answer,
-//! a long gap between monitoring messages, a change of the reported quality), `number` is the core's event number
-//! (`null` for the other sources), `time_ms` the time from the process's start, `unix_ms` the
-//! wall clock, and `event` the entry as its source describes it. The file is opened for
-//! appending only and each line is flushed to the disk before the call returns.
+//! `events.log` holds one JSON object per line, a [`LogLine`] written with serde under the schema
+//! of `docs/event-log.md`: `{"boot": B, "source": S, "number": N, "time_ms": T, "unix_ms": U,
+//! "event": E}`, where `boot` counts the process starts recorded in the file (each start writes a
+//! [`Entry::Boot`] line first), `source` says who recorded it ([`Source`]), `number` is the core's
+//! event number (`null` for the other sources), `time_ms` the time from the process's start,
+//! `unix_ms` the wall clock, and `event` what happened ([`Entry`]: the core's events as the
+//! protocol types them, the link's refusals, the FRI loop's stalls and dropped datagrams, notes).
+//! The file is opened for appending only and each line is flushed to the disk before the call
+//! returns. [`EventLog::read`] reads a log back as data.
 //!
 //! The control loop never waits for the event log and never allocates for it: [`LogWriter`] owns
 //! it on a thread of its own and takes entries by value through a bounded, preallocated queue (the
-//! core's events as they are, notes formatted into a fixed buffer of [`NOTE_LEN`] bytes; an entry
+//! core's events as they are, texts formatted into fixed buffers of [`NOTE_LEN`] bytes; an entry
 //! that finds the queue full is counted, and the count is the next line written). The writer
-//! thread formats and writes them. A disk that fails is reported back to the loop through a flag,
-//! and the loop treats it as a fault (`StorageFailed`: retract, spindle off, latched) and goes on
-//! serving its status.
+//! thread serializes and writes them. A disk that fails is reported back to the loop through a
+//! flag, and the loop treats it as a fault (`StorageFailed`: retract, spindle off, latched) and
+//! goes on serving its status.
 
 extern crate std;
 
 use core::fmt::Write as _;
-use std::fmt::Debug;
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufRead, Write};
 use std::path::Path;
@@ -33,31 +32,104 @@ use std::thread::JoinHandle;
 use std::time::{SystemTime, UNIX_EPOCH};
 use std::{format, vec::Vec};
 
-/// The line each process start writes first.
-#[derive(Debug)]
-struct Boot;
+use kerf_protocol::link::codes::ErrorCode;
+use kerf_protocol::link::message::EventKind;
+use serde::{Deserialize, Serialize};
 
 /// Who recorded an entry.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Source {
-    /// The process itself (its boot).
+    /// The process itself (its boot, its configuration, the log's own losses).
     Process,
     /// The safety core (its numbered events).
     Core,
-    /// The kerf link: a command refused, with its sequence number and code.
+    /// The kerf link: commands refused.
     Link,
     /// The FRI client: a datagram that failed to decode or to send; the loop's timing.
     Fri,
 }
 
-impl Source {
-    fn name(self) -> &'static str {
-        match self {
-            Source::Process => "process",
-            Source::Core => "core",
-            Source::Link => "link",
-            Source::Fri => "fri",
+/// What one line says. `T` is the text type: a fixed buffer ([`NoteText`]) on the way to the
+/// disk, a `String` read back.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Entry<T = String> {
+    /// The process started.
+    Boot,
+    /// One of the core's events (state changes, faults latched and cleared, plans, the cut's end).
+    Core(EventKind),
+    /// The link refused a command (at most one line per 100 ms, standing for `count` refusals).
+    Refused {
+        /// The link's name (`tcp`, `serial`).
+        link: T,
+        /// The refused frame's sequence number (0 when it could not be read).
+        sequence: u32,
+        /// Why.
+        code: ErrorCode,
+        /// The code's detail (e.g. the next expected point index).
+        detail: u32,
+        /// The refusals this line stands for (itself and those since the last line).
+        count: u64,
+    },
+    /// The FRI loop stalled: no monitoring message for longer than three cycles, or an answer (or
+    /// the cycle) more than half a cycle after its message.
+    Stall {
+        /// The gap before the message, ms, when it was the stall.
+        no_message_ms: Option<u64>,
+        /// The answer's delay after the message, µs, when it was late.
+        answered_us: Option<u64>,
+        /// What the loop measured: who was late, each stage's time, the thread's context switches.
+        detail: T,
+    },
+    /// Datagrams from other senders than the configured controller were dropped.
+    ForeignDatagrams {
+        /// Dropped since the last such line.
+        dropped: u64,
+        /// Dropped since the process started.
+        since_start: u64,
+    },
+    /// Entries the writer's queue was too full to take (written before the next one).
+    Dropped {
+        /// How many.
+        entries: u64,
+    },
+    /// Anything else, in words.
+    Note(T),
+}
+
+/// One line of the log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LogLine<T = String> {
+    /// The process start that wrote it (1 for the first recorded in the file).
+    pub boot: u64,
+    /// Who recorded it.
+    pub source: Source,
+    /// The core's event number (core entries only).
+    pub number: Option<u32>,
+    /// Time from the process's start, ms.
+    pub time_ms: u64,
+    /// Wall clock, ms since the Unix epoch.
+    pub unix_ms: u64,
+    /// What happened.
+    pub event: Entry<T>,
+}
+
+impl<T> LogLine<T> {
+    /// The core's event this line records, if it records one.
+    pub fn core_event(&self) -> Option<&EventKind> {
+        match &self.event {
+            Entry::Core(kind) => Some(kind),
+            _ => None,
         }
+    }
+}
+
+impl core::fmt::Display for LogLine {
+    /// The line as the file holds it.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let text = serde_json::to_string(self).map_err(|_| core::fmt::Error)?;
+        f.write_str(&text)
     }
 }
 
@@ -68,43 +140,25 @@ pub struct EventLog {
     boot: u64,
 }
 
-/// JSON string escaping for an event's text.
-fn quoted(text: &str) -> String {
-    let mut out = String::with_capacity(text.len() + 2);
-    out.push('"');
-    for c in text.chars() {
-        match c {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-    out
-}
-
 impl EventLog {
-    /// Opens (creating if needed) the log in `dir`, counts the boots already in it, reads the
-    /// saved counter, and records this boot.
+    /// Opens (creating if needed) the log in `dir`, counts the boots already in it, and records
+    /// this boot.
     pub fn open(dir: &Path) -> io::Result<EventLog> {
         std::fs::create_dir_all(dir)?;
-        let path = dir.join("events.log");
-        let boots = match File::open(&path) {
-            Ok(f) => io::BufReader::new(f)
-                .lines()
-                .map_while(Result::ok)
-                .filter(|l| l.contains("\"event\": \"Boot\""))
-                .count() as u64,
+        let boots = match Self::read(dir) {
+            Ok(lines) => lines.iter().filter(|l| l.event == Entry::Boot).count() as u64,
             Err(e) if e.kind() == io::ErrorKind::NotFound => 0,
             Err(e) => return Err(e),
         };
-        let file = OpenOptions::new().append(true).create(true).open(&path)?;
+        let file = OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(dir.join("events.log"))?;
         let mut log = EventLog {
             file,
             boot: boots + 1,
         };
-        log.append(Source::Process, None, 0, &Boot)?;
+        log.append(Source::Process, None, 0, Entry::<&str>::Boot)?;
         Ok(log)
     }
 
@@ -114,46 +168,48 @@ impl EventLog {
     }
 
     /// Appends one entry from `source` (`number`: the core's event number) and syncs it.
-    pub fn append(
+    pub fn append<T: Serialize>(
         &mut self,
         source: Source,
         number: Option<u32>,
         time_ms: u64,
-        event: &impl Debug,
-    ) -> io::Result<()> {
-        self.append_text(source, number, time_ms, &format!("{event:?}"))
-    }
-
-    /// Appends one entry described by `text` and syncs it to the disk.
-    pub fn append_text(
-        &mut self,
-        source: Source,
-        number: Option<u32>,
-        time_ms: u64,
-        text: &str,
+        event: Entry<T>,
     ) -> io::Result<()> {
         let unix_ms = SystemTime::now()
             .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_millis());
-        let number = number.map_or("null".to_string(), |n| n.to_string());
-        let line = format!(
-            "{{\"boot\": {}, \"source\": \"{}\", \"number\": {number}, \"time_ms\": {time_ms}, \"unix_ms\": {unix_ms}, \"event\": {}}}\n",
-            self.boot,
-            source.name(),
-            quoted(text)
-        );
-        self.file.write_all(line.as_bytes())?;
+            .map_or(0, |d| d.as_millis() as u64);
+        let line = LogLine {
+            boot: self.boot,
+            source,
+            number,
+            time_ms,
+            unix_ms,
+            event,
+        };
+        let mut text = serde_json::to_string(&line).map_err(io::Error::other)?;
+        text.push('\n');
+        self.file.write_all(text.as_bytes())?;
         self.file.sync_data()
     }
 
-    /// Every line in the log in `dir` (for tests and `kerf-appliance events`).
-    pub fn read_lines(dir: &Path) -> io::Result<Vec<String>> {
+    /// Every line of the log in `dir`, as data; a line that is not a [`LogLine`] is an
+    /// `InvalidData` error naming its number.
+    pub fn read(dir: &Path) -> io::Result<Vec<LogLine>> {
         let f = File::open(dir.join("events.log"))?;
-        io::BufReader::new(f).lines().collect()
+        io::BufReader::new(f)
+            .lines()
+            .enumerate()
+            .map(|(i, line)| {
+                serde_json::from_str(&line?).map_err(|e| {
+                    io::Error::new(
+                        io::ErrorKind::InvalidData,
+                        format!("events.log line {}: {e}", i + 1),
+                    )
+                })
+            })
+            .collect()
     }
 }
-
-use kerf_protocol::link::message::EventKind;
 
 /// Entries waiting for the disk.
 const QUEUE: usize = 1024;
@@ -176,21 +232,12 @@ pub fn note_text(text: impl core::fmt::Display) -> NoteText {
     out
 }
 
-/// What an entry says.
-#[allow(clippy::large_enum_variant)] // by value through a preallocated queue: a box would allocate
-enum Body {
-    /// One of the core's events, formatted by the writer.
-    Core(EventKind),
-    /// A note, already formatted.
-    Note(NoteText),
-}
-
 /// What the control loop hands the writer.
-struct Entry {
+struct Queued {
     source: Source,
     number: Option<u32>,
     time_ms: u64,
-    body: Body,
+    entry: Entry<NoteText>,
 }
 
 /// The event log written on its own thread: [`LogWriter::event`] and [`LogWriter::note`] queue
@@ -199,7 +246,7 @@ struct Entry {
 /// tells that a disk error happened and [`LogWriter::failure`] what it was; dropping the writer
 /// writes what is queued and joins the thread.
 pub struct LogWriter {
-    queue: Option<SyncSender<Entry>>,
+    queue: Option<SyncSender<Queued>>,
     failure: Arc<Mutex<Option<String>>>,
     failed: Arc<AtomicBool>,
     dropped: Arc<AtomicU64>,
@@ -209,7 +256,7 @@ pub struct LogWriter {
 impl LogWriter {
     /// Moves the open `log` to a writer thread.
     pub fn spawn(mut log: EventLog) -> io::Result<LogWriter> {
-        let (queue, entries): (SyncSender<Entry>, Receiver<Entry>) = sync_channel(QUEUE);
+        let (queue, entries): (SyncSender<Queued>, Receiver<Queued>) = sync_channel(QUEUE);
         let failure = Arc::new(Mutex::new(None));
         let report = Arc::clone(&failure);
         let failed = Arc::new(AtomicBool::new(false));
@@ -222,15 +269,12 @@ impl LogWriter {
                 for e in entries {
                     let missed = lost.swap(0, Ordering::Relaxed);
                     let written = if missed > 0 {
-                        let text = format!("{missed} entries dropped: the log's queue was full");
-                        log.append_text(Source::Process, None, e.time_ms, &text)
+                        let dropped = Entry::<&str>::Dropped { entries: missed };
+                        log.append(Source::Process, None, e.time_ms, dropped)
                     } else {
                         Ok(())
                     }
-                    .and_then(|()| match &e.body {
-                        Body::Core(kind) => log.append(e.source, e.number, e.time_ms, kind),
-                        Body::Note(text) => log.append_text(e.source, e.number, e.time_ms, text),
-                    });
+                    .and_then(|()| log.append(e.source, e.number, e.time_ms, e.entry));
                     if let Err(e) = written {
                         if let Ok(mut f) = report.lock() {
                             f.get_or_insert(e.to_string());
@@ -249,35 +293,37 @@ impl LogWriter {
         })
     }
 
-    fn push(&self, source: Source, number: Option<u32>, time_ms: u64, body: Body) {
+    /// Queues `entry` from `source` (`number`: the core's event number), without waiting or
+    /// allocating.
+    pub fn push(&self, source: Source, number: Option<u32>, time_ms: u64, entry: Entry<NoteText>) {
         if let Some(q) = &self.queue {
-            let entry = Entry {
+            let queued = Queued {
                 source,
                 number,
                 time_ms,
-                body,
+                entry,
             };
             // Disconnected only when the thread stopped on an error, which `failure` tells.
-            if let Err(TrySendError::Full(_)) = q.try_send(entry) {
+            if let Err(TrySendError::Full(_)) = q.try_send(queued) {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
             }
         }
     }
 
-    /// Queues one of the core's events (the writer formats it).
+    /// Queues one of the core's events.
     pub fn event(&self, number: u32, time_ms: u64, event: &EventKind) {
         self.push(
             Source::Core,
             Some(number),
             time_ms,
-            Body::Core(event.clone()),
+            Entry::Core(event.clone()),
         );
     }
 
-    /// Queues an entry from another source than the core, described by `text` (formatted here,
-    /// without allocating: `format_args!` is the way to pass one).
+    /// Queues a note from `source`, described by `text` (formatted here, without allocating:
+    /// `format_args!` is the way to pass one).
     pub fn note(&self, source: Source, time_ms: u64, text: impl core::fmt::Display) {
-        self.push(source, None, time_ms, Body::Note(note_text(text)));
+        self.push(source, None, time_ms, Entry::Note(note_text(text)));
     }
 
     /// Whether a disk error happened (one atomic load: the loop asks every cycle).
@@ -342,34 +388,161 @@ impl NoteLimiter {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use kerf_protocol::link::codes::FaultCode;
+    use kerf_protocol::link::message::ApplianceState;
+    use std::vec::Vec;
 
     #[test]
     fn the_log_survives_a_restart_and_keeps_every_line() {
         let dir = std::env::temp_dir().join(format!("kerf-events-{}", std::process::id()));
         std::fs::remove_dir_all(&dir).ok();
+        let estop = Entry::<&str>::Core(EventKind::FaultRaised(FaultCode::EStop));
         {
             let mut log = EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(log.boot(), 1);
-            log.append(
-                Source::Core,
-                Some(1),
-                5,
-                &kerf_protocol::link::codes::FaultCode::EStop,
-            )
-            .unwrap_or_else(|e| panic!("{e}"));
+            log.append(Source::Core, Some(1), 5, estop.clone())
+                .unwrap_or_else(|e| panic!("{e}"));
         }
         let log = EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(log.boot(), 2);
-        let lines = EventLog::read_lines(&dir).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(lines.len(), 3, "{lines:?}");
-        assert!(lines[1].contains("\"boot\": 1") && lines[1].contains("\"event\": \"EStop\""));
-        assert!(
-            lines[1].contains("\"source\": \"core\", \"number\": 1"),
-            "{}",
-            lines[1]
+        let lines = EventLog::read(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let seen: Vec<_> = lines
+            .iter()
+            .map(|l| (l.boot, l.source, l.number, l.time_ms, l.event.clone()))
+            .collect();
+        assert_eq!(
+            seen,
+            [
+                (1, Source::Process, None, 0, Entry::Boot),
+                (
+                    1,
+                    Source::Core,
+                    Some(1),
+                    5,
+                    Entry::Core(EventKind::FaultRaised(FaultCode::EStop))
+                ),
+                (2, Source::Process, None, 0, Entry::Boot),
+            ]
         );
-        assert!(lines[0].contains("\"source\": \"process\", \"number\": null"));
-        assert!(lines[2].contains("\"boot\": 2") && lines[2].contains("Boot"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// Every kind of entry, as the writer queues it.
+    fn one_of_each() -> Vec<(Source, Option<u32>, Entry<NoteText>)> {
+        std::vec![
+            (Source::Process, None, Entry::Boot),
+            (
+                Source::Core,
+                Some(7),
+                Entry::Core(EventKind::StateChanged {
+                    from: ApplianceState::Cutting,
+                    to: ApplianceState::Holding,
+                }),
+            ),
+            (
+                Source::Link,
+                None,
+                Entry::Refused {
+                    link: note_text("tcp"),
+                    sequence: 41,
+                    code: ErrorCode::AuthReplay,
+                    detail: 0,
+                    count: 3,
+                },
+            ),
+            (
+                Source::Fri,
+                None,
+                Entry::Stall {
+                    no_message_ms: Some(42),
+                    answered_us: None,
+                    detail: note_text("none queued behind it: the controller sent late"),
+                },
+            ),
+            (
+                Source::Fri,
+                None,
+                Entry::ForeignDatagrams {
+                    dropped: 12,
+                    since_start: 40,
+                },
+            ),
+            (Source::Process, None, Entry::Dropped { entries: 2 }),
+            (
+                Source::Process,
+                None,
+                Entry::Note(note_text("a \"quoted\" note")),
+            ),
+        ]
+    }
+
+    #[test]
+    fn every_entry_round_trips_through_the_schema_and_a_line_reads_as_documented() {
+        let dir = std::env::temp_dir().join(format!("kerf-schema-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        {
+            let mut log = EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+            for (source, number, entry) in one_of_each() {
+                log.append(source, number, 9, entry)
+                    .unwrap_or_else(|e| panic!("{e}"));
+            }
+        }
+        let lines = EventLog::read(&dir).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(lines.len(), 1 + one_of_each().len());
+        for (line, (source, number, entry)) in lines[1..].iter().zip(one_of_each()) {
+            assert_eq!(
+                (line.source, line.number, line.time_ms),
+                (source, number, 9)
+            );
+            assert_eq!(
+                serde_json::to_value(&line.event).ok(),
+                serde_json::to_value(&entry).ok()
+            );
+        }
+        // The shapes docs/event-log.md shows.
+        let text = std::fs::read_to_string(dir.join("events.log")).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        let event = |i: usize| {
+            let line = lines[i];
+            let at = line.find(r#""event":"#).map_or(0, |at| at + 8);
+            &line[at..line.len() - 1]
+        };
+        assert!(
+            lines[0].starts_with(
+                r#"{"boot":1,"source":"process","number":null,"time_ms":0,"unix_ms":"#
+            )
+        );
+        assert_eq!(event(0), r#""boot""#);
+        assert_eq!(
+            event(2),
+            r#"{"core":{"StateChanged":{"from":"Cutting","to":"Holding"}}}"#
+        );
+        assert_eq!(
+            event(3),
+            r#"{"refused":{"link":"tcp","sequence":41,"code":"AuthReplay","detail":0,"count":3}}"#
+        );
+        assert_eq!(
+            event(4),
+            r#"{"stall":{"no_message_ms":42,"answered_us":null,"detail":"none queued behind it: the controller sent late"}}"#
+        );
+        assert_eq!(
+            event(5),
+            r#"{"foreign_datagrams":{"dropped":12,"since_start":40}}"#
+        );
+        assert_eq!(event(6), r#"{"dropped":{"entries":2}}"#);
+        assert_eq!(event(7), r#"{"note":"a \"quoted\" note"}"#);
+        // A line that is not an entry is refused with its number.
+        std::fs::write(
+            dir.join("events.log"),
+            format!("{}\n{{\"boot\": 1}}\n", lines[0]),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let err = EventLog::read(&dir).err().map(|e| e.to_string());
+        assert!(
+            err.as_deref()
+                .is_some_and(|e| e.starts_with("events.log line 2:")),
+            "{err:?}"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 
@@ -385,9 +558,9 @@ mod tests {
             }
             assert_eq!(writer.failure(), None);
         }
-        let lines = EventLog::read_lines(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let lines = EventLog::read(&dir).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(lines.len(), 101, "the boot line and every event");
-        assert!(lines[100].contains("entry 100"), "{}", lines[100]);
+        assert_eq!(lines[100].event, Entry::Note("entry 100".into()));
         std::fs::remove_dir_all(&dir).ok();
     }
 }

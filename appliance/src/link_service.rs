@@ -30,7 +30,7 @@ use kerf_protocol::link::message::{ApplianceMessage, Capabilities, HostMessage};
 
 use crate::auth_counter::CounterKeeper;
 use crate::core::session::{Authenticator, Checked, Command, Replies};
-use crate::event_log::{LogWriter, NoteLimiter, Source};
+use crate::event_log::{Entry, LogWriter, NoteLimiter, Source, note_text};
 use crate::link::{Chunk, Link, LinkEvent};
 
 /// How long a new connection (TCP), or a session opened by a `Hello`, has to authenticate with
@@ -298,14 +298,17 @@ impl LinkService {
                 if let Some(more) = self.refusals.admit(now)
                     && let Some(link) = self.links.get(index)
                 {
-                    self.log.note(
+                    self.log.push(
                         Source::Link,
+                        None,
                         now,
-                        format_args!(
-                            "Refused {{ link: {}, seq: {seq}, code: {}, detail: {detail}, refusals since the last note: {more} }}",
-                            link.name(),
-                            code.name()
-                        ),
+                        Entry::Refused {
+                            link: note_text(link.name()),
+                            sequence: *seq,
+                            code: *code,
+                            detail: *detail,
+                            count: more,
+                        },
                     );
                 }
             }

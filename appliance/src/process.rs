@@ -42,7 +42,7 @@ use crate::core::machine::Machine;
 use crate::core::robot_pace::newer;
 use crate::core::session::{Authenticator, capabilities, dispatch};
 use crate::core::store::Store;
-use crate::event_log::{EventLog, LogWriter, NoteLimiter, NoteText, Source, note_text};
+use crate::event_log::{Entry, EventLog, LogWriter, NoteLimiter, NoteText, Source, note_text};
 use crate::fri_client::{FriClient, Received};
 use crate::link::Link;
 use crate::link_service::{
@@ -321,22 +321,22 @@ impl Appliance {
             }
             timing.reached(Stage::Host);
             if let Some(more) = foreign.pending_note(now_ms()) {
-                self.log.note(
+                self.log.push(
                     Source::Fri,
+                    None,
                     now_ms(),
-                                        format_args!(
-                        "{more} datagrams dropped from other senders than the controller {} ({} since start)",
-                        self.config.fri.controller,
-                        self.fri.foreign_datagrams()
-                    ),
+                    Entry::ForeignDatagrams {
+                        dropped: more,
+                        since_start: self.fri.foreign_datagrams(),
+                    },
                 );
             }
             while let Some(e) = self.machine.pop_event() {
                 self.log.event(e.number, e.time_ms, &e.kind);
             }
             timing.reached(Stage::Log);
-            if had_message && let Some(note) = timing.ended() {
-                self.log.note(Source::Fri, now_ms(), note);
+            if had_message && let Some(stall) = timing.ended() {
+                self.log.push(Source::Fri, None, now_ms(), stall);
             }
             // A disk that fails is a fault like the others: the tool retracts, the spindle stops,
             // the fault latches, and the appliance goes on serving its status.
@@ -504,9 +504,10 @@ impl CycleTiming {
         self.reached[stage as usize] = Some(Instant::now());
     }
 
-    /// The cycle ended: a note if its answer left, or the cycle ended, more than half a cycle
-    /// after its message, with the microseconds each stage took.
-    fn ended(&mut self) -> Option<NoteText> {
+    /// The cycle ended: a stall on record if its answer left, or the cycle ended, more than half
+    /// a cycle after its message (with the microseconds each stage took), or if a long gap came
+    /// before the message.
+    fn ended(&mut self) -> Option<Entry<NoteText>> {
         let start = self.last_message?;
         let answered = self.reached[Stage::Core as usize]? - start;
         let took = self.reached[Stage::Log as usize]? - start;
@@ -557,7 +558,11 @@ impl CycleTiming {
                 UsageBetween(self.usage, thread_usage())
             );
         }
-        Some(note)
+        Some(Entry::Stall {
+            no_message_ms: gap.map(|g| g.as_millis() as u64),
+            answered_us: slow.then_some(answered.as_micros() as u64),
+            detail: note,
+        })
     }
 }
 

@@ -4,10 +4,10 @@
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::fs::PermissionsExt;
-use std::path::PathBuf;
 use std::process::{ChildStdin, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use kerf_appliance::event_log::{Entry, EventLog, LogLine};
 use kerf_host::link_client::{Client, LinkError};
 use kerf_host::loopback_cell::CellPorts;
 pub use kerf_host::loopback_cell::Running;
@@ -19,6 +19,15 @@ use kerf_protocol::link::toolpath::QuantizedPoint;
 use crate::binary;
 use crate::noisy_link::{SerialCable, client_on, identity};
 use kerf_sim::line::LineNoise;
+
+/// The last `n` lines of an event log, one per line as the file holds them.
+pub fn log_tail(lines: &[LogLine], n: usize) -> String {
+    lines[lines.len().saturating_sub(n)..]
+        .iter()
+        .map(LogLine::to_string)
+        .collect::<Vec<_>>()
+        .join("\n")
+}
 
 /// The link key every test cell uses.
 pub const KEY_HEX: &str = "5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a5a";
@@ -310,23 +319,21 @@ impl Cell {
     /// Panics with `what` and the event log's last lines (what latched, and when).
     pub fn fail(&self, what: impl std::fmt::Display) -> ! {
         let events = self.events();
-        let tail = &events[events.len().saturating_sub(20)..];
-        panic!("{what}\nthe event log's last lines:\n{}", tail.join("\n"))
+        panic!(
+            "{what}\nthe event log's last lines:\n{}",
+            log_tail(&events, 20)
+        )
     }
 
-    /// The event log's lines so far.
-    pub fn events(&self) -> Vec<String> {
-        let path: PathBuf = self.dir.path().join("log/events.log");
-        std::fs::read_to_string(&path)
-            .unwrap_or_default()
-            .lines()
-            .map(str::to_string)
-            .collect()
+    /// The event log's lines so far, as data (a line the schema does not describe fails the test).
+    pub fn events(&self) -> Vec<LogLine> {
+        EventLog::read(&self.dir.path().join("log"))
+            .unwrap_or_else(|e| panic!("the appliance's event log: {e}"))
     }
 
     /// Waits up to 3 s for `found` to find something in the event log, which the appliance writes
     /// on a thread of its own (a line can reach the disk after the status that reported it).
-    pub fn await_log<T>(&self, found: impl Fn(&[String]) -> Option<T>) -> Option<T> {
+    pub fn await_log<T>(&self, found: impl Fn(&[LogLine]) -> Option<T>) -> Option<T> {
         let t0 = std::time::Instant::now();
         loop {
             let seen = found(&self.events());
@@ -337,16 +344,16 @@ impl Cell {
         }
     }
 
-    /// The first stall of the machine the event log recorded after line `from`: the appliance's
-    /// FRI loop answering late (`answered ... after the monitoring message`) or the controller's
-    /// messages pausing (`no monitoring message for ...`). On this virtual machine the loop
+    /// The first stall of the machine the event log recorded after line `from` (an
+    /// [`Entry::Stall`]): the appliance's FRI loop answering late, or the controller's messages
+    /// pausing. On this virtual machine the loop
     /// sometimes loses tens of milliseconds in the kernel with nothing of its own in flight,
     /// which the controller rightly counts as missed replies.
-    pub fn stall_since(&self, from: usize) -> Option<String> {
-        self.events().into_iter().skip(from).find(|l| {
-            l.contains("\"source\": \"fri\"")
-                && (l.contains("answered") || l.contains("no monitoring message"))
-        })
+    pub fn stall_since(&self, from: usize) -> Option<LogLine> {
+        self.events()
+            .into_iter()
+            .skip(from)
+            .find(|l| matches!(l.event, Entry::Stall { .. }))
     }
 
     /// Closes the host's link (or unplugs the serial cable), waits `silent`, and connects again.

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use kerf_appliance::event_log::EventLog;
+use kerf_appliance::event_log::{Entry, EventLog, Source};
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::frame::{ApplianceFrame, FrameReader, decode_body, encode_host};
@@ -105,7 +105,7 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
     first.0.kill().unwrap();
     first.0.wait().unwrap();
     let log_dir = dir.path().join("log");
-    let before = EventLog::read_lines(&log_dir).unwrap();
+    let before = EventLog::read(&log_dir).unwrap();
 
     let (second, address) = start(&config);
     let mut host = RawLink::connect(&address);
@@ -135,11 +135,17 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
     // The refused replay is on record, with its code (the writer thread is a moment behind).
     let t0 = Instant::now();
     loop {
-        let lines = EventLog::read_lines(&log_dir).unwrap();
-        if lines
-            .iter()
-            .any(|l| l.contains("\"source\": \"link\"") && l.contains("code: AuthReplay"))
-        {
+        let lines = EventLog::read(&log_dir).unwrap();
+        if lines.iter().any(|l| {
+            l.source == Source::Link
+                && matches!(
+                    l.event,
+                    Entry::Refused {
+                        code: ErrorCode::AuthReplay,
+                        ..
+                    }
+                )
+        }) {
             break;
         }
         assert!(t0.elapsed() < Duration::from_secs(3), "{lines:#?}");
@@ -147,12 +153,9 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
     }
     drop(second);
     // The log only grew, and holds both boots.
-    let after = EventLog::read_lines(&log_dir).unwrap();
+    let after = EventLog::read(&log_dir).unwrap();
     assert_eq!(&after[..before.len()], &before[..], "the log was rewritten");
-    let boots = after
-        .iter()
-        .filter(|l| l.contains("\"event\": \"Boot\""))
-        .count();
+    let boots = after.iter().filter(|l| l.event == Entry::Boot).count();
     assert_eq!(boots, 2, "{after:#?}");
 }
 

@@ -11,9 +11,10 @@
 
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use kerf_appliance::event_log::{Entry, LogLine};
 use kerf_protocol::link::codes::FaultCode;
-use kerf_protocol::link::message::{ApplianceState, HostMessage, Status};
-use kerf_tests::cell::Cell;
+use kerf_protocol::link::message::{ApplianceState, EventKind, HostMessage, Status};
+use kerf_tests::cell::{Cell, log_tail};
 
 /// What the safety model documents for a fault (`docs/appliance.md`, "signal lost").
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -168,10 +169,9 @@ struct Measured {
     moved_after_mm: f64,
     /// What went wrong, empty when the outcome is the documented one.
     wrong: Vec<String>,
-    /// The appliance logged that its FRI loop stalled (`answered ... after the monitoring
-    /// message`) or that the controller did (`no monitoring message for ...`): the machine, not
-    /// the fault, decided the row.
-    stalled: Option<String>,
+    /// The appliance logged that its FRI loop stalled, or that the controller did: the machine,
+    /// not the fault, decided the row.
+    stalled: Option<LogLine>,
 }
 
 fn unix_ms() -> u64 {
@@ -180,15 +180,35 @@ fn unix_ms() -> u64 {
         .map_or(0, |d| d.as_millis() as u64)
 }
 
+/// The core event a row waits for.
+#[derive(Debug, Clone, Copy)]
+enum Logged {
+    /// The machine entered a state.
+    Entered(ApplianceState),
+    /// A fault latched.
+    Raised(FaultCode),
+    /// The plan was cut to its end.
+    CutComplete,
+}
+
+impl Logged {
+    fn is(self, kind: &EventKind) -> bool {
+        match (self, kind) {
+            (Logged::Entered(state), EventKind::StateChanged { to, .. }) => *to == state,
+            (Logged::Raised(code), EventKind::FaultRaised(raised)) => *raised == code,
+            (Logged::CutComplete, EventKind::CutComplete { .. }) => true,
+            _ => false,
+        }
+    }
+}
+
 /// Waits up to 3 s for the wall-clock time of the first core event at or after
-/// `since_unix_ms` whose text contains `what`.
-fn wait_logged(cell: &Cell, what: &str, since_unix_ms: u64) -> Option<u64> {
+/// `since_unix_ms` that is `what`.
+fn wait_logged(cell: &Cell, what: Logged, since_unix_ms: u64) -> Option<u64> {
     cell.await_log(|events| {
         events.iter().find_map(|line| {
-            let v: serde_json::Value = serde_json::from_str(line).ok()?;
-            let at = v["unix_ms"].as_u64()?;
-            let text = v["event"].as_str()?;
-            (v["source"] == "core" && at >= since_unix_ms && text.contains(what)).then_some(at)
+            let kind = line.core_event()?;
+            (line.unix_ms >= since_unix_ms && what.is(kind)).then_some(line.unix_ms)
         })
     })
 }
@@ -215,7 +235,10 @@ fn run(row: &Row) -> Measured {
         During::Armed => cell.arm(),
     }
     let lines_before = cell.events();
-    let boots_before = lines_before.iter().filter(|l| l.contains("Boot")).count();
+    let boots_before = lines_before
+        .iter()
+        .filter(|l| l.event == Entry::Boot)
+        .count();
     let injected_unix_ms = unix_ms();
     let t0 = Instant::now();
     (row.inject)(&mut cell);
@@ -231,30 +254,30 @@ fn run(row: &Row) -> Measured {
                 s.active_fault.is_some() || s.state == ApplianceState::Done
             }),
             if state == ApplianceState::EStop {
-                format!("to: {state:?}")
+                Logged::Entered(state)
             } else {
-                format!("FaultRaised({code:?})")
+                Logged::Raised(code)
             },
         ),
         Outcome::HoldsThenResumes => (
             cell.wait_for(Duration::from_secs(15), |s| {
                 s.state == ApplianceState::Held || s.active_fault.is_some()
             }),
-            "to: Held".to_string(),
+            Logged::Entered(ApplianceState::Held),
         ),
         Outcome::Completes => (
             cell.wait_for(Duration::from_secs(90), |s| {
                 s.state == ApplianceState::Done || s.active_fault.is_some()
             }),
-            "CutComplete".to_string(),
+            Logged::CutComplete,
         ),
     };
     let seen_by_host = t0.elapsed();
     // After a restart the boot itself latches PowerOn; its event follows the new Boot line.
-    let to_event = wait_logged(&cell, &what, injected_unix_ms)
+    let to_event = wait_logged(&cell, what, injected_unix_ms)
         .map(|at| Duration::from_millis(at.saturating_sub(injected_unix_ms)));
     if to_event.is_none() {
-        wrong.push(format!("no {what} in the event log"));
+        wrong.push(format!("no {what:?} in the event log"));
     }
     let before = tcp_mm(&s);
     std::thread::sleep(Duration::from_millis(500));
@@ -309,18 +332,14 @@ fn run(row: &Row) -> Measured {
         if !after.starts_with(&lines_before) {
             wrong.push("the event log lost lines across the kill".into());
         }
-        let boots = after.iter().filter(|l| l.contains("Boot")).count();
+        let boots = after.iter().filter(|l| l.event == Entry::Boot).count();
         if boots != boots_before + 1 {
             wrong.push(format!("{boots} boots logged, {boots_before} before"));
         }
     }
     let stalled = cell.stall_since(0);
     if !wrong.is_empty() {
-        let events = cell.events();
-        wrong.push(format!(
-            "event log tail:\n{}",
-            events[events.len().saturating_sub(12)..].join("\n")
-        ));
+        wrong.push(format!("event log tail:\n{}", log_tail(&cell.events(), 12)));
     }
     Measured {
         state,

@@ -8,6 +8,8 @@
 
 use std::process::Command;
 
+use kerf_appliance::event_log::{EventLog, LogLine};
+use kerf_protocol::link::message::{ApplianceState, EventKind};
 use kerf_tests::binary;
 
 /// Runs `kerf demo` over `link` and checks what it measured and recorded.
@@ -58,13 +60,21 @@ fn demo_over(link: &str) {
         "{top}"
     );
     // The appliance's event log tells the cut.
-    let log = std::fs::read_to_string(dir.path().join("appliance-log/events.log")).unwrap();
-    for expected in ["PlanAccepted", "to: Cutting", "CutComplete", "to: Done"] {
-        assert!(
-            log.contains(expected),
-            "no {expected} in the event log:\n{log}"
-        );
-    }
+    let log = EventLog::read(&dir.path().join("appliance-log")).unwrap();
+    let core: Vec<&EventKind> = log.iter().filter_map(LogLine::core_event).collect();
+    let entered = |state: ApplianceState| {
+        core.iter()
+            .any(|k| matches!(k, EventKind::StateChanged { to, .. } if *to == state))
+    };
+    assert!(
+        core.iter().any(|k| matches!(k, EventKind::PlanAccepted(_)))
+            && entered(ApplianceState::Cutting)
+            && core
+                .iter()
+                .any(|k| matches!(k, EventKind::CutComplete { .. }))
+            && entered(ApplianceState::Done),
+        "the event log does not tell the cut (accepted, cutting, complete, done): {core:?}"
+    );
     for file in [
         "summary.json",
         "robot.csv",

@@ -14,10 +14,13 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use kerf_appliance::event_log::{Entry, LogLine};
 use kerf_host::link_client::{Client, LinkError};
 use kerf_protocol::fri::{FriVersion, MAX_DATAGRAM_LEN, encode};
 use kerf_protocol::link::codes::{ErrorCode, FaultCode};
-use kerf_protocol::link::message::{ApplianceMessage, ApplianceState as S, HostMessage, Status};
+use kerf_protocol::link::message::{
+    ApplianceMessage, ApplianceState as S, EventKind, HostMessage, Status,
+};
 use kerf_sim::robot::controller::{Controller, ControllerParams};
 use kerf_tests::binary;
 use kerf_tests::cell::{Cell, KEY_HEX};
@@ -102,7 +105,7 @@ fn saf_fri_5_monitoring_datagrams_from_another_sender_neither_speed_up_nor_stop_
     let noted = cell.await_log(|lines| {
         lines
             .iter()
-            .find(|l| l.contains("dropped from other senders than the controller"))
+            .find(|l| matches!(l.event, Entry::ForeignDatagrams { dropped, .. } if dropped > 0))
             .cloned()
     });
     assert!(noted.is_some(), "the foreign datagrams are on record");
@@ -169,8 +172,13 @@ fn saf_link_3_a_stranger_who_takes_the_link_when_the_host_is_gone_cannot_keep_th
         .await_log(|lines| {
             lines
                 .iter()
-                .find(|l| l.contains("to: Holding"))
-                .and_then(|l| field(l, "unix_ms"))
+                .find(|l| {
+                    matches!(
+                        l.core_event(),
+                        Some(EventKind::StateChanged { to: S::Holding, .. })
+                    )
+                })
+                .map(|l| l.unix_ms)
         })
         .unwrap_or_else(|| panic!("no hold on record"));
     let after = held.saturating_sub(gone);
@@ -193,16 +201,6 @@ fn unix_ms() -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap()
         .as_millis() as u64
-}
-
-/// A number field of an event-log line.
-fn field(line: &str, name: &str) -> Option<u64> {
-    let at = line.find(&format!("\"{name}\": "))? + name.len() + 4;
-    line[at..]
-        .split(|c: char| !c.is_ascii_digit())
-        .next()?
-        .parse()
-        .ok()
 }
 
 /// The appliance's resident memory, kB.
@@ -278,11 +276,19 @@ fn saf_link_4_a_stranger_streaming_bytes_at_full_speed_grows_no_memory_and_stall
     assert_eq!(s.state, S::Loaded, "{s:?}");
     assert_eq!(s.active_fault, None);
     // The loop stayed on time: no late answer to the controller on record.
-    let late: Vec<String> = cell
+    let late: Vec<LogLine> = cell
         .events()
         .into_iter()
         .skip(log_from)
-        .filter(|l| l.contains("answered") && l.contains("after the monitoring message"))
+        .filter(|l| {
+            matches!(
+                l.event,
+                Entry::Stall {
+                    answered_us: Some(_),
+                    ..
+                }
+            )
+        })
         .collect();
     assert!(late.len() <= 2, "the loop answered late: {late:?}");
 }

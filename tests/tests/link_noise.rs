@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use kerf_host::link_client::{Client, LinkError};
 use kerf_protocol::link::LinkKey;
-use kerf_protocol::link::message::{ApplianceState, HostMessage, PlanParameters};
+use kerf_protocol::link::message::{ApplianceState, EventKind, HostMessage, PlanParameters};
 use kerf_protocol::link::toolpath::PlanDigest;
 use kerf_protocol::link::toolpath::QuantizedPoint;
 use kerf_sim::line::LineNoise;
@@ -138,13 +138,17 @@ impl Endpoint for Cell {
 
     fn holds(&self, plan_id: u32, parameters: &PlanParameters, points: &[QuantizedPoint]) -> bool {
         let digest = PlanDigest::of_plan(plan_id, parameters, points);
-        let accepted = format!("PlanAccepted(PlanRef {{ plan_id: {plan_id},");
-        let entry = self
-            .await_log(|events| events.iter().find(|l| l.contains(&accepted)).cloned())
+        let accepted = self
+            .await_log(|events| {
+                events.iter().find_map(|l| match l.core_event() {
+                    Some(EventKind::PlanAccepted(plan)) if plan.plan_id == plan_id => Some(*plan),
+                    _ => None,
+                })
+            })
             .unwrap_or_else(|| {
                 panic!("plan {plan_id}: accepted, but its PlanAccepted is not in the event log")
             });
-        entry.contains(&format!("digest: {digest:?} }})"))
+        accepted.digest == digest
     }
 
     fn settle(&self, connection: Option<&mut Connection>) {

@@ -8,11 +8,12 @@
 
 use std::time::Duration;
 
+use kerf_appliance::event_log::Entry;
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::frame::MAX_FRAME_LEN;
 use kerf_protocol::link::message::{
-    ApplianceMessage, ApplianceState, HostMessage, PlanHeader, PlanRef,
+    ApplianceMessage, ApplianceState, EventKind, HostMessage, PlanHeader, PlanRef,
 };
 use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest};
 use kerf_tests::cell::{Cell, KEY_HEX};
@@ -126,15 +127,23 @@ fn forged_unsigned_replayed_stale_oversized_malformed_and_modified_are_refused_a
     );
 
     // Every refusal is on record.
-    let log = cell.events().join("\n");
+    let log = cell.events();
     for code in [
-        "AuthInvalid",
-        "AuthMissing",
-        "AuthReplay",
-        "FrameTooLong",
-        "WrongState",
+        ErrorCode::AuthInvalid,
+        ErrorCode::AuthMissing,
+        ErrorCode::AuthReplay,
+        ErrorCode::FrameTooLong,
+        ErrorCode::WrongState,
     ] {
-        assert!(log.contains(&format!("code: {code}")), "{code} not logged");
+        assert!(
+            log.iter()
+                .any(|l| matches!(l.event, Entry::Refused { code: c, .. } if c == code)),
+            "{code:?} not logged"
+        );
     }
-    assert!(log.contains("PlanRejected"), "the rejected plan is logged");
+    assert!(
+        log.iter()
+            .any(|l| matches!(l.core_event(), Some(EventKind::PlanRejected { .. }))),
+        "the rejected plan is logged"
+    );
 }

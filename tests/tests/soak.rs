@@ -13,7 +13,8 @@
 
 use std::time::{Duration, Instant};
 
-use kerf_protocol::link::message::{ApplianceState, HostMessage};
+use kerf_appliance::event_log::Source;
+use kerf_protocol::link::message::{ApplianceState, EventKind, HostMessage};
 use kerf_tests::cell::Cell;
 
 /// One cycle's figures.
@@ -105,11 +106,14 @@ fn cycle(cell: &mut Cell, plan_id: u32) -> CycleFigures {
 /// Whether the event log shows plan `plan_id` accepted and then cut to the end (waiting for the
 /// log's writer to catch up).
 fn accounted_for(cell: &Cell, plan_id: u32) -> bool {
-    let accepted = format!("PlanAccepted(PlanRef {{ plan_id: {plan_id},");
-    let end = format!("CutComplete {{ plan_id: {plan_id} }}");
     cell.await_log(|events| {
-        let at = events.iter().position(|l| l.contains(&accepted))?;
-        events[at..].iter().any(|l| l.contains(&end)).then_some(())
+        let at = events.iter().position(|l| {
+            matches!(l.core_event(), Some(EventKind::PlanAccepted(plan)) if plan.plan_id == plan_id)
+        })?;
+        events[at..]
+            .iter()
+            .any(|l| l.core_event() == Some(&EventKind::CutComplete { plan_id }))
+            .then_some(())
     })
     .is_some()
 }
@@ -171,11 +175,7 @@ fn consecutive_cycles_keep_memory_handles_and_latency_flat_and_every_plan_on_rec
         rtt_late.as_micros(),
     );
     // What the FRI loop's timing recorded (late answers with the step that took the time).
-    for line in cell
-        .events()
-        .iter()
-        .filter(|l| l.contains("\"source\": \"fri\""))
-    {
+    for line in cell.events().iter().filter(|l| l.source == Source::Fri) {
         println!("{line}");
     }
     assert!(growth <= 1024, "the appliance grew by {growth} KiB");

@@ -53,18 +53,45 @@ macro_rules! numbered_codes {
             }
         }
 
+        /// On the wire (postcard) the published number; in a human-readable format (the event
+        /// log's JSON) the name, and a number is read as well.
         impl Serialize for $name {
             fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                s.serialize_u16(self.number())
+                if s.is_human_readable() {
+                    s.serialize_str(self.name())
+                } else {
+                    s.serialize_u16(self.number())
+                }
             }
         }
 
         impl<'de> Deserialize<'de> for $name {
             fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-                let n = u16::deserialize(d)?;
-                $name::from_number(n).ok_or_else(|| {
-                    serde::de::Error::invalid_value(serde::de::Unexpected::Unsigned(n.into()), &stringify!($name))
-                })
+                struct Code;
+                impl serde::de::Visitor<'_> for Code {
+                    type Value = $name;
+                    fn expecting(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                        write!(f, "a {} (its name or number)", stringify!($name))
+                    }
+                    fn visit_u64<E: serde::de::Error>(self, n: u64) -> Result<$name, E> {
+                        u16::try_from(n)
+                            .ok()
+                            .and_then($name::from_number)
+                            .ok_or_else(|| E::invalid_value(serde::de::Unexpected::Unsigned(n), &self))
+                    }
+                    fn visit_str<E: serde::de::Error>(self, name: &str) -> Result<$name, E> {
+                        $name::ALL
+                            .iter()
+                            .copied()
+                            .find(|c| c.name() == name)
+                            .ok_or_else(|| E::invalid_value(serde::de::Unexpected::Str(name), &self))
+                    }
+                }
+                if d.is_human_readable() {
+                    d.deserialize_any(Code)
+                } else {
+                    d.deserialize_u16(Code)
+                }
             }
         }
 
