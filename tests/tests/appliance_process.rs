@@ -100,8 +100,7 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
         ),
         "{reply:?}"
     );
-    // Power loss.
-    std::thread::sleep(Duration::from_millis(100));
+    // Power loss, right after the reply.
     first.0.kill().unwrap();
     first.0.wait().unwrap();
     let log_dir = dir.path().join("log");

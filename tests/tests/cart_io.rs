@@ -179,10 +179,10 @@ fn a_drive_whose_master_falls_silent_stops_at_its_communication_timeout() {
         read = io.exchange(&spinning, 0).unwrap();
     }
     assert!(read.spindle_rpm > 9_500, "{read:?}");
-    // The master dies (a kill -9): nothing reaches the drive for 1.5 s.
-    std::thread::sleep(Duration::from_millis(1_500));
+    // The master dies (a kill -9): nothing reaches the drive for 1.5 s (the drive's own clock,
+    // moved on by 1.5 s: no request can come in between, the master is the test).
     let mut c = cart.lock().unwrap();
-    c.advance(Instant::now());
+    c.advance(Instant::now() + Duration::from_millis(1_500));
     let (timeout_ms, rpm) = (c.comm_timeout_s * 1000.0, c.speed_rpm);
     println!("{} ms silent: run {}, {rpm:.0} rpm", 1_500, c.run);
     assert!(
@@ -238,8 +238,19 @@ fn the_cart_command_serves_the_io_and_injects_its_faults_on_time() {
         "the cart took too long to start for this test"
     );
     assert!(before.estop_closed && before.spindle_drive_ok, "{before:?}");
-    std::thread::sleep(Duration::from_millis(3200).saturating_sub(started.elapsed()));
-    let after = io.exchange(&idle, 0).unwrap();
+    // Exchanged every 20 ms until the faults show (by 3.2 s after the start, at the latest).
+    let after = loop {
+        let read = io.exchange(&idle, 0).unwrap();
+        if !read.estop_closed || started.elapsed() > Duration::from_millis(3200) {
+            break read;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let at = started.elapsed();
+    assert!(
+        at >= Duration::from_millis(1500),
+        "the e-stop opened {at:?} after the start, before its time (1.5 s)"
+    );
     assert!(!after.estop_closed && !after.spindle_drive_ok, "{after:?}");
     assert!(after.guard_closed && after.clamped && after.tool_present);
     child.kill().ok();

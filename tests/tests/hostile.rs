@@ -79,6 +79,18 @@ fn spoof_fri(
     })
 }
 
+/// Whether the event log records spoofed datagrams dropped after its line `from` (waiting for
+/// the log's writer).
+fn spoofed_since(cell: &Cell, from: usize) -> bool {
+    cell.await_log(|lines| {
+        lines.iter().skip(from).find_map(|l| match l.event {
+            Entry::ForeignDatagrams { dropped, .. } if dropped > 0 => Some(()),
+            _ => None,
+        })
+    })
+    .is_some()
+}
+
 #[test]
 fn saf_fri_5_monitoring_datagrams_from_another_sender_neither_speed_up_nor_stop_a_cut() {
     let mut cell = Cell::start();
@@ -102,13 +114,10 @@ fn saf_fri_5_monitoring_datagrams_from_another_sender_neither_speed_up_nor_stop_
         took.as_secs_f64()
     );
     assert!(took.as_secs_f64() <= 1.5 * nominal, "and not stalled");
-    let noted = cell.await_log(|lines| {
-        lines
-            .iter()
-            .find(|l| matches!(l.event, Entry::ForeignDatagrams { dropped, .. } if dropped > 0))
-            .cloned()
-    });
-    assert!(noted.is_some(), "the foreign datagrams are on record");
+    assert!(
+        spoofed_since(&cell, 0),
+        "the foreign datagrams are on record"
+    );
 }
 
 #[test]
@@ -119,11 +128,16 @@ fn saf_fri_6_a_spoofed_measured_position_around_a_reset_moves_nothing() {
     let stop = Arc::new(AtomicBool::new(false));
     let fri = SocketAddr::from(([127, 0, 0, 1], cell.ports.fri));
     let spoofer = spoof_fri(fri, 1, 0.01, Arc::clone(&stop));
-    std::thread::sleep(Duration::from_millis(300));
+    // The appliance drops spoofed datagrams (on record) before the abort, and after the reset.
+    assert!(spoofed_since(&cell, 0), "no spoofed datagram arrived");
     // Abort (signed: it discards the plan) and reset around the spoofing.
     cell.client.request("abort", &HostMessage::Abort).unwrap();
     cell.reset_until_idle();
-    std::thread::sleep(Duration::from_millis(500));
+    let reset_at = cell.events().len();
+    assert!(
+        spoofed_since(&cell, reset_at),
+        "no spoofed datagram arrived after the reset"
+    );
     let after = cell.client.status().unwrap();
     stop.store(true, Ordering::Relaxed);
     spoofer.join().unwrap();
@@ -237,8 +251,9 @@ fn saf_link_4_a_stranger_streaming_bytes_at_full_speed_grows_no_memory_and_stall
     assert!(busy.closed_within(Duration::from_millis(500)));
     // With the host away, the stranger streams bytes as fast as it can, reconnecting whenever
     // the appliance closes it, for 10 s.
+    // (Until the appliance sees the host gone, a connection is refused with LinkBusy and the
+    // stranger connects again.)
     cell.client.close();
-    std::thread::sleep(Duration::from_millis(100));
     let junk = vec![0x42u8; 64 * 1024];
     let t0 = Instant::now();
     let (mut bytes, mut connections) = (0u64, 0u32);
