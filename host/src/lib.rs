@@ -31,7 +31,6 @@ pub mod frames;
 pub mod gap;
 pub mod link_client;
 pub mod link_key;
-pub mod loopback_cell;
 pub mod mesh;
 pub mod plan;
 pub mod plan_file;

@@ -8,9 +8,9 @@ use std::process::{ChildStdin, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use kerf_appliance::event_log::{Entry, EventLog, LogLine};
+use kerf_cell::loopback::CellPorts;
+pub use kerf_cell::loopback::Running;
 use kerf_host::link_client::{Client, LinkError};
-use kerf_host::loopback_cell::CellPorts;
-pub use kerf_host::loopback_cell::Running;
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::message::{ApplianceState, HostMessage, Status};

@@ -200,7 +200,7 @@ impl SerialCable {
     pub fn open() -> std::io::Result<SerialCable> {
         use nix::fcntl::{FcntlArg, FdFlag};
         let io = std::io::Error::from;
-        let (pty, path) = kerf_host::loopback_cell::raw_pty().map_err(io)?;
+        let (pty, path) = kerf_cell::loopback::raw_pty().map_err(io)?;
         // Not inherited by the processes the tests start (they would hold the cable open).
         for fd in [&pty.master, &pty.slave] {
             nix::fcntl::fcntl(fd, FcntlArg::F_SETFD(FdFlag::FD_CLOEXEC)).map_err(io)?;

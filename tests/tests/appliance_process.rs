@@ -163,7 +163,7 @@ fn saf_auth_4_after_kill_9_the_appliance_comes_back_latched_with_its_log_and_ref
 #[test]
 fn the_appliance_serves_the_link_on_a_serial_port() {
     let dir = tempfile::tempdir().unwrap();
-    let (pty, slave) = kerf_host::loopback_cell::raw_pty().unwrap();
+    let (pty, slave) = kerf_cell::loopback::raw_pty().unwrap();
     let key = dir.path().join("link.key");
     std::fs::write(&key, format!("{KEY_HEX}\n")).unwrap();
     std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();

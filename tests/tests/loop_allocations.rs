@@ -18,8 +18,8 @@ use std::time::{Duration, Instant};
 
 use kerf_appliance::config::Config;
 use kerf_appliance::process::Appliance;
+use kerf_cell::loopback::{CellPorts, Running};
 use kerf_host::link_client::{Client, LinkError};
-use kerf_host::loopback_cell::{CellPorts, Running};
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::message::{ApplianceState, HostMessage, Status};

@@ -8,7 +8,8 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use kerf_host::loopback_cell::{CellPorts, Running, free_port};
+use kerf_cell::loopback::{CellPorts, Running, free_port};
+use kerf_cell::specimen::Specimen;
 use kerf_tests::binary;
 use kerf_tests::process::{run_with, said, spawn_piped, succeed};
 use nalgebra::{Matrix4, Point3, Rotation3, Vector3};
@@ -340,19 +341,7 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     while robot.0.try_wait().ok().flatten().is_none() && t0.elapsed() < Duration::from_secs(20) {
         std::thread::sleep(Duration::from_millis(50));
     }
-    succeed(
-        Command::new(binary("kerf-sim"))
-            .arg("cut")
-            .arg("--implant")
-            .arg(case.join("implant.ply"))
-            .arg("--trajectory")
-            .arg(&trajectory)
-            .args(["--cutter-radius", "1.0"])
-            .arg("--implant-pose")
-            .arg(case.join("implant_pose.json"))
-            .arg("--out")
-            .arg(w.join("cut")),
-    );
+    succeed(&mut Specimen::in_folder(&case).cut(&binary("kerf-sim"), &trajectory, &w.join("cut")));
     let evaluated = run_with(
         &mut kerf(&[
             "evaluate".as_ref(),

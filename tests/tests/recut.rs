@@ -10,6 +10,7 @@ use std::process::Command;
 use kerf_appliance::core::kinematics::Arm;
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::validate::validate;
+use kerf_cell::specimen::Specimen;
 use kerf_host::plan_file::PlanFile;
 use kerf_protocol::link::toolpath::PointFlags;
 use kerf_tests::binary;
@@ -28,22 +29,9 @@ fn plan(case: &Path, out: &Path, extra: &[&std::ffi::OsStr]) -> Command {
         .as_f64()
         .unwrap()
         + 0.5;
-    let mut cmd = Command::new(binary("kerf"));
-    cmd.arg("plan")
-        .arg("--ct")
-        .arg(case.join("ct.ply"))
-        .arg("--scan")
-        .arg(case.join("scan.ply"))
-        .arg("--implant")
-        .arg(case.join("implant.ply"))
-        .arg("--landmarks")
-        .arg(case.join("landmarks.json"))
-        .arg("--calibration")
-        .arg(case.join("touches.json"))
-        .args(["--depth", &format!("{depth:.2}"), "--passes", "1"])
-        .args(extra)
-        .arg("--out")
-        .arg(out);
+    let mut cmd = Specimen::in_folder(case).plan(&binary("kerf"), out, true);
+    cmd.args(["--depth", &format!("{depth:.2}"), "--passes", "1"])
+        .args(extra);
     cmd
 }
 

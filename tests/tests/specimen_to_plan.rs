@@ -5,6 +5,7 @@
 
 use std::process::Command;
 
+use kerf_cell::specimen::Specimen;
 use kerf_tests::binary;
 
 fn edge(json: &serde_json::Value, key: &str) -> Vec<[f64; 3]> {
@@ -60,23 +61,12 @@ fn a_specimen_written_by_the_simulator_is_planned_by_kerf_from_its_files() {
         );
     }
     let plan_dir = dir.path().join("plan");
-    let planned = run(Command::new(binary("kerf"))
-        .arg("plan")
+    let planned = run(Specimen::in_folder(&case)
+        .plan(&binary("kerf"), &plan_dir, false)
         .arg("--json")
-        .arg("--ct")
-        .arg(case.join("ct.ply"))
-        .arg("--scan")
-        .arg(case.join("scan.ply"))
-        .arg("--implant")
-        .arg(case.join("implant.ply"))
-        .arg("--landmarks")
-        .arg(case.join("landmarks.json"))
-        .arg("--depth")
-        .arg("6")
+        .args(["--depth", "6"])
         // Aimed at the contour itself: the files' round trip against the truth's edge.
-        .args(["--clearance", "0"])
-        .arg("--out")
-        .arg(&plan_dir));
+        .args(["--clearance", "0"]));
     let truth: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(case.join("truth.json")).unwrap()).unwrap();
     let report: serde_json::Value =

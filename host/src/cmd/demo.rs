@@ -15,8 +15,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use kerf_cell::loopback::{self, CellPorts, Running};
+use kerf_cell::specimen::Specimen;
 use kerf_host::link_client::Client;
-use kerf_host::loopback_cell::{self, CellPorts, Running};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, load_with_scalar, write_ply};
 use kerf_host::plan_file::PlanFile;
@@ -72,7 +73,7 @@ impl Line {
         let term = |e: nix::Error| Failure::Input(format!("pseudo-terminal: {e}"));
         match kind {
             DemoLink::Serial => {
-                let (pty, path) = loopback_cell::raw_pty().map_err(term)?;
+                let (pty, path) = loopback::raw_pty().map_err(term)?;
                 Ok(Line::Pty(pty, path))
             }
             DemoLink::Tcp => Ok(Line::Tcp(format!("127.0.0.1:{}", free_port(false)?))),
@@ -138,7 +139,7 @@ fn run(what: &str, command: &mut Command) -> Result<String, Failure> {
 
 /// A free loopback port (UDP or TCP).
 fn free_port(udp: bool) -> Result<u16, Failure> {
-    loopback_cell::free_port(udp).map_err(|e| Failure::Input(format!("no free loopback port: {e}")))
+    loopback::free_port(udp).map_err(|e| Failure::Input(format!("no free loopback port: {e}")))
 }
 
 /// Prints a step's heading.
@@ -332,6 +333,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         args.shape, args.seed
     ));
     let case = w.join("case");
+    let specimen = Specimen::in_folder(&case);
     run(
         "kerf-sim specimen",
         Command::new(&sim)
@@ -339,10 +341,9 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             .args(["--shape", &args.shape, "--out"])
             .arg(&case),
     )?;
-    let truth: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(case.join("truth.json")).map_err(io("truth.json"))?,
-    )
-    .map_err(|e| Failure::Input(format!("truth.json: {e}")))?;
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&specimen.truth).map_err(io("truth.json"))?)
+            .map_err(|e| Failure::Input(format!("truth.json: {e}")))?;
     // Through the implant: its thickness (the bone's) and half a millimetre more.
     let depth = truth["bone_thickness_mm"].as_f64().unwrap_or(3.0) + 0.5;
 
@@ -350,24 +351,13 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     let plan_dir = w.join("plan");
     let planned = run(
         "kerf plan",
-        Command::new(&me)
-            .arg("plan")
-            .arg("--ct")
-            .arg(case.join("ct.ply"))
-            .arg("--scan")
-            .arg(case.join("scan.ply"))
-            .arg("--implant")
-            .arg(case.join("implant.ply"))
-            .arg("--landmarks")
-            .arg(case.join("landmarks.json"))
-            .arg("--calibration")
-            .arg(case.join("touches.json"))
+        specimen
+            .plan(&me, &plan_dir, true)
             // One pass at 8 mm/s keeps the demo near a minute. (The appliance's top feed is 10
             // mm/s; there the axis, turning with the outline round its tightest bend, would ask
             // a joint for more than its limit, and the appliance refuses the plan.)
             .args(["--depth", &format!("{depth:.2}"), "--passes", "1"])
-            .args(["--feed", "8", "--out"])
-            .arg(&plan_dir),
+            .args(["--feed", "8"]),
     )?;
     for line in planned.lines() {
         eprintln!("      {line}");
@@ -500,19 +490,10 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     let cut_dir = w.join("cut");
     run(
         "kerf-sim cut",
-        Command::new(&sim)
-            .arg("cut")
-            .arg("--implant")
-            .arg(case.join("implant.ply"))
-            .arg("--trajectory")
-            .arg(&trajectory)
-            .args(["--cutter-radius", "1.0"])
-            .arg("--implant-pose")
-            .arg(case.join("implant_pose.json"))
+        specimen
+            .cut(&sim, &trajectory, &cut_dir)
             .arg("--planned")
-            .arg(&plan_dir)
-            .arg("--out")
-            .arg(&cut_dir),
+            .arg(&plan_dir),
     )?;
     let cut_summary: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(cut_dir.join("cut.json")).map_err(io("cut.json"))?,
@@ -524,7 +505,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         "kerf-sim gap",
         Command::new(&sim)
             .args(["gap", "--json", "--truth"])
-            .arg(case.join("truth.json"))
+            .arg(&specimen.truth)
             .arg("--cut")
             .arg(&cut_dir),
     )?;
@@ -548,18 +529,18 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         Command::new(&sim)
             .arg("seat")
             .arg("--implant")
-            .arg(case.join("implant.ply"))
+            .arg(&specimen.implant)
             .arg("--skull")
-            .arg(case.join("defective.ply"))
+            .arg(&specimen.defective)
             .arg("--trajectory")
             .arg(&trajectory)
             .args(["--cutter-radius", "1.0"])
             .arg("--implant-pose")
-            .arg(case.join("implant_pose.json"))
+            .arg(&specimen.implant_pose)
             .arg("--direction")
             .arg(direction.join(","))
             .arg("--truth")
-            .arg(case.join("truth.json"))
+            .arg(&specimen.truth)
             .arg("--out")
             .arg(&seat_dir),
     )?;

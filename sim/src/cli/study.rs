@@ -9,7 +9,6 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
@@ -17,6 +16,7 @@ use std::time::Instant;
 use nalgebra::{Matrix4, Point3};
 use serde::Serialize;
 
+use kerf_cell::specimen::Specimen;
 use kerf_sim::files::{read_ply, write_json};
 use kerf_sim::gap::{GapSummary, distance_to_segment, signed_gaps, summarize};
 use kerf_sim::real_case::{RealCase, RealCaseParams};
@@ -217,22 +217,8 @@ fn run_one(
         Bevel::Fixed => "fixed",
         Bevel::Wall => "wall",
     });
-    let mut command = Command::new(&args.kerf);
-    command
-        .arg("plan")
-        .arg("--ct")
-        .arg(models.join("ct.ply"))
-        .arg("--scan")
-        .arg(dir.join("scan.ply"))
-        .arg("--implant")
-        .arg(models.join("implant.ply"))
-        .arg("--landmarks")
-        .arg(dir.join("landmarks.json"))
-        .arg("--calibration")
-        .arg(dir.join("touches.json"))
-        .arg("--out")
-        .arg(&plan_dir)
-        .args(&args.plan_args);
+    let mut command = Specimen::split(models, dir).plan(&args.kerf, &plan_dir, true);
+    command.args(&args.plan_args);
     if bevel == Bevel::Wall {
         command.arg("--follow-wall");
     }
