@@ -27,6 +27,7 @@ use kerf_protocol::link::key_file::load_key_file;
 use kerf_protocol::link::message::Status;
 use nalgebra::{Point3, Vector3};
 
+use super::demo_files::{self, Cut, Measured, PlanReport, SeatFile, Truth};
 use super::link::{Outcome, bar, cut, describe, failed, identity, reset_to_idle, send_plan};
 use super::{Failure, read_csv_columns};
 
@@ -192,11 +193,13 @@ fn read_gaps(path: &Path) -> Result<Vec<(Point3<f64>, f64)>, Failure> {
         .collect())
 }
 
-/// `report.html` from the demo's files, the plan's `report` and the `summary`.
+/// `report.html` from the demo's files, the plan's `report`, the `measured` gaps and the demo's
+/// duration.
 fn write_report(
     w: &Path,
     report: &serde_json::Value,
-    summary: &serde_json::Value,
+    measured: &Measured,
+    seconds: f64,
     path: &Path,
 ) -> Result<(), Failure> {
     let options = LoadOptions {
@@ -258,43 +261,32 @@ fn write_report(
         )
         .map_err(input)?;
     }
-    let mm = |v: &serde_json::Value| v.as_f64().map_or("-".into(), |x| format!("{x:.3} mm"));
-    let pct = |v: &serde_json::Value| {
-        v.as_f64()
-            .map_or("-".into(), |x| format!("{:.0} %", 100.0 * x))
-    };
     let mut rows = Vec::new();
-    for face in ["top", "bottom"] {
-        let measured = &summary["measured"][face];
+    for (face, g) in [("top", measured.top), ("bottom", measured.bottom)] {
         rows.extend([
             (
                 format!("measured gap, {face}: mean"),
-                mm(&measured["mean_mm"]),
+                format!("{:.3} mm", g.mean_mm),
             ),
             (
                 format!("measured gap, {face}: max"),
-                mm(&measured["max_mm"]),
+                format!("{:.3} mm", g.max_mm),
             ),
             (
                 format!("measured gap, {face}: RMS"),
-                mm(&measured["rms_mm"]),
+                format!("{:.3} mm", g.rms_mm),
             ),
             (
                 format!("measured, {face}: under 1 mm"),
-                pct(&measured["under_1mm"]),
+                format!("{:.0} %", 100.0 * g.under_1mm),
             ),
             (
                 format!("measured, {face}: implant too large"),
-                pct(&measured["too_large"]),
+                format!("{:.0} %", 100.0 * g.too_large),
             ),
         ]);
     }
-    rows.push((
-        "demo duration".into(),
-        summary["seconds"]
-            .as_f64()
-            .map_or("-".into(), |s| format!("{s:.0} s")),
-    ));
+    rows.push(("demo duration".into(), format!("{seconds:.0} s")));
     let page = page(&Review {
         title: "Kerf demo: plan and cut of a phantom",
         report,
@@ -341,11 +333,9 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             .args(["--shape", &args.shape, "--out"])
             .arg(&case),
     )?;
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&specimen.truth).map_err(io("truth.json"))?)
-            .map_err(|e| Failure::Input(format!("truth.json: {e}")))?;
+    let truth: Truth = demo_files::read(&specimen.truth, "the specimen's truth.json")?;
     // Through the implant: its thickness (the bone's) and half a millimetre more.
-    let depth = truth["bone_thickness_mm"].as_f64().unwrap_or(3.0) + 0.5;
+    let depth = truth.bone_thickness_mm + 0.5;
 
     steps.next("plan: register the scan, extract the contour, plan the toolpath in the robot base");
     let plan_dir = w.join("plan");
@@ -495,10 +485,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             .arg("--planned")
             .arg(&plan_dir),
     )?;
-    let cut_summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(cut_dir.join("cut.json")).map_err(io("cut.json"))?,
-    )
-    .map_err(|e| Failure::Input(format!("cut.json: {e}")))?;
+    let cut_summary: Cut = demo_files::read(&cut_dir.join("cut.json"), "cut/cut.json")?;
 
     steps.next("measure the gap against the true defect edge");
     let gaps = run(
@@ -509,19 +496,18 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             .arg("--cut")
             .arg(&cut_dir),
     )?;
-    let gaps: serde_json::Value = serde_json::from_str(&gaps)
-        .map_err(|e| Failure::Input(format!("kerf-sim gap's output: {e}")))?;
-    let report: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(plan_dir.join("report.json")).map_err(io("report.json"))?,
-    )
-    .map_err(|e| Failure::Input(format!("report.json: {e}")))?;
+    let measured: Measured = demo_files::parse(&gaps, "kerf-sim gap's output")?;
+    let report_text =
+        std::fs::read_to_string(plan_dir.join("report.json")).map_err(io("plan/report.json"))?;
+    let report_page: serde_json::Value = demo_files::parse(&report_text, "plan/report.json")?;
+    let report: PlanReport = demo_files::parse(&report_text, "plan/report.json")?;
 
     steps.next("press the cut implant into the defective skull along the insertion direction");
-    let direction: Vec<String> = report["insertion"]["direction"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .filter_map(|c| c.as_f64().map(|c| format!("{c:.9}")))
+    let direction: Vec<String> = report
+        .insertion
+        .direction
+        .iter()
+        .map(|c| format!("{c:.9}"))
         .collect();
     let seat_dir = w.join("seat");
     let pressed = run(
@@ -547,26 +533,26 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     for line in pressed.lines() {
         eprintln!("      {line}");
     }
-    let seat: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(seat_dir.join("seat.json")).map_err(io("seat.json"))?,
-    )
-    .map_err(|e| Failure::Input(format!("seat.json: {e}")))?;
+    let seat = demo_files::read::<SeatFile>(&seat_dir.join("seat.json"), "seat/seat.json")?
+        .seat
+        .result;
+    let seconds = steps.start.elapsed().as_secs_f64();
     let summary = serde_json::json!({
         "specimen": {"seed": args.seed, "shape": args.shape},
         "link": match args.link { DemoLink::Serial => "serial", DemoLink::Tcp => "tcp" },
         "plan_id": plan_id,
         "points": last.progress.point_count,
         "interrupted": interrupted,
-        "seconds": steps.start.elapsed().as_secs_f64(),
-        "predicted": {"top": report["gap_top"], "bottom": report["gap_bottom"]},
-        "measured": gaps,
-        "clearance_mm": report["budget"]["clearance_mm"],
-        "seat": seat["seat"]["result"],
-        "stray_cuts": cut_summary["stray"],
+        "seconds": seconds,
+        "predicted": {"top": report.gap_top, "bottom": report.gap_bottom},
+        "measured": measured,
+        "clearance_mm": report.budget.clearance_mm,
+        "seat": seat,
+        "stray_cuts": cut_summary.stray,
         "folder": w.display().to_string(),
     });
     let report_path = w.join("report.html");
-    write_report(&w, &report, &summary, &report_path)?;
+    write_report(&w, &report_page, &measured, seconds, &report_path)?;
     let summary_path = w.join("summary.json");
     std::fs::write(
         &summary_path,
@@ -576,25 +562,25 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     if args.json {
         println!("{summary}");
     } else {
-        let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
         println!("gap between the cut implant and the true defect edge (mm):");
         println!("| face | mean | max | RMS | under 1 mm | too large | predicted mean |");
         println!("|---|---|---|---|---|---|---|");
-        for (face, key) in [("top", "gap_top"), ("bottom", "gap_bottom")] {
-            let g = &gaps[face];
+        for (face, g, predicted) in [
+            ("top", measured.top, report.gap_top),
+            ("bottom", measured.bottom, report.gap_bottom),
+        ] {
+            let predicted =
+                predicted.map_or("not cut through".into(), |p| format!("{:.3}", p.mean_mm));
             println!(
-                "| {face} | {:.3} | {:.3} | {:.3} | {:.0} % | {:.0} % | {:.3} |",
-                f(g, "mean_mm"),
-                f(g, "max_mm"),
-                f(g, "rms_mm"),
-                100.0 * f(g, "under_1mm"),
-                100.0 * f(g, "too_large"),
-                f(&report[key], "mean_mm"),
+                "| {face} | {:.3} | {:.3} | {:.3} | {:.0} % | {:.0} % | {predicted} |",
+                g.mean_mm,
+                g.max_mm,
+                g.rms_mm,
+                100.0 * g.under_1mm,
+                100.0 * g.too_large,
             );
         }
-        let stray = summary["stray_cuts"]["stray"].as_u64().ok_or_else(|| {
-            Failure::Input("cut/cut.json has no stray-cut count: the cut simulator did not check the trajectory against the plan".into())
-        })?;
+        let stray = cut_summary.stray.stray;
         if stray > 0 {
             println!(
                 "{stray} cutter positions reached into the kept implant away from the planned path (cut/cut.json's stray)"
@@ -602,17 +588,15 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         } else {
             println!("no cutter position reached into the kept implant away from the planned path");
         }
-        let s = &seat["seat"]["result"];
-        if s["seats"].as_bool() == Some(true) {
+        if seat.seats {
             println!(
                 "the cut implant seats (clearance {:.3} mm)",
-                f(&report["budget"], "clearance_mm")
+                report.budget.clearance_mm
             );
         } else {
             println!(
                 "the cut implant does NOT seat: it jams {:.2} mm above its seat, {:.3} mm deep in bone at the seat",
-                f(s, "jam_height_mm"),
-                f(s, "deepest_interference_mm")
+                seat.jam_height_mm, seat.deepest_interference_mm
             );
         }
         println!(

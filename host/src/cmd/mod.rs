@@ -2,6 +2,7 @@
 
 pub mod calibrate;
 pub mod demo;
+pub mod demo_files;
 pub mod evaluate;
 pub mod link;
 pub mod plan;
@@ -14,6 +15,7 @@ use std::process::ExitCode;
 use kerf_host::mesh::TriMesh;
 
 /// How a command failed, and the exit code that says so.
+#[derive(Debug)]
 pub enum Failure {
     /// Bad input: a file that cannot be read or makes no sense (exit 1).
     Input(String),
