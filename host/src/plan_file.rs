@@ -1,21 +1,24 @@
 //! The plan file `kerf plan` writes and `kerf send` streams (`plan.json`).
 //!
-//! `{"format": "kerf-plan-2", "frame": "Base" | "Implant", "units": "mm", "parameters": {...},
-//! "points": [[x, y, z, ax, ay, az, flags], ...]}`: positions in mm, the tool axis as a unit vector
-//! from the cutter tip toward the spindle, and the point flags of
-//! [`kerf_protocol::link::toolpath::PointFlags`]. A plan in the `Implant` frame (no calibration
-//! given) cannot be cut: [`PlanFile::to_wire`] refuses it.
+//! `{"format": "kerf-plan-3", "frame": "Base" | "Implant", "units": "Millimetre", "parameters":
+//! {...}, "points": [{"position_mm": [x, y, z], "axis": [ax, ay, az], "flags": ["CUTTING", ...]},
+//! ...]}`: the protocol's own types ([`CoordinateFrame`], [`LengthUnit`], [`ToolpathPoint`] with
+//! its [`PointFlags`] by name), positions in mm, the tool axis a unit vector from the cutter tip
+//! toward the spindle. `kerf plan` writes it, `kerf send` and the demo read it. A plan in the
+//! `Implant` frame (no calibration given) cannot be cut: [`PlanFile::to_wire`] refuses it.
 
 use std::path::Path;
 
 use kerf_protocol::link::message::{
     Capabilities, CoordinateFrame, LengthUnit, PlanParameters, SafePlane, ToolSpec,
 };
-use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint, ToolpathPoint};
+#[cfg(doc)]
+use kerf_protocol::link::toolpath::PointFlags;
+use kerf_protocol::link::toolpath::{QuantizedPoint, ToolpathPoint};
 use serde::{Deserialize, Serialize};
 
 /// The format tag this build reads and writes.
-pub const FORMAT: &str = "kerf-plan-2";
+pub const FORMAT: &str = "kerf-plan-3";
 
 /// The plan's cutting parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -81,14 +84,14 @@ pub struct SafePlaneFile {
 pub struct PlanFile {
     /// [`FORMAT`].
     pub format: String,
-    /// `Base` (cuttable) or `Implant`.
-    pub frame: String,
-    /// `mm`.
-    pub units: String,
+    /// The points' frame: `Base` (cuttable) or `Implant`.
+    pub frame: CoordinateFrame,
+    /// The points' length unit (millimetres).
+    pub units: LengthUnit,
     /// Cutting parameters.
     pub parameters: PlanFileParameters,
-    /// `[x, y, z, ax, ay, az, flags]` per point.
-    pub points: Vec<[f64; 7]>,
+    /// The toolpath.
+    pub points: Vec<ToolpathPoint>,
 }
 
 impl PlanFile {
@@ -108,8 +111,17 @@ impl PlanFile {
                 plan.format
             )));
         }
-        if plan.units != "mm" {
-            return Err(at(format!("units {:?}; plans are in mm", plan.units)));
+        if plan.units != LengthUnit::Millimetre {
+            return Err(at(format!(
+                "units {:?}; plans are in millimetres",
+                plan.units
+            )));
+        }
+        if !matches!(plan.frame, CoordinateFrame::Base | CoordinateFrame::Implant) {
+            return Err(at(format!(
+                "frame {:?}; a plan is in the robot base or the implant frame",
+                plan.frame
+            )));
         }
         if plan.points.is_empty() {
             return Err(at("no points".into()));
@@ -120,9 +132,9 @@ impl PlanFile {
     /// The plan as the link carries it: parameters and quantized points, refused when it is not
     /// in the robot base frame or a point cannot be carried (non-finite, out of range, bad flags).
     pub fn to_wire(&self) -> Result<(PlanParameters, Vec<QuantizedPoint>), String> {
-        if self.frame != "Base" {
+        if self.frame != CoordinateFrame::Base {
             return Err(format!(
-                "the plan is in the {} frame, not the robot base: plan again with `--calibration` (the implant's fiducial touches)",
+                "the plan is in the {:?} frame, not the robot base: plan again with `--calibration` (the implant's fiducial touches)",
                 self.frame
             ));
         }
@@ -149,19 +161,7 @@ impl PlanFile {
             .points
             .iter()
             .enumerate()
-            .map(|(i, q)| {
-                let flags = u8::try_from(q[6] as i64)
-                    .ok()
-                    .filter(|f| f64::from(*f) == q[6])
-                    .ok_or_else(|| format!("point {i}: flags {} are not a flag byte", q[6]))?;
-                ToolpathPoint {
-                    position_mm: [q[0], q[1], q[2]],
-                    axis: [q[3], q[4], q[5]],
-                    flags: PointFlags::from_bits_retain(flags),
-                }
-                .quantize()
-                .map_err(|e| format!("point {i}: {e:?}"))
-            })
+            .map(|(i, q)| q.quantize().map_err(|e| format!("point {i}: {e:?}")))
             .collect::<Result<Vec<_>, _>>()?;
         Ok((parameters, points))
     }

@@ -140,7 +140,8 @@ fn plan_writes_its_files_and_review_page_and_a_refused_replan_replaces_them() {
 
     let plan: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
-    assert_eq!(plan["format"], "kerf-plan-2");
+    assert_eq!(plan["format"], "kerf-plan-3");
+    assert_eq!(plan["units"], "Millimetre");
     // The plan names the tool it was made for.
     assert_eq!(
         plan["parameters"]["tool"],
@@ -149,6 +150,18 @@ fn plan_writes_its_files_and_review_page_and_a_refused_replan_replaces_them() {
     assert_eq!(plan["frame"], "Base");
     let points = plan["points"].as_array().unwrap();
     assert!(points.len() > 1000);
+    // Each point with its flags by name: the cut starts with a lead-in that starts a pass.
+    let first = points[0]["flags"].as_array().unwrap();
+    assert!(
+        first.contains(&"LEAD_IN".into()) && first.contains(&"PASS_START".into()),
+        "{}",
+        points[0]
+    );
+    assert!(
+        points
+            .iter()
+            .any(|p| p["flags"] == serde_json::json!(["CUTTING"]))
+    );
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     // The cut leaves the budget's clearance inside the contour, and the plan states it with the
@@ -176,7 +189,7 @@ fn plan_writes_its_files_and_review_page_and_a_refused_replan_replaces_them() {
         .iter()
         .map(|p| {
             (0..3)
-                .map(|k| p[k].as_f64().unwrap() * normal[k])
+                .map(|k| p["position_mm"][k].as_f64().unwrap() * normal[k])
                 .sum::<f64>()
         })
         .fold(f64::NEG_INFINITY, f64::max);

@@ -189,7 +189,7 @@ impl Read for Ended {
 /// Regression (the link-noise test through the appliance process on TCP, killed by the kernel at
 /// 24 GB): when the appliance closed the connection, the client's reader thread reported the end
 /// and read again, got the end again at once, and queued an error per read for as long as the
-/// client lived. It now reports the end once and stops.
+/// client lived. The reader reports the end once and stops.
 #[test]
 fn the_reader_stops_at_the_end_of_the_stream_instead_of_queueing_an_error_per_read() {
     let reads = Arc::new(std::sync::atomic::AtomicUsize::new(0));

@@ -210,3 +210,32 @@ proptest! {
         prop_assert!(decoded.len() <= usize::from(count) + 1);
     }
 }
+
+#[test]
+fn point_flags_are_their_names_in_json_and_the_byte_in_postcard() {
+    let point = ToolpathPoint {
+        position_mm: [1.0, 2.0, 3.5],
+        axis: [0.0, 0.0, 1.0],
+        flags: PointFlags::CUTTING | PointFlags::PASS_START,
+    };
+    let json = serde_json::to_string(&point).unwrap();
+    assert_eq!(
+        json,
+        r#"{"position_mm":[1.0,2.0,3.5],"axis":[0.0,0.0,1.0],"flags":["CUTTING","PASS_START"]}"#
+    );
+    assert_eq!(serde_json::from_str::<ToolpathPoint>(&json).unwrap(), point);
+    // Read from a parsed value too (owned strings), and the byte is accepted.
+    let value: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(
+        serde_json::from_value::<ToolpathPoint>(value).unwrap(),
+        point
+    );
+    let byte: PointFlags = serde_json::from_str("9").unwrap();
+    assert_eq!(byte, PointFlags::CUTTING | PointFlags::PASS_START);
+    // A name that is not a flag is refused with the name.
+    let err = serde_json::from_str::<PointFlags>(r#"["CUTTING", "CUTING"]"#).unwrap_err();
+    assert!(err.to_string().contains("CUTING"), "{err}");
+    // postcard: one byte.
+    let mut buf = [0u8; 4];
+    assert_eq!(postcard::to_slice(&point.flags, &mut buf).unwrap(), [9]);
+}

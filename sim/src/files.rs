@@ -220,7 +220,15 @@ pub struct PlannedCut {
 }
 
 /// The point flag that starts a new stretch (kerf-link's `PointFlags::TRANSFER`).
-const TRANSFER_FLAG: u8 = 1 << 4;
+const TRANSFER_FLAG: &str = "TRANSFER";
+
+/// A plan file's point, as the plan file writes it.
+#[derive(serde::Deserialize)]
+struct PlanPoint {
+    position_mm: [f64; 3],
+    axis: [f64; 3],
+    flags: Vec<String>,
+}
 
 /// The cutter's way from `from` to `to` over the plane `(normal, height)`: up `from`'s axis to
 /// the plane, then to the point above `to` on its axis (the moves in between are straight).
@@ -252,9 +260,9 @@ pub fn join_over_planes<'a>(
     motion
 }
 
-/// Reads a plan file (`{"format": "kerf-plan-2", "frame", "units": "mm", "parameters":
-/// {"cutter_radius_mm", ...}, "points": [[x, y, z, ax, ay, az, flags], ...]}`), or the
-/// `plan.json` in a directory.
+/// Reads a plan file (`{"format": "kerf-plan-3", "frame", "units": "Millimetre", "parameters":
+/// {"cutter_radius_mm", ...}, "points": [{"position_mm": [x, y, z], "axis": [ax, ay, az],
+/// "flags": [name, ...]}, ...]}`), or the `plan.json` in a directory.
 pub fn read_plan(path: &Path) -> io::Result<PlannedCut> {
     let file = if path.is_dir() {
         path.join("plan.json")
@@ -269,14 +277,17 @@ pub fn read_plan(path: &Path) -> io::Result<PlannedCut> {
     };
     let value: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&file)?).map_err(|e| bad(e.to_string()))?;
-    if value["format"] != "kerf-plan-2" {
+    if value["format"] != "kerf-plan-3" {
         return Err(bad(format!(
-            "format {}, not a kerf-plan-2 plan file",
+            "format {}, not a kerf-plan-3 plan file",
             value["format"]
         )));
     }
-    if value["units"] != "mm" {
-        return Err(bad(format!("units {}; plans are in mm", value["units"])));
+    if value["units"] != "Millimetre" {
+        return Err(bad(format!(
+            "units {}; plans are in millimetres",
+            value["units"]
+        )));
     }
     let frame = match value["frame"].as_str() {
         Some("Base") => PlanFrame::Base,
@@ -292,24 +303,28 @@ pub fn read_plan(path: &Path) -> io::Result<PlannedCut> {
         .as_f64()
         .filter(|r| r.is_finite() && *r > 0.0)
         .ok_or_else(|| bad("no positive `parameters.cutter_radius_mm`".into()))?;
-    let points: Vec<[f64; 7]> = serde_json::from_value(value["points"].clone())
-        .map_err(|_| bad("`points` is not a list of [x, y, z, ax, ay, az, flags]".into()))?;
+    let points: Vec<PlanPoint> = serde_json::from_value(value["points"].clone()).map_err(|e| {
+        bad(format!(
+            "`points` is not a list of {{position_mm, axis, flags}}: {e}"
+        ))
+    })?;
     if points.is_empty() {
         return Err(bad("no points".into()));
     }
     let mut stretches: Vec<Vec<CutterPose>> = Vec::new();
     for (i, q) in points.iter().enumerate() {
-        let axis = Vector3::new(q[3], q[4], q[5]);
-        if !q.iter().all(|c| c.is_finite()) || (axis.norm() - 1.0).abs() > 1e-3 {
+        let axis = Vector3::from(q.axis);
+        let finite = q.position_mm.iter().chain(&q.axis).all(|c| c.is_finite());
+        if !finite || (axis.norm() - 1.0).abs() > 1e-3 {
             return Err(bad(format!(
                 "point {i}: not finite, or its axis is not a unit vector"
             )));
         }
         let pose = CutterPose {
-            tip: Point3::new(q[0], q[1], q[2]),
+            tip: Point3::from(q.position_mm),
             axis: axis.normalize(),
         };
-        let transfer = (q[6] as u64) & u64::from(TRANSFER_FLAG) != 0;
+        let transfer = q.flags.iter().any(|f| f == TRANSFER_FLAG);
         match stretches.last_mut() {
             Some(stretch) if !transfer => stretch.push(pose),
             _ => stretches.push(vec![pose]),

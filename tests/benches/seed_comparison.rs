@@ -26,6 +26,7 @@ use kerf_sim::phantom::DefectShape;
 use kerf_sim::scanner::Surface;
 use kerf_sim::seat::press;
 use kerf_sim::specimen::Specimen;
+use kerf_tests::documented::SEED_COMPARISON;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -82,10 +83,8 @@ fn main() {
 /// Plans, cuts, measures and seats the six specimens with the implant localized by `localizing`;
 /// prints a table.
 fn compare(errors: &ErrorModel, localizing: Localizing) {
-    println!(
-        "| specimen | shape | manual | optical | seed's 3-D scan | Kerf mean | Kerf max | Kerf bottom mean | clearance | seats | too large | deepest interference (mm) |"
-    );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| {} |", SEED_COMPARISON.join(" | "));
+    println!("|{}", "---|".repeat(SEED_COMPARISON.len()));
     let mut kerf_means = Vec::new();
     let mut seated = 0;
     for (k, shape) in DefectShape::ALL.iter().enumerate() {
@@ -221,8 +220,7 @@ fn compare(errors: &ErrorModel, localizing: Localizing) {
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     println!(
-        "| all (Kerf: the {} cut) | | {:.2} | {:.2} | {:.2} | **{:.2}** | | | | {seated} of {} | | |",
-        kerf_means.len(),
+        "| mean | | {:.2} | {:.2} | {:.2} | **{:.2}** | | | | {seated} of {} | | |",
         mean(&SEED[0]),
         mean(&SEED[1]),
         mean(&SEED[2]),

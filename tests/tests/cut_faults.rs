@@ -15,6 +15,7 @@ use kerf_appliance::event_log::{Entry, LogLine};
 use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::message::{ApplianceState, EventKind, HostMessage, Status};
 use kerf_tests::cell::{Cell, log_tail};
+use kerf_tests::documented::{documented, labels};
 
 /// What the safety model documents for a fault (`docs/appliance.md`, "signal lost").
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -353,17 +354,38 @@ fn run(row: &Row) -> Measured {
     }
 }
 
+/// The columns of the table this test prints (`docs/reliability-and-security.md`'s).
+const HEADER: [&str; 7] = [
+    "fault",
+    "injected",
+    "state reached",
+    "to the core's event",
+    "seen by the host",
+    "spindle commanded",
+    "tool moved after",
+];
+
 /// Requirement `SAF-FAULT-1`: every fault of the safety model, injected through the simulators
 /// into a running cell, ends in its documented state with the spindle commanded off and the
 /// robot still, and the event log records it.
 #[test]
 fn saf_fault_1_every_fault_during_a_cut_reaches_its_documented_state() {
+    // The documented table has this test's columns and rows.
+    let table = documented("reliability-and-security.md", "cut-faults");
+    assert_eq!(
+        table[0], HEADER,
+        "docs/reliability-and-security.md's columns"
+    );
+    let faults: Vec<&str> = rows().iter().map(|r| r.fault).collect();
+    assert_eq!(
+        labels(&table),
+        faults,
+        "docs/reliability-and-security.md's rows"
+    );
     let only = std::env::var("KERF_FAULT_ROWS").ok();
     let mut failures = Vec::new();
-    println!(
-        "| fault | injected | state reached | to the core's event | seen by the host | spindle commanded | tool moved after |"
-    );
-    println!("|---|---|---|---|---|---|---|");
+    println!("| {} |", HEADER.join(" | "));
+    println!("|{}", "---|".repeat(HEADER.len()));
     for row in rows() {
         if only.as_deref().is_some_and(|o| !row.fault.contains(o)) {
             continue;

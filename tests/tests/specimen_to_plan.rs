@@ -6,6 +6,7 @@
 use std::process::Command;
 
 use kerf_cell::specimen::Specimen;
+use kerf_host::plan_file::PlanFile;
 use kerf_tests::binary;
 
 fn edge(json: &serde_json::Value, key: &str) -> Vec<[f64; 3]> {
@@ -104,16 +105,11 @@ fn a_specimen_written_by_the_simulator_is_planned_by_kerf_from_its_files() {
 
     // The plan's points as the robot's log records them (TCP position, its z axis out of the
     // tool), swept through the implant and measured against the truth.
-    let plan: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(plan_dir.join("plan.json")).unwrap())
-            .unwrap();
-    let points: Vec<[f64; 7]> = serde_json::from_value(plan["points"].clone()).unwrap();
+    let plan = PlanFile::read(&plan_dir).unwrap();
     let mut log = String::from("time_ms,x_mm,y_mm,z_mm,zx,zy,zz\n");
-    for (k, p) in points.iter().enumerate() {
-        log += &format!(
-            "{k},{},{},{},{},{},{}\n",
-            p[0], p[1], p[2], -p[3], -p[4], -p[5]
-        );
+    for (k, p) in plan.points.iter().enumerate() {
+        let ([x, y, z], [ax, ay, az]) = (p.position_mm, p.axis);
+        log += &format!("{k},{x},{y},{z},{},{},{}\n", -ax, -ay, -az);
     }
     std::fs::write(dir.path().join("log.csv"), log).unwrap();
     let cut = dir.path().join("cut");

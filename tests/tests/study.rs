@@ -14,6 +14,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use kerf_tests::binary;
+use kerf_tests::documented::{documented, labels, table_in};
 
 #[test]
 fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_the_programs() {
@@ -118,4 +119,14 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
         reliefs("061")
     );
     assert!(table.contains("| 026 | 1 | Wall | planned |"), "{table}");
+    // docs/real-anatomy.md's figures table is the one this command writes (the same columns
+    // for the wall-following bevel, the same rows).
+    let produced = table_in(&table, "figure").expect("the study's figures table");
+    let documented = documented("real-anatomy.md", "study-with-clearance");
+    assert_eq!(documented[0], produced[0], "the figures table's columns");
+    assert_eq!(
+        labels(&documented),
+        labels(&produced),
+        "the figures table's rows"
+    );
 }

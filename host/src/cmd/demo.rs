@@ -232,12 +232,7 @@ fn write_report(
     let toolpath: Vec<(Point3<f64>, Vector3<f64>)> = plan
         .points
         .iter()
-        .map(|q| {
-            (
-                Point3::new(q[0], q[1], q[2]),
-                Vector3::new(q[3], q[4], q[5]),
-            )
-        })
+        .map(|q| (Point3::from(q.position_mm), Vector3::from(q.axis)))
         .collect();
     let (top, bottom) = (
         read_gaps(&w.join("cut/gap_top.csv"))?,

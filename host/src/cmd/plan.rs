@@ -28,6 +28,7 @@ use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, MAX_TOOL_TILT_DEG, PlanInputs,
 use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
 use kerf_host::review::{Review, page};
 use kerf_host::toolpath::path::{BevelRule, LimitCause, PathParams};
+use kerf_protocol::link::message::{CoordinateFrame, LengthUnit};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -228,34 +229,33 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         (scan_units.to_mm(), args.units.to_mm()),
         (&scan, &ct),
     )?;
-    let (implant_to_base, frame, localization): (Rigid<Implant, Base>, &str, _) = match &args
-        .calibration
-    {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?;
-            let file: CalibrationFile = serde_json::from_str(&text).map_err(|e| {
-                Failure::Input(format!("{}: not a calibration file ({e})", path.display()))
-            })?;
-            let fit = localize(&file.fiducials, 0.5)
-                .map_err(|e| Failure::Refused(format!("{}: {e}", path.display())))?;
-            let localization = Localization {
-                fiducials: file
-                    .fiducials
-                    .iter()
-                    .map(|t| Point3::from(t.implant))
-                    .collect(),
-                fre_rms_mm: fit.fre_rms_mm,
-            };
-            (fit.transform, "Base", Some(localization))
-        }
-        None => {
-            eprintln!(
-                "warning: no --calibration: the plan stays in the implant frame and the appliance will refuse it"
-            );
-            (Rigid::identity(), "Implant", None)
-        }
-    };
+    let (implant_to_base, frame, localization): (Rigid<Implant, Base>, CoordinateFrame, _) =
+        match &args.calibration {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| Failure::Input(format!("{}: {e}", path.display())))?;
+                let file: CalibrationFile = serde_json::from_str(&text).map_err(|e| {
+                    Failure::Input(format!("{}: not a calibration file ({e})", path.display()))
+                })?;
+                let fit = localize(&file.fiducials, 0.5)
+                    .map_err(|e| Failure::Refused(format!("{}: {e}", path.display())))?;
+                let localization = Localization {
+                    fiducials: file
+                        .fiducials
+                        .iter()
+                        .map(|t| Point3::from(t.implant))
+                        .collect(),
+                    fre_rms_mm: fit.fre_rms_mm,
+                };
+                (fit.transform, CoordinateFrame::Base, Some(localization))
+            }
+            None => {
+                eprintln!(
+                    "warning: no --calibration: the plan stays in the implant frame and the appliance will refuse it"
+                );
+                (Rigid::identity(), CoordinateFrame::Implant, None)
+            }
+        };
     let params = PathParams {
         spacing_mm: args.spacing,
         bevel_deg: args.bevel,
@@ -364,8 +364,8 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
 
     let file = PlanFile {
         format: FORMAT.into(),
-        frame: frame.into(),
-        units: "mm".into(),
+        frame,
+        units: LengthUnit::Millimetre,
         parameters: PlanFileParameters {
             cutter_radius_mm: args.cutter_radius,
             cut_depth_mm: p.report.path.depth_mm,
@@ -384,21 +384,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             safe_plane: p.safe_plane,
             tool,
         },
-        points: p
-            .points
-            .iter()
-            .map(|q| {
-                [
-                    q.position_mm[0],
-                    q.position_mm[1],
-                    q.position_mm[2],
-                    q.axis[0],
-                    q.axis[1],
-                    q.axis[2],
-                    f64::from(q.flags.bits()),
-                ]
-            })
-            .collect(),
+        points: p.points.clone(),
     };
     write_json(&args.out.join("plan.json"), &file)?;
     write_json(&args.out.join("report.json"), &p.report)?;
@@ -637,7 +623,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         );
     }
     println!(
-        "toolpath: {} points in the {frame} frame; wrote {} (its review page: kerf review {})",
+        "toolpath: {} points in the {frame:?} frame; wrote {} (its review page: kerf review {})",
         p.points.len(),
         args.out.display(),
         args.out.display()

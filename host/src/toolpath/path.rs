@@ -173,9 +173,9 @@ pub struct ContourFrame {
 /// Why a station's tool axis was turned from what its bevel rule asked.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub enum LimitCause {
-    /// The axis leaned into the part relative to the insertion direction (an undercut wall): the
-    /// implant could not pass; it now stands along the insertion direction and leaves a gap below
-    /// its top.
+    /// The axis would lean into the part relative to the insertion direction (an undercut wall),
+    /// and the implant could not pass: it stands along the insertion direction and leaves a gap
+    /// below its top.
     Undercut,
     /// The flank, a straight line down from the top edge, would have run into the scanned wall
     /// below (a wall that narrows the hole toward the dura), or leaned into the part where the

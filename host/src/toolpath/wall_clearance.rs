@@ -475,9 +475,9 @@ mod tests {
     }
 
     /// On SkullFix 012 the wall ramps in at 55° from the insertion direction along half the
-    /// outline, 8.6 mm inward of the top edge at 6 mm down: the flank's old query (the scanned
-    /// points nearest the line straight below each station) never reached it, and the implant
-    /// jammed. Each point now asks the station whose flank passes nearest it: the ramped sides
+    /// outline, 8.6 mm inward of the top edge at 6 mm down: a query of the scanned points nearest
+    /// the line straight below each station never reaches it, and the implant jams. Each point
+    /// asks the station whose flank passes nearest it: the ramped sides
     /// lean by the ramp, and the straight sides, whose cross-sections the ramps cross at the
     /// corners, do not lean away from the corners (the lean ramps down at 0.1 per mm).
     #[test]

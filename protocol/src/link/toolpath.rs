@@ -18,6 +18,9 @@
 //! commit.
 
 use heapless::Vec;
+use serde::de::{self, SeqAccess, Visitor};
+use serde::ser::SerializeSeq;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use sha2::{Digest as _, Sha256};
 
 use super::message::{CHUNK_DATA_MAX, Digest, PlanParameters, ToolpathChunk};
@@ -54,8 +57,59 @@ bitflags::bitflags! {
     }
 }
 
-/// A toolpath point as the planner computes it: position in mm, unit tool axis, flags.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Longest flag name, bytes.
+const FLAG_NAME_LEN: usize = 16;
+
+/// In a human-readable format (a plan file's JSON) the flags are the list of their names
+/// (`["CUTTING", "PASS_START"]`); elsewhere the byte.
+impl Serialize for PointFlags {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if !s.is_human_readable() {
+            return s.serialize_u8(self.bits());
+        }
+        let mut seq = s.serialize_seq(Some(self.iter_names().count()))?;
+        for (name, _) in self.iter_names() {
+            seq.serialize_element(name)?;
+        }
+        seq.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for PointFlags {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Flags;
+        impl<'de> Visitor<'de> for Flags {
+            type Value = PointFlags;
+            fn expecting(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                f.write_str("point flags: a list of their names, or the flag byte")
+            }
+            fn visit_u64<E: de::Error>(self, n: u64) -> Result<PointFlags, E> {
+                u8::try_from(n)
+                    .map(PointFlags::from_bits_retain)
+                    .map_err(|_| E::invalid_value(de::Unexpected::Unsigned(n), &self))
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<PointFlags, A::Error> {
+                let mut flags = PointFlags::empty();
+                while let Some(name) = seq.next_element::<heapless::String<FLAG_NAME_LEN>>()? {
+                    let flag = PointFlags::from_name(&name).ok_or_else(|| {
+                        de::Error::invalid_value(de::Unexpected::Str(&name), &"a point flag's name")
+                    })?;
+                    flags.insert(flag);
+                }
+                Ok(flags)
+            }
+        }
+        if d.is_human_readable() {
+            d.deserialize_any(Flags)
+        } else {
+            d.deserialize_u8(Flags)
+        }
+    }
+}
+
+/// A toolpath point as the planner computes it: position in mm, unit tool axis, flags. A plan
+/// file holds its points as these.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ToolpathPoint {
     /// Position in mm.
     pub position_mm: [f64; 3],

@@ -407,7 +407,7 @@ fn seated(seat: Option<SeatResult>) -> String {
     }
 }
 
-/// The study's table in Markdown, and a summary per bevel rule.
+/// The study's table in Markdown, a row per run, and its figures per bevel rule.
 fn markdown(runs: &[Run], command: &str) -> String {
     let mut out = format!(
         "# Kerf study\n\n`{command}`\n\nGaps in mm against the true rims; top = outer table, bottom = inner table. \
@@ -450,33 +450,171 @@ fn markdown(runs: &[Run], command: &str) -> String {
             r.plan_s
         );
     }
-    out += "\n| bevel | planned | seated | contour mean (worst) | contour max (worst) | top mean (worst) | top max away from reliefs and insets (worst) | bottom mean (worst) | plan s (median) |\n|---|---|---|---|---|---|---|---|---|\n";
-    for bevel in [Bevel::Fixed, Bevel::Wall] {
-        let of: Vec<&Run> = runs.iter().filter(|r| r.bevel == bevel).collect();
-        if of.is_empty() {
-            continue;
+    out + "\n" + &figures(runs)
+}
+
+/// `lo to hi unit` over `values`, with how many are within `target` when one is given.
+fn spread(values: &[f64], unit: &str, target: Option<f64>) -> String {
+    let (lo, hi) = values
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    if values.is_empty() {
+        return "–".into();
+    }
+    let mut text = if unit == "%" {
+        format!("{:.1} to {:.1} %", 100.0 * lo, 100.0 * hi)
+    } else {
+        format!("{lo:.2} to {hi:.2} {unit}")
+    };
+    if let Some(t) = target {
+        let within = values.iter().filter(|&&v| v <= t).count();
+        text += &format!("; {within} of {} within {t}", values.len());
+    }
+    text
+}
+
+/// A row of the figures table: its label, its target, and its value over one bevel's runs.
+type Figure = (&'static str, &'static str, fn(&[&Run]) -> String);
+
+/// The rows of the figures table, in order.
+const FIGURES: [Figure; 14] = [
+    ("planned with the 1 mm cutter", "all", |runs| {
+        let planned = runs.iter().filter(|r| r.planned).count();
+        format!("{planned} of {}", runs.len())
+    }),
+    ("runs with reliefs (reported)", "reported", |runs| {
+        let counts: Vec<usize> = runs
+            .iter()
+            .filter_map(|r| r.reliefs)
+            .filter(|&n| n > 0)
+            .collect();
+        format!(
+            "{} (up to {} each)",
+            counts.len(),
+            counts.iter().max().unwrap_or(&0)
+        )
+    }),
+    ("registration error at the rim, max", "", |runs| {
+        let worst = runs
+            .iter()
+            .filter_map(|r| r.registration_max_mm)
+            .reduce(f64::max);
+        worst.map_or("–".into(), |w| format!("{w:.3} mm"))
+    }),
+    ("contour mean against the true rim", "0.15 mm", |runs| {
+        let v: Vec<f64> = runs.iter().filter_map(|r| r.contour_mean_mm).collect();
+        spread(&v, "mm", Some(0.15))
+    }),
+    ("contour max (either way)", "0.5 mm", |runs| {
+        let v: Vec<f64> = runs.iter().filter_map(|r| r.contour_max_mm).collect();
+        spread(&v, "mm", Some(0.5))
+    }),
+    ("clearance chosen", "", |runs| {
+        let v: Vec<f64> = runs.iter().filter_map(|r| r.clearance_mm).collect();
+        spread(&v, "mm", None)
+    }),
+    ("seats", "all", |runs| {
+        let seats = runs
+            .iter()
+            .filter(|r| r.seat.is_some_and(|s| s.seats))
+            .count();
+        let mut text = format!("{seats} of {}", runs.len());
+        for r in runs.iter().filter(|r| !r.seat.is_some_and(|s| s.seats)) {
+            text += &format!("; {} seed {} {}", r.case, r.seed, seated(r.seat));
         }
-        let worst = |f: &dyn Fn(&Run) -> Option<f64>| {
-            of.iter()
-                .filter_map(|r| f(r))
-                .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
-        };
-        let mut times: Vec<f64> = of.iter().map(|r| r.plan_s).collect();
-        out += &format!(
-            "| {bevel:?} | {} of {} | {} of {} | {} | {} | {} | {} | {} | {} |\n",
-            of.iter().filter(|r| r.planned).count(),
-            of.len(),
-            of.iter()
-                .filter(|r| r.seat.is_some_and(|s| s.seats))
-                .count(),
-            of.len(),
-            mm(worst(&|r| r.contour_mean_mm)),
-            mm(worst(&|r| r.contour_max_mm)),
-            mm(worst(&|r| r.top.map(|g| g.mean_mm))),
-            mm(worst(&|r| r.top_max_away_mm)),
-            mm(worst(&|r| r.bottom.map(|g| g.mean_mm))),
-            mm(median(&mut times)),
-        );
+        text
+    }),
+    ("top-face gap mean", "0.3 mm", |runs| {
+        let v: Vec<f64> = runs
+            .iter()
+            .filter_map(|r| r.top.map(|g| g.mean_mm))
+            .collect();
+        spread(&v, "mm", Some(0.3))
+    }),
+    (
+        "top-face gap mean, planner's prediction less the simulated cut's",
+        "",
+        |runs| {
+            let v: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| Some(r.predicted_top?.mean_mm - r.top?.mean_mm))
+                .collect();
+            spread(&v, "mm", None)
+        },
+    ),
+    ("top-face gap max", "", |runs| {
+        let v: Vec<f64> = runs
+            .iter()
+            .filter_map(|r| r.top.map(|g| g.max_mm))
+            .collect();
+        spread(&v, "mm", None)
+    }),
+    (
+        "top-face gap max away from reliefs and steep-wall insets",
+        "0.8 mm",
+        |runs| {
+            let v: Vec<f64> = runs.iter().filter_map(|r| r.top_max_away_mm).collect();
+            spread(&v, "mm", Some(0.8))
+        },
+    ),
+    (
+        "top face too large (share of the rim)",
+        "none beyond 0.02 mm",
+        |runs| {
+            let v: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| r.top.map(|g| g.too_large))
+                .collect();
+            let by = runs
+                .iter()
+                .filter_map(|r| r.top.map(|g| -g.worst_interference_mm))
+                .fold(0.0, f64::max);
+            format!("{}; by at most {by:.2} mm", spread(&v, "%", None))
+        },
+    ),
+    ("bottom-face gap mean", "0.5 mm", |runs| {
+        let v: Vec<f64> = runs
+            .iter()
+            .filter_map(|r| r.bottom.map(|g| g.mean_mm))
+            .collect();
+        format!(
+            "{} ({} runs measured)",
+            spread(&v, "mm", Some(0.5)),
+            v.len()
+        )
+    }),
+    ("plan time, median", "3 s", |runs| {
+        let mut times: Vec<f64> = runs.iter().map(|r| r.plan_s).collect();
+        median(&mut times).map_or("–".into(), |t| format!("{t:.1} s"))
+    }),
+];
+
+/// The study's figures, a column per bevel rule measured: the table `docs/real-anatomy.md` shows.
+fn figures(runs: &[Run]) -> String {
+    let columns: Vec<(Bevel, Vec<&Run>)> = [Bevel::Fixed, Bevel::Wall]
+        .into_iter()
+        .map(|b| (b, runs.iter().filter(|r| r.bevel == b).collect::<Vec<_>>()))
+        .filter(|(_, of)| !of.is_empty())
+        .collect();
+    let name = |b: Bevel| match b {
+        Bevel::Fixed => "fixed bevel",
+        Bevel::Wall => "wall-following bevel",
+    };
+    let mut out = String::from("| figure |");
+    columns
+        .iter()
+        .for_each(|(b, _)| out += &format!(" {} |", name(*b)));
+    out += " target |\n|---|";
+    columns.iter().for_each(|_| out += "---|");
+    out += "---|\n";
+    for (label, target, value) in FIGURES {
+        out += &format!("| {label} |");
+        columns
+            .iter()
+            .for_each(|(_, of)| out += &format!(" {} |", value(of)));
+        out += &format!(" {target} |\n");
     }
     out
 }

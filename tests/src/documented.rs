@@ -1,0 +1,92 @@
+//! The tables of the project's documents whose figures a test or a command produces: each one
+//! follows a line `<!-- table: NAME (COMMAND) -->`, and its producer's test holds the documented
+//! table's format (its header and its row labels) to what the producer writes, so that a
+//! documented table cannot drift from the command that regenerates it.
+
+use std::path::PathBuf;
+
+/// The columns of the six-specimen comparison `cargo bench -p kerf-tests --bench
+/// seed_comparison` prints (`docs/simulators.md`'s `seed-comparison` table; a bench cannot be
+/// linked from a test, so the bench and the test share this).
+pub const SEED_COMPARISON: [&str; 12] = [
+    "specimen",
+    "shape",
+    "manual",
+    "optical tracking",
+    "seed's 3-D scanning",
+    "**Kerf**",
+    "Kerf max",
+    "Kerf bottom face",
+    "clearance",
+    "seat",
+    "too large at",
+    "deepest interference",
+];
+
+/// A Markdown table's cells, row by row: the header first, the separator line dropped.
+pub type Table = Vec<Vec<String>>;
+
+/// The cells of the first Markdown table in `text` whose header's first cell is `first`.
+pub fn table_in(text: &str, first: &str) -> Option<Table> {
+    let lines: Vec<&str> = text.lines().collect();
+    let start = lines
+        .iter()
+        .position(|l| l.starts_with('|') && cells(l).first().is_some_and(|c| c == first))?;
+    Some(
+        lines[start..]
+            .iter()
+            .take_while(|l| l.starts_with('|'))
+            .filter(|l| !l.starts_with("|---"))
+            .map(|l| cells(l))
+            .collect(),
+    )
+}
+
+/// The table named `name` in `docs/DOC` (the one after its `<!-- table: name ... -->` line).
+pub fn documented(doc: &str, name: &str) -> Table {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../docs")
+        .join(doc);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let marker = format!("<!-- table: {name} ");
+    let after = text
+        .split_once(&marker)
+        .map(|(_, rest)| rest)
+        .unwrap_or_else(|| panic!("docs/{doc} has no `{marker}...-->` line"));
+    let first = after
+        .lines()
+        .find(|l| l.starts_with('|'))
+        .map(|l| cells(l).first().cloned().unwrap_or_default())
+        .unwrap_or_default();
+    table_in(after, &first).unwrap_or_else(|| panic!("docs/{doc}: no table after `{marker}`"))
+}
+
+/// The first cell of each row but the header.
+pub fn labels(table: &Table) -> Vec<&str> {
+    table
+        .iter()
+        .skip(1)
+        .filter_map(|r| r.first())
+        .map(String::as_str)
+        .collect()
+}
+
+/// A Markdown table line's cells, trimmed.
+fn cells(line: &str) -> Vec<String> {
+    let inner = line.trim().trim_start_matches('|').trim_end_matches('|');
+    inner.split('|').map(|c| c.trim().to_string()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_table_is_found_by_its_first_header_cell_and_read_without_its_separator() {
+        let text = "intro\n\n| a | b |\n|---|---|\n| one | 1 |\n| two | 2 |\n\nafter\n| x |\n";
+        let t = table_in(text, "a").unwrap();
+        assert_eq!(t, [["a", "b"], ["one", "1"], ["two", "2"]]);
+        assert_eq!(labels(&t), ["one", "two"]);
+        assert!(table_in(text, "b").is_none());
+    }
+}

@@ -1,0 +1,47 @@
+//! The documents' produced tables keep their producers' format. A table a test produces is
+//! checked by that test (`cut_faults`, `study`); a bench's table is checked here against the
+//! columns the bench prints; and every marked table names the command that regenerates it.
+
+use kerf_tests::documented::{SEED_COMPARISON, documented, labels};
+
+#[test]
+fn the_six_specimen_comparison_in_the_docs_has_the_benchs_columns_and_rows() {
+    let table = documented("simulators.md", "seed-comparison");
+    assert_eq!(table[0], SEED_COMPARISON);
+    assert_eq!(labels(&table), ["1", "2", "3", "4", "5", "6", "mean"]);
+    assert!(table.iter().all(|row| row.len() == SEED_COMPARISON.len()));
+}
+
+#[test]
+fn every_produced_table_in_the_docs_names_its_command_and_follows_its_marker() {
+    let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");
+    let mut marked = 0;
+    for entry in std::fs::read_dir(&docs).unwrap_or_else(|e| panic!("docs/: {e}")) {
+        let path = entry.unwrap_or_else(|e| panic!("{e}")).path();
+        if path.extension().is_none_or(|e| e != "md") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{e}"));
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+        let name = name.as_deref().unwrap_or("?");
+        for marker in text.lines().filter(|l| l.starts_with("<!-- table: ")) {
+            let inner = marker
+                .strip_prefix("<!-- table: ")
+                .and_then(|m| m.strip_suffix(" -->"))
+                .unwrap_or_else(|| {
+                    panic!("docs/{name}: `{marker}` is not `<!-- table: NAME (COMMAND) -->`")
+                });
+            let (table, command) = inner
+                .split_once(" (")
+                .unwrap_or_else(|| panic!("docs/{name}: `{marker}` names no command"));
+            assert!(
+                command.ends_with(')') && command.len() > 5,
+                "docs/{name}: `{marker}`: the command"
+            );
+            let cells = documented(name, table);
+            assert!(cells.len() >= 2, "docs/{name}: `{table}` has no rows");
+            marked += 1;
+        }
+    }
+    assert!(marked >= 3, "{marked} produced tables marked in docs/");
+}
