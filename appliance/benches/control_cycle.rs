@@ -1,6 +1,6 @@
 //! The core's compute per FRI cycle and the whole-plan validation, on this machine.
 //!
-//! Run: `cargo bench -p kerf-appliance --bench control_cycle`. Goals (issue 6): per control cycle
+//! Run: `cargo bench -p kerf-appliance --bench control_cycle`. Goals: per control cycle
 //! (interpolation + inverse kinematics + supervision) median at most 50 µs and 99.9th percentile at
 //! most 200 µs for a 5 ms cycle; validation of 16,384 points at most 1 s. The plan is a 25 mm
 //! circle at 0.2 mm spacing, tool axis 20° outward, stepping down 0.1 mm per turn to 16,384 points.

@@ -11,7 +11,7 @@
 //! signed command's counter against the durable reservation; once a counter passes its lower
 //! half the keeper's thread extends it (to that counter plus [`COUNTER_RESERVE`]) while the loop
 //! goes on. Only a counter beyond the durable reservation (a host that jumped ahead, or more than
-//! half a reserve of commands during one write) makes the loop wait for the disk, because a
+//! half a reserve of commands during one write) makes the link's thread wait for the disk (never the FRI loop), because a
 //! command must never be handled before its counter is on disk. So the disk is written once per
 //! boot and once per half a reserve of signed commands, and a sync, which takes tens of
 //! milliseconds on a loaded disk, never stalls the FRI cycle.

@@ -392,7 +392,8 @@ const FRI_MESSAGES_PER_CYCLE: usize = 16;
 /// that a poll takes about a quarter of the cycle (at most doubling or halving per cycle, at most
 /// the configured `validation_points_per_cycle`). A debug build runs the inverse kinematics about
 /// a hundred times slower than a release build, for which the configured slice is sized: without
-/// this its first slice stalled the loop for 84 ms and the controller counted the missed replies.
+/// this a debug build's first slice would stall the loop for about 84 ms, and the controller
+/// would count the missed replies.
 struct ValidationPacer {
     target: Duration,
     max: u32,

@@ -1,4 +1,4 @@
-//! Every fault in every state (issue 8): the core on a simulated clock against the rig in
+//! Every fault in every state: the core on a simulated clock against the rig in
 //! `support/`, one fault injected at a time in each of the states idle, loaded, armed, spindle
 //! ramp, approach, cutting and held; for each, the state it ends in within 5 s, the cycles from
 //! the injection to the spindle off and to the last motion command that moved, and the event that

@@ -5,7 +5,7 @@
 //! through; at the bottom it is the same flank lines followed down the tool axis to the implant's
 //! thickness. The defect edge at the top is the extracted contour; at the bottom, the scanned wall at
 //! the same depth. Statistics: max, mean, standard deviation, RMS, and the fractions under 1 and
-//! 2 mm (the figures the original work reported).
+//! 2 mm (the figures the seed paper reports).
 
 use nalgebra::Point3;
 use serde::Serialize;

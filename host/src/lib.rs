@@ -17,6 +17,7 @@
 //! - [`plan_file`]: the plan file `kerf plan` writes and `kerf send` streams;
 //! - [`link_key`]: creating the pre-shared link key file;
 //! - [`link_client`]: the host's end of the kerf link (handshake, requests, plans, status);
+//! - [`operate`]: operating the appliance over the link (reset to idle, arm, follow a cut);
 //! - [`report`]: `report.html`, the figures of a plan and its cut;
 //! - [`report_scene`]: its interactive 3D view (the scene as JSON, the three.js viewer inlined);
 //! - [`review`]: the page of a plan, refused or not, and of its cut, from the plan's outputs.
@@ -32,6 +33,7 @@ pub mod gap;
 pub mod link_client;
 pub mod link_key;
 pub mod mesh;
+pub mod operate;
 pub mod plan;
 pub mod plan_file;
 pub mod registration;

@@ -1012,8 +1012,8 @@ mod tests {
     /// A square outline 20 mm across on a flat top (z = 0), counter-clockwise, its stations
     /// 0.2 mm apart, moved inward by a steep wall's full inset everywhere: its sharp corners are
     /// tighter than the inset, and the moved outline loops there. The loops are trimmed off; the
-    /// inset stays whole (it was halved around each loop, and a wall 1.5 mm over the flank left
-    /// an implant that jams) and the outline does not cross itself.
+    /// inset stays whole (halved around each loop, it would leave the wall 1.5 mm over the flank
+    /// and the implant would jam) and the outline does not cross itself.
     #[test]
     fn regression_a_steep_walls_inset_round_a_sharp_corner_is_trimmed_not_halved() {
         let plate = TriMesh {

@@ -1,6 +1,6 @@
 //! The mesh loaders' fuzz corpus replayed on stable Rust in every test run: each input the
-//! fuzzer kept for its coverage (`host/fuzz/corpus/mesh_file`) and each input that once broke a
-//! loader (`host/fuzz/regressions/mesh_file`, named after the bug), through the fuzz target's own
+//! fuzzer kept for its coverage (`host/fuzz/corpus/mesh_file`) and each regression input
+//! (`host/fuzz/regressions/mesh_file`, named after the bug it guards against), through the fuzz target's own
 //! driver.
 
 #[path = "../fuzz/drivers/mesh_file.rs"]

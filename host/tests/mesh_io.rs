@@ -200,10 +200,10 @@ fn bad_headers_are_refused() {
     }
 }
 
-/// Regression (found writing the mesh fuzz target): a header's element count went straight into
-/// `Vec::reserve`, so a 100-byte file announcing 10^15 vertices would abort the planner on a
-/// failed allocation, and an element with no properties and a huge count would loop for hours. The counts
-/// are now checked against the body's size before anything is read.
+/// Regression (a mesh fuzz target input): a header's element count must not drive
+/// `Vec::reserve` (a 100-byte file announcing 10^15 vertices would abort the planner on a failed
+/// allocation) nor a loop (an element with no properties and a huge count would run for hours):
+/// the counts are checked against the body's size before anything is read.
 #[test]
 fn a_ply_header_announcing_more_than_its_body_holds_is_refused_before_reading() {
     let dir = tempfile::tempdir().unwrap();
@@ -236,8 +236,8 @@ fn a_ply_header_announcing_more_than_its_body_holds_is_refused_before_reading() 
     assert!(matches!(k, MeshErrorKind::BadHeader(_)), "{k:?}");
 }
 
-/// Regression (found writing the mesh fuzz target): an ASCII face index `1.5` or `nan` was cast to
-/// a vertex number (1, or 0 for NaN) and accepted.
+/// Regression (a mesh fuzz target input): an ASCII face index `1.5` or `nan` is refused, not cast
+/// to a vertex number (1, or 0 for NaN).
 #[test]
 fn a_face_index_that_is_not_a_whole_number_is_refused() {
     let dir = tempfile::tempdir().unwrap();
@@ -259,9 +259,9 @@ fn a_face_index_that_is_not_a_whole_number_is_refused() {
     }
 }
 
-/// Regression (the mesh fuzz target, its first minute): an OBJ face with a texture index near
-/// `usize::MAX` panicked inside the OBJ crate Kerf used then (an overflow in its bounds check).
-/// Kerf's own reader takes the positions only, and names the line of a bad index.
+/// Regression (a mesh fuzz target input): an OBJ face with a texture index near `usize::MAX`
+/// (which overflows a general OBJ crate's bounds check) is an error naming its line; Kerf's own
+/// reader takes the positions only.
 #[test]
 fn an_obj_face_with_a_huge_texture_index_loads_and_bad_vertex_indices_name_their_line() {
     let dir = tempfile::tempdir().unwrap();

@@ -367,9 +367,9 @@ fn a_featureless_sphere_is_ill_conditioned() {
     }
 }
 
-/// Regression: ICP diverged from 2 deg / 2 mm starts on the open-defect scan of a peanut-shaped
-/// defect (three of five starts), the undamped first steps pulled off by the dura and wall, which
-/// the intact CT does not have. Found by the six-specimen comparison (specimen 4).
+/// Regression (the six-specimen comparison's specimen 4): without damping, the ICP diverges from
+/// 2 deg / 2 mm starts on the open-defect scan of a peanut-shaped defect (three of five starts),
+/// its first steps pulled off by the dura and wall, which the intact CT does not have.
 #[test]
 fn regression_icp_diverged_from_close_starts_on_a_scan_with_a_large_open_defect() {
     use kerf_sim::phantom::DefectShape;

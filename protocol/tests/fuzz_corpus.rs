@@ -1,6 +1,6 @@
 //! The fuzz corpora replayed on stable Rust in every test run: each input the fuzzer kept for its
-//! coverage (`fuzz/corpus/TARGET`) and each input that once broke a decoder
-//! (`fuzz/regressions/TARGET`, named after the bug), through the fuzz targets' own drivers.
+//! coverage (`fuzz/corpus/TARGET`) and each regression input
+//! (`fuzz/regressions/TARGET`, named after the bug it guards against), through the fuzz targets' own drivers.
 
 #[path = "../fuzz/drivers/fri_datagram.rs"]
 mod fri_datagram;

@@ -10,9 +10,9 @@ use std::time::{Duration, Instant};
 use kerf_appliance::event_log::{Entry, EventLog, LogLine};
 use kerf_cell::loopback::CellPorts;
 pub use kerf_cell::loopback::Running;
-use kerf_host::link_client::{Client, LinkError};
+use kerf_host::link_client::Client;
+use kerf_host::operate::{arm, reset_to_idle};
 use kerf_protocol::link::LinkKey;
-use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::message::{ApplianceState, HostMessage, Status};
 use kerf_protocol::link::toolpath::QuantizedPoint;
 
@@ -251,23 +251,8 @@ impl Cell {
     /// Sends heartbeats and resets until the appliance is idle (or done with a plan before): the
     /// simulators connected, every cause cleared (at most 20 s).
     pub fn reset_until_idle(&mut self) {
-        let t0 = Instant::now();
-        loop {
-            self.client
-                .request("the heartbeat", &HostMessage::Heartbeat { host_time_ms: 0 })
-                .unwrap_or_else(|e| panic!("{e}"));
-            match self.client.request("the reset", &HostMessage::Reset) {
-                Ok(()) | Err(LinkError::Refused { .. }) => {}
-                Err(e) => panic!("{e}"),
-            }
-            let s = self.client.status().unwrap_or_else(|e| panic!("{e}"));
-            if matches!(s.state, ApplianceState::Idle | ApplianceState::Done) {
-                break;
-            }
-            if t0.elapsed() >= Duration::from_secs(20) {
-                self.fail(format!("never idle: {s:?}"));
-            }
-            std::thread::sleep(Duration::from_millis(100));
+        if let Err(e) = reset_to_idle(&mut self.client, Duration::from_secs(20)) {
+            self.fail(e);
         }
     }
 
@@ -279,18 +264,8 @@ impl Cell {
     /// Arms the loaded plan `plan_id` once the controller's FRI application commands (the
     /// appliance then is `Armed`).
     pub fn arm_loaded(&mut self, plan_id: u32) {
-        let t0 = Instant::now();
-        loop {
-            match self.client.request("arm", &HostMessage::Arm { plan_id }) {
-                Ok(()) => return,
-                Err(LinkError::Refused {
-                    code: ErrorCode::RobotNotCommanding,
-                    ..
-                }) if t0.elapsed() < Duration::from_secs(30) => {
-                    std::thread::sleep(Duration::from_millis(100));
-                }
-                Err(e) => self.fail(e),
-            }
+        if let Err(e) = arm(&mut self.client, plan_id, Duration::from_secs(30)) {
+            self.fail(e);
         }
     }
 

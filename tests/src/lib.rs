@@ -30,7 +30,7 @@ pub fn binary(name: &str) -> PathBuf {
     dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
 }
 
-/// Regression (a `--release` test run used stale binaries): the binaries are built with the
+/// Regression (a `--release` test run must not use stale binaries): the binaries are built with the
 /// profile whose directory holds this test executable (`target/<profile>/deps`), and found there.
 fn build_all() -> Result<PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;

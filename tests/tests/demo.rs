@@ -2,9 +2,9 @@
 //! same over TCP) -> `kerf-appliance` -> FRI over UDP -> `kerf-sim robot`, with `kerf-sim cart`
 //! for the I/O; the
 //! robot's recorded trajectory swept through the implant by `kerf-sim cut` and measured by
-//! `kerf-sim gap` against the specimen's true defect edge (issue 7's bounds: mean gap at most
+//! `kerf-sim gap` against the specimen's true defect edge (the bounds: mean gap at most
 //! 0.3 mm, max at most 0.8 mm on the default specimen with the default error models), and
-//! pressed into the defective skull by `kerf-sim seat` (issue 18: it seats).
+//! pressed into the defective skull by `kerf-sim seat` (it must seat).
 
 use std::process::Command;
 
@@ -43,12 +43,12 @@ fn demo_over(link: &str) {
     let max = top["max_mm"].as_f64().unwrap();
     assert!(mean <= 0.3, "mean gap {mean} mm");
     assert!(max <= 0.8, "max gap {max} mm");
-    // Issue 18: no move that is not on the planned path (approach, retract) cuts into the kept
+    // No move that is not on the planned path (approach, retract) cuts into the kept
     // implant.
     let stray = &summary["stray_cuts"];
     assert!(stray["checked"].as_u64().unwrap() > 1000, "{stray}");
     assert_eq!(stray["stray"], 0, "stray cuts: {stray}");
-    // Issue 18: the cut implant seats, none of its edge too large by more than 0.02 mm.
+    // The cut implant seats, none of its edge too large by more than 0.02 mm.
     let seat = &summary["seat"];
     assert_eq!(seat["seats"], true, "the cut implant does not seat: {seat}");
     assert!(

@@ -169,7 +169,7 @@ fn saf_link_3_a_stranger_who_takes_the_link_when_the_host_is_gone_cannot_keep_th
     let t0 = Instant::now();
     let mut closed = false;
     // The appliance may close the link between two of the stranger's writes: a write that
-    // finds it closed counts (a test that panicked on the broken pipe failed at random).
+    // finds it closed counts (panicking on the broken pipe would fail the test at random).
     while t0.elapsed() < Duration::from_secs(3) && !closed {
         closed = !raw.send_unless_closed(&HostMessage::Heartbeat { host_time_ms: 0 }, None)
             || !raw.send_unless_closed(&HostMessage::GetStatus, None)

@@ -19,9 +19,9 @@ use std::time::{Duration, Instant};
 use kerf_appliance::config::Config;
 use kerf_appliance::process::Appliance;
 use kerf_cell::loopback::{CellPorts, Running};
-use kerf_host::link_client::{Client, LinkError};
+use kerf_host::link_client::Client;
+use kerf_host::operate::{arm, reset_to_idle};
 use kerf_protocol::link::LinkKey;
-use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::message::{ApplianceState, HostMessage, Status};
 use kerf_tests::binary;
 use kerf_tests::cell::KEY_HEX;
@@ -125,21 +125,7 @@ fn the_fri_loop_allocates_nothing_over_a_whole_cut() {
     }
     let mut client = Client::tcp(&address, LinkKey::from_hex(KEY_HEX).unwrap()).unwrap();
     client.handshake(identity()).unwrap();
-    let t0 = Instant::now();
-    loop {
-        client
-            .request("the heartbeat", &HostMessage::Heartbeat { host_time_ms: 0 })
-            .unwrap();
-        match client.request("the reset", &HostMessage::Reset) {
-            Ok(()) | Err(LinkError::Refused { .. }) => {}
-            Err(e) => panic!("{e}"),
-        }
-        if client.status().unwrap().state == ApplianceState::Idle {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(20), "never idle");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    reset_to_idle(&mut client, Duration::from_secs(20)).unwrap_or_else(|e| panic!("{e}"));
     let points = kerf_sim::plans::circle(5.0, 0.0, None);
     let verdict = client
         .send_plan(
@@ -151,19 +137,7 @@ fn the_fri_loop_allocates_nothing_over_a_whole_cut() {
         )
         .unwrap();
     assert!(verdict.rejection.is_none(), "{verdict:?}");
-    let t0 = Instant::now();
-    loop {
-        match client.request("arm", &HostMessage::Arm { plan_id: 1 }) {
-            Ok(()) => break,
-            Err(LinkError::Refused {
-                code: ErrorCode::RobotNotCommanding,
-                ..
-            }) if t0.elapsed() < Duration::from_secs(30) => {
-                std::thread::sleep(Duration::from_millis(100))
-            }
-            Err(e) => panic!("{e}"),
-        }
-    }
+    arm(&mut client, 1, Duration::from_secs(30)).unwrap_or_else(|e| panic!("{e}"));
     let before = COUNTED.load(Ordering::Relaxed);
     // The count works: the loop thread's own start-up (its cart thread, its buffers) allocated.
     assert!(

@@ -107,8 +107,8 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
         bottom_w.mean_mm < bottom.mean_mm / 1.5,
         "the wall bevel fits the bottom better: {bottom_w:?} vs {bottom:?}"
     );
-    // The fixed bevel's bottom is predicted 0.37 mm short (1.72 against 2.09 mm), not yet
-    // explained; the others within 0.1 mm.
+    // The fixed bevel's bottom is predicted 0.37 mm short (1.72 against 2.09 mm), which the gap
+    // model does not account for; the others within 0.1 mm.
     for (name, predicted, measured, within) in [
         ("top, fixed bevel", predicted.0, top.mean_mm, 0.25),
         ("top, wall bevel", predicted_w.0, top_w.mean_mm, 0.25),

@@ -1,4 +1,4 @@
-//! Measure and recut (issue 18): the implant sits 0.3 mm from where its localization put it, so
+//! Measure and recut: the implant sits 0.3 mm from where its localization put it, so
 //! the first cut lands 0.3 mm off and leaves the implant too large along part of its edge; it does
 //! not seat. `kerf plan --recut` with the cut's measured top edge plans a pass over the stretches
 //! still too large, aimed through the error the edge shows; the appliance's validation accepts

@@ -4,11 +4,11 @@
 //! rims. The full development set's figures are in `docs/real-anatomy.md` (the same command over every
 //! case); this test holds two cases to the targets they meet.
 //!
-//! Regressions, the two cases named after their bugs: 026 was refused with "the defect region has
-//! two boundaries (167 mm and 128 mm long)" (a boundary walk stopped short where the scan's mesh
-//! had faces wound against their neighbours, splitting the rim in two); 061 was refused with
-//! "the cutter path crosses itself near contour point N: use a smaller cutter" (an inner corner
-//! tighter than the cutter, now relieved and reported).
+//! Regressions, the two cases named after their bugs: on 026 a boundary walk that stops short
+//! where the scan's faces are wound against their neighbours splits the rim in two ("the defect
+//! region has two boundaries (167 mm and 128 mm long)"); on 061 an inner corner tighter than the
+//! cutter is relieved and reported, not refused ("the cutter path crosses itself near contour
+//! point N: use a smaller cutter").
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -83,7 +83,7 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
         // real cases is the study table in `docs/real-anatomy.md`).
         assert!(run["seat"]["seats"].is_boolean(), "case {case}: {run}");
         // The default depth goes through: the bottom face is cut free and its gap predicted. The
-        // issue's 0.5 mm bottom-face target is met on 061 (0.32 mm), not on 026 (1.46 mm: an
+        // 0.5 mm bottom-face target (docs/real-anatomy.md) is met on 061 (0.32 mm), not on 026 (1.46 mm: an
         // undercut wall the bevel does not follow down); this bound holds what is measured.
         assert!(
             run["predicted_bottom"].is_object(),

@@ -5,8 +5,8 @@
 //!
 //! Every stage has a bound (the ICP's iterations, the curve fit's orders and each order's SVD
 //! iterations), so a wrong input ends in seconds; the wall time each took is printed, and the
-//! bound asserted here is 10 s, in a debug build (the regression: unbounded, a wrong input ran for
-//! 15 minutes and more).
+//! bound asserted here is 10 s, in a debug build (unbounded, a wrong input runs for 15 minutes and
+//! more).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -24,11 +24,12 @@ use kerf_host::plan_file::PlanFile;
 use kerf_host::review::{MeasuredCut, Review, page, residual_mm};
 use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::key_file::load_key_file;
-use kerf_protocol::link::message::Status;
 use nalgebra::{Point3, Vector3};
 
 use super::demo_files::{self, Cut, Measured, PlanReport, SeatFile, Truth};
-use super::link::{Outcome, bar, cut, describe, failed, identity, reset_to_idle, send_plan};
+use kerf_host::operate::{Outcome, Seen, cut, describe, identity, reset_to_idle};
+
+use super::link::{bar, failed, send_plan, stopped};
 use super::{Failure, read_csv_columns};
 
 /// Arguments of `kerf demo`.
@@ -402,13 +403,13 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     steps.next(&format!("send the plan over {}", line.name()));
     let mut client = line.connect(key)?;
     client.handshake(identity()).map_err(failed)?;
-    reset_to_idle(&mut client, Duration::from_secs(20))?;
+    reset_to_idle(&mut client, Duration::from_secs(20)).map_err(stopped)?;
     let mut plan_id = send_plan(&mut client, &plan_dir, false, false)?;
 
     steps.next("cut: arm, start, follow");
     let mut shown = Instant::now();
-    let mut show = |s: &Status| {
-        if shown.elapsed() > Duration::from_millis(250) {
+    let mut show = |seen: Seen<'_>| match seen {
+        Seen::Status(s) if shown.elapsed() > Duration::from_millis(250) => {
             shown = Instant::now();
             eprint!(
                 "\r      {:?} {} spindle {} rpm   ",
@@ -420,13 +421,15 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
                 s.spindle.actual_rpm
             );
         }
+        Seen::Status(_) => {}
+        Seen::Refused(e) => eprintln!("\n      {e}"),
     };
     // A cut that the robot link stopped (its FRI cycle missed, which a virtual machine's
     // scheduling does now and then) is on record, reset, sent again and cut once more from the
     // start along the same path; any other stop ends the demo.
     let mut interrupted = Vec::new();
     let (outcome, last) = loop {
-        let (outcome, last) = cut(&mut client, plan_id, None, &mut show)?;
+        let (outcome, last) = cut(&mut client, plan_id, None, &mut show).map_err(stopped)?;
         match last.active_fault {
             Some(f @ (FaultCode::RobotQualityLow | FaultCode::RobotLinkLost))
                 if outcome == Outcome::Faulted && interrupted.is_empty() =>
@@ -449,7 +452,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
                 if let Some(stdin) = robot.0.stdin.as_mut() {
                     writeln!(stdin, "start").map_err(io("kerf-sim robot"))?;
                 }
-                reset_to_idle(&mut client, Duration::from_secs(20))?;
+                reset_to_idle(&mut client, Duration::from_secs(20)).map_err(stopped)?;
                 plan_id = send_plan(&mut client, &plan_dir, false, false)?;
             }
             _ => break (outcome, last),

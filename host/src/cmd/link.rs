@@ -2,15 +2,18 @@
 
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{Receiver, TryRecvError, channel};
+use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
 use kerf_host::link_client::{Client, LinkError};
+use kerf_host::operate::{
+    OperateError, Operator, Outcome, Seen, cut, describe, identity, open_interlocks,
+};
 use kerf_host::plan_file::{PlanFile, check_fits};
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::key_file::load_key_file;
-use kerf_protocol::link::message::{ApplianceState, HostMessage, Identity, Interlocks, Status};
+use kerf_protocol::link::message::{ApplianceState, HostMessage};
 
 use super::Failure;
 
@@ -89,15 +92,6 @@ pub fn failed(e: LinkError) -> Failure {
     }
 }
 
-/// This host's identity in the handshake.
-pub fn identity() -> Identity {
-    Identity {
-        model: "kerf".try_into().unwrap_or_default(),
-        serial: "host".try_into().unwrap_or_default(),
-        version: env!("CARGO_PKG_VERSION").try_into().unwrap_or_default(),
-    }
-}
-
 /// Opens the link and shakes hands.
 fn connect(args: &LinkArgs) -> Result<Client, Failure> {
     let key: LinkKey = load_key_file(&args.key).map_err(|e| Failure::Input(e.to_string()))?;
@@ -109,50 +103,6 @@ fn connect(args: &LinkArgs) -> Result<Client, Failure> {
     .map_err(failed)?;
     client.handshake(identity()).map_err(failed)?;
     Ok(client)
-}
-
-/// The interlocks open (not healthy) in `interlocks`, by name.
-pub fn open_interlocks(interlocks: Interlocks) -> String {
-    let names = [
-        (Interlocks::ESTOP_CHAIN, "e-stop"),
-        (Interlocks::GUARD_CLOSED, "guard"),
-        (Interlocks::CLAMPED, "clamp"),
-        (Interlocks::TOOL_PRESENT, "tool"),
-        (Interlocks::SPINDLE_DRIVE_OK, "spindle drive"),
-        (Interlocks::ROBOT_SAFETY_OK, "robot safety"),
-        (Interlocks::ROBOT_LINK_OK, "robot link"),
-        (Interlocks::ROBOT_QUALITY_OK, "robot link quality"),
-        (Interlocks::HOST_HEARTBEAT, "host heartbeat"),
-        (Interlocks::IO_LINK, "I/O link"),
-    ];
-    let open: Vec<&str> = names
-        .iter()
-        .filter(|(signal, _)| !interlocks.contains(*signal))
-        .map(|(_, n)| *n)
-        .collect();
-    if open.is_empty() {
-        "all closed".into()
-    } else {
-        format!("open: {}", open.join(", "))
-    }
-}
-
-/// One line about `s`.
-pub fn describe(s: &Status) -> String {
-    let fault = s
-        .active_fault
-        .map(|f| format!(", fault {f}"))
-        .unwrap_or_default();
-    format!(
-        "{:?}: point {}/{} of plan {}, spindle {}/{} rpm, interlocks {}{fault}",
-        s.state,
-        s.progress.point_index,
-        s.progress.point_count,
-        s.progress.plan_id,
-        s.spindle.actual_rpm,
-        s.spindle.commanded_rpm,
-        open_interlocks(s.interlocks),
-    )
 }
 
 /// A progress bar for `done` of `total`.
@@ -323,17 +273,6 @@ pub fn run_status(args: StatusArgs) -> Result<(), Failure> {
     Ok(())
 }
 
-/// What the operator typed during a cut.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Operator {
-    /// `h`: hold.
-    Hold,
-    /// `r`: resume.
-    Resume,
-    /// `a`: abort.
-    Abort,
-}
-
 /// The operator's keys from standard input (one per line).
 pub fn operator_keys() -> Receiver<Operator> {
     let (tx, rx) = channel();
@@ -353,103 +292,12 @@ pub fn operator_keys() -> Receiver<Operator> {
     rx
 }
 
-/// How a cut ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Outcome {
-    /// The plan was cut.
-    Done,
-    /// The operator aborted.
-    Aborted,
-    /// A fault latched (the state and the status tell which).
-    Faulted,
-}
-
-/// Resets the appliance (signed) until it is idle; the open interlocks if it will not.
-pub fn reset_to_idle(client: &mut Client, within: Duration) -> Result<(), Failure> {
-    let t0 = Instant::now();
-    loop {
-        let s = client.status().map_err(failed)?;
-        if !matches!(s.state, ApplianceState::Fault | ApplianceState::EStop) {
-            return Ok(());
-        }
-        client
-            .request("the heartbeat", &HostMessage::Heartbeat { host_time_ms: 0 })
-            .map_err(failed)?;
-        match client.request("the reset", &HostMessage::Reset) {
-            Ok(()) => {}
-            Err(LinkError::Refused {
-                code: ErrorCode::CauseNotCleared,
-                ..
-            }) if t0.elapsed() < within => {}
-            Err(e) => return Err(failed(e)),
-        }
-        if t0.elapsed() >= within {
-            return Err(Failure::Refused(format!(
-                "the appliance stays in {:?} ({}): clear the cause, then reset",
-                s.state,
-                describe(&s)
-            )));
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-/// Arms (waiting up to 10 s for the robot controller to command) and starts the loaded plan, and
-/// follows the cut to its end, sending heartbeats and the operator's keys, showing each status
-/// through `show`.
-pub fn cut(
-    client: &mut Client,
-    plan_id: u32,
-    keys: Option<&Receiver<Operator>>,
-    show: &mut dyn FnMut(&Status),
-) -> Result<(Outcome, Status), Failure> {
-    // The robot controller's FRI application may still be starting: arm once it commands.
-    let t0 = Instant::now();
-    loop {
-        match client.request("arm", &HostMessage::Arm { plan_id }) {
-            Err(LinkError::Refused {
-                code: ErrorCode::RobotNotCommanding,
-                ..
-            }) if t0.elapsed() < Duration::from_secs(10) => {
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            outcome => break outcome.map_err(failed)?,
-        }
-    }
-    client
-        .request("start", &HostMessage::Start { plan_id })
-        .map_err(failed)?;
-    let t0 = Instant::now();
-    let mut aborted = false;
-    loop {
-        let beat = HostMessage::Heartbeat {
-            host_time_ms: t0.elapsed().as_millis() as u64,
-        };
-        client.request("the heartbeat", &beat).map_err(failed)?;
-        let s = client.status().map_err(failed)?;
-        show(&s);
-        match s.state {
-            ApplianceState::Done => return Ok((Outcome::Done, s)),
-            ApplianceState::Fault | ApplianceState::EStop => return Ok((Outcome::Faulted, s)),
-            ApplianceState::Idle if aborted => return Ok((Outcome::Aborted, s)),
-            _ => {}
-        }
-        let key = keys.map_or(Err(TryRecvError::Empty), |k| k.try_recv());
-        let command = match key {
-            Ok(Operator::Hold) => Some(("hold", HostMessage::Hold)),
-            Ok(Operator::Resume) => Some(("resume", HostMessage::Resume)),
-            Ok(Operator::Abort) => {
-                aborted = true;
-                Some(("abort", HostMessage::Abort))
-            }
-            Err(_) => None,
-        };
-        if let Some((what, m)) = command
-            && let Err(e) = client.request(what, &m)
-        {
-            eprintln!("\n{e}");
-        }
-        std::thread::sleep(Duration::from_millis(100));
+/// How an operation's failure ends the command: a latch whose cause stays is a refusal
+/// (exit 3), a link failure as [`failed`] says.
+pub fn stopped(e: OperateError) -> Failure {
+    match e {
+        OperateError::Link(e) => failed(e),
+        OperateError::StaysLatched(why) => Failure::Refused(why),
     }
 }
 
@@ -479,9 +327,11 @@ pub fn run_cut(args: RunArgs) -> Result<(), Failure> {
     }
     eprintln!("cutting; keys: h Enter hold, r Enter resume, a Enter abort");
     let keys = operator_keys();
-    let (outcome, last) = cut(&mut client, plan_id, Some(&keys), &mut |s| {
-        eprint!("\r{:<100}", describe(s));
-    })?;
+    let (outcome, last) = cut(&mut client, plan_id, Some(&keys), &mut |seen| match seen {
+        Seen::Status(s) => eprint!("\r{:<100}", describe(s)),
+        Seen::Refused(e) => eprintln!("\n{e}"),
+    })
+    .map_err(stopped)?;
     eprintln!();
     if args.json {
         println!(

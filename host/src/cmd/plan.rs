@@ -26,13 +26,14 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, MAX_TOOL_TILT_DEG, PlanInputs, plan};
 use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
+use kerf_host::registration::initial_pose;
 use kerf_host::review::{Review, page};
 use kerf_host::toolpath::path::{BevelRule, LimitCause, PathParams};
 use kerf_protocol::link::message::{CoordinateFrame, LengthUnit};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{Failure, initial_pose, read_edge};
+use super::{Failure, read_edge};
 
 /// What `report.json` says of a refused plan.
 #[derive(Serialize)]
@@ -223,7 +224,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     )
     .map_err(input)?;
     let implant = load(&args.implant, surface).map_err(input)?;
-    let (initial, _) = initial_pose(
+    let (initial, _) = initial_pose::find(
         args.landmarks.as_deref(),
         args.init.as_deref(),
         (scan_units.to_mm(), args.units.to_mm()),

@@ -6,10 +6,11 @@ use std::time::Instant;
 use kerf_host::frames::TransformRecord;
 use kerf_host::mesh::io::{LoadOptions, Units, load};
 use kerf_host::registration::icp::IcpParams;
+use kerf_host::registration::initial_pose;
 use kerf_host::registration::{OuterTableRule, register};
 use serde::Serialize;
 
-use super::{Failure, initial_pose};
+use super::Failure;
 
 /// Arguments of `kerf register`.
 #[derive(clap::Args)]
@@ -83,7 +84,7 @@ pub fn run(args: RegisterArgs) -> Result<(), Failure> {
     let load_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let (initial, fre) = initial_pose(
+    let (initial, fre) = initial_pose::find(
         args.landmarks.as_deref(),
         args.init.as_deref(),
         (args.scan_units.to_mm(), args.ct_units.to_mm()),

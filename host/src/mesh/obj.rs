@@ -1,6 +1,6 @@
 //! OBJ reader (Kerf's own: it takes positions and faces only, and every error names its line; a
-//! general OBJ crate panicked on a texture index near `usize::MAX`, found by the mesh fuzz
-//! target).
+//! general OBJ crate panics on a texture index near `usize::MAX`, the mesh fuzz target's
+//! regression input).
 //!
 //! Reads `v x y z` (a fourth coordinate or vertex colours after the three are ignored) and
 //! `f` with indices written `i`, `i/t`, `i//n` or `i/t/n`: positive indices count from 1,

@@ -2,6 +2,7 @@
 //! pose, the CT outer table as the only target, then robust ICP.
 //!
 //! - [`landmarks`]: paired-point rigid fit and the landmark file;
+//! - [`initial_pose`]: the pose registration starts from (landmark pairs, checked, or a file);
 //! - [`outer_table`]: which CT vertices a scan can see;
 //! - [`icp`]: robust point-to-plane ICP with explicit failure;
 //! - [`coverage`]: whether the CT covers the scanned region (no scan past an open edge of it);
@@ -9,6 +10,7 @@
 
 pub mod coverage;
 pub mod icp;
+pub mod initial_pose;
 pub mod landmarks;
 pub mod outer_table;
 pub mod two_scan;

@@ -2,7 +2,7 @@
 //! only part the scan may register to (otherwise it can lock onto the inner table 4-8 mm below).
 //!
 //! Two rules, both over vertices with outward (out-of-bone) normals:
-//! - [`seed_rule`], the reference from the original work: keep `q` when `(q - o) . n > 0`, `o` the
+//! - [`seed_rule`], the seed paper's reference rule: keep `q` when `(q - o) . n > 0`, `o` the
 //!   vertex centroid. It assumes the skull is star-shaped about `o` and fails where it is not: the
 //!   orbits and the skull base face the centroid although they are outer surface, and inner-table
 //!   patches that happen to face away from it are kept.

@@ -11,8 +11,8 @@
 //! identity and limits; the host refuses to go on if either differs from its own. The host then
 //! streams `PlanHeader` and `Chunk`s (each acked or nacked by sequence number; a nack says where to
 //! resume), and an authenticated `Commit` naming the plan digest; the appliance validates the whole
-//! plan and answers with a `Verdict`. `Arm`, `Start`, `Resume` and `Reset` are authenticated too;
-//! `Hold` and `Abort` never need a key.
+//! plan and answers with a `Verdict`. `Arm`, `Start`, `Resume`, `Abort` and `Reset` are authenticated
+//! too; `Hold` never needs a key (an unsigned `Abort` is taken as a hold).
 
 pub mod auth;
 pub mod codes;
