@@ -86,18 +86,17 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
     }
     // Measured (limits of the planner on this case; `docs/real-anatomy.md` has every case),
     // aimed at the contour itself (no clearance), with the CT meshed from the complete skull's
-    // mask, the cut through the implant and the implant held top up on the fixture: top 0.203
-    // mm mean / 2.92 mm max with the fixed bevel, 0.191 / 2.33 mm with the wall bevel (the
-    // outline moved inward where the wall is steeper than a flank may lean; the worst points
-    // where leaned flanks cut into the top, as in `docs/real-anatomy.md`); too large along 29 %
+    // mask, the cut through the implant and the implant held top up on the fixture: top 0.134
+    // mm mean / 1.22 mm max with the fixed bevel, 0.125 / 1.23 mm with the wall bevel (the
+    // outline moved inward where the wall is steeper than a flank may lean); too large along 41 %
     // of the edge (no clearance), worst at the two burr-hole necks, where the bone's cusp is
     // sharper than the 1 mm cutter can follow. Bottom: 2.09 mm mean with the fixed 20 degrees
-    // (the walls lean up to 55 degrees), 1.08 mm with the wall bevel; too large along 0.3 to 2 %.
-    // The planner predicts the top at 0.11 mm and the bottom from the scanned wall's profile
-    // followed down to where each flank leaves the implant: 1.72 mm and 1.00 mm. The bounds
+    // (the walls lean up to 55 degrees), 1.00 mm with the wall bevel; too large along 0.7 to
+    // 2.3 %. The planner predicts the top at 0.13 and 0.12 mm and the bottom from the scanned
+    // wall's profile followed down to where each flank leaves the implant: 1.76 mm and 1.04 mm. The bounds
     // below hold what is measured.
     for s in [top, top_w] {
-        assert!(s.mean_mm < 0.25 && s.max_mm < 3.0, "{s:?}");
+        assert!(s.mean_mm < 0.25 && s.max_mm < 2.0, "{s:?}");
     }
     assert!(
         bottom_w.mean_mm < 1.15 && bottom_w.too_large < 0.2,
@@ -107,13 +106,13 @@ fn the_simulated_cut_of_a_planned_real_skull_implant_measured_against_its_defect
         bottom_w.mean_mm < bottom.mean_mm / 1.5,
         "the wall bevel fits the bottom better: {bottom_w:?} vs {bottom:?}"
     );
-    // The fixed bevel's bottom is predicted 0.37 mm short (1.72 against 2.09 mm), which the gap
+    // The fixed bevel's bottom is predicted 0.32 mm short (1.76 against 2.09 mm), which the gap
     // model does not account for; the others within 0.1 mm.
     for (name, predicted, measured, within) in [
-        ("top, fixed bevel", predicted.0, top.mean_mm, 0.25),
-        ("top, wall bevel", predicted_w.0, top_w.mean_mm, 0.25),
+        ("top, fixed bevel", predicted.0, top.mean_mm, 0.1),
+        ("top, wall bevel", predicted_w.0, top_w.mean_mm, 0.1),
         ("bottom, fixed bevel", predicted.1, bottom.mean_mm, 0.5),
-        ("bottom, wall bevel", predicted_w.1, bottom_w.mean_mm, 0.25),
+        ("bottom, wall bevel", predicted_w.1, bottom_w.mean_mm, 0.1),
     ] {
         assert!(
             (predicted - measured).abs() < within,
