@@ -43,5 +43,5 @@ fn every_produced_table_in_the_docs_names_its_command_and_follows_its_marker() {
             marked += 1;
         }
     }
-    assert!(marked >= 3, "{marked} produced tables marked in docs/");
+    assert!(marked >= 4, "{marked} produced tables marked in docs/");
 }

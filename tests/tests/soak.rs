@@ -16,6 +16,10 @@ use std::time::{Duration, Instant};
 use kerf_appliance::event_log::Source;
 use kerf_protocol::link::message::{ApplianceState, EventKind, HostMessage};
 use kerf_tests::cell::Cell;
+use kerf_tests::documented::{documented, labels};
+
+/// The columns of the soak's table (docs/reliability-and-security.md's).
+const HEADER: [&str; 3] = ["figure", "first cycles", "last cycles"];
 
 /// One cycle's figures.
 struct CycleFigures {
@@ -173,6 +177,57 @@ fn consecutive_cycles_keep_memory_handles_and_latency_flat_and_every_plan_on_rec
         send_late.as_millis(),
         rtt_early.as_micros(),
         rtt_late.as_micros(),
+    );
+    // The table docs/reliability-and-security.md shows, from these cycles.
+    let cuts = |of: &[CycleFigures]| {
+        let seconds: Vec<f64> = of.iter().map(|f| f.cut.as_secs_f64()).collect();
+        let (lo, hi) = seconds
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(lo, hi), &s| {
+                (lo.min(s), hi.max(s))
+            });
+        format!("{lo:.1} to {hi:.1} s")
+    };
+    let rows = [
+        [
+            "appliance resident memory".to_string(),
+            format!("{} KiB", first.rss_kib),
+            format!("{} KiB (+{growth} over {cycles} cycles)", last.rss_kib),
+        ],
+        [
+            "appliance open files".to_string(),
+            first.fds.to_string(),
+            last.fds.to_string(),
+        ],
+        [
+            "time to send a plan (190 to 290 points, signed, chunked), median of each half".to_string(),
+            format!("{} ms", send_early.as_millis()),
+            format!("{} ms", send_late.as_millis()),
+        ],
+        [
+            "status round trip (one FRI cycle: the loop takes the link's commands once per cycle), median".to_string(),
+            format!("{:.2} ms", rtt_early.as_secs_f64() * 1e3),
+            format!("{:.2} ms", rtt_late.as_secs_f64() * 1e3),
+        ],
+        [
+            "time to cut a plan (arm to `Done`)".to_string(),
+            cuts(&figures[..half]),
+            cuts(&figures[half..]),
+        ],
+    ];
+    println!("| {} |\n|---|---|---|", HEADER.join(" | "));
+    for row in &rows {
+        println!("| {} |", row.join(" | "));
+    }
+    let documented = documented("reliability-and-security.md", "soak");
+    assert_eq!(
+        documented[0], HEADER,
+        "docs/reliability-and-security.md's soak columns"
+    );
+    assert_eq!(
+        labels(&documented),
+        rows.iter().map(|r| r[0].as_str()).collect::<Vec<_>>(),
+        "docs/reliability-and-security.md's soak rows"
     );
     // What the FRI loop's timing recorded (late answers with the step that took the time).
     for line in cell.events().iter().filter(|l| l.source == Source::Fri) {
