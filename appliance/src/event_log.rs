@@ -143,22 +143,43 @@ pub struct EventLog {
 impl EventLog {
     /// Opens (creating if needed) the log in `dir`, counts the boots already in it, and records
     /// this boot.
+    ///
+    /// A line that is not an entry (torn by a power loss in the middle of its write, or written
+    /// in another format) is kept as it is and counted in a note after the boot line: the
+    /// appliance starts all the same.
     pub fn open(dir: &Path) -> io::Result<EventLog> {
         std::fs::create_dir_all(dir)?;
-        let boots = match Self::read(dir) {
-            Ok(lines) => lines.iter().filter(|l| l.event == Entry::Boot).count() as u64,
-            Err(e) if e.kind() == io::ErrorKind::NotFound => 0,
+        let path = dir.join("events.log");
+        let (mut boots, mut unread, mut torn) = (0u64, 0u64, false);
+        match std::fs::read(&path) {
+            Ok(bytes) => {
+                torn = bytes.last().is_some_and(|&b| b != b'\n');
+                for line in bytes.split(|&b| b == b'\n').filter(|l| !l.is_empty()) {
+                    match serde_json::from_slice::<LogLine>(line) {
+                        Ok(l) => boots += u64::from(l.event == Entry::Boot),
+                        Err(_) => unread += 1,
+                    }
+                }
+            }
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {}
             Err(e) => return Err(e),
-        };
-        let file = OpenOptions::new()
-            .append(true)
-            .create(true)
-            .open(dir.join("events.log"))?;
+        }
+        let mut file = OpenOptions::new().append(true).create(true).open(&path)?;
+        if torn {
+            // The boot line starts a line of its own, after the torn one.
+            file.write_all(b"\n")?;
+        }
         let mut log = EventLog {
             file,
             boot: boots + 1,
         };
         log.append(Source::Process, None, 0, Entry::<&str>::Boot)?;
+        if unread > 0 {
+            let note = format!(
+                "{unread} earlier lines of this log are not entries (torn by a power loss or in another format); kept as they are"
+            );
+            log.append(Source::Process, None, 0, Entry::Note(note))?;
+        }
         Ok(log)
     }
 
@@ -424,6 +445,39 @@ mod tests {
                 (2, Source::Process, None, 0, Entry::Boot),
             ]
         );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn regression_a_line_torn_by_a_power_loss_does_not_keep_the_appliance_from_starting() {
+        let dir = std::env::temp_dir().join(format!("kerf-torn-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        drop(EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}")));
+        // The power went in the middle of a line's write.
+        let mut file = OpenOptions::new()
+            .append(true)
+            .open(dir.join("events.log"))
+            .unwrap_or_else(|e| panic!("{e}"));
+        file.write_all(br#"{"boot":1,"source":"core","num"#)
+            .unwrap_or_else(|e| panic!("{e}"));
+        drop(file);
+        let log = EventLog::open(&dir).unwrap_or_else(|e| panic!("the log does not open: {e}"));
+        assert_eq!(
+            log.boot(),
+            2,
+            "the boots are counted from the lines that read"
+        );
+        drop(log);
+        // The torn line is kept on a line of its own, and this boot's line after it counts.
+        let text = std::fs::read_to_string(dir.join("events.log")).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[1], r#"{"boot":1,"source":"core","num"#, "{text}");
+        assert!(
+            lines[3].contains("1 earlier lines of this log are not entries"),
+            "{text}"
+        );
+        let log = EventLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(log.boot(), 3, "{text}");
         std::fs::remove_dir_all(&dir).ok();
     }
 
