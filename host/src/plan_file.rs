@@ -3,7 +3,7 @@
 //! `{"format": "kerf-plan-3", "frame": "Base" | "Implant", "units": "Millimetre", "parameters":
 //! {...}, "points": [{"position_mm": [x, y, z], "axis": [ax, ay, az], "flags": ["CUTTING", ...]},
 //! ...]}`: the protocol's own types ([`CoordinateFrame`], [`LengthUnit`], [`ToolpathPoint`] with
-//! its [`PointFlags`] by name), positions in mm, the tool axis a unit vector from the cutter tip
+//! its [`PointFlags`](kerf_protocol::link::toolpath::PointFlags) by name), positions in mm, the tool axis a unit vector from the cutter tip
 //! toward the spindle. `kerf plan` writes it, `kerf send` and the demo read it. A plan in the
 //! `Implant` frame (no calibration given) cannot be cut: [`PlanFile::to_wire`] refuses it.
 
@@ -12,8 +12,6 @@ use std::path::Path;
 use kerf_protocol::link::message::{
     Capabilities, CoordinateFrame, LengthUnit, PlanParameters, SafePlane, ToolSpec,
 };
-#[cfg(doc)]
-use kerf_protocol::link::toolpath::PointFlags;
 use kerf_protocol::link::toolpath::{QuantizedPoint, ToolpathPoint};
 use serde::{Deserialize, Serialize};
 

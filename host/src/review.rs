@@ -72,16 +72,17 @@ pub fn page(r: &Review<'_>) -> Result<String, String> {
         .map(|&i| r.scan_curvature.get(i).copied().unwrap_or(0.0))
         .collect();
     let residual = residual_mm(r.ct, &scan)?;
+    let records = transforms(r.report)?;
     let toolpath_ct: Vec<(Point3<f64>, Vector3<f64>)> = if r.toolpath_base.is_empty() {
         Vec::new()
     } else {
-        let base_to_ct = base_to_ct(r.report)?;
+        let base_to_ct = base_to_ct(&records)?;
         r.toolpath_base
             .iter()
             .map(|(p, a)| (base_to_ct.apply(p), base_to_ct.apply_vector(a)))
             .collect()
     };
-    let relief = contour_in_reliefs(r.report, r.contour)?;
+    let relief = contour_in_reliefs(r.report, &records, r.contour)?;
     let mut table = plan_rows(r.report, r.contour.len(), r.toolpath_base.len());
     let (top, bottom): (&[_], &[_]) = match &r.cut {
         Some(cut) => {
@@ -157,17 +158,24 @@ fn plan_rows(
     rows
 }
 
+/// The plan report's transforms (a refused plan's report may have none).
+fn transforms(report: &Value) -> Result<Vec<TransformRecord>, String> {
+    if report["transforms"].is_null() {
+        return Ok(Vec::new());
+    }
+    serde_json::from_value(report["transforms"].clone())
+        .map_err(|e| format!("the plan report's transforms: {e}"))
+}
+
 /// The robot base -> CT transform from the plan report's chain (CT -> implant -> base).
-fn base_to_ct(report: &Value) -> Result<Rigid<Base, Ct>, String> {
+fn base_to_ct(records: &[TransformRecord]) -> Result<Rigid<Base, Ct>, String> {
     let ct_to_base =
-        find_transform::<Implant, Base>(report)? * find_transform::<Ct, Implant>(report)?;
+        find_transform::<Implant, Base>(records)? * find_transform::<Ct, Implant>(records)?;
     Ok(ct_to_base.inverse())
 }
 
-/// The plan report's rigid `F -> T` transform.
-fn find_transform<F: Frame, T: Frame>(report: &Value) -> Result<Rigid<F, T>, String> {
-    let records: Vec<TransformRecord> = serde_json::from_value(report["transforms"].clone())
-        .map_err(|e| format!("the plan report's transforms: {e}"))?;
+/// The rigid `F -> T` transform among the plan report's `records`.
+fn find_transform<F: Frame, T: Frame>(records: &[TransformRecord]) -> Result<Rigid<F, T>, String> {
     records.iter().find_map(Rigid::from_record).ok_or_else(|| {
         format!(
             "the plan report has no rigid {} -> {} transform",
@@ -181,16 +189,20 @@ fn find_transform<F: Frame, T: Frame>(report: &Value) -> Result<Rigid<F, T>, Str
 /// its stretch by the implant-frame points of its stations (the toolpath's stations are not the
 /// contour's points); each stretch marks the contour points between the ones nearest its first and
 /// its last station, the shorter way round.
-fn contour_in_reliefs(report: &Value, contour: &[Point3<f64>]) -> Result<Vec<bool>, String> {
+fn contour_in_reliefs(
+    report: &Value,
+    records: &[TransformRecord],
+    contour: &[Point3<f64>],
+) -> Result<Vec<bool>, String> {
     let mut relieved = vec![false; contour.len()];
     let reliefs = report["reliefs"].as_array().map_or(&[][..], Vec::as_slice);
-    let Ok(index) = PointIndex::new(contour) else {
-        return Ok(relieved);
-    };
     if reliefs.is_empty() {
         return Ok(relieved);
     }
-    let implant_to_ct = find_transform::<Ct, Implant>(report)?.inverse();
+    let Ok(index) = PointIndex::new(contour) else {
+        return Ok(relieved);
+    };
+    let implant_to_ct = find_transform::<Ct, Implant>(records)?.inverse();
     let n = contour.len();
     for relief in reliefs {
         let points: Vec<[f64; 3]> = serde_json::from_value(relief["points"].clone())
@@ -243,16 +255,17 @@ mod tests {
                 {"points": [at(4, 0.03)]},
             ],
         });
-        let relieved = contour_in_reliefs(&report, &contour).unwrap();
+        let relieved =
+            contour_in_reliefs(&report, &transforms(&report).unwrap(), &contour).unwrap();
         let marked: Vec<usize> = (0..10).filter(|&i| relieved[i]).collect();
         assert_eq!(marked, [0, 1, 4, 8, 9]);
         // A refused plan's report has no reliefs (and no transforms).
         assert_eq!(
-            contour_in_reliefs(&json!({"refused": "why"}), &contour[..3]).unwrap(),
+            contour_in_reliefs(&json!({"refused": "why"}), &[], &contour[..3]).unwrap(),
             [false; 3]
         );
         // Nor has a refusal before the contour was found.
-        assert!(contour_in_reliefs(&report, &[]).unwrap().is_empty());
+        assert!(contour_in_reliefs(&report, &[], &[]).unwrap().is_empty());
     }
 
     #[test]

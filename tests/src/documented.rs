@@ -32,33 +32,33 @@ pub fn table_in(text: &str, first: &str) -> Option<Table> {
     let start = lines
         .iter()
         .position(|l| l.starts_with('|') && cells(l).first().is_some_and(|c| c == first))?;
-    Some(
-        lines[start..]
-            .iter()
-            .take_while(|l| l.starts_with('|'))
-            .filter(|l| !l.starts_with("|---"))
-            .map(|l| cells(l))
-            .collect(),
-    )
+    Some(rows(&lines[start..]))
 }
 
-/// The table named `name` in `docs/DOC` (the one after its `<!-- table: name ... -->` line).
+/// The table named `name` in `docs/DOC` (the first one after its `<!-- table: name ... -->` line).
 pub fn documented(doc: &str, name: &str) -> Table {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../docs")
         .join(doc);
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let marker = format!("<!-- table: {name} ");
-    let after = text
+    let (_, after) = text
         .split_once(&marker)
-        .map(|(_, rest)| rest)
         .unwrap_or_else(|| panic!("docs/{doc} has no `{marker}...-->` line"));
-    let first = after
-        .lines()
-        .find(|l| l.starts_with('|'))
-        .map(|l| cells(l).first().cloned().unwrap_or_default())
-        .unwrap_or_default();
-    table_in(after, &first).unwrap_or_else(|| panic!("docs/{doc}: no table after `{marker}`"))
+    let lines: Vec<&str> = after.lines().skip_while(|l| !l.starts_with('|')).collect();
+    let table = rows(&lines);
+    assert!(!table.is_empty(), "docs/{doc}: no table after `{marker}`");
+    table
+}
+
+/// The cells of the table whose lines start `lines`, up to its last line.
+fn rows(lines: &[&str]) -> Table {
+    lines
+        .iter()
+        .take_while(|l| l.starts_with('|'))
+        .filter(|l| !l.starts_with("|---"))
+        .map(|l| cells(l))
+        .collect()
 }
 
 /// The first cell of each row but the header.
