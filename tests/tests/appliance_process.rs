@@ -230,7 +230,9 @@ fn the_appliance_serves_the_link_on_a_serial_port() {
 }
 
 /// The TCP sockets process `pid` listens on, as `address:port` (from `/proc/<pid>/fd` and
-/// `/proc/net/tcp{,6}`: the socket inodes the process holds, in the LISTEN state).
+/// `/proc/net/tcp{,6}`: the socket inodes the process holds, in the LISTEN state), each once:
+/// the kernel writes those tables in chunks, so a row can be read twice while other sockets
+/// open and close.
 fn tcp_listeners(pid: u32) -> Vec<String> {
     let inodes: Vec<String> = std::fs::read_dir(format!("/proc/{pid}/fd"))
         .unwrap()
@@ -244,7 +246,7 @@ fn tcp_listeners(pid: u32) -> Vec<String> {
         let n = u32::from_str_radix(hex, 16).unwrap_or(0);
         std::net::Ipv4Addr::from(n.swap_bytes()).to_string()
     };
-    let mut out = Vec::new();
+    let mut out = std::collections::BTreeSet::new();
     for table in ["tcp", "tcp6"] {
         let text = std::fs::read_to_string(format!("/proc/{pid}/net/{table}")).unwrap_or_default();
         for row in text.lines().skip(1) {
@@ -258,11 +260,11 @@ fn tcp_listeners(pid: u32) -> Vec<String> {
                 } else {
                     format!("[{addr}]")
                 };
-                out.push(format!("{addr}:{port}"));
+                out.insert(format!("{addr}:{port}"));
             }
         }
     }
-    out
+    out.into_iter().collect()
 }
 
 /// Requirement `SAF-BIND-1`: the kerf link's TCP server listens only on the address its
