@@ -14,6 +14,7 @@
 //! - [`registration`]: scan-to-CT registration (landmarks, outer table, robust ICP);
 //! - [`gap`]: the predicted gap between the planned cut and the defect;
 //! - [`plan`]: the whole planning pipeline, from models to a toolpath in the robot base;
+//! - [`plan_summary`]: what `kerf plan` prints about a plan, its warnings apart;
 //! - [`plan_file`]: the plan file `kerf plan` writes and `kerf send` streams;
 //! - [`link_key`]: creating the pre-shared link key file;
 //! - [`link_client`]: the host's end of the kerf link (handshake, requests, plans, status);
@@ -36,6 +37,7 @@ pub mod mesh;
 pub mod operate;
 pub mod plan;
 pub mod plan_file;
+pub mod plan_summary;
 pub mod registration;
 pub mod report;
 pub mod report_scene;

@@ -23,6 +23,29 @@ pub const SEED_COMPARISON: [&str; 12] = [
     "deepest interference",
 ];
 
+/// The stages `cargo bench -p kerf-tests --bench planning` times, its rows (`docs/planning.md`'s
+/// `planning-stages` table, under `| stage | median |`).
+pub const PLANNING_STAGES: [&str; 7] = [
+    "registration (outer table + ICP)",
+    "contour",
+    "curve (GCV over up to 100 orders)",
+    "projection onto the implant",
+    "toolpath (tool axes, wall clearance, lean limits, inset)",
+    "gap prediction",
+    "**total**",
+];
+
+/// The figures `cargo bench -p kerf-tests --bench link_codec` prints, its rows (`docs/link.md`'s
+/// `link-codec` table, under `| figure | value |`).
+pub const LINK_CODEC: [&str; 6] = [
+    "wire bytes per point, chunk frames only",
+    "wire bytes per point, whole plan (header + chunks + signed commit)",
+    "2,000-point plan at 115200 baud 8N1",
+    "encode: quantize + chunk + frame + sign",
+    "decode: deframe + CRC + postcard + points",
+    "FRI 2.7 monitoring datagram, the SDK capture's first",
+];
+
 /// A Markdown table's cells, row by row: the header first, the separator line dropped.
 pub type Table = Vec<Vec<String>>;
 

@@ -2,7 +2,7 @@
 //! checked by that test (`cut_faults`, `study`); a bench's table is checked here against the
 //! columns the bench prints; and every marked table names the command that regenerates it.
 
-use kerf_tests::documented::{SEED_COMPARISON, documented, labels};
+use kerf_tests::documented::{LINK_CODEC, PLANNING_STAGES, SEED_COMPARISON, documented, labels};
 
 #[test]
 fn the_six_specimen_comparison_in_the_docs_has_the_benchs_columns_and_rows() {
@@ -10,6 +10,20 @@ fn the_six_specimen_comparison_in_the_docs_has_the_benchs_columns_and_rows() {
     assert_eq!(table[0], SEED_COMPARISON);
     assert_eq!(labels(&table), ["1", "2", "3", "4", "5", "6", "mean"]);
     assert!(table.iter().all(|row| row.len() == SEED_COMPARISON.len()));
+}
+
+#[test]
+fn the_planning_stages_in_the_docs_are_the_ones_the_bench_times() {
+    let table = documented("planning.md", "planning-stages");
+    assert_eq!(table[0], ["stage", "median"]);
+    assert_eq!(labels(&table), PLANNING_STAGES);
+}
+
+#[test]
+fn the_link_figures_in_the_docs_are_the_ones_the_codec_bench_prints() {
+    let table = documented("link.md", "link-codec");
+    assert_eq!(table[0], ["figure", "value"]);
+    assert_eq!(labels(&table), LINK_CODEC);
 }
 
 #[test]

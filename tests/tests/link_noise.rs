@@ -3,7 +3,7 @@
 //! 1e-3 per bit, dropped and duplicated bytes, error bursts, and the line cut at a random byte of
 //! each plan's first connection (the host then connects again and sends the plan again).
 //!
-//! Per line it prints the plans transferred, the send attempts and retransmissions they took, the
+//! Per line and endpoint it prints the send attempts and retransmissions the plans took, the
 //! attempts that failed or were rejected, the median time per plan, and the number that must be
 //! zero: plans the appliance accepted whose stored toolpath differs from what the host sent.
 //!
@@ -14,7 +14,8 @@
 //! disconnection, the host connects again and says hello again. On TCP a cut closes the
 //! connection, and the host connects again.
 //!
-//! The normal run sends 3 plans per line; `KERF_LINK_NOISE_PLANS=N` sends N (the figures in `docs/reliability-and-security.md`).
+//! The normal run sends 3 plans per line; `KERF_LINK_NOISE_PLANS=N` sends N and prints the
+//! `link-noise` table of `docs/reliability-and-security.md`.
 
 use std::os::unix::net::UnixStream;
 use std::time::{Duration, Instant};
@@ -26,6 +27,7 @@ use kerf_protocol::link::toolpath::PlanDigest;
 use kerf_protocol::link::toolpath::QuantizedPoint;
 use kerf_sim::line::LineNoise;
 use kerf_tests::cell::{Cell, KEY_HEX};
+use kerf_tests::documented::{documented, labels};
 use kerf_tests::noisy_link::{Appliance, Relays, client_on, noisy_connection, noisy_tcp};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -41,8 +43,8 @@ struct Figures {
     transferred: usize,
     attempts: usize,
     retransmissions: u32,
+    /// Attempts that failed or whose plan the appliance rejected.
     failed: usize,
-    rejected: usize,
     /// Accepted, but the stored toolpath is not the one sent: must be zero.
     accepted_wrong: usize,
     /// Bits flipped, bytes dropped or duplicated, and bursts, both ways.
@@ -228,7 +230,7 @@ fn run(endpoint: &dyn Endpoint, noise: LineNoise, cut: bool, plans: usize, seed:
                     }
                     break;
                 }
-                Ok(_) => figures.rejected += 1,
+                Ok(_) => figures.failed += 1,
                 Err(e) => {
                     figures.failed += 1;
                     eprintln!("attempt failed: {e}");
@@ -245,6 +247,27 @@ fn run(endpoint: &dyn Endpoint, noise: LineNoise, cut: bool, plans: usize, seed:
     figures
 }
 
+/// The columns of `docs/reliability-and-security.md`'s `link-noise` table, which the test prints:
+/// each endpoint's cell is send attempts / retransmissions / failed attempts, then the median
+/// seconds per plan.
+const HEADER: [&str; 6] = [
+    "line (both ways)",
+    "plans",
+    "in-process",
+    "serial cable, process",
+    "TCP, process",
+    "accepted but different (all three)",
+];
+
+/// The lines the processes take in the normal run (every line with `KERF_LINK_NOISE_PLANS`).
+const SHORT: [&str; 4] = [
+    "clean",
+    "bit errors 1e-4",
+    "bursts of 16 bytes, 1e-4 per byte",
+    "bit errors 1e-5, cut mid-plan",
+];
+
+/// Every line: its name, its noise both ways, and whether each plan's first connection is cut.
 fn lines() -> Vec<(&'static str, LineNoise, bool)> {
     let bits = |bit_error_rate| LineNoise {
         bit_error_rate,
@@ -272,7 +295,7 @@ fn lines() -> Vec<(&'static str, LineNoise, bool)> {
             false,
         ),
         (
-            "bursts of 16 bytes 1e-4",
+            "bursts of 16 bytes, 1e-4 per byte",
             LineNoise {
                 burst_rate: 1e-4,
                 burst_len: 16,
@@ -280,11 +303,11 @@ fn lines() -> Vec<(&'static str, LineNoise, bool)> {
             },
             false,
         ),
-        ("cut mid-plan, reconnect", bits(1e-5), true),
+        ("bit errors 1e-5, cut mid-plan", bits(1e-5), true),
     ]
 }
 
-/// Plans per line: 3, or `KERF_LINK_NOISE_PLANS`.
+/// Plans per line: 3, or `KERF_LINK_NOISE_PLANS` (and then the processes take every line).
 fn plans_per_line() -> (usize, bool) {
     match std::env::var("KERF_LINK_NOISE_PLANS")
         .ok()
@@ -295,80 +318,76 @@ fn plans_per_line() -> (usize, bool) {
     }
 }
 
-/// Runs each of `lines` with `plans` plans through `run_line` (see [`run`]), prints the table,
-/// and asserts that every plan arrived and none was accepted different.
-fn measure(
-    lines: Vec<(&'static str, LineNoise, bool)>,
-    plans: usize,
-    run_line: &mut dyn FnMut(LineNoise, bool, usize, u64) -> Figures,
-) {
-    println!(
-        "| line | plans | transferred | attempts | retransmissions | failed | rejected | accepted but different | damage events | median s per plan |"
-    );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
-    for (index, (name, noise, cut)) in lines.into_iter().enumerate() {
-        let mut f = run_line(noise, cut, plans, index as u64 + 1);
-        let median = f.median_s();
-        println!(
-            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |",
-            f.plans,
-            f.transferred,
-            f.attempts,
-            f.retransmissions,
-            f.failed,
-            f.rejected,
-            f.accepted_wrong,
-            f.damaged,
-            median
-        );
-        assert_eq!(f.accepted_wrong, 0, "{name}: a wrong plan was accepted");
-        assert_eq!(f.transferred, f.plans, "{name}: every plan arrives");
+/// An appliance process whose own client has hung up once the cell is idle: the appliance
+/// serves one TCP host at a time.
+fn idle(mut cell: Cell) -> Cell {
+    cell.reset_until_idle();
+    cell.client.close();
+    cell
+}
+
+/// One endpoint's cell of the table: attempts / retransmissions / failed, median s per plan.
+fn table_cell(figures: Option<&mut Figures>) -> String {
+    match figures {
+        Some(f) => {
+            let median = f.median_s();
+            format!(
+                "{} / {} / {}, {median:.2} s",
+                f.attempts, f.retransmissions, f.failed
+            )
+        }
+        None => "–".into(),
     }
 }
 
+/// Every line through the appliance's session and core in this process, and the process lines
+/// through the appliance process on a serial cable and on TCP: every plan arrives, and none is
+/// accepted different from the plan sent. Prints the documented table, and holds the document's
+/// table to its columns and lines.
 #[test]
 fn no_plan_accepted_through_a_noisy_line_differs_from_the_plan_sent() {
-    let (plans, _) = plans_per_line();
-    measure(lines(), plans, &mut |noise, cut, plans, seed| {
-        let appliance = Appliance::new(LinkKey::from_hex(KEY_HEX).unwrap());
-        run(&appliance, noise, cut, plans, seed)
-    });
-}
+    let documented = documented("reliability-and-security.md", "link-noise");
+    assert_eq!(documented[0], HEADER, "the documented table's columns");
+    let names: Vec<&str> = lines().iter().map(|(name, ..)| *name).collect();
+    assert_eq!(labels(&documented), names, "the documented table's lines");
 
-/// The lines the process endpoints take: all with `KERF_LINK_NOISE_PLANS`, else the clean line,
-/// bit errors 1e-4, bursts and the cut.
-fn process_lines(all: bool) -> Vec<(&'static str, LineNoise, bool)> {
-    let short = [
-        "clean",
-        "bit errors 1e-4",
-        "bursts of 16 bytes 1e-4",
-        "cut mid-plan, reconnect",
-    ];
-    lines()
-        .into_iter()
-        .filter(|(name, ..)| all || short.contains(name))
-        .collect()
-}
-
-/// Runs the process lines through `cell`'s appliance process, once the cell is idle. The
-/// appliance serves one TCP host at a time, so the cell's own client hangs up first.
-fn measure_through(mut cell: Cell) {
     let (plans, all) = plans_per_line();
-    cell.reset_until_idle();
-    cell.client.close();
-    measure(process_lines(all), plans, &mut |noise, cut, plans, seed| {
-        run(&cell, noise, cut, plans, seed)
-    });
-}
-
-#[test]
-fn no_plan_accepted_by_the_appliance_process_through_a_noisy_serial_cable_differs_from_the_plan_sent()
- {
-    measure_through(Cell::start_on_serial(3600));
-}
-
-#[test]
-fn no_plan_accepted_by_the_appliance_process_through_a_noisy_tcp_connection_differs_from_the_plan_sent()
- {
-    measure_through(Cell::start_for(3600));
+    let processes = [
+        idle(Cell::start_on_serial(3600)),
+        idle(Cell::start_for(3600)),
+    ];
+    println!("| {} |", HEADER.join(" | "));
+    println!("|{}", "---|".repeat(HEADER.len()));
+    for (index, (name, noise, cut)) in lines().into_iter().enumerate() {
+        let seed = index as u64 + 1;
+        let appliance = Appliance::new(LinkKey::from_hex(KEY_HEX).unwrap());
+        let mut row = vec![Some(run(&appliance, noise, cut, plans, seed))];
+        for cell in &processes {
+            let runs = all || SHORT.contains(&name);
+            row.push(runs.then(|| run(cell, noise, cut, plans, seed)));
+        }
+        let mut wrong = 0;
+        for (endpoint, f) in ["in-process", "serial", "TCP"]
+            .iter()
+            .zip(row.iter().flatten())
+        {
+            assert_eq!(
+                f.transferred, f.plans,
+                "{name}, {endpoint}: every plan arrives"
+            );
+            assert_eq!(
+                f.damaged > 0,
+                name != "clean",
+                "{name}, {endpoint}: {} damage events",
+                f.damaged
+            );
+            wrong += f.accepted_wrong;
+        }
+        let cells: Vec<String> = row.iter_mut().map(|f| table_cell(f.as_mut())).collect();
+        println!("| {name} | {plans} | {} | **{wrong}** |", cells.join(" | "));
+        assert_eq!(
+            wrong, 0,
+            "{name}: a plan was accepted different from the plan sent"
+        );
+    }
 }

@@ -1,7 +1,8 @@
 //! The whole planner on a phantom, stage by stage: registration, contour, curve, projection,
-//! toolpath, gap prediction, and the total, as medians over repeats.
+//! toolpath, gap prediction, and the total, as medians over repeats: the `planning-stages`
+//! table of `docs/planning.md`.
 //!
-//! Run: `cargo bench -p kerf-host --bench planning` (repeats via `KERF_BENCH_REPEATS`, default 5;
+//! Run: `cargo bench -p kerf-tests --bench planning` (repeats via `KERF_BENCH_REPEATS`, default 5;
 //! bevel via `KERF_BENCH_FOLLOW_WALL=1`). The phantom is the default skull at 1 mm edges (about
 //! 130k CT faces), a 0.5 mm defect scan (about 60k points) and a 3 mm implant slab.
 
@@ -11,6 +12,7 @@ use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::specimen::Specimen;
+use kerf_tests::documented::PLANNING_STAGES;
 use std::time::Instant;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -65,21 +67,16 @@ fn main() {
         ]);
     }
     println!("{points} toolpath points");
-    println!("| stage | median s |");
+    println!("| stage | median |");
     println!("|---|---|");
-    let names = [
-        "registration (outer table + ICP)",
-        "contour",
-        "curve",
-        "projection",
-        "toolpath",
-        "gap prediction",
-        "total",
-    ];
-    for (k, name) in names.iter().enumerate() {
-        println!(
-            "| {name} | {:.3} |",
-            median(stages.iter().map(|s| s[k]).collect())
-        );
+    for (k, name) in PLANNING_STAGES.iter().enumerate() {
+        let value = format!("{:.3} s", median(stages.iter().map(|s| s[k]).collect()));
+        // The total row is bold, its figure too.
+        let value = if name.starts_with("**") {
+            format!("**{value}**")
+        } else {
+            value
+        };
+        println!("| {name} | {value} |");
     }
 }

@@ -1,15 +1,17 @@
 //! Prints the kerf-link toolpath figures: bytes per point on the wire (framing included) for a closed
 //! 2,000-point contour at 0.2 mm spacing, encode and decode throughput, the time to send the plan at
-//! 115200 baud, and FRI datagram decode/encode times.
+//! 115200 baud, and FRI datagram decode/encode times: the `link-codec` table of `docs/link.md`.
 //!
-//! Run: `cargo bench -p kerf-protocol --bench link_codec`. Times are medians of repeated runs.
+//! Run: `cargo bench -p kerf-tests --bench link_codec`. Times are medians of repeated runs.
 
-#[path = "../tests/support/mod.rs"]
+// The contour the protocol's own tests use.
+#[path = "../../protocol/tests/support/mod.rs"]
 mod support;
 
 use kerf_protocol::fri::{self, FriVersion, MonitoringMessage};
 use kerf_protocol::link::toolpath::{ChunkDecoder, ChunkEncoder, PlanDigest, QuantizedPoint};
 use kerf_protocol::link::*;
+use kerf_tests::documented::LINK_CODEC;
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
@@ -72,31 +74,21 @@ fn main() {
         .sum();
     let frames = plan_frames(&points, &key);
     let plan_bytes: usize = frames.iter().map(Vec::len).sum();
-    println!(
-        "kerf-link toolpath codec, closed contour of {} points at 0.2 mm spacing, 20 deg bevel",
-        points.len()
-    );
-    println!(
-        "  chunk frames only : {:.2} bytes/point ({} bytes in {} frames)",
-        chunk_bytes as f64 / 2000.0,
-        chunk_bytes,
-        frames.len() - 2
-    );
-    println!(
-        "  whole plan        : {:.2} bytes/point ({} bytes: header + chunks + signed commit)",
-        plan_bytes as f64 / 2000.0,
-        plan_bytes
-    );
-    println!(
-        "  naive f64 x6      : 48.00 bytes/point (ratio {:.1}x)",
-        48.0 / (plan_bytes as f64 / 2000.0)
-    );
+    let plan_per_point = plan_bytes as f64 / 2000.0;
     // 8N1 serial: ten bit times per byte.
-    let seconds = plan_bytes as f64 * 10.0 / 115_200.0;
-    println!(
-        "  plan at 115200 8N1: {seconds:.2} s on the wire (naive f64: {:.2} s)",
-        2000.0 * 48.0 * 10.0 / 115_200.0
-    );
+    let on_the_wire = |bytes: f64| bytes * 10.0 / 115_200.0;
+    let mut values = vec![
+        format!("{:.2}", chunk_bytes as f64 / 2000.0),
+        format!(
+            "{plan_per_point:.2} (naive f64: 48, {:.1}x more)",
+            48.0 / plan_per_point
+        ),
+        format!(
+            "{:.2} s on the wire (naive f64: {:.2} s)",
+            on_the_wire(plan_bytes as f64),
+            on_the_wire(2000.0 * 48.0)
+        ),
+    ];
 
     let runs = 201;
     let encode = time(runs, || {
@@ -124,16 +116,13 @@ fn main() {
         assert_eq!(n, 2000);
     });
     let mpts = |d: Duration| 2000.0 / d.as_secs_f64() / 1e6;
-    println!(
-        "  encode (quantize + chunk + frame + sign): median {:.0} us per plan, {:.1} M points/s",
-        encode.as_secs_f64() * 1e6,
-        mpts(encode)
-    );
-    println!(
-        "  decode (deframe + CRC + postcard + points): median {:.0} us per plan, {:.1} M points/s",
-        decode.as_secs_f64() * 1e6,
-        mpts(decode)
-    );
+    for median in [encode, decode] {
+        values.push(format!(
+            "{:.0} µs per plan ({:.1} M points/s)",
+            median.as_secs_f64() * 1e6,
+            mpts(median)
+        ));
+    }
 
     let capture = std::fs::read_to_string(
         std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -161,11 +150,16 @@ fn main() {
         let encode = time(10_001, || {
             black_box(fri::encode(FriVersion::V2, black_box(&message), &mut out).expect("encodes"));
         });
-        println!(
-            "FRI 2.7 monitoring datagram ({} bytes): decode median {:.2} us, encode median {:.2} us",
+        values.push(format!(
+            "{} B: decode {:.1} µs, encode {:.1} µs",
             datagram.len(),
             decode.as_secs_f64() * 1e6,
             encode.as_secs_f64() * 1e6
-        );
+        ));
+    }
+    println!("| figure | value |");
+    println!("|---|---|");
+    for (figure, value) in LINK_CODEC.iter().zip(&values) {
+        println!("| {figure} | {value} |");
     }
 }
