@@ -1,9 +1,11 @@
 //! Support for cross-process tests: building and locating the workspace's binaries, the
 //! simulated cell as processes ([`cell`]), the link through a noisy line ([`noisy_link`]), a
 //! connection that sends hand-made frames ([`raw_link`]), a program run as a process with
-//! its input and output ([`process`]), and the documents' produced tables ([`documented`]).
+//! its input and output ([`process`]), a plan streamed into the appliance's core in this process
+//! ([`core_plan`]), and the documents' produced tables ([`documented`]).
 
 pub mod cell;
+pub mod core_plan;
 pub mod documented;
 pub mod noisy_link;
 pub mod process;

@@ -13,9 +13,9 @@ use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::store::Store;
 use kerf_protocol::link::codes::FaultCode;
-use kerf_protocol::link::message::{ApplianceState as S, HostMessage, PlanHeader, PlanRef};
-use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest};
+use kerf_protocol::link::message::{ApplianceState as S, HostMessage};
 use kerf_sim::cart::{Cart, serve};
+use kerf_tests::core_plan::stream_plan;
 
 /// Serves a healthy cart on a loopback port in its own thread; the cart and its address.
 fn cart() -> (Arc<Mutex<Cart>>, std::net::SocketAddr) {
@@ -52,7 +52,6 @@ fn cut(
     let mut out = m.poll(0, &inputs);
     let points = kerf_sim::plans::circle(5.0, 0.0, None);
     let parameters = kerf_sim::plans::parameters(4.0);
-    let digest = PlanDigest::of_plan(1, &parameters, &points);
     let t0 = Instant::now();
     let (mut injected, mut reacted) = (None, None);
     let mut next_robot_ms = 0;
@@ -87,21 +86,7 @@ fn cut(
         match m.state() {
             S::Fault if m.fault() == Some(FaultCode::PowerOn) && now > 50 => {
                 m.handle(&HostMessage::Reset, now).unwrap();
-                m.handle(
-                    &HostMessage::PlanHeader(PlanHeader {
-                        plan_id: 1,
-                        point_count: points.len() as u32,
-                        parameters,
-                        digest,
-                    }),
-                    now,
-                )
-                .unwrap();
-                for chunk in ChunkEncoder::new(1, &points, 1024) {
-                    m.handle(&HostMessage::Chunk(chunk), now).unwrap();
-                }
-                m.handle(&HostMessage::Commit(PlanRef { plan_id: 1, digest }), now)
-                    .unwrap();
+                stream_plan(&mut m, 1, &parameters, &points, now);
             }
             // Validated a slice per cycle: arm and start once loaded.
             S::Loaded => {

@@ -18,12 +18,11 @@ use kerf_appliance::core::store::Store;
 use kerf_appliance::fri_client::FriClient;
 use kerf_protocol::fri::{FriVersion, SafetyState};
 use kerf_protocol::link::codes::FaultCode;
-use kerf_protocol::link::message::{
-    ApplianceState, HostMessage, PlanHeader, PlanParameters, PlanRef,
-};
-use kerf_protocol::link::toolpath::{ChunkEncoder, PlanDigest, QuantizedPoint};
+use kerf_protocol::link::message::{ApplianceState, HostMessage, PlanParameters};
+use kerf_protocol::link::toolpath::QuantizedPoint;
 use kerf_sim::robot::controller::ControllerParams;
 use kerf_sim::robot::udp::{Faults, LogRow, run};
+use kerf_tests::core_plan::stream_plan;
 use nalgebra::{Point3, Vector3};
 
 const CENTRE: [f64; 3] = kerf_sim::plans::FIXTURE_MM;
@@ -132,7 +131,6 @@ fn session_timed(
     let mut last_heartbeat = 0;
     let mut plan_sent = false;
     let mut started = false;
-    let digest = PlanDigest::of_plan(1, &parameters(), &points);
     while t0.elapsed() < max && !until(&m) {
         let received = client
             .receive(Duration::from_millis(u64::from(
@@ -177,21 +175,7 @@ fn session_timed(
             }
             ApplianceState::Idle if !plan_sent => {
                 plan_sent = true;
-                m.handle(
-                    &HostMessage::PlanHeader(PlanHeader {
-                        plan_id: 1,
-                        point_count: points.len() as u32,
-                        parameters: parameters(),
-                        digest,
-                    }),
-                    now,
-                )
-                .unwrap();
-                for chunk in ChunkEncoder::new(1, &points, 1024) {
-                    m.handle(&HostMessage::Chunk(chunk), now).unwrap();
-                }
-                m.handle(&HostMessage::Commit(PlanRef { plan_id: 1, digest }), now)
-                    .unwrap();
+                stream_plan(&mut m, 1, &parameters(), &points, now);
             }
             ApplianceState::Loaded if commanding && !started => {
                 started = true;
