@@ -20,10 +20,12 @@
 //! from the leans found, three times. The scan is noisy and sparse, so the wall's offset is
 //! the median, in each 0.5 mm band of depth (three points at least), of the points of the
 //! station and its neighbours within 0.8 mm, and the lean a station needs is the largest over
-//! its bands from 1 mm down (the lip above is rounded). Where the scan saw no wall below a
-//! station (a shadow), the wall either side tells it, across up to 20 mm. The result is the
-//! largest over five stations each way (a millimetre at the default 0.2 mm spacing), then ramped
-//! (at most `RAMP_PER_MM` per millimetre along the path) so that the axis turns smoothly, and
+//! its bands from 1 mm down (the lip above is rounded) to the implant's bottom, where the trend
+//! of the deepest bands is carried down (the points beside the bottom face are the floor).
+//! Where the scan saw no wall below a station (a shadow), the wall either side tells it, across
+//! up to 20 mm. The result is the largest over five stations each way (a millimetre at the
+//! default 0.2 mm spacing), then ramped (at most `RAMP_PER_MM` per millimetre along the path) so
+//! that the axis turns smoothly, and
 //! capped at what the tool may lean (`toolpath::lean_limit`, the tool's tilt); where the wall
 //! asks more, the overlap left says by how much.
 
@@ -193,7 +195,7 @@ fn wall_bands(
     let Ok(index) = PointIndex::new(&at) else {
         return vec![Vec::new(); n];
     };
-    let mut bands: Vec<BTreeMap<i64, Vec<f64>>> = vec![BTreeMap::new(); n];
+    let mut bands: Vec<BTreeMap<i64, Vec<(f64, f64)>>> = vec![BTreeMap::new(); n];
     for (q, normal) in wall {
         // The outward normals lie across `d`: a point whose normal is within FACING of `d` (the
         // floor, a lip) faces no station, and no search would find it one.
@@ -228,29 +230,75 @@ fn wall_bands(
             bands[i]
                 .entry((depth / STEP_MM).floor() as i64)
                 .or_default()
-                .push(offset);
+                .push((depth, offset));
         }
     }
     // The scan's noise must not read as a wall leaning in: the median of each band, over the
     // points of the stations within POOL_STATIONS each way (each offset from its own station).
     (0..n)
         .map(|i| {
-            let mut pooled: BTreeMap<i64, Vec<f64>> = BTreeMap::new();
+            let mut pooled: BTreeMap<i64, Vec<(f64, f64)>> = BTreeMap::new();
             for j in 0..=2 * POOL_STATIONS {
                 let station = &bands[(i + j + n - POOL_STATIONS % n) % n];
-                for (band, offsets) in station {
-                    pooled.entry(*band).or_default().extend(offsets);
+                for (band, found) in station {
+                    pooled.entry(*band).or_default().extend(found);
                 }
             }
-            pooled
-                .iter_mut()
-                .filter(|(_, offsets)| offsets.len() >= AGREEING)
-                .filter_map(|(band, offsets)| {
-                    median(offsets).map(|o| ((*band as f64 + 0.5) * STEP_MM, o))
+            // Each band at its points' median depth: the deepest band may be only partly filled.
+            let measured: Vec<(f64, f64)> = pooled
+                .values()
+                .filter(|found| found.len() >= AGREEING)
+                .filter_map(|found| {
+                    let mut depth: Vec<f64> = found.iter().map(|(h, _)| *h).collect();
+                    let mut offset: Vec<f64> = found.iter().map(|(_, o)| *o).collect();
+                    Some((median(&mut depth)?, median(&mut offset)?))
                 })
-                .collect()
+                .collect();
+            match depths.get(i).copied().flatten() {
+                Some(bottom) => carried_to_bottom(measured, bottom),
+                None => measured,
+            }
         })
         .collect()
+}
+
+/// Depth over which the deepest bands' trend is fitted, mm.
+const TREND_MM: f64 = 2.0;
+/// Farthest the trend is carried down to the implant's bottom, mm: the floor's points lie within
+/// [`FLOOR_MM`] of the implant's surface, and a band is [`STEP_MM`] high; a wall seen no deeper
+/// than this above the bottom is a shadow, not the floor.
+const CARRY_MM: f64 = FLOOR_MM + 2.0 * STEP_MM;
+
+/// `bands` (depth, offset; shallowest first) with one more at the implant's `bottom` where the
+/// wall narrows the hole toward it: the line fitted to the bands of the deepest [`TREND_MM`],
+/// carried down at most [`CARRY_MM`]. The scan's points beside the implant's bottom face are not taken (they are the
+/// floor, [`FLOOR_MM`]), so the deepest band lies up to a millimetre above the bottom, where a
+/// wall that ramps in has moved on inward.
+fn carried_to_bottom(mut bands: Vec<(f64, f64)>, bottom: f64) -> Vec<(f64, f64)> {
+    let Some(&(deepest, last)) = bands.last() else {
+        return bands;
+    };
+    let trend: Vec<(f64, f64)> = bands
+        .iter()
+        .copied()
+        .filter(|(h, _)| *h >= deepest - TREND_MM)
+        .collect();
+    if trend.len() < 2 || bottom <= deepest || bottom - deepest > CARRY_MM {
+        return bands;
+    }
+    let n = trend.len() as f64;
+    let (mean_h, mean_o) = trend
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (h, o)| (a + h / n, b + o / n));
+    let (sxy, sxx) = trend.iter().fold((0.0, 0.0), |(xy, xx), (h, o)| {
+        (xy + (h - mean_h) * (o - mean_o), xx + (h - mean_h).powi(2))
+    });
+    let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+    if slope < 0.0 {
+        let at_bottom = mean_o + slope * (bottom - mean_h);
+        bands.push((bottom, at_bottom.min(last)));
+    }
+    bands
 }
 
 /// How far to move each station inward so that a flank at its lean clears the wall where the
@@ -317,8 +365,9 @@ mod tests {
 
     /// A round hole of radius 20 mm at the top (z = 0) whose wall curves in to 19 mm at 6 mm
     /// depth (radius `20 - h^2 / 36`), scanned as points: a flank from the top edge must lean
-    /// out by `h / 36` to clear it at depth `h`, so by 5.75 / 36 (the deepest band's middle)
-    /// down to the implant's bottom at 6 mm, and by nothing on a straight wall.
+    /// out by `h / 36` to clear it at depth `h`, so by about 6 / 36 down to the implant's
+    /// bottom at 6 mm (the deepest band's middle is 5.75 mm down; the trend carries it on), and
+    /// by nothing on a straight wall.
     #[test]
     fn a_wall_that_narrows_below_makes_the_flank_lean_out_to_clear_it() {
         let radius = |h: f64| 20.0 - h * h / 36.0;
@@ -361,12 +410,12 @@ mod tests {
             .lean
         };
         for l in &lean(&points, &wall, 6.0, 0.0) {
-            assert!((l - 5.75 / 36.0).abs() < 0.01, "lean {l}");
+            assert!((l - 6.0 / 36.0).abs() < 0.01, "lean {l}");
         }
-        // Down to 3 mm only (a thinner implant): the deepest band is 2.5 to 3 mm, 2.75 / 36.
+        // Down to 3 mm only (a thinner implant): about 3 / 36.
         let thin = lean(&points, &wall, 3.0, 0.0);
         assert!(
-            thin.iter().all(|l| (l - 2.75 / 36.0).abs() < 0.01),
+            thin.iter().all(|l| (l - 3.0 / 36.0).abs() < 0.01),
             "{:?}",
             &thin[..3]
         );
@@ -394,6 +443,51 @@ mod tests {
                 "clearance {clearance}: {:?}",
                 &kept[..3]
             );
+        }
+    }
+
+    /// A round hole whose wall ramps in at 0.5 mm per mm of depth, scanned down to 5.2 mm only
+    /// (the points beside the implant's bottom face are the floor, not taken), with the tool
+    /// allowed to lean 0.3: the wall lies `0.5 h - 0.3 h` inside the flank at depth `h`, 1.2 mm
+    /// at the implant's bottom at 6 mm. The overlap is taken there, not at the deepest band seen
+    /// (about 1.05 mm): an inset that stops short of it leaves the implant's bottom corner in
+    /// the bone.
+    #[test]
+    fn regression_a_wall_ramping_in_overlaps_most_at_the_implants_bottom_below_the_last_scanned_band()
+     {
+        let wall: Vec<(Point3<f64>, Vector3<f64>)> = (0..=52)
+            .flat_map(|k| {
+                let h = 0.1 * k as f64;
+                (0..1257).map(move |j| {
+                    let t = TAU * j as f64 / 1257.0;
+                    let out = Vector3::new(t.cos(), t.sin(), 0.0);
+                    let normal = (-out + Vector3::z() * 0.5).normalize();
+                    (
+                        Point3::from(out * (20.0 - 0.5 * h)) - Vector3::z() * h,
+                        normal,
+                    )
+                })
+            })
+            .collect();
+        let points: Vec<Point3<f64>> = (0..628)
+            .map(|i| {
+                let t = TAU * i as f64 / 628.0;
+                Point3::new(20.0 * t.cos(), 20.0 * t.sin(), 0.0)
+            })
+            .collect();
+        let outward: Vec<Vector3<f64>> = points.iter().map(|p| p.coords.normalize()).collect();
+        let clear = least_lean(
+            &points,
+            &outward,
+            &Vector3::z(),
+            &vec![Some(6.0); points.len()],
+            &wall,
+            &vec![0.3; points.len()],
+            0.0,
+        );
+        for (lean, overlap) in clear.lean.iter().zip(&clear.overlap_mm) {
+            assert!((lean - 0.3).abs() < 1e-9, "lean {lean}");
+            assert!((overlap - 1.2).abs() < 0.05, "overlap {overlap}");
         }
     }
 
@@ -496,11 +590,11 @@ mod tests {
     }
 
     /// The tool may lean 45° at most: the ramped sides lean that far, and the wall stays inside
-    /// the flank by `h (tan 55° - 1)` at the deepest band's middle (5.75 mm), which the overlap
-    /// reports; the straight sides are untouched.
+    /// the flank by `h (tan 55° - 1)` at the implant's bottom (6 mm), which the overlap reports;
+    /// the straight sides are untouched.
     #[test]
     fn a_wall_steeper_than_the_tool_may_lean_is_reported_as_overlap() {
-        let expected = 5.75 * (55f64.to_radians().tan() - 1.0);
+        let expected = 6.0 * (55f64.to_radians().tan() - 1.0);
         for (p, lean, overlap) in square_hole(55.0, 1.0, false) {
             assert!(lean <= 1.0 + 1e-12, "{p}: lean {lean}");
             if (p.y.abs() - 20.0).abs() < 1e-9 && p.x.abs() < 19.0 {
