@@ -12,6 +12,7 @@
 //! simulator measures the top edge against the true defect edge; the seat simulator presses the
 //! cut implant in along the plan's insertion direction. The errors are
 //! `kerf_sim::error_model::ErrorModel`'s defaults; `KERF_ERRORS=file.json` overrides them.
+//! Last, what each localization costs: the `seed-localization` table of `docs/simulators.md`.
 
 use kerf_host::budget::Localization;
 use kerf_host::calibration::fiducials::{FiducialTouch, localize};
@@ -26,7 +27,7 @@ use kerf_sim::phantom::DefectShape;
 use kerf_sim::scanner::Surface;
 use kerf_sim::seat::press;
 use kerf_sim::specimen::Specimen;
-use kerf_tests::documented::SEED_COMPARISON;
+use kerf_tests::documented::{SEED_COMPARISON, SEED_LOCALIZATION};
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -47,7 +48,8 @@ struct Localizing {
     touches_each: usize,
 }
 
-/// The localization options measured, the cell's own first.
+/// The localization options measured (the cell's own is the second), in the order of
+/// [`SEED_LOCALIZATION`]'s rows.
 const LOCALIZING: [Localizing; 3] = [
     Localizing {
         fiducials: 4,
@@ -71,22 +73,52 @@ fn main() {
         None => ErrorModel::default(),
     };
     println!("error models: {errors:?}");
+    let mut summaries = Vec::new();
     for localizing in LOCALIZING {
         println!(
             "\n{} fiducials, each touched {} time(s):\n",
             localizing.fiducials, localizing.touches_each
         );
-        compare(&errors, localizing);
+        summaries.push(compare(&errors, localizing));
+    }
+    println!("\nwhat each localization costs:\n");
+    println!("| localization | clearance | top mean | seated |");
+    println!("|---|---|---|---|");
+    for (label, s) in SEED_LOCALIZATION.iter().zip(&summaries) {
+        let jams = if s.jams.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", s.jams.join("; "))
+        };
+        println!(
+            "| {label} | {:.2} to {:.2} mm | {:.2} mm | {} of {}{jams} |",
+            s.clearance_mm.0, s.clearance_mm.1, s.top_mean_mm, s.seated, s.specimens
+        );
     }
 }
 
+/// What one localization gave over the six specimens.
+struct Summary {
+    /// The smallest and largest clearance the budgets chose, mm.
+    clearance_mm: (f64, f64),
+    /// The top-face gap's mean over the specimens, mm.
+    top_mean_mm: f64,
+    /// Specimens that seat, of how many.
+    seated: usize,
+    specimens: usize,
+    /// Each one that jams: its shape, how high, how deep in bone.
+    jams: Vec<String>,
+}
+
 /// Plans, cuts, measures and seats the six specimens with the implant localized by `localizing`;
-/// prints a table.
-fn compare(errors: &ErrorModel, localizing: Localizing) {
+/// prints a table, and returns its summary.
+fn compare(errors: &ErrorModel, localizing: Localizing) -> Summary {
     println!("| {} |", SEED_COMPARISON.join(" | "));
     println!("|{}", "---|".repeat(SEED_COMPARISON.len()));
     let mut kerf_means = Vec::new();
     let mut seated = 0;
+    let mut jams = Vec::new();
+    let mut clearance_mm = (f64::INFINITY, 0.0f64);
     for (k, shape) in DefectShape::ALL.iter().enumerate() {
         let seed = 11 + k as u64;
         let case = Specimen::with_errors(seed, *shape, 1.0, 0.5, errors);
@@ -197,6 +229,16 @@ fn compare(errors: &ErrorModel, localizing: Localizing) {
         .unwrap_or_else(|e| panic!("{e}"));
         let seat = seat.result;
         seated += usize::from(seat.seats);
+        if !seat.seats {
+            jams.push(format!(
+                "{}: {:.2} mm up, {:.2} mm in bone",
+                shape.name(),
+                seat.jam_height_mm,
+                seat.deepest_interference_mm
+            ));
+        }
+        let clearance = p.report.budget.clearance_mm;
+        clearance_mm = (clearance_mm.0.min(clearance), clearance_mm.1.max(clearance));
         kerf_means.push(t.mean_mm);
         println!(
             "| {} | {} | {:.2} | {:.2} | {:.2} | **{:.2}** | {:.2} | {:.2} | {:.2} | {} | {:.0} % | {:.3} |",
@@ -227,4 +269,11 @@ fn compare(errors: &ErrorModel, localizing: Localizing) {
         mean(&kerf_means),
         kerf_means.len()
     );
+    Summary {
+        clearance_mm,
+        top_mean_mm: mean(&kerf_means),
+        seated,
+        specimens: kerf_means.len(),
+        jams,
+    }
 }

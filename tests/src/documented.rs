@@ -46,6 +46,14 @@ pub const LINK_CODEC: [&str; 6] = [
     "FRI 2.7 monitoring datagram, the SDK capture's first",
 ];
 
+/// The localizations the six-specimen bench compares, its `| localization | clearance | top mean
+/// | seated |` rows (`docs/simulators.md`'s `seed-localization` table; the cell's own in bold).
+pub const SEED_LOCALIZATION: [&str; 3] = [
+    "four fiducials, touched once",
+    "**four fiducials, touched three times each**",
+    "eight fiducials, touched once",
+];
+
 /// A Markdown table's cells, row by row: the header first, the separator line dropped.
 pub type Table = Vec<Vec<String>>;
 

@@ -2,7 +2,9 @@
 //! checked by that test (`cut_faults`, `study`); a bench's table is checked here against the
 //! columns the bench prints; and every marked table names the command that regenerates it.
 
-use kerf_tests::documented::{LINK_CODEC, PLANNING_STAGES, SEED_COMPARISON, documented, labels};
+use kerf_tests::documented::{
+    LINK_CODEC, PLANNING_STAGES, SEED_COMPARISON, SEED_LOCALIZATION, documented, labels,
+};
 
 #[test]
 fn the_six_specimen_comparison_in_the_docs_has_the_benchs_columns_and_rows() {
@@ -10,6 +12,16 @@ fn the_six_specimen_comparison_in_the_docs_has_the_benchs_columns_and_rows() {
     assert_eq!(table[0], SEED_COMPARISON);
     assert_eq!(labels(&table), ["1", "2", "3", "4", "5", "6", "mean"]);
     assert!(table.iter().all(|row| row.len() == SEED_COMPARISON.len()));
+}
+
+#[test]
+fn the_localizations_in_the_docs_are_the_ones_the_six_specimen_bench_compares() {
+    let table = documented("simulators.md", "seed-localization");
+    assert_eq!(
+        table[0],
+        ["localization", "clearance", "top mean", "seated"]
+    );
+    assert_eq!(labels(&table), SEED_LOCALIZATION);
 }
 
 #[test]
