@@ -173,14 +173,12 @@ struct CalibrationFile {
     fiducials: Vec<FiducialTouch>,
 }
 
-/// The scan moved into the CT frame by `to_ct`, with its mean curvature per vertex.
-fn scan_in_ct(scan: &TriMesh, to_ct: &Rigid<Scan, Ct>) -> (TriMesh, Vec<f64>) {
-    let moved = TriMesh::new(
+/// The scan moved into the CT frame by `to_ct`.
+fn scan_in_ct(scan: &TriMesh, to_ct: &Rigid<Scan, Ct>) -> TriMesh {
+    TriMesh::new(
         scan.vertices.iter().map(|v| to_ct.apply(v)).collect(),
         scan.faces.clone(),
-    );
-    let curvature = mean_curvature(&moved, &QuadricParams::default());
-    (moved, curvature)
+    )
 }
 
 /// Writes `report.html`, the review page.
@@ -319,7 +317,13 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     let ply = |name: &str, mesh: &TriMesh, scalars: &[VertexScalar<'_>]| {
         write_ply(&args.out.join(name), mesh, scalars).map_err(|e| Failure::Input(e.to_string()))
     };
-    let p = match plan(&inputs, &params) {
+    // The scan's mean curvature is for review only (the page and scan_curvature.ply), and a rigid
+    // motion leaves it as it is: it is taken in the scan's frame while the plan is made.
+    let (planned, curvature) = rayon::join(
+        || plan(&inputs, &params),
+        || mean_curvature(&scan, &QuadricParams::default()),
+    );
+    let p = match planned {
         Ok(p) => p,
         Err(refusal) => {
             // What was found is written for review; no plan file is.
@@ -337,8 +341,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
                 )?;
             }
             // Where the landmarks put the scan when the registration itself was refused.
-            let (scan_ct, curvature) =
-                scan_in_ct(&scan, refusal.registration.as_deref().unwrap_or(&initial));
+            let scan_ct = scan_in_ct(&scan, refusal.registration.as_deref().unwrap_or(&initial));
             let report =
                 serde_json::to_value(&report).map_err(|e| Failure::Input(e.to_string()))?;
             write_review(
@@ -430,7 +433,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             },
         ],
     )?;
-    let (scan_ct, curvature) = scan_in_ct(&scan, &p.report.registration.icp.transform);
+    let scan_ct = scan_in_ct(&scan, &p.report.registration.icp.transform);
     ply(
         "scan_curvature.ply",
         &scan_ct,
