@@ -259,6 +259,9 @@ const HEADER: [&str; 6] = [
     "accepted but different (all three)",
 ];
 
+/// The endpoints, in the table's order.
+const ENDPOINTS: [&str; 3] = ["in-process", "serial", "TCP"];
+
 /// The lines the processes take in the normal run (every line with `KERF_LINK_NOISE_PLANS`).
 const SHORT: [&str; 4] = [
     "clean",
@@ -351,6 +354,11 @@ fn no_plan_accepted_through_a_noisy_line_differs_from_the_plan_sent() {
     let names: Vec<&str> = lines().iter().map(|(name, ..)| *name).collect();
     assert_eq!(labels(&documented), names, "the documented table's lines");
 
+    assert!(
+        SHORT.iter().all(|short| names.contains(short)),
+        "every line the processes take is a line"
+    );
+
     let (plans, all) = plans_per_line();
     let processes = [
         idle(Cell::start_on_serial(3600)),
@@ -366,28 +374,30 @@ fn no_plan_accepted_through_a_noisy_line_differs_from_the_plan_sent() {
             let runs = all || SHORT.contains(&name);
             row.push(runs.then(|| run(cell, noise, cut, plans, seed)));
         }
-        let mut wrong = 0;
-        for (endpoint, f) in ["in-process", "serial", "TCP"]
-            .iter()
-            .zip(row.iter().flatten())
-        {
+        let cells: Vec<String> = row.iter_mut().map(|f| table_cell(f.as_mut())).collect();
+        let wrong: usize = row.iter().flatten().map(|f| f.accepted_wrong).sum();
+        println!("| {name} | {plans} | {} | **{wrong}** |", cells.join(" | "));
+        for (endpoint, f) in ENDPOINTS.iter().zip(&row) {
+            let Some(f) = f else { continue };
+            assert_eq!(
+                f.accepted_wrong, 0,
+                "{name}, {endpoint}: a plan was accepted different from the plan sent"
+            );
             assert_eq!(
                 f.transferred, f.plans,
                 "{name}, {endpoint}: every plan arrives"
             );
-            assert_eq!(
-                f.damaged > 0,
-                name != "clean",
-                "{name}, {endpoint}: {} damage events",
-                f.damaged
-            );
-            wrong += f.accepted_wrong;
+            // A clean line damages nothing; at 1e-4 per bit and more, a plan's 100 kbit cannot
+            // cross untouched (fewer events are left to chance: the processes' byte streams
+            // depend on timing).
+            if name == "clean" || noise.bit_error_rate >= 1e-4 {
+                assert_eq!(
+                    f.damaged > 0,
+                    name != "clean",
+                    "{name}, {endpoint}: {} damage events",
+                    f.damaged
+                );
+            }
         }
-        let cells: Vec<String> = row.iter_mut().map(|f| table_cell(f.as_mut())).collect();
-        println!("| {name} | {plans} | {} | **{wrong}** |", cells.join(" | "));
-        assert_eq!(
-            wrong, 0,
-            "{name}: a plan was accepted different from the plan sent"
-        );
     }
 }

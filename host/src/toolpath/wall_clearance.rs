@@ -366,8 +366,7 @@ mod tests {
     /// A round hole of radius 20 mm at the top (z = 0) whose wall curves in to 19 mm at 6 mm
     /// depth (radius `20 - h^2 / 36`), scanned as points: a flank from the top edge must lean
     /// out by `h / 36` to clear it at depth `h`, so by about 6 / 36 down to the implant's
-    /// bottom at 6 mm (the deepest band's middle is 5.75 mm down; the trend carries it on), and
-    /// by nothing on a straight wall.
+    /// bottom at 6 mm (the deepest band's points reach it), and by nothing on a straight wall.
     #[test]
     fn a_wall_that_narrows_below_makes_the_flank_lean_out_to_clear_it() {
         let radius = |h: f64| 20.0 - h * h / 36.0;
@@ -450,8 +449,8 @@ mod tests {
     /// (the points beside the implant's bottom face are the floor, not taken), with the tool
     /// allowed to lean 0.3: the wall lies `0.5 h - 0.3 h` inside the flank at depth `h`, 1.2 mm
     /// at the implant's bottom at 6 mm. The overlap is taken there, not at the deepest band seen
-    /// (about 1.05 mm): an inset that stops short of it leaves the implant's bottom corner in
-    /// the bone.
+    /// (1.02 mm; 0.975 mm at that band's middle): an inset that stops short of it leaves the
+    /// implant's bottom corner in the bone.
     #[test]
     fn regression_a_wall_ramping_in_overlaps_most_at_the_implants_bottom_below_the_last_scanned_band()
      {
