@@ -25,9 +25,8 @@
 //! Where the scan saw no wall below a station (a shadow), the wall either side tells it, across
 //! up to 20 mm. The result is the largest over five stations each way (a millimetre at the
 //! default 0.2 mm spacing), then ramped (at most `RAMP_PER_MM` per millimetre along the path) so
-//! that the axis turns smoothly, and
-//! capped at what the tool may lean (`toolpath::lean_limit`, the tool's tilt); where the wall
-//! asks more, the overlap left says by how much.
+//! that the axis turns smoothly, and capped at what the tool may lean (`toolpath::lean_limit`,
+//! the tool's tilt); where the wall asks more, the overlap left says by how much.
 
 use std::collections::BTreeMap;
 
@@ -271,8 +270,8 @@ const CARRY_MM: f64 = FLOOR_MM + 2.0 * STEP_MM;
 
 /// `bands` (depth, offset; shallowest first) with one more at the implant's `bottom` where the
 /// wall narrows the hole toward it: the line fitted to the bands of the deepest [`TREND_MM`],
-/// carried down at most [`CARRY_MM`]. The scan's points beside the implant's bottom face are not taken (they are the
-/// floor, [`FLOOR_MM`]), so the deepest band lies up to a millimetre above the bottom, where a
+/// carried down at most [`CARRY_MM`]. The scan's points beside the implant's bottom face are not
+/// taken (they are the floor, [`FLOOR_MM`]), so the deepest band lies above the bottom, where a
 /// wall that ramps in has moved on inward.
 fn carried_to_bottom(mut bands: Vec<(f64, f64)>, bottom: f64) -> Vec<(f64, f64)> {
     let Some(&(deepest, last)) = bands.last() else {
@@ -303,8 +302,8 @@ fn carried_to_bottom(mut bands: Vec<(f64, f64)>, bottom: f64) -> Vec<(f64, f64)>
 
 /// How far to move each station inward so that a flank at its lean clears the wall where the
 /// wall still overlaps it (`overlap_mm`, as [`least_lean`] gives it), mm: the largest overlap
-/// over five stations each way (`WINDOW_STATIONS`), ramped along the path at [`INSET_RAMP_PER_MM`] so that the
-/// outline bends smoothly.
+/// over five stations each way (`WINDOW_STATIONS`), ramped along the path at
+/// [`INSET_RAMP_PER_MM`] so that the outline bends smoothly.
 pub fn inset(points: &[Point3<f64>], overlap_mm: &[f64]) -> Vec<f64> {
     let capped: Vec<f64> = overlap_mm.iter().map(|o| o.min(MAX_INSET_MM)).collect();
     smoothed(points, &capped, INSET_RAMP_PER_MM)
