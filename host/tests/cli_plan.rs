@@ -2,6 +2,7 @@
 
 use kerf_host::calibration::fiducials::FiducialTouch;
 use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
+use kerf_host::gap::distance_to_closed_polyline;
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, load, write_ply};
 use kerf_host::registration::landmarks::{LandmarkFile, LandmarkPair};
@@ -207,10 +208,40 @@ fn plan_writes_its_files_and_review_page_and_a_refused_replan_replaces_them() {
         units: Units::Mm,
         require_faces: false,
     };
-    for name in ["contour.ply", "toolpath.ply", "scan_curvature.ply"] {
+    for name in [
+        "contour.ply",
+        "curve.ply",
+        "toolpath.ply",
+        "scan_curvature.ply",
+    ] {
         let m = load(&out.join(name), points_only).unwrap_or_else(|e| panic!("{e}"));
         assert!(!m.vertices.is_empty(), "{name}");
     }
+    // The curve the cut follows: a point every 0.25 mm round the contour, near it but for the
+    // contour's outliers, which the fit does not follow.
+    let curve = load(&out.join("curve.ply"), points_only).unwrap().vertices;
+    let contour = load(&out.join("contour.ply"), points_only)
+        .unwrap()
+        .vertices;
+    let length: f64 = (0..curve.len())
+        .map(|i| (curve[(i + 1) % curve.len()] - curve[i]).norm())
+        .sum();
+    let spacing = length / curve.len() as f64;
+    assert!((spacing - 0.25).abs() < 0.01, "spacing {spacing}");
+    let mut off: Vec<f64> = curve
+        .iter()
+        .map(|c| distance_to_closed_polyline(c, &contour))
+        .collect();
+    off.sort_by(f64::total_cmp);
+    let (median, p95) = (off[off.len() / 2], off[off.len() * 95 / 100]);
+    println!(
+        "curve to contour: median {median:.3} mm, 95th percentile {p95:.3} mm, max {:.3} mm",
+        off[off.len() - 1]
+    );
+    assert!(
+        median < 0.05 && p95 < 0.15,
+        "curve to contour: median {median}, 95th percentile {p95}"
+    );
     let toolpath = load(&out.join("toolpath.ply"), points_only).unwrap();
     assert_eq!(toolpath.vertices.len(), points.len());
     assert!(toolpath.normals.is_some(), "tool axes readable as normals");
@@ -231,7 +262,12 @@ fn plan_writes_its_files_and_review_page_and_a_refused_replan_replaces_them() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(3), "{stderr}");
     assert!(stderr.contains("kerf review"), "{stderr}");
-    assert!(!out.join("plan.json").exists() && !out.join("toolpath.ply").exists());
+    for stale in ["plan.json", "toolpath.ply", "curve.ply"] {
+        assert!(
+            !out.join(stale).exists(),
+            "{stale} left from the first plan"
+        );
+    }
     let contour = load(&out.join("contour.ply"), points_only).unwrap();
     assert!(contour.vertices.len() > 100);
     let page = std::fs::read_to_string(out.join("report.html")).unwrap();

@@ -4,7 +4,9 @@
 //! - `plan.json`: the toolpath `kerf send` streams ([`kerf_host::plan_file`]); the frame is
 //!   `Implant` when no calibration was given, which cannot be sent;
 //! - `report.json`: every transform, residual, parameter, stage time and the predicted gap;
-//! - `contour.ply`, `toolpath.ply` (points with the tool axis as `nx ny nz` and the `flags`),
+//! - `contour.ply` (the extracted edge's points, with the predicted top gap at each as `gap_mm`),
+//!   `curve.ply` (the closed curve fitted to them, which the cut follows, a point every
+//!   0.25 mm), `toolpath.ply` (points with the tool axis as `nx ny nz` and the `flags`),
 //!   `scan_curvature.ply` (the registered scan with its mean curvature per vertex): for MeshLab and
 //!   ParaView;
 //! - `report.html`: the review page, figures and the plan in 3D ([`kerf_host::review`]; `kerf
@@ -188,6 +190,9 @@ fn write_review(out: &Path, review: &Review<'_>) -> Result<(), Failure> {
     std::fs::write(&path, text).map_err(|e| Failure::Input(format!("{}: {e}", path.display())))
 }
 
+/// Spacing of `curve.ply`'s points along the fitted curve, mm.
+const CURVE_SPACING_MM: f64 = 0.25;
+
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Failure> {
     let text = serde_json::to_string_pretty(value).map_err(|e| Failure::Input(e.to_string()))?;
     std::fs::write(path, text + "\n")
@@ -202,6 +207,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         "report.json",
         "report.html",
         "contour.ply",
+        "curve.ply",
         "toolpath.ply",
         "scan_curvature.ply",
     ] {
@@ -402,6 +408,14 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             values: &gaps,
         }],
     )?;
+    let curve: Vec<Point3<f64>> = p
+        .report
+        .curve
+        .sample(CURVE_SPACING_MM)
+        .into_iter()
+        .map(|(_, q)| q)
+        .collect();
+    ply("curve.ply", &TriMesh::new(curve, Vec::new()), &[])?;
     let tool = TriMesh::new(
         p.points
             .iter()

@@ -79,10 +79,19 @@ struct Run {
     registration_mean_mm: Option<f64>,
     /// Its largest value, mm.
     registration_max_mm: Option<f64>,
-    /// Mean distance of the contour's points to the true outer rim, mm.
+    /// Mean distance of the contour the cut follows (the fitted curve, `curve.ply`) to the true
+    /// outer rim, mm.
     contour_mean_mm: Option<f64>,
-    /// The largest of: a contour point's distance to the true rim, a rim point's to the contour.
+    /// The largest of: a curve point's distance to the true rim, a rim point's to the curve.
     contour_max_mm: Option<f64>,
+    /// The curve's distance to the true rim as a robust sigma, mm: what the budget's contour term
+    /// estimates.
+    contour_sigma_mm: Option<f64>,
+    /// The budget's contour term at the median station, one sigma, mm.
+    budget_contour_mm: Option<f64>,
+    /// The same largest distance for the extracted edge's points (`contour.ply`), the ones the
+    /// planner dropped as outliers before the fit included, mm.
+    extracted_max_mm: Option<f64>,
     /// Reliefs the plan reports.
     reliefs: Option<usize>,
     predicted_top: Option<Predicted>,
@@ -170,8 +179,18 @@ fn to_segments(p: &Point3<f64>, segments: &[[Point3<f64>; 2]]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-/// The contour's mean distance to the rim and the largest distance either way.
-fn contour_error(contour: &[Point3<f64>], rim: &[[Point3<f64>; 2]]) -> (f64, f64) {
+/// How far a contour lies from the true rim.
+struct ContourError {
+    /// Mean distance of its points to the rim, mm.
+    mean_mm: f64,
+    /// The largest distance either way (a point to the rim, a rim point to the contour), mm.
+    max_mm: f64,
+    /// Its points' distance to the rim as a robust sigma (1.4826 times the median), mm.
+    sigma_mm: f64,
+}
+
+/// How far `contour` (closed, in order) lies from `rim`.
+fn contour_error(contour: &[Point3<f64>], rim: &[[Point3<f64>; 2]]) -> ContourError {
     let forward: Vec<f64> = contour.iter().map(|p| to_segments(p, rim)).collect();
     let closed: Vec<[Point3<f64>; 2]> = (0..contour.len())
         .map(|i| [contour[i], contour[(i + 1) % contour.len()]])
@@ -180,8 +199,11 @@ fn contour_error(contour: &[Point3<f64>], rim: &[[Point3<f64>; 2]]) -> (f64, f64
         .iter()
         .map(|[a, _]| to_segments(a, &closed))
         .fold(0.0, f64::max);
-    let mean = forward.iter().sum::<f64>() / forward.len().max(1) as f64;
-    (mean, forward.iter().copied().fold(back, f64::max))
+    ContourError {
+        mean_mm: forward.iter().sum::<f64>() / forward.len().max(1) as f64,
+        max_mm: forward.iter().copied().fold(back, f64::max),
+        sigma_mm: 1.4826 * median(&mut forward.clone()).unwrap_or(0.0),
+    }
 }
 
 /// The 4x4 matrix of the report's transform `from` -> `to`.
@@ -238,6 +260,9 @@ fn run_one(
         registration_max_mm: None,
         contour_mean_mm: None,
         contour_max_mm: None,
+        contour_sigma_mm: None,
+        budget_contour_mm: None,
+        extracted_max_mm: None,
         reliefs: None,
         predicted_top: None,
         predicted_bottom: None,
@@ -301,13 +326,21 @@ fn run_one(
                 .map(Point3::from),
         );
         run.clearance_mm = report["budget"]["clearance_mm"].as_f64();
+        run.budget_contour_mm = report["budget"]["terms"]
+            .as_array()
+            .and_then(|terms| terms.iter().find(|t| t["name"] == "contour"))
+            .and_then(|t| t["median_mm"].as_f64());
         run.predicted_top = predicted(&report, "gap_top");
         run.predicted_bottom = predicted(&report, "gap_bottom");
     }
+    if let Ok(curve) = read_ply(&plan_dir.join("curve.ply")) {
+        let error = contour_error(&curve.vertices, &case.outer_edge);
+        run.contour_mean_mm = Some(error.mean_mm);
+        run.contour_max_mm = Some(error.max_mm);
+        run.contour_sigma_mm = Some(error.sigma_mm);
+    }
     if let Ok(contour) = read_ply(&plan_dir.join("contour.ply")) {
-        let (mean, max) = contour_error(&contour.vertices, &case.outer_edge);
-        run.contour_mean_mm = Some(mean);
-        run.contour_max_mm = Some(max);
+        run.extracted_max_mm = Some(contour_error(&contour.vertices, &case.outer_edge).max_mm);
     }
     if run.planned {
         let Positions {
@@ -413,8 +446,8 @@ fn markdown(runs: &[Run], command: &str) -> String {
         "# Kerf study\n\n`{command}`\n\nGaps in mm against the true rims; top = outer table, bottom = inner table. \
          Too large = share of the rim where the cut implant reaches beyond the defect.\n\n\
          Seat = the cut implant pressed in along the plan's insertion direction: `seats`, or the height at which it jams.\n\n\
-         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | clearance | seat | interference | top predicted | top mean | top max | top max away from reliefs and insets | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | edge points max | clearance | seat | interference | top predicted | top mean | top max | top max away from reliefs and insets | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in runs {
         let plan = if r.planned {
@@ -423,7 +456,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             r.reason.clone().unwrap_or_else(|| "refused".into())
         };
         out += &format!(
-            "| {} | {} | {:?} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
+            "| {} | {} | {:?} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
             r.case,
             r.seed,
             r.bevel,
@@ -433,6 +466,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             mm(r.registration_max_mm),
             mm(r.contour_mean_mm),
             mm(r.contour_max_mm),
+            mm(r.extracted_max_mm),
             mm(r.clearance_mm),
             seated(r.seat),
             mm(r.seat.map(|s| s.deepest_interference_mm)),
@@ -479,7 +513,7 @@ fn spread(values: &[f64], unit: &str, target: Option<f64>) -> String {
 type Figure = (&'static str, &'static str, fn(&[&Run]) -> String);
 
 /// The rows of the figures table, in order.
-const FIGURES: [Figure; 14] = [
+const FIGURES: [Figure; 16] = [
     ("planned with the 1 mm cutter", "all", |runs| {
         let planned = runs.iter().filter(|r| r.planned).count();
         format!("{planned} of {}", runs.len())
@@ -503,13 +537,38 @@ const FIGURES: [Figure; 14] = [
             .reduce(f64::max);
         worst.map_or("–".into(), |w| format!("{w:.3} mm"))
     }),
-    ("contour mean against the true rim", "0.15 mm", |runs| {
-        let v: Vec<f64> = runs.iter().filter_map(|r| r.contour_mean_mm).collect();
-        spread(&v, "mm", Some(0.15))
-    }),
-    ("contour max (either way)", "0.5 mm", |runs| {
-        let v: Vec<f64> = runs.iter().filter_map(|r| r.contour_max_mm).collect();
-        spread(&v, "mm", Some(0.5))
+    (
+        "contour (the fitted curve) mean against the true rim",
+        "0.15 mm",
+        |runs| {
+            let v: Vec<f64> = runs.iter().filter_map(|r| r.contour_mean_mm).collect();
+            spread(&v, "mm", Some(0.15))
+        },
+    ),
+    (
+        "contour (the fitted curve) max, either way",
+        "0.5 mm",
+        |runs| {
+            let v: Vec<f64> = runs.iter().filter_map(|r| r.contour_max_mm).collect();
+            spread(&v, "mm", Some(0.5))
+        },
+    ),
+    (
+        "contour error as a sigma: measured (the curve against the true rim) / the budget's contour term",
+        "",
+        |runs| {
+            let measured: Vec<f64> = runs.iter().filter_map(|r| r.contour_sigma_mm).collect();
+            let budget: Vec<f64> = runs.iter().filter_map(|r| r.budget_contour_mm).collect();
+            format!(
+                "{} / {}",
+                spread(&measured, "mm", None),
+                spread(&budget, "mm", None)
+            )
+        },
+    ),
+    ("extracted edge points max, outliers included", "", |runs| {
+        let v: Vec<f64> = runs.iter().filter_map(|r| r.extracted_max_mm).collect();
+        spread(&v, "mm", None)
     }),
     ("clearance chosen", "", |runs| {
         let v: Vec<f64> = runs.iter().filter_map(|r| r.clearance_mm).collect();
