@@ -124,39 +124,44 @@ fn main() {
         ));
     }
 
-    let capture = std::fs::read_to_string(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../shared/data/fri/fri27_capture.jsonl"),
-    );
-    if let Ok(text) = capture {
-        let line = text.lines().next().unwrap_or_default();
-        let hex = line
-            .split("\"hex\": \"")
-            .nth(1)
-            .and_then(|s| s.split('"').next())
-            .unwrap_or_default();
-        let datagram: Vec<u8> = (0..hex.len())
-            .step_by(2)
-            .filter_map(|i| u8::from_str_radix(&hex[i..i + 2], 16).ok())
-            .collect();
-        let decode = time(10_001, || {
-            black_box(
-                fri::decode::<MonitoringMessage>(FriVersion::V2, black_box(&datagram))
-                    .expect("decodes"),
-            );
-        });
-        let message: MonitoringMessage = fri::decode(FriVersion::V2, &datagram).expect("decodes");
-        let mut out = [0u8; fri::MAX_DATAGRAM_LEN];
-        let encode = time(10_001, || {
-            black_box(fri::encode(FriVersion::V2, black_box(&message), &mut out).expect("encodes"));
-        });
-        values.push(format!(
-            "{} B: decode {:.1} µs, encode {:.1} µs",
-            datagram.len(),
-            decode.as_secs_f64() * 1e6,
-            encode.as_secs_f64() * 1e6
-        ));
-    }
+    // The first controller-to-client datagram of KUKA's SDK capture; the row is the table's, so a
+    // missing or unreadable capture stops the bench rather than leave the row out.
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data/fri/fri27_capture.jsonl");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
+        panic!(
+            "{}: {e} (the FRI capture the last row times)",
+            path.display()
+        )
+    });
+    let first: serde_json::Value = text
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("a JSON line"))
+        .find(|v| v["dir"] == "ctrl->client")
+        .expect("a controller-to-client datagram in the capture");
+    let hex = first["hex"].as_str().expect("its hex");
+    let datagram: Vec<u8> = (0..hex.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).expect("hex digits"))
+        .collect();
+    let decode = time(10_001, || {
+        black_box(
+            fri::decode::<MonitoringMessage>(FriVersion::V2, black_box(&datagram))
+                .expect("decodes"),
+        );
+    });
+    let message: MonitoringMessage = fri::decode(FriVersion::V2, &datagram).expect("decodes");
+    let mut out = [0u8; fri::MAX_DATAGRAM_LEN];
+    let encode = time(10_001, || {
+        black_box(fri::encode(FriVersion::V2, black_box(&message), &mut out).expect("encodes"));
+    });
+    values.push(format!(
+        "{} B: decode {:.1} µs, encode {:.1} µs",
+        datagram.len(),
+        decode.as_secs_f64() * 1e6,
+        encode.as_secs_f64() * 1e6
+    ));
+    assert_eq!(values.len(), LINK_CODEC.len(), "a value for every row");
     println!("| figure | value |");
     println!("|---|---|");
     for (figure, value) in LINK_CODEC.iter().zip(&values) {

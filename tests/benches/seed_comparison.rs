@@ -103,10 +103,10 @@ struct Summary {
     clearance_mm: (f64, f64),
     /// The top-face gap's mean over the specimens, mm.
     top_mean_mm: f64,
-    /// Specimens that seat, of how many.
+    /// Specimens that seat, of how many (a refused one counts, and does not seat).
     seated: usize,
     specimens: usize,
-    /// Each one that jams: its shape, how high, how deep in bone.
+    /// Each one that jams (its shape, how high, how deep in bone) or was refused.
     jams: Vec<String>,
 }
 
@@ -183,6 +183,7 @@ fn compare(errors: &ErrorModel, localizing: Localizing) -> Summary {
                     SEED[1][k],
                     SEED[2][k]
                 );
+                jams.push(format!("{}: refused", shape.name()));
                 continue;
             }
         };
@@ -267,13 +268,13 @@ fn compare(errors: &ErrorModel, localizing: Localizing) -> Summary {
         mean(&SEED[1]),
         mean(&SEED[2]),
         mean(&kerf_means),
-        kerf_means.len()
+        DefectShape::ALL.len()
     );
     Summary {
         clearance_mm,
         top_mean_mm: mean(&kerf_means),
         seated,
-        specimens: kerf_means.len(),
+        specimens: DefectShape::ALL.len(),
         jams,
     }
 }
