@@ -208,10 +208,23 @@ pub fn boundary_loops(vertices: &[Point3<f64>], faces: &[[u32; 3]]) -> Vec<Vec<u
         .collect();
     half_edges.par_sort_unstable();
     half_edges.dedup();
+    // Sorted, each vertex's outgoing edges are one run: `first[v]..first[v + 1]`.
+    let count = half_edges.last().map_or(0, |&e| (e >> 32) as usize + 1);
+    let mut first = vec![0usize; count + 1];
+    for &e in &half_edges {
+        first[(e >> 32) as usize + 1] += 1;
+    }
+    for v in 0..count {
+        first[v + 1] += first[v];
+    }
+    let has_edge = |a: u32, b: u32| {
+        let a = a as usize;
+        a < count && half_edges[first[a]..first[a + 1]].contains(&key(a as u32, b))
+    };
     let mut outgoing: HashMap<u32, Vec<u32>> = HashMap::new();
     for &e in &half_edges {
         let (a, b) = ((e >> 32) as u32, e as u32);
-        if half_edges.binary_search(&key(b, a)).is_err() {
+        if !has_edge(b, a) {
             outgoing.entry(a).or_default().push(b);
         }
     }
@@ -368,5 +381,50 @@ pub(crate) mod test_shapes {
         let exact = 4.0 / 3.0 * std::f64::consts::PI * 1000.0;
         assert!((s.signed_volume() - exact).abs() / exact < 0.01);
         assert!((s.area() - 4.0 * std::f64::consts::PI * 100.0).abs() / 1256.0 < 0.01);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 3 x 3 plate of 1 mm squares less its middle square: the outer rim (12 edges) and the
+    /// hole's (4), each walked from its lowest vertex, the same way round as its faces' edges.
+    #[test]
+    fn a_plate_with_a_hole_has_its_rim_and_the_hole_as_two_loops() {
+        let mesh = plate(3, 1.0);
+        // The middle square is the fifth, its two triangles faces 8 and 9.
+        let faces: Vec<[u32; 3]> = mesh
+            .faces
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| *k != 8 && *k != 9)
+            .map(|(_, f)| *f)
+            .collect();
+        let loops = boundary_loops(&mesh.vertices, &faces);
+        let mut lengths: Vec<usize> = loops.iter().map(Vec::len).collect();
+        lengths.sort_unstable();
+        assert_eq!(lengths, [4, 12]);
+        let directed: Vec<(u32, u32)> = faces
+            .iter()
+            .flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
+            .collect();
+        for l in &loops {
+            assert_eq!(
+                l[0],
+                *l.iter().min().unwrap(),
+                "starts at its lowest vertex"
+            );
+            for k in 0..l.len() {
+                let (a, b) = (l[k], l[(k + 1) % l.len()]);
+                assert!(directed.contains(&(a, b)), "{a} -> {b} is a face's edge");
+                assert!(!directed.contains(&(b, a)), "{b} -> {a} has no face");
+            }
+        }
+        let hole = loops.iter().find(|l| l.len() == 4).unwrap();
+        let mut corners = hole.clone();
+        corners.sort_unstable();
+        assert_eq!(corners, [5, 6, 9, 10]);
+        assert!((loop_length(&mesh.vertices, hole) - 4.0).abs() < 1e-12);
     }
 }
