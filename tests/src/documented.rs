@@ -54,6 +54,19 @@ pub const SEED_LOCALIZATION: [&str; 3] = [
     "eight fiducials, touched once",
 ];
 
+/// The phantoms `tests/tests/contour.rs` extracts the contour of, its rows (`docs/planning.md`'s
+/// `contour-accuracy` table): the six outlines in `DefectShape::ALL`'s order, then the first
+/// without the dura.
+pub const CONTOUR_ACCURACY: [&str; 7] = [
+    "irregular outline",
+    "round",
+    "oval",
+    "peanut (concave, star-shaped)",
+    "hooked (concave, not star-shaped)",
+    "beside a brow ridge (4 mm high, 6 mm wide, 5 mm away)",
+    "irregular outline, dura not seen",
+];
+
 /// A Markdown table's cells, row by row: the header first, the separator line dropped.
 pub type Table = Vec<Vec<String>>;
 

@@ -1,6 +1,7 @@
 //! The automatic defect contour against the phantom's true outer defect edge: intact CT, scan of
-//! the open defect, registration, extraction, then the distance of every extracted point to the
-//! true edge polyline.
+//! the open defect, registration, extraction, then the distance of every extracted point, and of
+//! the curve fitted to them, to the true edge polyline. The test prints `docs/planning.md`'s
+//! `contour-accuracy` table and holds the documented one to its format.
 
 use kerf_host::contour::{ContourError, ContourParams, extract};
 use kerf_host::curve::ClosedCurve;
@@ -10,6 +11,7 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::registration::icp::{IcpParams, IcpTarget};
 use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
 use kerf_sim::phantom::{DefectShape, Phantom, PhantomParams, ScanParams};
+use kerf_tests::documented::{CONTOUR_ACCURACY, documented, labels};
 
 struct Outcome {
     mean_mm: f64,
@@ -81,37 +83,41 @@ fn run(seed: u64, shape: DefectShape, dura_visible: bool) -> Result<Outcome, Con
     })
 }
 
+/// The columns of the `contour-accuracy` table.
+const HEADER: [&str; 4] = ["phantom", "edge mean", "edge max", "fitted curve max"];
+
+/// Six outlines with the dura seen, then the first without it, where the wall's upper loop is the
+/// edge: each within 0.15 mm on average and 0.5 mm at its worst, extracted points and fitted
+/// curve alike.
 #[test]
-fn extracted_edges_lie_on_the_true_defect_edge_for_six_outlines() {
-    for (seed, shape) in (1..).zip(DefectShape::ALL) {
-        let o = run(seed, shape, true).unwrap_or_else(|e| panic!("{shape:?}: {e}"));
+fn extracted_edges_lie_on_the_true_defect_edge_for_six_outlines_and_without_the_dura() {
+    let table = documented("planning.md", "contour-accuracy");
+    assert_eq!(table[0], HEADER, "the documented table's columns");
+    assert_eq!(
+        labels(&table),
+        CONTOUR_ACCURACY,
+        "the documented table's rows"
+    );
+    let runs = (1..)
+        .zip(DefectShape::ALL)
+        .map(|(seed, shape)| (seed, shape, true))
+        .chain([(5, DefectShape::Irregular, false)]);
+    println!("| {} |", HEADER.join(" | "));
+    println!("|{}", "---|".repeat(HEADER.len()));
+    for (row, (seed, shape, dura_visible)) in CONTOUR_ACCURACY.iter().zip(runs) {
+        let o = run(seed, shape, dura_visible).unwrap_or_else(|e| panic!("{row}: {e}"));
         println!(
-            "{shape:?} (seed {seed}): edge mean {:.4} mm, max {:.4} mm; fitted curve max {:.4} mm",
+            "| {row} | {:.3} mm | {:.2} mm | {:.2} mm |",
             o.mean_mm, o.max_mm, o.curve_max_mm
         );
-        assert!(o.mean_mm <= 0.15, "{shape:?}: mean {} mm", o.mean_mm);
-        assert!(o.max_mm <= 0.5, "{shape:?}: max {} mm", o.max_mm);
+        assert!(o.mean_mm <= 0.15, "{row}: mean {} mm", o.mean_mm);
+        assert!(o.max_mm <= 0.5, "{row}: max {} mm", o.max_mm);
         assert!(
             o.curve_max_mm <= 0.5,
-            "{shape:?}: curve max {} mm",
+            "{row}: curve max {} mm",
             o.curve_max_mm
         );
     }
-}
-
-#[test]
-fn without_the_dura_the_upper_loop_of_the_wall_is_the_edge() {
-    let o = run(5, DefectShape::Irregular, false).unwrap_or_else(|e| panic!("{e}"));
-    println!(
-        "no dura: edge mean {:.4} mm, max {:.4} mm",
-        o.mean_mm, o.max_mm
-    );
-    assert!(
-        o.mean_mm <= 0.15 && o.max_mm <= 0.5,
-        "mean {} max {}",
-        o.mean_mm,
-        o.max_mm
-    );
 }
 
 #[test]
