@@ -24,6 +24,7 @@ use kerf_protocol::link::message::{
 use kerf_sim::robot::controller::{Controller, ControllerParams};
 use kerf_tests::binary;
 use kerf_tests::cell::{Cell, KEY_HEX};
+use kerf_tests::documented::documented;
 use kerf_tests::raw_link::{RawLink, hello};
 
 /// The reference cut (a 5 mm circle at 4 mm/s) takes this long at its feed, s.
@@ -105,7 +106,7 @@ fn saf_fri_5_monitoring_datagrams_from_another_sender_neither_speed_up_nor_stop_
     assert_eq!(end.active_fault, None, "{end:?}");
     let nominal = nominal_cut_s();
     println!(
-        "two spoofed monitoring messages per period: the cut took {:.2} s (at its feed {nominal:.2} s)",
+        "SAF-FRI-5: two spoofed monitoring messages per period: the cut took {:.2} s (at its feed {nominal:.2} s)",
         took.as_secs_f64()
     );
     assert!(
@@ -144,6 +145,7 @@ fn saf_fri_6_a_spoofed_measured_position_around_a_reset_moves_nothing() {
     let moved = (0..3)
         .map(|k| (after.tcp.position_mm[k] - before.tcp.position_mm[k]).abs())
         .fold(0.0f32, f32::max);
+    println!("SAF-FRI-6: the commanded TCP moved {moved:.4} mm");
     assert!(
         moved < 1e-3,
         "the commanded TCP moved {moved} mm while idle"
@@ -196,7 +198,7 @@ fn saf_link_3_a_stranger_who_takes_the_link_when_the_host_is_gone_cannot_keep_th
         })
         .unwrap_or_else(|| panic!("no hold on record"));
     let after = held.saturating_sub(gone);
-    println!("host gone, a stranger on the link: held after {after} ms");
+    println!("SAF-LINK-3: host gone, a stranger on the link: held after {after} ms");
     assert!(
         after <= 1_300,
         "held {after} ms after the host left (heartbeat timeout 1 s)"
@@ -274,7 +276,7 @@ fn saf_link_4_a_stranger_streaming_bytes_at_full_speed_grows_no_memory_and_stall
     }
     let rss_after = resident_kb(cell.appliance_pid());
     println!(
-        "flood: {} MB in 10 s over {connections} connections; appliance resident {} -> {} MB",
+        "SAF-LINK-4: flood: {} MB in 10 s over {connections} connections; appliance resident {} -> {} MB",
         bytes / 1_000_000,
         rss_before / 1000,
         rss_after / 1000
@@ -351,6 +353,7 @@ fn saf_link_5_a_flood_of_held_and_dripping_connections_never_locks_the_host_out(
         }
         refused += usize::from(!got.is_empty());
     }
+    println!("SAF-LINK-5: {refused} of 200 held connections refused with the code");
     assert_eq!(refused, 200, "a LinkBusy nack on every connection");
     let (_, end) = time_the_cut(&mut cell);
     assert_eq!(end.active_fault, None, "the cut went on: {end:?}");
@@ -397,6 +400,11 @@ fn saf_spindle_6_a_second_master_that_runs_the_spindle_while_loaded_latches_its_
     assert_eq!(s.spindle.commanded_rpm, 0);
     // The appliance overrules it: the spindle coasts down.
     let s = cell.wait_for(Duration::from_secs(5), |s| s.spindle.actual_rpm < 100);
+    println!(
+        "SAF-SPINDLE-6: {:?} latched; the spindle coasts down to {} rpm",
+        FaultCode::SpindleTurningWhileOff,
+        s.spindle.actual_rpm
+    );
     assert_eq!(s.state, S::Fault);
 }
 
@@ -408,6 +416,7 @@ fn saf_spindle_7_a_raised_set_point_while_cutting_is_an_overspeed_not_a_stall() 
     second_master(cart, None, Some(33_000), 1_500);
     let s = cell.wait_for(Duration::from_secs(3), |s| s.active_fault.is_some());
     assert_eq!(s.active_fault, Some(FaultCode::SpindleOverspeed), "{s:?}");
+    println!("SAF-SPINDLE-7: {:?} latched", FaultCode::SpindleOverspeed);
 }
 
 #[test]
@@ -432,6 +441,10 @@ fn saf_log_2_an_event_log_that_cannot_grow_retracts_latches_and_keeps_serving() 
     let up: f32 = (0..3)
         .map(|k| (s.tcp.position_mm[k] - depth.position_mm[k]) * depth.axis[k])
         .sum();
+    println!(
+        "SAF-LOG-2: {:?} latched after a retract of {up:.1} mm",
+        FaultCode::StorageFailed
+    );
     assert!(up > 14.0, "retracted {up} mm along the tool axis");
     // Still serving its status, and still the process that was started.
     assert!(cell.client.status().is_ok());
@@ -479,6 +492,8 @@ fn start_with(dir: &std::path::Path, link: &str) -> (Option<std::process::ExitSt
 #[test]
 fn saf_key_2_a_fifo_key_a_key_others_could_replace_and_an_all_address_link_are_refused() {
     let dir = tempfile::tempdir().unwrap();
+    // The exit codes of the three refused starts.
+    let mut codes = Vec::new();
     // A FIFO where the key should be: refused at once, not a start that blocks forever.
     let fifo = dir.path().join("fifo.key");
     assert!(
@@ -492,6 +507,7 @@ fn saf_key_2_a_fifo_key_a_key_others_could_replace_and_an_all_address_link_are_r
     std::fs::set_permissions(&fifo, std::fs::Permissions::from_mode(0o600)).unwrap();
     let (status, err) = start_with(dir.path(), "tcp = \"127.0.0.1:0\"\nkey_file = \"fifo.key\"");
     assert!(status.is_some_and(|s| !s.success()), "{err}");
+    codes.push(status.and_then(|s| s.code()));
     assert!(err.contains("not a regular file"), "{err}");
     // A 0600 key in a directory others can write.
     let open = dir.path().join("open");
@@ -505,6 +521,7 @@ fn saf_key_2_a_fifo_key_a_key_others_could_replace_and_an_all_address_link_are_r
         "tcp = \"127.0.0.1:0\"\nkey_file = \"open/link.key\"",
     );
     assert!(status.is_some_and(|s| !s.success()), "{err}");
+    codes.push(status.and_then(|s| s.code()));
     assert!(
         err.contains("group or others could replace the key"),
         "{err}"
@@ -515,11 +532,13 @@ fn saf_key_2_a_fifo_key_a_key_others_could_replace_and_an_all_address_link_are_r
     std::fs::set_permissions(&good, std::fs::Permissions::from_mode(0o600)).unwrap();
     let (status, err) = start_with(dir.path(), "tcp = \"0.0.0.0:0\"\nkey_file = \"link.key\"");
     assert!(status.is_some_and(|s| !s.success()), "{err}");
+    codes.push(status.and_then(|s| s.code()));
     assert!(err.contains("bind_all_interfaces = true"), "{err}");
     let (status, err) = start_with(
         dir.path(),
         "tcp = \"0.0.0.0:0\"\nbind_all_interfaces = true\nkey_file = \"link.key\"",
     );
+    println!("SAF-KEY-2: the three refused starts exit with {codes:?}, each within 3 s");
     assert!(status.is_none(), "it runs when told: {err}");
     assert!(
         err.contains("WARNING: the kerf link serves 0.0.0.0"),
@@ -529,8 +548,9 @@ fn saf_key_2_a_fifo_key_a_key_others_could_replace_and_an_all_address_link_are_r
 
 #[test]
 fn saf_link_6_a_second_host_is_refused_at_once_with_link_busy() {
-    let cell = Cell::start();
+    let mut cell = Cell::start();
     let key = kerf_protocol::link::LinkKey::from_hex(KEY_HEX).unwrap();
+    let t = Instant::now();
     let mut second = Client::tcp(&cell.address, key).unwrap();
     match second.handshake(kerf_tests::noisy_link::identity()) {
         Err(LinkError::Refused {
@@ -539,4 +559,38 @@ fn saf_link_6_a_second_host_is_refused_at_once_with_link_busy() {
         }) => {}
         other => panic!("{other:?}"),
     }
+    println!(
+        "SAF-LINK-6: the second host refused with LinkBusy in {} ms",
+        t.elapsed().as_millis()
+    );
+    assert!(
+        cell.client.status().is_ok(),
+        "the first host keeps its session"
+    );
+}
+
+/// `docs/reliability-and-security.md`'s `hostile` table has a row for each test in this file, in
+/// its order, named by the test's safety requirement (the row's last cell); each test prints its
+/// measured figure under that name.
+#[test]
+fn the_documented_hostile_table_has_a_row_for_each_test_here() {
+    let table = documented("reliability-and-security.md", "hostile");
+    assert_eq!(
+        table[0],
+        ["what was tried", "what happens", "measured", "requirement"],
+        "the documented table's columns"
+    );
+    let documented: Vec<&str> = table[1..].iter().map(|r| r[3].trim_matches('`')).collect();
+    let here: Vec<String> = include_str!("hostile.rs")
+        .lines()
+        .filter_map(|l| l.strip_prefix("fn saf_"))
+        .map(|name| {
+            let parts: Vec<&str> = name.split('_').take(2).collect();
+            format!("SAF-{}", parts.join("-").to_uppercase())
+        })
+        .collect();
+    assert_eq!(
+        documented, here,
+        "the documented rows against this file's tests"
+    );
 }
