@@ -13,7 +13,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use nalgebra::{Matrix4, Point3};
+use nalgebra::{Matrix4, Point3, Vector3};
 use serde::Serialize;
 
 use kerf_cell::specimen::Specimen;
@@ -84,8 +84,8 @@ struct Run {
     contour_mean_mm: Option<f64>,
     /// The largest of: a curve point's distance to the true rim, a rim point's to the curve.
     contour_max_mm: Option<f64>,
-    /// The curve's distance to the true rim as a robust sigma, mm: what the budget's contour term
-    /// estimates.
+    /// The curve's offset from the true rim across the edge as a robust sigma, mm: what the
+    /// budget's contour term estimates.
     contour_sigma_mm: Option<f64>,
     /// The budget's contour term at the median station, one sigma, mm.
     budget_contour_mm: Option<f64>,
@@ -185,12 +185,18 @@ struct ContourError {
     mean_mm: f64,
     /// The largest distance either way (a point to the rim, a rim point to the contour), mm.
     max_mm: f64,
-    /// Its points' distance to the rim as a robust sigma (1.4826 times the median), mm.
-    sigma_mm: f64,
+    /// Its points' offset from the rim across the edge (normal to the rim and to the defect's
+    /// outward direction, the offset the gap is made of; not the CT table's height over the
+    /// bone) as a robust sigma: 1.4826 times the median absolute deviation, mm.
+    across_sigma_mm: f64,
 }
 
-/// How far `contour` (closed, in order) lies from `rim`.
-fn contour_error(contour: &[Point3<f64>], rim: &[[Point3<f64>; 2]]) -> ContourError {
+/// How far `contour` (closed, in order) lies from `rim`, whose defect faces `outward`.
+fn contour_error(
+    contour: &[Point3<f64>],
+    rim: &[[Point3<f64>; 2]],
+    outward: &Vector3<f64>,
+) -> ContourError {
     let forward: Vec<f64> = contour.iter().map(|p| to_segments(p, rim)).collect();
     let closed: Vec<[Point3<f64>; 2]> = (0..contour.len())
         .map(|i| [contour[i], contour[(i + 1) % contour.len()]])
@@ -199,10 +205,25 @@ fn contour_error(contour: &[Point3<f64>], rim: &[[Point3<f64>; 2]]) -> ContourEr
         .iter()
         .map(|[a, _]| to_segments(a, &closed))
         .fold(0.0, f64::max);
+    let mut across: Vec<f64> = contour
+        .iter()
+        .filter_map(|p| {
+            let [a, b] = rim.iter().min_by(|s, t| {
+                distance_to_segment(p, &s[0], &s[1])
+                    .total_cmp(&distance_to_segment(p, &t[0], &t[1]))
+            })?;
+            let ab = b - a;
+            let on = a + ab * ((p - a).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
+            let normal = ab.cross(outward).try_normalize(1e-12)?;
+            Some((p - on).dot(&normal))
+        })
+        .collect();
+    let centre = median(&mut across.clone()).unwrap_or(0.0);
+    let mut deviation: Vec<f64> = across.iter_mut().map(|e| (*e - centre).abs()).collect();
     ContourError {
         mean_mm: forward.iter().sum::<f64>() / forward.len().max(1) as f64,
         max_mm: forward.iter().copied().fold(back, f64::max),
-        sigma_mm: 1.4826 * median(&mut forward.clone()).unwrap_or(0.0),
+        across_sigma_mm: 1.4826 * median(&mut deviation).unwrap_or(0.0),
     }
 }
 
@@ -334,13 +355,14 @@ fn run_one(
         run.predicted_bottom = predicted(&report, "gap_bottom");
     }
     if let Ok(curve) = read_ply(&plan_dir.join("curve.ply")) {
-        let error = contour_error(&curve.vertices, &case.outer_edge);
+        let error = contour_error(&curve.vertices, &case.outer_edge, &case.outward);
         run.contour_mean_mm = Some(error.mean_mm);
         run.contour_max_mm = Some(error.max_mm);
-        run.contour_sigma_mm = Some(error.sigma_mm);
+        run.contour_sigma_mm = Some(error.across_sigma_mm);
     }
     if let Ok(contour) = read_ply(&plan_dir.join("contour.ply")) {
-        run.extracted_max_mm = Some(contour_error(&contour.vertices, &case.outer_edge).max_mm);
+        run.extracted_max_mm =
+            Some(contour_error(&contour.vertices, &case.outer_edge, &case.outward).max_mm);
     }
     if run.planned {
         let Positions {
@@ -554,7 +576,7 @@ const FIGURES: [Figure; 16] = [
         },
     ),
     (
-        "contour error as a sigma: measured (the curve against the true rim) / the budget's contour term",
+        "contour error across the edge as a sigma: measured (the curve against the true rim) / the budget's contour term",
         "",
         |runs| {
             let measured: Vec<f64> = runs.iter().filter_map(|r| r.contour_sigma_mm).collect();
