@@ -67,6 +67,39 @@ pub const CONTOUR_ACCURACY: [&str; 7] = [
     "irregular outline, dura not seen",
 ];
 
+/// The registrations `cargo bench -p kerf-tests --bench registration` sets side by side on the
+/// 1M-face peer phantom, its rows (`docs/registration.md`'s `registration-peers` table).
+pub const REGISTRATION_PEERS: [&str; 6] = [
+    "**Kerf** (outer table + prep + ICP)",
+    "Kerf, seed outer-table rule",
+    "Open3D point-to-plane",
+    "small_gicp GICP",
+    "small_gicp VGICP",
+    "MeshLab ICP (the seed's tool)",
+];
+
+/// The columns of the same bench's random-starts table (`docs/registration.md`'s
+/// `random-starts`, with `KERF_BENCH_SWEEP=10`).
+pub const RANDOM_STARTS: [&str; 6] = [
+    "start",
+    "Kerf p100k",
+    "Kerf p1m",
+    "Open3D p2l (p100k)",
+    "small_gicp VGICP (p100k)",
+    "small_gicp GICP (p100k)",
+];
+
+/// The curvature estimators `cargo bench -p kerf-tests --bench curvature` sets side by side on
+/// the peer harness's irregular 1M-face phantom, its rows (`docs/registration.md`'s
+/// `curvature-peers` table).
+pub const CURVATURE_PEERS: [&str; 5] = [
+    "**Kerf quadric**",
+    "Kerf cotangent (Meyer 2003)",
+    "libigl `principal_curvature` (radius 5)",
+    "libigl cotangent / MeshLab",
+    "VTK `vtkCurvatures` mean (PyVista)",
+];
+
 /// A Markdown table's cells, row by row: the header first, the separator line dropped.
 pub type Table = Vec<Vec<String>>;
 

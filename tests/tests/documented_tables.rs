@@ -3,7 +3,8 @@
 //! columns the bench prints; and every marked table names the command that regenerates it.
 
 use kerf_tests::documented::{
-    LINK_CODEC, PLANNING_STAGES, SEED_COMPARISON, SEED_LOCALIZATION, documented, labels,
+    CURVATURE_PEERS, LINK_CODEC, PLANNING_STAGES, RANDOM_STARTS, REGISTRATION_PEERS,
+    SEED_COMPARISON, SEED_LOCALIZATION, documented, labels,
 };
 
 #[test]
@@ -36,6 +37,35 @@ fn the_link_figures_in_the_docs_are_the_ones_the_codec_bench_prints() {
     let table = documented("link.md", "link-codec");
     assert_eq!(table[0], ["figure", "value"]);
     assert_eq!(labels(&table), LINK_CODEC);
+}
+
+#[test]
+fn the_peer_tables_in_the_docs_are_the_ones_the_registration_and_curvature_benches_print() {
+    let table = documented("registration.md", "registration-peers");
+    assert_eq!(
+        table[0],
+        [
+            "tool",
+            "total time (prep + ICP)",
+            "rotation error",
+            "worst error at the defect edge"
+        ]
+    );
+    assert_eq!(labels(&table), REGISTRATION_PEERS);
+    let starts = documented("registration.md", "random-starts");
+    assert_eq!(starts[0], RANDOM_STARTS);
+    assert_eq!(labels(&starts), ["3 deg / 3 mm", "5 deg / 5 mm"]);
+    let curvature = documented("registration.md", "curvature-peers");
+    assert_eq!(
+        curvature[0],
+        [
+            "method",
+            "time",
+            "median relative error",
+            "p95 relative error"
+        ]
+    );
+    assert_eq!(labels(&curvature), CURVATURE_PEERS);
 }
 
 #[test]

@@ -1,11 +1,15 @@
 //! Registration figures on the peer harness's phantoms (`shared/peers/make_phantom.py`), side by side
 //! with the peers' own table when it is there.
 //!
-//! Run: `cargo bench -p kerf-host --bench registration` after generating the phantoms as
-//! `shared/peers/README.md` says (`$PEERS_DIR/data/p100k`, `$PEERS_DIR/data/p1m`; PEERS_DIR defaults
-//! to `~/kerf-peers`). Each case is timed `KERF_BENCH_REPEATS` times (default 3); medians are printed.
-//! Options through the environment: `KERF_BENCH_CASES=p100k,p1m`, `KERF_BENCH_SWEEP=10` (random
-//! starts at 3 deg / 3 mm and 5 deg / 5 mm).
+//! Run: `cargo bench -p kerf-tests --bench registration` after the peer harness has made its
+//! phantoms and tables (`shared/peers/run_all.sh`: `$PEERS_DIR/data/p100k`, `$PEERS_DIR/data/p1m`,
+//! their `icp_results_init2.json` and sweeps; PEERS_DIR defaults to `~/kerf-peers`). Each case is
+//! timed `KERF_BENCH_REPEATS` times (default 3); medians are printed. Options through the
+//! environment: `KERF_BENCH_CASES=p100k,p1m`, `KERF_BENCH_SWEEP=10` (random starts at
+//! 3 deg / 3 mm and 5 deg / 5 mm). At the end it prints `docs/registration.md`'s
+//! `registration-peers` table (the 1M-face phantom, Kerf's rows beside the peers' from their
+//! JSON) and, with the sweep, its `random-starts` table (the rows
+//! `kerf_tests::documented::{REGISTRATION_PEERS, RANDOM_STARTS}`).
 
 mod peers;
 
@@ -13,8 +17,24 @@ use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::io::{LoadOptions, load};
 use kerf_host::registration::icp::IcpParams;
 use kerf_host::registration::{OuterTableRule, register};
+use kerf_tests::documented::{RANDOM_STARTS, REGISTRATION_PEERS};
 use nalgebra::{Matrix4, Point3, Vector3};
+use std::collections::BTreeMap;
 use std::path::Path;
+
+/// One registration's figures: total time (s), rotation error (deg), worst error at the defect
+/// edge (mm).
+type Figures = (f64, f64, f64);
+
+/// The peers' methods in the `registration-peers` table's rows after Kerf's two, by their key
+/// in the harness's JSON.
+const PEER_METHODS: [&str; 4] = ["o3d_p2l", "sg_gicp", "sg_vgicp", "ml_icp"];
+
+/// The peers in the `random-starts` table's columns after Kerf's two, by key.
+const SWEEP_METHODS: [&str; 3] = ["o3d_p2l", "sg_vgicp", "sg_gicp"];
+
+/// The random starts: degrees and mm.
+const STARTS: [(f64, f64); 2] = [(3.0, 3.0), (5.0, 5.0)];
 
 fn matrix(v: &serde_json::Value) -> Matrix4<f64> {
     Matrix4::from_fn(|i, j| v[i][j].as_f64().unwrap_or(f64::NAN))
@@ -66,6 +86,9 @@ fn main() {
     let peers = peers::peers_dir();
     let repeats: usize = peers::env_number("KERF_BENCH_REPEATS", 3);
     let sweep: u64 = peers::env_number("KERF_BENCH_SWEEP", 0);
+    // Kerf's figures per case and outer-table rule, and its random starts per case and start.
+    let mut kerf: BTreeMap<(String, bool), Figures> = BTreeMap::new();
+    let mut starts: BTreeMap<(String, usize), String> = BTreeMap::new();
     for case in peers::cases("p100k,p1m") {
         let dir = peers.join("data").join(&case);
         if !dir.join("ct.ply").exists() {
@@ -155,6 +178,10 @@ fn main() {
             let m = |f: fn(&kerf_host::registration::StageTimes) -> f64| {
                 peers::median(runs.iter().map(|r| f(&r.times)).collect())
             };
+            kerf.insert(
+                (case.clone(), rule == OuterTableRule::Seed),
+                (m(|t| t.total_s()), rot, max),
+            );
             println!(
                 "{:<24} {:>5} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>9.4} {:>9.4} {:>10.4} {:>10.4}",
                 format!("{rule:?} ({} pts)", r.outer_table_vertices),
@@ -189,7 +216,7 @@ fn main() {
                     .sum::<Vector3<f64>>()
                     / scan.vertices.len() as f64,
             );
-            for (deg, mm) in [(3.0, 3.0), (5.0, 5.0)] {
+            for (k, (deg, mm)) in STARTS.into_iter().enumerate() {
                 let (mut within_half, mut within_twentieth, mut worst, mut times) =
                     (0, 0, 0.0f64, Vec::new());
                 for seed in 0..sweep {
@@ -212,7 +239,99 @@ fn main() {
                         peers::median(times)
                     }
                 );
+                starts.insert(
+                    (case.clone(), k),
+                    format!("{within_half}/{sweep} (worst {worst:.4} mm)"),
+                );
             }
         }
+    }
+    peers_table(&peers, &kerf);
+    if sweep > 0 {
+        starts_table(&peers, &starts);
+    }
+}
+
+/// `docs/registration.md`'s `registration-peers` table: Kerf's two rules and the peers on the
+/// 1M-face phantom, from the peers' `icp_results_init2.json` (the same start, `init.json`).
+fn peers_table(peers: &Path, kerf: &BTreeMap<(String, bool), Figures>) {
+    let path = peers.join("data/p1m/icp_results_init2.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        println!(
+            "\nno peer results at {} (run shared/peers/run_all.sh)",
+            path.display()
+        );
+        return;
+    };
+    let results: serde_json::Value =
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let peer = |key: &str| -> Option<Figures> {
+        let r = &results["results"][key];
+        Some((
+            r["total_s"].as_f64()?,
+            r["rot_err_deg"].as_f64()?,
+            r["tre_contour_max"].as_f64()?,
+        ))
+    };
+    let rows: Vec<Option<Figures>> = [false, true]
+        .iter()
+        .map(|&seed| kerf.get(&("p1m".to_string(), seed)).copied())
+        .chain(PEER_METHODS.iter().map(|m| peer(m)))
+        .collect();
+    println!(
+        "\n| tool | total time (prep + ICP) | rotation error | worst error at the defect edge |"
+    );
+    println!("|---|---|---|---|");
+    for (k, (label, row)) in REGISTRATION_PEERS.iter().zip(rows).enumerate() {
+        let cells = row.map_or(
+            ["–".to_string(), "–".into(), "–".into()],
+            |(t, r, e)| {
+                [
+                    format!("{t:.3} s"),
+                    format!("{r:.4} deg"),
+                    format!("{e:.4} mm"),
+                ]
+            },
+        );
+        // Kerf's own row in bold, as the documents show it.
+        let cells = if k == 0 {
+            cells.map(|c| format!("**{c}**"))
+        } else {
+            cells
+        };
+        println!("| {label} | {} |", cells.join(" | "));
+    }
+}
+
+/// `docs/registration.md`'s `random-starts` table: Kerf's random starts on both phantoms beside
+/// the peers' sweeps on the 100k-face one (`icp_sweep.py`'s `summary.json`, `--ct-target all`).
+fn starts_table(peers: &Path, starts: &BTreeMap<(String, usize), String>) {
+    println!("\n| {} |", RANDOM_STARTS.join(" | "));
+    println!("|{}", "---|".repeat(RANDOM_STARTS.len()));
+    for (k, (deg, mm)) in STARTS.into_iter().enumerate() {
+        let summary = peers.join(format!("data/p100k/sweep_d{deg}_m{mm}_all/summary.json"));
+        let sweep: Option<serde_json::Value> = std::fs::read_to_string(&summary)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
+        let mut cells: Vec<String> = ["p100k", "p1m"]
+            .iter()
+            .map(|c| {
+                starts
+                    .get(&(c.to_string(), k))
+                    .cloned()
+                    .unwrap_or("–".into())
+            })
+            .collect();
+        cells.extend(SWEEP_METHODS.iter().map(|m| {
+            sweep
+                .as_ref()
+                .and_then(|s| {
+                    let x = &s["summary"][m];
+                    let n = x["n"].as_f64()?;
+                    Some(format!("{:.0}/{n:.0}", x["success"].as_f64()? * n))
+                })
+                .unwrap_or_else(|| format!("– (no {})", summary.display()))
+        }));
+        println!("| {deg} deg / {mm} mm | {} |", cells.join(" | "));
     }
 }

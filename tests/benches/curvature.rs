@@ -1,17 +1,32 @@
 //! Mean-curvature figures on the peer harness's phantoms against their analytic truth
 //! (`ct_H_true.npy`), with the peers' table beside them when it is there.
 //!
-//! Run: `cargo bench -p kerf-host --bench curvature` after generating the phantoms as
+//! Run: `cargo bench -p kerf-tests --bench curvature` after generating the phantoms as
 //! `shared/peers/README.md` says (default case `p1m_jit`: 1M faces, `--mesh-jitter 0.3`). Cases via
 //! `KERF_BENCH_CASES`, repeats via `KERF_BENCH_REPEATS` (default 3; medians). Each estimate is also
-//! written as `DIR/curv/kerf_<method>.npy` for `curvature_peers.py --compare`.
+//! written as `DIR/curv/kerf_<method>.npy` for `curvature_peers.py --compare`. At the end it prints
+//! `docs/registration.md`'s `curvature-peers` table for `p1m_jit`: Kerf's two methods beside the
+//! peers' from their `curv/curvature_report.json` (the rows
+//! `kerf_tests::documented::CURVATURE_PEERS`).
 
 mod peers;
 
 use kerf_host::curvature::{cotangent, quadric};
 use kerf_host::mesh::io::{LoadOptions, load};
+use kerf_tests::documented::CURVATURE_PEERS;
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
+
+/// A method's figures: median time (s), median and 95th-percentile relative error.
+type Figures = (f64, f64, f64);
+
+/// The case the documented table is measured on.
+const DOCUMENTED_CASE: &str = "p1m_jit";
+
+/// The peers in the `curvature-peers` table's rows after Kerf's two, by their keys in the
+/// harness's report (a row of two keys shows both times).
+const PEER_METHODS: [&[&str]; 3] = [&["igl_pc"], &["igl_cot", "ml_mean"], &["pv_mean"]];
 
 /// Reads a little-endian float64 .npy vector.
 fn read_npy(path: &Path) -> Vec<f64> {
@@ -55,7 +70,8 @@ fn write_npy(path: &Path, values: &[f64]) {
 fn main() {
     let peers = peers::peers_dir();
     let repeats: usize = peers::env_number("KERF_BENCH_REPEATS", 3);
-    for case in peers::cases("p1m_jit") {
+    let mut kerf: BTreeMap<&str, Figures> = BTreeMap::new();
+    for case in peers::cases(DOCUMENTED_CASE) {
         let dir = peers.join("data").join(&case);
         if !dir.join("ct_H_true.npy").exists() {
             println!(
@@ -110,11 +126,15 @@ fn main() {
                 .get(sorted.len() * 95 / 100)
                 .copied()
                 .unwrap_or(f64::NAN);
+            let figures = (peers::median(times), peers::median(rel), p95);
+            if case == DOCUMENTED_CASE {
+                kerf.insert(name, figures);
+            }
             println!(
                 "{name:<22} {:>10.3} {:>13.4}% {:>13.4}% {:>12}",
-                peers::median(times),
-                100.0 * peers::median(rel),
-                100.0 * p95,
+                figures.0,
+                100.0 * figures.1,
+                100.0 * figures.2,
                 h.iter().filter(|v| !v.is_finite()).count()
             );
             write_npy(&dir.join("curv").join(format!("kerf_{name}.npy")), &h);
@@ -132,5 +152,46 @@ fn main() {
                 }
             }
         }
+    }
+    if !kerf.is_empty() {
+        peers_table(&peers, &kerf);
+    }
+}
+
+/// `docs/registration.md`'s `curvature-peers` table on the documented case.
+fn peers_table(peers: &Path, kerf: &BTreeMap<&str, Figures>) {
+    let path = peers
+        .join("data")
+        .join(DOCUMENTED_CASE)
+        .join("curv/curvature_report.json");
+    let report: Option<serde_json::Value> = std::fs::read_to_string(&path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    println!("\n| method | time | median relative error | p95 relative error |");
+    println!("|---|---|---|---|");
+    let percent = |v: f64| format!("{:.3} %", 100.0 * v);
+    for (k, label) in CURVATURE_PEERS.iter().enumerate() {
+        let cells = match k {
+            0 | 1 => kerf
+                .get(["quadric", "cotangent"][k])
+                .map(|&(t, median, p95)| [format!("{t:.3} s"), percent(median), percent(p95)]),
+            _ => report.as_ref().and_then(|r| {
+                let keys = PEER_METHODS[k - 2];
+                let times: Option<Vec<String>> = keys
+                    .iter()
+                    .map(|m| r["seconds"][m].as_f64().map(|t| format!("{t:.2} s")))
+                    .collect();
+                let median = r["vs_truth"]["all_smooth"][keys[0]]["median_rel_err"].as_f64()?;
+                Some([times?.join(" / "), percent(median), String::new()])
+            }),
+        };
+        let cells = cells.unwrap_or_else(|| ["–".into(), "–".into(), "–".into()]);
+        // Kerf's own method in bold, as the documents show it.
+        let cells = if k == 0 {
+            cells.map(|c| if c.is_empty() { c } else { format!("**{c}**") })
+        } else {
+            cells
+        };
+        println!("| {label} | {} |", cells.join(" | "));
     }
 }
