@@ -33,11 +33,16 @@ pub struct GapSummary {
     pub worst_interference_mm: f64,
 }
 
-/// Distance from `p` to the segment from `a` to `b`, mm.
-pub fn distance_to_segment(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+/// The point of the segment from `a` to `b` nearest `p`.
+pub fn closest_on_segment(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> Point3<f64> {
     let ab = b - a;
     let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
-    (p - (a + ab * t)).norm()
+    a + ab * t
+}
+
+/// Distance from `p` to the segment from `a` to `b`, mm.
+pub fn distance_to_segment(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+    (p - closest_on_segment(p, a, b)).norm()
 }
 
 /// A plane basis (u, v) of the best fit through `points`.

@@ -186,12 +186,6 @@ fn peers_table(peers: &Path, kerf: &BTreeMap<&str, Figures>) {
             }),
         };
         let cells = cells.unwrap_or_else(|| ["–".into(), "–".into(), "–".into()]);
-        // Kerf's own method in bold, as the documents show it.
-        let cells = if k == 0 {
-            cells.map(|c| if c.is_empty() { c } else { format!("**{c}**") })
-        } else {
-            cells
-        };
-        println!("| {label} | {} |", cells.join(" | "));
+        peers::print_row(label, &cells, k == 0);
     }
 }

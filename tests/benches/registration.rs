@@ -293,13 +293,7 @@ fn peers_table(peers: &Path, kerf: &BTreeMap<(String, bool), Figures>) {
                 ]
             },
         );
-        // Kerf's own row in bold, as the documents show it.
-        let cells = if k == 0 {
-            cells.map(|c| format!("**{c}**"))
-        } else {
-            cells
-        };
-        println!("| {label} | {} |", cells.join(" | "));
+        peers::print_row(label, &cells, k == 0);
     }
 }
 

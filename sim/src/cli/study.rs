@@ -18,7 +18,7 @@ use serde::Serialize;
 
 use kerf_cell::specimen::Specimen;
 use kerf_sim::files::{read_ply, write_json};
-use kerf_sim::gap::{GapSummary, distance_to_segment, signed_gaps, summarize};
+use kerf_sim::gap::{GapSummary, closest_on_segment, distance_to_segment, signed_gaps, summarize};
 use kerf_sim::real_case::{RealCase, RealCaseParams};
 
 use kerf_sim::seat::{SeatResult, press};
@@ -197,7 +197,20 @@ fn contour_error(
     rim: &[[Point3<f64>; 2]],
     outward: &Vector3<f64>,
 ) -> ContourError {
-    let forward: Vec<f64> = contour.iter().map(|p| to_segments(p, rim)).collect();
+    // Each point's nearest rim point, and the rim's direction there.
+    let nearest: Vec<Option<(Point3<f64>, Vector3<f64>)>> = contour
+        .iter()
+        .map(|p| {
+            rim.iter()
+                .map(|[a, b]| (closest_on_segment(p, a, b), b - a))
+                .min_by(|(x, _), (y, _)| (p - x).norm().total_cmp(&(p - y).norm()))
+        })
+        .collect();
+    let forward: Vec<f64> = contour
+        .iter()
+        .zip(&nearest)
+        .map(|(p, n)| n.map_or(f64::INFINITY, |(on, _)| (p - on).norm()))
+        .collect();
     let closed: Vec<[Point3<f64>; 2]> = (0..contour.len())
         .map(|i| [contour[i], contour[(i + 1) % contour.len()]])
         .collect();
@@ -205,21 +218,17 @@ fn contour_error(
         .iter()
         .map(|[a, _]| to_segments(a, &closed))
         .fold(0.0, f64::max);
-    let mut across: Vec<f64> = contour
+    let across: Vec<f64> = contour
         .iter()
-        .filter_map(|p| {
-            let [a, b] = rim.iter().min_by(|s, t| {
-                distance_to_segment(p, &s[0], &s[1])
-                    .total_cmp(&distance_to_segment(p, &t[0], &t[1]))
-            })?;
-            let ab = b - a;
-            let on = a + ab * ((p - a).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
-            let normal = ab.cross(outward).try_normalize(1e-12)?;
+        .zip(&nearest)
+        .filter_map(|(p, n)| {
+            let (on, along) = (*n)?;
+            let normal = along.cross(outward).try_normalize(1e-12)?;
             Some((p - on).dot(&normal))
         })
         .collect();
     let centre = median(&mut across.clone()).unwrap_or(0.0);
-    let mut deviation: Vec<f64> = across.iter_mut().map(|e| (*e - centre).abs()).collect();
+    let mut deviation: Vec<f64> = across.iter().map(|e| (e - centre).abs()).collect();
     ContourError {
         mean_mm: forward.iter().sum::<f64>() / forward.len().max(1) as f64,
         max_mm: forward.iter().copied().fold(back, f64::max),

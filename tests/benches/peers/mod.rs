@@ -1,5 +1,5 @@
 //! What the benchmarks share: where the peer harness keeps its phantoms and logs, the settings
-//! read from the environment, medians.
+//! read from the environment, medians, the documented tables' rows.
 
 use std::path::PathBuf;
 
@@ -37,4 +37,14 @@ pub fn median(mut v: Vec<f64>) -> f64 {
     } else {
         v[v.len() / 2]
     }
+}
+
+/// Prints a row of a documented Markdown table: `label`, then `cells`, each in bold for Kerf's own
+/// row (`own`), as the documents show it.
+pub fn print_row(label: &str, cells: &[String], own: bool) {
+    let cells: Vec<String> = cells
+        .iter()
+        .map(|c| if own { format!("**{c}**") } else { c.clone() })
+        .collect();
+    println!("| {label} | {} |", cells.join(" | "));
 }
