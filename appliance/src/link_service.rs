@@ -23,10 +23,9 @@ use std::time::{Duration, Instant};
 use std::vec::Vec;
 
 use kerf_protocol::link::codes::ErrorCode;
-use kerf_protocol::link::frame::{
-    FrameReader, HostFrame, MAX_FRAME_LEN, decode_body, encode_appliance,
-};
-use kerf_protocol::link::message::{ApplianceMessage, Capabilities, HostMessage};
+use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
+use kerf_protocol::link::is_hello;
+use kerf_protocol::link::message::{ApplianceMessage, Capabilities};
 
 use crate::auth_counter::CounterKeeper;
 use crate::core::session::{Authenticator, Checked, Command, Replies};
@@ -134,17 +133,6 @@ impl LinkState {
         self.deadline_ms = None;
         self.refusals = 0;
     }
-}
-
-/// Whether a frame body is a handshake.
-fn is_hello(body: &[u8]) -> bool {
-    matches!(
-        decode_body::<HostFrame>(body),
-        Ok(HostFrame {
-            message: HostMessage::Hello(_),
-            ..
-        })
-    )
 }
 
 /// The link thread's state: the links, the session and the queues to and from the loop.

@@ -4,6 +4,7 @@
 
 use std::io::{Read, Write};
 use std::os::unix::net::UnixStream;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -15,9 +16,9 @@ use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::session::Session;
 use kerf_appliance::core::store::Store;
 use kerf_host::link_client::Client;
-use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::frame::{FrameReader, MAX_FRAME_LEN, encode_appliance};
 use kerf_protocol::link::message::{ApplianceMessage, Identity};
+use kerf_protocol::link::{LinkKey, is_hello};
 use kerf_sim::line::{LineCounts, LineNoise, NoisyLine};
 
 /// The identity both ends give.
@@ -42,6 +43,12 @@ pub fn client_on(host_end: &UnixStream, key: LinkKey) -> Result<Client, String> 
 pub struct Appliance {
     shared: Arc<Mutex<(Machine<Box<Store>>, Session)>>,
     start: Instant,
+    /// Connections served so far: each one's number.
+    connections: AtomicU64,
+    /// The number of the connection whose handshake opened the session (changed only under
+    /// `shared`'s lock): only its end closes the session, as the process releases the session
+    /// only when its owner's connection closes.
+    owner: Arc<AtomicU64>,
 }
 
 impl Appliance {
@@ -54,11 +61,14 @@ impl Appliance {
                 session,
             ))),
             start: Instant::now(),
+            connections: AtomicU64::new(0),
+            owner: Arc::new(AtomicU64::new(0)),
         }
     }
 
     /// Serves one connection on `stream` in a thread, polling the core every millisecond, until
-    /// the stream closes; the session is closed then, as the process does.
+    /// the stream closes; the session is closed then if this connection opened it, as the process
+    /// does (a connection that ends after a newer one's handshake leaves that session open).
     pub fn serve(&self, stream: UnixStream) -> JoinHandle<()> {
         self.serve_losing(stream, |_| false)
     }
@@ -71,6 +81,14 @@ impl Appliance {
         lost: impl Fn(&ApplianceMessage) -> bool + Send + 'static,
     ) -> JoinHandle<()> {
         let (shared, start) = (Arc::clone(&self.shared), self.start);
+        let owner = Arc::clone(&self.owner);
+        let connection = self.connections.fetch_add(1, Ordering::SeqCst) + 1;
+        let close = move |session: &mut Session| {
+            if owner.load(Ordering::SeqCst) == connection {
+                session.close();
+            }
+        };
+        let owner = Arc::clone(&self.owner);
         std::thread::spawn(move || {
             let mut reader: FrameReader = FrameReader::new();
             let mut out = [0u8; MAX_FRAME_LEN + 1];
@@ -87,12 +105,15 @@ impl Appliance {
                 let mut replies = Vec::new();
                 match read {
                     Ok(0) => {
-                        session.close();
+                        close(session);
                         return;
                     }
                     Ok(n) => {
                         for &b in &buf[..n] {
                             if let Some(frame) = reader.push(b) {
+                                if frame.is_ok_and(is_hello) {
+                                    owner.store(connection, Ordering::SeqCst);
+                                }
                                 replies.extend(session.receive(frame, machine, &inputs, now));
                             }
                         }
@@ -100,7 +121,7 @@ impl Appliance {
                     Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
                     Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
                     Err(_) => {
-                        session.close();
+                        close(session);
                         return;
                     }
                 }
@@ -283,4 +304,35 @@ pub fn noisy_tcp(
         appliance_end.shutdown(std::net::Shutdown::Both).ok();
     });
     Ok((host_end, relays))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const KEY_HEX: &str = "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef";
+
+    /// The link-noise test's reconnect after a cut line: the cut connection's thread saw its end
+    /// only after the new connection's handshake, closed the session the new one had opened, and
+    /// every later command was refused `NoHandshake`.
+    #[test]
+    fn a_connection_ending_after_a_newer_handshake_leaves_the_newer_session_open() {
+        let key = LinkKey::from_hex(KEY_HEX).unwrap();
+        let appliance = Appliance::new(key.clone());
+        let (old_host, old_appliance) = UnixStream::pair().unwrap();
+        let old_thread = appliance.serve(old_appliance);
+        let mut old = client_on(&old_host, key.clone()).unwrap();
+        old.status().unwrap();
+
+        let (new_host, new_appliance) = UnixStream::pair().unwrap();
+        appliance.serve(new_appliance);
+        let mut new = client_on(&new_host, key).unwrap();
+        drop(old);
+        old_host.shutdown(std::net::Shutdown::Both).unwrap();
+        old_thread.join().unwrap();
+
+        let status = new.status();
+        assert!(status.is_ok(), "the newer session was closed: {status:?}");
+        new_host.shutdown(std::net::Shutdown::Both).unwrap();
+    }
 }

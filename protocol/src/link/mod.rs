@@ -83,6 +83,17 @@ pub fn peek_handshake(body: &[u8]) -> Option<(u16, [u8; 8])> {
     }
 }
 
+/// Whether a frame body is a host's handshake (`Hello`): the frame that opens a session.
+pub fn is_hello(body: &[u8]) -> bool {
+    matches!(
+        frame::decode_body::<frame::HostFrame>(body),
+        Ok(frame::HostFrame {
+            message: message::HostMessage::Hello(_),
+            ..
+        })
+    )
+}
+
 /// What a build speaks, for `protocol` subcommands and logs: version, schema hash, frame bound.
 pub struct ProtocolInfo;
 
