@@ -12,14 +12,17 @@
 //! - [`plans`]: reference toolpaths for the cell, in the base frame;
 //! - [`cut`]: what the swept cutter leaves of the implant at its top and bottom faces;
 //! - [`gap`]: the gap between the cut implant and the defect edge;
+//! - [`contour_error`]: how far a planned contour lies from the true rim, across the edge too;
 //! - [`stray_cut`]: cutter positions that reach into the kept implant away from the planned path;
 //! - [`seat`]: the cut implant pressed into the defective skull along the insertion direction;
 //! - [`files`]: the PLY, JSON and CSV files the simulators write;
 //! - [`cart`]: the cart's I/O and spindle drive over Modbus TCP;
 //! - [`line`](mod@line): the host's link line and the damage it does (bit errors, drops, bursts, a cut).
-//! - [`volume`]: CT volumes (NRRD) and their surfaces on the native voxel grid.
+//! - [`volume`]: CT volumes (NRRD) and their surfaces on the native voxel grid;
+//! - [`stats`]: order statistics of measured figures.
 
 pub mod cart;
+pub mod contour_error;
 pub mod cut;
 pub mod error_model;
 pub mod files;
@@ -35,6 +38,7 @@ pub mod robot;
 pub mod scanner;
 pub mod seat;
 pub mod specimen;
+pub mod stats;
 pub mod stray_cut;
 #[cfg(test)]
 mod test_shapes;

@@ -10,6 +10,7 @@ use kerf_host::gap::distance_to_closed_polyline;
 use kerf_host::mesh::TriMesh;
 use kerf_host::registration::icp::{IcpParams, IcpTarget};
 use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
+use kerf_sim::contour_error::contour_error;
 use kerf_sim::phantom::{DefectShape, Phantom, PhantomParams, ScanParams};
 use kerf_tests::documented::{CONTOUR_ACCURACY, documented, labels};
 
@@ -17,6 +18,7 @@ struct Outcome {
     mean_mm: f64,
     max_mm: f64,
     curve_max_mm: f64,
+    curve_across_sigma_mm: f64,
 }
 
 /// Runs the whole chain on a phantom of `seed` and `shape`; returns the edge errors.
@@ -70,25 +72,41 @@ fn run(seed: u64, shape: DefectShape, dura_visible: bool) -> Result<Outcome, Con
         .iter()
         .map(|p| distance_to_closed_polyline(p, &true_edge))
         .collect();
-    let curve = ClosedCurve::fit(&contour.points).expect("curve");
-    let curve_max_mm = curve
+    let curve: Vec<_> = ClosedCurve::fit(&contour.points)
+        .expect("curve")
         .sample(0.5)
+        .into_iter()
+        .map(|(_, p)| p)
+        .collect();
+    let curve_max_mm = curve
         .iter()
-        .map(|(_, p)| distance_to_closed_polyline(p, &true_edge))
+        .map(|p| distance_to_closed_polyline(p, &true_edge))
         .fold(0.0, f64::max);
+    let rim: Vec<_> = (0..true_edge.len())
+        .map(|i| [true_edge[i], true_edge[(i + 1) % true_edge.len()]])
+        .collect();
+    let outward = defective.defect_centre.coords.normalize();
     Ok(Outcome {
         mean_mm: d.iter().sum::<f64>() / d.len() as f64,
         max_mm: d.iter().copied().fold(0.0, f64::max),
         curve_max_mm,
+        curve_across_sigma_mm: contour_error(&curve, &rim, &outward).across_sigma_mm,
     })
 }
 
 /// The columns of the `contour-accuracy` table.
-const HEADER: [&str; 4] = ["phantom", "edge mean", "edge max", "fitted curve max"];
+const HEADER: [&str; 5] = [
+    "phantom",
+    "edge mean",
+    "edge max",
+    "fitted curve max",
+    "fitted curve across the edge (sigma)",
+];
 
 /// Six outlines with the dura seen, then the first without it, where the wall's upper loop is the
 /// edge: each within 0.15 mm on average and 0.5 mm at its worst, extracted points and fitted
-/// curve alike.
+/// curve alike; the curve's offset across the edge (the offset a gap is made of) a robust sigma
+/// within the 0.07 mm measured on the real skulls (`docs/real-anatomy.md`).
 #[test]
 fn extracted_edges_lie_on_the_true_defect_edge_for_six_outlines_and_without_the_dura() {
     let table = documented("planning.md", "contour-accuracy");
@@ -107,8 +125,8 @@ fn extracted_edges_lie_on_the_true_defect_edge_for_six_outlines_and_without_the_
     for (row, (seed, shape, dura_visible)) in CONTOUR_ACCURACY.iter().zip(runs) {
         let o = run(seed, shape, dura_visible).unwrap_or_else(|e| panic!("{row}: {e}"));
         println!(
-            "| {row} | {:.3} mm | {:.2} mm | {:.2} mm |",
-            o.mean_mm, o.max_mm, o.curve_max_mm
+            "| {row} | {:.3} mm | {:.2} mm | {:.2} mm | {:.3} mm |",
+            o.mean_mm, o.max_mm, o.curve_max_mm, o.curve_across_sigma_mm
         );
         assert!(o.mean_mm <= 0.15, "{row}: mean {} mm", o.mean_mm);
         assert!(o.max_mm <= 0.5, "{row}: max {} mm", o.max_mm);
@@ -116,6 +134,11 @@ fn extracted_edges_lie_on_the_true_defect_edge_for_six_outlines_and_without_the_
             o.curve_max_mm <= 0.5,
             "{row}: curve max {} mm",
             o.curve_max_mm
+        );
+        assert!(
+            o.curve_across_sigma_mm <= 0.07,
+            "{row}: the curve's offset across the edge, sigma {} mm",
+            o.curve_across_sigma_mm
         );
     }
 }

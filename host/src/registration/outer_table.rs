@@ -17,7 +17,7 @@ use nalgebra::{Point3, Rotation3, Unit, Vector3};
 use rayon::prelude::*;
 
 use crate::mesh::TriMesh;
-use crate::mesh::adjacency::vertex_neighbours;
+use crate::mesh::adjacency::{Csr, vertex_neighbours};
 
 /// The reference rule: `(q - o) . n > 0` with `o` the vertex centroid.
 pub fn seed_rule(mesh: &TriMesh, normals: &[Vector3<f64>]) -> Vec<bool> {
@@ -275,18 +275,124 @@ pub fn visible_from_outside(
         }
     }
     // Vertices no seed reached (tiny separate shells): decide each on its own.
-    Ok(verdict
+    let mut outer: Vec<bool> = verdict
         .par_iter()
         .enumerate()
         .map(|(v, known)| {
             known.unwrap_or_else(|| sees_outside(&grid, &mesh.vertices[v], &normals[v], params))
         })
-        .collect())
+        .collect();
+    overrule_lone_seeds(&mut outer, &verdict, &seeds, &neighbours);
+    Ok(outer)
+}
+
+/// Seeds a patch of one verdict may hold and still be taken as its seeds' misjudgement.
+const LONE_SEEDS: usize = 2;
+
+/// Gives each patch of one verdict (a connected set of vertices) that holds at most
+/// [`LONE_SEEDS`] seeds inside a surface of the other verdict that surface's verdict. A table is
+/// one large surface and the two meet along rims and walls; a patch of a seed or two is the
+/// verdict of its seeds' rays alone, one blocked by a voxel of the coarse grid (on SkullFix 033,
+/// a hole 3 mm wide in the outer table beside the defect, over which the contour's edge points
+/// were moved a millimetre to the hole's border) or one that slipped out through a gap. A
+/// patch that reaches no vertex of the other verdict (a shell of its own) keeps its verdict.
+fn overrule_lone_seeds(
+    outer: &mut [bool],
+    verdict: &[Option<bool>],
+    seeds: &[u32],
+    neighbours: &Csr,
+) {
+    let is_seed = {
+        let mut s = vec![false; outer.len()];
+        seeds.iter().for_each(|&v| s[v as usize] = true);
+        s
+    };
+    let mut seen = vec![false; outer.len()];
+    let mut stack = Vec::new();
+    for start in 0..outer.len() {
+        if seen[start] || verdict[start].is_none() {
+            continue;
+        }
+        let label = outer[start];
+        let (mut patch, mut patch_seeds, mut bordered) = (Vec::new(), 0, false);
+        seen[start] = true;
+        stack.push(start as u32);
+        while let Some(v) = stack.pop() {
+            patch.push(v);
+            patch_seeds += usize::from(is_seed[v as usize]);
+            for &w in neighbours.row(v) {
+                if outer[w as usize] != label {
+                    bordered = true;
+                } else if !seen[w as usize] {
+                    seen[w as usize] = true;
+                    stack.push(w);
+                }
+            }
+        }
+        if bordered && patch_seeds <= LONE_SEEDS {
+            patch.iter().for_each(|&v| outer[v as usize] = !label);
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A 30 x 30 grid of vertices, 1 mm apart, two triangles per square.
+    fn grid() -> TriMesh {
+        let side = 30;
+        let vertices = (0..side * side)
+            .map(|i| Point3::new((i % side) as f64, (i / side) as f64, 0.0))
+            .collect();
+        let faces = (0..side - 1)
+            .flat_map(|y| (0..side - 1).map(move |x| (x, y)))
+            .flat_map(|(x, y)| {
+                let v = (y * side + x) as u32;
+                let s = side as u32;
+                [[v, v + 1, v + s + 1], [v, v + s + 1, v + s]]
+            })
+            .collect();
+        TriMesh::new(vertices, faces)
+    }
+
+    /// Regression (SkullFix 033): a seed whose rays a coarse voxel blocked left a hole in the
+    /// outer table beside the defect. A patch holding one seed, inside either verdict, takes the
+    /// surrounding verdict; a large region of the other verdict (a table) keeps its own.
+    #[test]
+    fn regression_a_lone_seeds_patch_takes_the_verdict_around_it() {
+        let mesh = grid();
+        let side = 30;
+        let at = |x: usize, y: usize| y * side + x;
+        // The left third is the other table; one seed misjudged in each.
+        let mut outer: Vec<bool> = (0..side * side).map(|i| i % side >= 10).collect();
+        let hole = [(22, 22), (23, 22), (22, 23), (23, 23)];
+        let island = [(4, 15), (5, 15), (4, 16)];
+        hole.iter().for_each(|&(x, y)| outer[at(x, y)] = false);
+        island.iter().for_each(|&(x, y)| outer[at(x, y)] = true);
+        let seeds: Vec<u32> = (0..side * side)
+            .filter(|&i| (i % side) % 4 == 1 && (i / side) % 4 == 1)
+            .map(|i| i as u32)
+            .chain([at(22, 22) as u32, at(4, 15) as u32])
+            .collect();
+        let verdict: Vec<Option<bool>> = outer.iter().map(|&o| Some(o)).collect();
+        overrule_lone_seeds(&mut outer, &verdict, &seeds, &vertex_neighbours(&mesh));
+        assert!(hole.iter().all(|&(x, y)| outer[at(x, y)]), "the hole stays");
+        assert!(
+            island.iter().all(|&(x, y)| !outer[at(x, y)]),
+            "the island stays"
+        );
+        let left = (0..side * side).filter(|&i| i % side < 10);
+        assert!(
+            left.clone().all(|i| !outer[i]),
+            "the other table lost vertices"
+        );
+        assert!(
+            (0..side * side)
+                .filter(|&i| i % side >= 10)
+                .all(|i| outer[i])
+        );
+    }
 
     #[test]
     fn cone_directions_are_unit_and_at_the_half_angle() {
