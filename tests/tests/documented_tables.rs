@@ -1,6 +1,8 @@
 //! The documents' produced tables keep their producers' format. A table a test produces is
 //! checked by that test (`cut_faults`, `study`); a bench's table is checked here against the
-//! columns the bench prints; and every marked table names the command that regenerates it.
+//! columns the bench prints; the fuzz campaign's table against the fuzz targets; every marked
+//! table names the command that regenerates it, and every headline figure of the README a
+//! command that runs something that is there.
 
 use kerf_tests::documented::{
     CURVATURE_PEERS, LINK_CODEC, PLANNING_STAGES, RANDOM_STARTS, REGISTRATION_PEERS,
@@ -100,4 +102,145 @@ fn every_produced_table_in_the_docs_names_its_command_and_follows_its_marker() {
         }
     }
     assert!(marked >= 4, "{marked} produced tables marked in docs/");
+}
+
+/// The workspace's file at `path` (relative to its root).
+fn workspace_file(path: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(path)
+}
+
+/// The `[[bin]]` names of the Cargo manifest at `path`.
+fn binaries(path: &str) -> Vec<String> {
+    let text =
+        std::fs::read_to_string(workspace_file(path)).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let lines: Vec<&str> = text.lines().map(str::trim).collect();
+    lines
+        .windows(2)
+        .filter(|w| w[0] == "[[bin]]")
+        .filter_map(|w| w[1].strip_prefix("name = "))
+        .map(|n| n.trim_matches('"').to_string())
+        .collect()
+}
+
+#[test]
+fn the_fuzz_table_in_the_docs_has_a_row_for_each_fuzz_target() {
+    let table = documented("reliability-and-security.md", "fuzz-campaign");
+    assert_eq!(
+        table[0],
+        [
+            "target",
+            "what it drives",
+            "executions",
+            "crashes",
+            "corpus kept"
+        ]
+    );
+    let mut documented: Vec<String> = labels(&table)
+        .iter()
+        .map(|l| l.trim_matches('`').to_string())
+        .collect();
+    let mut targets = [
+        binaries("protocol/fuzz/Cargo.toml"),
+        binaries("host/fuzz/Cargo.toml"),
+    ]
+    .concat();
+    documented.sort();
+    targets.sort();
+    assert_eq!(
+        documented, targets,
+        "the fuzz targets and the documented rows"
+    );
+}
+
+/// Each package's folder, by its name in a `cargo -p` command.
+const PACKAGES: [(&str, &str); 5] = [
+    ("kerf-host", "host"),
+    ("kerf-tests", "tests"),
+    ("kerf-appliance", "appliance"),
+    ("kerf-protocol", "protocol"),
+    ("kerf-sim", "sim"),
+];
+
+/// Whether `command` (a cell of the README's headline table, in backticks) runs something that
+/// is there: its bench or test target, its binary, the environment variable its long run reads.
+fn runs_something_that_is_there(command: &str) -> Result<(), String> {
+    let words: Vec<&str> = command.split_whitespace().collect();
+    let after = |flag: &str| {
+        words
+            .iter()
+            .position(|w| *w == flag)
+            .and_then(|i| words.get(i + 1))
+            .copied()
+    };
+    let package = after("-p").map(|p| {
+        PACKAGES
+            .iter()
+            .find(|(name, _)| *name == p)
+            .map(|(_, dir)| *dir)
+            .ok_or(format!("no package {p}"))
+    });
+    let target = match (after("--bench"), after("--test")) {
+        (Some(b), _) => Some(format!(
+            "{}/benches/{b}.rs",
+            package.clone().unwrap_or(Ok("tests"))?
+        )),
+        (_, Some(t)) => Some(format!(
+            "{}/tests/{t}.rs",
+            package.clone().unwrap_or(Ok("tests"))?
+        )),
+        _ => None,
+    };
+    if let Some(target) = &target {
+        let source = std::fs::read_to_string(workspace_file(target))
+            .map_err(|e| format!("{target}: {e}"))?;
+        for variable in words
+            .iter()
+            .filter_map(|w| w.split_once('=').map(|(v, _)| v))
+        {
+            if !source.contains(variable) {
+                return Err(format!("{target} does not read {variable}"));
+            }
+        }
+        return Ok(());
+    }
+    let binary = words
+        .iter()
+        .find_map(|w| w.strip_prefix("./target/release/"))
+        .ok_or(format!(
+            "`{command}` is neither a bench, a test nor a binary"
+        ))?;
+    let all = [
+        binaries("host/Cargo.toml"),
+        binaries("appliance/Cargo.toml"),
+        vec!["kerf-sim".to_string()],
+    ]
+    .concat();
+    all.iter()
+        .any(|b| b == binary)
+        .then_some(())
+        .ok_or(format!("no binary {binary}"))
+}
+
+#[test]
+fn every_headline_figure_in_the_readme_names_a_command_that_runs() {
+    let readme = std::fs::read_to_string(workspace_file("README.md"))
+        .unwrap_or_else(|e| panic!("README.md: {e}"));
+    let table = kerf_tests::documented::table_in(&readme, "figure")
+        .unwrap_or_else(|| panic!("README.md has no headline figures table"));
+    assert_eq!(table[0], ["figure", "value", "command"]);
+    assert!(table.len() > 5, "{} headline figures", table.len() - 1);
+    for row in &table[1..] {
+        let command = row[2].trim_matches('`');
+        if let Err(e) = runs_something_that_is_there(command) {
+            panic!("README headline `{}`: {e}", row[0]);
+        }
+    }
+    // The check itself catches a command that names nothing.
+    assert!(runs_something_that_is_there("cargo bench -p kerf-tests --bench nothing").is_err());
+    assert!(
+        runs_something_that_is_there("KERF_NOTHING=1 cargo test -p kerf-tests --test soak")
+            .is_err()
+    );
 }
