@@ -83,13 +83,12 @@ impl Appliance {
         let (shared, start) = (Arc::clone(&self.shared), self.start);
         let owner = Arc::clone(&self.owner);
         let connection = self.connections.fetch_add(1, Ordering::SeqCst) + 1;
-        let close = move |session: &mut Session| {
-            if owner.load(Ordering::SeqCst) == connection {
-                session.close();
-            }
-        };
-        let owner = Arc::clone(&self.owner);
         std::thread::spawn(move || {
+            let close = |session: &mut Session| {
+                if owner.load(Ordering::SeqCst) == connection {
+                    session.close();
+                }
+            };
             let mut reader: FrameReader = FrameReader::new();
             let mut out = [0u8; MAX_FRAME_LEN + 1];
             let mut buf = [0u8; 4096];
@@ -309,8 +308,7 @@ pub fn noisy_tcp(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    const KEY_HEX: &str = "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef";
+    use crate::cell::KEY_HEX;
 
     /// The link-noise test's reconnect after a cut line: the cut connection's thread saw its end
     /// only after the new connection's handshake, closed the session the new one had opened, and

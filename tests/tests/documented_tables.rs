@@ -72,7 +72,7 @@ fn the_peer_tables_in_the_docs_are_the_ones_the_registration_and_curvature_bench
 
 #[test]
 fn every_produced_table_in_the_docs_names_its_command_and_follows_its_marker() {
-    let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");
+    let docs = workspace_file("docs");
     let mut marked = 0;
     for entry in std::fs::read_dir(&docs).unwrap_or_else(|e| panic!("docs/: {e}")) {
         let path = entry.unwrap_or_else(|e| panic!("{e}")).path();
@@ -182,18 +182,13 @@ fn runs_something_that_is_there(command: &str) -> Result<(), String> {
             .ok_or(format!("no package {p}"))
     });
     let target = match (after("--bench"), after("--test")) {
-        (Some(b), _) => Some(format!(
-            "{}/benches/{b}.rs",
-            package.clone().unwrap_or(Ok("tests"))?
-        )),
-        (_, Some(t)) => Some(format!(
-            "{}/tests/{t}.rs",
-            package.clone().unwrap_or(Ok("tests"))?
-        )),
+        (Some(b), _) => Some(("benches", b)),
+        (_, Some(t)) => Some(("tests", t)),
         _ => None,
     };
-    if let Some(target) = &target {
-        let source = std::fs::read_to_string(workspace_file(target))
+    if let Some((kind, name)) = target {
+        let target = format!("{}/{kind}/{name}.rs", package.unwrap_or(Ok("tests"))?);
+        let source = std::fs::read_to_string(workspace_file(&target))
             .map_err(|e| format!("{target}: {e}"))?;
         for variable in words
             .iter()

@@ -5,12 +5,11 @@
 
 use std::os::unix::net::UnixStream;
 
-use kerf_host::link_client::{Client, LinkError};
+use kerf_host::link_client::LinkError;
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::message::{ApplianceMessage, ApplianceState, HostMessage};
-use kerf_tests::noisy_link::{Appliance, identity};
-
-const KEY_HEX: &str = "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef";
+use kerf_tests::cell::KEY_HEX;
+use kerf_tests::noisy_link::{Appliance, client_on};
 
 #[test]
 fn a_commit_whose_verdict_is_lost_is_confirmed_by_the_status_and_a_lost_rejection_stays_unknown() {
@@ -18,12 +17,7 @@ fn a_commit_whose_verdict_is_lost_is_confirmed_by_the_status_and_a_lost_rejectio
     let appliance = Appliance::new(key.clone());
     let (host_end, appliance_end) = UnixStream::pair().unwrap();
     appliance.serve_losing(appliance_end, |m| matches!(m, ApplianceMessage::Verdict(_)));
-    let mut client = Client::over(
-        Box::new(host_end.try_clone().unwrap()),
-        Box::new(host_end.try_clone().unwrap()),
-        key,
-    );
-    client.handshake(identity()).unwrap();
+    let mut client = client_on(&host_end, key).unwrap();
     client.request("the reset", &HostMessage::Reset).unwrap();
     let parameters = kerf_sim::plans::parameters(4.0);
 
