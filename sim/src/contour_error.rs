@@ -14,6 +14,12 @@ fn to_segments(p: &Point3<f64>, segments: &[[Point3<f64>; 2]]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// The largest offset across the edge, as a robust sigma ([`ContourError::across_sigma_mm`]), of
+/// the planner's fitted curve from the true rim over the development set, rounded up (the six
+/// phantoms, 0.03 to 0.05 mm; the twelve SkullFix cases, 0.046 to 0.072 mm): the contour and
+/// study tests fail where a case exceeds it, mm.
+pub const MEASURED_ACROSS_SIGMA_MM: f64 = 0.075;
+
 /// How far a contour lies from the true rim.
 pub struct ContourError {
     /// Mean distance of its points to the rim, mm.

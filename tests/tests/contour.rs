@@ -10,7 +10,7 @@ use kerf_host::gap::distance_to_closed_polyline;
 use kerf_host::mesh::TriMesh;
 use kerf_host::registration::icp::{IcpParams, IcpTarget};
 use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
-use kerf_sim::contour_error::contour_error;
+use kerf_sim::contour_error::{MEASURED_ACROSS_SIGMA_MM, contour_error};
 use kerf_sim::phantom::{DefectShape, Phantom, PhantomParams, ScanParams};
 use kerf_tests::documented::{CONTOUR_ACCURACY, documented, labels};
 
@@ -106,7 +106,8 @@ const HEADER: [&str; 5] = [
 /// Six outlines with the dura seen, then the first without it, where the wall's upper loop is the
 /// edge: each within 0.15 mm on average and 0.5 mm at its worst, extracted points and fitted
 /// curve alike; the curve's offset across the edge (the offset a gap is made of) a robust sigma
-/// within the 0.07 mm measured on the real skulls (`docs/real-anatomy.md`).
+/// within the worst measured on the real skulls (`MEASURED_ACROSS_SIGMA_MM`,
+/// `docs/real-anatomy.md`).
 #[test]
 fn extracted_edges_lie_on_the_true_defect_edge_for_six_outlines_and_without_the_dura() {
     let table = documented("planning.md", "contour-accuracy");
@@ -136,7 +137,7 @@ fn extracted_edges_lie_on_the_true_defect_edge_for_six_outlines_and_without_the_
             o.curve_max_mm
         );
         assert!(
-            o.curve_across_sigma_mm <= 0.07,
+            o.curve_across_sigma_mm <= MEASURED_ACROSS_SIGMA_MM,
             "{row}: the curve's offset across the edge, sigma {} mm",
             o.curve_across_sigma_mm
         );

@@ -13,6 +13,7 @@
 use std::path::PathBuf;
 use std::process::Command;
 
+use kerf_sim::contour_error::MEASURED_ACROSS_SIGMA_MM;
 use kerf_tests::binary;
 use kerf_tests::documented::{documented, labels, table_in};
 
@@ -79,9 +80,16 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
             "case {case}: top gap mean {}, predicted {predicted}, clearance {clearance}",
             figure(&["top", "mean_mm"])
         );
-        // The seat is simulated along the plan's insertion direction (whether it seats on these
-        // real cases is the study table in `docs/real-anatomy.md`).
-        assert!(run["seat"]["seats"].is_boolean(), "case {case}: {run}");
+        // The fitted curve's error across the edge against the true rim is within what the
+        // development set measured, and the cut implant, pressed in along the plan's insertion
+        // direction, seats.
+        assert!(
+            figure(&["contour_sigma_mm"]) <= MEASURED_ACROSS_SIGMA_MM,
+            "case {case}: the curve's error across the edge is a sigma of {:.3} mm, more than \
+             the {MEASURED_ACROSS_SIGMA_MM} mm measured on the development set",
+            figure(&["contour_sigma_mm"])
+        );
+        assert_eq!(run["seat"]["seats"], true, "case {case}: {}", run["seat"]);
         // The default depth goes through: the bottom face is cut free and its gap predicted. The
         // 0.5 mm bottom-face target (docs/real-anatomy.md) is met on 061 (0.32 mm), not on 026 (1.46 mm: an
         // undercut wall the bevel does not follow down); this bound holds what is measured.
