@@ -682,15 +682,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     let scan_to_ct = registration.icp.transform;
 
     let t = Instant::now();
-    let scan_in_ct = TriMesh::new(
-        inputs
-            .scan
-            .vertices
-            .iter()
-            .map(|p| scan_to_ct.apply(p))
-            .collect(),
-        inputs.scan.faces.clone(),
-    );
+    let scan_in_ct = scan_to_ct.apply_to_mesh(inputs.scan);
     let share = coverage::share_past_open_edge(inputs.ct, &target, &scan_in_ct.vertices);
     let registered = |error: PlanError| Refusal {
         error,

@@ -16,6 +16,7 @@ use kerf_host::mesh::hygiene::keep_largest_components;
 use kerf_host::mesh::io::{LoadOptions, load};
 use kerf_host::registration::icp::{IcpParams, IcpTarget};
 use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
+use kerf_sim::initial_pose::after_landmarks;
 use kerf_sim::real_case::{RealCase, RealCaseParams};
 use nalgebra::{Point3, Rotation3, Unit, Vector3};
 use parry3d_f64::query::{Ray, RayCast};
@@ -286,13 +287,7 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
         let (s, _) = case.rescan(seed).unwrap_or_else(|e| panic!("{e}"));
         let scan = TriMesh::new(s.vertices, s.faces);
         let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
-        let start = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
-            truth.isometry(),
-            &case.centre,
-            2.0,
-            2.0,
-            3,
-        ));
+        let start = Rigid::from_isometry(after_landmarks(truth.isometry(), &case.centre, 3));
         let reg = register(
             &ct,
             &scan,
@@ -301,13 +296,7 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
             &IcpParams::default(),
         )
         .unwrap_or_else(|e| panic!("{e}"));
-        let in_ct = TriMesh::new(
-            scan.vertices
-                .iter()
-                .map(|p| reg.icp.transform.apply(p))
-                .collect(),
-            scan.faces.clone(),
-        );
+        let in_ct = reg.icp.transform.apply_to_mesh(&scan);
         let (deg, mm) = reg.icp.transform.difference(&truth);
         assert!(
             deg < 0.05 && mm < 0.05,

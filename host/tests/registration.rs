@@ -379,11 +379,9 @@ fn regression_icp_diverged_from_close_starts_on_a_scan_with_a_large_open_defect(
     let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
     let truth = Rigid::<Scan, Ct>::from_isometry(case.scan_to_ct());
     for s in [0u64, 1, 2, 3, 20] {
-        let start = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+        let start = Rigid::from_isometry(kerf_sim::initial_pose::after_landmarks(
             truth.isometry(),
             &case.defective.defect_centre,
-            2.0,
-            2.0,
             s,
         ));
         let r = register(

@@ -88,11 +88,9 @@ fn setup() -> Setup {
         ..Default::default()
     });
     let first_truth: Rigid<Scan, Ct> = Rigid::from_isometry(first.ct_to_scan.inverse());
-    let start = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+    let start = Rigid::from_isometry(kerf_sim::initial_pose::after_landmarks(
         first_truth.isometry(),
         &phantom.defect_centre,
-        2.0,
-        2.0,
         4,
     ));
     let reg = register(

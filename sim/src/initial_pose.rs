@@ -34,6 +34,21 @@ pub fn perturb(
     delta * pose
 }
 
+/// What picking landmarks leaves of the scan -> CT pose: the true pose `scan_to_ct` moved by
+/// [`LANDMARK_DEG`] and [`LANDMARK_MM`] about the defect's `centre` (CT frame), drawn from `seed`.
+pub fn after_landmarks(
+    scan_to_ct: &Isometry3<f64>,
+    centre: &Point3<f64>,
+    seed: u64,
+) -> Isometry3<f64> {
+    perturb(scan_to_ct, centre, LANDMARK_DEG, LANDMARK_MM, seed)
+}
+
+/// The rotation a landmark pick leaves for the ICP, degrees.
+pub const LANDMARK_DEG: f64 = 2.0;
+/// The translation a landmark pick leaves for the ICP, mm.
+pub const LANDMARK_MM: f64 = 2.0;
+
 #[cfg(test)]
 mod tests {
     use super::*;

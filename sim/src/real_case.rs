@@ -25,7 +25,7 @@ use nalgebra::{Isometry3, Point3, Unit, Vector3};
 use parry3d_f64::query::PointQueryWithLocation;
 use parry3d_f64::shape::TriMesh as ParryMesh;
 
-use crate::initial_pose::perturb;
+use crate::initial_pose::after_landmarks;
 use crate::principal_axes::principal_axes;
 use crate::scanner::{Scan, ScannerParams, Surface, scan};
 use crate::volume::{Connectivity, Volume};
@@ -317,7 +317,7 @@ impl RealCase {
             },
         )
         .map_err(|e| format!("scanning the real case: {e}"))?;
-        let start = perturb(&scan.ct_to_scan.inverse(), &self.centre, 2.0, 2.0, seed + 6);
+        let start = after_landmarks(&scan.ct_to_scan.inverse(), &self.centre, seed + 6);
         Ok((scan, start))
     }
 

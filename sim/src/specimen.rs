@@ -7,7 +7,7 @@ use nalgebra::{Isometry3, Point3};
 use crate::cut::{BadFace, CutterPose, Face, edge};
 use crate::error_model::ErrorModel;
 use crate::gap::{GapSummary, signed_gaps, summarize};
-use crate::initial_pose::perturb;
+use crate::initial_pose::after_landmarks;
 use crate::phantom::{DefectShape, Phantom, PhantomParams, ScanParams};
 use crate::scanner::Scan;
 
@@ -68,11 +68,9 @@ impl Specimen {
             noise_mm: errors.scan_noise_mm,
             ..Default::default()
         });
-        let start = perturb(
+        let start = after_landmarks(
             &scan.ct_to_scan.inverse(),
             &defective.defect_centre,
-            2.0,
-            2.0,
             seed + 6,
         );
         Specimen {

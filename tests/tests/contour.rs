@@ -11,6 +11,7 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::registration::icp::{IcpParams, IcpTarget};
 use kerf_host::registration::{OuterTableRule, StageTimes, register, select_outer_table};
 use kerf_sim::contour_error::{MEASURED_ACROSS_SIGMA_MM, contour_error};
+use kerf_sim::initial_pose::after_landmarks;
 use kerf_sim::phantom::{DefectShape, Phantom, PhantomParams, ScanParams};
 use kerf_tests::documented::{CONTOUR_ACCURACY, documented, labels};
 
@@ -40,11 +41,9 @@ fn run(seed: u64, shape: DefectShape, dura_visible: bool) -> Result<Outcome, Con
     });
     let scan = TriMesh::new(s.vertices, s.faces);
     let truth = Rigid::<Scan, Ct>::from_isometry(s.ct_to_scan.inverse());
-    let start = Rigid::from_isometry(kerf_sim::initial_pose::perturb(
+    let start = Rigid::from_isometry(after_landmarks(
         truth.isometry(),
         &defective.defect_centre,
-        2.0,
-        2.0,
         seed,
     ));
     let reg = register(
@@ -58,13 +57,7 @@ fn run(seed: u64, shape: DefectShape, dura_visible: bool) -> Result<Outcome, Con
     let mask = select_outer_table(&ct, OuterTableRule::Visibility, &mut StageTimes::default())
         .expect("outer table");
     let target = IcpTarget::new(ct.select_vertices(&mask).0).expect("target");
-    let in_ct = TriMesh::new(
-        scan.vertices
-            .iter()
-            .map(|p| reg.icp.transform.apply(p))
-            .collect(),
-        scan.faces.clone(),
-    );
+    let in_ct = reg.icp.transform.apply_to_mesh(&scan);
     let contour = extract(&in_ct, &target, &ContourParams::default())?;
     let true_edge = defective.outer_contour_points();
     let d: Vec<f64> = contour

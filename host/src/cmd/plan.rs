@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use kerf_host::budget::{CellErrors, ClearanceRule, Localization};
 use kerf_host::calibration::fiducials::{FiducialTouch, localize};
 use kerf_host::curvature::quadric::{QuadricParams, mean_curvature};
-use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
+use kerf_host::frames::{Base, Implant, Rigid};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, PlanInputs, plan};
@@ -173,14 +173,6 @@ fn parse_clearance(text: &str) -> Result<ClearanceRule, String> {
 #[derive(Deserialize)]
 struct CalibrationFile {
     fiducials: Vec<FiducialTouch>,
-}
-
-/// The scan moved into the CT frame by `to_ct`.
-fn scan_in_ct(scan: &TriMesh, to_ct: &Rigid<Scan, Ct>) -> TriMesh {
-    TriMesh::new(
-        scan.vertices.iter().map(|v| to_ct.apply(v)).collect(),
-        scan.faces.clone(),
-    )
 }
 
 /// Writes `report.html`, the review page.
@@ -347,7 +339,11 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
                 )?;
             }
             // Where the landmarks put the scan when the registration itself was refused.
-            let scan_ct = scan_in_ct(&scan, refusal.registration.as_deref().unwrap_or(&initial));
+            let scan_ct = refusal
+                .registration
+                .as_deref()
+                .unwrap_or(&initial)
+                .apply_to_mesh(&scan);
             let report =
                 serde_json::to_value(&report).map_err(|e| Failure::Input(e.to_string()))?;
             write_review(
@@ -447,7 +443,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             },
         ],
     )?;
-    let scan_ct = scan_in_ct(&scan, &p.report.registration.icp.transform);
+    let scan_ct = p.report.registration.icp.transform.apply_to_mesh(&scan);
     ply(
         "scan_curvature.ply",
         &scan_ct,
