@@ -162,19 +162,21 @@ impl std::fmt::Display for ContourError {
 
 impl std::error::Error for ContourError {}
 
-/// Extracts the defect edge from a scan already mapped into the CT frame.
+/// Extracts the defect edge from a scan already mapped into the CT frame, given each scan
+/// vertex's signed distance to the CT's outer table `ct_outer` with its closest point there
+/// (`to_table`, [`IcpTarget::signed_distances`] of the scan's vertices).
 pub fn extract(
     scan: &TriMesh,
     ct_outer: &IcpTarget,
+    to_table: &[Option<(f64, Point3<f64>)>],
     params: &ContourParams,
 ) -> Result<Contour, ContourError> {
     if scan.faces.is_empty() {
         return Err(ContourError::NoFaces);
     }
-    let depth: Vec<f64> = scan
-        .vertices
-        .par_iter()
-        .map(|p| ct_outer.signed_distance(p).map_or(f64::NAN, |(d, _)| d))
+    let depth: Vec<f64> = to_table
+        .iter()
+        .map(|d| d.map_or(f64::NAN, |(d, _)| d))
         .collect();
     let mut above: Vec<f64> = depth.iter().copied().filter(|&d| d > 0.0).collect();
     let sigma = 1.4826 * median(&mut above).unwrap_or(0.0);

@@ -683,7 +683,8 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
 
     let t = Instant::now();
     let scan_in_ct = scan_to_ct.apply_to_mesh(inputs.scan);
-    let share = coverage::share_past_open_edge(inputs.ct, &target, &scan_in_ct.vertices);
+    let to_table = target.signed_distances(&scan_in_ct.vertices);
+    let share = coverage::share_past_open_edge(inputs.ct, &scan_in_ct.vertices, &to_table);
     let registered = |error: PlanError| Refusal {
         error,
         registration: Some(Box::new(scan_to_ct)),
@@ -692,7 +693,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     if share > coverage::MAX_SHARE_PAST_EDGE {
         return Err(registered(PlanError::CtCutOff { share }));
     }
-    let contour = contour::extract(&scan_in_ct, &target, &ContourParams::default())
+    let contour = contour::extract(&scan_in_ct, &target, &to_table, &ContourParams::default())
         .map_err(|e| registered(PlanError::Contour(e)))?;
     times.contour_s = t.elapsed().as_secs_f64();
     let refused = |error: PlanError| Refusal {

@@ -302,8 +302,13 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
             deg < 0.05 && mm < 0.05,
             "scan {seed}: registration off by {deg} deg, {mm} mm"
         );
-        let contour =
-            extract(&in_ct, &outer, &ContourParams::default()).unwrap_or_else(|e| panic!("{e}"));
+        let contour = extract(
+            &in_ct,
+            &outer,
+            &outer.signed_distances(&in_ct.vertices),
+            &ContourParams::default(),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
         let d: Vec<f64> = contour
             .points
             .iter()

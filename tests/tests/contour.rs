@@ -58,7 +58,12 @@ fn run(seed: u64, shape: DefectShape, dura_visible: bool) -> Result<Outcome, Con
         .expect("outer table");
     let target = IcpTarget::new(ct.select_vertices(&mask).0).expect("target");
     let in_ct = reg.icp.transform.apply_to_mesh(&scan);
-    let contour = extract(&in_ct, &target, &ContourParams::default())?;
+    let contour = extract(
+        &in_ct,
+        &target,
+        &target.signed_distances(&in_ct.vertices),
+        &ContourParams::default(),
+    )?;
     let true_edge = defective.outer_contour_points();
     let d: Vec<f64> = contour
         .points
@@ -155,7 +160,12 @@ fn a_scan_without_a_defect_is_an_error_that_says_so() {
         ..Default::default()
     });
     let scan = TriMesh::new(s.vertices, s.faces);
-    match extract(&scan, &target, &ContourParams::default()) {
+    match extract(
+        &scan,
+        &target,
+        &target.signed_distances(&scan.vertices),
+        &ContourParams::default(),
+    ) {
         Err(e @ ContourError::NoDefect { .. }) => assert!(e.to_string().contains("no defect")),
         other => panic!("{other:?}"),
     }

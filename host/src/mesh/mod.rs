@@ -147,7 +147,7 @@ impl TriMesh {
             .flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
             .map(|(a, b)| (u64::from(a.min(b)) << 32) | u64::from(a.max(b)))
             .collect();
-        edges.sort_unstable();
+        edges.par_sort_unstable();
         let mut boundary = vec![false; self.vertices.len()];
         for run in edges.chunk_by(|a, b| a == b).filter(|run| run.len() == 1) {
             boundary[(run[0] >> 32) as usize] = true;

@@ -8,7 +8,6 @@ use nalgebra::Point3;
 use rayon::prelude::*;
 
 use crate::mesh::TriMesh;
-use crate::registration::icp::IcpTarget;
 use crate::spatial::PointIndex;
 
 /// A scan point farther than this from the CT's outer table is not covered by it, mm.
@@ -20,10 +19,16 @@ pub const EDGE_MM: f64 = 2.0;
 /// own hole has no open edge, so even a few per cent past one is a CT cut off in the scan.
 pub const MAX_SHARE_PAST_EDGE: f64 = 0.05;
 
-/// The share of `scan` (points in the CT frame) that lies past an open edge of `ct`: farther than
-/// [`UNCOVERED_MM`] from `target` (the CT's outer table), its nearest point there within
-/// [`EDGE_MM`] of a vertex on an open edge of `ct`. Zero for a closed CT.
-pub fn share_past_open_edge(ct: &TriMesh, target: &IcpTarget, scan: &[Point3<f64>]) -> f64 {
+/// The share of `scan` (points in the CT frame, each with its signed distance to the CT's outer
+/// table and its closest point there: `to_table`,
+/// [`crate::registration::icp::IcpTarget::signed_distances`]) that lies
+/// past an open edge of `ct`: farther than [`UNCOVERED_MM`] from the table, its nearest point
+/// there within [`EDGE_MM`] of a vertex on an open edge of `ct`. Zero for a closed CT.
+pub fn share_past_open_edge(
+    ct: &TriMesh,
+    scan: &[Point3<f64>],
+    to_table: &[Option<(f64, Point3<f64>)>],
+) -> f64 {
     let edge: Vec<Point3<f64>> = ct
         .boundary_vertices()
         .iter()
@@ -36,10 +41,10 @@ pub fn share_past_open_edge(ct: &TriMesh, target: &IcpTarget, scan: &[Point3<f64
     };
     let past = scan
         .par_iter()
-        .filter(|p| match target.signed_distance(p) {
+        .zip(to_table)
+        .filter(|(p, d)| match d {
             Some((_, nearest)) => {
-                (*p - nearest).norm() > UNCOVERED_MM
-                    && edge.nearest(&nearest).1 <= EDGE_MM * EDGE_MM
+                (*p - nearest).norm() > UNCOVERED_MM && edge.nearest(nearest).1 <= EDGE_MM * EDGE_MM
             }
             None => false,
         })
@@ -50,6 +55,12 @@ pub fn share_past_open_edge(ct: &TriMesh, target: &IcpTarget, scan: &[Point3<f64
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::registration::icp::IcpTarget;
+
+    /// The share of `scan` past an open edge of `ct`, its distances to `target` taken here.
+    fn share_past_open(ct: &TriMesh, target: &IcpTarget, scan: &[Point3<f64>]) -> f64 {
+        share_past_open_edge(ct, scan, &target.signed_distances(scan))
+    }
 
     /// A flat grid 100 mm square at z = 0, 1 mm apart, without the triangles whose first vertex
     /// is within `hole_mm` of the centre.
@@ -104,7 +115,7 @@ mod tests {
         // A hole 20 mm across in the grid: the scan over it lies past its open edge.
         let ct = grid(10.0);
         let target = IcpTarget::new(ct.clone()).unwrap();
-        let share = share_past_open_edge(&ct, &target, &scan(0.0));
+        let share = share_past_open(&ct, &target, &scan(0.0));
         // Past the edge: over the hole, beyond 2 mm of its rim (about (8/30)^2 of the scan).
         assert!(share > 0.05 && share < 0.12, "{share}");
     }
@@ -114,8 +125,8 @@ mod tests {
         // The grid's own outer border is open but far from the scan: the scan lies on the CT.
         let ct = grid(-1.0);
         let target = IcpTarget::new(ct.clone()).unwrap();
-        assert_eq!(share_past_open_edge(&ct, &target, &scan(0.5)), 0.0);
+        assert_eq!(share_past_open(&ct, &target, &scan(0.5)), 0.0);
         // Far from the CT but not near its open edge (scalp, a drape): not this check's concern.
-        assert_eq!(share_past_open_edge(&ct, &target, &scan(10.0)), 0.0);
+        assert_eq!(share_past_open(&ct, &target, &scan(10.0)), 0.0);
     }
 }

@@ -179,6 +179,11 @@ impl IcpTarget {
         Some((c.normal.dot(&(p - c.point)), c.point))
     }
 
+    /// [`IcpTarget::signed_distance`] of each of `points`, in parallel.
+    pub fn signed_distances(&self, points: &[Point3<f64>]) -> Vec<Option<(f64, Point3<f64>)>> {
+        points.par_iter().map(|p| self.signed_distance(p)).collect()
+    }
+
     /// Unit normal of the surface triangle closest to `p`.
     pub fn normal_at(&self, p: &Point3<f64>) -> Option<Vector3<f64>> {
         self.closest(p, &Vector3::zeros(), -2.0, None)

@@ -221,8 +221,8 @@ pub fn residual_correlation(
 ) -> f64 {
     let mut cells: BTreeMap<[i64; 3], f64> = BTreeMap::new();
     let mut squares = 0.0;
-    for p in points {
-        let Some((r, _)) = target.signed_distance(p) else {
+    for (p, d) in points.iter().zip(target.signed_distances(points)) {
+        let Some((r, _)) = d else {
             continue;
         };
         if r.abs() > gate_mm {
