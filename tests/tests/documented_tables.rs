@@ -1,8 +1,8 @@
 //! The documents' produced tables keep their producers' format. A table a test produces is
 //! checked by that test (`cut_faults`, `study`); a bench's table is checked here against the
 //! columns the bench prints; the fuzz campaign's table against the fuzz targets; every marked
-//! table names the command that regenerates it, and every headline figure of the README a
-//! command that runs something that is there.
+//! table names the command that regenerates it, and every headline figure of the README and
+//! every measured registration figure a command that runs something that is there.
 
 use kerf_tests::documented::{
     CURVATURE_PEERS, LINK_CODEC, PLANNING_STAGES, RANDOM_STARTS, REGISTRATION_PEERS,
@@ -163,8 +163,8 @@ const PACKAGES: [(&str, &str); 5] = [
     ("kerf-sim", "sim"),
 ];
 
-/// Whether `command` (a cell of the README's headline table, in backticks) runs something that
-/// is there: its bench or test target, its binary, the environment variable its long run reads.
+/// Whether `command` (a table's command cell, in backticks) runs something that is there: its
+/// bench or test target, its binary, the environment variable its long run reads.
 fn runs_something_that_is_there(command: &str) -> Result<(), String> {
     let words: Vec<&str> = command.split_whitespace().collect();
     let after = |flag: &str| {
@@ -218,20 +218,48 @@ fn runs_something_that_is_there(command: &str) -> Result<(), String> {
         .ok_or(format!("no binary {binary}"))
 }
 
-#[test]
-fn every_headline_figure_in_the_readme_names_a_command_that_runs() {
-    let readme = std::fs::read_to_string(workspace_file("README.md"))
-        .unwrap_or_else(|e| panic!("README.md: {e}"));
-    let table = kerf_tests::documented::table_in(&readme, "figure")
-        .unwrap_or_else(|| panic!("README.md has no headline figures table"));
-    assert_eq!(table[0], ["figure", "value", "command"]);
-    assert!(table.len() > 5, "{} headline figures", table.len() - 1);
+/// The table of `file` whose first column is headed `first`, checked to have `header` and at
+/// least `rows` rows, each of whose last cell (`command`) runs something that is there.
+fn each_row_names_a_command_that_runs(file: &str, first: &str, header: &[&str], rows: usize) {
+    let text =
+        std::fs::read_to_string(workspace_file(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
+    let table = kerf_tests::documented::table_in(&text, first)
+        .unwrap_or_else(|| panic!("{file} has no table headed `{first}`"));
+    assert_eq!(table[0], header, "{file}: the `{first}` table's columns");
+    assert!(table.len() > rows, "{file}: {} rows", table.len() - 1);
     for row in &table[1..] {
-        let command = row[2].trim_matches('`');
+        let command = row.last().map_or("", |c| c.trim_matches('`'));
         if let Err(e) = runs_something_that_is_there(command) {
-            panic!("README headline `{}`: {e}", row[0]);
+            panic!("{file}, `{}`: {e}", row[0]);
         }
     }
+}
+
+#[test]
+fn every_measured_registration_figure_names_a_command_that_runs() {
+    each_row_names_a_command_that_runs(
+        "docs/registration.md",
+        "situation",
+        &["situation", "measured", "command"],
+        4,
+    );
+    each_row_names_a_command_that_runs(
+        "docs/registration.md",
+        "model",
+        &[
+            "model",
+            "rule",
+            "inner table left",
+            "outer table lost",
+            "command",
+        ],
+        4,
+    );
+}
+
+#[test]
+fn every_headline_figure_in_the_readme_names_a_command_that_runs() {
+    each_row_names_a_command_that_runs("README.md", "figure", &["figure", "value", "command"], 5);
     // The check itself catches a command that names nothing.
     assert!(runs_something_that_is_there("cargo bench -p kerf-tests --bench nothing").is_err());
     assert!(
