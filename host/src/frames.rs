@@ -9,8 +9,6 @@ use serde::Serialize;
 use std::fmt;
 use std::marker::PhantomData;
 
-use crate::mesh::TriMesh;
-
 /// A named coordinate frame.
 pub trait Frame: Copy + Default + fmt::Debug {
     /// The frame's name as written in reports.
@@ -130,14 +128,6 @@ impl<F: Frame, T: Frame> Rigid<F, T> {
     /// Maps a point from `From` to `To`.
     pub fn apply(&self, p: &Point3<f64>) -> Point3<f64> {
         self.iso.transform_point(p)
-    }
-
-    /// A mesh in `From` moved into `To` (the same faces).
-    pub fn apply_to_mesh(&self, mesh: &TriMesh) -> TriMesh {
-        TriMesh::new(
-            mesh.vertices.iter().map(|p| self.apply(p)).collect(),
-            mesh.faces.clone(),
-        )
     }
 
     /// Maps a direction from `From` to `To` (rotation only).

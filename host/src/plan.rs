@@ -682,7 +682,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     let scan_to_ct = registration.icp.transform;
 
     let t = Instant::now();
-    let scan_in_ct = scan_to_ct.apply_to_mesh(inputs.scan);
+    let scan_in_ct = inputs.scan.moved(|p| scan_to_ct.apply(p));
     let to_table = target.signed_distances(&scan_in_ct.vertices);
     let share = coverage::share_past_open_edge(inputs.ct, &scan_in_ct.vertices, &to_table);
     let registered = |error: PlanError| Refusal {

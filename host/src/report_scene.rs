@@ -7,7 +7,7 @@ use std::collections::{HashMap, HashSet};
 use nalgebra::{Point3, Vector3};
 use serde_json::{Value, json};
 
-use crate::report::{View, gap_scale, quantile, thinned};
+use crate::report_view::{View, gap_scale, quantile, thinned};
 
 /// The viewer, bundled with three.js (MIT, `host/review/LICENSE-three.txt`).
 const VIEWER: &str = include_str!("../review/dist/viewer.js");

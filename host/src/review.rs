@@ -12,8 +12,9 @@ use serde_json::Value;
 use crate::frames::{Base, Ct, Frame, Implant, Rigid, TransformRecord};
 use crate::mesh::TriMesh;
 use crate::registration::icp::IcpTarget;
-use crate::report::{ReportInputs, html, thinned};
+use crate::report::{ReportInputs, html};
 use crate::report_scene::{SCAN_POINTS, Scene};
+use crate::report_view::thinned;
 use crate::spatial::PointIndex;
 
 /// What the review page of a plan shows.

@@ -296,7 +296,7 @@ fn contour_on_the_real_skullfix_skull_with_a_synthetic_scan_matches_the_implant_
             &IcpParams::default(),
         )
         .unwrap_or_else(|e| panic!("{e}"));
-        let in_ct = reg.icp.transform.apply_to_mesh(&scan);
+        let in_ct = scan.moved(|p| reg.icp.transform.apply(p));
         let (deg, mm) = reg.icp.transform.difference(&truth);
         assert!(
             deg < 0.05 && mm < 0.05,

@@ -57,7 +57,7 @@ fn run(seed: u64, shape: DefectShape, dura_visible: bool) -> Result<Outcome, Con
     let mask = select_outer_table(&ct, OuterTableRule::Visibility, &mut StageTimes::default())
         .expect("outer table");
     let target = IcpTarget::new(ct.select_vertices(&mask).0).expect("target");
-    let in_ct = reg.icp.transform.apply_to_mesh(&scan);
+    let in_ct = scan.moved(|p| reg.icp.transform.apply(p));
     let contour = extract(
         &in_ct,
         &target,

@@ -339,11 +339,8 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
                 )?;
             }
             // Where the landmarks put the scan when the registration itself was refused.
-            let scan_ct = refusal
-                .registration
-                .as_deref()
-                .unwrap_or(&initial)
-                .apply_to_mesh(&scan);
+            let to_ct = refusal.registration.as_deref().unwrap_or(&initial);
+            let scan_ct = scan.moved(|p| to_ct.apply(p));
             let report =
                 serde_json::to_value(&report).map_err(|e| Failure::Input(e.to_string()))?;
             write_review(
@@ -443,7 +440,8 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             },
         ],
     )?;
-    let scan_ct = p.report.registration.icp.transform.apply_to_mesh(&scan);
+    let to_ct = &p.report.registration.icp.transform;
+    let scan_ct = scan.moved(|p| to_ct.apply(p));
     ply(
         "scan_curvature.ply",
         &scan_ct,

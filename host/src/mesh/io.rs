@@ -14,6 +14,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::Point3;
 
 use super::TriMesh;
+pub use super::file_error::MeshErrorKind;
+pub use super::ply::VertexScalar;
 use super::{obj, ply};
 
 /// Length unit of a model file.
@@ -51,53 +53,6 @@ impl LoadOptions {
         units: Units::Mm,
         require_faces: true,
     };
-}
-
-/// Why a model could not be loaded or saved.
-#[derive(Debug)]
-pub enum MeshErrorKind {
-    /// The file could not be read or written.
-    Io(std::io::Error),
-    /// The extension is not .stl, .ply or .obj.
-    UnknownFormat,
-    /// The PLY header is not valid.
-    BadHeader(String),
-    /// The file ends before the data its header or structure announces.
-    Truncated(String),
-    /// A value in an ASCII file is not a number.
-    Parse(String),
-    /// A face refers to a vertex that does not exist.
-    IndexOutOfRange {
-        /// The face.
-        face: usize,
-        /// The index it holds.
-        index: i64,
-        /// How many vertices there are.
-        vertex_count: usize,
-    },
-    /// A face has fewer than three vertices.
-    BadFace {
-        /// The face.
-        face: usize,
-        /// Its vertex count.
-        count: usize,
-    },
-    /// A vertex coordinate is NaN or infinite.
-    NonFinite {
-        /// The vertex.
-        vertex: usize,
-    },
-    /// The file has no vertices.
-    NoVertices,
-    /// The file has no faces but a surface is required.
-    NoFaces,
-    /// The model is smaller than 1 unit in every direction: almost certainly metres.
-    LooksLikeMetres {
-        /// Its largest extent in file units.
-        extent: f64,
-    },
-    /// The STL reader refused the file.
-    Format(String),
 }
 
 /// A model file that could not be loaded or saved: the file and the reason.
@@ -286,14 +241,6 @@ fn read_stl(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {
         .map(|t| t.vertices.map(|i| i as u32))
         .collect();
     Ok(TriMesh::new(vertices, faces))
-}
-
-/// A named per-vertex scalar written as a PLY `float` property (e.g. curvature, residual, gap).
-pub struct VertexScalar<'a> {
-    /// Property name.
-    pub name: &'a str,
-    /// One value per vertex.
-    pub values: &'a [f64],
 }
 
 /// Writes a binary little-endian PLY with the mesh's faces and the given per-vertex scalars.

@@ -6,6 +6,7 @@
 //! - [`point_normals`]: normals of a point set without faces.
 
 pub mod adjacency;
+mod file_error;
 pub mod hygiene;
 pub mod io;
 mod obj;
@@ -136,6 +137,11 @@ impl TriMesh {
                 a.coords.dot(&b.coords.cross(&c.coords)) / 6.0
             })
             .sum()
+    }
+
+    /// The same faces over the vertices moved by `to` (a rigid motion into another frame).
+    pub fn moved(&self, to: impl Fn(&Point3<f64>) -> Point3<f64>) -> TriMesh {
+        TriMesh::new(self.vertices.iter().map(to).collect(), self.faces.clone())
     }
 
     /// Flags the vertices on boundary edges (edges used by one face only): the rim of an open scan,

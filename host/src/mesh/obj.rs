@@ -10,7 +10,7 @@
 use nalgebra::Point3;
 
 use super::TriMesh;
-use super::io::MeshErrorKind;
+use super::file_error::MeshErrorKind;
 
 /// Reads an OBJ file.
 pub(super) fn read(bytes: &[u8]) -> Result<TriMesh, MeshErrorKind> {

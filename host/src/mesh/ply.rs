@@ -9,7 +9,15 @@
 use nalgebra::{Point3, Vector3};
 
 use super::TriMesh;
-use super::io::{MeshErrorKind, VertexScalar};
+use super::file_error::MeshErrorKind;
+
+/// A named per-vertex scalar written as a PLY `float` property (e.g. curvature, residual, gap).
+pub struct VertexScalar<'a> {
+    /// Property name.
+    pub name: &'a str,
+    /// One value per vertex.
+    pub values: &'a [f64],
+}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Scalar {

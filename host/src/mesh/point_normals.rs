@@ -6,8 +6,8 @@
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
-use crate::calibration::sphere_fit::algebraic_centre;
 use crate::spatial::PointIndex;
+use crate::sphere_fit::algebraic_centre;
 
 /// Unit normals for a point set (see the module documentation); zero where fewer than three
 /// neighbours exist.

@@ -12,9 +12,9 @@
 use nalgebra::Point3;
 use serde::Serialize;
 
-use crate::calibration::sphere_fit::{Sphere, SphereFitError, fit_sphere};
 use crate::frames::{Ct, DrapeScan, Rigid, Scan};
 use crate::registration::landmarks::{PairedFit, PairedPointError, fit_rigid};
+use crate::sphere_fit::{Sphere, SphereFitError, fit_sphere};
 
 /// Why the chain was refused.
 #[derive(Debug, Clone, PartialEq)]
