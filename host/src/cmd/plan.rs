@@ -211,16 +211,24 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         require_faces: true,
     };
     let scan_units = args.scan_units.unwrap_or(args.units);
-    let ct = load(&args.ct, surface).map_err(input)?;
-    let scan = load(
-        &args.scan,
-        LoadOptions {
-            units: scan_units,
-            ..surface
+    // The three models are read at once; an error is reported in the order CT, scan, implant.
+    let (ct, (scan, implant)) = rayon::join(
+        || load(&args.ct, surface),
+        || {
+            rayon::join(
+                || {
+                    let units = scan_units;
+                    load(&args.scan, LoadOptions { units, ..surface })
+                },
+                || load(&args.implant, surface),
+            )
         },
-    )
-    .map_err(input)?;
-    let implant = load(&args.implant, surface).map_err(input)?;
+    );
+    let (ct, scan, implant) = (
+        ct.map_err(input)?,
+        scan.map_err(input)?,
+        implant.map_err(input)?,
+    );
     let (initial, _) = initial_pose::find(
         args.landmarks.as_deref(),
         args.init.as_deref(),
@@ -442,35 +450,44 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     )?;
     let to_ct = &p.report.registration.icp.transform;
     let scan_ct = scan.moved(|p| to_ct.apply(p));
-    ply(
-        "scan_curvature.ply",
-        &scan_ct,
-        &[VertexScalar {
-            name: "mean_curvature",
-            values: &curvature,
-        }],
-    )?;
     let report = serde_json::to_value(&p.report).map_err(|e| Failure::Input(e.to_string()))?;
     let toolpath: Vec<(Point3<f64>, Vector3<f64>)> = p
         .points
         .iter()
         .map(|q| (Point3::from(q.position_mm), Vector3::from(q.axis)))
         .collect();
-    write_review(
-        &args.out,
-        &Review {
-            title: "Kerf plan",
-            report: &report,
-            scan: &scan_ct,
-            scan_curvature: &curvature,
-            ct: &ct,
-            implant: &implant,
-            contour: &p.contour,
-            contour_gap_mm: &p.gaps_top,
-            toolpath_base: &toolpath,
-            cut: None,
+    // The scan's PLY and the review page are written at once.
+    let (scan_written, page_written) = rayon::join(
+        || {
+            ply(
+                "scan_curvature.ply",
+                &scan_ct,
+                &[VertexScalar {
+                    name: "mean_curvature",
+                    values: &curvature,
+                }],
+            )
         },
-    )?;
+        || {
+            write_review(
+                &args.out,
+                &Review {
+                    title: "Kerf plan",
+                    report: &report,
+                    scan: &scan_ct,
+                    scan_curvature: &curvature,
+                    ct: &ct,
+                    implant: &implant,
+                    contour: &p.contour,
+                    contour_gap_mm: &p.gaps_top,
+                    toolpath_base: &toolpath,
+                    cut: None,
+                },
+            )
+        },
+    );
+    scan_written?;
+    page_written?;
 
     let r = &p.report;
     if args.json {
