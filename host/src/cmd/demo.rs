@@ -44,6 +44,10 @@ pub struct DemoArgs {
     /// Defect outline: irregular, round, oval, peanut, hooked, near-rim.
     #[arg(long, default_value = "irregular")]
     shape: String,
+    /// The plan's clearance inside the contour: `auto` (from the error budget) or mm, as `kerf
+    /// plan --clearance` takes it (`0` aims at the contour itself).
+    #[arg(long, default_value = "auto")]
+    clearance: String,
     /// Print the summary as JSON on standard output.
     #[arg(long)]
     json: bool,
@@ -343,7 +347,8 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
             // mm/s; there the axis, turning with the outline round its tightest bend, would ask
             // a joint for more than its limit, and the appliance refuses the plan.)
             .args(["--depth", &format!("{depth:.2}"), "--passes", "1"])
-            .args(["--feed", "8"]),
+            .args(["--feed", "8"])
+            .args(["--clearance", &args.clearance]),
     )?;
     for line in planned.lines() {
         eprintln!("      {line}");
