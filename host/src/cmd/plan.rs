@@ -211,15 +211,16 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         require_faces: true,
     };
     let scan_units = args.scan_units.unwrap_or(args.units);
+    let scan_surface = LoadOptions {
+        units: scan_units,
+        ..surface
+    };
     // The three models are read at once; an error is reported in the order CT, scan, implant.
     let (ct, (scan, implant)) = rayon::join(
         || load(&args.ct, surface),
         || {
             rayon::join(
-                || {
-                    let units = scan_units;
-                    load(&args.scan, LoadOptions { units, ..surface })
-                },
+                || load(&args.scan, scan_surface),
                 || load(&args.implant, surface),
             )
         },
