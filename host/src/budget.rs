@@ -16,6 +16,12 @@
 //! sigmas; `auto` takes the clearance that 99 % of the stations need, for the whole outline, so
 //! that the gap is even, and refuses a budget that needs more than the largest clearance allowed;
 //! a given clearance is taken as it is, with the stations it leaves uncovered counted.
+//!
+//! All but the contour term are errors of a point in space, as large along the insertion
+//! direction as across the edge. A flank leaning out by `lean` (the tangent of its angle from
+//! the insertion direction) moves across the edge by `lean` times an error along that
+//! direction, so a steep flank's station needs more than the clearance covers:
+//! [`ErrorBudget::flank_margin`] gives each station the inset that makes up the difference.
 
 use nalgebra::Point3;
 use serde::Serialize;
@@ -110,13 +116,34 @@ pub struct ErrorBudget {
     pub stations_over: usize,
     /// The touch error used, 3D RMS, mm (the larger of the FRE's and the cell's).
     pub touch_error_mm: Option<f64>,
+    /// Where steep flanks needed more than the clearance (see [`ErrorBudget::flank_margin`]).
+    pub flank_margin: FlankMargin,
     /// Per station, all terms together, one sigma, mm.
     #[serde(skip)]
     pub station_sigma_mm: Vec<f64>,
+    /// Per station, the terms that are errors in space (all but the contour's), one sigma along
+    /// any direction, mm.
+    #[serde(skip)]
+    pub station_spatial_sigma_mm: Vec<f64>,
+}
+
+/// The stations whose flank leans so far that errors along the insertion direction, moving the
+/// flank across the edge, need more than the clearance.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct FlankMargin {
+    /// How many stations need more than [`FLANK_MARGIN_COUNTED_MM`].
+    pub stations: usize,
+    /// The median over all stations of what each needed beyond the clearance, mm.
+    pub median_mm: f64,
+    /// The most one needed beyond the clearance, mm.
+    pub max_mm: f64,
 }
 
 /// Contour points whose scatter about the curve gives a station's contour term.
 const SCATTER_NEIGHBOURS: usize = 12;
+
+/// Least flank margin a station is counted for in [`FlankMargin::stations`], mm.
+pub const FLANK_MARGIN_COUNTED_MM: f64 = 0.01;
 
 /// Share of the stations the automatic clearance covers at three sigma.
 const COVERED_SHARE: f64 = 0.99;
@@ -208,15 +235,20 @@ pub fn error_budget(
         median_mm: median(&mut values.to_vec()).unwrap_or(0.0),
         max_mm: values.iter().copied().fold(0.0, f64::max),
     };
-    let station_sigma_mm: Vec<f64> = (0..n)
-        .map(|i| {
-            columns
-                .iter()
-                .map(|(_, v)| v[i].powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
-        .collect();
+    let quadrature = |columns: &[(&'static str, Vec<f64>)]| -> Vec<f64> {
+        (0..n)
+            .map(|i| {
+                columns
+                    .iter()
+                    .map(|(_, v)| v[i].powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .collect()
+    };
+    let station_sigma_mm = quadrature(&columns);
+    // The contour term comes first: the rest are errors in space.
+    let station_spatial_sigma_mm = quadrature(&columns[1..]);
     let mut sorted = station_sigma_mm.clone();
     sorted.sort_by(f64::total_cmp);
     let at = ((COVERED_SHARE * n as f64).ceil() as usize).clamp(1, n.max(1)) - 1;
@@ -249,8 +281,43 @@ pub fn error_budget(
         rule,
         clearance_mm,
         touch_error_mm,
+        flank_margin: FlankMargin::default(),
         station_sigma_mm,
+        station_spatial_sigma_mm,
     })
+}
+
+impl ErrorBudget {
+    /// How much more than the clearance each station needs for its flank's lean (`leans`, the
+    /// tangent of each flank's angle from the insertion direction), mm, and the summary of it
+    /// kept in [`ErrorBudget::flank_margin`]. A station's error across the edge at its flank is
+    /// its across-the-edge sigma and `lean` times its sigma in space (along the insertion
+    /// direction) in quadrature; it needs three of that, and the clearance covers what it can.
+    /// A given clearance is taken as it is: no station needs more.
+    pub fn flank_margin(&mut self, leans: &[f64]) -> Vec<f64> {
+        let margin: Vec<f64> = self
+            .station_sigma_mm
+            .iter()
+            .zip(&self.station_spatial_sigma_mm)
+            .zip(leans)
+            .map(|((across, spatial), lean)| match self.rule {
+                ClearanceRule::Auto => {
+                    let sigma = across.hypot(lean.max(0.0) * spatial);
+                    (3.0 * sigma - self.clearance_mm).max(0.0)
+                }
+                ClearanceRule::Given(_) => 0.0,
+            })
+            .collect();
+        self.flank_margin = FlankMargin {
+            stations: margin
+                .iter()
+                .filter(|m| **m > FLANK_MARGIN_COUNTED_MM)
+                .count(),
+            median_mm: median(&mut margin.clone()).unwrap_or(0.0),
+            max_mm: margin.iter().copied().fold(0.0, f64::max),
+        };
+        margin
+    }
 }
 
 #[cfg(test)]
@@ -350,6 +417,50 @@ mod tests {
         assert!((contour.max_mm - 0.1).abs() < 0.01, "{contour:?}");
         assert!(budget.needed_mm > 3.0 * 0.1, "{}", budget.needed_mm);
         assert!(budget.stations_over <= stations.len() / 100);
+    }
+
+    /// On a clean contour every term is an error in space; a flank leaning 1.6 crosses the edge
+    /// by 1.6 times it as well, so its station needs 3 sqrt(1 + 1.6^2) sigmas, and a vertical
+    /// flank (lean 0) needs no more than the clearance.
+    #[test]
+    fn a_steep_flank_needs_its_lean_times_the_errors_along_the_insertion_direction() {
+        let (curve, stations, clean) = outline();
+        let mut budget = error_budget(
+            &BudgetInputs {
+                contour: &clean,
+                curve: &curve,
+                stations: &stations,
+                registration_sigma_mm: 0.05,
+                localization: None,
+                cell: CellErrors::default(),
+            },
+            ClearanceRule::Auto,
+            0.5,
+        )
+        .unwrap();
+        let sigma = (0.05f64.powi(2) + 2.0 * (0.1f64 / 3.0).powi(2)).sqrt();
+        assert!((budget.clearance_mm - 3.0 * sigma).abs() < 1e-3);
+        let mut leans = vec![0.3; stations.len()];
+        leans[7] = 1.6;
+        leans[8] = 0.0;
+        let margin = budget.flank_margin(&leans);
+        let expected = 3.0 * sigma * (1.0 + 1.6f64.powi(2)).sqrt() - budget.clearance_mm;
+        assert!(
+            (margin[7] - expected).abs() < 1e-3,
+            "{} vs {expected}",
+            margin[7]
+        );
+        assert_eq!(margin[8], 0.0);
+        let lean_03 = 3.0 * sigma * (1.0 + 0.09f64).sqrt() - budget.clearance_mm;
+        assert!((margin[0] - lean_03).abs() < 1e-3, "{}", margin[0]);
+        // A lean of 0.3 needs 0.009 mm more: too little to count.
+        assert!(lean_03 > 0.0 && lean_03 < FLANK_MARGIN_COUNTED_MM);
+        assert_eq!(budget.flank_margin.stations, 1);
+        assert_eq!(budget.flank_margin.max_mm, margin[7]);
+        // A given clearance is taken as it is.
+        budget.rule = ClearanceRule::Given(budget.clearance_mm);
+        assert!(budget.flank_margin(&leans).iter().all(|m| *m == 0.0));
+        assert_eq!(budget.flank_margin.stations, 0);
     }
 
     #[test]

@@ -430,18 +430,19 @@ fn without_loops(
 /// Rounds of loop trimming before an inset is halved instead.
 const TRIM_ROUNDS: usize = 3;
 
-/// The stations moved inward where the wall still overlaps the flank (`overlap_mm` per station,
-/// smoothed by [`wall_clearance::inset`]), with the inset each was given, mm. Where the moved
+/// The stations moved inward where the wall still overlaps the flank or a steep flank needs more
+/// than the clearance (`asked_mm` per station, the two added, smoothed by
+/// [`wall_clearance::inset`]), with the inset each was given, mm. Where the moved
 /// outline loops (a corner tighter than the inset), the loop is trimmed off ([`without_loops`]);
 /// around a loop too long to trim, the insets are halved until it does not loop, and where
 /// halving does not undo it, the inset is dropped.
 fn inset_for_steep_walls(
     stations: Vec<SurfacePoint>,
-    overlap_mm: &[f64],
+    asked_mm: &[f64],
     outline: &Outline<'_>,
 ) -> (Vec<SurfacePoint>, Vec<f64>) {
     let points: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
-    let mut inset = wall_clearance::inset(&points, overlap_mm);
+    let mut inset = wall_clearance::inset(&points, asked_mm);
     let n = stations.len();
     if inset.iter().all(|d| *d <= 0.0) {
         return (stations, vec![0.0; n]);
@@ -747,7 +748,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         .collect();
     let centre = Point3::from(curve.centre);
     let contour_points: Vec<Point3<f64>> = on_contour.iter().map(|s| s.point).collect();
-    let budget = error_budget(
+    let mut budget = error_budget(
         &BudgetInputs {
             contour: &contour.points,
             curve: &dense(&curve),
@@ -839,10 +840,35 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         budget.clearance_mm,
     );
 
+    // A steep flank moves across the edge by its lean times the errors along the insertion
+    // direction: where that needs more than the clearance, the station moves in by the rest.
+    let leans: Vec<f64> = path::tool_axes(
+        &stations,
+        &frame,
+        &params,
+        &Walls {
+            axes: &wall_axes,
+            least_lean: &clear.lean,
+            max_lean: &max_lean,
+        },
+    )
+    .map_err(|e| refused(PlanError::Path(e)))?
+    .axes
+    .iter()
+    .zip(&outward)
+    .map(|(a, w)| a.dot(w) / a.dot(&insertion).max(1e-6))
+    .collect();
+    let flank_margin = budget.flank_margin(&leans);
     // Where the wall narrows the hole faster than a flank may lean, the outline moves inward by
     // what the wall still overlaps (smoothed along the path): a wider gap at the top there
     // instead of an implant that jams.
-    let (stations, inset) = inset_for_steep_walls(stations, &clear.overlap_mm, &outline);
+    let asked: Vec<f64> = clear
+        .overlap_mm
+        .iter()
+        .zip(&flank_margin)
+        .map(|(o, m)| o + m)
+        .collect();
+    let (stations, inset) = inset_for_steep_walls(stations, &asked, &outline);
     let steep_walls = steep_walls(
         &station_points,
         &clear.overlap_mm,

@@ -3,7 +3,7 @@
 //! clearance, the insertion direction and where it turned the tool, steep walls, reliefs, a
 //! recut), with the warnings apart. `report.json` holds every figure; this is its summary.
 
-use crate::budget::ClearanceRule;
+use crate::budget::{ClearanceRule, FLANK_MARGIN_COUNTED_MM};
 use crate::plan::{CutDepth, MAX_TOOL_TILT_DEG, Plan};
 use crate::toolpath::path::LimitCause;
 
@@ -106,6 +106,15 @@ pub fn summary(plan: &Plan, shown: usize) -> Vec<SummaryLine> {
             "clearance: {:.3} mm as given (the budget asks for {:.3} mm; {} stations have three sigmas beyond it)",
             b.clearance_mm, b.needed_mm, b.stations_over
         ),
+    }
+    if b.flank_margin.stations > 0 {
+        info!(
+            "leaning flanks: {} stations move inward by more than {} mm beyond the clearance, up to {:.3} mm ({:.3} mm at the median station; an error along the insertion direction crosses the edge by the flank's lean times its size)",
+            b.flank_margin.stations,
+            FLANK_MARGIN_COUNTED_MM,
+            b.flank_margin.max_mm,
+            b.flank_margin.median_mm
+        );
     }
     let i = &r.insertion;
     info!(
