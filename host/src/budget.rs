@@ -121,6 +121,9 @@ pub struct ErrorBudget {
     /// Per station, all terms together, one sigma, mm.
     #[serde(skip)]
     pub station_sigma_mm: Vec<f64>,
+    /// Per station, the contour term, one sigma, mm.
+    #[serde(skip)]
+    pub station_contour_sigma_mm: Vec<f64>,
     /// Per station, the terms that are errors in space (all but the contour's), one sigma along
     /// any direction, mm.
     #[serde(skip)]
@@ -221,7 +224,7 @@ pub fn error_budget(
     let n = inputs.stations.len();
     let constant = |v: f64| vec![v; n];
     let columns: [(&'static str, Vec<f64>); 5] = [
-        ("contour", contour_sigma),
+        ("contour", contour_sigma.clone()),
         ("registration", constant(inputs.registration_sigma_mm)),
         ("localization", localization),
         ("TCP calibration", constant(inputs.cell.tcp_3sigma_mm / 3.0)),
@@ -283,6 +286,7 @@ pub fn error_budget(
         touch_error_mm,
         flank_margin: FlankMargin::default(),
         station_sigma_mm,
+        station_contour_sigma_mm: contour_sigma,
         station_spatial_sigma_mm,
     })
 }

@@ -837,7 +837,10 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         &reach,
         &wall,
         &max_lean,
-        budget.clearance_mm,
+        &wall_clearance::TopEdge {
+            clearance_mm: budget.clearance_mm,
+            sigma_mm: &budget.station_contour_sigma_mm,
+        },
     );
 
     // A steep flank moves across the edge by its lean times the errors along the insertion

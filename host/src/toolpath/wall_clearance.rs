@@ -22,6 +22,11 @@
 //! station and its neighbours within 0.8 mm, and the lean a station needs is the largest over
 //! its bands from 1 mm down (the lip above is rounded) to the implant's bottom, where the trend
 //! of the deepest bands is carried down (the points beside the bottom face are the floor).
+//! Where the deepest band seen lies `h` down and the bottom `H`, the chord from the top point is
+//! carried `H / h` times its length, and its ends' errors with it (the scan's noise at the edge,
+//! `TopEdge::sigma_mm`): the lean takes three sigmas of that beyond what the clearance covers. Below its deepest band the wall is taken to go on
+//! along that chord, so where the cap stops a flank short of it, the overlap is taken at the
+//! bottom.
 //! Where the scan saw no wall below a station (a shadow), the wall either side tells it, across
 //! up to 20 mm. The result is the largest over five stations each way (a millimetre at the
 //! default 0.2 mm spacing), then ramped (at most `RAMP_PER_MM` per millimetre along the path) so
@@ -74,6 +79,25 @@ const RAMP_PER_MM: f64 = 0.1;
 /// Most an inset changes per millimetre of outline (about 11 degrees off the contour).
 pub const INSET_RAMP_PER_MM: f64 = 0.2;
 
+/// The planned top edge as the wall's clearance needs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TopEdge<'a> {
+    /// How far the stations lie inside the contour, mm.
+    pub clearance_mm: f64,
+    /// Each station's error across the edge from the contour alone (the error budget's contour
+    /// term), one sigma, mm; none: 0.
+    pub sigma_mm: &'a [f64],
+}
+
+/// What the scan shows of one station's wall.
+#[derive(Debug, Clone, PartialEq)]
+struct SeenWall {
+    /// (depth, offset) per band, shallowest first, the trend carried to the bottom last.
+    bands: Vec<(f64, f64)>,
+    /// The deepest band measured: its depth, mm, and how many points its median is of.
+    deepest: Option<(f64, usize)>,
+}
+
 /// What the scanned wall asks of each station's flank.
 #[derive(Debug, Clone, PartialEq)]
 pub struct WallClearance {
@@ -86,8 +110,10 @@ pub struct WallClearance {
     pub overlap_mm: Vec<f64>,
 }
 
-/// The least outward lean per station that keeps the flank `clearance_mm` inside the wall (0
-/// where the wall asks for none or was not seen), from the scan's points below the outer table
+/// The least outward lean per station that keeps the flank `top.clearance_mm` inside the wall
+/// (0 where the wall asks for none or was not seen), and more where the scan saw the wall only
+/// partway down (the chord's error carried to the bottom, from `top.sigma_mm`:
+/// [`unseen_margin`]), from the scan's points below the outer table
 /// with their normals (`wall`, as [`off_the_implant_surface`] keeps them: the wall at any
 /// slope). `points` are the stations' top points, `outward` their outward normals in the plane
 /// across `d`, `depths` how far down each station's flank the implant reaches (none: not known),
@@ -100,7 +126,7 @@ pub fn least_lean(
     depths: &[Option<f64>],
     wall: &[(Point3<f64>, Vector3<f64>)],
     max_lean: &[f64],
-    clearance_mm: f64,
+    top: &TopEdge<'_>,
 ) -> WallClearance {
     let n = points.len();
     let cap = |i: usize| max_lean.get(i).copied().unwrap_or(f64::INFINITY).max(0.0);
@@ -110,12 +136,20 @@ pub fn least_lean(
         bands.iter().map(|&(h, o)| f(h, o)).fold(0.0, f64::max)
     };
     let mut lean = vec![0.0; n];
-    let mut bands = Vec::new();
+    let mut seen = Vec::new();
     for _ in 0..ROUNDS {
-        bands = wall_bands(points, outward, d, depths, wall, &lean);
-        let needed: Vec<Option<f64>> = bands
+        seen = wall_bands(points, outward, d, depths, wall, &lean);
+        let needed: Vec<Option<f64>> = seen
             .iter()
-            .map(|b| (!b.is_empty()).then(|| asks(b, &|h, o| (clearance_mm - o) / h)))
+            .enumerate()
+            .map(|(i, s)| {
+                let bottom = depths.get(i).copied().flatten();
+                let sigma = top.sigma_mm.get(i).copied().unwrap_or(0.0);
+                (!s.bands.is_empty()).then(|| {
+                    asks(&s.bands, &|h, o| (top.clearance_mm - o) / h)
+                        + unseen_margin(s, bottom, sigma)
+                })
+            })
             .collect();
         lean = smoothed(points, &across_unseen(points, &needed), RAMP_PER_MM)
             .iter()
@@ -123,12 +157,39 @@ pub fn least_lean(
             .map(|(i, l)| l.min(cap(i)))
             .collect();
     }
-    let overlap_mm: Vec<f64> = bands
+    // The wall below a band is taken to go on along the line from the contour through it (the
+    // lean the band asks assumes it), so a flank capped short of that lean is overlapped most at
+    // the implant's bottom.
+    let overlap_mm: Vec<f64> = seen
         .iter()
         .zip(&lean)
-        .map(|(b, l)| asks(b, &|h, o| clearance_mm - o - h * l))
+        .enumerate()
+        .map(|(i, (s, l))| {
+            let bottom = depths.get(i).copied().flatten();
+            asks(&s.bands, &|h, o| {
+                let down = bottom.map_or(h, |bottom| bottom.max(h));
+                down * ((top.clearance_mm - o) / h - l)
+            })
+        })
         .collect();
     WallClearance { lean, overlap_mm }
+}
+
+/// The lean that covers the error of the chord carried below the deepest band the scan saw: a
+/// lean from the top point to a band `h` down is off by the two ends' error over `h`, so at the
+/// implant's `bottom` the flank is off by `bottom / h` times it. The clearance covers three
+/// sigmas of it once (at the top point); the rest, spread over the bottom's depth, is the lean
+/// this adds: `3 sigma (1/h - 1/bottom)`. `sigma` is the top point's (`top_sigma_mm`, the scan's
+/// noise at the edge) and the band's median of `k` points of the same scan in quadrature,
+/// `top_sigma_mm sqrt(1 + 1.2533^2 / k)`. None where the wall was seen to the bottom.
+fn unseen_margin(seen: &SeenWall, bottom: Option<f64>, top_sigma_mm: f64) -> f64 {
+    match (seen.deepest, bottom) {
+        (Some((h, k)), Some(bottom)) if bottom > h && h > 0.0 && k > 0 => {
+            let sigma = top_sigma_mm * (1.0 + 1.2533f64.powi(2) / k as f64).sqrt();
+            3.0 * sigma * (1.0 / h - 1.0 / bottom)
+        }
+        _ => 0.0,
+    }
 }
 
 /// `needed` per station with the stations whose wall the scan did not see (none) given the
@@ -176,7 +237,7 @@ fn wall_bands(
     depths: &[Option<f64>],
     wall: &[(Point3<f64>, Vector3<f64>)],
     lean: &[f64],
-) -> Vec<Vec<(f64, f64)>> {
+) -> Vec<SeenWall> {
     let n = points.len();
     // Every flank sampled down its depth: (station, point).
     let samples: Vec<(usize, Point3<f64>)> = (0..n)
@@ -192,7 +253,11 @@ fn wall_bands(
         .collect();
     let at: Vec<Point3<f64>> = samples.iter().map(|(_, q)| *q).collect();
     let Ok(index) = PointIndex::new(&at) else {
-        return vec![Vec::new(); n];
+        let unseen = SeenWall {
+            bands: Vec::new(),
+            deepest: None,
+        };
+        return vec![unseen; n];
     };
     let mut bands: Vec<BTreeMap<i64, Vec<(f64, f64)>>> = vec![BTreeMap::new(); n];
     for (q, normal) in wall {
@@ -244,19 +309,27 @@ fn wall_bands(
                 }
             }
             // Each band at its points' median depth: the deepest band may be only partly filled.
-            let measured: Vec<(f64, f64)> = pooled
+            let agreeing: Vec<&Vec<(f64, f64)>> = pooled
                 .values()
                 .filter(|found| found.len() >= AGREEING)
+                .collect();
+            let measured: Vec<(f64, f64)> = agreeing
+                .iter()
                 .filter_map(|found| {
                     let mut depth: Vec<f64> = found.iter().map(|(h, _)| *h).collect();
                     let mut offset: Vec<f64> = found.iter().map(|(_, o)| *o).collect();
                     Some((median(&mut depth)?, median(&mut offset)?))
                 })
                 .collect();
-            match depths.get(i).copied().flatten() {
+            let deepest = measured
+                .last()
+                .zip(agreeing.last())
+                .map(|(&(h, _), found)| (h, found.len()));
+            let bands = match depths.get(i).copied().flatten() {
                 Some(bottom) => carried_to_bottom(measured, bottom),
                 None => measured,
-            }
+            };
+            SeenWall { bands, deepest }
         })
         .collect()
 }
@@ -362,6 +435,19 @@ mod tests {
     use super::*;
     use std::f64::consts::TAU;
 
+    /// Stations 0.2 mm apart round a top edge of radius 20 mm at z = 0, with their outward
+    /// normals.
+    fn round_top_edge() -> (Vec<Point3<f64>>, Vec<Vector3<f64>>) {
+        let points: Vec<Point3<f64>> = (0..628)
+            .map(|i| {
+                let t = TAU * i as f64 / 628.0;
+                Point3::new(20.0 * t.cos(), 20.0 * t.sin(), 0.0)
+            })
+            .collect();
+        let outward = points.iter().map(|p| p.coords.normalize()).collect();
+        (points, outward)
+    }
+
     /// A round hole of radius 20 mm at the top (z = 0) whose wall curves in to 19 mm at 6 mm
     /// depth (radius `20 - h^2 / 36`), scanned as points: a flank from the top edge must lean
     /// out by `h / 36` to clear it at depth `h`, so by about 6 / 36 down to the implant's
@@ -382,14 +468,7 @@ mod tests {
                 })
             })
             .collect();
-        let count = 628;
-        let points: Vec<Point3<f64>> = (0..count)
-            .map(|i| {
-                let t = TAU * i as f64 / count as f64;
-                Point3::new(20.0 * t.cos(), 20.0 * t.sin(), 0.0)
-            })
-            .collect();
-        let outward: Vec<Vector3<f64>> = points.iter().map(|p| p.coords.normalize()).collect();
+        let (points, outward) = round_top_edge();
         // The lean at `stations` over `wall`, down to `bottom`, keeping `clearance`.
         let lean = |stations: &[Point3<f64>],
                     wall: &[(Point3<f64>, Vector3<f64>)],
@@ -403,7 +482,10 @@ mod tests {
                 &depths,
                 wall,
                 &[],
-                clearance,
+                &TopEdge {
+                    clearance_mm: clearance,
+                    sigma_mm: &[],
+                },
             )
             .lean
         };
@@ -467,13 +549,7 @@ mod tests {
                 })
             })
             .collect();
-        let points: Vec<Point3<f64>> = (0..628)
-            .map(|i| {
-                let t = TAU * i as f64 / 628.0;
-                Point3::new(20.0 * t.cos(), 20.0 * t.sin(), 0.0)
-            })
-            .collect();
-        let outward: Vec<Vector3<f64>> = points.iter().map(|p| p.coords.normalize()).collect();
+        let (points, outward) = round_top_edge();
         let clear = least_lean(
             &points,
             &outward,
@@ -481,7 +557,10 @@ mod tests {
             &vec![Some(6.0); points.len()],
             &wall,
             &vec![0.3; points.len()],
-            0.0,
+            &TopEdge {
+                clearance_mm: 0.0,
+                sigma_mm: &[],
+            },
         );
         for (lean, overlap) in clear.lean.iter().zip(&clear.overlap_mm) {
             assert!((lean - 0.3).abs() < 1e-9, "lean {lean}");
@@ -533,13 +612,70 @@ mod tests {
         }
         let depths = vec![Some(depth); points.len()];
         let caps = vec![max_lean; points.len()];
-        let clear = least_lean(&points, &outward, &Vector3::z(), &depths, &wall, &caps, 0.0);
+        let clear = least_lean(
+            &points,
+            &outward,
+            &Vector3::z(),
+            &depths,
+            &wall,
+            &caps,
+            &TopEdge {
+                clearance_mm: 0.0,
+                sigma_mm: &[],
+            },
+        );
         points
             .into_iter()
             .zip(clear.lean)
             .zip(clear.overlap_mm)
             .map(|((p, l), o)| (p, l, o))
             .collect()
+    }
+
+    /// A straight wall seen only 1 to 2 mm down a 6 mm implant: its lean is known at the top
+    /// point and at the deepest band (1.7 mm, the median depth of its points), each end with the
+    /// scan's noise at the edge (0.02 mm here; the band's median, of hundreds of points, adds
+    /// almost none). Carried to the bottom, the line's error grows 6 / 1.7 times: the flank
+    /// leans 3 sigma (1/1.7 - 1/6) beyond the wall's own lean (none). Seen to the bottom, it
+    /// leans no more.
+    #[test]
+    fn a_wall_seen_only_near_the_top_leans_the_flank_by_the_error_of_carrying_it_down() {
+        let wall = |deepest: usize| -> Vec<(Point3<f64>, Vector3<f64>)> {
+            (10..deepest)
+                .flat_map(|k| {
+                    let h = 0.1 * k as f64;
+                    (0..1257).map(move |j| {
+                        let t = TAU * j as f64 / 1257.0;
+                        let inward = -Vector3::new(t.cos(), t.sin(), 0.0);
+                        (Point3::new(20.0 * t.cos(), 20.0 * t.sin(), -h), inward)
+                    })
+                })
+                .collect()
+        };
+        let (points, outward) = round_top_edge();
+        let sigma = vec![0.02; points.len()];
+        let lean = |wall: &[(Point3<f64>, Vector3<f64>)], sigma_mm: &[f64]| {
+            least_lean(
+                &points,
+                &outward,
+                &Vector3::z(),
+                &vec![Some(6.0); points.len()],
+                wall,
+                &[],
+                &TopEdge {
+                    clearance_mm: 0.0,
+                    sigma_mm,
+                },
+            )
+            .lean
+        };
+        let expected = 3.0 * 0.02 * (1.0 / 1.7 - 1.0 / 6.0);
+        for l in lean(&wall(20), &sigma) {
+            assert!((l - expected).abs() < 0.003, "lean {l} against {expected}");
+        }
+        // With no contour error, or with the wall seen to the bottom, nothing more.
+        assert!(lean(&wall(20), &[]).iter().all(|l| l.abs() < 1e-3));
+        assert!(lean(&wall(60), &sigma).iter().all(|l| l.abs() < 2e-3));
     }
 
     /// A steep wall's overlap of 2 mm at one station of a straight outline (0.2 mm apart) is
