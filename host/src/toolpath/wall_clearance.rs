@@ -113,7 +113,7 @@ pub struct WallClearance {
 /// The least outward lean per station that keeps the flank `top.clearance_mm` inside the wall
 /// (0 where the wall asks for none or was not seen), and more where the scan saw the wall only
 /// partway down (the chord's error carried to the bottom, from `top.sigma_mm`:
-/// [`unseen_margin`]), from the scan's points below the outer table
+/// `unseen_margin`), from the scan's points below the outer table
 /// with their normals (`wall`, as [`off_the_implant_surface`] keeps them: the wall at any
 /// slope). `points` are the stations' top points, `outward` their outward normals in the plane
 /// across `d`, `depths` how far down each station's flank the implant reaches (none: not known),
