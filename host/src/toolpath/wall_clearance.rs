@@ -24,9 +24,9 @@
 //! of the deepest bands is carried down (the points beside the bottom face are the floor).
 //! Where the deepest band seen lies `h` down and the bottom `H`, the chord from the top point is
 //! carried `H / h` times its length, and its ends' errors with it (the scan's noise at the edge,
-//! `TopEdge::sigma_mm`): the lean takes three sigmas of that beyond what the clearance covers. Below its deepest band the wall is taken to go on
-//! along that chord, so where the cap stops a flank short of it, the overlap is taken at the
-//! bottom.
+//! `TopEdge::sigma_mm`): the lean takes three sigmas of that beyond what the clearance covers.
+//! Below its deepest band the wall is taken to go on along that chord, so where the cap stops a
+//! flank short of it, the overlap is taken at the bottom.
 //! Where the scan saw no wall below a station (a shadow), the wall either side tells it, across
 //! up to 20 mm. The result is the largest over five stations each way (a millimetre at the
 //! default 0.2 mm spacing), then ramped (at most `RAMP_PER_MM` per millimetre along the path) so
