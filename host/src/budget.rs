@@ -224,7 +224,7 @@ pub fn error_budget(
     let n = inputs.stations.len();
     let constant = |v: f64| vec![v; n];
     let columns: [(&'static str, Vec<f64>); 5] = [
-        ("contour", contour_sigma.clone()),
+        ("contour", contour_sigma),
         ("registration", constant(inputs.registration_sigma_mm)),
         ("localization", localization),
         ("TCP calibration", constant(inputs.cell.tcp_3sigma_mm / 3.0)),
@@ -257,6 +257,7 @@ pub fn error_budget(
     let at = ((COVERED_SHARE * n as f64).ceil() as usize).clamp(1, n.max(1)) - 1;
     let needed_mm = 3.0 * sorted.get(at).copied().unwrap_or(0.0);
     let terms: Vec<BudgetTerm> = columns.iter().map(|(k, v)| summary(k, v)).collect();
+    let [(_, station_contour_sigma_mm), ..] = columns;
     let clearance_mm =
         match rule {
             ClearanceRule::Auto if needed_mm > max_clearance_mm => {
@@ -286,7 +287,7 @@ pub fn error_budget(
         touch_error_mm,
         flank_margin: FlankMargin::default(),
         station_sigma_mm,
-        station_contour_sigma_mm: contour_sigma,
+        station_contour_sigma_mm,
         station_spatial_sigma_mm,
     })
 }

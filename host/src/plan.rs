@@ -845,7 +845,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
 
     // A steep flank moves across the edge by its lean times the errors along the insertion
     // direction: where that needs more than the clearance, the station moves in by the rest.
-    let leans: Vec<f64> = path::tool_axes(
+    let leans = path::tool_axes(
         &stations,
         &frame,
         &params,
@@ -856,11 +856,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         },
     )
     .map_err(|e| refused(PlanError::Path(e)))?
-    .axes
-    .iter()
-    .zip(&outward)
-    .map(|(a, w)| a.dot(w) / a.dot(&insertion).max(1e-6))
-    .collect();
+    .leans;
     let flank_margin = budget.flank_margin(&leans);
     // Where the wall narrows the hole faster than a flank may lean, the outline moves inward by
     // what the wall still overlaps (smoothed along the path): a wider gap at the top there

@@ -8,6 +8,11 @@
 //! - **Fiducial touch error**: each touch of a fiducial with the TCP, Gaussian per axis, σ 0.1 mm.
 //! - **Scanner noise**: Gaussian per coordinate on the handheld scan, σ 0.05 mm (a metrology-grade
 //!   handheld scanner's stated accuracy).
+//! - **Robot-held scanner's calibration**: where a scanner the robot holds places its points in the
+//!   base, a constant offset of 0.4 mm in a random direction per scan: the mean measurement error
+//!   Zhou et al. report for a fringe-projection scanner on an industrial robot after a joint
+//!   hand-eye and kinematic calibration (Sensors 2025, 25(15), 4661). Only the measurement of
+//!   what a scan of the implant on its fixture would buy uses it (`tests/benches/localization.rs`).
 
 use std::path::Path;
 
@@ -28,6 +33,8 @@ pub struct ErrorModel {
     pub touch_sigma_mm: f64,
     /// Scanner noise, σ per coordinate, mm.
     pub scan_noise_mm: f64,
+    /// A robot-held scanner's calibration to the base (a constant offset), mm.
+    pub scanner_calibration_mm: f64,
 }
 
 impl Default for ErrorModel {
@@ -37,6 +44,7 @@ impl Default for ErrorModel {
             tcp_error_mm: 0.1,
             touch_sigma_mm: 0.1,
             scan_noise_mm: 0.05,
+            scanner_calibration_mm: 0.4,
         }
     }
 }
@@ -47,6 +55,13 @@ fn gaussian(rng: &mut impl Rng, sigma: f64) -> Vector3<f64> {
         Ok(n) if sigma > 0.0 => Vector3::new(n.sample(rng), n.sample(rng), n.sample(rng)),
         _ => Vector3::zeros(),
     }
+}
+
+/// A unit vector in a uniformly random direction.
+fn random_direction(rng: &mut impl Rng) -> Vector3<f64> {
+    gaussian(rng, 1.0)
+        .try_normalize(1e-12)
+        .unwrap_or_else(Vector3::x)
 }
 
 impl ErrorModel {
@@ -60,6 +75,7 @@ impl ErrorModel {
             model.tcp_error_mm,
             model.touch_sigma_mm,
             model.scan_noise_mm,
+            model.scanner_calibration_mm,
         ];
         if values.iter().any(|v| !v.is_finite() || *v < 0.0) {
             return Err(format!(
@@ -77,9 +93,13 @@ impl ErrorModel {
 
     /// The run's TCP calibration offset: `tcp_error_mm` in a random direction.
     pub fn tcp_offset(&self, rng: &mut impl Rng) -> Vector3<f64> {
-        gaussian(rng, 1.0)
-            .try_normalize(1e-12)
-            .map_or(Vector3::zeros(), |d| d * self.tcp_error_mm)
+        random_direction(rng) * self.tcp_error_mm
+    }
+
+    /// One scan's calibration offset of a robot-held scanner: `scanner_calibration_mm` in a random
+    /// direction.
+    pub fn scanner_offset(&self, rng: &mut impl Rng) -> Vector3<f64> {
+        random_direction(rng) * self.scanner_calibration_mm
     }
 
     /// One fiducial touch's error.
@@ -107,6 +127,7 @@ mod tests {
         let t = rms(&mut |g| m.touch(g), &mut rng);
         assert!((t - 0.1).abs() < 0.005, "touch sigma {t}");
         assert!((m.tcp_offset(&mut rng).norm() - 0.1).abs() < 1e-12);
+        assert!((m.scanner_offset(&mut rng).norm() - 0.4).abs() < 1e-12);
     }
 
     #[test]

@@ -14,9 +14,13 @@
 //! `kerf_sim::error_model::ErrorModel`'s defaults; `KERF_ERRORS=file.json` overrides them.
 //! Last, what each localization costs: the `seed-localization` table of `docs/simulators.md`.
 
+mod support {
+    pub mod localizing;
+}
+
 use kerf_host::budget::Localization;
-use kerf_host::calibration::fiducials::{FiducialTouch, localize};
-use kerf_host::frames::{Base, Ct, Implant, Rigid, Scan};
+use kerf_host::calibration::fiducials::localize;
+use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
 use kerf_host::plan::{CutDepth, PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
@@ -28,9 +32,10 @@ use kerf_sim::scanner::Surface;
 use kerf_sim::seat::press;
 use kerf_sim::specimen::Specimen;
 use kerf_tests::documented::{SEED_COMPARISON, SEED_LOCALIZATION};
-use nalgebra::{Point3, Rotation3, Vector3};
+use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use support::localizing::{LOCALIZING, Localizing, error_models, fixture_pose, touches};
 
 /// The seed's mean gaps per specimen, mm (manual, optical tracking, 3-D scanning).
 const SEED: [[f64; 6]; 3] = [
@@ -39,40 +44,8 @@ const SEED: [[f64; 6]; 3] = [
     [0.92, 0.71, 1.40, 1.14, 0.80, 1.13],
 ];
 
-/// How the implant is localized on its fixture.
-#[derive(Debug, Clone, Copy)]
-struct Localizing {
-    /// Fiducials on the fixture, evenly around the defect 50 mm from its centre.
-    fiducials: usize,
-    /// Touches of each (each with its own touch error).
-    touches_each: usize,
-}
-
-/// The localization options measured (the cell's own is the second), in the order of
-/// [`SEED_LOCALIZATION`]'s rows.
-const LOCALIZING: [Localizing; 3] = [
-    Localizing {
-        fiducials: 4,
-        touches_each: 1,
-    },
-    Localizing {
-        fiducials: 4,
-        touches_each: 3,
-    },
-    Localizing {
-        fiducials: 8,
-        touches_each: 1,
-    },
-];
-
 fn main() {
-    let errors = match std::env::var_os("KERF_ERRORS") {
-        Some(path) => {
-            ErrorModel::from_json(std::path::Path::new(&path)).unwrap_or_else(|e| panic!("{e}"))
-        }
-        None => ErrorModel::default(),
-    };
-    println!("error models: {errors:?}");
+    let errors = error_models();
     let mut summaries = Vec::new();
     for localizing in LOCALIZING {
         println!(
@@ -127,29 +100,14 @@ fn compare(errors: &ErrorModel, localizing: Localizing) -> Summary {
         let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         // The implant on its fixture in the base frame, and its localization from the touches.
-        let truth: Rigid<Implant, Base> = Rigid::from_parts(
-            Rotation3::from_euler_angles(0.05 * k as f64, -0.1, 0.3),
-            Vector3::new(550.0, 20.0 * k as f64 - 50.0, 150.0),
+        let truth = fixture_pose(k);
+        let touches = touches(
+            &truth,
+            &case.defective.defect_centre,
+            localizing,
+            errors,
+            &mut rng,
         );
-        let c = case.defective.defect_centre;
-        let (u, v) = {
-            let a = c.coords.normalize();
-            let u = a.cross(&Vector3::z()).normalize();
-            (u, a.cross(&u))
-        };
-        let touches: Vec<FiducialTouch> = (0..localizing.fiducials)
-            .flat_map(|i| (0..localizing.touches_each).map(move |_| i))
-            .map(|i| {
-                let phi = std::f64::consts::TAU * i as f64 / localizing.fiducials as f64 + 0.4;
-                let centre = c + 50.0 * (phi.cos() * u + phi.sin() * v);
-                let touched = truth.apply(&centre) + errors.touch(&mut rng);
-                FiducialTouch {
-                    name: format!("F{i}"),
-                    implant: centre.coords.into(),
-                    base: touched.coords.into(),
-                }
-            })
-            .collect();
         let fit = localize(&touches, 0.5).unwrap_or_else(|e| panic!("{e}"));
         let estimated = fit.transform;
         let params = PathParams {

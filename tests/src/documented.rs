@@ -54,6 +54,14 @@ pub const SEED_LOCALIZATION: [&str; 3] = [
     "eight fiducials, touched once",
 ];
 
+/// The localizations by a scan that `tests/benches/localization.rs` measures after the fiducial
+/// options of [`SEED_LOCALIZATION`]: the last rows of its `| localization | mean | worst draw |
+/// predicted | draws |` table (`docs/simulators.md`'s `localization-error` table).
+pub const LOCALIZATION_BY_SCAN: [&str; 2] = [
+    "a robot-held scan registered by ICP, the scanner's calibration exact",
+    "a robot-held scan registered by ICP, the scanner's calibration off by 0.4 mm",
+];
+
 /// The phantoms `tests/tests/contour.rs` extracts the contour of, its rows (`docs/planning.md`'s
 /// `contour-accuracy` table): the six outlines in `DefectShape::ALL`'s order, then the first
 /// without the dura.

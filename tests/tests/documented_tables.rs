@@ -5,8 +5,8 @@
 //! every measured registration figure a command that runs something that is there.
 
 use kerf_tests::documented::{
-    CURVATURE_PEERS, LINK_CODEC, PLANNING_STAGES, RANDOM_STARTS, REGISTRATION_PEERS,
-    SEED_COMPARISON, SEED_LOCALIZATION, documented, labels,
+    CURVATURE_PEERS, LINK_CODEC, LOCALIZATION_BY_SCAN, PLANNING_STAGES, RANDOM_STARTS,
+    REGISTRATION_PEERS, SEED_COMPARISON, SEED_LOCALIZATION, documented, labels,
 };
 
 #[test]
@@ -18,13 +18,24 @@ fn the_six_specimen_comparison_in_the_docs_has_the_benchs_columns_and_rows() {
 }
 
 #[test]
-fn the_localizations_in_the_docs_are_the_ones_the_six_specimen_bench_compares() {
+fn the_localizations_in_the_docs_are_the_ones_the_benches_compare() {
     let table = documented("simulators.md", "seed-localization");
     assert_eq!(
         table[0],
         ["localization", "clearance", "top mean", "seated"]
     );
     assert_eq!(labels(&table), SEED_LOCALIZATION);
+    let errors = documented("simulators.md", "localization-error");
+    assert_eq!(
+        errors[0],
+        ["localization", "mean", "worst draw", "predicted", "draws"]
+    );
+    let measured: Vec<&str> = SEED_LOCALIZATION
+        .iter()
+        .chain(&LOCALIZATION_BY_SCAN)
+        .copied()
+        .collect();
+    assert_eq!(labels(&errors), measured);
 }
 
 #[test]

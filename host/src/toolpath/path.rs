@@ -213,6 +213,9 @@ pub struct ToolAxes {
     pub axes: Vec<Vector3<f64>>,
     /// How far the insertion limit turned each station's axis, degrees (0 where it did not).
     pub turned_deg: Vec<f64>,
+    /// Each axis's outward lean: the tangent of its angle from the insertion direction, toward
+    /// the outline's outward normal across it.
+    pub leans: Vec<f64>,
     /// Why, where it did.
     pub causes: Vec<Option<LimitCause>>,
 }
@@ -375,6 +378,7 @@ pub fn tool_axes(
     let d = frame.insertion.normalize();
     let out_of_loop = outward_normals(&points, &frame.centre, &d, params.spacing_mm);
     let mut causes = Vec::with_capacity(n);
+    let mut leans = Vec::with_capacity(n);
     let (axes, turned_deg) = ruled
         .iter()
         .zip(&out_of_loop)
@@ -406,9 +410,9 @@ pub fn tool_axes(
                 None
             };
             causes.push(cause);
-            let axis = (d + rule.clamp(least, most) * w)
-                .try_normalize(1e-9)
-                .unwrap_or(d);
+            let lean = rule.clamp(least, most);
+            leans.push(lean);
+            let axis = (d + lean * w).try_normalize(1e-9).unwrap_or(d);
             let turned = if cause.is_some() {
                 a.angle(&axis).to_degrees()
             } else {
@@ -420,6 +424,7 @@ pub fn tool_axes(
     Ok(ToolAxes {
         axes,
         turned_deg,
+        leans,
         causes,
     })
 }

@@ -308,23 +308,19 @@ fn wall_bands(
                     pooled.entry(*band).or_default().extend(found);
                 }
             }
-            // Each band at its points' median depth: the deepest band may be only partly filled.
-            let agreeing: Vec<&Vec<(f64, f64)>> = pooled
+            // Each band with enough points at its points' median depth, as (depth, offset,
+            // points), shallowest first: the deepest band may be only partly filled.
+            let measured: Vec<(f64, f64, usize)> = pooled
                 .values()
                 .filter(|found| found.len() >= AGREEING)
-                .collect();
-            let measured: Vec<(f64, f64)> = agreeing
-                .iter()
                 .filter_map(|found| {
                     let mut depth: Vec<f64> = found.iter().map(|(h, _)| *h).collect();
                     let mut offset: Vec<f64> = found.iter().map(|(_, o)| *o).collect();
-                    Some((median(&mut depth)?, median(&mut offset)?))
+                    Some((median(&mut depth)?, median(&mut offset)?, found.len()))
                 })
                 .collect();
-            let deepest = measured
-                .last()
-                .zip(agreeing.last())
-                .map(|(&(h, _), found)| (h, found.len()));
+            let deepest = measured.last().map(|&(h, _, k)| (h, k));
+            let measured: Vec<(f64, f64)> = measured.into_iter().map(|(h, o, _)| (h, o)).collect();
             let bands = match depths.get(i).copied().flatten() {
                 Some(bottom) => carried_to_bottom(measured, bottom),
                 None => measured,
