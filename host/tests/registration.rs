@@ -290,12 +290,49 @@ fn the_iteration_cap_is_an_error_with_the_last_step() {
         OuterTableRule::Visibility,
         &params,
     ) {
-        Err(RegistrationError::Icp(IcpError::NotConverged {
-            iterations: 2,
-            last_rotation_step_deg,
-            ..
-        })) => {
-            assert!(last_rotation_step_deg > 0.0)
+        Err(RegistrationError::Icp(
+            e @ IcpError::NotConverged {
+                iterations: 2,
+                last_rotation_step_deg,
+                creeping: false,
+                ..
+            },
+        )) => {
+            assert!(last_rotation_step_deg > 0.0);
+            assert!(e.to_string().contains("too far off"), "{e}");
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn regression_a_pose_stopped_one_step_short_of_converging_was_called_too_far_off() {
+    // The cap one iteration before the run converges: the pose is within the tolerances' basin
+    // and still creeping, which the error must say instead of blaming the initial pose.
+    let c = case();
+    let converged = register(
+        &c.ct,
+        &c.scan,
+        start(c, 3.0, 3.0, 1),
+        OuterTableRule::Visibility,
+        &IcpParams::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let params = IcpParams {
+        max_iterations: converged.icp.iterations - 1,
+        ..Default::default()
+    };
+    match register(
+        &c.ct,
+        &c.scan,
+        start(c, 3.0, 3.0, 1),
+        OuterTableRule::Visibility,
+        &params,
+    ) {
+        Err(RegistrationError::Icp(e @ IcpError::NotConverged { creeping: true, .. })) => {
+            let message = e.to_string();
+            assert!(message.contains("creeping"), "{message}");
+            assert!(!message.contains("too far off"), "{message}");
         }
         other => panic!("{other:?}"),
     }

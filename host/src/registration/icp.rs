@@ -380,6 +380,9 @@ pub enum IcpError {
         last_rotation_step_deg: f64,
         /// Last translation step, mm.
         last_translation_step_mm: f64,
+        /// The last step was within [`NEAR_FACTOR`] times the tolerances: the pose was close
+        /// and still sliding slowly, not lost.
+        creeping: bool,
     },
 }
 
@@ -414,6 +417,19 @@ impl std::fmt::Display for IcpError {
                 iterations,
                 last_rotation_step_deg,
                 last_translation_step_mm,
+                creeping: true,
+            } => write!(
+                f,
+                "registration did not converge in {iterations} iterations: the pose was close and still \
+                 creeping (last step {last_rotation_step_deg:.2e} deg, {last_translation_step_mm:.2e} mm), \
+                 sliding along a direction the scanned surface barely pins down (a smooth, near-spherical \
+                 or flat patch). Scan a larger area with more shape (edges, changes of curvature)"
+            ),
+            IcpError::NotConverged {
+                iterations,
+                last_rotation_step_deg,
+                last_translation_step_mm,
+                creeping: false,
             } => write!(
                 f,
                 "registration did not converge in {iterations} iterations (last step {last_rotation_step_deg:.2e} deg, \
@@ -548,7 +564,7 @@ pub fn register(
     for (level, &count) in levels.iter().enumerate() {
         let final_level = level + 1 == levels.len();
         // The coarse level only brings the pose into the basin of the fine one.
-        let factor = if final_level { 1.0 } else { 100.0 };
+        let factor = if final_level { 1.0 } else { NEAR_FACTOR };
         // The coarse level is a random subset; the full level keeps the scan's own order, which is
         // spatially coherent and so keeps the nearest-neighbour queries cache-friendly.
         let subset = if final_level {
@@ -568,11 +584,7 @@ pub fn register(
                         limit_mm: params.max_uncertainty_mm,
                     });
                 }
-                return Err(IcpError::NotConverged {
-                    iterations,
-                    last_rotation_step_deg: last.0.to_degrees(),
-                    last_translation_step_mm: last.1,
-                });
+                return Err(not_converged(iterations, last, params));
             }
             iterations += 1;
             let step = linearize(
@@ -648,11 +660,22 @@ pub fn register(
             }
         }
     }
-    Err(IcpError::NotConverged {
+    Err(not_converged(iterations, last, params))
+}
+
+/// A step within this many times the tolerances: the pose is in the final basin. The coarse
+/// level stops there; a capped run that far along was creeping, not lost.
+const NEAR_FACTOR: f64 = 100.0;
+
+/// The iteration cap's error after `iterations`, the last step `(rotation rad, translation mm)`.
+fn not_converged(iterations: usize, last: (f64, f64), params: &IcpParams) -> IcpError {
+    IcpError::NotConverged {
         iterations,
         last_rotation_step_deg: last.0.to_degrees(),
         last_translation_step_mm: last.1,
-    })
+        creeping: last.0 < NEAR_FACTOR * params.rotation_tolerance_rad
+            && last.1 < NEAR_FACTOR * params.translation_tolerance_mm,
+    }
 }
 
 /// No scanner is better than this, mm: the residual scale's floor in the predicted uncertainty.

@@ -380,9 +380,18 @@ fn run_case(args: &StudyArgs, name: &str, report: &dyn Fn(&Run)) -> Result<Vec<R
     Ok(runs)
 }
 
+/// `value` to `places` decimals; one that rounds to zero prints without a sign.
+fn fixed(value: f64, places: usize) -> String {
+    let text = format!("{value:.places$}");
+    match text.strip_prefix('-') {
+        Some(zero) if zero.chars().all(|c| c == '0' || c == '.') => zero.into(),
+        _ => text,
+    }
+}
+
 /// A figure to three decimals, or a dash.
 fn mm(value: Option<f64>) -> String {
-    value.map_or("–".into(), |v| format!("{v:.3}"))
+    value.map_or("–".into(), |v| fixed(v, 3))
 }
 
 /// A share as a percentage, or a dash.
@@ -457,9 +466,9 @@ fn spread(values: &[f64], unit: &str, target: Option<f64>) -> String {
         return "–".into();
     }
     let mut text = if unit == "%" {
-        format!("{:.1} to {:.1} %", 100.0 * lo, 100.0 * hi)
+        format!("{} to {} %", fixed(100.0 * lo, 1), fixed(100.0 * hi, 1))
     } else {
-        format!("{lo:.2} to {hi:.2} {unit}")
+        format!("{} to {} {unit}", fixed(lo, 2), fixed(hi, 2))
     };
     if let Some(t) = target {
         let within = values.iter().filter(|&&v| v <= t).count();
@@ -722,4 +731,18 @@ pub fn run(args: &StudyArgs, command: &str) -> Result<String, String> {
     )
     .map_err(|e| format!("{}: {e}", json.display()))?;
     Ok(text)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn regression_a_figure_that_rounds_to_zero_prints_without_a_minus_sign() {
+        assert_eq!(fixed(-0.004, 2), "0.00");
+        assert_eq!(fixed(-0.0, 3), "0.000");
+        assert_eq!(fixed(-0.006, 2), "-0.01");
+        assert_eq!(fixed(0.004, 2), "0.00");
+        assert_eq!(spread(&[-0.001, 0.06], "mm", None), "0.00 to 0.06 mm");
+    }
 }
