@@ -103,8 +103,9 @@ impl std::fmt::Display for CurveError {
 impl std::error::Error for CurveError {}
 
 /// Highest order tried: a real defect's rim (300 to 400 mm, corners of a millimetre or two)
-/// needs harmonics down to a few millimetres' wavelength.
-const MAX_ORDER: usize = 100;
+/// needs harmonics down to about a millimetre's wavelength; below this, `N / 6` for `N` contour
+/// points bounds it.
+const MAX_ORDER: usize = 300;
 /// Iterations an order's SVD may take before that order is skipped.
 const SVD_MAX_ITERATIONS: usize = 10_000;
 
@@ -124,7 +125,7 @@ fn basis(t: f64, order: usize) -> Vec<f64> {
 }
 
 /// `(cos kt, sin kt)` for `k = 1..=order`, by the angle-addition recurrence from one `sin_cos`
-/// (the error grows by about one rounding per step: under 1e-13 at order 100).
+/// (the error grows by about one rounding per step: under 1e-12 at [`MAX_ORDER`]).
 fn harmonics(t: f64, order: usize) -> impl Iterator<Item = (f64, f64)> {
     let (s1, c1) = t.sin_cos();
     std::iter::successors(Some((c1, s1)), move |&(c, s)| {
@@ -149,57 +150,122 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+/// The least-squares normal equations of the Fourier basis up to one order: the Gram matrix
+/// `AᵀA`, the moments `Aᵀb` and the norms `bᵀb`, one per column of values.
+struct NormalEquations {
+    gram: DMatrix<f64>,
+    moments: Vec<DVector<f64>>,
+    norms: Vec<f64>,
+}
+
+impl NormalEquations {
+    /// The equations of `values` (columns) at parameters `ts` up to harmonic `max_order`.
+    fn new(ts: &[f64], values: &[Vec<f64>], max_order: usize) -> Self {
+        let width = 2 * max_order + 1;
+        let a = DMatrix::from_row_iterator(
+            ts.len(),
+            width,
+            ts.iter().flat_map(|&t| basis(t, max_order)),
+        );
+        let columns: Vec<DVector<f64>> = values
+            .iter()
+            .map(|c| DVector::from_column_slice(c))
+            .collect();
+        NormalEquations {
+            gram: a.transpose() * &a,
+            moments: columns.iter().map(|b| a.transpose() * b).collect(),
+            norms: columns.iter().map(|b| b.norm_squared()).collect(),
+        }
+    }
+
+    /// Order `k`'s coefficients and residual from its own leading block: Cholesky where the
+    /// block is well conditioned, the pseudo-inverse by SVD where it is not.
+    fn fit_order(&self, k: usize) -> Option<(Vec<Vec<f64>>, f64)> {
+        let p = 2 * k + 1;
+        let block = self.gram.view((0, 0), (p, p)).into_owned();
+        let cholesky = block.clone().cholesky();
+        // Bounded: nalgebra's unbounded SVD iterates for minutes on a degenerate block (the CT
+        // given as the scan); a block that does not converge skips its order.
+        let svd = cholesky
+            .is_none()
+            .then(|| block.try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS))
+            .flatten();
+        let mut rss = 0.0;
+        let mut coefficients = Vec::with_capacity(self.moments.len());
+        for (m, bb) in self.moments.iter().zip(&self.norms) {
+            let m = m.rows(0, p).into_owned();
+            let x = match (&cholesky, &svd) {
+                (Some(c), _) => c.solve(&m),
+                (None, Some(svd)) => svd.solve(&m, 1e-12).ok()?,
+                (None, None) => return None,
+            };
+            rss += (bb - x.dot(&m)).max(0.0);
+            coefficients.push(x.as_slice().to_vec());
+        }
+        Some((coefficients, rss))
+    }
+
+    /// The order of least GCV over `1..=max_order` for `n` points, each order solved on its own.
+    fn fit_each_order(&self, n: usize, max_order: usize) -> Option<(usize, Vec<Vec<f64>>)> {
+        (1..=max_order)
+            .filter_map(|k| {
+                let (coefficients, rss) = self.fit_order(k)?;
+                Some((k, coefficients, gcv(n, k, rss)?))
+            })
+            .min_by(|a, b| a.2.total_cmp(&b.2))
+            .map(|(k, c, _)| (k, c))
+    }
+}
+
+/// Generalized cross-validation of order `k` over `n` points with residual `rss`; none where
+/// the order has as many coefficients as points.
+fn gcv(n: usize, k: usize, rss: f64) -> Option<f64> {
+    let dof = n as f64 - (2 * k + 1) as f64;
+    (dof > 0.0).then(|| n as f64 * rss / (dof * dof))
+}
+
 /// Picks the order by GCV and returns it with its coefficients (one series per column of
 /// `values`). The basis is nested (order `k` is the first `2k + 1` columns of order `K`), so the
-/// Gram matrix `AᵀA` and the moments `Aᵀb` are formed once at the largest order; each order
-/// solves its leading block (Cholesky, or the pseudo-inverse by SVD where uneven sampling makes
-/// it ill-conditioned), and its residual
-/// is `bᵀb - xᵀAᵀb` at the least-squares optimum.
+/// normal equations are formed once at the largest order, and an order's residual is
+/// `bᵀb - xᵀAᵀb` at the least-squares optimum. The Cholesky factor of a leading block is the
+/// leading block of the whole one's, and so is the forward solve `L y = Aᵀb`: one factorization
+/// gives every order's residual, `bᵀb - |y|²` over the order's `2k + 1` entries. Where uneven
+/// sampling leaves the whole Gram matrix ill-conditioned, each order solves its own block.
 fn fit_by_gcv(ts: &[f64], values: &[Vec<f64>]) -> Option<(usize, Vec<Vec<f64>>)> {
     let n = ts.len();
     let max_order = (n / 6).clamp(1, MAX_ORDER);
-    let width = 2 * max_order + 1;
-    let a = DMatrix::from_row_iterator(n, width, ts.iter().flat_map(|&t| basis(t, max_order)));
-    let gram = a.transpose() * &a;
-    let columns: Vec<DVector<f64>> = values
+    let equations = NormalEquations::new(ts, values, max_order);
+    let Some(whole) = equations.gram.clone().cholesky() else {
+        return equations.fit_each_order(n, max_order);
+    };
+    let l = whole.l();
+    let forward: Vec<DVector<f64>> = equations
+        .moments
         .iter()
-        .map(|c| DVector::from_column_slice(c))
-        .collect();
-    let moments: Vec<DVector<f64>> = columns.iter().map(|b| a.transpose() * b).collect();
-    let norms: Vec<f64> = columns.iter().map(|b| b.norm_squared()).collect();
-    (1..=max_order)
+        .map(|m| l.solve_lower_triangular(m))
+        .collect::<Option<_>>()?;
+    let (k, _) = (1..=max_order)
         .filter_map(|k| {
             let p = 2 * k + 1;
-            let dof = n as f64 - p as f64;
-            if dof <= 0.0 {
-                return None;
-            }
-            let block = gram.view((0, 0), (p, p)).into_owned();
-            // Cholesky where the block is well conditioned (evenly sampled contours), the
-            // pseudo-inverse by SVD where it is not.
-            let cholesky = block.clone().cholesky();
-            // Bounded: nalgebra's unbounded SVD iterates for minutes on a degenerate block (the
-            // CT given as the scan); a block that does not converge skips its order.
-            let svd = cholesky
-                .is_none()
-                .then(|| block.try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS))
-                .flatten();
-            let mut rss = 0.0;
-            let mut coefficients = Vec::with_capacity(values.len());
-            for (m, bb) in moments.iter().zip(&norms) {
-                let m = m.rows(0, p).into_owned();
-                let x = match (&cholesky, &svd) {
-                    (Some(c), _) => c.solve(&m),
-                    (None, Some(svd)) => svd.solve(&m, 1e-12).ok()?,
-                    (None, None) => return None,
-                };
-                rss += (bb - x.dot(&m)).max(0.0);
-                coefficients.push(x.as_slice().to_vec());
-            }
-            Some((k, coefficients, n as f64 * rss / (dof * dof)))
+            let rss: f64 = forward
+                .iter()
+                .zip(&equations.norms)
+                .map(|(y, bb)| (bb - y.rows(0, p).norm_squared()).max(0.0))
+                .sum();
+            Some((k, gcv(n, k, rss)?))
         })
-        .min_by(|a, b| a.2.total_cmp(&b.2))
-        .map(|(k, c, _)| (k, c))
+        .min_by(|a, b| a.1.total_cmp(&b.1))?;
+    let p = 2 * k + 1;
+    let block = l.view((0, 0), (p, p));
+    let coefficients = forward
+        .iter()
+        .map(|y| {
+            block
+                .tr_solve_lower_triangular(&y.rows(0, p))
+                .map(|x| x.as_slice().to_vec())
+        })
+        .collect::<Option<_>>()?;
+    Some((k, coefficients))
 }
 
 impl ClosedCurve {
@@ -407,10 +473,10 @@ mod tests {
     use std::f64::consts::{PI, TAU};
 
     #[test]
-    fn the_harmonics_recurrence_matches_sin_and_cos_to_order_100() {
+    fn the_harmonics_recurrence_matches_sin_and_cos_to_the_highest_order() {
         for step in 0..200 {
             let t = -PI + TAU * step as f64 / 200.0 + 0.01;
-            for (k, (c, s)) in harmonics(t, 100).enumerate() {
+            for (k, (c, s)) in harmonics(t, MAX_ORDER).enumerate() {
                 let (s0, c0) = ((k + 1) as f64 * t).sin_cos();
                 assert!(
                     (c - c0).abs() < 1e-12 && (s - s0).abs() < 1e-12,
@@ -449,6 +515,32 @@ mod tests {
         assert!((a - b).norm() < 1e-6);
         let (da, db) = (c.derivative(PI - 1e-9), c.derivative(-PI + 1e-9));
         assert!((da - db).norm() < 1e-5 * da.norm());
+    }
+
+    #[test]
+    fn one_factorization_picks_the_order_and_coefficients_each_orders_own_solve_picks() {
+        // Unevenly spaced parameters and a noisy outline: the nested factorization must agree
+        // with solving every order's block on its own.
+        let points = lobed(300, 0.2);
+        let ts: Vec<f64> = (0..points.len())
+            .map(|i| {
+                let u = i as f64 / points.len() as f64;
+                TAU * (u + 0.03 * (TAU * u).sin())
+            })
+            .collect();
+        let values: Vec<Vec<f64>> = (0..3)
+            .map(|k| points.iter().map(|p| p[k]).collect())
+            .collect();
+        let (k, coefficients) = fit_by_gcv(&ts, &values).expect("fitted");
+        let max_order = ts.len() / 6;
+        let (best, own) = NormalEquations::new(&ts, &values, max_order)
+            .fit_each_order(ts.len(), max_order)
+            .expect("fitted");
+        assert!(k > 5, "order {k}");
+        assert_eq!(k, best);
+        for (x, y) in coefficients.iter().flatten().zip(own.iter().flatten()) {
+            assert!((x - y).abs() < 1e-6 * (1.0 + y.abs()), "{x} against {y}");
+        }
     }
 
     #[test]

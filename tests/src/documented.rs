@@ -28,7 +28,7 @@ pub const SEED_COMPARISON: [&str; 12] = [
 pub const PLANNING_STAGES: [&str; 7] = [
     "registration (outer table + ICP)",
     "contour",
-    "curve (GCV over up to 100 orders)",
+    "curve (GCV over every order up to a sixth of the points)",
     "projection onto the implant",
     "toolpath (tool axes, wall clearance, lean limits, inset)",
     "gap prediction",

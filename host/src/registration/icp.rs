@@ -380,7 +380,7 @@ pub enum IcpError {
         last_rotation_step_deg: f64,
         /// Last translation step, mm.
         last_translation_step_mm: f64,
-        /// The last step was within [`NEAR_FACTOR`] times the tolerances: the pose was close
+        /// The last step was within a hundred times the tolerances: the pose was close
         /// and still sliding slowly, not lost.
         creeping: bool,
     },

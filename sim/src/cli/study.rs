@@ -455,8 +455,14 @@ fn markdown(runs: &[Run], command: &str) -> String {
     out + "\n" + &figures(runs)
 }
 
-/// `lo to hi unit` over `values`, with how many are within `target` when one is given.
+/// `lo to hi unit` over `values` to two decimals, with how many are within `target` when one is
+/// given.
 fn spread(values: &[f64], unit: &str, target: Option<f64>) -> String {
+    spread_to(values, unit, target, 2)
+}
+
+/// [`spread`] to `places` decimals (a percentage to one).
+fn spread_to(values: &[f64], unit: &str, target: Option<f64>, places: usize) -> String {
     let (lo, hi) = values
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
@@ -468,7 +474,7 @@ fn spread(values: &[f64], unit: &str, target: Option<f64>) -> String {
     let mut text = if unit == "%" {
         format!("{} to {} %", fixed(100.0 * lo, 1), fixed(100.0 * hi, 1))
     } else {
-        format!("{} to {} {unit}", fixed(lo, 2), fixed(hi, 2))
+        format!("{} to {} {unit}", fixed(lo, places), fixed(hi, places))
     };
     if let Some(t) = target {
         let within = values.iter().filter(|&&v| v <= t).count();
@@ -529,8 +535,8 @@ const FIGURES: [Figure; 16] = [
             let budget: Vec<f64> = runs.iter().filter_map(|r| r.budget_contour_mm).collect();
             format!(
                 "{} / {}",
-                spread(&measured, "mm", None),
-                spread(&budget, "mm", None)
+                spread_to(&measured, "mm", None, 3),
+                spread_to(&budget, "mm", None, 3)
             )
         },
     ),
