@@ -125,7 +125,8 @@ fn basis(t: f64, order: usize) -> Vec<f64> {
 }
 
 /// `(cos kt, sin kt)` for `k = 1..=order`, by the angle-addition recurrence from one `sin_cos`
-/// (the error grows by about one rounding per step: under 1e-12 at [`MAX_ORDER`]).
+/// (the error grows by about one rounding per step: under 1e-12 at twice [`MAX_ORDER`], the
+/// highest the Gram matrix needs).
 fn harmonics(t: f64, order: usize) -> impl Iterator<Item = (f64, f64)> {
     let (s1, c1) = t.sin_cos();
     std::iter::successors(Some((c1, s1)), move |&(c, s)| {
@@ -159,22 +160,60 @@ struct NormalEquations {
 }
 
 impl NormalEquations {
-    /// The equations of `values` (columns) at parameters `ts` up to harmonic `max_order`.
+    /// The equations of `values` (columns) at parameters `ts` up to harmonic `max_order`. The
+    /// Gram matrix of a Fourier basis holds only the sums `C_m = Σ cos(m t)` and
+    /// `S_m = Σ sin(m t)` for `m <= 2 max_order` (products of harmonics are harmonics of the sum
+    /// and the difference), so it is built from those in `O(N K)`, not `O(N K²)`.
     fn new(ts: &[f64], values: &[Vec<f64>], max_order: usize) -> Self {
         let width = 2 * max_order + 1;
-        let a = DMatrix::from_row_iterator(
-            ts.len(),
-            width,
-            ts.iter().flat_map(|&t| basis(t, max_order)),
+        let (mut c, mut s) = (vec![0.0; 2 * max_order + 1], vec![0.0; 2 * max_order + 1]);
+        c[0] = ts.len() as f64;
+        for &t in ts {
+            for (m, (cos, sin)) in harmonics(t, 2 * max_order).enumerate() {
+                c[m + 1] += cos;
+                s[m + 1] += sin;
+            }
+        }
+        // Column 0 is the constant, column 2j - 1 is cos(j t), column 2j is sin(j t).
+        let (cos_cos, sin_sin, cos_sin) = (
+            |j: usize, k: usize| 0.5 * (c[j.abs_diff(k)] + c[j + k]),
+            |j: usize, k: usize| 0.5 * (c[j.abs_diff(k)] - c[j + k]),
+            |j: usize, k: usize| {
+                let difference = if j >= k { s[j - k] } else { -s[k - j] };
+                0.5 * (s[j + k] - difference)
+            },
         );
-        let columns: Vec<DVector<f64>> = values
+        let gram = DMatrix::from_fn(width, width, |row, column| {
+            let (j, j_sin) = (row.div_ceil(2), row > 0 && row % 2 == 0);
+            let (k, k_sin) = (column.div_ceil(2), column > 0 && column % 2 == 0);
+            match (j_sin, k_sin) {
+                (false, false) => cos_cos(j, k),
+                (true, true) => sin_sin(j, k),
+                (false, true) => cos_sin(j, k),
+                (true, false) => cos_sin(k, j),
+            }
+        });
+        let moments = values
             .iter()
-            .map(|c| DVector::from_column_slice(c))
+            .map(|b| {
+                let mut m = DVector::zeros(width);
+                for (&t, &v) in ts.iter().zip(b) {
+                    m[0] += v;
+                    for (j, (cos, sin)) in harmonics(t, max_order).enumerate() {
+                        m[2 * j + 1] += v * cos;
+                        m[2 * j + 2] += v * sin;
+                    }
+                }
+                m
+            })
             .collect();
         NormalEquations {
-            gram: a.transpose() * &a,
-            moments: columns.iter().map(|b| a.transpose() * b).collect(),
-            norms: columns.iter().map(|b| b.norm_squared()).collect(),
+            gram,
+            moments,
+            norms: values
+                .iter()
+                .map(|b| b.iter().map(|v| v * v).sum())
+                .collect(),
         }
     }
 
@@ -394,18 +433,30 @@ impl ClosedCurve {
     /// The point at parameter `t` (radians; period 2π).
     pub fn point(&self, t: f64) -> Point3<f64> {
         let (c, u, v, n) = self.frame();
-        let b = basis(t, self.order);
+        let series = self.series(t);
         let local = match self.parametrization {
             Parametrization::PolarAngle => {
-                let (r, h) = (
-                    dot(&b, &self.coefficients[0]),
-                    dot(&b, &self.coefficients[1]),
-                );
+                let [r, h, _] = series;
                 [r * t.cos(), r * t.sin(), h]
             }
-            Parametrization::ArcLength => [0, 1, 2].map(|k| dot(&b, &self.coefficients[k])),
+            Parametrization::ArcLength => series,
         };
         Point3::from(c + local[0] * u + local[1] * v + local[2] * n)
+    }
+
+    /// Each fitted series' value at `t` (zero past the last series), summed harmonic by
+    /// harmonic: a curve is sampled tens of thousands of times, so no basis row is formed.
+    fn series(&self, t: f64) -> [f64; 3] {
+        let mut sums = [0.0; 3];
+        for (sum, a) in sums.iter_mut().zip(&self.coefficients) {
+            *sum = a[0];
+        }
+        for (j, (c, s)) in harmonics(t, self.order).enumerate() {
+            for (sum, a) in sums.iter_mut().zip(&self.coefficients) {
+                *sum += a[2 * j + 1] * c + a[2 * j + 2] * s;
+            }
+        }
+        sums
     }
 
     /// The derivative of the point with respect to `t`.
@@ -458,12 +509,10 @@ impl ClosedCurve {
     /// Length of the curve, mm.
     pub fn length_mm(&self) -> f64 {
         let dense = 20_000;
-        (0..dense)
-            .map(|i| {
-                let t = std::f64::consts::TAU * i as f64 / dense as f64;
-                (self.point(t + std::f64::consts::TAU / dense as f64) - self.point(t)).norm()
-            })
-            .sum()
+        let points: Vec<Point3<f64>> = (0..=dense)
+            .map(|i| self.point(std::f64::consts::TAU * i as f64 / dense as f64))
+            .collect();
+        points.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
     }
 }
 
@@ -476,7 +525,7 @@ mod tests {
     fn the_harmonics_recurrence_matches_sin_and_cos_to_the_highest_order() {
         for step in 0..200 {
             let t = -PI + TAU * step as f64 / 200.0 + 0.01;
-            for (k, (c, s)) in harmonics(t, MAX_ORDER).enumerate() {
+            for (k, (c, s)) in harmonics(t, 2 * MAX_ORDER).enumerate() {
                 let (s0, c0) = ((k + 1) as f64 * t).sin_cos();
                 assert!(
                     (c - c0).abs() < 1e-12 && (s - s0).abs() < 1e-12,
@@ -541,6 +590,27 @@ mod tests {
         for (x, y) in coefficients.iter().flatten().zip(own.iter().flatten()) {
             assert!((x - y).abs() < 1e-6 * (1.0 + y.abs()), "{x} against {y}");
         }
+    }
+
+    #[test]
+    fn the_gram_matrix_from_harmonic_sums_is_the_basis_products() {
+        let ts: Vec<f64> = (0..97).map(|i| (i as f64 * 0.731).sin() * PI).collect();
+        let values = vec![ts.iter().map(|t| t.cos() + 0.3 * t).collect::<Vec<f64>>()];
+        let order = 12;
+        let equations = NormalEquations::new(&ts, &values, order);
+        let a = DMatrix::from_row_iterator(
+            ts.len(),
+            2 * order + 1,
+            ts.iter().flat_map(|&t| basis(t, order)),
+        );
+        let gram = a.transpose() * &a;
+        assert!(
+            (&equations.gram - &gram).amax() < 1e-10,
+            "{}",
+            (&equations.gram - &gram).amax()
+        );
+        let moments = a.transpose() * DVector::from_column_slice(&values[0]);
+        assert!((&equations.moments[0] - moments).amax() < 1e-10);
     }
 
     #[test]
