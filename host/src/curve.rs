@@ -166,7 +166,8 @@ impl NormalEquations {
     /// and the difference), so it is built from those in `O(N K)`, not `O(N K²)`.
     fn new(ts: &[f64], values: &[Vec<f64>], max_order: usize) -> Self {
         let width = 2 * max_order + 1;
-        let (mut c, mut s) = (vec![0.0; 2 * max_order + 1], vec![0.0; 2 * max_order + 1]);
+        // C_m and S_m for m = 0..=2 max_order: as many as the basis has columns.
+        let (mut c, mut s) = (vec![0.0; width], vec![0.0; width]);
         c[0] = ts.len() as f64;
         for &t in ts {
             for (m, (cos, sin)) in harmonics(t, 2 * max_order).enumerate() {

@@ -6,7 +6,7 @@ use kerf_host::mesh::TriMesh;
 use kerf_host::registration::icp::{IcpError, IcpParams, IcpTarget};
 use kerf_host::registration::landmarks::fit_rigid;
 use kerf_host::registration::{
-    OuterTableRule, RegistrationError, StageTimes, register, select_outer_table,
+    OuterTableRule, Registration, RegistrationError, StageTimes, register, select_outer_table,
 };
 use kerf_sim::phantom::{Layer, Phantom, PhantomParams, ScanParams};
 use nalgebra::{Point3, Rotation3, Vector3};
@@ -276,20 +276,25 @@ fn a_scan_of_another_skull_is_refused() {
     }
 }
 
-#[test]
-fn the_iteration_cap_is_an_error_with_the_last_step() {
+/// The phantom's scan registered with `params` from 3 degrees and 3 mm off (start seed 1).
+fn from_3_deg_3_mm(params: &IcpParams) -> Result<Registration, RegistrationError> {
     let c = case();
-    let params = IcpParams {
-        max_iterations: 2,
-        ..Default::default()
-    };
-    match register(
+    register(
         &c.ct,
         &c.scan,
         start(c, 3.0, 3.0, 1),
         OuterTableRule::Visibility,
-        &params,
-    ) {
+        params,
+    )
+}
+
+#[test]
+fn the_iteration_cap_is_an_error_with_the_last_step() {
+    let params = IcpParams {
+        max_iterations: 2,
+        ..Default::default()
+    };
+    match from_3_deg_3_mm(&params) {
         Err(RegistrationError::Icp(
             e @ IcpError::NotConverged {
                 iterations: 2,
@@ -309,26 +314,12 @@ fn the_iteration_cap_is_an_error_with_the_last_step() {
 fn regression_a_pose_stopped_one_step_short_of_converging_was_called_too_far_off() {
     // The cap one iteration before the run converges: the pose is within the tolerances' basin
     // and still creeping, which the error must say instead of blaming the initial pose.
-    let c = case();
-    let converged = register(
-        &c.ct,
-        &c.scan,
-        start(c, 3.0, 3.0, 1),
-        OuterTableRule::Visibility,
-        &IcpParams::default(),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    let converged = from_3_deg_3_mm(&IcpParams::default()).unwrap_or_else(|e| panic!("{e}"));
     let params = IcpParams {
         max_iterations: converged.icp.iterations - 1,
         ..Default::default()
     };
-    match register(
-        &c.ct,
-        &c.scan,
-        start(c, 3.0, 3.0, 1),
-        OuterTableRule::Visibility,
-        &params,
-    ) {
+    match from_3_deg_3_mm(&params) {
         Err(RegistrationError::Icp(e @ IcpError::NotConverged { creeping: true, .. })) => {
             let message = e.to_string();
             assert!(message.contains("creeping"), "{message}");

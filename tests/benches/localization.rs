@@ -45,8 +45,8 @@ const TOUCH_DRAWS: usize = 200;
 /// Scans per specimen for each scanner calibration.
 const SCAN_DRAWS: usize = 10;
 
-/// One option's errors at the rim over every draw and specimen, mm (3D RMS per draw), and what
-/// was predicted for each draw (none for a scan), and the specimens of the draws refused.
+/// One option's errors at the rim over every draw and specimen, mm (3D RMS per draw), what was
+/// predicted for each specimen (none for a scan), and the specimens of the draws refused.
 #[derive(Default)]
 struct Measured {
     errors_mm: Vec<f64>,
@@ -108,22 +108,24 @@ fn main() {
         let rim = case.defective.outer_contour_points();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         for (localizing, measured) in LOCALIZING.iter().zip(&mut touched) {
+            // The touched points in the implant frame are the same in every draw; only where the
+            // base sees them moves.
+            let mut fiducials: Vec<Point3<f64>> = Vec::new();
             for _ in 0..TOUCH_DRAWS {
                 let touches = touches(&truth, &centre, *localizing, &errors, &mut rng);
                 let fit = localize(&touches, 0.5).unwrap_or_else(|e| panic!("{e}"));
                 measured
                     .errors_mm
                     .push(rim_error_mm(&rim, &fit.transform, &truth));
-                let fiducials: Vec<Point3<f64>> =
-                    touches.iter().map(|t| Point3::from(t.implant)).collect();
-                let touch_rms_mm = errors.touch_sigma_mm * 3f64.sqrt();
-                let predicted: f64 = rim
-                    .iter()
-                    .map(|p| target_error_mm(&fiducials, touch_rms_mm, p).powi(2))
-                    .sum::<f64>()
-                    / rim.len() as f64;
-                measured.predicted_mm.push(predicted.sqrt());
+                fiducials = touches.iter().map(|t| Point3::from(t.implant)).collect();
             }
+            let touch_rms_mm = errors.touch_sigma_mm * 3f64.sqrt();
+            let predicted: f64 = rim
+                .iter()
+                .map(|p| target_error_mm(&fiducials, touch_rms_mm, p).powi(2))
+                .sum::<f64>()
+                / rim.len() as f64;
+            measured.predicted_mm.push(predicted.sqrt());
         }
         let (v, f) = &case.implant;
         let implant = Surface {
