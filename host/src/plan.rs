@@ -662,7 +662,8 @@ impl<'a> PlanInputs<'a> {
 
 /// Runs the pipeline.
 pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, Refusal> {
-    if !inputs.scan.boundary_vertices().contains(&true) {
+    let scan_rim = inputs.scan.boundary_vertices();
+    if !scan_rim.contains(&true) {
         return Err(PlanError::ScanClosed.into());
     }
     let mut times = PlanTimes::default();
@@ -673,6 +674,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     let mut registration = registration::register_to_target(
         &target,
         inputs.scan,
+        &scan_rim,
         inputs.initial,
         &IcpParams::default(),
         stage_times,
@@ -694,8 +696,17 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
     if share > coverage::MAX_SHARE_PAST_EDGE {
         return Err(registered(PlanError::CtCutOff { share }));
     }
-    let contour = contour::extract(&scan_in_ct, &target, &to_table, &ContourParams::default())
-        .map_err(|e| registered(PlanError::Contour(e)))?;
+    // The implant's ray-casting mesh is built beside the contour, which runs mostly on one core.
+    let (contour, implant_mesh) = rayon::join(
+        || contour::extract(&scan_in_ct, &target, &to_table, &ContourParams::default()),
+        || {
+            ParryMesh::new(
+                inputs.implant.vertices.clone(),
+                inputs.implant.faces.clone(),
+            )
+        },
+    );
+    let contour = contour.map_err(|e| registered(PlanError::Contour(e)))?;
     times.contour_s = t.elapsed().as_secs_f64();
     let refused = |error: PlanError| Refusal {
         contour: Some(contour.points.clone()),
@@ -788,11 +799,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         insertion,
     };
     let station_points: Vec<Point3<f64>> = stations.iter().map(|s| s.point).collect();
-    let implant_mesh = ParryMesh::new(
-        inputs.implant.vertices.clone(),
-        inputs.implant.faces.clone(),
-    )
-    .map_err(|e| refused(PlanError::ImplantMesh(e.to_string())))?;
+    let implant_mesh = implant_mesh.map_err(|e| refused(PlanError::ImplantMesh(e.to_string())))?;
     // The tool axes do not depend on the depth: they give the implant's thickness down each
     // flank, and so the depth that cuts through.
     let mut params = *path_params;

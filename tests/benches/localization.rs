@@ -158,6 +158,7 @@ fn main() {
                 match register_to_target(
                     &target,
                     &scan,
+                    &scan.boundary_vertices(),
                     initial,
                     &IcpParams::default(),
                     StageTimes::default(),

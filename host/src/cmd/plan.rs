@@ -389,11 +389,8 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             spindle_rpm: args.spindle_rpm,
             spacing_mm: args.spacing,
             clearance_mm: p.report.budget.clearance_mm,
-            insertion_direction: Some(
-                implant_to_base
-                    .apply_vector(&Vector3::from(p.report.insertion.direction))
-                    .into(),
-            ),
+            // The safe plane's normal is the insertion direction in the base frame: one value.
+            insertion_direction: Some(p.safe_plane.normal),
             safe_plane: p.safe_plane,
             tool,
         },

@@ -8,7 +8,6 @@ use nalgebra::{Matrix4, Point3};
 
 use crate::frames::{Ct, Rigid, Scan};
 use crate::mesh::TriMesh;
-use crate::spatial::PointIndex;
 
 /// Why there is no initial pose.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -110,16 +109,14 @@ fn check_placement(
     scan_model: &TriMesh,
     ct_model: &TriMesh,
 ) -> Result<(), PoseError> {
-    let index = |model: &TriMesh, name: &str| {
-        PointIndex::new(&model.vertices)
-            .map_err(|_| PoseError::Input(format!("the {name} model has no vertices")))
-    };
-    let place = super::landmarks::placement(
-        scan,
-        ct,
-        &index(scan_model, "scan")?,
-        &index(ct_model, "CT")?,
-    );
+    for (model, name) in [(scan_model, "scan"), (ct_model, "CT")] {
+        if model.vertices.is_empty() {
+            return Err(PoseError::Input(format!(
+                "the {name} model has no vertices"
+            )));
+        }
+    }
+    let place = super::landmarks::placement(scan, ct, &scan_model.vertices, &ct_model.vertices);
     let refuse = |what: String| Err(PoseError::Refused(format!("{}: {what}", path.display())));
     let on = |mm: f64| mm <= ON_MODEL_MM;
     if !on(place.ct_on_ct_mm) && on(place.scan_on_ct_mm) && on(place.ct_on_scan_mm) {

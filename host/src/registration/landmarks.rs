@@ -5,11 +5,11 @@
 //! "ct": [x, y, z]}, ...]}` with at least three pairs that are not collinear.
 
 use nalgebra::{Matrix3, Point3, Vector3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use crate::frames::{Frame, Rigid};
-use crate::spatial::PointIndex;
 
 /// Why paired points gave no transform.
 #[derive(Debug, Clone, PartialEq)]
@@ -177,15 +177,25 @@ pub struct Placement {
     pub ct_on_scan_mm: f64,
 }
 
-/// The [`Placement`] of the `scan` and `ct` columns against the two models' vertices.
+/// The [`Placement`] of the `scan` and `ct` columns against the two models' vertices (each
+/// landmark's nearest vertex by a full pass: a handful of points do not repay an index).
 pub fn placement(
     scan: &[Point3<f64>],
     ct: &[Point3<f64>],
-    scan_model: &PointIndex,
-    ct_model: &PointIndex,
+    scan_model: &[Point3<f64>],
+    ct_model: &[Point3<f64>],
 ) -> Placement {
-    let median = |points: &[Point3<f64>], model: &PointIndex| {
-        let mut d: Vec<f64> = points.iter().map(|p| model.nearest(p).1.sqrt()).collect();
+    let median = |points: &[Point3<f64>], model: &[Point3<f64>]| {
+        let mut d: Vec<f64> = points
+            .iter()
+            .map(|p| {
+                model
+                    .par_iter()
+                    .map(|v| (v - p).norm_squared())
+                    .reduce(|| f64::INFINITY, f64::min)
+                    .sqrt()
+            })
+            .collect();
         d.sort_by(f64::total_cmp);
         d.get(d.len() / 2).copied().unwrap_or(0.0)
     };
@@ -249,15 +259,11 @@ mod tests {
                 .collect()
         };
         let (scan_model, ct_model) = (grid(0.0), grid(50.0));
-        let (scan_index, ct_index) = (
-            PointIndex::new(&scan_model).unwrap(),
-            PointIndex::new(&ct_model).unwrap(),
-        );
         let on_scan = [Point3::new(3.2, 4.1, 0.0), Point3::new(10.0, 12.0, 0.3)];
         let on_ct = [Point3::new(5.0, 5.0, 50.0), Point3::new(1.0, 17.0, 50.2)];
-        let right = placement(&on_scan, &on_ct, &scan_index, &ct_index);
+        let right = placement(&on_scan, &on_ct, &scan_model, &ct_model);
         assert!(right.ct_on_ct_mm < 0.5 && right.scan_on_ct_mm > 40.0);
-        let swapped = placement(&on_ct, &on_scan, &scan_index, &ct_index);
+        let swapped = placement(&on_ct, &on_scan, &scan_model, &ct_model);
         assert!(swapped.ct_on_ct_mm > 40.0 && swapped.ct_on_scan_mm < 0.5);
         assert!(swapped.scan_on_ct_mm < 0.5);
     }

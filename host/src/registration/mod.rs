@@ -158,15 +158,24 @@ pub fn register(
 ) -> Result<Registration, RegistrationError> {
     let mut times = StageTimes::default();
     let target = outer_table_target(ct, rule, &mut times)?;
-    let mut registration = register_to_target(&target, scan, initial, params, times)?;
+    let mut registration = register_to_target(
+        &target,
+        scan,
+        &scan.boundary_vertices(),
+        initial,
+        params,
+        times,
+    )?;
     registration.ct_vertices = ct.vertices.len();
     Ok(registration)
 }
 
-/// Registers `scan` to a prepared outer-table target; `times` carries the stages already run.
+/// Registers `scan` to a prepared outer-table target; `scan_rim` flags the scan's vertices on
+/// its boundary ([`TriMesh::boundary_vertices`]), `times` carries the stages already run.
 pub fn register_to_target(
     target: &IcpTarget,
     scan: &TriMesh,
+    scan_rim: &[bool],
     initial: Rigid<Scan, Ct>,
     params: &IcpParams,
     mut times: StageTimes,
@@ -174,7 +183,7 @@ pub fn register_to_target(
     let t = Instant::now();
     // The scan's own rim is left out: partial coverage and unreliable normals there would pull the
     // pose toward whatever lies beyond it (on the phantoms: the defect wall).
-    let keep: Vec<bool> = scan.boundary_vertices().iter().map(|b| !b).collect();
+    let keep: Vec<bool> = scan_rim.iter().map(|b| !b).collect();
     let (scan, _) = scan.select_vertices(&keep);
     let scan_normals = scan.normals_or_computed();
     times.scan_normals_s = t.elapsed().as_secs_f64();

@@ -15,6 +15,7 @@
 
 use nalgebra::{Point3, Rotation3, Unit, Vector3};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::mesh::TriMesh;
 use crate::mesh::adjacency::{Csr, vertex_neighbours};
@@ -117,32 +118,32 @@ impl Occupancy {
             origin,
             voxel,
             dims,
-            occupied: vec![false; cells],
+            occupied: Vec::new(),
         };
-        let marks: Vec<usize> = (0..mesh.faces.len())
-            .into_par_iter()
-            .flat_map_iter(|f| {
-                let [a, b, c] = mesh.triangle(f);
-                let longest = (b - a).norm().max((c - a).norm()).max((c - b).norm());
-                let n = (2.0 * longest / voxel).ceil() as usize;
-                let samples = if n <= 1 {
-                    Vec::new()
-                } else {
-                    (0..=n)
-                        .flat_map(|i| (0..=n - i).map(move |j| (i, j)))
-                        .map(|(i, j)| {
-                            a + (b - a) * (i as f64 / n as f64) + (c - a) * (j as f64 / n as f64)
-                        })
-                        .collect()
-                };
-                samples.into_iter()
-            })
-            .chain(mesh.vertices.par_iter().copied())
-            .filter_map(|p| grid.cell(&p.coords))
-            .collect();
-        for cell in marks {
-            grid.occupied[cell] = true;
-        }
+        // Marking is idempotent, so the faces mark the grid in parallel, in any order.
+        let marked: Vec<AtomicBool> = (0..cells).map(|_| AtomicBool::new(false)).collect();
+        let mark = |p: &Point3<f64>| {
+            if let Some(cell) = grid.cell(&p.coords) {
+                marked[cell].store(true, Ordering::Relaxed);
+            }
+        };
+        mesh.vertices.par_iter().for_each(mark);
+        (0..mesh.faces.len()).into_par_iter().for_each(|f| {
+            let [a, b, c] = mesh.triangle(f);
+            let longest = (b - a).norm().max((c - a).norm()).max((c - b).norm());
+            let n = (2.0 * longest / voxel).ceil() as usize;
+            if n > 1 {
+                for i in 0..=n {
+                    for j in 0..=n - i {
+                        mark(
+                            &(a + (b - a) * (i as f64 / n as f64)
+                                + (c - a) * (j as f64 / n as f64)),
+                        );
+                    }
+                }
+            }
+        });
+        grid.occupied = marked.into_iter().map(AtomicBool::into_inner).collect();
         Ok(grid)
     }
 

@@ -32,6 +32,8 @@ pub const MARGIN_MM: f64 = 0.5;
 const REACH_MM: f64 = 40.0;
 /// Spacing of the samples along the axis's track, mm.
 const STEP_MM: f64 = 0.25;
+/// Rounding allowed for in the distance a track keeps from the stations between lookups, mm.
+const LOOKUP_SLACK_MM: f64 = 1e-9;
 /// Height of the rows in which the outline's inside is found, mm.
 const ROW_MM: f64 = 0.1;
 
@@ -130,23 +132,36 @@ pub fn max_lean(
     let samples = (REACH_MM / STEP_MM) as usize;
     // The first rim the track from station i meets, `sign` out (1) or in (-1): each sample's
     // distance x, whether it is over the kept part or near the rim ahead, and its nearest
-    // station.
-    let walk = |i: usize, sign: f64, stop: &mut dyn FnMut(f64, bool, bool, usize) -> bool| {
+    // station (looked up where it may be near, and over the kept part when `station_over`).
+    // A sample `D` from every station keeps at least `D - x` from them `x` farther on, so no
+    // lookup is needed until the track may have come within the clearance.
+    let walk = |i: usize,
+                sign: f64,
+                station_over: bool,
+                stop: &mut dyn FnMut(f64, bool, bool, Option<usize>) -> bool| {
         let p = outline.seen(&points[i]);
         let Some(track) =
             (sign * outline.seen(&Point3::from(outward[i])).coords).try_normalize(1e-9)
         else {
             return;
         };
+        let mut beyond_reach_mm = f64::NEG_INFINITY;
         for k in 1..=samples {
             let x = k as f64 * STEP_MM;
             let q = p + x * track;
-            let (j, distance_sq) = outline.index.nearest(&q);
-            let j = j as usize;
-            // The rim ahead of the station, not its own stretch beside it.
-            let ahead = (outline.seen(&points[j]) - p).dot(&track) >= clearance_mm;
-            let near = ahead && distance_sq < clearance_mm * clearance_mm;
-            if stop(x, x >= clearance_mm && outline.inside(&q), near, j) {
+            let over = x >= clearance_mm && outline.inside(&q);
+            beyond_reach_mm -= STEP_MM;
+            let (near, j) = if beyond_reach_mm > LOOKUP_SLACK_MM && !(over && station_over) {
+                (false, None)
+            } else {
+                let (j, distance_sq) = outline.index.nearest(&q);
+                let j = j as usize;
+                beyond_reach_mm = distance_sq.sqrt() - clearance_mm;
+                // The rim ahead of the station, not its own stretch beside it.
+                let ahead = (outline.seen(&points[j]) - p).dot(&track) >= clearance_mm;
+                (ahead && distance_sq < clearance_mm * clearance_mm, Some(j))
+            };
+            if stop(x, over, near, j) {
                 return;
             }
         }
@@ -155,8 +170,8 @@ pub fn max_lean(
         .into_par_iter()
         .map(|i| {
             let mut limit = f64::INFINITY;
-            walk(i, 1.0, &mut |x, over, near, j| {
-                if over || near {
+            walk(i, 1.0, true, &mut |x, over, near, j| {
+                if let Some(j) = j.filter(|_| over || near) {
                     let rise = (points[j] - points[i]).dot(d) + clearance_mm;
                     if rise > 0.0 {
                         limit = limit.min(x / rise);
@@ -165,7 +180,7 @@ pub fn max_lean(
                 false
             });
             if let Some(depth) = depths.get(i).copied().flatten().filter(|t| *t > 0.0) {
-                walk(i, -1.0, &mut |x, inside, near, _| {
+                walk(i, -1.0, false, &mut |x, inside, near, _| {
                     let across = near || (x >= clearance_mm && !inside);
                     if across {
                         limit = limit.min(x / (2.0 * depth));

@@ -89,6 +89,15 @@ pub struct TopEdge<'a> {
     pub sigma_mm: &'a [f64],
 }
 
+/// A wall point matched to its station's flank: the station, the depth band, and the point's
+/// depth below the station's top point and offset out from it, mm.
+struct Matched {
+    station: usize,
+    band: i64,
+    depth: f64,
+    offset: f64,
+}
+
 /// What the scan shows of one station's wall.
 #[derive(Debug, Clone, PartialEq)]
 struct SeenWall {
@@ -259,43 +268,51 @@ fn wall_bands(
         };
         return vec![unseen; n];
     };
+    // Each wall point's station, depth band and (depth, offset), matched in parallel and
+    // gathered in the wall's order.
+    let matched: Vec<Option<Matched>> = wall
+        .par_iter()
+        .map(|(q, normal)| {
+            // The outward normals lie across `d`: a point whose normal is within FACING of `d`
+            // (the floor, a lip) faces no station, and no search would find it one.
+            if (normal - d * normal.dot(d)).norm() < FACING * (1.0 - 1e-9) {
+                return None;
+            }
+            // The nearest flank on whose side the point faces (a corner's next side is not it):
+            // the nearest sample when it faces (most points), else the first among the nearest
+            // samples, more of them asked while none is.
+            let faces = |(i, _): &(usize, Point3<f64>)| normal.dot(&outward[*i]) < -FACING;
+            let faced = |k: usize| {
+                index
+                    .nearest_k(q, k)
+                    .into_iter()
+                    .map(|k| samples[k as usize])
+                    .find(faces)
+            };
+            let nearest = samples[index.nearest(q).0 as usize];
+            let (i, sample) = Some(nearest)
+                .filter(faces)
+                .or_else(|| CANDIDATES.iter().find_map(|&k| faced(k)))?;
+            let (p, w) = (points[i], outward[i]);
+            let bottom = depths.get(i).copied().flatten()?;
+            let r = q - p;
+            let (depth, offset) = (-r.dot(d), r.dot(&w));
+            ((q - sample).norm() <= REACH_MM && (FROM_DEPTH_MM..=bottom).contains(&depth)).then(
+                || Matched {
+                    station: i,
+                    band: (depth / STEP_MM).floor() as i64,
+                    depth,
+                    offset,
+                },
+            )
+        })
+        .collect();
     let mut bands: Vec<BTreeMap<i64, Vec<(f64, f64)>>> = vec![BTreeMap::new(); n];
-    for (q, normal) in wall {
-        // The outward normals lie across `d`: a point whose normal is within FACING of `d` (the
-        // floor, a lip) faces no station, and no search would find it one.
-        if (normal - d * normal.dot(d)).norm() < FACING * (1.0 - 1e-9) {
-            continue;
-        }
-        // The nearest flank on whose side the point faces (a corner's next side is not it):
-        // the nearest sample when it faces (most points), else the first among the nearest
-        // samples, more of them asked while none is.
-        let faces = |(i, _): &(usize, Point3<f64>)| normal.dot(&outward[*i]) < -FACING;
-        let faced = |k: usize| {
-            index
-                .nearest_k(q, k)
-                .into_iter()
-                .map(|k| samples[k as usize])
-                .find(faces)
-        };
-        let nearest = samples[index.nearest(q).0 as usize];
-        let Some((i, sample)) = Some(nearest)
-            .filter(faces)
-            .or_else(|| CANDIDATES.iter().find_map(|&k| faced(k)))
-        else {
-            continue;
-        };
-        let (p, w) = (points[i], outward[i]);
-        let Some(bottom) = depths.get(i).copied().flatten() else {
-            continue;
-        };
-        let r = q - p;
-        let (depth, offset) = (-r.dot(d), r.dot(&w));
-        if (q - sample).norm() <= REACH_MM && (FROM_DEPTH_MM..=bottom).contains(&depth) {
-            bands[i]
-                .entry((depth / STEP_MM).floor() as i64)
-                .or_default()
-                .push((depth, offset));
-        }
+    for m in matched.into_iter().flatten() {
+        bands[m.station]
+            .entry(m.band)
+            .or_default()
+            .push((m.depth, m.offset));
     }
     // The scan's noise must not read as a wall leaning in: the median of each band, over the
     // points of the stations within POOL_STATIONS each way (each offset from its own station).
