@@ -5,14 +5,20 @@
 //! Run: `cargo bench -p kerf-tests --bench planning` (repeats via `KERF_BENCH_REPEATS`, default 5;
 //! bevel via `KERF_BENCH_FOLLOW_WALL=1`). The phantom is the default skull at 1 mm edges (about
 //! 130k CT faces), a 0.5 mm defect scan (about 60k points) and a 3 mm implant slab.
+//! `KERF_BENCH_SKULLFIX=068` plans that SkullFix case instead (`kerf_sim::real_case` from
+//! `../shared/data/skulls`, as the study makes it: the complete skull's CT, a scan of some 600k
+//! points, the implant 8 mm oversized), following the wall: the real-case stages.
 
 use kerf_host::frames::{Ct, Rigid, Scan};
 use kerf_host::mesh::TriMesh;
 use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_sim::phantom::DefectShape;
+use kerf_sim::real_case::{RealCase, RealCaseParams};
+use kerf_sim::scanner::Surface;
 use kerf_sim::specimen::Specimen;
 use kerf_tests::documented::PLANNING_STAGES;
+use std::path::PathBuf;
 use std::time::Instant;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -25,12 +31,33 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(5);
-    let follow_wall = std::env::var("KERF_BENCH_FOLLOW_WALL").is_ok_and(|v| v == "1");
-    let case = Specimen::new(3, DefectShape::Irregular, 1.0, 0.5);
-    let ct = TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone());
-    let implant = TriMesh::new(case.implant.0.clone(), case.implant.1.clone());
-    let scan = TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone());
-    let initial = Rigid::<Scan, Ct>::from_isometry(case.start);
+    let skullfix = std::env::var("KERF_BENCH_SKULLFIX").ok();
+    let follow_wall =
+        skullfix.is_some() || std::env::var("KERF_BENCH_FOLLOW_WALL").is_ok_and(|v| v == "1");
+    let (ct, scan, implant, start) = match &skullfix {
+        Some(name) => {
+            let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/skulls");
+            let case = RealCase::skullfix(&dir, name, &RealCaseParams::default())
+                .unwrap_or_else(|e| panic!("SkullFix {name}: {e}"));
+            let mesh = |s: &Surface| TriMesh::new(s.vertices.clone(), s.faces.clone());
+            (
+                mesh(&case.ct),
+                TriMesh::new(case.scan.vertices, case.scan.faces),
+                mesh(&case.implant),
+                case.start,
+            )
+        }
+        None => {
+            let case = Specimen::new(3, DefectShape::Irregular, 1.0, 0.5);
+            (
+                TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone()),
+                TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone()),
+                TriMesh::new(case.implant.0.clone(), case.implant.1.clone()),
+                case.start,
+            )
+        }
+    };
+    let initial = Rigid::<Scan, Ct>::from_isometry(start);
     let inputs = PlanInputs::new(&ct, &scan, &implant, initial);
     let path_params = PathParams {
         bevel: if follow_wall {
@@ -41,7 +68,8 @@ fn main() {
         ..Default::default()
     };
     println!(
-        "planning bench: CT {} faces, scan {} points, implant {} faces, {} repeats, bevel {:?}",
+        "planning bench ({}): CT {} faces, scan {} points, implant {} faces, {} repeats, bevel {:?}",
+        skullfix.map_or("phantom".to_string(), |name| format!("SkullFix {name}")),
         ct.faces.len(),
         scan.vertices.len(),
         implant.faces.len(),
