@@ -15,7 +15,6 @@ use kerf_host::plan::{PlanInputs, plan};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::real_case::{RealCase, RealCaseParams};
-use kerf_sim::scanner::Surface;
 use kerf_sim::specimen::Specimen;
 use kerf_tests::documented::PLANNING_STAGES;
 use std::path::PathBuf;
@@ -39,20 +38,19 @@ fn main() {
             let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/skulls");
             let case = RealCase::skullfix(&dir, name, &RealCaseParams::default())
                 .unwrap_or_else(|e| panic!("SkullFix {name}: {e}"));
-            let mesh = |s: &Surface| TriMesh::new(s.vertices.clone(), s.faces.clone());
             (
-                mesh(&case.ct),
+                TriMesh::new(case.ct.vertices, case.ct.faces),
                 TriMesh::new(case.scan.vertices, case.scan.faces),
-                mesh(&case.implant),
+                TriMesh::new(case.implant.vertices, case.implant.faces),
                 case.start,
             )
         }
         None => {
             let case = Specimen::new(3, DefectShape::Irregular, 1.0, 0.5);
             (
-                TriMesh::new(case.intact.vertices.clone(), case.intact.faces.clone()),
-                TriMesh::new(case.scan.vertices.clone(), case.scan.faces.clone()),
-                TriMesh::new(case.implant.0.clone(), case.implant.1.clone()),
+                TriMesh::new(case.intact.vertices, case.intact.faces),
+                TriMesh::new(case.scan.vertices, case.scan.faces),
+                TriMesh::new(case.implant.0, case.implant.1),
                 case.start,
             )
         }
