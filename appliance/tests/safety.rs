@@ -654,20 +654,68 @@ fn saf_plan_3_an_unreachable_or_too_fast_path_is_rejected_with_its_index() {
     let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
     let r = kerf_appliance::core::validate::validate(&high, &far, &limits, &arm).unwrap_err();
     assert_eq!((r.code, r.point_index), (ErrorCode::Unreachable, Some(10)));
-    // A sharp turn of the tool axis between neighbours: joint speed beyond its share at 4 mm/s.
-    let mut twist = circle(5.0);
-    for (i, q) in twist.iter_mut().enumerate().skip(20) {
+    // Joints allowed a hundredth of their velocity limits: at 4 mm/s the first segment is too
+    // fast.
+    let slow = kerf_appliance::core::limits::Limits {
+        joint_velocity_scale: 0.01,
+        ..Default::default()
+    };
+    let r = kerf_appliance::core::validate::validate(&parameters(), &circle(5.0), &slow, &arm)
+        .unwrap_err();
+    assert_eq!((r.code, r.point_index), (ErrorCode::JointVelocity, Some(1)));
+}
+
+/// The 5 mm circle with its tool axis swung by 10° per point (0.2 mm) about the path's tangent
+/// from point 20 to 24, 40° in all, as round a tight corner of a bevelled outline: at 4 mm/s the
+/// axis would turn at 200°/s.
+fn swung_circle() -> Vec<kerf_protocol::link::toolpath::QuantizedPoint> {
+    let mut points = circle(5.0);
+    let count = points.len();
+    for (i, q) in points.iter_mut().enumerate() {
         let mut t: ToolpathPoint = q.dequantize();
-        let tilt = if i % 2 == 0 { 0.5 } else { -0.5 };
-        t.axis = [tilt, 0.0, 1.0];
+        let a = std::f64::consts::TAU * i as f64 / (count - 1) as f64;
+        let tangent = nalgebra::Unit::new_normalize(nalgebra::Vector3::new(-a.sin(), a.cos(), 0.0));
+        let swing = (i.clamp(20, 24) - 20) as f64 * 10f64.to_radians();
+        let axis = nalgebra::Rotation3::from_axis_angle(&tangent, -swing)
+            * nalgebra::Vector3::from(t.axis);
+        t.axis = axis.into();
         *q = t.quantize().unwrap();
     }
-    let r =
-        kerf_appliance::core::validate::validate(&parameters(), &twist, &limits, &arm).unwrap_err();
-    assert_eq!(
-        (r.code, r.point_index),
-        (ErrorCode::JointVelocity, Some(20))
+    points
+}
+
+#[test]
+fn saf_turn_1_a_tool_axis_that_turns_faster_than_the_feed_carries_the_tip_slows_the_motion() {
+    let points = swung_circle();
+    let limits = kerf_appliance::core::limits::Limits::default();
+    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let summary = kerf_appliance::core::validate::validate(&parameters(), &points, &limits, &arm);
+    let summary = summary.unwrap_or_else(|r| panic!("refused: {r:?}"));
+    // The swing takes 40° at 30°/s, not 0.8 mm at 4 mm/s.
+    let at_feed = summary.length_mm / f64::from(parameters().feed_mm_s);
+    let swing_s = 40.0 / limits.max_turn_deg_s - 0.8 / f64::from(parameters().feed_mm_s);
+    assert!(
+        (summary.duration_s - at_feed - swing_s).abs() < 0.05,
+        "{summary:?}, {at_feed} s at the feed"
     );
+    let mut rig = Rig::cutting(&points);
+    assert!(rig.run_until(|r| r.state() == S::Done, 60_000));
+    let dt = 0.005;
+    let axes: Vec<_> = rig.commands.iter().map(|q| arm.tcp(q)).collect();
+    let fastest = axes
+        .windows(2)
+        .map(|w| w[0].axis.angle(&w[1].axis).to_degrees() / dt)
+        .fold(0.0, f64::max);
+    assert!(
+        fastest <= limits.max_turn_deg_s * 1.01,
+        "turned at {fastest} deg/s"
+    );
+    for w in rig.commands.windows(2) {
+        for k in 0..7 {
+            let speed = (w[1][k] - w[0][k]).abs().to_degrees() / dt;
+            assert!(speed <= VELOCITY_LIMIT_DEG_S[k] * limits.joint_velocity_scale + 1e-9);
+        }
+    }
 }
 
 #[test]

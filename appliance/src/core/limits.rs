@@ -42,6 +42,9 @@ pub struct Limits {
     pub joint_velocity_scale: f64,
     /// Path acceleration and deceleration, mm/s².
     pub path_accel_mm_s2: f64,
+    /// Fastest the tool axis turns along the path, degrees/s: where it would turn faster at the
+    /// feed, the motion slows (`motion::segment_length`), and the validation times it so.
+    pub max_turn_deg_s: f64,
     /// Feed of non-cutting moves (approach, retract), mm/s.
     pub rapid_feed_mm_s: f64,
     /// Retract distance along the tool axis on hold, abort and end, mm.
@@ -96,6 +99,7 @@ impl Default for Limits {
             joint_margin_deg: 5.0,
             joint_velocity_scale: 0.5,
             path_accel_mm_s2: 50.0,
+            max_turn_deg_s: 30.0,
             rapid_feed_mm_s: 20.0,
             retract_mm: 15.0,
             approach_mm: 10.0,
@@ -117,6 +121,12 @@ impl Default for Limits {
 }
 
 impl Limits {
+    /// The path length a radian of the tool axis's turn counts for at `feed` (mm/s): the feed
+    /// over [`Limits::max_turn_deg_s`].
+    pub fn turn_mm_per_rad(&self, feed: f64) -> f64 {
+        feed / self.max_turn_deg_s.to_radians()
+    }
+
     /// The mounted tool as a plan names it.
     pub fn tool(&self) -> ToolSpec {
         let t = self.flange_to_tcp.translation.vector;

@@ -565,7 +565,8 @@ impl<S: BorrowMut<Store>> Machine<S> {
             } => {
                 let feed = self.plan_feed();
                 let stretch = self.plans.points().get(..end).unwrap_or(&[]);
-                let step = follower.step(stretch, dt, feed, accel, stopping);
+                let turn = self.limits.turn_mm_per_rad(feed);
+                let step = follower.step(stretch, dt, feed, accel, turn, stopping);
                 if !self.command(&step.pose, dt) {
                     return;
                 }

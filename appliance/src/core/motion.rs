@@ -3,6 +3,10 @@
 //! never exceeds `sqrt(2 a d)` with `d` the distance left, so every move ends at rest on its last
 //! point. Positions are interpolated linearly, tool axes by normalized linear interpolation (the
 //! stored points are at most a millimetre apart, where the difference to a slerp is negligible).
+//! Along the path a segment counts for its [`segment_length`]: the tip's travel, or more where
+//! the tool axis turns further than the feed carries the tip, so that the axis never turns faster
+//! than the cell's `max_turn_deg_s` (round a tight corner of a bevelled outline the tip moves a
+//! tenth of a millimetre while the axis swings by degrees).
 
 use kerf_protocol::link::toolpath::QuantizedPoint;
 
@@ -52,6 +56,16 @@ impl Profile {
     pub fn at_rest(&self) -> bool {
         self.speed_mm_s <= 0.0
     }
+}
+
+/// The length a path segment from `a` to `b` counts for, mm: the tip's travel, or the axis's turn
+/// (radians) times `turn_mm_per_rad` where that is more. At a feed `f` with `turn_mm_per_rad =
+/// f / w`, the tip moves at most at `f` and the axis turns at most at `w`; the validation times
+/// each segment by the same length.
+pub fn segment_length(a: &TcpState, b: &TcpState, turn_mm_per_rad: f64) -> f64 {
+    let travel = (b.position - a.position).norm();
+    let turn = libm::atan2(a.axis.cross(&b.axis).norm(), a.axis.dot(&b.axis));
+    travel.max(turn * turn_mm_per_rad)
 }
 
 fn lerp(a: &TcpState, b: &TcpState, f: f64) -> TcpState {
@@ -132,15 +146,24 @@ impl PathFollower {
         }
     }
 
-    /// One cycle along `points` at `feed`; with `stopping`, decelerates to rest on the path.
+    /// One cycle along `points` at `feed`, each segment counted by its [`segment_length`] with
+    /// `turn_mm_per_rad`; with `stopping`, decelerates to rest on the path.
     pub fn step(
         &mut self,
         points: &[QuantizedPoint],
         dt_s: f64,
         feed: f64,
         accel: f64,
+        turn_mm_per_rad: f64,
         stopping: bool,
     ) -> PathStep {
+        let length = |i: usize| {
+            segment_length(
+                &target(&points[i]),
+                &target(&points[i + 1]),
+                turn_mm_per_rad,
+            )
+        };
         let last = points.len().saturating_sub(1);
         // Distance left, looked ahead only as far as stopping from this speed needs.
         let horizon =
@@ -148,15 +171,14 @@ impl PathFollower {
         let mut remaining = -self.offset_mm;
         let mut i = self.index;
         while i < last && remaining < horizon {
-            remaining += (target(&points[i + 1]).position - target(&points[i]).position).norm();
+            remaining += length(i);
             i += 1;
         }
         let ahead = if i >= last { remaining } else { f64::INFINITY };
         let mut travel = self.profile.advance(dt_s, feed, accel, ahead, stopping);
         // Walk the travel along the segments (what would overrun the last point is dropped).
         while self.index < last {
-            let (a, b) = (target(&points[self.index]), target(&points[self.index + 1]));
-            let length = (b.position - a.position).norm();
+            let length = length(self.index);
             if self.offset_mm + travel < length {
                 self.offset_mm += travel;
                 break;
@@ -170,8 +192,7 @@ impl PathFollower {
             target(&points[last])
         } else {
             let (a, b) = (target(&points[self.index]), target(&points[self.index + 1]));
-            let length = (b.position - a.position).norm().max(1e-12);
-            lerp(&a, &b, self.offset_mm / length)
+            lerp(&a, &b, self.offset_mm / length(self.index).max(1e-12))
         };
         PathStep {
             pose,

@@ -6,7 +6,8 @@
 //! safe plane with its axis rising toward it and the point above it on the plane inside the
 //! envelope, segment length, reachable by the arm with the tool axis, every joint inside its
 //! limits with the margin, and every joint's speed at the planned feed inside its share of the
-//! velocity limit. The inverse kinematics runs along the whole path, each point starting from the
+//! velocity limit (each segment timed as the motion takes it: slower where the tool axis turns,
+//! `motion::segment_length`). The inverse kinematics runs along the whole path, each point starting from the
 //! previous solution, as the motion will.
 //! [`Validation`] does the same in slices of a bounded number of points, one slice per control
 //! cycle.
@@ -20,6 +21,7 @@ use super::kinematics::{
     Arm, IkTolerance, JOINTS, Joints, READY, TcpState, VELOCITY_LIMIT_DEG_S, outside_limits,
 };
 use super::limits::Limits;
+use super::motion::segment_length;
 
 /// What a valid plan needs of the machine.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -28,7 +30,7 @@ pub struct Summary {
     pub points: u32,
     /// Path length, mm.
     pub length_mm: f64,
-    /// Time at the planned feed, s (without acceleration).
+    /// Time at the planned feed, s (without acceleration), slower where the tool axis turns.
     pub duration_s: f64,
     /// Smallest distance of any joint from its limit along the path, degrees.
     pub joint_margin_deg: f64,
@@ -206,10 +208,7 @@ impl Validation {
             }
             self.next += 1;
         }
-        (self.next == points.len()).then(|| {
-            self.summary.duration_s = self.summary.length_mm / self.feed;
-            Ok(self.summary)
-        })
+        (self.next == points.len()).then_some(Ok(self.summary))
     }
 
     fn check_point(
@@ -285,8 +284,11 @@ impl Validation {
                 .joint_margin_deg
                 .min(limit - angle.to_degrees().abs());
         }
-        if let (Some(s), Some((_, q0))) = (segment, &self.previous) {
-            let dt = s / self.feed;
+        if let (Some(s), Some((p0, q0))) = (segment, &self.previous) {
+            // Timed as the motion will take it: slower where the axis turns.
+            let length = segment_length(p0, &t, limits.turn_mm_per_rad(self.feed));
+            let dt = length / self.feed;
+            summary.duration_s += dt;
             for k in 0..JOINTS {
                 let speed = (q[k] - q0[k]).abs().to_degrees() / dt;
                 let share = speed / VELOCITY_LIMIT_DEG_S[k];
