@@ -3,7 +3,9 @@
 //! `kerf-appliance run --config appliance.toml` serves the kerf link, relays motion to the robot
 //! over FRI and drives the cart's I/O, with the safety core in charge of everything
 //! (`kerf_appliance::process`); it boots latched and moves nothing until the host resets it with
-//! healthy interlocks and then loads, arms and starts a validated plan.
+//! healthy interlocks and then loads, arms and starts a validated plan. `kerf-appliance check-plan
+//! --plan DIR` validates a plan file as the appliance would before loading it, and energizes
+//! nothing.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -11,7 +13,11 @@ use std::sync::atomic::AtomicBool;
 
 use clap::{Parser, Subcommand};
 use kerf_appliance::config::Config;
+use kerf_appliance::core::kinematics::Arm;
+use kerf_appliance::core::limits::Limits;
+use kerf_appliance::core::validate::validate;
 use kerf_appliance::process::Appliance;
+use kerf_protocol::link::plan_file::PlanFile;
 
 /// Kerf cutting appliance.
 #[derive(Parser)]
@@ -37,6 +43,53 @@ enum Command {
         #[arg(long)]
         config: PathBuf,
     },
+    /// Validate a plan file as the appliance would before loading it (every check, the inverse
+    /// kinematics along the whole path), print the verdict and exit: non-zero when refused.
+    /// Nothing is connected or energized.
+    CheckPlan {
+        /// The plan (`plan.json` or the folder `kerf plan` wrote).
+        #[arg(long)]
+        plan: PathBuf,
+        /// The configuration whose limits apply; without it, the reference cell's.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+/// `check-plan`: the plan at `plan` validated with `config`'s limits (the reference cell's
+/// without one); what it needs of the machine, or why it is refused.
+fn check_plan(plan: &std::path::Path, config: Option<&std::path::Path>) -> Result<(), String> {
+    let limits = match config {
+        Some(path) => Config::read(path)?.limits()?,
+        None => Limits::default(),
+    };
+    let (parameters, points) = PlanFile::read(plan)?.to_wire()?;
+    match validate(
+        &parameters,
+        &points,
+        &limits,
+        &Arm::new(limits.flange_to_tcp),
+    ) {
+        Ok(s) => {
+            println!(
+                "the plan validates: {} points, {:.1} mm, {:.1} s at its feed; joints at most {:.0} % of their velocity limits, at least {:.1}° from their position limits",
+                s.points,
+                s.length_mm,
+                s.duration_s,
+                100.0 * s.peak_joint_speed,
+                s.joint_margin_deg
+            );
+            Ok(())
+        }
+        Err(r) => Err(format!(
+            "the plan is refused: {} {} ({}){}",
+            r.code.number(),
+            r.code.name(),
+            r.code.description(),
+            r.point_index
+                .map_or(String::new(), |i| format!(" at point {i}"))
+        )),
+    }
 }
 
 fn main() -> ExitCode {
@@ -48,6 +101,7 @@ fn main() -> ExitCode {
         Command::CheckConfig { config } => Config::read(&config)
             .and_then(|c| c.limits())
             .map(|limits| println!("{limits:#?}")),
+        Command::CheckPlan { plan, config } => check_plan(&plan, config.as_deref()),
         Command::Run { config } => {
             Config::read(&config)
                 .and_then(Appliance::start)

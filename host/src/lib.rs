@@ -16,7 +16,7 @@
 //! - [`gap`]: the predicted gap between the planned cut and the defect;
 //! - [`plan`]: the whole planning pipeline, from models to a toolpath in the robot base;
 //! - [`plan_summary`]: what `kerf plan` prints about a plan, its warnings apart;
-//! - [`plan_file`]: the plan file `kerf plan` writes and `kerf send` streams;
+//! - [`appliance_limits`]: whether a plan fits the appliance's published limits, before sending;
 //! - [`link_key`]: creating the pre-shared link key file;
 //! - [`link_client`]: the host's end of the kerf link (handshake, requests, plans, status);
 //! - [`operate`]: operating the appliance over the link (reset to idle, arm, follow a cut);
@@ -25,6 +25,7 @@
 //! - [`review`]: the page of a plan, refused or not, and of its cut, from the plan's outputs.
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+pub mod appliance_limits;
 pub mod budget;
 pub mod calibration;
 pub mod contour;
@@ -37,7 +38,6 @@ pub mod link_key;
 pub mod mesh;
 pub mod operate;
 pub mod plan;
-pub mod plan_file;
 pub mod plan_summary;
 pub mod registration;
 pub mod report;

@@ -27,7 +27,6 @@ use crate::curve::{ClosedCurve, CurveError};
 use crate::frames::{Base, Ct, Implant, Rigid, Scan, TransformRecord};
 use crate::gap::{self, GapStats};
 use crate::mesh::TriMesh;
-use crate::plan_file::SafePlaneFile;
 use crate::registration::coverage;
 use crate::registration::icp::{IcpParams, IcpTarget};
 use crate::registration::{self, OuterTableRule, Registration, RegistrationError, StageTimes};
@@ -39,6 +38,7 @@ use crate::toolpath::path::{
 use crate::toolpath::projection::{NoTopSurface, SurfacePoint, TopSurface};
 use crate::toolpath::recut::{self, RecutError, RecutReport};
 use crate::toolpath::{lean_limit, wall_clearance};
+use kerf_protocol::link::plan_file::SafePlaneFile;
 
 /// Why planning stopped, stage by stage.
 #[derive(Debug)]

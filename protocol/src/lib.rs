@@ -7,7 +7,8 @@
 //!   the LBR iiwa controller.
 //!
 //! `#![no_std]` and allocation-free: every buffer is bounded and every decoder refuses what exceeds
-//! its bound. The `use-std` feature only adds `std::error::Error` impls.
+//! its bound. The `use-std` feature adds `std::error::Error` impls and two files the link's ends
+//! share: the link key's (`link::key_file`) and the plan's (`link::plan_file`).
 #![cfg_attr(not(feature = "use-std"), no_std)]
 #![warn(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 

@@ -11,7 +11,7 @@ use kerf_appliance::core::kinematics::Arm;
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::validate::validate;
 use kerf_cell::specimen::Specimen;
-use kerf_host::plan_file::PlanFile;
+use kerf_protocol::link::plan_file::PlanFile;
 use kerf_protocol::link::toolpath::PointFlags;
 use kerf_tests::binary;
 use kerf_tests::process::succeed;

@@ -6,7 +6,7 @@
 use std::process::Command;
 
 use kerf_cell::specimen::Specimen;
-use kerf_host::plan_file::PlanFile;
+use kerf_protocol::link::plan_file::PlanFile;
 use kerf_tests::binary;
 
 fn edge(json: &serde_json::Value, key: &str) -> Vec<[f64; 3]> {

@@ -102,6 +102,13 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
             "case {case}: bottom gap mean {}",
             figure(&["bottom", "mean_mm"])
         );
+        // The appliance's validation of the plan is recorded: accepted, or the code it refused
+        // it with.
+        let appliance = &run["appliance"];
+        assert!(
+            appliance["accepted"] == true || appliance["code"].is_string(),
+            "case {case}: no appliance verdict: {appliance}"
+        );
         // The registration error at the rim against the true pose.
         assert!(figure(&["registration_max_mm"]) < 0.1, "case {case}");
         // The plan's report and contour are there for review.

@@ -20,10 +20,10 @@ use kerf_cell::specimen::Specimen;
 use kerf_host::link_client::Client;
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, load_with_scalar, write_ply};
-use kerf_host::plan_file::PlanFile;
 use kerf_host::review::{MeasuredCut, Review, page, residual_mm};
 use kerf_protocol::link::codes::FaultCode;
 use kerf_protocol::link::key_file::load_key_file;
+use kerf_protocol::link::plan_file::PlanFile;
 use nalgebra::{Point3, Vector3};
 
 use super::demo_files::{self, Cut, Measured, PlanReport, SeatFile, Truth};

@@ -5,15 +5,16 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
+use kerf_host::appliance_limits::check_fits;
 use kerf_host::link_client::{Client, LinkError};
 use kerf_host::operate::{
     OperateError, Operator, Outcome, Seen, cut, describe, identity, open_interlocks,
 };
-use kerf_host::plan_file::{PlanFile, check_fits};
 use kerf_protocol::link::LinkKey;
 use kerf_protocol::link::codes::ErrorCode;
 use kerf_protocol::link::key_file::load_key_file;
 use kerf_protocol::link::message::{ApplianceState, HostMessage};
+use kerf_protocol::link::plan_file::PlanFile;
 
 use super::Failure;
 

@@ -1,8 +1,8 @@
 //! `kerf plan`: models in, plan and report out.
 //!
 //! Writes into `--out DIR`:
-//! - `plan.json`: the toolpath `kerf send` streams ([`kerf_host::plan_file`]); the frame is
-//!   `Implant` when no calibration was given, which cannot be sent;
+//! - `plan.json`: the toolpath `kerf send` streams ([`kerf_protocol::link::plan_file`]); the
+//!   frame is `Implant` when no calibration was given, which cannot be sent;
 //! - `report.json`: every transform, residual, parameter, stage time and the predicted gap;
 //! - `contour.ply` (the extracted edge's points, with the predicted top gap at each as `gap_mm`),
 //!   `curve.ply` (the closed curve fitted to them, which the cut follows, a point every
@@ -27,12 +27,12 @@ use kerf_host::frames::{Base, Implant, Rigid};
 use kerf_host::mesh::TriMesh;
 use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, PlanInputs, plan};
-use kerf_host::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
 use kerf_host::plan_summary::{SummaryLine, summary};
 use kerf_host::registration::initial_pose;
 use kerf_host::review::{Review, page};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_protocol::link::message::{CoordinateFrame, LengthUnit};
+use kerf_protocol::link::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 

@@ -4,7 +4,8 @@
 //! - [`frame`]: how it is framed on a byte stream (COBS, CRC-32C, bounded size) and authenticated;
 //! - [`auth`]: the pre-shared key, the HMAC tag and the replay guard (and, with `use-std`,
 //!   `key_file` to read the key from a protected file);
-//! - [`toolpath`]: the compact point codec and the plan digest;
+//! - [`toolpath`]: the compact point codec and the plan digest (and, with `use-std`,
+//!   `plan_file`: the plan as `kerf plan` writes it);
 //! - [`codes`]: the published error and fault numbers.
 //!
 //! A session: the host sends `Hello`; the appliance answers `Welcome` with its version, schema hash,
@@ -20,6 +21,8 @@ pub mod frame;
 #[cfg(feature = "use-std")]
 pub mod key_file;
 pub mod message;
+#[cfg(feature = "use-std")]
+pub mod plan_file;
 pub mod toolpath;
 
 pub use auth::{LinkKey, ReplayGuard};

@@ -3,9 +3,10 @@
 //! For each SkullFix case the simulator makes the case from its masks ([`RealCase`]), and for each
 //! scan seed writes the specimen files; `kerf plan` (the program under test, run as a separate
 //! process) plans the cut with each bevel rule; the cut simulator sweeps the plan's cutter through
-//! the oversized implant, and the gap simulator measures the cut edges against the true rims. The
-//! planner's own code is never linked here: the study sees only what a user sees, its files and
-//! its exit status.
+//! the oversized implant, and the gap simulator measures the cut edges against the true rims; the
+//! appliance's own validation, with the reference cell's limits, says whether the cell would take
+//! the plan. The planner's own code is never linked here: the study sees only what a user sees,
+//! its files and its exit status.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -16,7 +17,11 @@ use std::time::Instant;
 use nalgebra::{Matrix4, Point3};
 use serde::Serialize;
 
+use kerf_appliance::core::kinematics::Arm;
+use kerf_appliance::core::limits::Limits;
+use kerf_appliance::core::validate::validate;
 use kerf_cell::specimen::Specimen;
+use kerf_protocol::link::plan_file::PlanFile;
 use kerf_sim::contour_error::contour_error;
 use kerf_sim::files::{read_ply, write_json};
 use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
@@ -65,6 +70,58 @@ struct Predicted {
     max_mm: f64,
 }
 
+/// What the appliance's validation says of a plan, with the reference cell's limits.
+#[derive(Debug, Clone, Serialize)]
+struct Verdict {
+    /// The appliance would load it.
+    accepted: bool,
+    /// Why not: the published error code's name, and the point it names.
+    code: Option<String>,
+    /// The point the rejection names.
+    point: Option<u32>,
+    /// The cut's duration at the plan's feed, s, when accepted.
+    duration_s: Option<f64>,
+}
+
+/// The appliance's verdict on the plan in `plan_dir` (`None`: no plan in the robot base).
+fn verdict(plan_dir: &Path) -> Option<Verdict> {
+    let (parameters, points) = PlanFile::read(plan_dir).ok()?.to_wire().ok()?;
+    let limits = Limits::default();
+    Some(
+        match validate(
+            &parameters,
+            &points,
+            &limits,
+            &Arm::new(limits.flange_to_tcp),
+        ) {
+            Ok(summary) => Verdict {
+                accepted: true,
+                code: None,
+                point: None,
+                duration_s: Some(summary.duration_s),
+            },
+            Err(rejection) => Verdict {
+                accepted: false,
+                code: Some(format!("{:?}", rejection.code)),
+                point: rejection.point_index,
+                duration_s: None,
+            },
+        },
+    )
+}
+
+/// A verdict in the table: `accepts`, or the code and the point.
+fn verdict_cell(verdict: &Option<Verdict>) -> String {
+    match verdict {
+        None => "–".into(),
+        Some(v) if v.accepted => "accepts".into(),
+        Some(v) => match (&v.code, v.point) {
+            (Some(code), Some(point)) => format!("{code} at point {point}"),
+            (code, _) => code.clone().unwrap_or_default(),
+        },
+    }
+}
+
 /// One case, seed and bevel.
 #[derive(Debug, Clone, Serialize)]
 struct Run {
@@ -109,6 +166,8 @@ struct Run {
     clearance_mm: Option<f64>,
     /// The cut implant pressed into the defective skull along the plan's insertion direction.
     seat: Option<SeatResult>,
+    /// The appliance's validation of the plan, with the reference cell's limits.
+    appliance: Option<Verdict>,
 }
 
 /// What `study.json` holds.
@@ -238,6 +297,7 @@ fn run_one(
         bottom: None,
         clearance_mm: None,
         seat: None,
+        appliance: None,
     };
     if !run.planned {
         let text = String::from_utf8_lossy(&output.stderr);
@@ -311,6 +371,7 @@ fn run_one(
             Some(contour_error(&contour.vertices, &case.outer_edge, &case.outward).max_mm);
     }
     if run.planned {
+        run.appliance = verdict(&plan_dir);
         let Positions {
             poses,
             radius_mm,
@@ -414,8 +475,9 @@ fn markdown(runs: &[Run], command: &str) -> String {
         "# Kerf study\n\n`{command}`\n\nGaps in mm against the true rims; top = outer table, bottom = inner table. \
          Too large = share of the rim where the cut implant reaches beyond the defect.\n\n\
          Seat = the cut implant pressed in along the plan's insertion direction: `seats`, or the height at which it jams.\n\n\
-         | case | seed | bevel | plan | reliefs | reg. mean / max | contour mean / max | edge points max | clearance | seat | interference | top predicted | top mean | top max | top max away from reliefs and insets | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+         Appliance = the appliance's validation of the plan with the reference cell's limits: `accepts`, or its error code and the point it names.\n\n\
+         | case | seed | bevel | plan | appliance | reliefs | reg. mean / max | contour mean / max | edge points max | clearance | seat | interference | top predicted | top mean | top max | top max away from reliefs and insets | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in runs {
         let plan = if r.planned {
@@ -424,11 +486,12 @@ fn markdown(runs: &[Run], command: &str) -> String {
             r.reason.clone().unwrap_or_else(|| "refused".into())
         };
         out += &format!(
-            "| {} | {} | {:?} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
+            "| {} | {} | {:?} | {} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
             r.case,
             r.seed,
             r.bevel,
             plan.replace('|', "/"),
+            verdict_cell(&r.appliance),
             r.reliefs.map_or("–".into(), |n| n.to_string()),
             mm(r.registration_mean_mm),
             mm(r.registration_max_mm),
@@ -487,11 +550,38 @@ fn spread_to(values: &[f64], unit: &str, target: Option<f64>, places: usize) -> 
 type Figure = (&'static str, &'static str, fn(&[&Run]) -> String);
 
 /// The rows of the figures table, in order.
-const FIGURES: [Figure; 16] = [
+const FIGURES: [Figure; 17] = [
     ("planned with the 1 mm cutter", "all", |runs| {
         let planned = runs.iter().filter(|r| r.planned).count();
         format!("{planned} of {}", runs.len())
     }),
+    (
+        "accepted by the reference cell's appliance",
+        "all",
+        |runs| {
+            let accepted = runs
+                .iter()
+                .filter(|r| r.appliance.as_ref().is_some_and(|v| v.accepted))
+                .count();
+            let mut codes: std::collections::BTreeMap<String, usize> = Default::default();
+            for code in runs
+                .iter()
+                .filter_map(|r| r.appliance.as_ref()?.code.clone())
+            {
+                *codes.entry(code).or_default() += 1;
+            }
+            let refused: Vec<String> = codes.iter().map(|(c, n)| format!("{c} {n}")).collect();
+            if refused.is_empty() {
+                format!("{accepted} of {}", runs.len())
+            } else {
+                format!(
+                    "{accepted} of {}; refused: {}",
+                    runs.len(),
+                    refused.join(", ")
+                )
+            }
+        },
+    ),
     ("runs with reliefs (reported)", "reported", |runs| {
         let counts: Vec<usize> = runs
             .iter()
