@@ -26,7 +26,9 @@ use kerf_tests::core_plan::stream_plan;
 use nalgebra::{Point3, Vector3};
 
 const CENTRE: [f64; 3] = kerf_sim::plans::FIXTURE_MM;
-const RADIUS: f64 = 5.0;
+/// The circle's radius, mm: at 8 mm/s its 20° tool axis turns at `8 / 10 sin 20°` rad/s (16°/s),
+/// within the appliance's `max_turn_deg_s`, so the whole circle runs at the plan's feed.
+const RADIUS: f64 = 10.0;
 
 fn parameters() -> PlanParameters {
     kerf_sim::plans::parameters(8.0)
