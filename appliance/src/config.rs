@@ -29,6 +29,7 @@
 //! tool_id = 1                   # the mounted tool, as plans name it
 //! tool_tip_mm = [0.0, 0.0, 150.0] # its tip in the flange frame (kerf calibrate tcp); or tool_length_mm
 //! tool_tip_tolerance_mm = 0.5   # a plan's tool tip may lie this far from it
+//! max_turn_deg_s = 30.0         # fastest the tool axis turns along the path
 //! ```
 //!
 //! Relative paths are read from the configuration file's directory. Unknown keys are errors (a
@@ -148,6 +149,8 @@ pub struct LimitsConfig {
     pub robot_timeout_ms: Option<u32>,
     /// Plan points validated per control cycle.
     pub validation_points_per_cycle: Option<u32>,
+    /// Fastest the tool axis turns along the path, degrees/s.
+    pub max_turn_deg_s: Option<f64>,
 }
 
 /// The whole file.
@@ -251,7 +254,8 @@ impl Config {
             robot_timeout_ms,
             validation_points_per_cycle,
             tool_id,
-            tool_tip_tolerance_mm
+            tool_tip_tolerance_mm,
+            max_turn_deg_s
         );
         let bad = |what: &str| Err(format!("[limits] {what}"));
         let tip = match (o.tool_length_mm, o.tool_tip_mm) {
@@ -283,6 +287,9 @@ impl Config {
         }
         if !(l.cutter_radius_mm > 0.0 && l.max_depth_mm > 0.0 && l.max_tilt_deg > 0.0) {
             return bad("cutter_radius_mm, max_depth_mm and max_tilt_deg must be positive");
+        }
+        if !(l.max_turn_deg_s > 0.0 && l.max_turn_deg_s <= 180.0) {
+            return bad("max_turn_deg_s must be above 0 and at most 180 degrees/s");
         }
         if l.validation_points_per_cycle == 0 {
             return bad("validation_points_per_cycle must be at least 1");
@@ -324,6 +331,9 @@ mod tests {
         let l = c.limits().unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(l.cutter_radius_mm, 1.5);
         assert_eq!(l.max_depth_mm, Limits::default().max_depth_mm);
+        let (_dir, path) = write(&GOOD.replace("cutter_radius_mm = 1.5", "max_turn_deg_s = 20.0"));
+        let l = Config::read(&path).and_then(|c| c.limits());
+        assert_eq!(l.map(|l| l.max_turn_deg_s), Ok(20.0));
     }
 
     #[test]
@@ -334,6 +344,10 @@ mod tests {
                 "cuter_radius_mm",
             ),
             (GOOD.replace("1.5", "-1.0"), "must be positive"),
+            (
+                GOOD.replace("cutter_radius_mm = 1.5", "max_turn_deg_s = 0.0"),
+                "max_turn_deg_s must be above 0",
+            ),
             (
                 GOOD.replace("tcp = \"127.0.0.1:7878\"\n", ""),
                 "neither `tcp` nor `serial`",
