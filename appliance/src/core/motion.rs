@@ -176,11 +176,14 @@ impl PathFollower {
         }
         let ahead = if i >= last { remaining } else { f64::INFINITY };
         let mut travel = self.profile.advance(dt_s, feed, accel, ahead, stopping);
-        // Walk the travel along the segments (what would overrun the last point is dropped).
+        // Walk the travel along the segments (what would overrun the last point is dropped); the
+        // segment the walk stops on, and its length.
+        let mut on = None;
         while self.index < last {
             let length = length(self.index);
             if self.offset_mm + travel < length {
                 self.offset_mm += travel;
+                on = Some(length);
                 break;
             }
             travel -= length - self.offset_mm;
@@ -188,11 +191,12 @@ impl PathFollower {
             self.offset_mm = 0.0;
         }
         let done = self.index >= last;
-        let pose = if done {
-            target(&points[last])
-        } else {
-            let (a, b) = (target(&points[self.index]), target(&points[self.index + 1]));
-            lerp(&a, &b, self.offset_mm / length(self.index).max(1e-12))
+        let pose = match on {
+            Some(length) if !done => {
+                let (a, b) = (target(&points[self.index]), target(&points[self.index + 1]));
+                lerp(&a, &b, self.offset_mm / length.max(1e-12))
+            }
+            _ => target(&points[last]),
         };
         PathStep {
             pose,

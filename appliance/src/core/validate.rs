@@ -7,8 +7,8 @@
 //! envelope, segment length, reachable by the arm with the tool axis, every joint inside its
 //! limits with the margin, and every joint's speed at the planned feed inside its share of the
 //! velocity limit (each segment timed as the motion takes it: slower where the tool axis turns,
-//! `motion::segment_length`). The inverse kinematics runs along the whole path, each point starting from the
-//! previous solution, as the motion will.
+//! `motion::segment_length`). The inverse kinematics runs along the whole path, each point
+//! starting from the previous solution, as the motion will.
 //! [`Validation`] does the same in slices of a bounded number of points, one slice per control
 //! cycle.
 

@@ -75,7 +75,7 @@ struct Predicted {
 struct Verdict {
     /// The appliance would load it.
     accepted: bool,
-    /// Why not: the published error code's name, and the point it names.
+    /// Why not: the published error code's name.
     code: Option<String>,
     /// The point the rejection names.
     point: Option<u32>,
