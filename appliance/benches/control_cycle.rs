@@ -8,7 +8,6 @@
 use std::time::Instant;
 
 use kerf_appliance::core::interface::Inputs;
-use kerf_appliance::core::kinematics::{Arm, READY};
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::store::{CAPACITY, Store};
@@ -22,7 +21,7 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 
 fn main() {
     let limits = Limits::default();
-    let arm = Arm::new(limits.flange_to_tcp);
+    let arm = limits.arm();
     let points = kerf_sim::plans::circle(25.0, 0.1, Some(CAPACITY));
 
     let mut runs = Vec::new();
@@ -42,7 +41,7 @@ fn main() {
 
     // The cut, on the core's own clock: ideal robot and spindle, healthy I/O.
     let mut m = Machine::new(limits, Box::new(Store::new()));
-    let mut inputs = Inputs::healthy(0, READY);
+    let mut inputs = Inputs::healthy(0, limits.ready);
     let mut now = 0u64;
     let send = |m: &mut Machine<Box<Store>>, msg: HostMessage, now: u64| m.handle(&msg, now);
     // The host's heartbeat is an interlock: alive before the reset.

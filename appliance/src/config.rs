@@ -27,7 +27,11 @@
 //! envelope_max_mm = [900.0, 400.0, 600.0]
 //! cutter_radius_mm = 1.0
 //! tool_id = 1                   # the mounted tool, as plans name it
-//! tool_tip_mm = [0.0, 0.0, 150.0] # its tip in the flange frame (kerf calibrate tcp); or tool_length_mm
+//! tool_tip_mm = [104.0, 0.0, 110.0] # its tip in the flange frame (kerf calibrate tcp)
+//! tool_axis = [0.866, 0.0, 0.5] # its cutter's direction there, from spindle to tip (with tool_tip_mm)
+//! # tool_length_mm = 150.0      # instead of both: a tool on the flange's axis
+//! fixture_mm = [620.0, 0.0, 150.0] # the implant on its fixture, Base frame: the ready posture is over it
+//! # ready_deg = [-46.7, 68.0, 68.3, -71.4, 0.4, 71.7, -93.3] # or the ready posture itself
 //! tool_tip_tolerance_mm = 0.5   # a plan's tool tip may lie this far from it
 //! max_turn_deg_s = 30.0         # fastest the tool axis turns along the path
 //! ```
@@ -43,10 +47,14 @@ use std::path::{Path, PathBuf};
 use std::string::String;
 
 use kerf_protocol::fri::FriVersion;
-use nalgebra::{Isometry3, Translation3};
+use nalgebra::Point3;
 use serde::Deserialize;
 
-use crate::core::limits::Limits;
+use crate::core::kinematics::{JOINTS, POSITION_LIMIT_DEG};
+use crate::core::limits::{FIXTURE_MM, Limits, mount};
+#[cfg(test)]
+use crate::core::ready_posture::READY_HEIGHT_MM;
+use crate::core::ready_posture::ready_posture;
 
 /// The kerf link's endpoints and key.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -131,8 +139,16 @@ pub struct LimitsConfig {
     /// Flange to cutter tip along the flange's z axis, mm (a tool on the flange's axis).
     pub tool_length_mm: Option<f64>,
     /// The cutter tip in the flange frame, mm (the pivot calibration's, `kerf calibrate tcp`);
-    /// instead of `tool_length_mm`.
+    /// instead of `tool_length_mm`, with `tool_axis`.
     pub tool_tip_mm: Option<[f64; 3]>,
+    /// The cutter's direction in the flange frame, from the spindle toward the tip (the mount's
+    /// drawing); with `tool_tip_mm`.
+    pub tool_axis: Option<[f64; 3]>,
+    /// Where the fixture holds the implant, Base frame, mm: the ready posture holds the tip 50 mm
+    /// above it with the tool axis vertical.
+    pub fixture_mm: Option<[f64; 3]>,
+    /// The ready posture itself, degrees, instead of the one searched for the tool and fixture.
+    pub ready_deg: Option<[f64; JOINTS]>,
     /// The mounted tool's identifier, as plans name it.
     pub tool_id: Option<u32>,
     /// How far a plan's tool tip may lie from the configured one, mm.
@@ -258,18 +274,54 @@ impl Config {
             max_turn_deg_s
         );
         let bad = |what: &str| Err(format!("[limits] {what}"));
-        let tip = match (o.tool_length_mm, o.tool_tip_mm) {
-            (Some(_), Some(_)) => return bad("give tool_length_mm or tool_tip_mm, not both"),
-            (Some(z), None) => Some([0.0, 0.0, z]),
-            (None, tip) => tip,
-        };
-        if let Some([x, y, z]) = tip {
-            if ![x, y, z].iter().all(|v| v.is_finite()) || z <= 0.0 {
-                return bad("the tool tip must be finite, beyond the flange (z > 0)");
+        let tool = match (o.tool_length_mm, o.tool_tip_mm, o.tool_axis) {
+            (Some(_), Some(_), _) => return bad("give tool_length_mm or tool_tip_mm, not both"),
+            (Some(_), None, Some(_)) => {
+                return bad(
+                    "tool_axis goes with tool_tip_mm; tool_length_mm is on the flange's axis",
+                );
             }
-            l.flange_to_tcp =
-                Isometry3::from_parts(Translation3::new(x, y, z), l.flange_to_tcp.rotation);
+            (None, Some(_), None) | (None, None, Some(_)) => {
+                return bad(
+                    "give tool_tip_mm and tool_axis together: where the cutter tip is in the flange frame and which way the cutter points",
+                );
+            }
+            (Some(z), None, None) => Some(([0.0, 0.0, z], [0.0, 0.0, 1.0])),
+            (None, Some(tip), Some(axis)) => Some((tip, axis)),
+            (None, None, None) => None,
+        };
+        if let Some((tip, axis)) = tool {
+            if !tip.iter().chain(&axis).all(|v| v.is_finite()) || tip[2] <= 0.0 {
+                return bad(
+                    "the tool tip and axis must be finite, the tip beyond the flange (z > 0)",
+                );
+            }
+            l.flange_to_tcp = mount(tip, axis)
+                .ok_or_else(|| String::from("[limits] tool_axis must not be zero"))?;
         }
+        l.ready = match (o.ready_deg, o.fixture_mm) {
+            (Some(_), Some(_)) => return bad("give fixture_mm or ready_deg, not both"),
+            (Some(deg), None) => {
+                if !(0..JOINTS).all(|k| deg[k].abs() < POSITION_LIMIT_DEG[k] - l.joint_margin_deg) {
+                    return bad("ready_deg must keep joint_margin_deg from every joint's limit");
+                }
+                deg.map(f64::to_radians)
+            }
+            (None, fixture) if tool.is_some() || fixture.is_some() => {
+                let at = fixture.unwrap_or(FIXTURE_MM);
+                if !at.iter().all(|v| v.is_finite()) {
+                    return bad("fixture_mm must be finite");
+                }
+                ready_posture(&l.flange_to_tcp, &Point3::from(at))
+                    .ok_or_else(|| {
+                        format!(
+                            "[limits] no posture holds the tool's tip above fixture_mm {at:?} with its axis vertical: check the fixture's position and the tool"
+                        )
+                    })?
+                    .0
+            }
+            (None, _) => l.ready,
+        };
         if !(l.tool_tip_tolerance_mm > 0.0 && l.tool_tip_tolerance_mm <= 2.0) {
             return bad("tool_tip_tolerance_mm must be above 0 and at most 2 mm");
         }
@@ -337,6 +389,26 @@ mod tests {
     }
 
     #[test]
+    fn a_configured_tool_or_fixture_gets_its_own_ready_posture_with_the_tip_over_the_fixture() {
+        for (limits, fixture) in [
+            ("tool_length_mm = 150.0", FIXTURE_MM),
+            (
+                "tool_tip_mm = [90.0, 0.0, 120.0]\ntool_axis = [0.707, 0.0, 0.707]\nfixture_mm = [600.0, -40.0, 180.0]",
+                [600.0, -40.0, 180.0],
+            ),
+        ] {
+            let (_dir, path) = write(&GOOD.replace("cutter_radius_mm = 1.5", limits));
+            let l = Config::read(&path)
+                .and_then(|c| c.limits())
+                .unwrap_or_else(|e| panic!("{e}"));
+            let t = l.arm().tcp(&l.ready);
+            let above = Point3::from(fixture) + nalgebra::Vector3::z() * READY_HEIGHT_MM;
+            assert!((t.position - above).norm() < 1e-6, "{:?}", t.position);
+            assert!(t.axis.z > 1.0 - 1e-9, "{:?}", t.axis);
+        }
+    }
+
+    #[test]
     fn a_misspelt_key_a_bad_limit_or_no_link_is_refused_with_the_reason() {
         for (text, says) in [
             (
@@ -351,6 +423,24 @@ mod tests {
             (
                 GOOD.replace("tcp = \"127.0.0.1:7878\"\n", ""),
                 "neither `tcp` nor `serial`",
+            ),
+            (
+                GOOD.replace("cutter_radius_mm = 1.5", "tool_tip_mm = [0.0, 0.0, 150.0]"),
+                "give tool_tip_mm and tool_axis together",
+            ),
+            (
+                GOOD.replace(
+                    "cutter_radius_mm = 1.5",
+                    "ready_deg = [0.0, 0.0, 0.0, 0.0, 0.0, 118.0, 0.0]",
+                ),
+                "ready_deg must keep joint_margin_deg",
+            ),
+            (
+                GOOD.replace(
+                    "cutter_radius_mm = 1.5",
+                    "fixture_mm = [1500.0, 0.0, 100.0]",
+                ),
+                "no posture holds the tool's tip above fixture_mm",
             ),
             (GOOD.replace("\"1.15\"", "\"3\""), "\"1.15\" or \"2.7\""),
             (

@@ -13,8 +13,8 @@ use std::sync::atomic::AtomicBool;
 
 use clap::{Parser, Subcommand};
 use kerf_appliance::config::Config;
-use kerf_appliance::core::kinematics::Arm;
 use kerf_appliance::core::limits::Limits;
+use kerf_appliance::core::motion::rehearse;
 use kerf_appliance::core::validate::validate;
 use kerf_appliance::process::Appliance;
 use kerf_protocol::link::plan_file::PlanFile;
@@ -57,19 +57,15 @@ enum Command {
 }
 
 /// `check-plan`: the plan at `plan` validated with `config`'s limits (the reference cell's
-/// without one); what it needs of the machine, or why it is refused.
+/// without one), then its motion rehearsed with a robot where commanded; what it needs of the
+/// machine, or why it is refused or where its motion would stop.
 fn check_plan(plan: &std::path::Path, config: Option<&std::path::Path>) -> Result<(), String> {
     let limits = match config {
         Some(path) => Config::read(path)?.limits()?,
         None => Limits::default(),
     };
     let (parameters, points) = PlanFile::read(plan)?.to_wire()?;
-    match validate(
-        &parameters,
-        &points,
-        &limits,
-        &Arm::new(limits.flange_to_tcp),
-    ) {
+    match validate(&parameters, &points, &limits, &limits.arm()) {
         Ok(s) => {
             println!(
                 "the plan validates: {} points, {:.1} mm, {:.1} s at its feed; joints at most {:.0} % of their velocity limits, at least {:.1}° from their position limits",
@@ -79,6 +75,13 @@ fn check_plan(plan: &std::path::Path, config: Option<&std::path::Path>) -> Resul
                 100.0 * s.peak_joint_speed,
                 s.joint_margin_deg
             );
+            let dt = f64::from(limits.cycle_ms) / 1000.0;
+            rehearse(&points, f64::from(parameters.feed_mm_s), &limits, dt).map_err(|i| {
+                format!(
+                    "but its motion, rehearsed with a robot where commanded, finds no joints within their limits approaching point {i}: the appliance would stop there with InternalLimit"
+                )
+            })?;
+            println!("its motion, rehearsed with a robot where commanded, follows it to the end");
             Ok(())
         }
         Err(r) => Err(format!(

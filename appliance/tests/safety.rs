@@ -368,7 +368,7 @@ fn saf_approach_1_a_tool_stopped_in_the_part_leaves_along_its_axis_before_moving
     assert!(rig.run_until(|r| r.state() == S::Cutting, 20_000));
     // Every command until the tool has risen the approach distance along its own axis stays
     // on that axis: it leaves through the kerf, never sideways through the part.
-    let arm = kerf_appliance::core::kinematics::Arm::new(rig.machine.limits().flange_to_tcp);
+    let arm = rig.machine.limits().arm();
     let clearance = rig.machine.limits().approach_mm;
     let mut risen = false;
     for q in &rig.commands[from..] {
@@ -409,7 +409,7 @@ fn saf_transfer_1_no_move_between_two_places_passes_through_a_domed_implant() {
     // both ends would cross the dome's top 5 mm inside it.
     let points = circle(40.0);
     let mut rig = Rig::cutting(&points);
-    let arm = kerf_appliance::core::kinematics::Arm::new(rig.machine.limits().flange_to_tcp);
+    let arm = rig.machine.limits().arm();
     let far = nalgebra::Point3::from(points[points.len() / 2].dequantize().position_mm);
     assert!(
         rig.run_until(|r| (r.tcp().position - far).norm() < 1.0, 120_000),
@@ -456,7 +456,7 @@ fn saf_transfer_2_a_plan_in_two_stretches_crosses_between_them_over_the_safe_pla
     let from = rig.commands.len();
     assert!(rig.run_until(|r| r.state() == S::Done, 120_000));
     assert!(events(&mut rig).contains(&EventKind::CutComplete { plan_id: 7 }));
-    let arm = kerf_appliance::core::kinematics::Arm::new(rig.machine.limits().flange_to_tcp);
+    let arm = rig.machine.limits().arm();
     let tips: Vec<_> = rig.commands[from..].iter().map(|q| arm.tcp(q)).collect();
     // Both stretches cut: every planned point within 5 µm of the commanded motion (straight
     // between two commands).
@@ -596,7 +596,7 @@ fn saf_plan_5_validation_runs_in_bounded_slices_with_the_verdict_of_the_whole() 
     points[2_345] = p.quantize().unwrap();
     let mut rig = Rig::idle();
     let limits = *rig.machine.limits();
-    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let arm = limits.arm();
     let whole = kerf_appliance::core::validate::validate(&parameters(), &points, &limits, &arm);
     let before = rig.now_ms;
     let v = rig.load(6, &points, &parameters());
@@ -651,7 +651,7 @@ fn saf_plan_3_an_unreachable_or_too_fast_path_is_rejected_with_its_index() {
     };
     let mut high = parameters();
     high.safe_plane.height_mm = 2000.0;
-    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let arm = limits.arm();
     let r = kerf_appliance::core::validate::validate(&high, &far, &limits, &arm).unwrap_err();
     assert_eq!((r.code, r.point_index), (ErrorCode::Unreachable, Some(10)));
     // Joints allowed a hundredth of their velocity limits: at 4 mm/s the first segment is too
@@ -688,7 +688,7 @@ fn swung_circle() -> Vec<kerf_protocol::link::toolpath::QuantizedPoint> {
 fn saf_turn_1_a_tool_axis_that_turns_faster_than_the_feed_carries_the_tip_slows_the_motion() {
     let points = swung_circle();
     let limits = kerf_appliance::core::limits::Limits::default();
-    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let arm = limits.arm();
     let summary = kerf_appliance::core::validate::validate(&parameters(), &points, &limits, &arm);
     let summary = summary.unwrap_or_else(|r| panic!("refused: {r:?}"));
     // The swing takes 40° at 30°/s, not 0.8 mm at 4 mm/s.
@@ -721,7 +721,7 @@ fn saf_turn_1_a_tool_axis_that_turns_faster_than_the_feed_carries_the_tip_slows_
 #[test]
 fn saf_plan_6_a_plan_without_a_clear_safe_plane_is_rejected_with_its_index() {
     let limits = kerf_appliance::core::limits::Limits::default();
-    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let arm = limits.arm();
     let validate = |parameters: &kerf_protocol::link::message::PlanParameters,
                     points: &[kerf_protocol::link::toolpath::QuantizedPoint]| {
         kerf_appliance::core::validate::validate(parameters, points, &limits, &arm)
@@ -774,7 +774,7 @@ fn saf_plan_6_a_plan_without_a_clear_safe_plane_is_rejected_with_its_index() {
 #[test]
 fn saf_plan_7_a_plan_for_another_tool_is_rejected() {
     let limits = kerf_appliance::core::limits::Limits::default();
-    let arm = kerf_appliance::core::kinematics::Arm::new(limits.flange_to_tcp);
+    let arm = limits.arm();
     let points = circle(5.0);
     let verdict = |tool: kerf_protocol::link::message::ToolSpec| {
         let p = kerf_protocol::link::message::PlanParameters {
@@ -907,7 +907,7 @@ fn saf_arm_1_arm_and_start_need_healthy_interlocks_and_the_loaded_plan() {
 fn cutting_speed(mut rig: Rig) -> f64 {
     // Past the acceleration, then a second of the cut.
     rig.run_ms(500);
-    let arm = kerf_appliance::core::kinematics::Arm::new(rig.machine.limits().flange_to_tcp);
+    let arm = rig.machine.limits().arm();
     let (t0, n0) = (rig.now_ms, rig.commands.len());
     rig.run_ms(1_000);
     assert_eq!(rig.state(), S::Cutting, "still cutting");
@@ -1007,7 +1007,7 @@ fn saf_fri_3_a_repeated_counter_moves_nothing_and_an_unexpected_rate_latches() {
         "one step per period"
     );
     // And each step the feed's: 100 periods of 5 ms at 4 mm/s are 2 mm of path.
-    let arm = kerf_appliance::core::kinematics::Arm::new(rig.machine.limits().flange_to_tcp);
+    let arm = rig.machine.limits().arm();
     let path: f64 = rig.commands[steps_before - 1..]
         .windows(2)
         .map(|w| (arm.tcp(&w[1]).position - arm.tcp(&w[0]).position).norm())

@@ -11,7 +11,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use kerf_appliance::core::interface::Inputs;
-use kerf_appliance::core::kinematics::READY;
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::session::Session;
@@ -62,7 +61,7 @@ fn serve(
         let mut buf = [0u8; 4096];
         while !stop.load(Ordering::Relaxed) {
             let now = t0.elapsed().as_millis() as u64;
-            let inputs = Inputs::healthy(now, READY);
+            let inputs = Inputs::healthy(now, Limits::default().ready);
             let mut m = shared.lock().unwrap();
             m.poll(now, &inputs);
             let mut send = |stream: &mut UnixStream, message| {

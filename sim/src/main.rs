@@ -194,9 +194,12 @@ enum Command {
         /// The client answers every this-many-th monitoring message (FRI receiveMultiplier).
         #[arg(long, default_value_t = 1)]
         receive_multiplier: u32,
-        /// Flange -> cutter tip along the flange's z axis, mm.
-        #[arg(long, default_value_t = 150.0)]
-        tool_length_mm: f64,
+        /// The cutter tip in the flange frame, mm, as `x,y,z` (default: the reference cell's).
+        #[arg(long, value_delimiter = ',', num_args = 3, requires = "tool_axis")]
+        tool_tip_mm: Option<Vec<f64>>,
+        /// The cutter's direction in the flange frame, spindle to tip, as `x,y,z`.
+        #[arg(long, value_delimiter = ',', num_args = 3, requires = "tool_tip_mm")]
+        tool_axis: Option<Vec<f64>>,
         /// Run for this long, s.
         #[arg(long, default_value_t = 60.0)]
         duration_s: f64,
@@ -353,7 +356,8 @@ fn main() -> ExitCode {
             fri,
             period_ms,
             receive_multiplier,
-            tool_length_mm,
+            tool_tip_mm,
+            tool_axis,
             duration_s,
             log,
             loss_out,
@@ -370,6 +374,7 @@ fn main() -> ExitCode {
             seed,
         } => (|| {
             let version = cli::robot::version(&fri)?;
+            let tool = cli::robot::tool(tool_tip_mm.as_deref(), tool_axis.as_deref())?;
             let level = cli::robot::stop_level(safety_stop_level)?;
             let duration = seconds(duration_s)?;
             let faults = Faults {
@@ -390,7 +395,7 @@ fn main() -> ExitCode {
                 version,
                 period_ms,
                 receive_multiplier,
-                tool_length_mm,
+                tool,
                 faults,
                 duration,
                 until_stdin_closes,

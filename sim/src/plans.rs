@@ -3,24 +3,28 @@
 //! 30,000 rpm.
 
 use kerf_protocol::link::message::{
-    CoordinateFrame, LengthUnit, PlanParameters, SafePlane, ToolSpec,
+    CoordinateFrame, LengthUnit, PlanParameters, REFERENCE_TOOL_TIP_MM, SafePlane, ToolSpec,
 };
 use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint, ToolpathPoint};
 use nalgebra::{Point3, Vector3};
 
-/// Where the implant fixture holds the implant in the reference cell, Base frame, mm: far enough
-/// from the base that tool axes tilted toward it keep the elbow (joint 4) clear of its limit.
-pub const FIXTURE_MM: [f64; 3] = [620.0, 0.0, 150.0];
+/// Where the implant fixture holds the implant in the reference cell, Base frame, mm (the
+/// appliance's, over which its ready posture holds the cutter).
+pub use kerf_appliance::core::limits::FIXTURE_MM;
 
 /// Height of the reference cell's safe plane above the fixture, mm: the reference implant's top
 /// lies less than 15 mm above it.
 pub const SAFE_HEIGHT_MM: f64 = 20.0;
 
-/// The reference cell's tool: identifier 1, its tip 150 mm along the flange's axis (the
+/// The reference cell's tool: identifier 1, its tip at [`REFERENCE_TOOL_TIP_MM`] (the
 /// appliance's default limits).
 pub const REFERENCE_TOOL: ToolSpec = ToolSpec {
     id: 1,
-    tip_mm: [0.0, 0.0, 150.0],
+    tip_mm: [
+        REFERENCE_TOOL_TIP_MM[0] as f32,
+        REFERENCE_TOOL_TIP_MM[1] as f32,
+        REFERENCE_TOOL_TIP_MM[2] as f32,
+    ],
 };
 
 /// The reference cut's parameters at `feed_mm_s`.

@@ -10,7 +10,6 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use kerf_appliance::core::interface::Inputs;
-use kerf_appliance::core::kinematics::READY;
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::session::Session;
@@ -97,7 +96,7 @@ impl Appliance {
             loop {
                 let read = stream.read(&mut buf);
                 let now = start.elapsed().as_millis() as u64;
-                let inputs = Inputs::healthy(now, READY);
+                let inputs = Inputs::healthy(now, Limits::default().ready);
                 let Ok(mut guard) = shared.lock() else { return };
                 let (machine, session) = &mut *guard;
                 machine.poll(now, &inputs);

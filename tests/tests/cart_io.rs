@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 
 use kerf_appliance::cart_io::CartIo;
 use kerf_appliance::core::interface::Inputs;
-use kerf_appliance::core::kinematics::READY;
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::store::Store;
@@ -48,7 +47,7 @@ fn cut(
     let (cart, address) = cart();
     let mut io = CartIo::connect(address, Duration::from_millis(20)).unwrap();
     let mut m = Machine::new(Limits::default(), Box::new(Store::new()));
-    let mut inputs = Inputs::healthy(0, READY);
+    let mut inputs = Inputs::healthy(0, Limits::default().ready);
     let mut out = m.poll(0, &inputs);
     let points = kerf_sim::plans::circle(5.0, 0.0, None);
     let parameters = kerf_sim::plans::parameters(4.0);

@@ -72,6 +72,7 @@ fn a_plan_file_is_validated_as_the_appliance_would_and_a_refusal_names_its_code_
     let (code, out, err) = check(&["--plan".as_ref(), good.as_os_str()]);
     assert_eq!(code, Some(0), "{out}{err}");
     assert!(out.contains("the plan validates: 158 points"), "{out}");
+    assert!(out.contains("follows it to the end"), "{out}");
 
     // A point 1 m above the cell: the whole plan is refused, the point named.
     let far = plan_file(dir.path(), Some(40));

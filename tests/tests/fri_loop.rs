@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use kerf_appliance::core::interface::Inputs;
-use kerf_appliance::core::kinematics::{Arm, IkTolerance, READY, TcpState};
+use kerf_appliance::core::kinematics::{IkTolerance, TcpState};
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::store::Store;
@@ -84,11 +84,11 @@ fn session_timed(
         position: Point3::from(first.position_mm) + Vector3::from(first.axis) * 10.0,
         axis: Vector3::from(first.axis),
     };
-    let start_joints = Arm::new(limits.flange_to_tcp)
+    let start_joints = limits
+        .arm()
         .inverse(
             &above,
-            &READY,
-            &READY,
+            &limits.ready,
             &IkTolerance {
                 max_iterations: 400,
                 ..Default::default()
@@ -126,7 +126,7 @@ fn session_timed(
 
     let mut m = Machine::new(limits, Box::new(Store::new()));
     let t0 = Instant::now();
-    let mut inputs = Inputs::healthy(0, READY);
+    let mut inputs = Inputs::healthy(0, limits.ready);
     inputs.robot = None;
     let mut latest = None;
     let mut spindle_rpm = 0.0f64;

@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 
 #[test]
 fn the_appliance_and_the_simulator_agree_on_the_flange_pose_everywhere() {
-    let arm = Arm::new(Isometry3::identity());
+    let arm = Arm::new(Isometry3::identity(), [0.0; 7]);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut worst = (0.0f64, 0.0f64);
     for _ in 0..10_000 {

@@ -15,7 +15,7 @@ use kerf_tests::process::{run_with, said, spawn_piped, succeed};
 use nalgebra::{Matrix4, Point3, Rotation3, Vector3};
 
 /// The simulated cell's tool tip in the flange frame, mm (the appliance's reference tool).
-const TIP_MM: [f64; 3] = [0.0, 0.0, 150.0];
+const TIP_MM: [f64; 3] = kerf_protocol::link::message::REFERENCE_TOOL_TIP_MM;
 
 /// Runs `kerf run` (`cmd`) as an operator would: `h` once it reports cutting, `r` once it reports
 /// the hold complete; its output once it ends. Each key waits for what `kerf run` prints, at
@@ -164,7 +164,7 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     let link_port = free_port(false).unwrap();
     let address = format!("127.0.0.1:{link_port}");
     let config = format!(
-        "{}tool_id = 1\ntool_tip_mm = [{}, {}, {}]\n",
+        "{}tool_id = 1\ntool_tip_mm = [{}, {}, {}]\ntool_axis = [0.866, 0.0, 0.5]\n",
         ports.appliance_config(&format!("tcp = \"{address}\"\n"), "log"),
         tip[0],
         tip[1],

@@ -7,7 +7,6 @@
 use std::path::Path;
 use std::process::Command;
 
-use kerf_appliance::core::kinematics::Arm;
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::validate::validate;
 use kerf_cell::specimen::Specimen;
@@ -123,12 +122,7 @@ fn a_recut_after_a_first_cut_shifted_by_0_3_mm_brings_the_implant_to_seat() {
         .count();
     assert_eq!(transfers, stretches - 1);
     let limits = Limits::default();
-    let summary = validate(
-        &parameters,
-        &points,
-        &limits,
-        &Arm::new(limits.flange_to_tcp),
-    );
+    let summary = validate(&parameters, &points, &limits, &limits.arm());
     assert!(summary.is_ok(), "{summary:?}");
 
     let twice = seat(&case, &shifted, &[&first, &recut], &w.join("seat_twice"));

@@ -6,11 +6,17 @@
 //! `shared/specs/kuka-fri.md`), then the flange -> TCP transform. The task is five-dimensional
 //! (position, and the axis up to its roll), the arm has seven joints: the inverse is damped least
 //! squares on the six-row task `[p; L (z x z*)]` with the angular rows projected off the spindle
-//! axis, and a null-space pull toward a preferred posture resolves the redundancy smoothly. Every
-//! loop is bounded; nothing allocates.
+//! axis, and a null-space pull toward the arm's ready posture resolves the redundancy smoothly.
+//! Every loop is bounded; nothing allocates.
+//!
+//! Shoulder (joints 1-3), elbow (4) and wrist (5-7) are those of a spherical-revolute-spherical
+//! arm: for a flange pose, the elbow lies on a circle about the shoulder-wrist line, and
+//! [`Arm::posture`] gives the joints in closed form for a point on it (its swivel) and a choice of
+//! the three joints' signs. [`super::ready_posture`] searches that family.
 
 use nalgebra::{
-    Isometry3, Matrix6, Point3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3,
+    Isometry3, Matrix3, Matrix6, Point3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion,
+    Vector3,
 };
 
 /// Number of joints.
@@ -28,18 +34,6 @@ pub const POSITION_LIMIT_DEG: [f64; JOINTS] = [170.0, 120.0, 170.0, 120.0, 170.0
 /// Joint velocity limits, degrees per second.
 pub const VELOCITY_LIMIT_DEG_S: [f64; JOINTS] = [98.0, 98.0, 100.0, 130.0, 140.0, 180.0, 180.0];
 
-/// A posture with the cutter pointing down in front of the robot, elbow up: the start of the
-/// first inverse and the null-space preference.
-pub const READY: Joints = [
-    0.0,
-    core::f64::consts::FRAC_PI_6,
-    0.0,
-    -core::f64::consts::FRAC_PI_2,
-    0.0,
-    core::f64::consts::FRAC_PI_3,
-    0.0,
-];
-
 /// Length that weighs the axis rows against the position rows of the task, mm per radian.
 const AXIS_WEIGHT_MM: f64 = 100.0;
 
@@ -48,6 +42,61 @@ const AXIS_WEIGHT_MM: f64 = 100.0;
 pub struct Arm {
     /// Flange -> TCP.
     pub flange_to_tcp: Isometry3<f64>,
+    /// The posture the arm works around: the first inverse starts from it and every inverse is
+    /// pulled toward it in the null space.
+    pub ready: Joints,
+}
+
+/// The signs of joints 2, 4 and 6 in [`Arm::posture`] (shoulder, elbow and wrist
+/// configurations): each joint's other sign gives another posture for the same flange pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Branch {
+    /// Joint 2 positive.
+    pub shoulder: bool,
+    /// Joint 4 positive.
+    pub elbow: bool,
+    /// Joint 6 positive.
+    pub wrist: bool,
+}
+
+impl Branch {
+    /// All eight.
+    pub const ALL: [Branch; 8] = {
+        let mut all = [Branch {
+            shoulder: true,
+            elbow: true,
+            wrist: true,
+        }; 8];
+        let mut k = 0;
+        while k < 8 {
+            all[k] = Branch {
+                shoulder: k & 1 == 0,
+                elbow: k & 2 == 0,
+                wrist: k & 4 == 0,
+            };
+            k += 1;
+        }
+        all
+    };
+}
+
+fn sign(positive: bool) -> f64 {
+    if positive { 1.0 } else { -1.0 }
+}
+
+fn signed(positive: bool, angle: f64) -> f64 {
+    sign(positive) * angle
+}
+
+/// The angle of `(x, y)` and whether its length is far enough from zero to define it.
+fn angle_of(x: f64, y: f64) -> Option<f64> {
+    (x.hypot(y) > 1e-9).then(|| libm::atan2(y, x))
+}
+
+/// The rotation of joint `i` at angle `q` followed by its twist.
+fn joint_rotation(q: f64, i: usize) -> Rotation3<f64> {
+    Rotation3::from_axis_angle(&Vector3::z_axis(), q)
+        * Rotation3::from_axis_angle(&Vector3::x_axis(), ALPHA_DEG[i].to_radians())
 }
 
 /// Where the TCP is and where the cutter points.
@@ -97,9 +146,12 @@ fn dh(q: f64, i: usize) -> Isometry3<f64> {
 }
 
 impl Arm {
-    /// The arm with `flange_to_tcp`.
-    pub fn new(flange_to_tcp: Isometry3<f64>) -> Self {
-        Self { flange_to_tcp }
+    /// The arm with `flange_to_tcp`, working around `ready`.
+    pub fn new(flange_to_tcp: Isometry3<f64>, ready: Joints) -> Self {
+        Self {
+            flange_to_tcp,
+            ready,
+        }
     }
 
     /// Base -> flange for joints `q`.
@@ -137,12 +189,11 @@ impl Arm {
     }
 
     /// Joints that put the cutter tip at `target.position` with the tool axis `target.axis`,
-    /// starting from `seed` and pulled toward `preferred` in the null space.
+    /// starting from `seed` and pulled toward the ready posture in the null space.
     pub fn inverse(
         &self,
         target: &TcpState,
         seed: &Joints,
-        preferred: &Joints,
         tolerance: &IkTolerance,
     ) -> Result<Joints, IkError> {
         let finite = target
@@ -155,7 +206,7 @@ impl Arm {
         };
         let z_target = -axis;
         let mut q = SVector::<f64, JOINTS>::from_column_slice(seed);
-        let rest = SVector::<f64, JOINTS>::from_column_slice(preferred);
+        let rest = SVector::<f64, JOINTS>::from_column_slice(&self.ready);
         for _ in 0..tolerance.max_iterations {
             let (tcp, j) = self.tcp_and_jacobian(&q.into());
             let z = tcp.rotation * Vector3::z();
@@ -165,7 +216,7 @@ impl Arm {
                 return Ok(q.into());
             }
             // Angular rows off the spindle axis (its roll is free), weighed against millimetres.
-            let off_axis = nalgebra::Matrix3::identity() - z * z.transpose();
+            let off_axis = Matrix3::identity() - z * z.transpose();
             let mut task = j;
             let angular = off_axis * j.fixed_view::<3, JOINTS>(3, 0) * AXIS_WEIGHT_MM;
             task.fixed_view_mut::<3, JOINTS>(3, 0).copy_from(&angular);
@@ -190,6 +241,67 @@ impl Arm {
         }
         Err(IkError::NotReached)
     }
+
+    /// The joints one motion cycle of `dt` seconds commands for `pose`, from `from`: the inverse
+    /// warm from `from` (at most 12 iterations), inside every position limit, each joint's step
+    /// within its velocity limit over `dt`; `None` otherwise.
+    pub fn cycle_joints(&self, pose: &TcpState, from: &Joints, dt: f64) -> Option<Joints> {
+        let tolerance = IkTolerance {
+            max_iterations: 12,
+            ..IkTolerance::default()
+        };
+        self.inverse(pose, from, &tolerance).ok().filter(|q| {
+            outside_limits(q, 0.0).is_none()
+                && (0..JOINTS)
+                    .all(|k| (q[k] - from[k]).abs() <= VELOCITY_LIMIT_DEG_S[k].to_radians() * dt)
+        })
+    }
+
+    /// The joints, in closed form, that put the flange at `flange` with the elbow at `swivel`
+    /// (radians about the shoulder-wrist line, 0 where the elbow is highest) in `branch`;
+    /// `None` where the wrist is out of reach or a posture is singular (the arm stretched, the
+    /// upper arm, forearm or flange on the axis before it). Joint 7 is what the flange's roll
+    /// makes it; no joint limit is checked.
+    pub fn posture(flange: &Isometry3<f64>, swivel: f64, branch: Branch) -> Option<Joints> {
+        let (upper, fore) = (D_MM[2], D_MM[4]);
+        let shoulder = Vector3::new(0.0, 0.0, D_MM[0]);
+        let rf = flange.rotation.to_rotation_matrix();
+        let wrist = flange.translation.vector - rf * Vector3::new(0.0, 0.0, D_MM[6]);
+        let reach = wrist - shoulder;
+        let l = reach.norm();
+        if !(l > (upper - fore).abs() + 1e-6 && l < upper + fore - 1e-6) {
+            return None;
+        }
+        let n = reach / l;
+        let along = (upper * upper - fore * fore + l * l) / (2.0 * l);
+        let radius = (upper * upper - along * along).max(0.0).sqrt();
+        let up = Vector3::z() - n * n.z;
+        let u = up
+            .try_normalize(1e-9)
+            .unwrap_or_else(|| (Vector3::x() - n * n.x).normalize());
+        let v = n.cross(&u);
+        let elbow = shoulder + n * along + (u * libm::cos(swivel) + v * libm::sin(swivel)) * radius;
+        let du = (elbow - shoulder) / upper;
+        let mut q = [0.0; JOINTS];
+        q[1] = signed(branch.shoulder, libm::acos(du.z.clamp(-1.0, 1.0)));
+        let s2 = sign(branch.shoulder);
+        q[0] = angle_of(s2 * du.x, s2 * du.y)?;
+        let r2 = joint_rotation(q[0], 0) * joint_rotation(q[1], 1);
+        let f2 = r2.transpose() * (wrist - elbow) / fore;
+        q[3] = signed(branch.elbow, libm::acos(f2.z.clamp(-1.0, 1.0)));
+        let s4 = sign(branch.elbow);
+        q[2] = angle_of(-f2.x * s4, -f2.y * s4)?;
+        let r4 = r2 * joint_rotation(q[2], 2) * joint_rotation(q[3], 3);
+        let m = r4.transpose() * rf;
+        let z4 = m * Vector3::z();
+        q[5] = signed(branch.wrist, libm::acos(z4.z.clamp(-1.0, 1.0)));
+        let s6 = sign(branch.wrist);
+        q[4] = angle_of(z4.x * s6, z4.y * s6)?;
+        let r6 = joint_rotation(q[4], 4) * joint_rotation(q[5], 5);
+        let rest = r6.transpose() * m;
+        q[6] = angle_of(rest[(0, 0)], rest[(1, 0)])?;
+        Some(q)
+    }
 }
 
 /// Whether `q` keeps `margin_deg` from every position limit; the first joint that does not.
@@ -201,11 +313,20 @@ pub fn outside_limits(q: &Joints, margin_deg: f64) -> Option<usize> {
 mod tests {
     use super::*;
 
+    /// A posture with a straight tool's cutter pointing down in front of the robot, elbow up.
+    const STRAIGHT_READY: Joints = [
+        0.0,
+        core::f64::consts::FRAC_PI_6,
+        0.0,
+        -core::f64::consts::FRAC_PI_2,
+        0.0,
+        core::f64::consts::FRAC_PI_3,
+        0.0,
+    ];
+
+    /// The arm with a straight tool 150 mm along the flange's axis.
     fn arm() -> Arm {
-        Arm::new(Isometry3::from_parts(
-            Translation3::new(0.0, 0.0, 150.0),
-            UnitQuaternion::identity(),
-        ))
+        Arm::new(Isometry3::translation(0.0, 0.0, 150.0), STRAIGHT_READY)
     }
 
     #[test]
@@ -224,13 +345,41 @@ mod tests {
     }
 
     #[test]
-    fn ready_posture_points_the_cutter_down_in_front() {
-        let t = arm().tcp(&READY);
-        assert!(t.axis.z > 0.99, "axis {:?}", t.axis);
+    fn closed_form_postures_put_the_flange_where_asked_and_one_is_the_posture_it_came_from() {
+        let a = arm();
+        let postures = [
+            STRAIGHT_READY,
+            [0.3, 0.5, -0.2, -1.2, 0.4, 0.9, -0.3],
+            [-1.1, -0.7, 0.9, 1.5, -2.0, -1.3, 2.5],
+            [2.0, 1.2, -1.4, -0.4, 1.1, 0.2, -1.0],
+        ];
+        for q in postures {
+            let flange = a.flange(&q);
+            let mut nearest = f64::INFINITY;
+            for step in 0..720 {
+                let swivel = (f64::from(step) * 0.5 - 180.0).to_radians();
+                for branch in Branch::ALL {
+                    let Some(p) = Arm::posture(&flange, swivel, branch) else {
+                        continue;
+                    };
+                    let f = a.flange(&p);
+                    assert!((f.translation.vector - flange.translation.vector).norm() < 1e-6);
+                    assert!(f.rotation.angle_to(&flange.rotation) < 1e-9);
+                    let d = (0..JOINTS).map(|k| (p[k] - q[k]).abs()).fold(0.0, f64::max);
+                    nearest = nearest.min(d);
+                }
+            }
+            assert!(nearest < 1.0_f64.to_radians(), "{q:?}: nearest {nearest}");
+        }
+    }
+
+    #[test]
+    fn closed_form_refuses_a_wrist_out_of_reach() {
+        let far = Isometry3::translation(1200.0, 0.0, 340.0);
         assert!(
-            t.position.x > 300.0 && t.position.y.abs() < 1e-6,
-            "{:?}",
-            t.position
+            Branch::ALL
+                .iter()
+                .all(|&b| Arm::posture(&far, 0.0, b).is_none())
         );
     }
 
@@ -271,7 +420,7 @@ mod tests {
             axis: Vector3::new(0.3, -0.2, 1.0).normalize(),
         };
         let q = a
-            .inverse(&target, &READY, &READY, &IkTolerance::default())
+            .inverse(&target, &STRAIGHT_READY, &IkTolerance::default())
             .unwrap();
         let t = a.tcp(&q);
         assert!((t.position - target.position).norm() < 1e-3);
@@ -285,14 +434,14 @@ mod tests {
             position: Point3::new(2000.0, 0.0, 200.0),
             axis: Vector3::z(),
         };
-        let e = arm().inverse(&target, &READY, &READY, &IkTolerance::default());
+        let e = arm().inverse(&target, &STRAIGHT_READY, &IkTolerance::default());
         assert_eq!(e, Err(IkError::NotReached));
         let nan = TcpState {
             position: Point3::new(f64::NAN, 0.0, 0.0),
             axis: Vector3::z(),
         };
         assert_eq!(
-            arm().inverse(&nan, &READY, &READY, &IkTolerance::default()),
+            arm().inverse(&nan, &STRAIGHT_READY, &IkTolerance::default()),
             Err(IkError::NonFinite)
         );
     }

@@ -1,9 +1,43 @@
 //! The limits the core enforces. The process fills them from its TOML configuration; tests and the
 //! simulator use [`Limits::default`], which describes the reference cell: an LBR iiwa 7 R800 on the
-//! cart, the implant fixture about 0.55 m in front of its base, a 3 mm burr on a 30,000 rpm spindle.
+//! cart, the implant fixture 620 mm in front of its base ([`FIXTURE_MM`]), a 2 mm burr whose
+//! flutes reach 15 mm, on a 30,000 rpm spindle mounted at 60° to the flange's axis
+//! ([`REFERENCE_TOOL_TIP_MM`]).
+//!
+//! Why the angle: a real skull's flanks lean 35 to 58° from the vertical all round the outline.
+//! With the tool along the flange's axis, the wrist (276 mm up the tool axis from the tip)
+//! circles 230 mm about the fixture as the axis leans round: leaning back toward the robot the
+//! elbow folds past its limit, leaning away the wrist bends past its own. Mounted at an angle,
+//! the tool's roll about its axis (joint 7) moves the wrist, and the arm keeps clear of both.
 
 use kerf_protocol::link::message::ToolSpec;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+use super::kinematics::{Arm, Joints};
+
+/// Where the reference cell's fixture holds the implant, Base frame, mm: the ready posture holds
+/// the cutter tip 50 mm above it with the tool axis vertical.
+pub const FIXTURE_MM: [f64; 3] = [620.0, 0.0, 150.0];
+
+pub use kerf_protocol::link::message::REFERENCE_TOOL_TIP_MM;
+
+/// The reference cell's ready posture, degrees: [`super::ready_posture::ready_posture`] for the
+/// reference tool over [`FIXTURE_MM`] (a unit test recomputes it).
+const REFERENCE_READY_DEG: Joints = [-46.65, 67.96, 68.3, -71.39, 0.41, 71.69, -93.34];
+
+/// The flange -> TCP transform of a tool whose tip is at `tip_mm` in the flange frame and whose
+/// cutter points along `axis` (from the spindle toward the tip); its roll about that axis is
+/// immaterial. `None` unless the axis has a length.
+pub fn mount(tip_mm: [f64; 3], axis: [f64; 3]) -> Option<Isometry3<f64>> {
+    let axis = Vector3::from(axis).try_normalize(1e-9)?;
+    let rotation = UnitQuaternion::rotation_between(&Vector3::z(), &axis).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), core::f64::consts::PI)
+    });
+    Some(Isometry3::from_parts(
+        Translation3::from(Vector3::from(tip_mm)),
+        rotation,
+    ))
+}
 
 /// Everything the core checks against.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,6 +106,9 @@ pub struct Limits {
     /// Flange -> TCP: the cutter tip in the flange frame, its z axis along the cutter (from the
     /// spindle toward the tip).
     pub flange_to_tcp: Isometry3<f64>,
+    /// The posture the arm works around, radians: the first inverse of a plan starts from it and
+    /// every inverse is pulled toward it ([`super::ready_posture`]).
+    pub ready: Joints,
     /// The mounted tool's identifier: a plan names the tool it was made for.
     pub tool_id: u32,
     /// How far a plan's tool tip may lie from `flange_to_tcp`'s, mm: the pivot calibration's
@@ -87,7 +124,7 @@ impl Default for Limits {
             max_segment_mm: 1.0,
             min_segment_mm: 0.0005,
             max_tilt_deg: 60.0,
-            max_depth_mm: 12.0,
+            max_depth_mm: 15.0,
             max_passes: 8,
             feed_mm_s: [0.5, 10.0],
             spindle_rpm: [5_000, 40_000],
@@ -110,17 +147,29 @@ impl Default for Limits {
             io_timeout_ms: 100,
             robot_timeout_ms: 50,
             validation_points_per_cycle: 256,
-            flange_to_tcp: Isometry3::from_parts(
-                Translation3::new(0.0, 0.0, 150.0),
-                UnitQuaternion::identity(),
-            ),
+            flange_to_tcp: reference_mount(),
+            ready: REFERENCE_READY_DEG.map(f64::to_radians),
             tool_id: 1,
             tool_tip_tolerance_mm: 0.5,
         }
     }
 }
 
+/// The reference tool's mount: its cutter 60° from the flange's axis toward the flange's x.
+fn reference_mount() -> Isometry3<f64> {
+    let axis = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 60_f64.to_radians());
+    Isometry3::from_parts(
+        Translation3::from(Vector3::from(REFERENCE_TOOL_TIP_MM)),
+        axis,
+    )
+}
+
 impl Limits {
+    /// The arm with the mounted tool, working around the ready posture.
+    pub fn arm(&self) -> Arm {
+        Arm::new(self.flange_to_tcp, self.ready)
+    }
+
     /// The path length a radian of the tool axis's turn counts for at `feed` (mm/s): the feed
     /// over [`Limits::max_turn_deg_s`].
     pub fn turn_mm_per_rad(&self, feed: f64) -> f64 {

@@ -45,7 +45,7 @@ use nalgebra::Vector3;
 use super::events::EventQueue;
 use super::interface::{Inputs, Outputs, Refusal, RobotInputs};
 use super::interlocks::{Supervisor, first_fault, signal_of};
-use super::kinematics::{Arm, IkTolerance, JOINTS, Joints, READY, TcpState, VELOCITY_LIMIT_DEG_S};
+use super::kinematics::{Arm, JOINTS, Joints, TcpState, VELOCITY_LIMIT_DEG_S};
 use super::limits::Limits;
 use super::mode::{AfterStop, Mode, Motion};
 use super::motion::{Line, PathFollower, Profile};
@@ -88,7 +88,7 @@ impl<S: BorrowMut<Store>> Machine<S> {
     /// `Fault(PowerOn)`.
     pub fn new(limits: Limits, store: S) -> Self {
         let mut m = Self {
-            arm: Arm::new(limits.flange_to_tcp),
+            arm: limits.arm(),
             spindle: Spindle::new(
                 limits.spindle_tolerance,
                 limits.spindle_ramp_timeout_ms,
@@ -255,7 +255,7 @@ impl<S: BorrowMut<Store>> Machine<S> {
         let q = self
             .holding()
             .or(self.robot.map(|r| r.measured))
-            .unwrap_or(READY);
+            .unwrap_or(self.arm.ready);
         self.arm.tcp(&q)
     }
 
@@ -381,22 +381,8 @@ impl<S: BorrowMut<Store>> Machine<S> {
     /// Commands joints for `pose`, each joint's step within its velocity limit over the step of
     /// `dt` seconds; latches `InternalLimit` otherwise.
     fn command(&mut self, pose: &TcpState, dt: f64) -> bool {
-        let seed = self.holding().unwrap_or(READY);
-        let tol = IkTolerance {
-            max_iterations: 12,
-            ..IkTolerance::default()
-        };
-        let q = self
-            .arm
-            .inverse(pose, &seed, &READY, &tol)
-            .ok()
-            .filter(|q| {
-                super::kinematics::outside_limits(q, 0.0).is_none()
-                    && (0..JOINTS).all(|k| {
-                        (q[k] - seed[k]).abs() <= VELOCITY_LIMIT_DEG_S[k].to_radians() * dt
-                    })
-            });
-        match q {
+        let seed = self.holding().unwrap_or(self.arm.ready);
+        match self.arm.cycle_joints(pose, &seed, dt) {
             Some(q) => {
                 self.commanded = Some(q);
                 true
@@ -458,10 +444,15 @@ impl<S: BorrowMut<Store>> Machine<S> {
             return None;
         };
         Some(Motion::Approach {
-            line: Line::new(from, clear, Profile::REST),
+            line: Line::new(from, clear, Profile::REST, self.rapid_turn()),
             next: [Some(above), Some(first)],
             from: index,
         })
+    }
+
+    /// The path length a radian of the tool axis's turn counts for in a straight move.
+    fn rapid_turn(&self) -> f64 {
+        self.limits.turn_mm_per_rad(self.limits.rapid_feed_mm_s)
     }
 
     /// The retract along the tool axis from where the robot holds, then `then`.
@@ -472,7 +463,7 @@ impl<S: BorrowMut<Store>> Machine<S> {
             axis: from.axis,
         };
         Motion::Retract {
-            line: Line::new(from, to, Profile::REST),
+            line: Line::new(from, to, Profile::REST, self.rapid_turn()),
             then,
         }
     }
@@ -547,7 +538,7 @@ impl<S: BorrowMut<Store>> Machine<S> {
                 Some(match (done, next) {
                     (false, _) => Motion::Approach { line, next, from },
                     (true, [Some(to), later]) => Motion::Approach {
-                        line: Line::new(pose, to, Profile::REST),
+                        line: Line::new(pose, to, Profile::REST, self.rapid_turn()),
                         next: [later, None],
                         from,
                     },

@@ -2,7 +2,8 @@
 //!
 //! - [`limits`]: the configured limits (envelope, tool, spindle, robot, timeouts);
 //! - [`kinematics`]: the LBR iiwa 7 R800's forward kinematics, Jacobian and a damped
-//!   least-squares inverse for position and tool axis;
+//!   least-squares inverse for position and tool axis, and its closed-form postures;
+//! - [`ready_posture`]: the posture the arm works around, searched for the tool and the fixture;
 //! - [`store`]: the bounded toolpath store filled from chunks, with its digest;
 //! - [`validate`]: whole-plan validation before anything moves;
 //! - [`interlocks`]: the normally-closed inputs and what losing each one does;
@@ -25,6 +26,7 @@ pub mod machine;
 pub mod mode;
 pub mod motion;
 pub mod plan_lifecycle;
+pub mod ready_posture;
 pub mod robot_pace;
 pub mod session;
 pub mod spindle;

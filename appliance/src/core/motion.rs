@@ -6,11 +6,13 @@
 //! Along the path a segment counts for its [`segment_length`]: the tip's travel, or more where
 //! the tool axis turns further than the feed carries the tip, so that the axis never turns faster
 //! than the cell's `max_turn_deg_s` (round a tight corner of a bevelled outline the tip moves a
-//! tenth of a millimetre while the axis swings by degrees).
+//! tenth of a millimetre while the axis swings by degrees). A straight move counts the same way:
+//! an approach that turns the axis over a short chord takes the time the turn needs.
 
-use kerf_protocol::link::toolpath::QuantizedPoint;
+use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint};
 
-use super::kinematics::TcpState;
+use super::kinematics::{IkTolerance, TcpState};
+use super::limits::Limits;
 use super::validate::target;
 
 /// The speed law shared by every move.
@@ -89,12 +91,13 @@ pub struct Line {
 }
 
 impl Line {
-    /// A move from `from` to `to`, starting at `profile`'s speed.
-    pub fn new(from: TcpState, to: TcpState, profile: Profile) -> Self {
+    /// A move from `from` to `to`, starting at `profile`'s speed, its length that of
+    /// [`segment_length`] with `turn_mm_per_rad`.
+    pub fn new(from: TcpState, to: TcpState, profile: Profile, turn_mm_per_rad: f64) -> Self {
         Self {
             from,
             to,
-            length_mm: (to.position - from.position).norm(),
+            length_mm: segment_length(&from, &to, turn_mm_per_rad),
             travelled_mm: 0.0,
             profile,
         }
@@ -215,4 +218,62 @@ impl PathFollower {
     pub fn profile(&self) -> Profile {
         self.profile
     }
+}
+
+/// Most cycles a rehearsal runs: 14 hours at 5 ms.
+const MAX_REHEARSAL_CYCLES: u64 = 10_000_000;
+
+/// Follows a validated plan's `points` at `feed` as the motion will, with a robot that is where
+/// it is commanded, cycles of `dt` seconds: stretch by stretch (a `TRANSFER` point starts the
+/// next), each from its first point's inverse warm from where the last stretch ended (as the
+/// approach leaves the arm), each cycle through [`super::kinematics::Arm::cycle_joints`] with the
+/// machine's path following. `Err` with the point being approached where a cycle has no joints
+/// (the machine would latch `InternalLimit` there) or the rehearsal runs out of cycles.
+pub fn rehearse(
+    points: &[QuantizedPoint],
+    feed: f64,
+    limits: &Limits,
+    dt: f64,
+) -> Result<(), usize> {
+    let arm = limits.arm();
+    let turn = limits.turn_mm_per_rad(feed);
+    let far = IkTolerance {
+        max_iterations: 400,
+        ..IkTolerance::default()
+    };
+    let mut q = limits.ready;
+    let mut start = 0;
+    let mut cycles = 0u64;
+    while start < points.len() {
+        let end = points
+            .iter()
+            .enumerate()
+            .skip(start + 1)
+            .find(|(_, p)| p.flags.contains(PointFlags::TRANSFER))
+            .map_or(points.len(), |(i, _)| i);
+        q = arm
+            .inverse(&target(&points[start]), &q, &far)
+            .map_err(|_| start)?;
+        let mut follower = PathFollower::new(start);
+        loop {
+            cycles += 1;
+            let step = follower.step(
+                &points[..end],
+                dt,
+                feed,
+                limits.path_accel_mm_s2,
+                turn,
+                false,
+            );
+            q = arm
+                .cycle_joints(&step.pose, &q, dt)
+                .filter(|_| cycles < MAX_REHEARSAL_CYCLES)
+                .ok_or(step.index)?;
+            if step.done {
+                break;
+            }
+        }
+        start = end;
+    }
+    Ok(())
 }

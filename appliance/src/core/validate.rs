@@ -18,7 +18,7 @@ use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint};
 use nalgebra::{Point3, Vector3};
 
 use super::kinematics::{
-    Arm, IkTolerance, JOINTS, Joints, READY, TcpState, VELOCITY_LIMIT_DEG_S, outside_limits,
+    Arm, IkTolerance, JOINTS, Joints, TcpState, VELOCITY_LIMIT_DEG_S, outside_limits,
 };
 use super::limits::Limits;
 use super::motion::segment_length;
@@ -181,7 +181,7 @@ impl Validation {
                 duration_s: 0.0,
                 joint_margin_deg: f64::INFINITY,
                 peak_joint_speed: 0.0,
-                first_joints: READY,
+                first_joints: limits.ready,
             },
         })
     }
@@ -269,10 +269,10 @@ impl Validation {
         let (seed, tol) = match (&self.previous, segment) {
             (Some((_, q)), Some(_)) => (*q, tolerance),
             (Some((_, q)), None) => (*q, far),
-            (None, _) => (READY, far),
+            (None, _) => (arm.ready, far),
         };
         let q = arm
-            .inverse(&t, &seed, &READY, &tol)
+            .inverse(&t, &seed, &tol)
             .map_err(|_| reject(ErrorCode::Unreachable, Some(i)))?;
         if outside_limits(&q, limits.joint_margin_deg).is_some() {
             return Err(reject(ErrorCode::JointLimit, Some(i)));

@@ -4,7 +4,7 @@
 #![allow(dead_code)]
 
 use kerf_appliance::core::interface::{Inputs, Outputs, Refusal};
-use kerf_appliance::core::kinematics::{Arm, READY, TcpState};
+use kerf_appliance::core::kinematics::TcpState;
 use kerf_appliance::core::limits::Limits;
 use kerf_appliance::core::machine::Machine;
 use kerf_appliance::core::store::Store;
@@ -62,7 +62,7 @@ pub struct Rig {
 impl Rig {
     /// A rig just powered on (the machine latched in PowerOn), every input healthy.
     pub fn new() -> Rig {
-        let inputs = Inputs::healthy(0, READY);
+        let inputs = Inputs::healthy(0, Limits::default().ready);
         let mut rig = Rig {
             machine: Machine::new(Limits::default(), Box::new(Store::new())),
             now_ms: 0,
@@ -238,6 +238,9 @@ impl Rig {
 
     /// The TCP the last command puts the cutter at.
     pub fn tcp(&self) -> TcpState {
-        Arm::new(self.machine.limits().flange_to_tcp).tcp(self.commands.last().unwrap_or(&READY))
+        let limits = self.machine.limits();
+        limits
+            .arm()
+            .tcp(self.commands.last().unwrap_or(&limits.ready))
     }
 }

@@ -299,8 +299,9 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         },
         None => {
             if args.calibration.is_some() {
+                let [x, y, z] = ToolFile::REFERENCE.tip_mm;
                 eprintln!(
-                    "warning: no --tool: the plan names the reference tool (tip 0, 0, 150 mm in the flange frame); the appliance refuses it for another"
+                    "warning: no --tool: the plan names the reference tool (tip {x}, {y}, {z} mm in the flange frame); the appliance refuses it for another"
                 );
             }
             ToolFile {

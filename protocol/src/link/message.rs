@@ -143,6 +143,11 @@ pub struct PlanParameters {
     pub tool: ToolSpec,
 }
 
+/// The reference cell's cutter tip in the flange frame, mm: a spindle on a bracket 50 mm out
+/// along the flange's axis, 120 mm long and leaning 60° from that axis toward the flange's x (the
+/// appliance's default limits, `kerf_appliance::core::limits`).
+pub const REFERENCE_TOOL_TIP_MM: [f64; 3] = [104.0, 0.0, 110.0];
+
 /// A tool: its identifier and its tip in the flange frame. The plan names the tool it was made
 /// for (the pivot calibration's tip); the appliance refuses a plan for another than its own.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Schema, MaxSize)]

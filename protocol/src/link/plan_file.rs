@@ -10,7 +10,9 @@
 
 use std::path::Path;
 
-use super::message::{CoordinateFrame, LengthUnit, PlanParameters, SafePlane, ToolSpec};
+use super::message::{
+    CoordinateFrame, LengthUnit, PlanParameters, REFERENCE_TOOL_TIP_MM, SafePlane, ToolSpec,
+};
 use super::toolpath::{QuantizedPoint, ToolpathPoint};
 use serde::{Deserialize, Serialize};
 
@@ -59,11 +61,11 @@ pub struct ToolFile {
 }
 
 impl ToolFile {
-    /// The reference cell's tool (the appliance's default limits): identifier 1, its tip 150 mm
-    /// along the flange's axis.
+    /// The reference cell's tool (the appliance's default limits): identifier 1, its tip at
+    /// [`REFERENCE_TOOL_TIP_MM`].
     pub const REFERENCE: ToolFile = ToolFile {
         id: 1,
-        tip_mm: [0.0, 0.0, 150.0],
+        tip_mm: REFERENCE_TOOL_TIP_MM,
     };
 }
 

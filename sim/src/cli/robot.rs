@@ -8,10 +8,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use kerf_appliance::core::limits::{Limits, mount};
 use kerf_protocol::fri::{FriVersion, SafetyState};
 use kerf_sim::robot::controller::ControllerParams;
 use kerf_sim::robot::udp::{Faults, LogRow, run as serve};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 
 /// The FRI version named on the command line (`1.15` or `2.7`).
 pub fn version(name: &str) -> Result<FriVersion, String> {
@@ -96,6 +97,20 @@ pub fn trigger(faults: &mut Faults, line: &str, now_ms: u64) -> Result<(), Strin
     Ok(())
 }
 
+/// The mounted tool (flange -> TCP) from `--tool-tip-mm` and `--tool-axis`, the reference cell's
+/// without them.
+pub fn tool(tip_mm: Option<&[f64]>, axis: Option<&[f64]>) -> Result<Isometry3<f64>, String> {
+    match (tip_mm, axis) {
+        (Some(&[x, y, z]), Some(&[a, b, c])) => mount([x, y, z], [a, b, c])
+            .filter(|_| [x, y, z].iter().all(|v| v.is_finite()))
+            .ok_or_else(|| String::from("--tool-tip-mm must be finite and --tool-axis not zero")),
+        (None, None) => Ok(Limits::default().flange_to_tcp),
+        _ => Err(String::from(
+            "--tool-tip-mm and --tool-axis go together, three numbers each",
+        )),
+    }
+}
+
 /// Serves until `duration` passes (or, with `until_stdin_closes`, standard input closes, each
 /// line read before starting the fault it names, see [`STDIN_FAULTS`]), at
 /// SCHED_FIFO `realtime_priority` if given and granted; returns the log.
@@ -106,7 +121,7 @@ pub fn run(
     version: FriVersion,
     period_ms: u32,
     receive_multiplier: u32,
-    tool_length_mm: f64,
+    flange_to_tcp: Isometry3<f64>,
     faults: Faults,
     duration: Duration,
     until_stdin_closes: bool,
@@ -136,15 +151,19 @@ pub fn run(
         receive_multiplier,
         ..Default::default()
     };
-    let tcp = Isometry3::from_parts(
-        Translation3::new(0.0, 0.0, tool_length_mm),
-        UnitQuaternion::identity(),
-    );
     if let Some(priority) = realtime_priority {
         run_at_fifo_priority(priority);
     }
-    serve(params, &socket, client, &faults, tcp, &stop, Some(duration))
-        .map_err(|e| format!("FRI socket: {e}"))
+    serve(
+        params,
+        &socket,
+        client,
+        &faults,
+        flange_to_tcp,
+        &stop,
+        Some(duration),
+    )
+    .map_err(|e| format!("FRI socket: {e}"))
 }
 
 /// Locks the process's memory and puts the calling thread under SCHED_FIFO at `priority` (as

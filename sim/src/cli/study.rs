@@ -17,8 +17,8 @@ use std::time::Instant;
 use nalgebra::{Matrix4, Point3};
 use serde::Serialize;
 
-use kerf_appliance::core::kinematics::Arm;
 use kerf_appliance::core::limits::Limits;
+use kerf_appliance::core::motion::rehearse;
 use kerf_appliance::core::validate::validate;
 use kerf_cell::specimen::Specimen;
 use kerf_protocol::link::plan_file::PlanFile;
@@ -81,6 +81,10 @@ struct Verdict {
     point: Option<u32>,
     /// The cut's duration at the plan's feed, s, when accepted.
     duration_s: Option<f64>,
+    /// Where the appliance's motion, rehearsed with a robot that is where it is commanded, finds
+    /// no joints for a cycle (it would latch `InternalLimit`), when accepted; `None`: it follows
+    /// the plan to the end.
+    motion_stops_at: Option<u32>,
 }
 
 /// The appliance's verdict on the plan in `plan_dir` (`None`: no plan in the robot base).
@@ -88,33 +92,41 @@ fn verdict(plan_dir: &Path) -> Option<Verdict> {
     let (parameters, points) = PlanFile::read(plan_dir).ok()?.to_wire().ok()?;
     let limits = Limits::default();
     Some(
-        match validate(
-            &parameters,
-            &points,
-            &limits,
-            &Arm::new(limits.flange_to_tcp),
-        ) {
+        match validate(&parameters, &points, &limits, &limits.arm()) {
             Ok(summary) => Verdict {
                 accepted: true,
                 code: None,
                 point: None,
                 duration_s: Some(summary.duration_s),
+                motion_stops_at: rehearse(
+                    &points,
+                    f64::from(parameters.feed_mm_s),
+                    &limits,
+                    f64::from(limits.cycle_ms) / 1000.0,
+                )
+                .err()
+                .map(|i| i as u32),
             },
             Err(rejection) => Verdict {
                 accepted: false,
                 code: Some(format!("{:?}", rejection.code)),
                 point: rejection.point_index,
                 duration_s: None,
+                motion_stops_at: None,
             },
         },
     )
 }
 
-/// A verdict in the table: `accepts`, or the code and the point.
+/// A verdict in the table: `accepts` (and where its motion stops, if it does), or the code and
+/// the point.
 fn verdict_cell(verdict: &Option<Verdict>) -> String {
     match verdict {
         None => "–".into(),
-        Some(v) if v.accepted => "accepts".into(),
+        Some(v) if v.accepted => match v.motion_stops_at {
+            None => "accepts".into(),
+            Some(point) => format!("accepts; motion stops at point {point}"),
+        },
         Some(v) => match (&v.code, v.point) {
             (Some(code), Some(point)) => format!("{code} at point {point}"),
             (code, _) => code.clone().unwrap_or_default(),
@@ -550,7 +562,7 @@ fn spread_to(values: &[f64], unit: &str, target: Option<f64>, places: usize) -> 
 type Figure = (&'static str, &'static str, fn(&[&Run]) -> String);
 
 /// The rows of the figures table, in order.
-const FIGURES: [Figure; 17] = [
+const FIGURES: [Figure; 18] = [
     ("planned with the 1 mm cutter", "all", |runs| {
         let planned = runs.iter().filter(|r| r.planned).count();
         format!("{planned} of {}", runs.len())
@@ -580,6 +592,18 @@ const FIGURES: [Figure; 17] = [
                     refused.join(", ")
                 )
             }
+        },
+    ),
+    (
+        "followed to the end by the appliance's motion (a robot where commanded)",
+        "all",
+        |runs| {
+            let followed = runs
+                .iter()
+                .filter_map(|r| r.appliance.as_ref())
+                .filter(|v| v.accepted && v.motion_stops_at.is_none())
+                .count();
+            format!("{followed} of {}", runs.len())
         },
     ),
     ("runs with reliefs (reported)", "reported", |runs| {

@@ -50,7 +50,7 @@ pub struct ControllerParams {
     pub send_period_ms: u32,
     /// The client answers every this-many monitoring messages.
     pub receive_multiplier: u32,
-    /// Joint positions at start, radians.
+    /// Joint positions at start, radians (by default the reference cell's ready posture).
     pub start_joints: [f64; 7],
     /// Periods at GOOD or better in MONITORING_READY before the application starts commanding.
     pub ready_periods: u32,
@@ -68,7 +68,7 @@ impl Default for ControllerParams {
             version: FriVersion::V2,
             send_period_ms: 5,
             receive_multiplier: 1,
-            start_joints: [0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0],
+            start_joints: kerf_appliance::core::limits::Limits::default().ready,
             ready_periods: 20,
             operation_mode: OperationMode::TestMode1,
             idle_periods: 5,
