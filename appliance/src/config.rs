@@ -301,12 +301,7 @@ impl Config {
         }
         l.ready = match (o.ready_deg, o.fixture_mm) {
             (Some(_), Some(_)) => return bad("give fixture_mm or ready_deg, not both"),
-            (Some(deg), None) => {
-                if !(0..JOINTS).all(|k| deg[k].abs() < POSITION_LIMIT_DEG[k] - l.joint_margin_deg) {
-                    return bad("ready_deg must keep joint_margin_deg from every joint's limit");
-                }
-                deg.map(f64::to_radians)
-            }
+            (Some(deg), None) => deg.map(f64::to_radians),
             (None, fixture) if tool.is_some() || fixture.is_some() => {
                 let at = fixture.unwrap_or(FIXTURE_MM);
                 if !at.iter().all(|v| v.is_finite()) {
@@ -322,6 +317,12 @@ impl Config {
             }
             (None, _) => l.ready,
         };
+        let margin = |k: usize| (POSITION_LIMIT_DEG[k] - l.joint_margin_deg).to_radians();
+        if !(0..JOINTS).all(|k| l.ready[k].abs() < margin(k)) {
+            return bad(
+                "the ready posture (ready_deg, or the one found over fixture_mm) must keep joint_margin_deg from every joint's limit",
+            );
+        }
         if !(l.tool_tip_tolerance_mm > 0.0 && l.tool_tip_tolerance_mm <= 2.0) {
             return bad("tool_tip_tolerance_mm must be above 0 and at most 2 mm");
         }
@@ -433,7 +434,7 @@ mod tests {
                     "cutter_radius_mm = 1.5",
                     "ready_deg = [0.0, 0.0, 0.0, 0.0, 0.0, 118.0, 0.0]",
                 ),
-                "ready_deg must keep joint_margin_deg",
+                "must keep joint_margin_deg from every joint's limit",
             ),
             (
                 GOOD.replace(

@@ -88,9 +88,9 @@ fn signed(positive: bool, angle: f64) -> f64 {
     sign(positive) * angle
 }
 
-/// The angle of `(x, y)` and whether its length is far enough from zero to define it.
+/// The angle of `(x, y)`; `None` where its length is too near zero to define one.
 fn angle_of(x: f64, y: f64) -> Option<f64> {
-    (x.hypot(y) > 1e-9).then(|| libm::atan2(y, x))
+    (libm::hypot(x, y) > 1e-9).then(|| libm::atan2(y, x))
 }
 
 /// The rotation of joint `i` at angle `q` followed by its twist.
@@ -274,7 +274,7 @@ impl Arm {
         }
         let n = reach / l;
         let along = (upper * upper - fore * fore + l * l) / (2.0 * l);
-        let radius = (upper * upper - along * along).max(0.0).sqrt();
+        let radius = libm::sqrt((upper * upper - along * along).max(0.0));
         let up = Vector3::z() - n * n.z;
         let u = up
             .try_normalize(1e-9)

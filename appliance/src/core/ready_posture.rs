@@ -41,7 +41,8 @@ fn better(a: (f64, f64), b: (f64, f64)) -> bool {
 }
 
 /// The ready posture for a tool mounted at `flange_to_tcp` over a fixture at `fixture` (Base
-/// frame, mm), with its least [`clearance`]; `None` when no posture reaches it.
+/// frame, mm), with its least [`clearance`]; `None` when no posture reaches it inside every joint
+/// limit.
 pub fn ready_posture(
     flange_to_tcp: &Isometry3<f64>,
     fixture: &Point3<f64>,
@@ -73,6 +74,7 @@ pub fn ready_posture(
         }
     }
     best.map(|(q, (least, _))| (q, least))
+        .filter(|&(_, least)| least > 0.0)
 }
 
 #[cfg(test)]

@@ -1,4 +1,5 @@
-//! `kerf demo`: a phantom planned and cut end to end on this computer, with nothing to set up.
+//! `kerf demo`: a phantom planned and cut end to end on this computer, with nothing to set up;
+//! with `--skullfix`, a real skull's case (its cut at the planned feed takes 5 to 11 minutes).
 //!
 //! The simulators and the appliance run as child processes, all on loopback, as they would on
 //! the cart: `kerf-sim specimen` writes a case (CT, scan, implant, landmarks, the implant's pose
@@ -44,6 +45,14 @@ pub struct DemoArgs {
     /// Defect outline: irregular, round, oval, peanut, hooked, near-rim.
     #[arg(long, default_value = "irregular")]
     shape: String,
+    /// A real SkullFix case instead of a phantom, from the folder of the cases' masks
+    /// (`../shared/data/skulls`): planned with the wall-following bevel through the implant's
+    /// measured thickness at the planned feed, as the real-anatomy study plans it.
+    #[arg(long)]
+    skullfix: Option<PathBuf>,
+    /// The SkullFix case, with `--skullfix`.
+    #[arg(long, default_value = "000", requires = "skullfix")]
+    case: String,
     /// The plan's clearance inside the contour: `auto` (from the error budget) or mm, as `kerf
     /// plan --clearance` takes it (`0` aims at the contour itself).
     #[arg(long, default_value = "auto")]
@@ -198,9 +207,10 @@ fn read_gaps(path: &Path) -> Result<Vec<(Point3<f64>, f64)>, Failure> {
         .collect())
 }
 
-/// `report.html` from the demo's files, the plan's `report`, the `measured` gaps and the demo's
-/// duration.
+/// `report.html` titled `title`, from the demo's files, the plan's `report`, the `measured` gaps
+/// and the demo's duration.
 fn write_report(
+    title: &str,
     w: &Path,
     report: &serde_json::Value,
     measured: &Measured,
@@ -263,6 +273,13 @@ fn write_report(
     }
     let mut rows = Vec::new();
     for (face, g) in [("top", measured.top), ("bottom", measured.bottom)] {
+        let Some(g) = g else {
+            rows.push((
+                format!("measured gap, {face}"),
+                "none: the cut does not close around the part there".into(),
+            ));
+            continue;
+        };
         rows.extend([
             (
                 format!("measured gap, {face}: mean"),
@@ -288,7 +305,7 @@ fn write_report(
     }
     rows.push(("demo duration".into(), format!("{seconds:.0} s")));
     let page = page(&Review {
-        title: "Kerf demo: plan and cut of a phantom",
+        title,
         report,
         scan: &scan,
         scan_curvature: &curvature,
@@ -320,36 +337,47 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         done: 0,
     };
 
-    steps.next(&format!(
-        "specimen: a phantom with the {} defect outline (seed {})",
-        args.shape, args.seed
-    ));
     let case = w.join("case");
     let specimen = Specimen::in_folder(&case);
-    run(
-        "kerf-sim specimen",
-        Command::new(&sim)
-            .args(["specimen", "--seed", &args.seed.to_string()])
-            .args(["--shape", &args.shape, "--out"])
-            .arg(&case),
-    )?;
-    let truth: Truth = demo_files::read(&specimen.truth, "the specimen's truth.json")?;
-    // Through the implant: its thickness (the bone's) and half a millimetre more.
-    let depth = truth.bone_thickness_mm + 0.5;
+    let mut make = Command::new(&sim);
+    make.args(["specimen", "--seed", &args.seed.to_string()]);
+    match &args.skullfix {
+        None => {
+            steps.next(&format!(
+                "specimen: a phantom with the {} defect outline (seed {})",
+                args.shape, args.seed
+            ));
+            make.args(["--shape", &args.shape]);
+        }
+        Some(dir) => {
+            steps.next(&format!(
+                "specimen: SkullFix case {} from its masks, scanned with seed {}",
+                args.case, args.seed
+            ));
+            make.arg("--skullfix").arg(dir).args(["--case", &args.case]);
+        }
+    }
+    run("kerf-sim specimen", make.arg("--out").arg(&case))?;
 
     steps.next("plan: register the scan, extract the contour, plan the toolpath in the robot base");
     let plan_dir = w.join("plan");
-    let planned = run(
-        "kerf plan",
-        specimen
-            .plan(&me, &plan_dir, true)
-            // One pass at 8 mm/s keeps the demo near a minute. (The appliance's top feed is 10
-            // mm/s; there the axis, turning with the outline round its tightest bend, would ask
-            // a joint for more than its limit, and the appliance refuses the plan.)
-            .args(["--depth", &format!("{depth:.2}"), "--passes", "1"])
-            .args(["--feed", "8"])
-            .args(["--clearance", &args.clearance]),
-    )?;
+    let mut plan = specimen.plan(&me, &plan_dir, true);
+    plan.args(["--clearance", &args.clearance]);
+    if args.skullfix.is_some() {
+        // As the study plans a real skull: its walls followed, through the implant's measured
+        // thickness, at the planned feed.
+        plan.arg("--follow-wall");
+    } else {
+        let truth: Truth = demo_files::read(&specimen.truth, "the specimen's truth.json")?;
+        // Through the implant: its thickness (the bone's) and half a millimetre more. One pass at
+        // 8 mm/s keeps the demo near a minute. (The appliance's top feed is 10 mm/s; there the
+        // axis, turning with the outline round its tightest bend, would ask a joint for more than
+        // its limit, and the appliance refuses the plan.)
+        let depth = truth.bone_thickness_mm + 0.5;
+        plan.args(["--depth", &format!("{depth:.2}"), "--passes", "1"])
+            .args(["--feed", "8"]);
+    }
+    let planned = run("kerf plan", &mut plan)?;
     for line in planned.lines() {
         eprintln!("      {line}");
     }
@@ -374,9 +402,11 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         ports.appliance_config(&line.config(), "appliance-log"),
     )
     .map_err(io("appliance.toml"))?;
+    // Long enough for the longest real cut (11 minutes) and its spin-up, approach and retract.
+    let serve_s = if args.skullfix.is_some() { 1800 } else { 600 };
     let _cart = Running(
         Command::new(&sim)
-            .args(ports.cart_args(600))
+            .args(ports.cart_args(serve_s))
             .stdout(Stdio::null())
             .spawn()
             .map_err(io("kerf-sim cart"))?,
@@ -396,7 +426,7 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     let trajectory = w.join("robot.csv");
     let mut robot = Running(
         Command::new(&sim)
-            .args(ports.robot_args(600))
+            .args(ports.robot_args(serve_s))
             .arg("--log")
             .arg(&trajectory)
             .stdin(Stdio::piped())
@@ -506,32 +536,10 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
     let report: PlanReport = demo_files::parse(&report_text, "plan/report.json")?;
 
     steps.next("press the cut implant into the defective skull along the insertion direction");
-    let direction: Vec<String> = report
-        .insertion
-        .direction
-        .iter()
-        .map(|c| format!("{c:.9}"))
-        .collect();
     let seat_dir = w.join("seat");
     let pressed = run(
         "kerf-sim seat",
-        Command::new(&sim)
-            .arg("seat")
-            .arg("--implant")
-            .arg(&specimen.implant)
-            .arg("--skull")
-            .arg(&specimen.defective)
-            .arg("--trajectory")
-            .arg(&trajectory)
-            .args(["--cutter-radius", "1.0"])
-            .arg("--implant-pose")
-            .arg(&specimen.implant_pose)
-            .arg("--direction")
-            .arg(direction.join(","))
-            .arg("--truth")
-            .arg(&specimen.truth)
-            .arg("--out")
-            .arg(&seat_dir),
+        &mut specimen.seat(&sim, &trajectory, report.insertion.direction, &seat_dir),
     )?;
     for line in pressed.lines() {
         eprintln!("      {line}");
@@ -541,7 +549,10 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         .result;
     let seconds = steps.start.elapsed().as_secs_f64();
     let summary = serde_json::json!({
-        "specimen": {"seed": args.seed, "shape": args.shape},
+        "specimen": match &args.skullfix {
+            None => serde_json::json!({"seed": args.seed, "shape": args.shape}),
+            Some(_) => serde_json::json!({"seed": args.seed, "skullfix_case": args.case}),
+        },
         "link": match args.link { DemoLink::Serial => "serial", DemoLink::Tcp => "tcp" },
         "plan_id": plan_id,
         "points": last.progress.point_count,
@@ -555,7 +566,11 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         "folder": w.display().to_string(),
     });
     let report_path = w.join("report.html");
-    write_report(&w, &report_page, &measured, seconds, &report_path)?;
+    let title = match &args.skullfix {
+        None => String::from("Kerf demo: plan and cut of a phantom"),
+        Some(_) => format!("Kerf demo: plan and cut of SkullFix case {}", args.case),
+    };
+    write_report(&title, &w, &report_page, &measured, seconds, &report_path)?;
     let summary_path = w.join("summary.json");
     std::fs::write(
         &summary_path,
@@ -574,6 +589,12 @@ pub fn run_demo(args: DemoArgs) -> Result<(), Failure> {
         ] {
             let predicted =
                 predicted.map_or("not cut through".into(), |p| format!("{:.3}", p.mean_mm));
+            let Some(g) = g else {
+                println!(
+                    "| {face} | not measured: the cut does not close around the part there | | | | | {predicted} |"
+                );
+                continue;
+            };
             println!(
                 "| {face} | {:.3} | {:.3} | {:.3} | {:.0} % | {:.0} % | {predicted} |",
                 g.mean_mm,

@@ -80,13 +80,14 @@ pub struct StrayCuts {
     pub stray: u64,
 }
 
-/// `kerf-sim gap --json`: the measured gap at each face.
+/// `kerf-sim gap --json`: the measured gap at each face (`None` where the cut does not close
+/// around the part there).
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Measured {
     /// At the top face.
-    pub top: MeasuredGap,
+    pub top: Option<MeasuredGap>,
     /// At the bottom face.
-    pub bottom: MeasuredGap,
+    pub bottom: Option<MeasuredGap>,
 }
 
 /// One face's measured gap against the true defect edge.

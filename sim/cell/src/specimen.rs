@@ -1,6 +1,6 @@
 //! A specimen's files, as `kerf-sim specimen` writes them into one folder (the study keeps the
 //! models of a real case apart from each scan's files), and the command lines that plan it with
-//! `kerf plan` and cut it with `kerf-sim cut`.
+//! `kerf plan`, cut it with `kerf-sim cut` and seat it with `kerf-sim seat`.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -69,12 +69,11 @@ impl Specimen {
         command
     }
 
-    /// `kerf-sim cut` of the specimen's implant at its true pose along the robot's logged
-    /// `trajectory` (a 1 mm cutter radius, the cell's) into `out`: further options go after it.
-    pub fn cut(&self, sim: &Path, trajectory: &Path, out: &Path) -> Command {
-        let mut command = Command::new(sim);
-        command
-            .arg("cut")
+    /// `kerf-sim command` on the specimen's implant at its true pose, swept along the robot's
+    /// logged `trajectory` with the cell's 1 mm cutter radius, writing into `out`.
+    fn swept(&self, sim: &Path, command: &str, trajectory: &Path, out: &Path) -> Command {
+        let mut c = Command::new(sim);
+        c.arg(command)
             .arg("--implant")
             .arg(&self.implant)
             .arg("--trajectory")
@@ -84,6 +83,27 @@ impl Specimen {
             .arg(&self.implant_pose)
             .arg("--out")
             .arg(out);
+        c
+    }
+
+    /// `kerf-sim cut` of the specimen's implant at its true pose along the robot's logged
+    /// `trajectory` (a 1 mm cutter radius, the cell's) into `out`: further options go after it.
+    pub fn cut(&self, sim: &Path, trajectory: &Path, out: &Path) -> Command {
+        self.swept(sim, "cut", trajectory, out)
+    }
+
+    /// `kerf-sim seat` of the specimen's implant, cut along the robot's logged `trajectory` (a
+    /// 1 mm cutter radius), pressed into its defective skull along `direction` into `out`.
+    pub fn seat(&self, sim: &Path, trajectory: &Path, direction: [f64; 3], out: &Path) -> Command {
+        let [x, y, z] = direction;
+        let mut command = self.swept(sim, "seat", trajectory, out);
+        command
+            .arg("--skull")
+            .arg(&self.defective)
+            // One argument: a direction whose first component is negative is no flag.
+            .arg(format!("--direction={x:.9},{y:.9},{z:.9}"))
+            .arg("--truth")
+            .arg(&self.truth);
         command
     }
 }
@@ -122,5 +142,20 @@ mod tests {
         let uncalibrated =
             Specimen::in_folder(Path::new("c")).plan(Path::new("kerf"), Path::new("o"), false);
         assert!(!uncalibrated.get_args().any(|a| a == "--calibration"));
+    }
+
+    #[test]
+    fn a_seat_direction_whose_first_component_is_negative_is_passed_as_a_value_not_a_flag() {
+        let seat = Specimen::in_folder(Path::new("c")).seat(
+            Path::new("kerf-sim"),
+            Path::new("robot.csv"),
+            [-0.07, 0.02, 0.997],
+            Path::new("seat"),
+        );
+        let args: Vec<_> = seat.get_args().map(|a| a.to_string_lossy()).collect();
+        assert!(
+            args.contains(&"--direction=-0.070000000,0.020000000,0.997000000".into()),
+            "{args:?}"
+        );
     }
 }
