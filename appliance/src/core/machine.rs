@@ -39,7 +39,7 @@ use kerf_protocol::link::message::{
     ApplianceState, Event, EventKind, HostMessage, Interlocks, PlanVerdict, Progress,
     SpindleStatus, Status, TcpPose,
 };
-use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint};
+use kerf_protocol::link::toolpath::QuantizedPoint;
 use nalgebra::Vector3;
 
 use super::events::EventQueue;
@@ -48,7 +48,7 @@ use super::interlocks::{Supervisor, first_fault, signal_of};
 use super::kinematics::{Arm, JOINTS, Joints, TcpState, VELOCITY_LIMIT_DEG_S};
 use super::limits::Limits;
 use super::mode::{AfterStop, Mode, Motion};
-use super::motion::{Line, PathFollower, Profile};
+use super::motion::{Line, PathFollower, Profile, stretch_end};
 use super::plan_lifecycle::{Committed, Concluded, LoadedPlan, PlanLifecycle};
 use super::robot_pace::{Arrival, RobotPace};
 use super::spindle::{Phase, Spindle, SpindleEvent};
@@ -400,18 +400,6 @@ impl<S: BorrowMut<Store>> Machine<S> {
             .map_or(self.limits.feed_mm_s[0], |p| f64::from(p.feed_mm_s))
     }
 
-    /// The end (exclusive) of the stretch from `index`: the next point after it that starts a
-    /// transfer, or the plan's end.
-    fn stretch_end(&self, index: usize) -> usize {
-        let points = self.plans.points();
-        points
-            .iter()
-            .enumerate()
-            .skip(index + 1)
-            .find(|(_, p)| p.flags.contains(PointFlags::TRANSFER))
-            .map_or(points.len(), |(i, _)| i)
-    }
-
     /// The approach to point `index`, or `None` with `InternalLimit` latched.
     fn approach_to(&mut self, index: usize) -> Option<Motion> {
         // Validation refused a plan without a safe plane, and every point whose axis does not rise
@@ -544,7 +532,7 @@ impl<S: BorrowMut<Store>> Machine<S> {
                     },
                     (true, [None, _]) => Motion::Path {
                         follower: PathFollower::new(from),
-                        end: self.stretch_end(from),
+                        end: stretch_end(self.plans.points(), from),
                         stopping: false,
                     },
                 })

@@ -220,6 +220,17 @@ impl PathFollower {
     }
 }
 
+/// The end (exclusive) of the stretch of `points` from `index`: the next point after it that
+/// starts a transfer, or the plan's end.
+pub fn stretch_end(points: &[QuantizedPoint], index: usize) -> usize {
+    points
+        .iter()
+        .enumerate()
+        .skip(index + 1)
+        .find(|(_, p)| p.flags.contains(PointFlags::TRANSFER))
+        .map_or(points.len(), |(i, _)| i)
+}
+
 /// Most cycles a rehearsal runs: 14 hours at 5 ms.
 const MAX_REHEARSAL_CYCLES: u64 = 10_000_000;
 
@@ -245,12 +256,7 @@ pub fn rehearse(
     let mut start = 0;
     let mut cycles = 0u64;
     while start < points.len() {
-        let end = points
-            .iter()
-            .enumerate()
-            .skip(start + 1)
-            .find(|(_, p)| p.flags.contains(PointFlags::TRANSFER))
-            .map_or(points.len(), |(i, _)| i);
+        let end = stretch_end(points, start);
         q = arm
             .inverse(&target(&points[start]), &q, &far)
             .map_err(|_| start)?;
