@@ -14,8 +14,7 @@ use std::sync::atomic::AtomicBool;
 use clap::{Parser, Subcommand};
 use kerf_appliance::config::Config;
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::motion::rehearse;
-use kerf_appliance::core::validate::validate;
+use kerf_appliance::core::rehearsal::{Checked, check};
 use kerf_appliance::process::Appliance;
 use kerf_protocol::link::plan_file::PlanFile;
 
@@ -65,8 +64,8 @@ fn check_plan(plan: &std::path::Path, config: Option<&std::path::Path>) -> Resul
         None => Limits::default(),
     };
     let (parameters, points) = PlanFile::read(plan)?.to_wire()?;
-    match validate(&parameters, &points, &limits, &limits.arm()) {
-        Ok(s) => {
+    match check(&parameters, &points, &limits) {
+        Ok(Checked { summary: s, motion }) => {
             println!(
                 "the plan validates: {} points, {:.1} mm, {:.1} s at its feed; joints at most {:.0} % of their velocity limits, at least {:.1}° from their position limits",
                 s.points,
@@ -75,13 +74,14 @@ fn check_plan(plan: &std::path::Path, config: Option<&std::path::Path>) -> Resul
                 100.0 * s.peak_joint_speed,
                 s.joint_margin_deg
             );
-            let dt = f64::from(limits.cycle_ms) / 1000.0;
-            rehearse(&points, f64::from(parameters.feed_mm_s), &limits, dt).map_err(|i| {
+            motion.map_err(|stop| {
                 format!(
-                    "but its motion, rehearsed with a robot where commanded, finds no joints within their limits approaching point {i}: the appliance would stop there with InternalLimit"
+                    "but its motion, rehearsed from the ready posture with a robot where commanded, finds no joints within their limits {stop}: the appliance would stop there with InternalLimit"
                 )
             })?;
-            println!("its motion, rehearsed with a robot where commanded, follows it to the end");
+            println!(
+                "its motion, rehearsed from the ready posture with a robot where commanded, follows it to the end: the approach, every stretch and transfer, the retract"
+            );
             Ok(())
         }
         Err(r) => Err(format!(

@@ -48,7 +48,7 @@ use super::interlocks::{Supervisor, first_fault, signal_of};
 use super::kinematics::{Arm, JOINTS, Joints, TcpState, VELOCITY_LIMIT_DEG_S};
 use super::limits::Limits;
 use super::mode::{AfterStop, Mode, Motion};
-use super::motion::{Line, PathFollower, Profile, stretch_end};
+use super::motion::{Line, PathFollower, Profile, over_safe_plane, retracted, stretch_end};
 use super::plan_lifecycle::{Committed, Concluded, LoadedPlan, PlanLifecycle};
 use super::robot_pace::{Arrival, RobotPace};
 use super::spindle::{Phase, Spindle, SpindleEvent};
@@ -403,31 +403,19 @@ impl<S: BorrowMut<Store>> Machine<S> {
     /// The approach to point `index`, or `None` with `InternalLimit` latched.
     fn approach_to(&mut self, index: usize) -> Option<Motion> {
         // Validation refused a plan without a safe plane, and every point whose axis does not rise
-        // toward it: should either be missing, the machine stops rather than move.
-        let plane = self.plans.parameters().and_then(validate::safe_plane);
-        let (Some(point), Some(plane)) = (self.plans.points().get(index), plane) else {
-            self.latch(FaultCode::InternalLimit);
-            return None;
-        };
-        let first = target(point);
+        // toward it: should either be missing, the machine stops rather than move. The tool goes
+        // up along its own axis first: a tool that a fault stopped inside the part, then reset,
+        // comes out through the kerf it cut.
         let from = self.current_tcp();
-        // The tool leaves along its own axis (a tool that a fault stopped inside the part, then
-        // reset, comes out through the kerf it cut) up to the safe plane, crosses at or above it
-        // and comes down along the next point's axis: a straight chord between two points over a
-        // domed implant would pass through it. A tool whose axis does not rise (a start pose
-        // away from the part) goes straight up the plane's normal.
-        let (n, h) = plane;
-        let up = if n.dot(&from.axis) >= validate::MIN_AXIS_RISE {
-            from.axis
-        } else {
-            n
-        };
-        let rise = ((h - n.dot(&from.position.coords)) / n.dot(&up)).max(self.limits.approach_mm);
-        let clear = TcpState {
-            position: from.position + up * rise,
-            axis: from.axis,
-        };
-        let Some(above) = validate::above_on_plane(&first, plane, self.limits.approach_mm) else {
+        let legs = self
+            .plans
+            .parameters()
+            .and_then(validate::safe_plane)
+            .zip(self.plans.points().get(index))
+            .and_then(|(plane, point)| {
+                over_safe_plane(&from, &target(point), plane, self.limits.approach_mm)
+            });
+        let Some([clear, above, first]) = legs else {
             self.latch(FaultCode::InternalLimit);
             return None;
         };
@@ -446,10 +434,7 @@ impl<S: BorrowMut<Store>> Machine<S> {
     /// The retract along the tool axis from where the robot holds, then `then`.
     fn retract(&self, then: AfterStop) -> Motion {
         let from = self.current_tcp();
-        let to = TcpState {
-            position: from.position + from.axis * self.limits.retract_mm,
-            axis: from.axis,
-        };
+        let to = retracted(&from, self.limits.retract_mm);
         Motion::Retract {
             line: Line::new(from, to, Profile::REST, self.rapid_turn()),
             then,

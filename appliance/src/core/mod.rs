@@ -9,6 +9,7 @@
 //! - [`interlocks`]: the normally-closed inputs and what losing each one does;
 //! - [`spindle`]: spindle supervision (at speed, stall, spindown);
 //! - [`motion`]: interpolation along the path at the planned feed;
+//! - [`rehearsal`]: a plan's motion followed cycle by cycle before it is cut;
 //! - [`robot_pace`]: the controller's pace (new, duplicate and answered messages, the step);
 //! - [`interface`]: what the core reads and commands each cycle, and a refusal's reason;
 //! - [`events`]: the bounded queue of numbered events for the event log;
@@ -27,6 +28,7 @@ pub mod mode;
 pub mod motion;
 pub mod plan_lifecycle;
 pub mod ready_posture;
+pub mod rehearsal;
 pub mod robot_pace;
 pub mod session;
 pub mod spindle;

@@ -10,10 +10,10 @@
 //! an approach that turns the axis over a short chord takes the time the turn needs.
 
 use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint};
+use nalgebra::Vector3;
 
-use super::kinematics::{IkTolerance, TcpState};
-use super::limits::Limits;
-use super::validate::target;
+use super::kinematics::TcpState;
+use super::validate::{MIN_AXIS_RISE, above_on_plane, target};
 
 /// The speed law shared by every move.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -231,55 +231,36 @@ pub fn stretch_end(points: &[QuantizedPoint], index: usize) -> usize {
         .map_or(points.len(), |(i, _)| i)
 }
 
-/// Most cycles a rehearsal runs: 14 hours at 5 ms.
-const MAX_REHEARSAL_CYCLES: u64 = 10_000_000;
-
-/// Follows a validated plan's `points` at `feed` as the motion will, with a robot that is where
-/// it is commanded, cycles of `dt` seconds: stretch by stretch (a `TRANSFER` point starts the
-/// next), each from its first point's inverse warm from where the last stretch ended (as the
-/// approach leaves the arm), each cycle through [`super::kinematics::Arm::cycle_joints`] with the
-/// machine's path following. `Err` with the point being approached where a cycle has no joints
-/// (the machine would latch `InternalLimit` there) or the rehearsal runs out of cycles.
-pub fn rehearse(
-    points: &[QuantizedPoint],
-    feed: f64,
-    limits: &Limits,
-    dt: f64,
-) -> Result<(), usize> {
-    let arm = limits.arm();
-    let turn = limits.turn_mm_per_rad(feed);
-    let far = IkTolerance {
-        max_iterations: 400,
-        ..IkTolerance::default()
+/// The straight moves from `from` onto `to` over the safe plane `(normal, height)`: up along
+/// `from`'s tool axis (out of any kerf the tool stands in; straight up the plane's normal where
+/// that axis does not rise toward it) to the plane, at least `min_mm`; across to above `to` on
+/// the plane along `to`'s axis, at least `min_mm`; down onto `to`. A straight chord between two
+/// points over a domed implant would pass through it. `None` where `to`'s axis does not rise
+/// toward the plane.
+pub fn over_safe_plane(
+    from: &TcpState,
+    to: &TcpState,
+    plane: (Vector3<f64>, f64),
+    min_mm: f64,
+) -> Option<[TcpState; 3]> {
+    let (n, h) = plane;
+    let up = if n.dot(&from.axis) >= MIN_AXIS_RISE {
+        from.axis
+    } else {
+        n
     };
-    let mut q = limits.ready;
-    let mut start = 0;
-    let mut cycles = 0u64;
-    while start < points.len() {
-        let end = stretch_end(points, start);
-        q = arm
-            .inverse(&target(&points[start]), &q, &far)
-            .map_err(|_| start)?;
-        let mut follower = PathFollower::new(start);
-        loop {
-            cycles += 1;
-            let step = follower.step(
-                &points[..end],
-                dt,
-                feed,
-                limits.path_accel_mm_s2,
-                turn,
-                false,
-            );
-            q = arm
-                .cycle_joints(&step.pose, &q, dt)
-                .filter(|_| cycles < MAX_REHEARSAL_CYCLES)
-                .ok_or(step.index)?;
-            if step.done {
-                break;
-            }
-        }
-        start = end;
+    let rise = ((h - n.dot(&from.position.coords)) / n.dot(&up)).max(min_mm);
+    let clear = TcpState {
+        position: from.position + up * rise,
+        axis: from.axis,
+    };
+    Some([clear, above_on_plane(to, plane, min_mm)?, *to])
+}
+
+/// The retract from `from`: `retract_mm` up its tool axis.
+pub fn retracted(from: &TcpState, retract_mm: f64) -> TcpState {
+    TcpState {
+        position: from.position + from.axis * retract_mm,
+        axis: from.axis,
     }
-    Ok(())
 }

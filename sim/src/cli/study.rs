@@ -18,8 +18,7 @@ use nalgebra::{Matrix4, Point3};
 use serde::Serialize;
 
 use kerf_appliance::core::limits::Limits;
-use kerf_appliance::core::motion::rehearse;
-use kerf_appliance::core::validate::validate;
+use kerf_appliance::core::rehearsal::check;
 use kerf_cell::specimen::Specimen;
 use kerf_protocol::link::plan_file::PlanFile;
 use kerf_sim::contour_error::contour_error;
@@ -87,35 +86,30 @@ struct Verdict {
     motion_stops_at: Option<u32>,
 }
 
-/// The appliance's verdict on the plan in `plan_dir` (`None`: no plan in the robot base).
-fn verdict(plan_dir: &Path) -> Option<Verdict> {
-    let (parameters, points) = PlanFile::read(plan_dir).ok()?.to_wire().ok()?;
-    let limits = Limits::default();
-    Some(
-        match validate(&parameters, &points, &limits, &limits.arm()) {
-            Ok(summary) => Verdict {
-                accepted: true,
-                code: None,
-                point: None,
-                duration_s: Some(summary.duration_s),
-                motion_stops_at: rehearse(
-                    &points,
-                    f64::from(parameters.feed_mm_s),
-                    &limits,
-                    f64::from(limits.cycle_ms) / 1000.0,
-                )
-                .err()
-                .map(|i| i as u32),
-            },
-            Err(rejection) => Verdict {
-                accepted: false,
-                code: Some(format!("{:?}", rejection.code)),
-                point: rejection.point_index,
-                duration_s: None,
-                motion_stops_at: None,
-            },
+/// The appliance's verdict on the plan in `plan_dir`: checked as `kerf-appliance check-plan`
+/// checks it, or refused with why the plan file cannot be read as a plan in the robot base.
+fn verdict(plan_dir: &Path) -> Verdict {
+    let refused = |code: String, point| Verdict {
+        accepted: false,
+        code: Some(code),
+        point,
+        duration_s: None,
+        motion_stops_at: None,
+    };
+    let (parameters, points) = match PlanFile::read(plan_dir).and_then(|p| p.to_wire()) {
+        Ok(wire) => wire,
+        Err(e) => return refused(e, None),
+    };
+    match check(&parameters, &points, &Limits::default()) {
+        Ok(checked) => Verdict {
+            accepted: true,
+            code: None,
+            point: None,
+            duration_s: Some(checked.summary.duration_s),
+            motion_stops_at: checked.motion.err().map(|stop| stop.point as u32),
         },
-    )
+        Err(rejection) => refused(format!("{:?}", rejection.code), rejection.point_index),
+    }
 }
 
 /// A verdict in the table: `accepts` (and where its motion stops, if it does), or the code and
@@ -383,7 +377,7 @@ fn run_one(
             Some(contour_error(&contour.vertices, &case.outer_edge, &case.outward).max_mm);
     }
     if run.planned {
-        run.appliance = verdict(&plan_dir);
+        run.appliance = Some(verdict(&plan_dir));
         let Positions {
             poses,
             radius_mm,
