@@ -222,6 +222,52 @@ pub fn lower(
     (result, depths)
 }
 
+/// How far inside the true bottom rim the insertion direction forces the implant's bottom edge,
+/// mm, at each of `rim`'s points (segments of the inner rim, implant frame): the least distance
+/// toward the defect's `centre`, across the rim (normal to its tangent and to `d`), at which a
+/// point passes up along `d` clear of `skull`'s bone as [`lower`] tests it, found to 0.01 mm up
+/// to `max_mm`. Where the wall is undercut (the hole widens toward the dura) no implant that
+/// goes in along `d` reaches the rim: its gap there is at least this, whatever the cut.
+pub fn insertion_floor(
+    skull: &ParryMesh,
+    rim: &[[Point3<f64>; 2]],
+    d: &Vector3<f64>,
+    centre: &Point3<f64>,
+    max_mm: f64,
+) -> Vec<f64> {
+    let d = d.normalize();
+    let params = SeatParams::default();
+    let clear = |p: Point3<f64>| lower(skull, &[p], &d, &params).0.seats;
+    rim.iter()
+        .map(|[a, b]| {
+            let Some(mut inward) = (b - a).cross(&d).try_normalize(1e-12) else {
+                return 0.0;
+            };
+            if inward.dot(&(centre - a)) < 0.0 {
+                inward = -inward;
+            }
+            // The rim point itself lies on the bone's surface: start a tolerance inside.
+            let at = |s: f64| a + inward * s.max(params.tolerance_mm);
+            if clear(at(0.0)) {
+                return 0.0;
+            }
+            if !clear(at(max_mm)) {
+                return max_mm;
+            }
+            let (mut blocked, mut passes) = (0.0, max_mm);
+            while passes - blocked > 0.01 {
+                let mid = 0.5 * (blocked + passes);
+                if clear(at(mid)) {
+                    passes = mid;
+                } else {
+                    blocked = mid;
+                }
+            }
+            passes
+        })
+        .collect()
+}
+
 /// A seat and the side it was found on.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct Seated {
@@ -387,5 +433,32 @@ mod tests {
         let (r, _) = lower(&skull, &side, &Vector3::z(), &SeatParams::default());
         assert!(!r.seats && r.deepest_interference_mm == 0.0, "{r:?}");
         assert!((r.jam_height_mm - 6.0).abs() < 0.06, "{r:?}");
+    }
+
+    /// The bottom rim of a hole whose top 3 mm are 1 mm narrower on each side: nothing that goes
+    /// in along the hole's axis comes nearer the bottom rim than 1 mm; a straight hole's bottom
+    /// rim is reached.
+    #[test]
+    fn the_insertion_floor_is_the_undercut_and_zero_for_a_straight_wall() {
+        let (mut v, mut f) = (Vec::new(), Vec::new());
+        plate_layer(19.0, 3.0, 6.0, &mut v, &mut f);
+        plate_layer(20.0, 0.0, 3.0, &mut v, &mut f);
+        let undercut = ParryMesh::new(v, f).unwrap();
+        let straight = plate_with_hole(20.0);
+        // Along the side x = 20, away from the corners, 1 mm up the wall.
+        let rim: Vec<[Point3<f64>; 2]> = (-10..10)
+            .map(|i| {
+                let y = f64::from(i);
+                [Point3::new(20.0, y, 1.0), Point3::new(20.0, y + 1.0, 1.0)]
+            })
+            .collect();
+        let centre = Point3::new(0.0, 0.0, 1.0);
+        let floor = insertion_floor(&undercut, &rim, &Vector3::z(), &centre, 5.0);
+        assert!(
+            floor.iter().all(|s| (s - 1.0).abs() <= 0.02),
+            "undercut: {floor:?}"
+        );
+        let floor = insertion_floor(&straight, &rim, &Vector3::z(), &centre, 5.0);
+        assert!(floor.iter().all(|s| *s == 0.0), "straight: {floor:?}");
     }
 }

@@ -91,8 +91,9 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
         );
         assert_eq!(run["seat"]["seats"], true, "case {case}: {}", run["seat"]);
         // The default depth goes through: the bottom face is cut free and its gap predicted. The
-        // 0.5 mm bottom-face target (docs/real-anatomy.md) is met on 061 (0.32 mm), not on 026 (1.46 mm: an
-        // undercut wall the bevel does not follow down); this bound holds what is measured.
+        // 0.5 mm bottom-face target (docs/real-anatomy.md) is met on neither case (061 1.42 mm,
+        // 026 1.54 mm: the flanks lean out to clear the wall below); this bound holds what is
+        // measured.
         assert!(
             run["predicted_bottom"].is_object(),
             "case {case}: no bottom-face gap predicted (the cut does not go through)"
@@ -102,6 +103,16 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
             "case {case}: bottom gap mean {}",
             figure(&["bottom", "mean_mm"])
         );
+        // An implant that seats along the plan's insertion direction lies no nearer the inner
+        // rim than that direction lets any implant come (the wall's undercut), and the search
+        // about the direction finds no worse floor than the direction itself.
+        let floor = figure(&["bottom_floor", "mean_mm"]);
+        assert!(
+            floor >= 0.0 && figure(&["bottom", "mean_mm"]) >= floor - 0.05,
+            "case {case}: bottom gap mean {} below the insertion floor {floor}",
+            figure(&["bottom", "mean_mm"])
+        );
+        assert!(figure(&["bottom_floor", "least_mean_mm"]) <= floor, "case {case}");
         // The appliance's validation of the plan is recorded: accepted, or the code it refused
         // it with.
         let appliance = &run["appliance"];

@@ -14,7 +14,8 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use nalgebra::{Matrix4, Point3};
+use nalgebra::{Matrix4, Point3, Vector3};
+use parry3d_f64::shape::TriMesh as ParryMesh;
 use serde::Serialize;
 
 use kerf_appliance::core::limits::Limits;
@@ -27,7 +28,7 @@ use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
 use kerf_sim::real_case::{RealCase, RealCaseParams};
 use kerf_sim::stats::median;
 
-use kerf_sim::seat::{SeatResult, press};
+use kerf_sim::seat::{SeatResult, insertion_floor, press};
 
 use crate::cli::cut::{Positions, Source, positions, sweep};
 use crate::cli::specimen::write_skullfix;
@@ -168,6 +169,9 @@ struct Run {
     top_max_away_mm: Option<f64>,
     /// The simulated cut's gap at the inner rim.
     bottom: Option<GapSummary>,
+    /// The least gap at the inner rim that the plan's insertion direction leaves any implant
+    /// that goes in along it (the wall's undercut), and the least along nearby directions.
+    bottom_floor: Option<Floor>,
     /// The clearance the plan chose, mm.
     clearance_mm: Option<f64>,
     /// The cut implant pressed into the defective skull along the plan's insertion direction.
@@ -298,6 +302,7 @@ fn run_one(
         reliefs: None,
         predicted_top: None,
         predicted_bottom: None,
+        bottom_floor: None,
         top: None,
         top_max_away_mm: None,
         bottom: None,
@@ -414,8 +419,72 @@ fn run_one(
                 .fold(0.0, f64::max)
         });
         run.bottom = summarize(&signed_gaps(&inner_points, &bottom));
+        run.bottom_floor = bottom_floor(case, &inner_points, &direction)?;
     }
     Ok(run)
+}
+
+/// The inner rim's [`insertion_floor`] along the plan's `direction` (implant frame), its mean
+/// and max, and the least mean over the directions within [`FLOOR_SEARCH_DEG`] of it (every
+/// 10° of tilt, azimuths about 10° apart); the defect's centre is the mean of the rim's
+/// `points`. `None` without a rim.
+fn bottom_floor(
+    case: &RealCase,
+    points: &[Point3<f64>],
+    direction: &Vector3<f64>,
+) -> Result<Option<Floor>, String> {
+    /// Farthest inside the rim the floor is looked for, mm.
+    const MAX_FLOOR_MM: f64 = 10.0;
+    let Some(d) = direction
+        .try_normalize(1e-12)
+        .filter(|_| !points.is_empty())
+    else {
+        return Ok(None);
+    };
+    let bone = ParryMesh::new(
+        case.defective.vertices.clone(),
+        case.defective.faces.clone(),
+    )
+    .map_err(|e| format!("the defective skull's mesh: {e}"))?;
+    let centre =
+        Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / points.len() as f64);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let along = insertion_floor(&bone, &case.inner_edge, &d, &centre, MAX_FLOOR_MM);
+    let u = d
+        .cross(&Vector3::x())
+        .try_normalize(1e-6)
+        .unwrap_or_else(|| d.cross(&Vector3::y()).normalize());
+    let v = d.cross(&u);
+    let mut least = mean(&along);
+    for ring in 1..=(FLOOR_SEARCH_DEG / 10) {
+        let tilt = f64::from(ring * 10).to_radians();
+        let azimuths = 6 * ring;
+        for k in 0..azimuths {
+            let phi = std::f64::consts::TAU * f64::from(k) / f64::from(azimuths);
+            let tilted = d * tilt.cos() + (u * phi.cos() + v * phi.sin()) * tilt.sin();
+            let floor = insertion_floor(&bone, &case.inner_edge, &tilted, &centre, MAX_FLOOR_MM);
+            least = least.min(mean(&floor));
+        }
+    }
+    Ok(Some(Floor {
+        mean_mm: mean(&along),
+        max_mm: along.iter().copied().fold(0.0, f64::max),
+        least_mean_mm: least,
+    }))
+}
+
+/// How far around the plan's insertion direction the study looks for a smaller floor, degrees.
+const FLOOR_SEARCH_DEG: u32 = 30;
+
+/// The bottom face's insertion floor ([`insertion_floor`]), mm.
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Floor {
+    /// Along the plan's insertion direction, mean over the inner rim.
+    mean_mm: f64,
+    /// Along it, max.
+    max_mm: f64,
+    /// The least mean along any direction within [`FLOOR_SEARCH_DEG`] of it.
+    least_mean_mm: f64,
 }
 
 /// Every scan and bevel of case `name`.
@@ -482,8 +551,8 @@ fn markdown(runs: &[Run], command: &str) -> String {
          Too large = share of the rim where the cut implant reaches beyond the defect.\n\n\
          Seat = the cut implant pressed in along the plan's insertion direction: `seats`, or the height at which it jams.\n\n\
          Appliance = the appliance's validation of the plan with the reference cell's limits: `accepts`, or its error code and the point it names.\n\n\
-         | case | seed | bevel | plan | appliance | reliefs | reg. mean / max | contour mean / max | edge points max | clearance | seat | interference | top predicted | top mean | top max | top max away from reliefs and insets | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | plan s |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+         | case | seed | bevel | plan | appliance | reliefs | reg. mean / max | contour mean / max | edge points max | clearance | seat | interference | top predicted | top mean | top max | top max away from reliefs and insets | top < 0.5 | top < 1 | top too large | bottom predicted | bottom mean | bottom max | bottom too large | bottom floor | least floor within 30° | plan s |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in runs {
         let plan = if r.planned {
@@ -492,7 +561,7 @@ fn markdown(runs: &[Run], command: &str) -> String {
             r.reason.clone().unwrap_or_else(|| "refused".into())
         };
         out += &format!(
-            "| {} | {} | {:?} | {} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
+            "| {} | {} | {:?} | {} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2} |\n",
             r.case,
             r.seed,
             r.bevel,
@@ -518,6 +587,8 @@ fn markdown(runs: &[Run], command: &str) -> String {
             mm(r.bottom.map(|g| g.mean_mm)),
             mm(r.bottom.map(|g| g.max_mm)),
             share(r.bottom.map(|g| g.too_large)),
+            mm(r.bottom_floor.map(|f| f.mean_mm)),
+            mm(r.bottom_floor.map(|f| f.least_mean_mm)),
             r.plan_s
         );
     }
@@ -556,7 +627,7 @@ fn spread_to(values: &[f64], unit: &str, target: Option<f64>, places: usize) -> 
 type Figure = (&'static str, &'static str, fn(&[&Run]) -> String);
 
 /// The rows of the figures table, in order.
-const FIGURES: [Figure; 18] = [
+const FIGURES: [Figure; 20] = [
     ("planned with the 1 mm cutter", "all", |runs| {
         let planned = runs.iter().filter(|r| r.planned).count();
         format!("{planned} of {}", runs.len())
@@ -726,6 +797,28 @@ const FIGURES: [Figure; 18] = [
             v.len()
         )
     }),
+    (
+        "bottom-face gap the plan's insertion direction forces (the wall's undercut), mean",
+        "",
+        |runs| {
+            let v: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| r.bottom_floor.map(|f| f.mean_mm))
+                .collect();
+            spread(&v, "mm", Some(0.5))
+        },
+    ),
+    (
+        "the same, the least along any direction within 30° of the plan's",
+        "",
+        |runs| {
+            let v: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| r.bottom_floor.map(|f| f.least_mean_mm))
+                .collect();
+            spread(&v, "mm", Some(0.5))
+        },
+    ),
     ("plan time, median", "3 s", |runs| {
         let mut times: Vec<f64> = runs.iter().map(|r| r.plan_s).collect();
         median(&mut times).map_or("–".into(), |t| format!("{t:.1} s"))
