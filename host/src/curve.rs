@@ -482,15 +482,7 @@ impl ClosedCurve {
     /// Points at equal arc length `spacing_mm` apart (the last gap adjusted so the curve closes),
     /// with their parameters, in the curve's counter-clockwise order.
     pub fn sample(&self, spacing_mm: f64) -> Vec<(f64, Point3<f64>)> {
-        let dense = 20_000;
-        let ts: Vec<f64> = (0..=dense)
-            .map(|i| -std::f64::consts::PI + std::f64::consts::TAU * i as f64 / dense as f64)
-            .collect();
-        let pts: Vec<Point3<f64>> = ts.iter().map(|&t| self.point(t)).collect();
-        let mut length = vec![0.0];
-        for i in 1..pts.len() {
-            length.push(length[i - 1] + (pts[i] - pts[i - 1]).norm());
-        }
+        let (ts, length) = self.dense_arc_length();
         let total = length[length.len() - 1];
         let count = (total / spacing_mm.max(1e-6)).round().max(3.0) as usize;
         let mut out = Vec::with_capacity(count);
@@ -507,13 +499,27 @@ impl ClosedCurve {
         out
     }
 
-    /// Length of the curve, mm.
+    /// The curve's length, mm.
     pub fn length_mm(&self) -> f64 {
-        let dense = 20_000;
-        let points: Vec<Point3<f64>> = (0..=dense)
-            .map(|i| self.point(std::f64::consts::TAU * i as f64 / dense as f64))
+        let (_, length) = self.dense_arc_length();
+        length[length.len() - 1]
+    }
+
+    /// The parameter at 20,000 equal steps once round from -pi, and the arc length up to each.
+    fn dense_arc_length(&self) -> (Vec<f64>, Vec<f64>) {
+        const DENSE: usize = 20_000;
+        let ts: Vec<f64> = (0..=DENSE)
+            .map(|i| -std::f64::consts::PI + std::f64::consts::TAU * i as f64 / DENSE as f64)
             .collect();
-        points.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+        let mut length = Vec::with_capacity(ts.len());
+        let mut last = self.point(ts[0]);
+        length.push(0.0);
+        for &t in &ts[1..] {
+            let p = self.point(t);
+            length.push(length[length.len() - 1] + (p - last).norm());
+            last = p;
+        }
+        (ts, length)
     }
 }
 

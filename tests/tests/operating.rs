@@ -163,8 +163,9 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     let ports = CellPorts::free().unwrap();
     let link_port = free_port(false).unwrap();
     let address = format!("127.0.0.1:{link_port}");
+    let [a, b, c] = kerf_appliance::core::limits::REFERENCE_TOOL_AXIS;
     let config = format!(
-        "{}tool_id = 1\ntool_tip_mm = [{}, {}, {}]\ntool_axis = [0.866, 0.0, 0.5]\n",
+        "{}tool_id = 1\ntool_tip_mm = [{}, {}, {}]\ntool_axis = [{a}, {b}, {c}]\n",
         ports.appliance_config(&format!("tcp = \"{address}\"\n"), "log"),
         tip[0],
         tip[1],

@@ -112,7 +112,10 @@ fn the_study_plans_cuts_and_measures_026_split_rim_and_061_tight_corner_through_
             "case {case}: bottom gap mean {} below the insertion floor {floor}",
             figure(&["bottom", "mean_mm"])
         );
-        assert!(figure(&["bottom_floor", "least_mean_mm"]) <= floor, "case {case}");
+        assert!(
+            figure(&["bottom_floor", "least_mean_mm"]) <= floor,
+            "case {case}"
+        );
         // The appliance's validation of the plan is recorded: accepted, or the code it refused
         // it with.
         let appliance = &run["appliance"];

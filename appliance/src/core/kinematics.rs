@@ -93,10 +93,9 @@ fn angle_of(x: f64, y: f64) -> Option<f64> {
     (libm::hypot(x, y) > 1e-9).then(|| libm::atan2(y, x))
 }
 
-/// The rotation of joint `i` at angle `q` followed by its twist.
+/// The rotation of joint `i` at angle `q` followed by its twist: [`dh`]'s.
 fn joint_rotation(q: f64, i: usize) -> Rotation3<f64> {
-    Rotation3::from_axis_angle(&Vector3::z_axis(), q)
-        * Rotation3::from_axis_angle(&Vector3::x_axis(), ALPHA_DEG[i].to_radians())
+    dh(q, i).rotation.to_rotation_matrix()
 }
 
 /// Where the TCP is and where the cutter points.
@@ -138,6 +137,8 @@ impl Default for IkTolerance {
     }
 }
 
+/// Joint `i`'s link at angle `q`: the joint's rotation about z, then up the link's offset and
+/// round its twist about x.
 fn dh(q: f64, i: usize) -> Isometry3<f64> {
     let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q);
     let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), ALPHA_DEG[i].to_radians());

@@ -2,7 +2,7 @@
 //! simulator use [`Limits::default`], which describes the reference cell: an LBR iiwa 7 R800 on the
 //! cart, the implant fixture 620 mm in front of its base ([`FIXTURE_MM`]), a 2 mm burr whose
 //! flutes reach 15 mm, on a 30,000 rpm spindle mounted at 60° to the flange's axis
-//! ([`REFERENCE_TOOL_TIP_MM`]).
+//! ([`REFERENCE_TOOL_TIP_MM`], [`REFERENCE_TOOL_AXIS`]).
 //!
 //! Why the angle: a real skull's flanks lean 35 to 58° from the vertical all round the outline.
 //! With the tool along the flange's axis, the wrist (276 mm up the tool axis from the tip)
@@ -24,6 +24,10 @@ pub use kerf_protocol::link::message::REFERENCE_TOOL_TIP_MM;
 /// The reference cell's ready posture, degrees: [`super::ready_posture::ready_posture`] for the
 /// reference tool over [`FIXTURE_MM`] (a unit test recomputes it).
 const REFERENCE_READY_DEG: Joints = [-46.65, 67.96, 68.3, -71.39, 0.41, 71.69, -93.34];
+
+/// The reference tool's cutter direction in the flange frame, from the spindle to the tip: 60°
+/// from the flange's axis toward its x.
+pub const REFERENCE_TOOL_AXIS: [f64; 3] = [0.866_025_403_784_438_6, 0.0, 0.5];
 
 /// The flange -> TCP transform of a tool whose tip is at `tip_mm` in the flange frame and whose
 /// cutter points along `axis` (from the spindle toward the tip); its roll about that axis is
@@ -147,21 +151,14 @@ impl Default for Limits {
             io_timeout_ms: 100,
             robot_timeout_ms: 50,
             validation_points_per_cycle: 256,
-            flange_to_tcp: reference_mount(),
+            // A constant tip and a unit axis: always a mount.
+            flange_to_tcp: mount(REFERENCE_TOOL_TIP_MM, REFERENCE_TOOL_AXIS)
+                .unwrap_or_else(Isometry3::identity),
             ready: REFERENCE_READY_DEG.map(f64::to_radians),
             tool_id: 1,
             tool_tip_tolerance_mm: 0.5,
         }
     }
-}
-
-/// The reference tool's mount: its cutter 60° from the flange's axis toward the flange's x.
-fn reference_mount() -> Isometry3<f64> {
-    let axis = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 60_f64.to_radians());
-    Isometry3::from_parts(
-        Translation3::from(Vector3::from(REFERENCE_TOOL_TIP_MM)),
-        axis,
-    )
 }
 
 impl Limits {

@@ -88,11 +88,32 @@ fn cone(normal: &Vector3<f64>, count: usize, half_angle: f64) -> Vec<Vector3<f64
         .collect()
 }
 
-/// Voxels touched by the mesh surface.
-struct Occupancy {
+/// A box of cubic voxels: where a point falls.
+struct VoxelGrid {
     origin: Vector3<f64>,
     voxel: f64,
     dims: [usize; 3],
+}
+
+impl VoxelGrid {
+    fn coords(&self, p: &Vector3<f64>) -> [i64; 3] {
+        [0, 1, 2].map(|k| ((p[k] - self.origin[k]) / self.voxel).floor() as i64)
+    }
+
+    fn index(&self, c: [i64; 3]) -> Option<usize> {
+        (0..3)
+            .all(|k| c[k] >= 0 && (c[k] as usize) < self.dims[k])
+            .then(|| (c[0] as usize * self.dims[1] + c[1] as usize) * self.dims[2] + c[2] as usize)
+    }
+
+    fn cell(&self, p: &Vector3<f64>) -> Option<usize> {
+        self.index(self.coords(p))
+    }
+}
+
+/// Voxels touched by the mesh surface.
+struct Occupancy {
+    grid: VoxelGrid,
     occupied: Vec<bool>,
 }
 
@@ -114,11 +135,10 @@ impl Occupancy {
                 "occupancy grid of {dims:?} voxels is too large; raise the voxel size"
             ))
         })?;
-        let mut grid = Self {
+        let grid = VoxelGrid {
             origin,
             voxel,
             dims,
-            occupied: Vec::new(),
         };
         // Marking is idempotent, so the faces mark the grid in parallel, in any order.
         let marked: Vec<AtomicBool> = (0..cells).map(|_| AtomicBool::new(false)).collect();
@@ -143,37 +163,26 @@ impl Occupancy {
                 }
             }
         });
-        grid.occupied = marked.into_iter().map(AtomicBool::into_inner).collect();
-        Ok(grid)
-    }
-
-    fn coords(&self, p: &Vector3<f64>) -> [i64; 3] {
-        [0, 1, 2].map(|k| ((p[k] - self.origin[k]) / self.voxel).floor() as i64)
-    }
-
-    fn index(&self, c: [i64; 3]) -> Option<usize> {
-        (0..3)
-            .all(|k| c[k] >= 0 && (c[k] as usize) < self.dims[k])
-            .then(|| (c[0] as usize * self.dims[1] + c[1] as usize) * self.dims[2] + c[2] as usize)
-    }
-
-    fn cell(&self, p: &Vector3<f64>) -> Option<usize> {
-        self.index(self.coords(p))
+        Ok(Self {
+            grid,
+            occupied: marked.into_iter().map(AtomicBool::into_inner).collect(),
+        })
     }
 
     /// Whether a ray from `start` along unit `dir` leaves the grid without meeting an occupied voxel
     /// after the first free one (the run of occupied voxels at the start is the vertex's own surface).
     fn escapes(&self, start: &Vector3<f64>, dir: &Vector3<f64>) -> bool {
         // Amanatides-Woo voxel traversal.
-        let mut c = self.coords(start);
+        let grid = &self.grid;
+        let mut c = grid.coords(start);
         let step = [0, 1, 2].map(|k| if dir[k] >= 0.0 { 1i64 } else { -1 });
         let mut t_max = [0.0f64; 3];
         let mut t_delta = [f64::INFINITY; 3];
         for k in 0..3 {
             if dir[k].abs() > 1e-12 {
-                let boundary = self.origin[k] + (c[k] + i64::from(step[k] > 0)) as f64 * self.voxel;
+                let boundary = grid.origin[k] + (c[k] + i64::from(step[k] > 0)) as f64 * grid.voxel;
                 t_max[k] = (boundary - start[k]) / dir[k];
-                t_delta[k] = self.voxel / dir[k].abs();
+                t_delta[k] = grid.voxel / dir[k].abs();
             } else {
                 t_max[k] = f64::INFINITY;
             }
@@ -181,7 +190,7 @@ impl Occupancy {
         let mut left_own_surface = false;
         let mut own_run = 0;
         loop {
-            let Some(cell) = self.index(c) else {
+            let Some(cell) = grid.index(c) else {
                 return true;
             };
             if self.occupied[cell] {
