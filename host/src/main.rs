@@ -21,7 +21,7 @@ enum Command {
     /// Register the intraoperative scan to the CT model (landmarks, outer table, robust ICP).
     Register(cmd::register::RegisterArgs),
     /// Plan the cut: registration, defect contour, curve, toolpath, predicted gap, report files.
-    Plan(cmd::plan::PlanArgs),
+    Plan(Box<cmd::plan::PlanArgs>),
     /// Calibrate the tool.
     #[command(subcommand)]
     Calibrate(Calibrate),
@@ -62,7 +62,7 @@ enum Calibrate {
 fn main() -> ExitCode {
     let outcome = match Cli::parse().command {
         Command::Register(args) => cmd::register::run(args),
-        Command::Plan(args) => cmd::plan::run(args),
+        Command::Plan(args) => cmd::plan::run(*args),
         Command::Calibrate(Calibrate::Tcp(args)) => cmd::calibrate::run_tcp(args),
         Command::Localize(args) => cmd::calibrate::run_localize(args),
         Command::Evaluate(args) => cmd::evaluate::run(args),

@@ -76,6 +76,13 @@ pub enum PlanError {
         /// The threshold, mm.
         threshold_mm: f64,
     },
+    /// The cut goes deeper than the cutter reaches.
+    BeyondReach {
+        /// The depth the cut needs, mm.
+        depth_mm: f64,
+        /// How deep the cutter cuts, mm.
+        reach_mm: f64,
+    },
 }
 
 impl std::fmt::Display for PlanError {
@@ -114,6 +121,14 @@ impl std::fmt::Display for PlanError {
                 f,
                 "recut: nothing to recut, the cut edge is nowhere larger than the plan by more \
                  than {threshold_mm:.2} mm (at most {worst_mm:.2} mm); press the implant in"
+            ),
+            PlanError::BeyondReach { depth_mm, reach_mm } => write!(
+                f,
+                "depth: the cut must go {depth_mm:.1} mm deep (the implant's thickness along its \
+                 flanks, or --depth), but the cutter reaches {reach_mm} mm (--cutter-reach); the \
+                 appliance would refuse the plan. Mount a cutter whose flutes reach deeper and \
+                 give its reach, or cut less deep with --depth (the implant is then not cut \
+                 through)"
             ),
             PlanError::NoBottom => write!(
                 f,
@@ -902,6 +917,12 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         (CutDepth::ThroughImplant, Some([_, thickest])) => thickest,
         (CutDepth::ThroughImplant, None) => return Err(refused(PlanError::NoBottom)),
     };
+    if params.depth_mm > params.cutter_reach_mm {
+        return Err(refused(PlanError::BeyondReach {
+            depth_mm: params.depth_mm,
+            reach_mm: params.cutter_reach_mm,
+        }));
+    }
     let cut = path::generate(&stations, &frame, &params, &walls, &Cover::Loop)
         .map_err(|e| refused(PlanError::Path(e)))?;
     // A recut: the stretches the measured edge shows still too large, each in one pass, aimed

@@ -133,9 +133,15 @@ fn fixture() -> &'static Fixture {
 
 /// `kerf plan` with `--ct`, `--scan`, `--implant` and `--landmarks` (the case's files where
 /// `None`) must exit with `code` within 10 s, name each of `names`, and write no plan.
-fn refused(
+fn refused(input: &str, files: [Option<String>; 4], code: i32, names: &[&str]) {
+    refused_with(input, files, &[], code, names);
+}
+
+/// [`refused`] with further options after the files.
+fn refused_with(
     input: &str,
     [ct, scan, implant, marks]: [Option<String>; 4],
+    options: &[&str],
     code: i32,
     names: &[&str],
 ) {
@@ -155,6 +161,7 @@ fn refused(
         .args(["--implant", &or(implant, "implant.ply")])
         .args(["--landmarks", &or(marks, "landmarks.json")])
         .args(["--calibration", &f.at("touches.json")])
+        .args(options)
         .arg("--out")
         .arg(&out_dir)
         .output()
@@ -300,5 +307,16 @@ fn a_ct_without_the_scanned_region_is_refused_as_not_covering_the_scan() {
             "past an open edge of the CT mesh",
             "covers the whole scanned area",
         ],
+    );
+}
+
+#[test]
+fn a_cutter_shorter_than_the_implant_is_thick_is_refused_naming_its_reach() {
+    refused_with(
+        "a cutter that reaches 2 mm, the implant thicker",
+        [None, None, None, None],
+        &["--cutter-reach", "2"],
+        3,
+        &["the cutter reaches 2 mm", "--cutter-reach", "--depth"],
     );
 }

@@ -19,7 +19,7 @@ use super::kinematics::{Arm, Joints};
 /// the cutter tip 50 mm above it with the tool axis vertical.
 pub const FIXTURE_MM: [f64; 3] = [620.0, 0.0, 150.0];
 
-pub use kerf_protocol::link::message::REFERENCE_TOOL_TIP_MM;
+pub use kerf_protocol::link::message::{REFERENCE_CUTTER_REACH_MM, REFERENCE_TOOL_TIP_MM};
 
 /// The reference cell's ready posture, degrees: [`super::ready_posture::ready_posture`] for the
 /// reference tool over [`FIXTURE_MM`] (a unit test recomputes it).
@@ -128,7 +128,7 @@ impl Default for Limits {
             max_segment_mm: 1.0,
             min_segment_mm: 0.0005,
             max_tilt_deg: 60.0,
-            max_depth_mm: 15.0,
+            max_depth_mm: REFERENCE_CUTTER_REACH_MM,
             max_passes: 8,
             feed_mm_s: [0.5, 10.0],
             spindle_rpm: [5_000, 40_000],

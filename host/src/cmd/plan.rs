@@ -31,7 +31,7 @@ use kerf_host::plan_summary::{SummaryLine, summary};
 use kerf_host::registration::initial_pose;
 use kerf_host::review::{Review, page};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
-use kerf_protocol::link::message::{CoordinateFrame, LengthUnit};
+use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, REFERENCE_CUTTER_REACH_MM};
 use kerf_protocol::link::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -92,6 +92,10 @@ pub struct PlanArgs {
     /// Cutter radius, mm.
     #[arg(long, default_value_t = 1.0)]
     cutter_radius: f64,
+    /// How deep the cutter cuts (its flutes' length), mm: a deeper cut is refused, as the
+    /// appliance would refuse it (its `max_depth_mm`).
+    #[arg(long, default_value_t = REFERENCE_CUTTER_REACH_MM)]
+    cutter_reach: f64,
     /// Cut depth below the implant's top, mm; by default the implant's own thickness along the
     /// contour, so the cut goes through (the through-cut allowance is added on the last pass).
     #[arg(long)]
@@ -123,7 +127,7 @@ pub struct PlanArgs {
     robot_repeatability: f64,
     /// The tool's pivot calibration (`kerf calibrate tcp --json`'s output: `tip_in_flange`); the
     /// plan names this tool and the appliance refuses it for another. Without it, the reference
-    /// cell's tool (tip 150 mm along the flange's axis).
+    /// cell's tool (its spindle at 60° to the flange, the tip at 104, 0, 110 mm).
     #[arg(long)]
     tool: Option<PathBuf>,
     /// The tool's identifier, as the appliance's configuration names the mounted tool.
@@ -272,6 +276,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             BevelRule::Fixed
         },
         cutter_radius_mm: args.cutter_radius,
+        cutter_reach_mm: args.cutter_reach,
         passes: args.passes,
         ..Default::default()
     };
@@ -290,6 +295,12 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         return Err(Failure::Input(
             "--max-clearance, --touch-sigma, --tcp-residual and --robot-repeatability are mm, zero or more".into(),
         ));
+    }
+    if !(args.cutter_reach.is_finite() && args.cutter_reach > 0.0) {
+        return Err(Failure::Input(format!(
+            "--cutter-reach {}: how deep the cutter cuts, mm, above zero",
+            args.cutter_reach
+        )));
     }
     let measured = args.recut.as_deref().map(read_edge).transpose()?;
     let tool = match &args.tool {

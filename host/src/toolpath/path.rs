@@ -43,6 +43,7 @@
 use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 
+use kerf_protocol::link::message::REFERENCE_CUTTER_REACH_MM;
 use kerf_protocol::link::toolpath::{PointFlags, ToolpathPoint};
 
 use super::projection::SurfacePoint;
@@ -69,6 +70,8 @@ pub struct PathParams {
     pub bevel: BevelRule,
     /// Cutter radius, mm.
     pub cutter_radius_mm: f64,
+    /// How deep the cutter cuts (its flutes' length), mm: a plan deeper than this is refused.
+    pub cutter_reach_mm: f64,
     /// Total cut depth below the top surface (the implant's thickness), mm.
     pub depth_mm: f64,
     /// Extra depth on the last pass so the cut goes through, mm.
@@ -86,6 +89,7 @@ impl Default for PathParams {
             bevel_deg: 20.0,
             bevel: BevelRule::Fixed,
             cutter_radius_mm: 1.0,
+            cutter_reach_mm: REFERENCE_CUTTER_REACH_MM,
             depth_mm: 3.0,
             through_mm: 0.5,
             passes: 2,

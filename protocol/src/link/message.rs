@@ -148,6 +148,10 @@ pub struct PlanParameters {
 /// appliance's default limits, `kerf_appliance::core::limits`).
 pub const REFERENCE_TOOL_TIP_MM: [f64; 3] = [104.0, 0.0, 110.0];
 
+/// How deep the reference cell's cutter cuts, mm: the length of its flutes (the appliance's
+/// default `max_depth_mm`, and the planner's default cutter reach).
+pub const REFERENCE_CUTTER_REACH_MM: f64 = 15.0;
+
 /// A tool: its identifier and its tip in the flange frame. The plan names the tool it was made
 /// for (the pivot calibration's tip); the appliance refuses a plan for another than its own.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Schema, MaxSize)]
