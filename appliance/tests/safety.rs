@@ -577,6 +577,7 @@ fn saf_plan_1_a_point_outside_the_envelope_rejects_the_whole_plan_with_its_index
         (r.code, r.point_index),
         (ErrorCode::OutsideEnvelope, Some(40))
     );
+    assert_eq!(v.needs, None, "a refused plan needs nothing of the machine");
     assert_eq!(rig.state(), S::Idle);
     assert!(rig.machine.loaded().is_none(), "nothing loaded");
     assert_eq!(
@@ -828,6 +829,14 @@ fn saf_plan_4_check_only_validates_and_reports_without_loading_or_arming() {
     }
     let v = rig.conclude(HostMessage::Check(PlanRef { plan_id: 5, digest }));
     assert!(v.check_only && v.rejection.is_none());
+    // The verdict reports what the plan needs of the machine, as the whole-plan validation
+    // measures it.
+    let limits = rig.machine.limits();
+    let summary =
+        kerf_appliance::core::validate::validate(&parameters(), &points, limits, &limits.arm())
+            .unwrap();
+    assert_eq!(v.needs, Some(summary.needs()));
+    assert!(summary.duration_s > 1.0, "{summary:?}");
     assert!(rig.machine.loaded().is_none());
     assert_eq!(
         rig.send(HostMessage::Arm { plan_id: 5 }).unwrap_err().code,

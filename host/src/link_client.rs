@@ -560,6 +560,7 @@ impl Client {
             plan,
             check_only: false,
             rejection: None,
+            needs: None,
         })
     }
 }

@@ -361,6 +361,12 @@ fn vector_cases() -> Vec<Case> {
                 plan,
                 check_only: false,
                 rejection: None,
+                needs: Some(PlanNeeds {
+                    length_mm: 1204.5,
+                    duration_s: 323.25,
+                    peak_joint_speed: 0.34,
+                    joint_margin_deg: 13.5,
+                }),
             })),
         ),
         case(
@@ -374,6 +380,7 @@ fn vector_cases() -> Vec<Case> {
                     code: ErrorCode::JointLimit,
                     point_index: Some(3),
                 }),
+                needs: None,
             })),
         ),
     ]

@@ -216,6 +216,7 @@ fn replies_reach_the_connection_the_command_came_on_and_a_verdict_the_session_ow
         },
         check_only: false,
         rejection: None,
+        needs: None,
     };
     served
         .replies

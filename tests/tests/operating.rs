@@ -287,6 +287,8 @@ fn the_cell_is_operated_with_the_documented_commands_alone() {
     // 8. Send: checked against the appliance's limits, validated as a whole, loaded.
     let sent = succeed(&mut with_link(&["send", "--plan", "plan"]));
     assert!(sent.contains("accepted and loaded"), "{sent}");
+    // The verdict tells the operator how long the cut takes, before it is armed.
+    assert!(sent.contains("s at its feed"), "{sent}");
 
     // 9. Run, hold once it cuts (`h`), resume once held (`r`), to the end. A robot link that a
     // missed FRI cycle stopped (a virtual machine's scheduling does that now and then) is

@@ -184,6 +184,7 @@ impl<S: BorrowMut<Store>> PlanLifecycle<S> {
             plan,
             check_only,
             rejection: outcome.err(),
+            needs: outcome.as_ref().ok().map(Summary::needs),
         });
         match (check_only, outcome) {
             (true, _) => Concluded::Checked,

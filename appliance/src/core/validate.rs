@@ -13,7 +13,9 @@
 //! cycle.
 
 use kerf_protocol::link::codes::ErrorCode;
-use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, PlanParameters, Rejection};
+use kerf_protocol::link::message::{
+    CoordinateFrame, LengthUnit, PlanNeeds, PlanParameters, Rejection,
+};
 use kerf_protocol::link::toolpath::{PointFlags, QuantizedPoint};
 use nalgebra::{Point3, Vector3};
 
@@ -38,6 +40,18 @@ pub struct Summary {
     pub peak_joint_speed: f64,
     /// Joints at the first point (where the approach goes).
     pub first_joints: Joints,
+}
+
+impl Summary {
+    /// What the plan needs of the machine, as the verdict tells the host.
+    pub fn needs(&self) -> PlanNeeds {
+        PlanNeeds {
+            length_mm: self.length_mm as f32,
+            duration_s: self.duration_s as f32,
+            peak_joint_speed: self.peak_joint_speed as f32,
+            joint_margin_deg: self.joint_margin_deg as f32,
+        }
+    }
 }
 
 fn reject(code: ErrorCode, index: Option<usize>) -> Rejection {

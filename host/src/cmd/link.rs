@@ -164,6 +164,12 @@ pub fn send_plan(
                     "name": r.code.name(),
                     "point_index": r.point_index,
                 })),
+                "needs": verdict.needs.map(|n| serde_json::json!({
+                    "length_mm": n.length_mm,
+                    "duration_s": n.duration_s,
+                    "peak_joint_speed": n.peak_joint_speed,
+                    "joint_margin_deg": n.joint_margin_deg,
+                })),
             })
         );
     }
@@ -179,6 +185,15 @@ pub fn send_plan(
                         "accepted and loaded"
                     }
                 );
+                if let Some(n) = verdict.needs {
+                    eprintln!(
+                        "  the cut: {:.0} mm of path, about {:.0} s at its feed; joints at most {:.0} % of their speed limits, at least {:.1}° from their position limits",
+                        n.length_mm,
+                        n.duration_s,
+                        100.0 * n.peak_joint_speed,
+                        n.joint_margin_deg
+                    );
+                }
             }
             Ok(plan_id)
         }

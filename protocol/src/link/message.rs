@@ -457,6 +457,23 @@ pub struct PlanVerdict {
     pub check_only: bool,
     /// `None` when the plan passed; the reason otherwise.
     pub rejection: Option<Rejection>,
+    /// What a plan that passed needs of the machine, as the validation measured it (`None` for
+    /// a refused plan).
+    pub needs: Option<PlanNeeds>,
+}
+
+/// What a validated plan needs of the machine.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Schema, MaxSize)]
+pub struct PlanNeeds {
+    /// Path length, mm.
+    pub length_mm: f32,
+    /// The cut's time at the planned feed, slower where the tool axis turns, without the
+    /// accelerations, s.
+    pub duration_s: f32,
+    /// The largest joint speed along the path, as a share of its limit.
+    pub peak_joint_speed: f32,
+    /// The least distance of any joint from its position limit along the path, degrees.
+    pub joint_margin_deg: f32,
 }
 
 /// Appliance -> host.
