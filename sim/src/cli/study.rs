@@ -455,7 +455,7 @@ fn bottom_floor(
         .try_normalize(1e-6)
         .unwrap_or_else(|| d.cross(&Vector3::y()).normalize());
     let v = d.cross(&u);
-    let mut least = mean(&along);
+    let (mut least, mut least_tilt) = (mean(&along), 0);
     for ring in 1..=(FLOOR_SEARCH_DEG / 10) {
         let tilt = f64::from(ring * 10).to_radians();
         let azimuths = 6 * ring;
@@ -463,13 +463,16 @@ fn bottom_floor(
             let phi = std::f64::consts::TAU * f64::from(k) / f64::from(azimuths);
             let tilted = d * tilt.cos() + (u * phi.cos() + v * phi.sin()) * tilt.sin();
             let floor = insertion_floor(&bone, &case.inner_edge, &tilted, &centre, MAX_FLOOR_MM);
-            least = least.min(mean(&floor));
+            if mean(&floor) < least {
+                (least, least_tilt) = (mean(&floor), ring * 10);
+            }
         }
     }
     Ok(Some(Floor {
         mean_mm: mean(&along),
         max_mm: along.iter().copied().fold(0.0, f64::max),
         least_mean_mm: least,
+        least_tilt_deg: least_tilt,
     }))
 }
 
@@ -485,6 +488,8 @@ struct Floor {
     max_mm: f64,
     /// The least mean along any direction within [`FLOOR_SEARCH_DEG`] of it.
     least_mean_mm: f64,
+    /// How far that direction is tilted from the plan's, degrees.
+    least_tilt_deg: u32,
 }
 
 /// Every scan and bevel of case `name`.
@@ -588,7 +593,11 @@ fn markdown(runs: &[Run], command: &str) -> String {
             mm(r.bottom.map(|g| g.max_mm)),
             share(r.bottom.map(|g| g.too_large)),
             mm(r.bottom_floor.map(|f| f.mean_mm)),
-            mm(r.bottom_floor.map(|f| f.least_mean_mm)),
+            r.bottom_floor.map_or("–".into(), |f| format!(
+                "{} at {}°",
+                mm(Some(f.least_mean_mm)),
+                f.least_tilt_deg
+            )),
             r.plan_s
         );
     }
