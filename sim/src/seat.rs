@@ -282,11 +282,17 @@ pub struct Seated {
 /// A seat with the side points it tested and how deep each lies in bone at the seat, mm.
 pub type SeatWithSide = (Seated, Vec<(Point3<f64>, f64)>);
 
+/// The defective skull's bone, indexed for the ray and point queries of a seat.
+pub fn bone(skull: &Surface) -> Result<ParryMesh, SeatError> {
+    ParryMesh::new(skull.vertices.clone(), skull.faces.clone())
+        .map_err(|e| SeatError(format!("the defective skull's mesh: {e}")))
+}
+
 /// Presses the implant cut by `poses` (implant frame, cutter `radius_mm`, top side `top_side`)
-/// into `skull` along `direction`.
+/// into the defective skull's `bone` ([`bone`]) along `direction`.
 pub fn press(
     implant: &Surface,
-    skull: &Surface,
+    bone: &ParryMesh,
     poses: &[CutterPose],
     radius_mm: f64,
     top_side: &Vector3<f64>,
@@ -306,9 +312,7 @@ pub fn press(
         &d,
         params.layer_mm,
     )?;
-    let bone = ParryMesh::new(skull.vertices.clone(), skull.faces.clone())
-        .map_err(|e| SeatError(format!("the defective skull's mesh: {e}")))?;
-    let (result, depths) = lower(&bone, &side, &d, &params);
+    let (result, depths) = lower(bone, &side, &d, &params);
     Ok((
         Seated {
             direction: d.into(),
@@ -357,6 +361,15 @@ mod tests {
     fn plate_with_hole(hole: f64) -> ParryMesh {
         let (mut v, mut f) = (Vec::new(), Vec::new());
         plate_layer(hole, 0.0, 6.0, &mut v, &mut f);
+        ParryMesh::new(v, f).unwrap()
+    }
+
+    /// A plate whose top 3 mm have a 19 mm hole and its bottom 3 mm a 20 mm one (half-widths):
+    /// a wall undercut by 1 mm.
+    fn undercut_plate() -> ParryMesh {
+        let (mut v, mut f) = (Vec::new(), Vec::new());
+        plate_layer(19.0, 3.0, 6.0, &mut v, &mut f);
+        plate_layer(20.0, 0.0, 3.0, &mut v, &mut f);
         ParryMesh::new(v, f).unwrap()
     }
 
@@ -420,11 +433,7 @@ mod tests {
     /// where the narrow part begins, even though the implant fits its own seat.
     #[test]
     fn an_undercut_stops_an_implant_as_wide_as_the_bottom_of_the_hole() {
-        // The plate's top 3 mm has a 19 mm hole, its bottom 3 mm a 20 mm one.
-        let (mut v, mut f) = (Vec::new(), Vec::new());
-        plate_layer(19.0, 3.0, 6.0, &mut v, &mut f);
-        plate_layer(20.0, 0.0, 3.0, &mut v, &mut f);
-        let skull = ParryMesh::new(v, f).unwrap();
+        let skull = undercut_plate();
         let mut side: Vec<Point3<f64>> = square_side(19.9)
             .into_iter()
             .filter(|p| p.z <= 3.0)
@@ -440,10 +449,7 @@ mod tests {
     /// rim is reached.
     #[test]
     fn the_insertion_floor_is_the_undercut_and_zero_for_a_straight_wall() {
-        let (mut v, mut f) = (Vec::new(), Vec::new());
-        plate_layer(19.0, 3.0, 6.0, &mut v, &mut f);
-        plate_layer(20.0, 0.0, 3.0, &mut v, &mut f);
-        let undercut = ParryMesh::new(v, f).unwrap();
+        let undercut = undercut_plate();
         let straight = plate_with_hole(20.0);
         // Along the side x = 20, away from the corners, 1 mm up the wall.
         let rim: Vec<[Point3<f64>; 2]> = (-10..10)

@@ -29,7 +29,7 @@ use kerf_sim::cut::CutterPose;
 use kerf_sim::error_model::ErrorModel;
 use kerf_sim::phantom::DefectShape;
 use kerf_sim::scanner::Surface;
-use kerf_sim::seat::press;
+use kerf_sim::seat::{bone, press};
 use kerf_sim::specimen::Specimen;
 use kerf_tests::documented::{SEED_COMPARISON, SEED_LOCALIZATION};
 use nalgebra::{Point3, Vector3};
@@ -177,9 +177,10 @@ fn compare(errors: &ErrorModel, localizing: Localizing) -> Summary {
             faces: case.defective.faces.clone(),
         };
         let top_side = case.defective.defect_centre.coords.normalize();
+        let bone = bone(&skull).unwrap_or_else(|e| panic!("{e}"));
         let (seat, _) = press(
             &implant_surface,
-            &skull,
+            &bone,
             &poses,
             params.cutter_radius_mm,
             &top_side,

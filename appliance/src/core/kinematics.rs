@@ -80,12 +80,13 @@ impl Branch {
     };
 }
 
-fn sign(positive: bool) -> f64 {
-    if positive { 1.0 } else { -1.0 }
-}
-
-fn signed(positive: bool, angle: f64) -> f64 {
-    sign(positive) * angle
+/// The turn about z and the bend after it, the bend's sign `positive`, that carry z onto the unit
+/// `d` (a pair of an SRS arm's joints: 1-2, 3-4, 5-6); `None` where `d` lies on z, which leaves
+/// the turn undefined.
+fn turn_and_bend(d: &Vector3<f64>, positive: bool) -> Option<[f64; 2]> {
+    let s = if positive { 1.0 } else { -1.0 };
+    let bend = s * libm::acos(d.z.clamp(-1.0, 1.0));
+    Some([angle_of(s * d.x, s * d.y)?, bend])
 }
 
 /// The angle of `(x, y)`; `None` where its length is too near zero to define one.
@@ -284,20 +285,14 @@ impl Arm {
         let elbow = shoulder + n * along + (u * libm::cos(swivel) + v * libm::sin(swivel)) * radius;
         let du = (elbow - shoulder) / upper;
         let mut q = [0.0; JOINTS];
-        q[1] = signed(branch.shoulder, libm::acos(du.z.clamp(-1.0, 1.0)));
-        let s2 = sign(branch.shoulder);
-        q[0] = angle_of(s2 * du.x, s2 * du.y)?;
+        [q[0], q[1]] = turn_and_bend(&du, branch.shoulder)?;
         let r2 = joint_rotation(q[0], 0) * joint_rotation(q[1], 1);
         let f2 = r2.transpose() * (wrist - elbow) / fore;
-        q[3] = signed(branch.elbow, libm::acos(f2.z.clamp(-1.0, 1.0)));
-        let s4 = sign(branch.elbow);
-        q[2] = angle_of(-f2.x * s4, -f2.y * s4)?;
+        // Joint 3's twist turns the other way.
+        [q[2], q[3]] = turn_and_bend(&Vector3::new(-f2.x, -f2.y, f2.z), branch.elbow)?;
         let r4 = r2 * joint_rotation(q[2], 2) * joint_rotation(q[3], 3);
         let m = r4.transpose() * rf;
-        let z4 = m * Vector3::z();
-        q[5] = signed(branch.wrist, libm::acos(z4.z.clamp(-1.0, 1.0)));
-        let s6 = sign(branch.wrist);
-        q[4] = angle_of(z4.x * s6, z4.y * s6)?;
+        [q[4], q[5]] = turn_and_bend(&(m * Vector3::z()), branch.wrist)?;
         let r6 = joint_rotation(q[4], 4) * joint_rotation(q[5], 5);
         let rest = r6.transpose() * m;
         q[6] = angle_of(rest[(0, 0)], rest[(1, 0)])?;

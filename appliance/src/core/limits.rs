@@ -173,6 +173,11 @@ impl Limits {
         feed / self.max_turn_deg_s.to_radians()
     }
 
+    /// The same for the straight moves (approach, transfer, retract), at the rapid feed.
+    pub fn rapid_turn_mm_per_rad(&self) -> f64 {
+        self.turn_mm_per_rad(self.rapid_feed_mm_s)
+    }
+
     /// The mounted tool as a plan names it.
     pub fn tool(&self) -> ToolSpec {
         let t = self.flange_to_tcp.translation.vector;

@@ -420,15 +420,15 @@ impl<S: BorrowMut<Store>> Machine<S> {
             return None;
         };
         Some(Motion::Approach {
-            line: Line::new(from, clear, Profile::REST, self.rapid_turn()),
+            line: Line::new(
+                from,
+                clear,
+                Profile::REST,
+                self.limits.rapid_turn_mm_per_rad(),
+            ),
             next: [Some(above), Some(first)],
             from: index,
         })
-    }
-
-    /// The path length a radian of the tool axis's turn counts for in a straight move.
-    fn rapid_turn(&self) -> f64 {
-        self.limits.turn_mm_per_rad(self.limits.rapid_feed_mm_s)
     }
 
     /// The retract along the tool axis from where the robot holds, then `then`.
@@ -436,7 +436,7 @@ impl<S: BorrowMut<Store>> Machine<S> {
         let from = self.current_tcp();
         let to = retracted(&from, self.limits.retract_mm);
         Motion::Retract {
-            line: Line::new(from, to, Profile::REST, self.rapid_turn()),
+            line: Line::new(from, to, Profile::REST, self.limits.rapid_turn_mm_per_rad()),
             then,
         }
     }
@@ -511,7 +511,12 @@ impl<S: BorrowMut<Store>> Machine<S> {
                 Some(match (done, next) {
                     (false, _) => Motion::Approach { line, next, from },
                     (true, [Some(to), later]) => Motion::Approach {
-                        line: Line::new(pose, to, Profile::REST, self.rapid_turn()),
+                        line: Line::new(
+                            pose,
+                            to,
+                            Profile::REST,
+                            self.limits.rapid_turn_mm_per_rad(),
+                        ),
                         next: [later, None],
                         from,
                     },

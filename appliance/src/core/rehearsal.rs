@@ -72,7 +72,7 @@ impl Rehearsal<'_> {
 
     /// Straight moves from where the tool stands through `poses` in turn, at the rapid feed.
     fn lines(&mut self, poses: &[TcpState]) -> bool {
-        let turn = self.limits.turn_mm_per_rad(self.limits.rapid_feed_mm_s);
+        let turn = self.limits.rapid_turn_mm_per_rad();
         let mut at = self.arm.tcp(&self.joints);
         for to in poses {
             let mut line = Line::new(at, *to, Profile::REST, turn);

@@ -164,12 +164,7 @@ pub fn send_plan(
                     "name": r.code.name(),
                     "point_index": r.point_index,
                 })),
-                "needs": verdict.needs.map(|n| serde_json::json!({
-                    "length_mm": n.length_mm,
-                    "duration_s": n.duration_s,
-                    "peak_joint_speed": n.peak_joint_speed,
-                    "joint_margin_deg": n.joint_margin_deg,
-                })),
+                "needs": verdict.needs,
             })
         );
     }

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use kerf_sim::files::{read_ply, write_json};
 use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
-use kerf_sim::seat::{Seated, press};
+use kerf_sim::seat::{Seated, bone, press};
 
 use super::cut::{Positions, Source, positions, sweep};
 
@@ -88,7 +88,8 @@ pub fn run(args: &SeatArgs<'_>) -> Result<Vec<PathBuf>, String> {
             "no insertion direction: give --direction, a plan that states one, or --truth",
         )?;
     let (top, bottom, top_side) = sweep(&implant, &poses, radius_mm)?;
-    let (seated, side) = press(&implant, &skull, &poses, radius_mm, &top_side, &direction)
+    let (seated, side) = bone(&skull)
+        .and_then(|bone| press(&implant, &bone, &poses, radius_mm, &top_side, &direction))
         .map_err(|e| e.to_string())?;
     let gaps = |name: &str, cut: &[Point3<f64>]| {
         truth

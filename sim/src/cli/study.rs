@@ -28,7 +28,7 @@ use kerf_sim::gap::{GapSummary, signed_gaps, summarize};
 use kerf_sim::real_case::{RealCase, RealCaseParams};
 use kerf_sim::stats::median;
 
-use kerf_sim::seat::{SeatResult, insertion_floor, press};
+use kerf_sim::seat::{SeatResult, bone, insertion_floor, press};
 
 use crate::cli::cut::{Positions, Source, positions, sweep};
 use crate::cli::specimen::write_skullfix;
@@ -395,14 +395,11 @@ fn run_one(
         let (top, bottom, top_side) = sweep(&case.implant, &poses, radius_mm)?;
         let direction = insertion.unwrap_or(case.outward.into_inner());
         // A seat that cannot be simulated is this run's finding, not the study's end.
-        match press(
-            &case.implant,
-            &case.defective,
-            &poses,
-            radius_mm,
-            &top_side,
-            &direction,
-        ) {
+        let skull = bone(&case.defective);
+        match skull
+            .clone()
+            .and_then(|b| press(&case.implant, &b, &poses, radius_mm, &top_side, &direction))
+        {
             Ok((seated, _)) => run.seat = Some(seated.result),
             Err(e) => run.reason = Some(e.to_string()),
         }
@@ -419,61 +416,63 @@ fn run_one(
                 .fold(0.0, f64::max)
         });
         run.bottom = summarize(&signed_gaps(&inner_points, &bottom));
-        run.bottom_floor = bottom_floor(case, &inner_points, &direction)?;
+        run.bottom_floor = skull
+            .ok()
+            .and_then(|b| bottom_floor(&b, case, &inner_points, &direction));
     }
     Ok(run)
 }
 
-/// The inner rim's [`insertion_floor`] along the plan's `direction` (implant frame), its mean
-/// and max, and the least mean over the directions within [`FLOOR_SEARCH_DEG`] of it (every
-/// 10° of tilt, azimuths about 10° apart); the defect's centre is the mean of the rim's
-/// `points`. `None` without a rim.
+/// The inner rim's [`insertion_floor`] in the defective skull's `bone` along the plan's
+/// `direction` (implant frame), its mean and max, and the least mean over the directions within
+/// [`FLOOR_SEARCH_DEG`] of it (every 10° of tilt, azimuths about 10° apart); the defect's centre
+/// is the mean of the rim's `points`. `None` without a rim.
 fn bottom_floor(
+    bone: &ParryMesh,
     case: &RealCase,
     points: &[Point3<f64>],
     direction: &Vector3<f64>,
-) -> Result<Option<Floor>, String> {
+) -> Option<Floor> {
     /// Farthest inside the rim the floor is looked for, mm.
     const MAX_FLOOR_MM: f64 = 10.0;
-    let Some(d) = direction
+    let d = direction
         .try_normalize(1e-12)
-        .filter(|_| !points.is_empty())
-    else {
-        return Ok(None);
-    };
-    let bone = ParryMesh::new(
-        case.defective.vertices.clone(),
-        case.defective.faces.clone(),
-    )
-    .map_err(|e| format!("the defective skull's mesh: {e}"))?;
+        .filter(|_| !points.is_empty())?;
     let centre =
         Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / points.len() as f64);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let along = insertion_floor(&bone, &case.inner_edge, &d, &centre, MAX_FLOOR_MM);
+    let along = insertion_floor(bone, &case.inner_edge, &d, &centre, MAX_FLOOR_MM);
+    let along_mean = mean(&along);
     let u = d
         .cross(&Vector3::x())
         .try_normalize(1e-6)
         .unwrap_or_else(|| d.cross(&Vector3::y()).normalize());
     let v = d.cross(&u);
-    let (mut least, mut least_tilt) = (mean(&along), 0);
+    let (mut least, mut least_tilt) = (along_mean, 0);
     for ring in 1..=(FLOOR_SEARCH_DEG / 10) {
         let tilt = f64::from(ring * 10).to_radians();
         let azimuths = 6 * ring;
         for k in 0..azimuths {
             let phi = std::f64::consts::TAU * f64::from(k) / f64::from(azimuths);
             let tilted = d * tilt.cos() + (u * phi.cos() + v * phi.sin()) * tilt.sin();
-            let floor = insertion_floor(&bone, &case.inner_edge, &tilted, &centre, MAX_FLOOR_MM);
-            if mean(&floor) < least {
-                (least, least_tilt) = (mean(&floor), ring * 10);
+            let floor = mean(&insertion_floor(
+                bone,
+                &case.inner_edge,
+                &tilted,
+                &centre,
+                MAX_FLOOR_MM,
+            ));
+            if floor < least {
+                (least, least_tilt) = (floor, ring * 10);
             }
         }
     }
-    Ok(Some(Floor {
-        mean_mm: mean(&along),
+    Some(Floor {
+        mean_mm: along_mean,
         max_mm: along.iter().copied().fold(0.0, f64::max),
         least_mean_mm: least,
         least_tilt_deg: least_tilt,
-    }))
+    })
 }
 
 /// How far around the plan's insertion direction the study looks for a smaller floor, degrees.
