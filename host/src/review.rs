@@ -63,10 +63,16 @@ pub fn residual_mm(ct: &TriMesh, points: &[Point3<f64>]) -> Result<Vec<f64>, Str
         .collect())
 }
 
+/// The indices of the share of a scan of `count` vertices that the page shows (at most
+/// 30,000, evenly spread over the scan's order): a plan takes the scan's curvature there only.
+pub fn scan_share(count: usize) -> Vec<usize> {
+    thinned(count, SCAN_POINTS).collect()
+}
+
 /// The page.
 pub fn page(r: &Review<'_>) -> Result<String, String> {
     // The page carries the 3D view's share of the scan; the residual is measured on that share.
-    let keep: Vec<usize> = thinned(r.scan.vertices.len(), SCAN_POINTS).collect();
+    let keep = scan_share(r.scan.vertices.len());
     let scan: Vec<Point3<f64>> = keep.iter().map(|&i| r.scan.vertices[i]).collect();
     let curvature: Vec<f64> = keep
         .iter()

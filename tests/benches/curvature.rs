@@ -94,9 +94,10 @@ fn main() {
             "kerf method", "median_s", "median_rel_err", "p95_rel_err", "undefined"
         );
         let _ = std::fs::create_dir_all(dir.join("curv"));
+        let every_vertex: Vec<usize> = (0..mesh.vertices.len()).collect();
         let methods: [(&str, &dyn Fn() -> Vec<f64>); 2] = [
             ("quadric", &|| {
-                quadric::mean_curvature(&mesh, &quadric::QuadricParams::default())
+                quadric::mean_curvature(&mesh, &every_vertex, &quadric::QuadricParams::default())
             }),
             ("cotangent", &|| cotangent::mean_curvature(&mesh)),
         ];

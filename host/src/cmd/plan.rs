@@ -7,8 +7,8 @@
 //! - `contour.ply` (the extracted edge's points, with the predicted top gap at each as `gap_mm`),
 //!   `curve.ply` (the closed curve fitted to them, which the cut follows, a point every
 //!   0.25 mm), `toolpath.ply` (points with the tool axis as `nx ny nz` and the `flags`),
-//!   `scan_curvature.ply` (the registered scan with its mean curvature per vertex): for MeshLab and
-//!   ParaView;
+//!   `scan_curvature.ply` (the review page's share of the registered scan, 30,000 vertices
+//!   spread over it, with the mean curvature at each): for MeshLab and ParaView;
 //! - `report.html`: the review page, figures and the plan in 3D ([`kerf_host::review`]; `kerf
 //!   review DIR` shows it).
 //!
@@ -29,7 +29,7 @@ use kerf_host::mesh::io::{LoadOptions, Units, VertexScalar, load, write_ply};
 use kerf_host::plan::{CutDepth, MAX_CLEARANCE_MM, PlanInputs, plan};
 use kerf_host::plan_summary::{SummaryLine, summary};
 use kerf_host::registration::initial_pose;
-use kerf_host::review::{Review, page};
+use kerf_host::review::{Review, page, scan_share};
 use kerf_host::toolpath::path::{BevelRule, PathParams};
 use kerf_protocol::link::message::{CoordinateFrame, LengthUnit, REFERENCE_CUTTER_REACH_MM};
 use kerf_protocol::link::plan_file::{FORMAT, PlanFile, PlanFileParameters, ToolFile};
@@ -336,11 +336,17 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
     let ply = |name: &str, mesh: &TriMesh, scalars: &[VertexScalar<'_>]| {
         write_ply(&args.out.join(name), mesh, scalars).map_err(|e| Failure::Input(e.to_string()))
     };
-    // The scan's mean curvature is for review only (the page and scan_curvature.ply), and a rigid
-    // motion leaves it as it is: it is taken in the scan's frame while the plan is made.
+    // The scan's mean curvature is for review only (the page and scan_curvature.ply), on the
+    // page's share of the scan, and a rigid motion leaves it as it is: it is taken in the scan's
+    // frame while the plan is made.
+    let share = scan_share(scan.vertices.len());
     let (planned, curvature) = rayon::join(
         || plan(&inputs, &params),
-        || mean_curvature(&scan, &QuadricParams::default()),
+        || mean_curvature(&scan, &share, &QuadricParams::default()),
+    );
+    let scan_shown = TriMesh::new(
+        share.iter().map(|&i| scan.vertices[i]).collect(),
+        Vec::new(),
     );
     let p = match planned {
         Ok(p) => p,
@@ -361,7 +367,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
             }
             // Where the landmarks put the scan when the registration itself was refused.
             let to_ct = refusal.registration.as_deref().unwrap_or(&initial);
-            let scan_ct = scan.moved(|p| to_ct.apply(p));
+            let scan_ct = scan_shown.moved(|p| to_ct.apply(p));
             let report =
                 serde_json::to_value(&report).map_err(|e| Failure::Input(e.to_string()))?;
             write_review(
@@ -459,7 +465,7 @@ pub fn run(args: PlanArgs) -> Result<(), Failure> {
         ],
     )?;
     let to_ct = &p.report.registration.icp.transform;
-    let scan_ct = scan.moved(|p| to_ct.apply(p));
+    let scan_ct = scan_shown.moved(|p| to_ct.apply(p));
     let report = serde_json::to_value(&p.report).map_err(|e| Failure::Input(e.to_string()))?;
     let toolpath: Vec<(Point3<f64>, Vector3<f64>)> = p
         .points

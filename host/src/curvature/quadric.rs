@@ -32,16 +32,17 @@ impl Default for QuadricParams {
     }
 }
 
-/// Mean curvature per vertex (`NaN` where too few neighbours exist for a fit).
-pub fn mean_curvature(mesh: &TriMesh, params: &QuadricParams) -> Vec<f64> {
+/// Mean curvature at the vertices `at` (indices into `mesh.vertices`), in their order (`NaN`
+/// where too few neighbours exist for a fit).
+pub fn mean_curvature(mesh: &TriMesh, at: &[usize], params: &QuadricParams) -> Vec<f64> {
     let neighbours = vertex_neighbours(mesh);
     let normals = mesh.vertex_normals();
     let radius = params.radius_in_edges * mesh.median_edge_length();
     let n = mesh.vertices.len();
-    (0..n as u32)
-        .into_par_iter()
+    at.par_iter()
+        .map(|&v| v as u32)
         // Few, large jobs: each allocates its scratch once.
-        .with_min_len(n / 64 + 1)
+        .with_min_len(at.len() / 64 + 1)
         .map_init(
             || Neighbourhood {
                 list: Vec::new(),
@@ -163,13 +164,17 @@ fn fit(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn every_vertex(mesh: &TriMesh) -> Vec<usize> {
+        (0..mesh.vertices.len()).collect()
+    }
     use crate::mesh::test_shapes::uv_sphere;
 
     #[test]
     fn sphere_has_mean_curvature_one_over_r_within_one_percent() {
         for r in [10.0, 80.0] {
             let s = uv_sphere(r, 60, 120);
-            let h = mean_curvature(&s, &QuadricParams::default());
+            let h = mean_curvature(&s, &every_vertex(&s), &QuadricParams::default());
             let worst = h.iter().map(|h| (h * r - 1.0).abs()).fold(0.0, f64::max);
             assert!(worst < 0.01, "radius {r}: worst relative error {worst}");
         }
@@ -188,7 +193,7 @@ mod tests {
                 .collect(),
             unit.faces.clone(),
         );
-        let h = mean_curvature(&e, &QuadricParams::default());
+        let h = mean_curvature(&e, &every_vertex(&e), &QuadricParams::default());
         let mut rel: Vec<f64> = e
             .vertices
             .iter()
@@ -222,7 +227,11 @@ mod tests {
             s.vertices.clone(),
             s.faces.iter().map(|f| [f[0], f[2], f[1]]).collect(),
         );
-        let h = mean_curvature(&inverted, &QuadricParams::default());
+        let h = mean_curvature(
+            &inverted,
+            &every_vertex(&inverted),
+            &QuadricParams::default(),
+        );
         let worst = h.iter().map(|h| (h * 20.0 + 1.0).abs()).fold(0.0, f64::max);
         assert!(worst < 0.01, "worst relative error {worst}");
     }

@@ -260,8 +260,9 @@ pub struct IcpParams {
     pub rotation_tolerance_rad: f64,
     /// Convergence: translation step below this, mm.
     pub translation_tolerance_mm: f64,
-    /// Points of the coarse level (a random subset), run before the level with every point.
-    pub coarse_points: usize,
+    /// Points of the coarse levels (prefixes of one random shuffle), run in turn before the level
+    /// with every point: each brings the pose into the next one's basin at a fraction of its cost.
+    pub subset_points: [usize; 2],
     /// Refuse a result where fewer scan points than this fraction found a match.
     pub min_overlap: f64,
     /// Refuse a result whose inlier RMS residual is above this, mm.
@@ -279,9 +280,9 @@ impl Default for IcpParams {
             max_correspondence_mm: 5.0,
             max_normal_angle_deg: 45.0,
             max_iterations: 100,
-            rotation_tolerance_rad: 2e-6,
-            translation_tolerance_mm: 1e-4,
-            coarse_points: 10_000,
+            rotation_tolerance_rad: 2e-5,
+            translation_tolerance_mm: 1e-3,
+            subset_points: [10_000, 80_000],
             min_overlap: 0.3,
             max_rms_mm: 0.5,
             max_uncertainty_mm: 0.05,
@@ -549,10 +550,13 @@ pub fn register(
     }
     let order = shuffled(scan.len(), params.seed);
     let natural: Vec<u32> = (0..scan.len() as u32).collect();
-    let mut levels = vec![scan.len()];
-    if params.coarse_points < scan.len() {
-        levels.insert(0, params.coarse_points.max(100));
-    }
+    let mut levels: Vec<usize> = params
+        .subset_points
+        .iter()
+        .map(|&count| count.max(100))
+        .filter(|&count| count < scan.len())
+        .collect();
+    levels.push(scan.len());
 
     let cos_max = params.max_normal_angle_deg.to_radians().cos();
     let mut pose = initial;
@@ -563,9 +567,9 @@ pub fn register(
     let mut history = Vec::new();
     for (level, &count) in levels.iter().enumerate() {
         let final_level = level + 1 == levels.len();
-        // The coarse level only brings the pose into the basin of the fine one.
+        // A coarse level only brings the pose into the basin of the next one.
         let factor = if final_level { 1.0 } else { NEAR_FACTOR };
-        // The coarse level is a random subset; the full level keeps the scan's own order, which is
+        // A coarse level is a random subset; the full level keeps the scan's own order, which is
         // spatially coherent and so keeps the nearest-neighbour queries cache-friendly.
         let subset = if final_level {
             &natural[..]

@@ -76,8 +76,8 @@ const WINDOW_STATIONS: usize = 5;
 /// Fastest change of the lean along the path, per mm: a tilt that jumps between neighbouring
 /// stations makes the cutter sweep across the edge between them.
 const RAMP_PER_MM: f64 = 0.1;
-/// Most an inset changes per millimetre of outline (about 11 degrees off the contour).
-pub const INSET_RAMP_PER_MM: f64 = 0.2;
+/// Most an inset changes per millimetre of outline (about 27 degrees off the contour).
+pub const INSET_RAMP_PER_MM: f64 = 0.5;
 
 /// The planned top edge as the wall's clearance needs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
