@@ -13,6 +13,7 @@
 //! residual against the number of coefficients without a noise level given in advance.
 
 use nalgebra::{DMatrix, DVector, Point3, Vector3};
+use rayon::prelude::*;
 use serde::Serialize;
 
 /// How the curve is parametrized.
@@ -45,7 +46,14 @@ pub struct ClosedCurve {
     pub rms_mm: f64,
     /// Largest such distance, mm.
     pub max_mm: f64,
+    /// The parameter at [`DENSE_STEPS`] equal steps once round from -pi and the arc length up to
+    /// each, made once when the curve is fitted: sampling and the length read it.
+    #[serde(skip)]
+    arc: (Vec<f64>, Vec<f64>),
 }
+
+/// Steps of the parameter over which the arc length is tabulated.
+const DENSE_STEPS: usize = 20_000;
 
 /// Why no curve was fitted.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -404,7 +412,9 @@ impl ClosedCurve {
             coefficients,
             rms_mm: 0.0,
             max_mm: 0.0,
+            arc: (Vec::new(), Vec::new()),
         };
+        curve.arc = curve.tabulated_arc_length();
         let errors: Vec<f64> = ts
             .iter()
             .zip(points)
@@ -505,19 +515,22 @@ impl ClosedCurve {
         length[length.len() - 1]
     }
 
-    /// The parameter at 20,000 equal steps once round from -pi, and the arc length up to each.
-    fn dense_arc_length(&self) -> (Vec<f64>, Vec<f64>) {
-        const DENSE: usize = 20_000;
-        let ts: Vec<f64> = (0..=DENSE)
-            .map(|i| -std::f64::consts::PI + std::f64::consts::TAU * i as f64 / DENSE as f64)
+    /// The parameter at [`DENSE_STEPS`] equal steps once round from -pi, and the arc length up
+    /// to each.
+    fn dense_arc_length(&self) -> (&[f64], &[f64]) {
+        (&self.arc.0, &self.arc.1)
+    }
+
+    /// [`ClosedCurve::dense_arc_length`]'s table, from the series (its points in parallel).
+    fn tabulated_arc_length(&self) -> (Vec<f64>, Vec<f64>) {
+        let ts: Vec<f64> = (0..=DENSE_STEPS)
+            .map(|i| -std::f64::consts::PI + std::f64::consts::TAU * i as f64 / DENSE_STEPS as f64)
             .collect();
+        let points: Vec<Point3<f64>> = ts.par_iter().map(|&t| self.point(t)).collect();
         let mut length = Vec::with_capacity(ts.len());
-        let mut last = self.point(ts[0]);
         length.push(0.0);
-        for &t in &ts[1..] {
-            let p = self.point(t);
-            length.push(length[length.len() - 1] + (p - last).norm());
-            last = p;
+        for pair in points.windows(2) {
+            length.push(length[length.len() - 1] + (pair[1] - pair[0]).norm());
         }
         (ts, length)
     }

@@ -851,7 +851,7 @@ pub fn plan(inputs: &PlanInputs<'_>, path_params: &PathParams) -> Result<Plan, R
         .zip(&clear_of_part)
         .map(|(w, part)| tilt_lean_limit(&insertion, w, &base_up, MAX_TOOL_TILT_DEG).min(*part))
         .collect();
-    let wall = wall_clearance::off_the_implant_surface(&contour.deep, &implant_mesh);
+    let wall = wall_clearance::off_the_implant_surface(&contour.deep, &implant_mesh, &insertion);
     let clear = wall_clearance::least_lean(
         &station_points,
         &outward,

@@ -119,6 +119,11 @@ impl FaceFrame {
     }
 }
 
+/// Points in a run of [`IcpTarget::signed_distances`] that pass the face found on to the next.
+const HINT_RUN: usize = 4096;
+/// Farthest from a face's plane that a point may lie for the face before it to answer, mm.
+const HINT_REACH_MM: f64 = 0.5;
+
 /// The closest point of the target to a query.
 struct Closest {
     point: Point3<f64>,
@@ -179,9 +184,30 @@ impl IcpTarget {
         Some((c.normal.dot(&(p - c.point)), c.point))
     }
 
-    /// [`IcpTarget::signed_distance`] of each of `points`, in parallel.
+    /// [`IcpTarget::signed_distance`] of each of `points`, in parallel. Points next to each other
+    /// in the list lie near each other (a scan's vertices): each first tries the face the point
+    /// before it found, and takes it when it projects into that face within
+    /// [`HINT_REACH_MM`] of its plane (there no other face is nearer by more than a few
+    /// micrometres on a skull's curvature); else it asks the index.
     pub fn signed_distances(&self, points: &[Point3<f64>]) -> Vec<Option<(f64, Point3<f64>)>> {
-        points.par_iter().map(|p| self.signed_distance(p)).collect()
+        points
+            .par_chunks(HINT_RUN)
+            .flat_map_iter(|run| {
+                let mut hint: Option<u32> = None;
+                run.iter().map(move |p| {
+                    let hinted = hint.and_then(|f| {
+                        let frame = &self.faces[f as usize];
+                        let q = frame.project_inside(p)?;
+                        ((p - q).norm() <= HINT_REACH_MM).then(|| (frame.normal.dot(&(p - q)), q))
+                    });
+                    hinted.or_else(|| {
+                        let c = self.closest(p, &Vector3::zeros(), -2.0, None)?;
+                        hint = Some(c.face);
+                        Some((c.normal.dot(&(p - c.point)), c.point))
+                    })
+                })
+            })
+            .collect()
     }
 
     /// Unit normal of the surface triangle closest to `p`.
@@ -280,7 +306,7 @@ impl Default for IcpParams {
             max_correspondence_mm: 5.0,
             max_normal_angle_deg: 45.0,
             max_iterations: 100,
-            rotation_tolerance_rad: 2e-5,
+            rotation_tolerance_rad: 5e-5,
             translation_tolerance_mm: 1e-3,
             subset_points: [10_000, 80_000],
             min_overlap: 0.3,
@@ -693,6 +719,48 @@ const MAX_STEP_RAD: f64 = core::f64::consts::PI / 180.0;
 /// Largest translation of one ICP step, mm.
 const MAX_STEP_MM: f64 = 2.0;
 
+/// One scan point `p` (its normal `direction`, both in the CT frame) matched to the target:
+/// its pair, or none where no face within the gate faces its way. `memory` is the point's own
+/// (its last face, tried first, and when the gate last rejected it); `before`, a face to try
+/// when it has none yet.
+#[allow(clippy::too_many_arguments)]
+fn match_point(
+    p: Point3<f64>,
+    direction: Vector3<f64>,
+    memory: &mut Memory,
+    before: Option<u32>,
+    moved: Moved,
+    target: &IcpTarget,
+    gate: f64,
+    cos_max: f64,
+) -> Option<Pair> {
+    if memory.still_beyond(&p, moved, gate) {
+        return None;
+    }
+    let hint = (memory.face != u32::MAX).then_some(memory.face).or(before);
+    let Some(c) = target.closest(&p, &direction, cos_max, hint) else {
+        // No face near it faces its way (the scan over the open defect, mostly): where
+        // no face at all lies within the gate, none will until the pose has moved it.
+        let lower = target.distance_lower_bound(&p);
+        if lower > gate {
+            memory.beyond = Some((lower, moved));
+        }
+        return None;
+    };
+    memory.face = c.face;
+    let distance2 = (p - c.point).norm_squared();
+    if distance2 > gate * gate {
+        memory.beyond = Some((distance2.sqrt(), moved));
+        return None;
+    }
+    memory.beyond = None;
+    Some(Pair {
+        p: p.coords,
+        n: c.normal,
+        r: c.normal.dot(&(p - c.point)),
+    })
+}
+
 /// Matches the subset, weights the residuals and solves one Gauss-Newton step.
 #[allow(clippy::too_many_arguments)]
 fn linearize(
@@ -706,41 +774,28 @@ fn linearize(
     gate: f64,
     cos_max: f64,
 ) -> Option<Step> {
-    let gate2 = gate * gate;
+    // A point with no face of its own yet tries the face the point before it in its run
+    // matched: the full level keeps the scan's order, where neighbours lie side by side.
     let pairs: Vec<Pair> = subset
-        .par_iter()
-        .zip(memory.par_iter_mut())
-        .filter_map(|(&i, memory)| {
-            let p = pose.apply(&scan[i as usize]);
-            if memory.still_beyond(&p, moved, gate) {
-                return None;
-            }
-            let direction = pose.apply_vector(&scan_normals[i as usize]);
-            let Some(c) = target.closest(
-                &p,
-                &direction,
-                cos_max,
-                (memory.face != u32::MAX).then_some(memory.face),
-            ) else {
-                // No face near it faces its way (the scan over the open defect, mostly): where
-                // no face at all lies within the gate, none will until the pose has moved it.
-                let lower = target.distance_lower_bound(&p);
-                if lower > gate {
-                    memory.beyond = Some((lower, moved));
+        .par_chunks(HINT_RUN)
+        .zip(memory.par_chunks_mut(HINT_RUN))
+        .flat_map_iter(|(run, memories)| {
+            let mut before: Option<u32> = None;
+            run.iter().zip(memories).filter_map(move |(&i, memory)| {
+                let pair = match_point(
+                    pose.apply(&scan[i as usize]),
+                    pose.apply_vector(&scan_normals[i as usize]),
+                    memory,
+                    before,
+                    moved,
+                    target,
+                    gate,
+                    cos_max,
+                );
+                if memory.face != u32::MAX {
+                    before = Some(memory.face);
                 }
-                return None;
-            };
-            memory.face = c.face;
-            let distance2 = (p - c.point).norm_squared();
-            if distance2 > gate2 {
-                memory.beyond = Some((distance2.sqrt(), moved));
-                return None;
-            }
-            memory.beyond = None;
-            Some(Pair {
-                p: p.coords,
-                n: c.normal,
-                r: c.normal.dot(&(p - c.point)),
+                pair
             })
         })
         .collect();
@@ -848,4 +903,52 @@ fn linearize(
             f64::INFINITY
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::test_shapes::uv_sphere;
+
+    /// The scan's distances in a run, each point starting from the face the point before it
+    /// found, are the distances each point finds alone: on a sphere of a skull's radius (80 mm)
+    /// meshed about 1 mm apart, rows of points 0.1 mm apart along the surface, from 0.6 mm
+    /// inside it to 0.6 mm outside (beyond the hint's reach too).
+    #[test]
+    fn distances_that_start_from_the_neighbours_face_are_each_points_own() {
+        let target = IcpTarget::new(uv_sphere(80.0, 250, 500)).expect("sphere");
+        let points: Vec<Point3<f64>> = (0..13)
+            .flat_map(|k| {
+                let r = 80.0 - 0.6 + 0.1 * k as f64;
+                (0..20).flat_map(move |row| {
+                    let theta = 1.2 + 0.01 * row as f64;
+                    (0..400).map(move |j| {
+                        let phi = 0.3 + 0.1 * j as f64 / 80.0;
+                        Point3::new(
+                            r * theta.sin() * phi.cos(),
+                            r * theta.sin() * phi.sin(),
+                            r * theta.cos(),
+                        )
+                    })
+                })
+            })
+            .collect();
+        let in_runs = target.signed_distances(&points);
+        let mut moved = 0;
+        for (p, found) in points.iter().zip(&in_runs) {
+            let (d, q) = found.expect("a distance");
+            let (own_d, own_q) = target.signed_distance(p).expect("its own distance");
+            assert!(
+                (d - own_d).abs() < 1e-3 && (q - own_q).norm() < 1e-2,
+                "at {p}: {d} at {q} against its own {own_d} at {own_q}"
+            );
+            moved += usize::from((q - own_q).norm() > 1e-6);
+        }
+        // Where the neighbour's face was taken it is, all but rarely, the point's own.
+        assert!(
+            moved < points.len() / 100,
+            "{moved} of {} differ",
+            points.len()
+        );
+    }
 }

@@ -273,9 +273,7 @@ fn wall_bands(
     let matched: Vec<Option<Matched>> = wall
         .par_iter()
         .map(|(q, normal)| {
-            // The outward normals lie across `d`: a point whose normal is within FACING of `d`
-            // (the floor, a lip) faces no station, and no search would find it one.
-            if (normal - d * normal.dot(d)).norm() < FACING * (1.0 - 1e-9) {
+            if !faces_across(normal, d) {
                 return None;
             }
             // The nearest flank on whose side the point faces (a corner's next side is not it):
@@ -426,18 +424,28 @@ fn smoothed(points: &[Point3<f64>], needed: &[f64], ramp_per_mm: f64) -> Vec<f64
     lean
 }
 
-/// The scanned points at least [`FLOOR_MM`] from the implant's surface (the implant in the
-/// scan's frame): the wall the implant's side can meet. The dura under the implant's bottom face
-/// and the rounded corners beside it are dropped; so is the lip along its top, which the
+/// Whether a scanned point with unit `normal` can face a station: the outward normals lie across
+/// `d`, so a point whose normal is within [`FACING`] of `d` (the floor, a lip) faces none.
+fn faces_across(normal: &Vector3<f64>, d: &Vector3<f64>) -> bool {
+    (normal - d * normal.dot(d)).norm() >= FACING * (1.0 - 1e-9)
+}
+
+/// The scanned points that can face a station across the insertion direction `d`
+/// ([`faces_across`]) and lie at least [`FLOOR_MM`] from the implant's surface (the implant in
+/// the scan's frame): the wall the implant's side can meet. The dura under the implant's bottom
+/// face and the rounded corners beside it are dropped; so is the lip along its top, which the
 /// flank's bands skip anyway.
 pub fn off_the_implant_surface(
     deep: &[(Point3<f64>, Vector3<f64>)],
     implant: &ParryMesh,
+    d: &Vector3<f64>,
 ) -> Vec<(Point3<f64>, Vector3<f64>)> {
     deep.par_iter()
-        .filter(|(q, _)| {
-            let projection = implant.project_local_point(q, false);
-            (projection.point - q).norm() >= FLOOR_MM
+        .filter(|(q, normal)| {
+            faces_across(normal, d) && {
+                let projection = implant.project_local_point(q, false);
+                (projection.point - q).norm() >= FLOOR_MM
+            }
         })
         .copied()
         .collect()
