@@ -187,7 +187,7 @@ impl IcpTarget {
     /// [`IcpTarget::signed_distance`] of each of `points`, in parallel. Points next to each other
     /// in the list lie near each other (a scan's vertices): each first tries the face the point
     /// before it found, and takes it when it projects into that face within
-    /// [`HINT_REACH_MM`] of its plane (there no other face is nearer by more than a few
+    /// 0.5 mm of its plane (there no other face is nearer by more than a few
     /// micrometres on a skull's curvature); else it asks the index.
     pub fn signed_distances(&self, points: &[Point3<f64>]) -> Vec<Option<(f64, Point3<f64>)>> {
         points

@@ -76,8 +76,8 @@ const WINDOW_STATIONS: usize = 5;
 /// Fastest change of the lean along the path, per mm: a tilt that jumps between neighbouring
 /// stations makes the cutter sweep across the edge between them.
 const RAMP_PER_MM: f64 = 0.1;
-/// Most an inset changes per millimetre of outline (about 27 degrees off the contour).
-pub const INSET_RAMP_PER_MM: f64 = 0.5;
+/// Most an inset changes per millimetre of outline (about 11 degrees off the contour).
+pub const INSET_RAMP_PER_MM: f64 = 0.2;
 
 /// The planned top edge as the wall's clearance needs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -430,8 +430,8 @@ fn faces_across(normal: &Vector3<f64>, d: &Vector3<f64>) -> bool {
     (normal - d * normal.dot(d)).norm() >= FACING * (1.0 - 1e-9)
 }
 
-/// The scanned points that can face a station across the insertion direction `d`
-/// ([`faces_across`]) and lie at least [`FLOOR_MM`] from the implant's surface (the implant in
+/// The scanned points that can face a station across the insertion direction `d` (a normal
+/// more than 0.2 off `d`) and lie at least [`FLOOR_MM`] from the implant's surface (the implant in
 /// the scan's frame): the wall the implant's side can meet. The dura under the implant's bottom
 /// face and the rounded corners beside it are dropped; so is the lip along its top, which the
 /// flank's bands skip anyway.
