@@ -119,7 +119,8 @@ impl FaceFrame {
     }
 }
 
-/// Points in a run of [`IcpTarget::signed_distances`] that pass the face found on to the next.
+/// Points in a run that pass the face found on to the next, in [`IcpTarget::signed_distances`]
+/// and in the ICP's matching.
 const HINT_RUN: usize = 4096;
 /// Farthest from a face's plane that a point may lie for the face before it to answer, mm.
 const HINT_REACH_MM: f64 = 0.5;
