@@ -164,11 +164,12 @@ fn fit(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mesh::test_shapes::uv_sphere;
 
+    /// Every vertex's index: the curvature of the whole mesh.
     fn every_vertex(mesh: &TriMesh) -> Vec<usize> {
         (0..mesh.vertices.len()).collect()
     }
-    use crate::mesh::test_shapes::uv_sphere;
 
     #[test]
     fn sphere_has_mean_curvature_one_over_r_within_one_percent() {

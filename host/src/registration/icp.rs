@@ -132,6 +132,13 @@ struct Closest {
     face: u32,
 }
 
+impl Closest {
+    /// The signed distance of `p` to it (positive on its normal's side) and the point.
+    fn signed(&self, p: &Point3<f64>) -> (f64, Point3<f64>) {
+        (self.normal.dot(&(p - self.point)), self.point)
+    }
+}
+
 impl IcpTarget {
     /// Indexes a target surface (CT frame); `None` without vertices or faces.
     pub fn new(mesh: TriMesh) -> Option<Self> {
@@ -181,8 +188,7 @@ impl IcpTarget {
     /// Signed distance from `p` to the surface (positive on the side its normals point to) and the
     /// closest point.
     pub fn signed_distance(&self, p: &Point3<f64>) -> Option<(f64, Point3<f64>)> {
-        let c = self.closest(p, &Vector3::zeros(), -2.0, None)?;
-        Some((c.normal.dot(&(p - c.point)), c.point))
+        Some(self.closest(p, &Vector3::zeros(), -2.0, None)?.signed(p))
     }
 
     /// [`IcpTarget::signed_distance`] of each of `points`, in parallel. Points next to each other
@@ -196,16 +202,12 @@ impl IcpTarget {
             .flat_map_iter(|run| {
                 let mut hint: Option<u32> = None;
                 run.iter().map(move |p| {
-                    let hinted = hint.and_then(|f| {
-                        let frame = &self.faces[f as usize];
-                        let q = frame.project_inside(p)?;
-                        ((p - q).norm() <= HINT_REACH_MM).then(|| (frame.normal.dot(&(p - q)), q))
-                    });
-                    hinted.or_else(|| {
-                        let c = self.closest(p, &Vector3::zeros(), -2.0, None)?;
-                        hint = Some(c.face);
-                        Some((c.normal.dot(&(p - c.point)), c.point))
-                    })
+                    let hinted = hint
+                        .and_then(|f| self.inside_face(p, f))
+                        .filter(|c| (p - c.point).norm() <= HINT_REACH_MM);
+                    let c = hinted.or_else(|| self.closest(p, &Vector3::zeros(), -2.0, None))?;
+                    hint = Some(c.face);
+                    Some(c.signed(p))
                 })
             })
             .collect()
@@ -223,6 +225,16 @@ impl IcpTarget {
         self.index.nearest(p).1.sqrt() - self.longest_edge_mm
     }
 
+    /// The projection of `p` onto face `f`'s plane, when it falls inside the face.
+    fn inside_face(&self, p: &Point3<f64>, f: u32) -> Option<Closest> {
+        let frame = &self.faces[f as usize];
+        frame.project_inside(p).map(|point| Closest {
+            point,
+            normal: frame.normal,
+            face: f,
+        })
+    }
+
     /// The closest point on the target among faces whose normal is within the angle of
     /// `direction` (`cos_max`): inside the face `hint` if `p` still projects into it, else on the
     /// triangles around the vertex nearest to `p`.
@@ -234,15 +246,11 @@ impl IcpTarget {
         hint: Option<u32>,
     ) -> Option<Closest> {
         let compatible = |f: u32| self.faces[f as usize].normal.dot(direction) >= cos_max;
-        if let Some(f) = hint.filter(|&f| compatible(f)) {
-            let frame = &self.faces[f as usize];
-            if let Some(point) = frame.project_inside(p) {
-                return Some(Closest {
-                    point,
-                    normal: frame.normal,
-                    face: f,
-                });
-            }
+        if let Some(c) = hint
+            .filter(|&f| compatible(f))
+            .and_then(|f| self.inside_face(p, f))
+        {
+            return Some(c);
         }
         let on_ring = |j: u32| {
             self.rings
@@ -758,7 +766,7 @@ fn match_point(
     Some(Pair {
         p: p.coords,
         n: c.normal,
-        r: c.normal.dot(&(p - c.point)),
+        r: c.signed(&p).0,
     })
 }
 
